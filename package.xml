@@ -19,13 +19,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Not in rosdep's base keys: install with pip (see README). -->
-  <exec_depend>python3-casadi-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- casadi, mcap and mcap-ros2-support have no rosdep keys: install them with
+       pip from requirements.txt (see README, "In a colcon workspace"). -->
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
+  <!-- rosbags (test only): pip, from requirements.txt. -->
 
   <export>
     <build_type>ament_python</build_type>
