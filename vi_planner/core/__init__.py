@@ -1,0 +1,17 @@
+"""vi_planner.core: the solver library (no ROS dependency).
+
+Typical use::
+
+    from vi_planner.core import get_system, Planner, BoundaryState
+    planner = Planner(get_system("particle"), steps=100)
+    result = planner.solve(BoundaryState([0, 0, 0]), BoundaryState([1, 0.5, 0.8]), horizon=2.0)
+"""
+from .errors import InvalidRequest, InvalidSystem, PlanningError, SingularFlow, SolverFailed
+from .system import MechanicalSystem, make_system
+from .systems import SYSTEMS, bicycle, get_system, list_systems, particle, unicycle
+
+__all__ = [
+    "PlanningError", "InvalidRequest", "InvalidSystem", "SolverFailed", "SingularFlow",
+    "MechanicalSystem", "make_system", "SYSTEMS", "get_system", "list_systems",
+    "particle", "unicycle", "bicycle",
+]

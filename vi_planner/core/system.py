@@ -1,0 +1,187 @@
+"""Mechanical systems as data (paper sec. 3).
+
+A :class:`MechanicalSystem` is a handful of CasADi functions of the configuration q:
+kinetic metric M(q), potential V(q), constraint one-forms mu(q) (m x n, rows mu^a),
+control directions Y(q) (n x (n-m), columns Y_a spanning D = ker mu) and a running cost
+C(q, qdot, u).  Nothing here is specific to one robot; the built-in systems in
+:mod:`vi_planner.core.systems` are a few lines each on top of :func:`make_system`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .errors import InvalidSystem
+
+NORMALIZATIONS = ("identity", "metric")
+
+
+@dataclass(frozen=True)
+class MechanicalSystem:
+    """A controlled nonholonomic mechanical system (L = 1/2 qdot^T M qdot - V, mu qdot = 0).
+
+    Attributes are CasADi ``Function`` objects of numeric arguments:
+
+    - ``metric(q) -> M`` (n x n), ``potential(q) -> V``
+    - ``constraints(q) -> mu`` (m x n), ``controls(q) -> Y`` (n x (n-m))
+    - ``cost(q, qdot, u) -> C``
+
+    ``normalization`` selects how controls are read off the dynamics (eq. 14/16):
+    ``"metric"`` applies C^ab = (Y^T M Y)^-1 as the paper's eq. (14); ``"identity"``
+    drops it, as the paper's particle example does, so that u_a is the generalised
+    force paired with Y_a.
+    """
+
+    name: str
+    coordinate_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    metric: ca.Function
+    potential: ca.Function
+    constraints: ca.Function
+    controls: ca.Function
+    cost: ca.Function
+    normalization: str = "identity"
+    params: Mapping[str, float] = field(default_factory=dict)
+    #: Which coordinates a planar/spatial pose fills: keys among x, y, z, yaw.
+    pose_coordinates: Mapping[str, int] = field(default_factory=dict)
+    description: str = ""
+    #: Coordinate indices along which L_d, the constraints and the cost are invariant
+    #: under translation (symmetries for the discrete momentum map, Remark 2).
+    translation_symmetries: tuple[int, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return len(self.coordinate_names)
+
+    @property
+    def m(self) -> int:
+        return self.n - len(self.control_names)
+
+    @property
+    def n_controls(self) -> int:
+        return len(self.control_names)
+
+    def constraint_violation(self, q, v) -> float:
+        """|mu(q) v|_inf: how far a velocity v at q is from the distribution D."""
+        mu = np.asarray(self.constraints(np.asarray(q, float)), float).reshape(self.m, self.n)
+        return float(np.max(np.abs(mu @ np.asarray(v, float)))) if self.m else 0.0
+
+    def with_normalization(self, normalization: str) -> "MechanicalSystem":
+        """The same system with the other control normalisation of eq. (14)/(16)."""
+        _check_normalization(normalization)
+        from dataclasses import replace
+
+        return replace(self, normalization=normalization)
+
+
+def _check_normalization(normalization: str) -> None:
+    if normalization not in NORMALIZATIONS:
+        raise InvalidSystem(
+            f"normalization must be one of {NORMALIZATIONS}, got {normalization!r}"
+        )
+
+
+def make_system(
+    name: str,
+    coordinate_names: Sequence[str],
+    control_names: Sequence[str],
+    metric: Callable[[ca.SX], ca.SX],
+    constraints: Callable[[ca.SX], ca.SX],
+    controls: Callable[[ca.SX], ca.SX],
+    potential: Callable[[ca.SX], ca.SX] | None = None,
+    cost: Callable[[ca.SX, ca.SX, ca.SX], ca.SX] | None = None,
+    control_weights: Sequence[float] | None = None,
+    normalization: str = "identity",
+    params: Mapping[str, float] | None = None,
+    pose_coordinates: Mapping[str, int] | None = None,
+    description: str = "",
+    translation_symmetries: Sequence[int] = (),
+) -> MechanicalSystem:
+    """Build a :class:`MechanicalSystem` from Python callables of CasADi symbols.
+
+    ``metric(q)``, ``constraints(q)`` (m x n), ``controls(q)`` (n x (n-m)) and
+    ``potential(q)`` take the n x 1 ``SX`` configuration; ``cost(q, qdot, u)`` defaults to
+    1/2 sum_a w_a u_a^2 with ``control_weights`` w (default all ones).  The description
+    is checked for dimensions, symmetry of M, and mu Y = 0 at a few sample points.
+    """
+    _check_normalization(normalization)
+    coordinate_names = tuple(coordinate_names)
+    control_names = tuple(control_names)
+    n, k = len(coordinate_names), len(control_names)
+    if n == 0 or k == 0 or k > n:
+        raise InvalidSystem(
+            f"{name}: need 0 < controls <= coordinates, got {k} controls for {n} coordinates"
+        )
+    if len(set(coordinate_names)) != n or len(set(control_names)) != k:
+        raise InvalidSystem(f"{name}: coordinate and control names must be unique")
+    m = n - k
+    q = ca.SX.sym("q", n)
+    qd = ca.SX.sym("qd", n)
+    u = ca.SX.sym("u", k)
+    M = ca.SX(metric(q))
+    mu = ca.SX(constraints(q)) if m else ca.SX(0, n)
+    Y = ca.SX(controls(q))
+    V = ca.SX(potential(q)) if potential is not None else ca.SX(0)
+    if M.shape != (n, n):
+        raise InvalidSystem(f"{name}: metric must be {n}x{n}, got {M.shape}")
+    if mu.shape != (m, n):
+        raise InvalidSystem(
+            f"{name}: constraints must be {m}x{n} (one row per constraint one-form), got {mu.shape}"
+        )
+    if Y.shape != (n, k):
+        raise InvalidSystem(f"{name}: controls must be {n}x{k} (one column per control), got {Y.shape}")
+    if V.shape != (1, 1):
+        raise InvalidSystem(f"{name}: potential must be a scalar, got {V.shape}")
+    if cost is None:
+        w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+        if w.shape != (k,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
+            raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {w}")
+        C = 0.5 * ca.dot(ca.DM(w) * u, u)
+    else:
+        C = ca.SX(cost(q, qd, u))
+        if C.shape != (1, 1):
+            raise InvalidSystem(f"{name}: cost must be a scalar, got {C.shape}")
+    system = MechanicalSystem(
+        name=name,
+        coordinate_names=coordinate_names,
+        control_names=control_names,
+        metric=ca.Function(f"{name}_M", [q], [M]),
+        potential=ca.Function(f"{name}_V", [q], [V]),
+        constraints=ca.Function(f"{name}_mu", [q], [mu]),
+        controls=ca.Function(f"{name}_Y", [q], [Y]),
+        cost=ca.Function(f"{name}_C", [q, qd, u], [C]),
+        normalization=normalization,
+        params=dict(params or {}),
+        pose_coordinates=dict(pose_coordinates or {}),
+        description=description,
+        translation_symmetries=tuple(translation_symmetries),
+    )
+    _check_sample_points(system)
+    return system
+
+
+def _check_sample_points(system: MechanicalSystem) -> None:
+    """mu Y = 0 and M symmetric positive definite at a few deterministic points."""
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = rng.uniform(-0.7, 0.7, system.n)
+        M = np.array(system.metric(q))
+        if not np.allclose(M, M.T, atol=1e-12):
+            raise InvalidSystem(f"{system.name}: metric is not symmetric at q={q}")
+        if np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) <= 0:
+            raise InvalidSystem(f"{system.name}: metric is not positive definite at q={q}")
+        Y = np.array(system.controls(q)).reshape(system.n, system.n_controls)
+        if np.linalg.matrix_rank(Y) < system.n_controls:
+            raise InvalidSystem(f"{system.name}: control directions are not independent at q={q}")
+        if system.m:
+            mu = np.array(system.constraints(q)).reshape(system.m, system.n)
+            if np.linalg.matrix_rank(mu) < system.m:
+                raise InvalidSystem(f"{system.name}: constraint one-forms are not independent at q={q}")
+            if np.max(np.abs(mu @ Y)) > 1e-9:
+                raise InvalidSystem(
+                    f"{system.name}: control directions must span ker mu (mu Y = 0), "
+                    f"got |mu Y| = {np.max(np.abs(mu @ Y)):.3g} at q={q}"
+                )
