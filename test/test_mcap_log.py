@@ -1,0 +1,246 @@
+"""MCAP run logs: rosbag2 layout, read back by independent readers (mcap, rosbags).
+
+Messages are compared decoded, field by field, never as bytes (rclpy and the
+pure-Python CDR encoders pad differently).
+"""
+import datetime as dt
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosReliability
+from rosbags.rosbag2 import Reader as Rosbag2Reader
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from vi_planner import mcap_log
+
+T0 = 1_700_000_000_000_000_000
+
+
+def sample_messages():
+    path = PathMsg()
+    path.header.frame_id = "map"
+    path.header.stamp.sec = 1_700_000_000
+    for i in range(4):
+        p = PoseStamped()
+        p.header.frame_id = "map"
+        p.header.stamp.sec, p.header.stamp.nanosec = 1_700_000_000, i * 250_000_000
+        p.pose.position.x, p.pose.position.y = 0.1 * i, -0.2 * i
+        p.pose.orientation.z, p.pose.orientation.w = 0.6, 0.8
+        path.poses.append(p)
+    traj = JointTrajectory()
+    traj.joint_names = ["force", "torque"]
+    for i in range(3):
+        pt = JointTrajectoryPoint()
+        pt.effort = [1.5 * i, -0.25 * i]
+        pt.time_from_start.sec, pt.time_from_start.nanosec = 0, (i + 1) * 100_000_000
+        traj.points.append(pt)
+    status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/vi_planner", message="max iterations: …",
+                              values=[KeyValue(key="cost", value="1.25"), KeyValue(key="system", value="unicycle")])
+    odom = Odometry()
+    odom.header.frame_id, odom.child_frame_id = "map", "base_link"
+    odom.pose.pose.position.x = 0.5
+    odom.pose.covariance[0] = 0.01
+    odom.twist.twist.linear.x = 0.3
+    return {"/vi_planner/path": path, "/vi_planner/controls": traj, "/vi_planner/status": status,
+            "/odom": odom}
+
+
+def write_sample(path):
+    msgs = sample_messages()
+    with mcap_log.RunLogWriter(path) as w:
+        for i, (topic, msg) in enumerate(msgs.items()):
+            w.write(topic, msg, T0 + i * 1000)
+        w.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters({"steps": 100, "horizon": 2.0, "system": "unicycle"}))
+    return msgs
+
+
+def assert_same(decoded, original, where="msg"):
+    """Field-by-field comparison of a decoded message with the rclpy original."""
+    if hasattr(original, "get_fields_and_field_types"):
+        for name in original.get_fields_and_field_types():
+            assert_same(getattr(decoded, name), getattr(original, name), f"{where}.{name}")
+    elif isinstance(original, (bytes, bytearray)):
+        assert int(decoded) == original[0], where
+    elif isinstance(original, (list, tuple)) or type(original).__name__ in ("array", "ndarray"):
+        assert len(decoded) == len(original), where
+        for i, (d, o) in enumerate(zip(decoded, original)):
+            assert_same(d, o, f"{where}[{i}]")
+    else:
+        assert decoded == original, where
+
+
+# ------------------------------------------------------------------ definitions
+
+
+def test_full_definition_is_rosbag2_style():
+    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    share = Path(os.environ["AMENT_PREFIX_PATH"].split(os.pathsep)[0]) / "share"
+    root = (share / "nav_msgs/msg/Path.msg").read_text()
+    assert text.startswith(root)
+    sep = "\n" + "=" * 80 + "\nMSG: "
+    deps = [block.split("\n", 1)[0] for block in text.split(sep)[1:]]
+    # Depth first, each dependency once, children of a type in sorted order.
+    assert deps == ["geometry_msgs/PoseStamped", "geometry_msgs/Pose", "geometry_msgs/Point",
+                    "geometry_msgs/Quaternion", "std_msgs/Header", "builtin_interfaces/Time"]
+
+
+def test_type_hash_comes_from_the_installed_description():
+    h = mcap_log.type_hash("nav_msgs/msg/Path")
+    assert h.startswith("RIHS01_") and len(h) == len("RIHS01_") + 64
+    assert mcap_log.type_hash("nav_msgs/msg/NoSuchType") == ""
+
+
+def test_definition_falls_back_to_sys_prefix(monkeypatch):
+    monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
+    assert "MSG: std_msgs/Header" in mcap_log.message_definition("nav_msgs/msg/Odometry")
+
+
+def test_unknown_type_says_where_it_looked():
+    with pytest.raises(mcap_log.LogError) as err:
+        mcap_log.message_definition("no_such_pkg/msg/Thing")
+    assert "share/no_such_pkg/msg/Thing.msg" in str(err.value)
+
+
+def test_byte_fields_become_ints():
+    plain = mcap_log.to_plain(DiagnosticStatus(level=DiagnosticStatus.WARN))
+    assert plain["level"] == 1
+
+
+# ------------------------------------------------------------------ round trips
+
+
+def test_mcap_reader_with_crc_validation(tmp_path):
+    out = tmp_path / "run.mcap"
+    msgs = write_sample(out)
+    assert not (tmp_path / "run.mcap.part").exists()
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {"nav_msgs/msg/Path", "trajectory_msgs/msg/JointTrajectory",
+                                "diagnostic_msgs/msg/DiagnosticStatus", "nav_msgs/msg/Odometry"}
+        assert all(s.encoding == "ros2msg" for s in schemas.values())
+        for ch in summary.channels.values():
+            assert ch.message_encoding == "cdr"
+            qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+            assert set(qos[0]) == set(mcap_log.LATCHED_QOS)
+            assert ch.metadata["topic_type_hash"] == mcap_log.type_hash(summary.schemas[ch.schema_id].name)
+        seen = {}
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            seen[channel.topic] = decoded
+        for topic, original in msgs.items():
+            assert_same(seen[topic], original, topic)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    bag = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
+    assert bag["version"] == 9 and bag["storage_identifier"] == "mcap"
+    assert bag["message_count"] == 4
+    assert {t["topic_metadata"]["name"]: t["message_count"] for t in bag["topics_with_message_count"]} == \
+        {topic: 1 for topic in msgs}
+    assert bag["relative_file_paths"] == ["run.mcap"]
+    assert meta[mcap_log.PARAMETERS_RECORD] == {"horizon": "2.0", "steps": "100", "system": '"unicycle"'}
+
+
+def test_rosbags_reads_the_file_and_checks_type_hashes(tmp_path):
+    out = tmp_path / "run.mcap"
+    msgs = write_sample(out)
+    with Rosbag2Reader(out) as reader:
+        assert reader.message_count == 4
+        for conn in reader.connections:
+            (qos,) = conn.ext.offered_qos_profiles
+            assert qos.durability == QosDurability.TRANSIENT_LOCAL
+            assert qos.reliability == QosReliability.RELIABLE and qos.depth == 1
+    # AnyReader recomputes each type's RIHS01 hash from the stored definition and raises
+    # on a mismatch with topic_type_hash: definitions are complete and consistent.
+    with AnyReader([out]) as reader:
+        decoded = {c.topic: reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()}
+    for topic, original in msgs.items():
+        assert_same(decoded[topic], original, topic)
+
+
+def test_run_log_reader(tmp_path):
+    out = tmp_path / "run.mcap"
+    msgs = write_sample(out)
+    log = mcap_log.read_run_log(out)
+    assert log.profile == "ros2"
+    assert log.parameters == {"steps": 100, "horizon": 2.0, "system": "unicycle"}
+    assert isinstance(log.parameters["horizon"], float)
+    assert log.topic_ending("/status").type_name == "diagnostic_msgs/msg/DiagnosticStatus"
+    assert [m.log_time_ns for m in log.messages] == [T0, T0 + 1000, T0 + 2000, T0 + 3000]
+    assert_same(log.by_type("nav_msgs/msg/Odometry")[0].message, msgs["/odom"])
+
+
+def test_corrupt_file_is_reported(tmp_path):
+    out = tmp_path / "run.mcap"
+    write_sample(out)
+    data = bytearray(out.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    out.write_bytes(bytes(data))
+    with pytest.raises(mcap_log.LogError) as err:
+        mcap_log.read_run_log(out)
+    assert str(out) in str(err.value)
+
+
+# ------------------------------------------------------------------ files
+
+
+def test_file_name_is_utc_time_and_request_id():
+    when = dt.datetime(2025, 3, 4, 5, 6, 7, 890123, tzinfo=dt.timezone(dt.timedelta(hours=2)))
+    assert mcap_log.log_file_name(when, "ab12-0003") == "20250304T030607.890123Z_ab12-0003.mcap"
+
+
+def test_unwritable_directory_is_a_log_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(mcap_log.LogError) as err:
+        mcap_log.RunLogWriter(blocker / "sub" / "run.mcap")
+    assert "cannot write run log" in str(err.value) and str(blocker) in str(err.value)
+
+
+def test_abort_leaves_nothing(tmp_path):
+    w = mcap_log.RunLogWriter(tmp_path / "run.mcap")
+    w.write("/vi_planner/status", DiagnosticStatus(), T0)
+    w.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_killed_writer_leaves_earlier_files_intact(tmp_path):
+    """A process killed while writing its second log: the first stays valid, no .mcap half-file."""
+    script = textwrap.dedent(f"""
+        import os
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from vi_planner import mcap_log
+        with mcap_log.RunLogWriter({str(tmp_path / 'first.mcap')!r}) as w:
+            w.write("/s", DiagnosticStatus(message="first"), 1)
+        w = mcap_log.RunLogWriter({str(tmp_path / 'second.mcap')!r})
+        w.write("/s", DiagnosticStatus(message="second"), 2)
+        os.kill(os.getpid(), 9)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    assert proc.returncode == -9, proc.stderr.decode()
+    assert sorted(p.name for p in tmp_path.glob("*.mcap")) == ["first.mcap"]
+    log = mcap_log.read_run_log(tmp_path / "first.mcap")
+    assert log.messages[0].message.message == "first"
+
+
+def test_prune_keeps_the_newest(tmp_path):
+    names = [f"2025010{i}T000000.000000Z_r-{i:04d}.mcap" for i in range(1, 6)]
+    for n in names:
+        (tmp_path / n).write_bytes(b"")
+    (tmp_path / "other.mcap").write_bytes(b"")  # not a run log name: left alone
+    removed = mcap_log.prune(tmp_path, keep=2)
+    assert [p.name for p in removed] == names[:3]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[3:] + ["other.mcap"])
+    assert mcap_log.prune(tmp_path, keep=0) == []
