@@ -1,0 +1,307 @@
+"""Message <-> core conversion: the node's request rules and the result messages.
+
+These tests need no ROS graph (no rclpy.init): messages are plain rclpy message objects
+and the planner, where one is needed, is a stand-in with the core's result attributes.
+"""
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, Quaternion
+from nav_msgs.msg import Odometry
+from numpy.testing import assert_allclose
+
+from vi_planner import conversions as cv
+from vi_planner.core import InvalidRequest, get_system
+
+SEC = 1_000_000_000
+
+
+def pose(x=0.0, y=0.0, z=0.0, yaw=0.0, frame="map", stamp_ns=0):
+    p = PoseStamped()
+    p.header.frame_id = frame
+    p.header.stamp = cv.ns_to_stamp(stamp_ns)
+    p.pose.position.x, p.pose.position.y, p.pose.position.z = float(x), float(y), float(z)
+    p.pose.orientation = cv.quaternion_from_yaw(yaw)
+    return p
+
+
+def odometry(x=0.0, y=0.0, yaw=0.0, vx=0.0, vy=0.0, vz=0.0, wz=0.0, frame="map", stamp_ns=0):
+    o = Odometry()
+    o.header.frame_id = frame
+    o.header.stamp = cv.ns_to_stamp(stamp_ns)
+    o.child_frame_id = "base_link"
+    o.pose.pose = pose(x, y, 0.0, yaw).pose
+    o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = vx, vy, vz
+    o.twist.twist.angular.z = wz
+    return o
+
+
+def request(system, start, goal, **kw):
+    kw.setdefault("frame_id", "map")
+    kw.setdefault("horizon", 2.0)
+    kw.setdefault("now_ns", 100 * SEC)
+    return cv.plan_request(system, start, goal, **kw)
+
+
+@pytest.fixture(scope="module")
+def systems():
+    return {name: get_system(name) for name in ("particle", "unicycle", "bicycle")}
+
+
+# ------------------------------------------------------------------ geometry
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.3, -1.2, 3.0, -3.1])
+def test_yaw_quaternion_round_trip(yaw):
+    assert cv.yaw_from_quaternion(cv.quaternion_from_yaw(yaw), "f") == pytest.approx(yaw, abs=1e-12)
+
+
+def test_yaw_ignores_quaternion_scale():
+    q = cv.quaternion_from_yaw(0.8)
+    scaled = Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w)
+    assert cv.yaw_from_quaternion(scaled, "f") == pytest.approx(0.8)
+
+
+def test_zero_quaternion_is_refused_with_a_hint():
+    with pytest.raises(InvalidRequest) as err:
+        cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0), "goal.pose.orientation")
+    assert err.value.field == "goal.pose.orientation"
+    assert "sin(θ/2)" in str(err.value)
+
+
+def test_pose_fills_each_systems_coordinates(systems):
+    p = pose(1.0, 2.0, 3.0, yaw=0.5).pose
+    assert_allclose(cv.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
+    assert_allclose(cv.configuration_from_pose(systems["unicycle"], p, "g"), [1, 2, 0.5])
+    # The bicycle's steering angle is not part of a pose: 0 at the boundary.
+    assert_allclose(cv.configuration_from_pose(systems["bicycle"], p, "g"), [1, 2, 0.5, 0])
+
+
+def test_particle_ignores_orientation_even_if_invalid(systems):
+    p = pose(1.0, 2.0, 3.0).pose
+    p.orientation = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
+    assert_allclose(cv.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
+
+
+def test_non_finite_position_is_refused(systems):
+    p = pose(float("nan"), 0.0).pose
+    with pytest.raises(InvalidRequest) as err:
+        cv.configuration_from_pose(systems["unicycle"], p, "goal.pose")
+    assert err.value.field == "goal.pose.position.x"
+
+
+def test_odometry_twist_is_rotated_from_the_body_frame(systems):
+    yaw = 0.7
+    q, v = cv.state_from_odometry(systems["unicycle"], odometry(1.0, 2.0, yaw, vx=0.5, wz=0.2))
+    assert_allclose(q, [1, 2, yaw])
+    assert_allclose(v, [0.5 * math.cos(yaw), 0.5 * math.sin(yaw), 0.2], atol=1e-12)
+    assert systems["unicycle"].constraint_violation(q, v) < 1e-12
+
+
+def test_odometry_of_the_particle_is_its_world_velocity(systems):
+    q, v = cv.state_from_odometry(systems["particle"], odometry(1.0, 0.5, vx=1.0, vy=2.0, vz=0.5))
+    assert_allclose(v, [1.0, 2.0, 0.5])
+
+
+# ------------------------------------------------------------------ request rules
+
+
+def test_rest_to_rest_from_poses(systems):
+    r = request(systems["unicycle"], pose(0, 0, yaw=0.1), pose(1, 0.5, yaw=0.8))
+    assert_allclose(r.start.q, [0, 0, 0.1])
+    assert_allclose(r.start.v, [0, 0, 0])
+    assert_allclose(r.goal.q, [1, 0.5, 0.8])
+    assert r.goal.v is None  # core default: at rest
+    assert (r.start_source, r.horizon, r.horizon_source) == ("pose", 2.0, "parameter")
+    assert r.start_ns == 100 * SEC  # unstamped: the plan starts now
+
+
+@pytest.mark.parametrize("which", ["start", "goal"])
+def test_wrong_frame_is_refused_naming_the_expected_frame(systems, which):
+    poses = {"start": pose(), "goal": pose(1.0)}
+    poses[which].header.frame_id = "odom"
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], poses["start"], poses["goal"])
+    assert err.value.field == f"{which}.header.frame_id"
+    assert "'odom'" in str(err.value) and "expected 'map'" in str(err.value)
+    assert "TF" in str(err.value)
+
+
+def test_leading_slash_names_the_same_frame(systems):
+    r = request(systems["particle"], pose(frame="/map"), pose(1.0, frame="map"))
+    assert r.start_source == "pose"
+
+
+def test_empty_goal_frame_is_refused(systems):
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], pose(), pose(1.0, frame=""))
+    assert err.value.field == "goal.header.frame_id"
+
+
+def test_stamps_give_the_horizon(systems):
+    r = request(systems["particle"], pose(stamp_ns=50 * SEC), pose(1.0, stamp_ns=53 * SEC + SEC // 2))
+    assert (r.horizon, r.horizon_source, r.start_ns) == (3.5, "stamps", 50 * SEC)
+
+
+@pytest.mark.parametrize("t_start, t_goal", [(50, 50), (50, 40), (0, 40), (50, 0)])
+def test_otherwise_the_horizon_parameter(systems, t_start, t_goal):
+    r = request(systems["particle"], pose(stamp_ns=t_start * SEC), pose(1.0, stamp_ns=t_goal * SEC), horizon=1.25)
+    assert (r.horizon, r.horizon_source) == (1.25, "parameter")
+    assert r.start_ns == (t_start * SEC if t_start else 100 * SEC)
+
+
+def test_empty_start_frame_uses_odometry(systems):
+    odom = odometry(0.2, 0.1, 0.3, vx=0.4, wz=0.1, stamp_ns=100 * SEC - SEC // 10)
+    r = request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=0.5)
+    assert r.start_source == "odometry"
+    assert_allclose(r.start.q, [0.2, 0.1, 0.3])
+    assert_allclose(r.start.v, [0.4 * math.cos(0.3), 0.4 * math.sin(0.3), 0.1])
+
+
+def test_odometry_start_without_odometry_is_refused(systems):
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=None, odom_topic="/robot/odom")
+    assert err.value.field == "start"
+    assert "/robot/odom" in str(err.value) and "no nav_msgs/Odometry" in str(err.value)
+
+
+def test_stale_odometry_is_refused_with_its_age(systems):
+    odom = odometry(stamp_ns=98 * SEC)
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=0.5)
+    assert "2 s old" in str(err.value) and "odom_max_age=0.5" in str(err.value)
+
+
+def test_unstamped_odometry_ages_from_its_arrival(systems):
+    odom = odometry(stamp_ns=0)
+    r = request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom,
+                odometry_received_ns=100 * SEC - 1000, odom_max_age=0.5)
+    assert r.start_source == "odometry"
+
+
+def test_odometry_in_another_frame_is_refused(systems):
+    odom = odometry(frame="odom", stamp_ns=100 * SEC)
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=0.5)
+    assert err.value.field == "odometry.header.frame_id"
+
+
+# ------------------------------------------------------------------ results
+
+
+def fake_result(system, T=2.0, N=5, success=True):
+    """An object with the core PlanResult attributes the conversions read."""
+    path_t = np.linspace(0.0, T, N)
+    path_q = np.outer(path_t / T, np.arange(1, system.n + 1, dtype=float))
+    u_t = (np.arange(1, N - 1) - 0.5) * T / (N - 1)
+    u = np.column_stack([np.sin(u_t + i) for i in range(len(system.control_names))])
+    return SimpleNamespace(
+        success=success, status="solved" if success else "max iterations",
+        message="solved in 3 iterations" if success else "no convergence within 1 iterations",
+        cost=1.5, iterations=3, solve_time=0.01, constraint_residual=1e-12,
+        stationarity_residual=2e-10, path_t=path_t, path_q=path_q, u_t=u_t, u=u,
+    )
+
+
+def test_path_is_stamped_from_plan_start_with_heading(systems):
+    s = systems["unicycle"]
+    res = fake_result(s)
+    start_ns = 1_700_000_000 * SEC + 123
+    path = cv.path_message(s, res, "map", start_ns)
+    assert path.header.frame_id == "map" and cv.stamp_to_ns(path.header.stamp) == start_ns
+    assert len(path.poses) == 5
+    assert all(p.header.frame_id == "map" for p in path.poses)
+    t, xyz, yaw = cv.path_arrays(path)
+    assert_allclose(t, res.path_t, atol=1e-9)
+    assert_allclose(xyz[:, :2], res.path_q[:, :2])
+    assert_allclose(xyz[:, 2], 0.0)
+    assert_allclose(yaw, res.path_q[:, 2], atol=1e-12)
+    assert cv.stamp_to_ns(path.poses[-1].header.stamp) == start_ns + 2 * SEC
+
+
+def test_particle_path_keeps_z_and_identity_orientation(systems):
+    s = systems["particle"]
+    path = cv.path_message(s, fake_result(s), "map", 0)
+    _, xyz, _ = cv.path_arrays(path)
+    assert_allclose(xyz[-1], [1, 2, 3])
+    assert path.poses[-1].pose.orientation.w == 1.0
+
+
+def test_controls_are_effort_at_time_from_start(systems):
+    s = systems["bicycle"]
+    res = fake_result(s)
+    traj = cv.controls_message(s, res, "map", 7 * SEC)
+    assert list(traj.joint_names) == ["drive_force", "steering_torque"]
+    names, t, u = cv.controls_arrays(traj)
+    assert_allclose(t, res.u_t, atol=1e-9)
+    assert_allclose(u, res.u)
+    assert cv.stamp_to_ns(traj.header.stamp) == 7 * SEC
+    assert cv.controls_message(s, None, "map", 0).points == []
+
+
+def test_status_levels_and_values():
+    ok = cv.status_message(True, "fine", {"system": "unicycle", "cost": 0.1 + 0.2, "iterations": 3})
+    assert ok.level == DiagnosticStatus.OK and cv.status_level(ok) == 0
+    assert cv.status_values(ok) == {"system": "unicycle", "cost": repr(0.1 + 0.2), "iterations": "3"}
+    assert float(cv.status_values(ok)["cost"]) == 0.1 + 0.2  # full precision
+    bad = cv.status_message(False, "why", {})
+    assert bad.level == DiagnosticStatus.ERROR and cv.status_level(bad) == 2
+    assert cv.status_level(SimpleNamespace(level=2)) == 2  # as MCAP readers decode it
+
+
+def test_time_helpers():
+    assert cv.stamp_to_ns(Time(sec=3, nanosec=5)) == 3 * SEC + 5
+    assert cv.stamp_to_ns(cv.ns_to_stamp(12 * SEC + 7)) == 12 * SEC + 7
+    d = cv.seconds_to_duration(1.25)
+    assert (d.sec, d.nanosec) == (1, 250_000_000)
+
+
+# ------------------------------------------------------------------ respond
+
+
+class FakePlanner:
+    steps = 5
+
+    def __init__(self, system, result=None, error=None):
+        self.system, self.result, self.error, self.calls = system, result, error, []
+
+    def solve(self, start, goal, horizon, warm_start=True):
+        self.calls.append((start, goal, horizon))
+        if self.error:
+            raise self.error
+        return self.result
+
+
+def test_respond_success(systems):
+    s = systems["unicycle"]
+    planner = FakePlanner(s, fake_result(s))
+    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    assert out.ok and len(out.path.poses) == 5 and len(out.controls.points) == 3
+    assert out.values["status"] == "solved" and out.values["plan_start_ns"] == 5 * SEC
+    assert tuple(out.values)[: len(cv.STATUS_KEYS)] == cv.STATUS_KEYS
+    assert cv.status_level(out.status_msg()) == 0
+
+
+def test_respond_solver_failure_gives_empty_plan_and_reason(systems):
+    s = systems["unicycle"]
+    planner = FakePlanner(s, fake_result(s, success=False))
+    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    assert not out.ok and out.path.poses == [] and out.controls.points == []
+    assert out.message == "max iterations: no convergence within 1 iterations"
+    assert out.values["iterations"] == 3
+
+
+def test_respond_turns_invalid_requests_into_failures(systems):
+    s = systems["unicycle"]
+    planner = FakePlanner(s, error=InvalidRequest("start.v", "violates the constraints"))
+    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    assert (out.ok, out.status, out.values["field"]) == (False, "invalid request", "start.v")
+    assert out.message == "invalid request: start.v: violates the constraints"
+    # A refused frame never reaches the planner.
+    out = cv.respond(planner, s, pose(frame="odom"), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    assert out.values["field"] == "start.header.frame_id" and len(planner.calls) == 1
+    assert out.path.header.frame_id == "map" and cv.stamp_to_ns(out.path.header.stamp) == 5 * SEC

@@ -1,0 +1,440 @@
+"""All conversion between ROS messages and vi_planner.core, in one place.
+
+Inbound (:func:`plan_request`): a ``nav_msgs/srv/GetPlan`` request (start and goal
+``PoseStamped``), optionally the latest ``nav_msgs/Odometry``, and the node's settings
+become the core's boundary states, horizon and plan start time.  The rules of the node's
+interface live here, so the node and ``vi-planner replay`` apply exactly the same ones:
+
+- a pose fills the coordinates named in ``system.pose_coordinates`` (x, y, z from the
+  position, yaw from the orientation); every other coordinate (the bicycle's steering
+  angle) is 0, and the boundary velocity is 0 (rest to rest);
+- an empty ``start.header.frame_id`` means "start from the robot's current state": the
+  latest odometry, pose and twist, refused when missing or older than ``odom_max_age``;
+- poses (and odometry) in a frame other than ``frame_id`` are refused (no TF lookup);
+- both stamps set and goal later than start: the horizon is their difference;
+  otherwise the horizon parameter.
+
+Outbound: a core ``PlanResult`` becomes ``nav_msgs/Path``, ``trajectory_msgs/
+JointTrajectory`` and ``diagnostic_msgs/DiagnosticStatus``.
+
+Inbound functions only read attributes, so they accept rclpy messages as well as the
+objects that MCAP readers (``mcap_ros2``, ``rosbags``) decode; :func:`path_arrays` and
+:func:`controls_arrays` likewise read any of them back into arrays.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from vi_planner.core import BoundaryState, InvalidRequest
+
+# --------------------------------------------------------------------------- time
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time (or anything with sec, nanosec) -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int):
+    from builtin_interfaces.msg import Time
+
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def seconds_to_duration(t: float):
+    from builtin_interfaces.msg import Duration
+
+    ns = int(round(float(t) * 1e9))
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return Duration(sec=sec, nanosec=nanosec)
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def yaw_from_quaternion(q: Any, field: str) -> float:
+    """Heading of a quaternion (rotation about z, ZYX convention).
+
+    The quaternion need not be normalised, but the zero quaternion (an uninitialised
+    orientation) is refused: it has no heading and usually means a forgotten ``w = 1``.
+    """
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise InvalidRequest(
+            field,
+            f"orientation ({x}, {y}, {z}, {w}) is not a rotation; for heading θ send "
+            "(x, y, z, w) = (0, 0, sin(θ/2), cos(θ/2))",
+        )
+    return _yaw(q)
+
+
+def _yaw(q: Any) -> float:
+    # atan2 of the rotated x axis; this form is invariant to the quaternion's scale.
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+
+
+def quaternion_from_yaw(yaw: float):
+    from geometry_msgs.msg import Quaternion
+
+    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+
+
+def _rotate(q: Any, v: Sequence[float]) -> np.ndarray:
+    """Rotate vector v by the (normalised) quaternion q: body frame -> parent frame."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if n < 1e-9:
+        return np.asarray(v, float)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return R @ np.asarray(v, float)
+
+
+def configuration_from_pose(system: Any, pose: Any, field: str) -> np.ndarray:
+    """geometry_msgs/Pose -> configuration q of ``system`` (non-pose coordinates 0)."""
+    q = np.zeros(system.n)
+    coords = system.pose_coordinates
+    position = (float(pose.position.x), float(pose.position.y), float(pose.position.z))
+    for axis, value in zip("xyz", position):
+        if axis in coords:
+            if not math.isfinite(value):
+                raise InvalidRequest(f"{field}.position.{axis}", f"must be finite, got {value}")
+            q[coords[axis]] = value
+    if "yaw" in coords:
+        q[coords["yaw"]] = yaw_from_quaternion(pose.orientation, f"{field}.orientation")
+    return q
+
+
+def state_from_odometry(system: Any, odom: Any, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
+    """nav_msgs/Odometry -> (q, v) of ``system``.
+
+    The twist is in the child (body) frame, as nav_msgs/Odometry specifies; it is
+    rotated into the parent frame before filling xdot, ydot, zdot.  The yaw rate is
+    twist.angular.z.  Coordinates that odometry does not observe (the bicycle's
+    steering angle) get 0 and 0 rate; the planner refuses a start velocity that then
+    breaks the constraints, with a message naming ``start.v``.
+    """
+    q = configuration_from_pose(system, odom.pose.pose, f"{field}.pose")
+    lin = odom.twist.twist.linear
+    ang = odom.twist.twist.angular
+    body = (float(lin.x), float(lin.y), float(lin.z))
+    if not all(math.isfinite(c) for c in body) or not math.isfinite(float(ang.z)):
+        raise InvalidRequest(f"{field}.twist", "odometry twist must be finite")
+    world = _rotate(odom.pose.pose.orientation, body)
+    v = np.zeros(system.n)
+    coords = system.pose_coordinates
+    for i, axis in enumerate("xyz"):
+        if axis in coords:
+            v[coords[axis]] = world[i]
+    if "yaw" in coords:
+        v[coords["yaw"]] = float(ang.z)
+    return q, v
+
+
+# --------------------------------------------------------------------------- requests
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A GetPlan request in the core's terms."""
+
+    start: BoundaryState
+    goal: BoundaryState
+    horizon: float
+    #: Plan start time [ns]: path pose k is stamped start_ns + t_k.
+    start_ns: int
+    start_source: str  # "pose" or "odometry"
+    horizon_source: str  # "stamps" or "parameter"
+
+
+def _check_frame(actual: str, expected: str, field: str) -> None:
+    # "/map" and "map" name the same frame (tf2 strips the leading slash too).
+    if actual.lstrip("/") != expected.lstrip("/"):
+        raise InvalidRequest(
+            field,
+            f"is {actual!r}, expected {expected!r} (the frame_id parameter); vi_planner does "
+            "no TF lookup, so transform the pose into that frame first",
+        )
+
+
+def plan_request(
+    system: Any,
+    start: Any,
+    goal: Any,
+    *,
+    frame_id: str,
+    horizon: float,
+    now_ns: int,
+    odometry: Any = None,
+    odometry_received_ns: int | None = None,
+    odom_max_age: float = math.inf,
+    odom_topic: str = "odom",
+) -> PlanRequest:
+    """Apply the node's request rules (module docstring) to GetPlan's start and goal.
+
+    ``odometry`` is the latest message on ``odom_topic`` or None; its age is
+    ``now_ns`` minus its header stamp (the receive time if the stamp is zero).
+    Raises :class:`InvalidRequest` with the offending field and what to do.
+    """
+    _check_frame(str(goal.header.frame_id), frame_id, "goal.header.frame_id")
+    q_goal = configuration_from_pose(system, goal.pose, "goal.pose")
+    if str(start.header.frame_id) == "":
+        if odometry is None:
+            raise InvalidRequest(
+                "start",
+                f"start.header.frame_id is empty, which asks to start from odometry, but no "
+                f"nav_msgs/Odometry has arrived on {odom_topic}; publish odometry or give a "
+                f"start pose in {frame_id!r}",
+            )
+        stamp_ns = stamp_to_ns(odometry.header.stamp)
+        reference = stamp_ns if stamp_ns else (odometry_received_ns or 0)
+        age = (now_ns - reference) * 1e-9
+        if age > odom_max_age:
+            raise InvalidRequest(
+                "start",
+                f"latest odometry on {odom_topic} is {age:.3g} s old, older than "
+                f"odom_max_age={odom_max_age:g} s",
+            )
+        _check_frame(str(odometry.header.frame_id), frame_id, "odometry.header.frame_id")
+        q0, v0 = state_from_odometry(system, odometry)
+        start_source = "odometry"
+    else:
+        _check_frame(str(start.header.frame_id), frame_id, "start.header.frame_id")
+        q0, v0 = configuration_from_pose(system, start.pose, "start.pose"), np.zeros(system.n)
+        start_source = "pose"
+    t_start, t_goal = stamp_to_ns(start.header.stamp), stamp_to_ns(goal.header.stamp)
+    if t_start > 0 and t_goal > t_start:
+        T, horizon_source = (t_goal - t_start) * 1e-9, "stamps"
+    else:
+        T, horizon_source = float(horizon), "parameter"
+    return PlanRequest(
+        start=BoundaryState(q=q0.tolist(), v=v0.tolist()),
+        goal=BoundaryState(q=q_goal.tolist()),
+        horizon=T,
+        start_ns=t_start if t_start > 0 else int(now_ns),
+        start_source=start_source,
+        horizon_source=horizon_source,
+    )
+
+
+# --------------------------------------------------------------------------- results
+
+
+def path_message(system: Any, result: Any, frame_id: str, start_ns: int):
+    """PlanResult -> nav_msgs/Path on the uniform grid 0..T (res.path_t, res.path_q)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+
+    path = empty_path(frame_id, start_ns)
+    coords = system.pose_coordinates
+    for t, q in zip(np.asarray(result.path_t, float), np.asarray(result.path_q, float)):
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.header.stamp = ns_to_stamp(start_ns + int(round(t * 1e9)))
+        for axis in "xyz":
+            if axis in coords:
+                setattr(pose.pose.position, axis, float(q[coords[axis]]))
+        if "yaw" in coords:
+            pose.pose.orientation = quaternion_from_yaw(float(q[coords["yaw"]]))
+        path.poses.append(pose)
+    return path
+
+
+def empty_path(frame_id: str, start_ns: int):
+    from nav_msgs.msg import Path
+
+    path = Path()
+    path.header.frame_id = frame_id
+    path.header.stamp = ns_to_stamp(start_ns)
+    return path
+
+
+def controls_message(system: Any, result: Any | None, frame_id: str, start_ns: int):
+    """PlanResult -> trajectory_msgs/JointTrajectory: one point per control setpoint.
+
+    joint_names are the system's control names, effort = u_k, time_from_start = t_k
+    (res.u_t, res.u).  Without a result: the names and no points.
+    """
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    traj = JointTrajectory()
+    traj.header.frame_id = frame_id
+    traj.header.stamp = ns_to_stamp(start_ns)
+    traj.joint_names = list(system.control_names) if system is not None else []
+    if result is not None:
+        for t, u in zip(np.asarray(result.u_t, float), np.asarray(result.u, float)):
+            point = JointTrajectoryPoint()
+            point.effort = [float(x) for x in np.atleast_1d(u)]
+            point.time_from_start = seconds_to_duration(t)
+            traj.points.append(point)
+    return traj
+
+
+def status_message(ok: bool, message: str, values: Mapping[str, Any], name: str = "vi_planner"):
+    """diagnostic_msgs/DiagnosticStatus with level OK/ERROR and key/values as strings."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    status = DiagnosticStatus()
+    status.level = DiagnosticStatus.OK if ok else DiagnosticStatus.ERROR
+    status.name = name
+    status.hardware_id = str(values.get("system", ""))
+    status.message = message
+    status.values = [KeyValue(key=str(k), value=_format_value(v)) for k, v in values.items()]
+    return status
+
+
+def _format_value(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v)  # full precision, so a replay can compare numbers
+    return "" if v is None else str(v)
+
+
+def status_values(status: Any) -> dict[str, str]:
+    """DiagnosticStatus key/values as a dict (any decoded form of the message)."""
+    return {str(kv.key): str(kv.value) for kv in status.values}
+
+
+def status_level(status: Any) -> int:
+    """DiagnosticStatus.level as int (rclpy gives bytes, MCAP readers give int)."""
+    level = status.level
+    return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+
+
+def result_values(result: Any) -> dict[str, Any]:
+    """The status key/values that come from a PlanResult."""
+    return {
+        "status": result.status,
+        "cost": float(result.cost),
+        "iterations": int(result.iterations),
+        "solve_time": float(result.solve_time),
+        "constraint_residual": float(result.constraint_residual),
+        "stationarity_residual": float(result.stationarity_residual),
+    }
+
+
+# --------------------------------------------------------------------------- read back
+
+
+def path_arrays(path: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """nav_msgs/Path -> (t [s] relative to the path's header stamp, xyz (N, 3), yaw (N,))."""
+    t0 = stamp_to_ns(path.header.stamp)
+    t = np.array([(stamp_to_ns(p.header.stamp) - t0) * 1e-9 for p in path.poses])
+    xyz = np.array(
+        [[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses], float
+    ).reshape(-1, 3)
+    yaw = np.array([_yaw(p.pose.orientation) for p in path.poses], float)
+    return t, xyz, yaw
+
+
+def controls_arrays(traj: Any) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """JointTrajectory -> (joint names, t [s] (K,), effort (K, k))."""
+    names = [str(n) for n in traj.joint_names]
+    t = np.array(
+        [int(p.time_from_start.sec) + int(p.time_from_start.nanosec) * 1e-9 for p in traj.points]
+    )
+    u = np.array([list(p.effort) for p in traj.points], float).reshape(len(traj.points), len(names))
+    return names, t, u
+
+
+# --------------------------------------------------------------------------- one request
+
+
+#: Status key/values every response carries, in this order ("" when not applicable).
+STATUS_KEYS = (
+    "request_id", "system", "status", "field", "start_source", "horizon", "horizon_source",
+    "steps", "cost", "iterations", "solve_time", "constraint_residual",
+    "stationarity_residual", "plan_start_ns", "mcap_file", "log_error",
+)
+
+
+@dataclass
+class Outcome:
+    """What one GetPlan request produced, as messages and status key/values."""
+
+    ok: bool
+    status: str  # PlanResult.status, or "invalid request" / "internal error"
+    message: str  # human readable; the reason on failure
+    values: dict
+    path: Any
+    controls: Any
+    request: PlanRequest | None = None
+    result: Any = None
+
+    def status_msg(self, name: str = "vi_planner"):
+        return status_message(self.ok, self.message, self.values, name=name)
+
+
+def respond(
+    planner: Any,
+    system: Any,
+    start: Any,
+    goal: Any,
+    *,
+    frame_id: str,
+    horizon: float,
+    now_ns: int,
+    odometry: Any = None,
+    odometry_received_ns: int | None = None,
+    odom_max_age: float = math.inf,
+    odom_topic: str = "odom",
+    warm_start: bool = True,
+) -> Outcome:
+    """One GetPlan request end to end: messages in, core solve, messages out.
+
+    The node and ``vi-planner replay`` both call this, so a replay applies exactly the
+    node's rules.  Never raises for bad input: an :class:`InvalidRequest` becomes a
+    failed outcome (empty path, status "invalid request", the reason as message).
+    The caller holds the planner's lock.
+    """
+    values: dict[str, Any] = {k: "" for k in STATUS_KEYS}
+    values["system"] = system.name
+    values["steps"] = getattr(planner, "steps", "")
+    t_start = stamp_to_ns(start.header.stamp)
+    fallback_start_ns = t_start if t_start > 0 else int(now_ns)
+    request = None
+    try:
+        request = plan_request(
+            system, start, goal, frame_id=frame_id, horizon=horizon, now_ns=now_ns,
+            odometry=odometry, odometry_received_ns=odometry_received_ns,
+            odom_max_age=odom_max_age, odom_topic=odom_topic,
+        )
+        values.update(
+            start_source=request.start_source, horizon=float(request.horizon),
+            horizon_source=request.horizon_source,
+        )
+        result = planner.solve(request.start, request.goal, horizon=request.horizon, warm_start=warm_start)
+    except InvalidRequest as exc:
+        values.update(status="invalid request", field=exc.field, plan_start_ns=fallback_start_ns)
+        return Outcome(
+            ok=False, status="invalid request", message=f"invalid request: {exc}", values=values,
+            path=empty_path(frame_id, fallback_start_ns),
+            controls=controls_message(system, None, frame_id, fallback_start_ns),
+            request=request,
+        )
+    values.update(result_values(result), plan_start_ns=request.start_ns)
+    if result.success:
+        return Outcome(
+            ok=True, status=result.status, message=result.message, values=values,
+            path=path_message(system, result, frame_id, request.start_ns),
+            controls=controls_message(system, result, frame_id, request.start_ns),
+            request=request, result=result,
+        )
+    return Outcome(
+        ok=False, status=result.status, message=f"{result.status}: {result.message}", values=values,
+        path=empty_path(frame_id, request.start_ns),
+        controls=controls_message(system, None, frame_id, request.start_ns),
+        request=request, result=result,
+    )
