@@ -15,3 +15,8 @@ __all__ = [
     "MechanicalSystem", "make_system", "SYSTEMS", "get_system", "list_systems",
     "particle", "unicycle", "bicycle",
 ]
+from .discrete import DiscreteModel
+from .result import BoundaryState, PlanResult
+from .solver import Planner, PlannerOptions
+
+__all__ += ["DiscreteModel", "BoundaryState", "PlanResult", "Planner", "PlannerOptions"]

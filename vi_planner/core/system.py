@@ -27,7 +27,8 @@ class MechanicalSystem:
 
     - ``metric(q) -> M`` (n x n), ``potential(q) -> V``
     - ``constraints(q) -> mu`` (m x n), ``controls(q) -> Y`` (n x (n-m))
-    - ``cost(q, qdot, u) -> C``
+    - ``cost(q, qdot, u, w) -> C`` with control weights w (a solver parameter; the
+      default cost is 1/2 sum_a w_a u_a^2, defaults in ``control_weights``)
 
     ``normalization`` selects how controls are read off the dynamics (eq. 14/16):
     ``"metric"`` applies C^ab = (Y^T M Y)^-1 as the paper's eq. (14); ``"identity"``
@@ -51,6 +52,8 @@ class MechanicalSystem:
     #: Coordinate indices along which L_d, the constraints and the cost are invariant
     #: under translation (symmetries for the discrete momentum map, Remark 2).
     translation_symmetries: tuple[int, ...] = ()
+    #: Default control weights w passed to ``cost``.
+    control_weights: tuple[float, ...] = ()
 
     @property
     def n(self) -> int:
@@ -92,7 +95,7 @@ def make_system(
     constraints: Callable[[ca.SX], ca.SX],
     controls: Callable[[ca.SX], ca.SX],
     potential: Callable[[ca.SX], ca.SX] | None = None,
-    cost: Callable[[ca.SX, ca.SX, ca.SX], ca.SX] | None = None,
+    cost: Callable[[ca.SX, ca.SX, ca.SX, ca.SX], ca.SX] | None = None,
     control_weights: Sequence[float] | None = None,
     normalization: str = "identity",
     params: Mapping[str, float] | None = None,
@@ -103,8 +106,8 @@ def make_system(
     """Build a :class:`MechanicalSystem` from Python callables of CasADi symbols.
 
     ``metric(q)``, ``constraints(q)`` (m x n), ``controls(q)`` (n x (n-m)) and
-    ``potential(q)`` take the n x 1 ``SX`` configuration; ``cost(q, qdot, u)`` defaults to
-    1/2 sum_a w_a u_a^2 with ``control_weights`` w (default all ones).  The description
+    ``potential(q)`` take the n x 1 ``SX`` configuration; ``cost(q, qdot, u, w)`` defaults
+    to 1/2 sum_a w_a u_a^2; ``control_weights`` are the default w (all ones).  The description
     is checked for dimensions, symmetry of M, and mu Y = 0 at a few sample points.
     """
     _check_normalization(normalization)
@@ -124,6 +127,7 @@ def make_system(
     M = ca.SX(metric(q))
     mu = ca.SX(constraints(q)) if m else ca.SX(0, n)
     Y = ca.SX(controls(q))
+    w_sym = ca.SX.sym("w", k)
     V = ca.SX(potential(q)) if potential is not None else ca.SX(0)
     if M.shape != (n, n):
         raise InvalidSystem(f"{name}: metric must be {n}x{n}, got {M.shape}")
@@ -135,13 +139,13 @@ def make_system(
         raise InvalidSystem(f"{name}: controls must be {n}x{k} (one column per control), got {Y.shape}")
     if V.shape != (1, 1):
         raise InvalidSystem(f"{name}: potential must be a scalar, got {V.shape}")
+    w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+    if w.shape != (k,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
+        raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {w}")
     if cost is None:
-        w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
-        if w.shape != (k,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
-            raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {w}")
-        C = 0.5 * ca.dot(ca.DM(w) * u, u)
+        C = 0.5 * ca.dot(w_sym * u, u)
     else:
-        C = ca.SX(cost(q, qd, u))
+        C = ca.SX(cost(q, qd, u, w_sym))
         if C.shape != (1, 1):
             raise InvalidSystem(f"{name}: cost must be a scalar, got {C.shape}")
     system = MechanicalSystem(
@@ -152,7 +156,8 @@ def make_system(
         potential=ca.Function(f"{name}_V", [q], [V]),
         constraints=ca.Function(f"{name}_mu", [q], [mu]),
         controls=ca.Function(f"{name}_Y", [q], [Y]),
-        cost=ca.Function(f"{name}_C", [q, qd, u], [C]),
+        cost=ca.Function(f"{name}_C", [q, qd, u, w_sym], [C]),
+        control_weights=tuple(float(x) for x in w),
         normalization=normalization,
         params=dict(params or {}),
         pose_coordinates=dict(pose_coordinates or {}),

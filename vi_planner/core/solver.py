@@ -1,0 +1,891 @@
+"""The planner: the constrained second-order discrete variational problem (paper eq. 7/8).
+
+Built once per (system, N, options) and called many times; boundary data, horizon and
+control weights are parameters of each call.
+
+Unknowns are the free nodes q_2 .. q_N-2 (q_0, q_1 and q_N-1, q_N are fixed by the
+boundary data) and one multiplier vector per imposed discrete constraint.  The default
+method solves the first-order optimality conditions of eq. (8) - the discrete
+second-order Euler-Lagrange equations with multipliers - by a damped Newton method on
+the KKT system.  The KKT matrix is banded (each stage couples three consecutive nodes),
+so with the unknowns ordered node by node one Newton step costs O(N) through a banded LU
+(LAPACK gbsv).  The stage derivatives come from one mapped CasADi function call.
+
+Initial guess (math notes sec. 4: an infeasible straight line made IPOPT fail): a cubic
+Hermite interpolation of the boundary data, perturbed so that the linearised constraints
+are not degenerate (a straight rest-to-rest line is a critical point of the particle's
+constraint map), then projected onto the discrete constraints by minimum-norm
+Gauss-Newton steps.  Multipliers start from least squares.  If Newton does not converge,
+``method="auto"`` falls back to IPOPT (built lazily, once) from the same guess.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from .discrete import CONSTRAINT_FORMS, DiscreteModel
+from .errors import InvalidRequest
+from .result import (
+    MAX_ITERATIONS,
+    SOLVED,
+    SOLVER_FAILED,
+    TIME_LIMIT,
+    BoundaryState,
+    PlanResult,
+)
+from .system import MechanicalSystem
+
+BOUNDARY_FORMS = ("centred", "forward")
+METHODS = ("auto", "newton", "ipopt")
+MIN_STEPS = 5
+#: Steps of the coarse problem that seeds hard cold starts, and the Newton iterations a
+#: direct cold start gets before the coarse-to-fine start takes over.
+COARSE_STEPS = 24
+DIRECT_ITERATIONS = 12
+COARSE_ITERATIONS = 40
+#: Perturbations (amplitude, sign pattern seed) tried on the coarse problem; None is the
+#: plain interpolation (perturbed only if its constraint map is degenerate).
+MULTISTART = (None, (0.2, 0), (0.2, 1), (0.5, 2), (0.5, 3), (1.0, 4))
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Solver options; fixed when a :class:`Planner` is built.
+
+    ``tolerance``: both the relative stationarity residual and the constraint residual
+    (velocity units) must fall below it.  ``time_limit`` is wall-clock seconds per solve
+    (``None`` for none).  ``boundary="centred"`` centres each fixed boundary pair on the
+    boundary time, h = T/(N-1) (second order); ``"forward"`` is q0 = p0, q1 = p0 + h v0,
+    h = T/N (first order, math notes sec. 4).  ``velocity_tolerance`` bounds |mu(q) v| for
+    boundary velocities; ``max_magnitude`` bounds coordinates and velocities.
+    """
+
+    tolerance: float = 1e-8
+    max_iterations: int = 100
+    time_limit: float | None = 5.0
+    constraint_form: str = "centred"
+    boundary: str = "centred"
+    method: str = "auto"
+    max_steps: int = 20000
+    velocity_tolerance: float = 1e-6
+    max_magnitude: float = 1e6
+
+    def validated(self) -> "PlannerOptions":
+        _finite_positive("options.tolerance", self.tolerance)
+        if not self.tolerance < 1:
+            raise InvalidRequest("options.tolerance", f"must be below 1, got {self.tolerance}")
+        _positive_int("options.max_iterations", self.max_iterations)
+        if self.time_limit is not None:
+            _finite_positive("options.time_limit", self.time_limit)
+        if self.constraint_form not in CONSTRAINT_FORMS:
+            raise InvalidRequest(
+                "options.constraint_form", f"must be one of {CONSTRAINT_FORMS}, got {self.constraint_form!r}"
+            )
+        if self.boundary not in BOUNDARY_FORMS:
+            raise InvalidRequest("options.boundary", f"must be one of {BOUNDARY_FORMS}, got {self.boundary!r}")
+        if self.method not in METHODS:
+            raise InvalidRequest("options.method", f"must be one of {METHODS}, got {self.method!r}")
+        _positive_int("options.max_steps", self.max_steps)
+        _finite_positive("options.velocity_tolerance", self.velocity_tolerance)
+        _finite_positive("options.max_magnitude", self.max_magnitude)
+        return self
+
+
+def _finite_positive(field: str, value) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InvalidRequest(field, f"must be a number, got {value!r}") from None
+    if not math.isfinite(x) or x <= 0:
+        raise InvalidRequest(field, f"must be a positive finite number, got {value!r}")
+    return x
+
+
+def _positive_int(field: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise InvalidRequest(field, f"must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class _Deadline(ca.Callback):
+    """IPOPT iteration callback that requests a stop once a wall-clock deadline passed.
+
+    IPOPT's own max_wall_time is fixed when the solver is built; this one is set per call.
+    """
+
+    def __init__(self, nx: int, ng: int, np_: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.np_ = nx, ng, np_
+        self.deadline = math.inf
+        self.iterations = 0
+        self.construct("deadline", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        if name == "lam_p":
+            return ca.Sparsity.dense(self.np_)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.iterations += 1
+        return [1 if time.monotonic() > self.deadline else 0]
+
+
+class Planner:
+    """Optimal trajectories of one system with N steps; build once, call :meth:`solve` often.
+
+    The planner is not thread-safe: guard it with a lock when several threads share it.
+    """
+
+    def __init__(self, system: MechanicalSystem, steps: int, options: PlannerOptions | None = None):
+        if not isinstance(system, MechanicalSystem):
+            raise InvalidRequest("system", f"must be a MechanicalSystem, got {type(system).__name__}")
+        self.options = (options or PlannerOptions()).validated()
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)):
+            raise InvalidRequest("steps", f"must be an integer, got {steps!r}")
+        if steps < MIN_STEPS:
+            raise InvalidRequest(
+                "steps", f"must be at least {MIN_STEPS} (the problem fixes two nodes at each end), got {steps}"
+            )
+        if steps > self.options.max_steps:
+            raise InvalidRequest(
+                "steps", f"{steps} is above the configured maximum of {self.options.max_steps} steps"
+            )
+        self.system = system
+        self.steps = N = int(steps)
+        self.model = DiscreteModel(system, self.options.constraint_form)
+        n, m = system.n, system.m
+        S = N - 1  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
+        self._S = S
+        self._stage_map = self.model.stage.map(S)
+        self._controls_map = self.model.controls.map(S)
+        self._phi_map = self.model.Phi.map(S)
+        active = np.ones(S)
+        if self.options.constraint_form == "forward":
+            active[-1] = 0.0  # mu(q_N-1)(q_N - q_N-1) involves fixed nodes only
+        self._active = active
+
+        # Unknowns ordered node by node: [nu_1, q_2, nu_2, ..., q_N-2, nu_N-2, nu_N-1].
+        qidx = -np.ones((N + 1, n), dtype=np.int64)
+        nuidx = -np.ones((N + 1, m), dtype=np.int64)
+        pos = 0
+        for t in range(1, N):
+            if 2 <= t <= N - 2:
+                qidx[t] = np.arange(pos, pos + n)
+                pos += n
+            if m and active[t - 1]:
+                nuidx[t] = np.arange(pos, pos + m)
+                pos += m
+        self._nvar = pos
+        self._qidx, self._nuidx = qidx, nuidx
+        self._free_q = qidx[2 : N - 1].ravel()  # global indices of the free q, node-major
+        self._nu_pos = nuidx[1:N].ravel()[nuidx[1:N].ravel() >= 0]
+        gz = np.concatenate([qidx[0 : N - 1], qidx[1:N], qidx[2 : N + 1]], axis=1)  # (S, 3n)
+        gn = nuidx[1:N]  # (S, m)
+        self._gz, self._gn = gz, gn
+
+        rH = np.broadcast_to(gz[:, :, None], (S, 3 * n, 3 * n))
+        cH = np.broadcast_to(gz[:, None, :], (S, 3 * n, 3 * n))
+        self._mH = (rH >= 0) & (cH >= 0)
+        rA = np.broadcast_to(gn[:, :, None], (S, m, 3 * n))
+        cA = np.broadcast_to(gz[:, None, :], (S, m, 3 * n))
+        self._mA = (rA >= 0) & (cA >= 0)
+        rows = np.concatenate([rH[self._mH], rA[self._mA], cA[self._mA]])
+        cols = np.concatenate([cH[self._mH], cA[self._mA], rA[self._mA]])
+        self._bw = int(np.max(np.abs(rows - cols))) if rows.size else 0
+        bw = self._bw
+        self._lin = (bw + rows - cols) * self._nvar + cols
+        self._diag_q = (bw * self._nvar + self._free_q)
+        self._diag_nu = (bw * self._nvar + self._nu_pos)
+        self._mg = gz >= 0
+        self._mc = gn >= 0
+        # Free-q-only banded (lower) storage of sum_s (H_s + rho A_s^T A_s): a Cholesky
+        # factorisation of it tells whether the reduced Hessian is positive definite
+        # (Debreu), i.e. whether the KKT matrix has the inertia of a minimiser.
+        nq = len(self._free_q)
+        qpos = -np.ones(self._nvar, dtype=np.int64)
+        qpos[self._free_q] = np.arange(nq)
+        gzq = np.where(gz >= 0, qpos[np.maximum(gz, 0)], -1)
+        rq = np.broadcast_to(gzq[:, :, None], (S, 3 * n, 3 * n))
+        cq = np.broadcast_to(gzq[:, None, :], (S, 3 * n, 3 * n))
+        self._mHq = (rq >= 0) & (cq >= 0) & (rq >= cq)
+        self._bwq = int(np.max(rq[self._mHq] - cq[self._mHq])) if np.any(self._mHq) else 0
+        self._linq = (rq[self._mHq] - cq[self._mHq]) * nq + cq[self._mHq]
+        self._nq = nq
+        # Smoothing metric for the initial-guess projection: the Hessian of
+        # sum_k 1/2 |q_k+1 - 2 q_k + q_k-1|^2 (positive definite on the free nodes), so that
+        # constraint corrections are spread smoothly instead of as spikes next to the
+        # fixed nodes.
+        d2 = np.array([1.0, -2.0, 1.0])
+        self._smooth_stage = np.broadcast_to(np.kron(np.outer(d2, d2), np.eye(n)), (S, 3 * n, 3 * n))
+        self._smooth_band = np.bincount(
+            self._linq, weights=self._smooth_stage[self._mHq], minlength=(self._bwq + 1) * nq
+        ).reshape(self._bwq + 1, nq)
+        self._ipopt = None
+        self._coarse = None
+        self._deadline_cb = None
+        self._last = None  # (X, nu, boundary nodes) of the last successful solve
+
+    # ------------------------------------------------------------------ inputs
+    def validate(self, start: BoundaryState, goal: BoundaryState, horizon, weights=None):
+        """Check a request; returns (p0, v0, pT, vT, T, w) as arrays or raises InvalidRequest."""
+        s = self.system
+        T = _finite_positive("horizon", horizon)
+        if T > 1e6:
+            raise InvalidRequest("horizon", f"{T} s is beyond the supported 1e6 s")
+        out = []
+        for name, bsv in (("start", start), ("goal", goal)):
+            if not isinstance(bsv, BoundaryState):
+                raise InvalidRequest(name, f"must be a BoundaryState, got {type(bsv).__name__}")
+            q = self._vector(f"{name}.q", bsv.q)
+            v = np.zeros(s.n) if bsv.v is None else self._vector(f"{name}.v", bsv.v)
+            viol = s.constraint_violation(q, v)
+            if viol > self.options.velocity_tolerance * max(1.0, float(np.max(np.abs(v)))):
+                raise InvalidRequest(
+                    f"{name}.v",
+                    f"velocity violates the nonholonomic constraint: |mu(q) v| = {viol:.3g} "
+                    f"(allowed {self.options.velocity_tolerance:g}); give a velocity in the "
+                    f"distribution D spanned by the control directions ({', '.join(s.control_names)})",
+                )
+            out += [q, v]
+        if weights is None:
+            w = np.asarray(s.control_weights, float)
+        else:
+            w = self._vector("weights", weights, size=s.n_controls, what="control weights")
+            if np.any(w <= 0):
+                raise InvalidRequest("weights", f"control weights must be positive, got {w.tolist()}")
+        return out[0], out[1], out[2], out[3], T, w
+
+    def _vector(self, field, value, size=None, what=None):
+        size = self.system.n if size is None else size
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidRequest(field, f"must be {size} numbers, got {value!r}") from None
+        if a.shape != (size,):
+            names = ", ".join(self.system.coordinate_names) if what is None else what
+            raise InvalidRequest(field, f"must have {size} entries ({names}), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InvalidRequest(field, f"must be finite, got {a.tolist()}")
+        if np.max(np.abs(a)) > self.options.max_magnitude:
+            raise InvalidRequest(
+                field, f"magnitude {np.max(np.abs(a)):.3g} exceeds the supported {self.options.max_magnitude:g}"
+            )
+        return a
+
+    # ------------------------------------------------------------------ grid
+    def grid(self, horizon: float):
+        """Step h and node times t_k (N+1,) for a horizon."""
+        N = self.steps
+        if self.options.boundary == "centred":
+            h = horizon / (N - 1)
+            return h, (np.arange(N + 1) - 0.5) * h
+        h = horizon / N
+        return h, np.arange(N + 1) * h
+
+    def boundary_nodes(self, p0, v0, pT, vT, h):
+        """The fixed nodes (q_0, q_1, q_N-1, q_N) for boundary states."""
+        if self.options.boundary == "centred":
+            return p0 - 0.5 * h * v0, p0 + 0.5 * h * v0, pT - 0.5 * h * vT, pT + 0.5 * h * vT
+        return p0, p0 + h * v0, pT - h * vT, pT
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        start: BoundaryState,
+        goal: BoundaryState,
+        horizon: float,
+        weights=None,
+        warm_start=True,
+    ) -> PlanResult:
+        """Plan from ``start`` to ``goal`` over ``horizon`` seconds.
+
+        Raises :class:`InvalidRequest` for bad input; every other outcome is a
+        :class:`PlanResult` whose ``success``/``status`` say what happened.
+        ``warm_start``: ``True`` reuses this planner's last successful solution,
+        a :class:`PlanResult` of the same system and N is used as given, ``False`` is cold.
+        """
+        t_begin = time.monotonic()
+        p0, v0, pT, vT, T, w = self.validate(start, goal, horizon, weights)
+        limit = self.options.time_limit
+        deadline = t_begin + limit if limit is not None else math.inf
+        h, t_nodes = self.grid(T)
+        fixed = self.boundary_nodes(p0, v0, pT, vT, h)
+        ctx = _Solve(self, h, w, fixed, deadline)
+        stats: dict = {}
+
+        result_state = None
+        method = self.options.method
+        newton_ok = method in ("auto", "newton")
+        max_it = self.options.max_iterations
+        warm = self._warm_guess(warm_start, fixed)
+        if newton_ok and warm is not None:
+            X, nu = warm
+            status, X, nu, its = ctx.newton(X, nu, max_it)
+            stats["warm_newton_iterations"] = its
+            if status == SOLVED:
+                result_state = (status, X, nu, ctx.iterations, "newton (warm)")
+        X_best = None
+        if result_state is None and not ctx.expired():
+            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes)
+            stats["guess_time_s"] = time.monotonic() - t_begin
+            if newton_ok:
+                # A direct attempt; hard manoeuvres (parking) are handed on to the
+                # coarse-to-fine start below instead of being fought here.
+                coarse_ok = self.steps > 2 * COARSE_STEPS
+                direct_it = min(max_it, DIRECT_ITERATIONS) if coarse_ok else max_it
+                status, X1, nu1, its = ctx.newton(X, ctx.ls_multipliers(X), direct_it)
+                stats["newton_iterations"] = its
+                result_state = (status, X1, nu1, ctx.iterations, "newton")
+                if status not in (SOLVED, TIME_LIMIT) and coarse_ok:
+                    Xc = self._coarse_guess(ctx, p0, v0, pT, vT, T, t_nodes, w, stats)
+                    if Xc is not None:
+                        X_best = Xc
+                        status, X1, nu1, its = ctx.newton(Xc, ctx.ls_multipliers(Xc), max_it)
+                        stats["coarse_newton_iterations"] = its
+                        result_state = (status, X1, nu1, ctx.iterations, "newton (coarse start)")
+            if method == "ipopt" or (
+                method == "auto" and result_state[0] != SOLVED and not ctx.expired()
+            ):
+                if result_state is not None:
+                    stats["newton_status"] = result_state[0]
+                status, X2, nu2, its, ipopt_status = ctx.ipopt(X_best)
+                stats["ipopt_status"] = ipopt_status
+                result_state = (status, X2, nu2, ctx.iterations, "ipopt")
+        if result_state is None:
+            result_state = (TIME_LIMIT, None, None, ctx.iterations, "")
+        status, X, nu, its, used = result_state
+        if status != SOLVED and ctx.expired():
+            status = TIME_LIMIT
+        res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
+        res.solve_time = time.monotonic() - t_begin
+        if res.success:
+            self._last = (X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed))
+        return res
+
+    def _coarse_guess(self, ctx, p0, v0, pT, vT, T, t_nodes, w, stats):
+        """Initial guess from a coarse problem (COARSE_STEPS steps) solved from the
+        starts in MULTISTART in turn; the first converged coarse plan is interpolated to
+        this grid and projected onto the fine constraints."""
+        if self._coarse is None:
+            self._coarse = Planner(
+                self.system,
+                COARSE_STEPS,
+                replace(self.options, method="newton", time_limit=None),
+            )
+        coarse = self._coarse
+        best = None
+        for k, pert in enumerate(MULTISTART):
+            if ctx.expired():
+                break
+            hc, fixed_c = coarse._step_and_fixed(p0, v0, pT, vT, T)
+            cctx = _Solve(coarse, hc, w, fixed_c, ctx.deadline)
+            _, tc = coarse.grid(T)
+            Xc = cctx.cold_guess(p0, v0, pT, vT, T, tc, perturbation=pert)
+            status, Xc, nuc, _ = cctx.newton(Xc, cctx.ls_multipliers(Xc), COARSE_ITERATIONS)
+            ctx.iterations += cctx.iterations
+            if status != SOLVED:
+                continue
+            cost = float(np.sum(cctx.evaluate(cctx.nodes(Xc), nuc)["obj"])) / cctx.h**3
+            best = (cost, cctx.nodes(Xc), tc, k)
+            break
+        if best is None:
+            stats["coarse_status"] = "no coarse start converged"
+            return None
+        stats["coarse_cost"], stats["coarse_start"] = best[0], best[3]
+        # Cubic interpolation in time of the coarse nodes (which straddle [0, T]).
+        from scipy.interpolate import CubicSpline
+
+        spline = CubicSpline(best[2], best[1], axis=0)
+        X = spline(t_nodes[2 : self.steps - 1]).ravel()
+        X, _ = ctx.project(X)
+        return X
+
+    def _step_and_fixed(self, p0, v0, pT, vT, T):
+        h, _ = self.grid(T)
+        return h, self.boundary_nodes(p0, v0, pT, vT, h)
+
+    def _warm_guess(self, warm_start, fixed):
+        if warm_start is False or warm_start is None:
+            return None
+        if isinstance(warm_start, PlanResult):
+            if (
+                not warm_start.success
+                or warm_start.system != self.system.name
+                or warm_start.steps != self.steps
+            ):
+                return None
+            Q = np.asarray(warm_start.q, float)
+            X = Q[2 : self.steps - 1].ravel().copy()
+            old_fixed = (Q[0], Q[1], Q[-2], Q[-1])
+            h_old = (warm_start.t[1] - warm_start.t[0]) if len(warm_start.t) > 1 else 1.0
+            lam = np.asarray(warm_start.multipliers, float)
+            nu = (lam[self._active > 0] * h_old**3).ravel() if self.system.m else np.zeros(0)
+        elif self._last is not None:
+            X, nu, old_fixed = self._last
+            X = X.copy()
+        else:
+            return None
+        # Blend the change of the boundary nodes into the interior, linearly in the index.
+        N, n = self.steps, self.system.n
+        Xr = X.reshape(N - 3, n)
+        s = (np.arange(2, N - 1) - 1.0) / (N - 2)
+        d0 = fixed[1] - old_fixed[1]
+        d1 = fixed[2] - old_fixed[2]
+        Xr += (1 - s)[:, None] * d0 + s[:, None] * d1
+        return Xr.ravel(), nu.copy()
+
+    # ------------------------------------------------------------------ result
+    def _result(self, status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats) -> PlanResult:
+        s = self.system
+        base = dict(
+            system=s.name,
+            steps=self.steps,
+            horizon=T,
+            iterations=its,
+            method=used,
+            coordinate_names=s.coordinate_names,
+            control_names=s.control_names,
+            start=BoundaryState(p0, v0),
+            goal=BoundaryState(pT, vT),
+            stats=stats,
+        )
+        if X is None:
+            msg = _failure_message(status, self.options, stats)
+            return PlanResult(success=False, status=status, message=msg, **base)
+        Q = ctx.nodes(X)
+        ev = ctx.evaluate(Q, nu)
+        stat, cres = ctx.measures(ev)
+        h = ctx.h
+        lam = np.zeros((self._S, s.m))
+        if s.m:
+            lam[ev["mc_rows"]] = 0.0
+            lam_flat = np.zeros(self._S * s.m)
+            mc = self._mc.ravel()
+            lam_flat[mc] = nu / h**3
+            lam = lam_flat.reshape(self._S, s.m)
+        Z = ctx.stage_inputs(Q)
+        u = np.asarray(self._controls_map(Z[0], Z[1], Z[2], h)).T
+        cost = float(np.sum(ev["obj"])) / h**3
+        V = np.empty_like(Q)
+        V[1:-1] = (Q[2:] - Q[:-2]) / (2 * h)
+        V[0] = (Q[1] - Q[0]) / h
+        V[-1] = (Q[-1] - Q[-2]) / h
+        if self.options.boundary == "centred":
+            path_t = np.arange(self.steps) * h
+            path_q = 0.5 * (Q[:-1] + Q[1:])
+            path_v = (Q[1:] - Q[:-1]) / h
+        else:
+            path_t = t_nodes.copy()
+            path_q = Q.copy()
+            path_v = V.copy()
+        path_t[-1] = T  # exact end time despite round-off
+        ok = status == SOLVED
+        msg = (
+            f"solved in {its} iterations ({used}); cost {cost:.6g}"
+            if ok
+            else _failure_message(status, self.options, stats, stat, cres)
+        )
+        return PlanResult(
+            success=ok,
+            status=status,
+            message=msg,
+            cost=cost,
+            t=t_nodes,
+            q=Q,
+            v=V,
+            u_t=t_nodes[1:-1].copy(),
+            u=u,
+            multipliers=lam,
+            path_t=path_t,
+            path_q=path_q,
+            path_v=path_v,
+            constraint_residual=cres,
+            stationarity_residual=stat,
+            **base,
+        )
+
+    # ------------------------------------------------------------------ IPOPT
+    def _ipopt_solver(self):
+        if self._ipopt is not None:
+            return self._ipopt
+        s, N, S = self.system, self.steps, self._S
+        n, k = s.n, s.n_controls
+        X = ca.MX.sym("X", n * (N - 3))
+        P = ca.MX.sym("P", 4 * n + 1 + k)
+        q0, q1, qa, qb = (P[i * n : (i + 1) * n] for i in range(4))
+        h = P[4 * n]
+        w = P[4 * n + 1 :]
+        Q = ca.horzcat(q0, q1, ca.reshape(X, n, N - 3), qa, qb)
+        lbar = self.model.Lbar.map(S)(Q[:, 0:S], Q[:, 1 : S + 1], Q[:, 2 : S + 2], h, w)
+        f = h**2 * ca.sum2(lbar)
+        g = []
+        if s.m:
+            phi = h * self._phi_map(Q[:, 0:S], Q[:, 1 : S + 1], Q[:, 2 : S + 2], h)
+            cols = [i for i in range(S) if self._active[i]]
+            g = ca.vec(phi[:, cols])
+        nlp = {"x": X, "p": P, "f": f, "g": g if s.m else ca.MX(0, 1)}
+        ng = int(np.sum(self._active)) * s.m
+        self._deadline_cb = _Deadline(X.numel(), ng, P.numel())
+        opts = {
+            "ipopt.tol": self.options.tolerance,
+            "ipopt.max_iter": self.options.max_iterations,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "iteration_callback": self._deadline_cb,
+            "error_on_fail": False,
+        }
+        if self.options.time_limit is not None:
+            opts["ipopt.max_wall_time"] = float(self.options.time_limit)
+        self._ipopt = ca.nlpsol("vi_planner_ipopt", "ipopt", nlp, opts)
+        return self._ipopt
+
+
+def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str:
+    reached = ""
+    if math.isfinite(stat) or math.isfinite(cres):
+        reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
+    solver = stats.get("ipopt_status") or stats.get("newton_status") or ""
+    solver = f" (solver status: {solver})" if solver else ""
+    if status == TIME_LIMIT:
+        return (
+            f"time limit of {options.time_limit:g} s reached before convergence{solver}{reached}; "
+            "raise time_limit, lower steps, or give a nearer goal"
+        )
+    if status == MAX_ITERATIONS:
+        return (
+            f"no convergence within {options.max_iterations} iterations{solver}{reached}; "
+            "raise max_iterations or relax tolerance"
+        )
+    return (
+        f"solver failed{solver}{reached}; the boundary problem may be too hard for this "
+        "horizon/steps: try a longer horizon, more steps or a nearer goal"
+    )
+
+
+class _Solve:
+    """State of one call of :meth:`Planner.solve` (step, weights, fixed nodes, deadline)."""
+
+    def __init__(self, planner: Planner, h, w, fixed, deadline):
+        self.p = planner
+        self.h = float(h)
+        self.w = np.asarray(w, float)
+        self.fixed = fixed
+        self.deadline = deadline
+        self.iterations = 0
+
+    def expired(self) -> bool:
+        return time.monotonic() > self.deadline
+
+    def nodes(self, X):
+        N, n = self.p.steps, self.p.system.n
+        Q = np.empty((N + 1, n))
+        Q[0], Q[1], Q[N - 1], Q[N] = self.fixed
+        Q[2 : N - 1] = np.asarray(X).reshape(N - 3, n)
+        return Q
+
+    def stage_inputs(self, Q):
+        S = self.p._S
+        return Q[0:S].T, Q[1 : S + 1].T, Q[2 : S + 2].T
+
+    def evaluate(self, Q, nu):
+        """Stage quantities of the scaled problem at nodes Q, multipliers nu."""
+        p = self.p
+        S, n, m = p._S, p.system.n, p.system.m
+        Z = np.vstack(self.stage_inputs(Q))
+        NU = np.zeros(S * m)
+        if m:
+            NU[p._mc.ravel()] = nu
+        out = p._stage_map(Z, NU.reshape(S, m).T, self.h, self.w, p._active[None, :])
+        g, H, c, J, obj, g_obj = (o.full() for o in out)
+        return {
+            "g": g.T,  # (S, 3n)
+            "H": H.reshape(3 * n, S, 3 * n).transpose(1, 0, 2),
+            "c": c.T,  # (S, m)
+            "J": J.reshape(m, S, 3 * n).transpose(1, 0, 2),
+            "obj": obj.ravel(),
+            "g_obj": g_obj.T,
+            "mc_rows": slice(0, 0),
+        }
+
+    def residual(self, ev, use_obj_only=False):
+        p = self.p
+        F = np.zeros(p._nvar)
+        g = ev["g_obj"] if use_obj_only else ev["g"]
+        F += np.bincount(p._gz[p._mg], weights=g[p._mg], minlength=p._nvar)
+        if p.system.m:
+            F[p._gn[p._mc]] += ev["c"][p._mc]
+        return F
+
+    def measures(self, ev):
+        """(stationarity, constraint) residuals, see :class:`PlanResult`."""
+        p = self.p
+        F = self.residual(ev)
+        G0 = self.residual(ev, use_obj_only=True)
+        fq, g0 = F[p._free_q], G0[p._free_q]
+        scale = max(np.max(np.abs(g0), initial=0.0), np.max(np.abs(fq - g0), initial=0.0), self.h**2)
+        stat = float(np.max(np.abs(fq), initial=0.0) / scale)
+        cres = float(np.max(np.abs(ev["c"][p._mc]), initial=0.0) / self.h) if p.system.m else 0.0
+        return stat, cres
+
+    def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
+        """Banded KKT matrix of H + delta_q S (S the smoothing metric); ``hessian=False``
+        puts S alone in place of H."""
+        p = self.p
+        if not hessian:
+            H = p._smooth_stage
+        elif delta_q:
+            H = ev["H"] + delta_q * p._smooth_stage
+        else:
+            H = ev["H"]
+        vals = np.concatenate([H[p._mH], ev["J"][p._mA], ev["J"][p._mA]])
+        ab = np.bincount(p._lin, weights=vals, minlength=(2 * p._bw + 1) * p._nvar)
+        if delta_nu:
+            ab[p._diag_nu] -= delta_nu
+        return ab.reshape(2 * p._bw + 1, p._nvar)
+
+    def lin_solve(self, ab, rhs):
+        bw = self.p._bw
+        try:
+            d = scipy.linalg.solve_banded((bw, bw), ab, rhs, check_finite=False)
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        return d if np.all(np.isfinite(d)) else None
+
+    def split(self, vec):
+        p = self.p
+        return vec[p._free_q], vec[p._nu_pos]
+
+    # --- phases ---------------------------------------------------------
+    def cold_guess(self, p0, v0, pT, vT, T, t_nodes, perturbation=None):
+        """Hermite interpolation, perturbed, projected onto the discrete constraints.
+
+        ``perturbation=(amplitude, seed)`` forces a perturbation of that relative size
+        and sign pattern; by default the plain interpolation is projected, and perturbed
+        only when that fails."""
+        p = self.p
+        N, n = p.steps, p.system.n
+        tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
+        h00 = 2 * tt**3 - 3 * tt**2 + 1
+        h10 = tt**3 - 2 * tt**2 + tt
+        h01 = -2 * tt**3 + 3 * tt**2
+        h11 = tt**3 - tt**2
+        Xr = (
+            h00[:, None] * p0 + h10[:, None] * T * v0 + h01[:, None] * pT + h11[:, None] * T * vT
+        )
+        X = Xr.ravel().copy()
+        if not p.system.m:
+            return X
+        if perturbation is not None:
+            return self.project(self._perturb(Xr, tt, p0, pT, *perturbation).ravel())[0]
+        Q = self.nodes(X)
+        ev = self.evaluate(Q, np.zeros(len(p._nu_pos)))
+        nu = self.ls_multipliers(X, ev)
+        stat, cres = self.measures(self.evaluate(Q, nu))
+        if stat <= p.options.tolerance and cres <= p.options.tolerance:
+            return X  # already optimal (e.g. start == goal at rest)
+        Xp, ok = self.project(X, max_iter=15)
+        if ok:
+            return Xp
+        # The straight interpolation is a degenerate point of the constraint map (e.g. a
+        # rest-to-rest particle path with x = y = 0 cannot change z): perturb, project.
+        return self.project(self._perturb(Xr, tt, p0, pT, 0.2, 0).ravel())[0]
+
+    @staticmethod
+    def _perturb(Xr, tt, p0, pT, amplitude, seed):
+        """Smooth bumps vanishing with their slope at both ends, alternating in shape over
+        the coordinates, with a sign pattern chosen by ``seed``."""
+        n = Xr.shape[1]
+        scale = max(1.0, float(np.max(np.abs(pT - p0))))
+        bump = np.sin(np.pi * tt) ** 2
+        signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=n) if seed else np.array(
+            [1.0 if (i // 2) % 2 == 0 else -1.0 for i in range(n)]
+        )
+        out = Xr.copy()
+        for i in range(n):
+            shape = bump if i % 2 == 0 else bump * np.cos(np.pi * tt)
+            out[:, i] += amplitude * scale * signs[i] * shape
+        return out
+
+    def project(self, X, max_iter=50):
+        """Gauss-Newton steps onto the discrete constraints, each the correction of least
+        second-difference energy."""
+        p = self.p
+        tol = min(1e-10, p.options.tolerance)
+        nu0 = np.zeros(len(p._nu_pos))
+        for _ in range(max_iter):
+            if self.expired():
+                break
+            ev = self.evaluate(self.nodes(X), nu0)
+            c = ev["c"][p._mc]
+            cmax = float(np.max(np.abs(c), initial=0.0)) / self.h
+            if cmax <= tol:
+                return X, True
+            rhs = np.zeros(p._nvar)
+            rhs[p._gn[p._mc]] = -c
+            d = self.lin_solve(self.kkt(ev, hessian=False, delta_nu=1e-14), rhs)
+            if d is None:
+                break
+            dq, _ = self.split(d)
+            self.iterations += 1
+            X = X + dq
+        return X, False
+
+    def ls_multipliers(self, X, ev=None):
+        p = self.p
+        if not p.system.m:
+            return np.zeros(0)
+        if ev is None:
+            ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)))
+        rhs = np.zeros(p._nvar)
+        rhs[p._free_q] = -self.residual(ev, use_obj_only=True)[p._free_q]
+        d = self.lin_solve(self.kkt(ev, hessian=False, delta_nu=1e-14), rhs)
+        if d is None:
+            return np.zeros(len(p._nu_pos))
+        return self.split(d)[1]
+
+    def convexified_hessian(self, ev, delta_last):
+        """A shift delta such that H + delta S is positive definite on the constraint
+        tangent space, tested on H + rho A^T A + delta S by banded Cholesky (Debreu).
+
+        S is the smoothing metric (second-difference energy), not the identity: the
+        reduced Hessian's low-frequency eigenvalues scale like (h/T)^4, so an identity
+        shift large enough to matter would swamp them and make Newton crawl at large N.
+        As in IPOPT's inertia correction, the search starts just below the last shift
+        that worked (delta_last / 3) and grows by a factor 8.  Returns None when no shift
+        up to 1e6 works."""
+        p = self.p
+        H = ev["H"]
+        J = ev["J"]
+        scale = max(float(np.max(np.abs(H), initial=0.0)), 1e-300)
+        rho = 1e4 * scale / max(float(np.max(np.abs(J), initial=0.0)) ** 2, 1e-300)
+        HA = H + rho * np.einsum("sra,srb->sab", J, J) if p.system.m else H
+        base = np.bincount(p._linq, weights=HA[p._mHq], minlength=(p._bwq + 1) * p._nq)
+        base = base.reshape(p._bwq + 1, p._nq)
+        delta_min = 1e-8
+        delta = 0.0 if delta_last <= delta_min else delta_last / 3
+        while delta <= 1e6:
+            ab = base + delta * p._smooth_band if delta else base
+            try:
+                scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
+                return delta
+            except np.linalg.LinAlgError:
+                delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
+        return None
+
+    def newton(self, X, nu, max_iter):
+        """SQP / Newton on the KKT conditions of eq. (8).
+
+        The Hessian is shifted until the reduced Hessian is positive definite (so each step
+        heads for a minimiser, not a saddle), and steps are damped on the l1 merit
+        f + pi |c|_1; a full step that halves the KKT residual is always taken (fast local
+        convergence without the Maratos effect)."""
+        p = self.p
+        tol = p.options.tolerance
+        m = p.system.m
+        ev = self.evaluate(self.nodes(X), nu)
+        F = self.residual(ev)
+        pi = 0.0
+        delta = 0.0
+        for it in range(max_iter + 1):
+            stat, cres = self.measures(ev)
+            if stat <= tol and cres <= tol:
+                return SOLVED, X, nu, it
+            if it == max_iter:
+                return MAX_ITERATIONS, X, nu, it
+            if self.expired():
+                return TIME_LIMIT, X, nu, it
+            delta = self.convexified_hessian(ev, delta)
+            if delta is None:
+                return SOLVER_FAILED, X, nu, it
+            d = None
+            dnu_reg = 0.0
+            for _ in range(4):
+                d = self.lin_solve(self.kkt(ev, delta_q=delta, delta_nu=dnu_reg), -F)
+                if d is not None:
+                    break
+                dnu_reg = 1e-12 if dnu_reg == 0 else dnu_reg * 1e3
+            if d is None:
+                return SOLVER_FAILED, X, nu, it
+            dq, dnu = self.split(d)
+            c = ev["c"][p._mc] if m else np.zeros(0)
+            g_obj = self.residual(ev, use_obj_only=True)[p._free_q]
+            f0 = float(np.sum(ev["obj"]))
+            pi = max(pi, 2.0 * float(np.max(np.abs(nu + dnu), initial=0.0)))
+            phi0 = f0 + pi * float(np.sum(np.abs(c)))
+            dphi = float(g_obj @ dq) - pi * float(np.sum(np.abs(c)))
+            F2 = float(F @ F)
+            alpha = 1.0
+            accepted = False
+            for _ in range(40):
+                Xt, nut = X + alpha * dq, nu + alpha * dnu
+                evt = self.evaluate(self.nodes(Xt), nut)
+                Ft = self.residual(evt)
+                Ft2 = float(Ft @ Ft)
+                if not math.isfinite(Ft2):
+                    alpha *= 0.5
+                    continue
+                if Ft2 <= (1 - 1e-4 * alpha) * F2:
+                    accepted = True
+                    break
+                ct = evt["c"][p._mc] if m else np.zeros(0)
+                phit = float(np.sum(evt["obj"])) + pi * float(np.sum(np.abs(ct)))
+                if phit <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            self.iterations += 1
+            if not accepted:
+                return SOLVER_FAILED, X, nu, it
+            X, nu, ev, F = Xt, nut, evt, Ft
+        return MAX_ITERATIONS, X, nu, max_iter
+
+    def ipopt(self, X):
+        p = self.p
+        solver = p._ipopt_solver()
+        P = np.concatenate([*self.fixed, [self.h], self.w])
+        p._deadline_cb.deadline = self.deadline
+        sol = solver(x0=X, p=P, lbg=0, ubg=0)
+        st = solver.stats()
+        its = int(st.get("iter_count", 0))
+        self.iterations += its
+        X = sol["x"].full().ravel()
+        # IPOPT minimised h^2 sum Lbar with constraints h Phi: nu (for h^4 sum Lbar) = h^2 lam_g.
+        nu = sol["lam_g"].full().ravel() * self.h**2 if p.system.m else np.zeros(0)
+        ret = st.get("return_status", "unknown")
+        ev = self.evaluate(self.nodes(X), nu)
+        stat, cres = self.measures(ev)
+        tol = p.options.tolerance
+        if stat <= tol and cres <= tol:
+            status = SOLVED
+        elif ret in ("User_Requested_Stop", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
+            status = TIME_LIMIT
+        elif ret == "Maximum_Iterations_Exceeded":
+            status = MAX_ITERATIONS
+        else:
+            status = SOLVER_FAILED
+        return status, X, nu, its, ret
