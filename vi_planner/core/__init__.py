@@ -20,3 +20,6 @@ from .result import BoundaryState, PlanResult
 from .solver import Planner, PlannerOptions
 
 __all__ += ["DiscreteModel", "BoundaryState", "PlanResult", "Planner", "PlannerOptions"]
+from .flow import DiscreteFlow, discrete_momentum
+
+__all__ += ["DiscreteFlow", "discrete_momentum"]

@@ -380,6 +380,8 @@ class Planner:
         status, X, nu, its, used = result_state
         if status != SOLVED and ctx.expired():
             status = TIME_LIMIT
+        if ctx.note:
+            stats["note"] = ctx.note
         res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res.solve_time = time.monotonic() - t_begin
         if res.success:
@@ -571,6 +573,8 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
         reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
     solver = stats.get("ipopt_status") or stats.get("newton_status") or ""
     solver = f" (solver status: {solver})" if solver else ""
+    if stats.get("note") and status == SOLVER_FAILED:
+        return f"solver failed: {stats['note']}"
     if status == TIME_LIMIT:
         return (
             f"time limit of {options.time_limit:g} s reached before convergence{solver}{reached}; "
@@ -597,6 +601,7 @@ class _Solve:
         self.fixed = fixed
         self.deadline = deadline
         self.iterations = 0
+        self.note = ""  # why Newton stopped, when the status alone does not say
 
     def expired(self) -> bool:
         return time.monotonic() > self.deadline
@@ -811,10 +816,15 @@ class _Solve:
         F = self.residual(ev)
         pi = 0.0
         delta = 0.0
+        history = []
         for it in range(max_iter + 1):
             stat, cres = self.measures(ev)
             if stat <= tol and cres <= tol:
                 return SOLVED, X, nu, it
+            history.append(max(stat, cres))
+            if len(history) > 5 and min(history[-5:]) > 0.5 * history[-6] and history[-1] <= 1e3 * tol:
+                self._stalled(stat, cres)
+                return SOLVER_FAILED, X, nu, it
             if it == max_iter:
                 return MAX_ITERATIONS, X, nu, it
             if self.expired():
@@ -860,9 +870,18 @@ class _Solve:
                 alpha *= 0.5
             self.iterations += 1
             if not accepted:
+                if stat <= 1e3 * tol and cres <= 1e3 * tol:
+                    self._stalled(stat, cres)
                 return SOLVER_FAILED, X, nu, it
             X, nu, ev, F = Xt, nut, evt, Ft
         return MAX_ITERATIONS, X, nu, max_iter
+
+    def _stalled(self, stat, cres):
+        self.note = (
+            f"stalled at the round-off level (stationarity {stat:.2g}, constraints {cres:.2g}) "
+            f"above tolerance {self.p.options.tolerance:g}; with {self.p.steps} steps double "
+            "precision cannot do better: relax tolerance"
+        )
 
     def ipopt(self, X):
         p = self.p

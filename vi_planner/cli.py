@@ -1,0 +1,107 @@
+"""Command line: ``vi-planner plan ...`` (no ROS needed) and ``vi-planner replay FILE.mcap``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip() != ""]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _param(text: str) -> tuple[str, float]:
+    key, sep, val = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return key.strip(), float(val)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{key}: expected a number, got {val!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vi-planner", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON")
+    plan.add_argument("--system", default="particle", help=f"one of {', '.join(list_systems())}")
+    plan.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                      help="physical parameter of the system, e.g. m=2.0 (repeatable)")
+    plan.add_argument("--start", type=_floats, required=True, help="start configuration, comma-separated")
+    plan.add_argument("--goal", type=_floats, required=True, help="goal configuration, comma-separated")
+    plan.add_argument("--start-velocity", type=_floats, default=None)
+    plan.add_argument("--goal-velocity", type=_floats, default=None)
+    plan.add_argument("--horizon", type=float, default=2.0, help="T in seconds (default 2)")
+    plan.add_argument("--steps", type=int, default=100, help="N (default 100)")
+    plan.add_argument("--tolerance", type=float, default=1e-8)
+    plan.add_argument("--max-iterations", type=int, default=100)
+    plan.add_argument("--time-limit", type=float, default=10.0, help="wall-clock seconds")
+    plan.add_argument("--normalization", choices=("identity", "metric"), default=None,
+                      help="control normalisation of eq. (16); default: the system's own")
+    plan.add_argument("--constraint-form", choices=("centred", "forward"), default="centred")
+    plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
+    plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
+    plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    plan.add_argument("--plot", metavar="FILE.png", default=None, help="write path and controls")
+    rep = sub.add_parser("replay", help="re-solve a logged request and compare (see README)")
+    rep.add_argument("args", nargs=argparse.REMAINDER)
+    return parser
+
+
+def run_plan(args) -> int:
+    try:
+        system = get_system(args.system, **dict(args.param))
+        if args.normalization:
+            system = system.with_normalization(args.normalization)
+        options = PlannerOptions(
+            tolerance=args.tolerance,
+            max_iterations=args.max_iterations,
+            time_limit=args.time_limit,
+            constraint_form=args.constraint_form,
+            boundary=args.boundary,
+            method=args.method,
+        )
+        planner = Planner(system, args.steps, options)
+        result = planner.solve(
+            BoundaryState(args.start, args.start_velocity),
+            BoundaryState(args.goal, args.goal_velocity),
+            args.horizon,
+        )
+    except PlanningError as exc:
+        print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
+        return 2
+    if args.plot:
+        from .plotting import plot_plan
+
+        plot_plan(result, args.plot)
+    if args.json:
+        print(json.dumps(result.to_dict()))
+    else:
+        print(
+            f"{result.system}: {result.status}; cost {result.cost:.9g}; {result.iterations} iterations "
+            f"({result.method}); {result.solve_time * 1e3:.1f} ms; constraint residual "
+            f"{result.constraint_residual:.2e}; stationarity residual {result.stationarity_residual:.2e}"
+        )
+    if not result.success:
+        print(f"vi-planner: {result.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["replay"]:
+        from .replay import main as replay_main
+
+        return replay_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    return run_plan(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
