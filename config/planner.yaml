@@ -1,0 +1,43 @@
+# vi_planner_node parameters: every parameter with its default (see README, "Parameters").
+# Use:  vi_planner_node --ros-args --params-file config/planner.yaml
+# Values here are the built-in defaults, so this file changes nothing until you edit it.
+/**/vi_planner:  # any namespace
+  ros__parameters:
+    # mechanical system to plan for; fixed for the node's lifetime (one node per robot); one of bicycle, particle, unicycle (read-only)
+    system: "particle"
+    # bicycle: mass [kg] (used when system=bicycle); in [1e-06, 1e+06]
+    bicycle.m: 1.0
+    # bicycle: moment of inertia about the vertical axis [kg m^2] (used when system=bicycle); in [1e-06, 1e+06]
+    bicycle.J: 0.1
+    # bicycle: moment of inertia of the steering joint [kg m^2] (used when system=bicycle); in [1e-06, 1e+06]
+    bicycle.Js: 0.01
+    # bicycle: distance rear axle to front axle [m] (used when system=bicycle); in [1e-06, 1e+06]
+    bicycle.wheelbase: 0.5
+    # unicycle: mass [kg] (used when system=unicycle); in [1e-06, 1e+06]
+    unicycle.m: 1.0
+    # unicycle: moment of inertia about the vertical axis [kg m^2] (used when system=unicycle); in [1e-06, 1e+06]
+    unicycle.J: 0.1
+    # plan duration T [s] when the request's stamps do not give one (goal.header.stamp later than start.header.stamp); in [0.001, 3600]
+    horizon: 2.0
+    # number of time steps N of the discretisation (changing it rebuilds the planner); in [2, 100000]
+    steps: 100
+    # largest steps value accepted (bounds the solver's memory and time); in [2, 100000]
+    max_steps: 1000
+    # frame of every pose in and out; requests in another frame are refused (no TF lookup); non-empty
+    frame_id: "map"
+    # solver convergence tolerance (KKT residual); in [1e-14, 1]
+    tolerance: 1.0e-08
+    # solver iteration limit; a request that needs more fails with status 'max iterations'; in [1, 100000]
+    max_iterations: 100
+    # wall-clock limit per solve [s]; a request that needs longer fails with status 'time limit'; in [0.001, 3600]
+    time_limit: 5.0
+    # start each solve from the previous solution (fast re-planning); false makes every request independent of earlier ones, as `vi-planner replay` solves
+    warm_start: true
+    # directory for the per-request MCAP run logs (created if missing; '~' expands); if it cannot be written, planning goes on and the status says so; non-empty
+    log_dir: "~/.ros/vi_planner/runs"
+    # keep at most this many run logs in log_dir, deleting the oldest (0: keep all); in [0, 1e+06]
+    log_max_files: 0
+    # nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty; non-empty (read-only)
+    odom_topic: "odom"
+    # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]
+    odom_max_age: 1.0
