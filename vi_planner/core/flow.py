@@ -109,8 +109,8 @@ class DiscreteFlow:
             if not np.isfinite(cond) or cond > self.max_condition:
                 raise SingularFlow(
                     f"the regularity matrix (9) is singular here (condition number {cond:.3g}); "
-                    "the discrete flow is not defined at this point (e.g. a rest state of the "
-                    "particle, where the constraint gives no information on q_k+2)"
+                    "the discrete flow is not defined at this point (e.g. the cost does not "
+                    "depend on every control, so D13 Lbar_d loses rank)"
                 )
             d = np.linalg.solve(J, -r)
             n = self.system.n

@@ -1,0 +1,272 @@
+"""Planner results against conditions derived here, independently of the solver's code."""
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from vi_planner.core import (
+    BoundaryState,
+    DiscreteFlow,
+    InvalidRequest,
+    Planner,
+    PlannerOptions,
+    discrete_momentum,
+    get_system,
+    make_system,
+)
+from vi_planner.core.errors import SingularFlow
+
+START, GOAL, T = [0.0, 0.0, 0.0], [1.0, 0.5, 0.8], 2.0
+
+
+@pytest.fixture(scope="module")
+def particle_plan():
+    planner = Planner(get_system("particle"), 60, PlannerOptions(tolerance=1e-10))
+    res = planner.solve(BoundaryState(START), BoundaryState(GOAL), T)
+    assert res.success, res.message
+    return planner, res
+
+
+def paper_augmented_action(q, lam, h):
+    """sum_k Lbar_d(q_k, q_k+1, q_k+2) + lambda^k Phi_d(...), sec. 3.2 (typo fixed), with
+    the paper's indexing: lambda^k belongs to the triple starting at q_k."""
+    N = q.shape[0] - 1
+    Q = ca.SX.sym("Q", N + 1, 3)
+    cost = 0
+    cons = 0
+    for k in range(N - 1):
+        a, b, c = Q[k, :], Q[k + 1, :], Q[k + 2, :]
+        d2 = (c - 2 * b + a) / h**2
+        cost += 0.5 * ((d2[0] + b[1] * d2[2]) ** 2 + d2[1] ** 2)
+        cons += lam[k] * ((c[2] - a[2]) / (2 * h) - b[1] * (c[0] - a[0]) / (2 * h))
+    f = ca.Function("grads", [Q], [ca.gradient(cost, Q), ca.gradient(cons, Q), cost])
+    g_cost, g_cons, c = f(q)
+    return np.asarray(g_cost), np.asarray(g_cons), float(c)
+
+
+def test_particle_satisfies_discrete_extremality_conditions(particle_plan):
+    _, res = particle_plan
+    h = res.t[1] - res.t[0]
+    g_cost, g_cons, cost = paper_augmented_action(res.q, res.multipliers[:, 0], h)
+    free = slice(2, res.steps - 1)  # q_0, q_1, q_N-1, q_N are fixed by the boundary data
+    resid = np.max(np.abs(g_cost[free] + g_cons[free]))
+    scale = max(np.max(np.abs(g_cost[free])), np.max(np.abs(g_cons[free])))
+    assert resid / scale <= 1e-8
+    # constraints of sec. 3.2 hold at every triple
+    q = res.q
+    phi = (q[2:, 2] - q[:-2, 2]) / (2 * h) - q[1:-1, 1] * (q[2:, 0] - q[:-2, 0]) / (2 * h)
+    assert np.max(np.abs(phi)) <= 1e-10
+    assert res.constraint_residual <= 1e-10
+    # the reported cost is the action sum times h (a quadrature of the integral of C)
+    assert res.cost == pytest.approx(h * cost, rel=1e-12)
+
+
+def test_boundary_data_are_met(particle_plan):
+    _, res = particle_plan
+    np.testing.assert_allclose(res.path_q[0], START, atol=1e-14)
+    np.testing.assert_allclose(res.path_q[-1], GOAL, atol=1e-14)
+    np.testing.assert_allclose(res.path_v[0], 0.0, atol=1e-14)
+    np.testing.assert_allclose(res.path_v[-1], 0.0, atol=1e-14)
+    assert res.path_t[0] == 0.0 and res.path_t[-1] == T
+
+
+@pytest.mark.parametrize("coordinate", [0, 2])
+def test_translation_momenta_are_constant(particle_plan, coordinate):
+    """x and z translations leave the augmented Lbar_d invariant (Remark 2)."""
+    planner, res = particle_plan
+    h = res.t[1] - res.t[0]
+    J = discrete_momentum(planner.model, res.q, res.multipliers, h, coordinate)
+    assert np.max(np.abs(J)) > 1.0  # a real, non-zero momentum
+    assert np.ptp(J) <= 1e-9 * np.max(np.abs(J))
+
+
+def test_momentum_is_not_conserved_for_y(particle_plan):
+    """y is not a symmetry (Phi_d depends on y_k): its 'momentum' must vary."""
+    planner, res = particle_plan
+    h = res.t[1] - res.t[0]
+    J = discrete_momentum(planner.model, res.q, res.multipliers, h, 1)
+    assert np.ptp(J) > 1e-3 * np.max(np.abs(J))
+
+
+def test_flow_reproduces_the_optimal_nodes(particle_plan):
+    """Upsilon_d from (q_k-2..q_k+1, lambda_k-1, lambda_k) of the optimum continues it.
+
+    The flow is a shooting map of a fourth-order problem: a perturbation grows by roughly
+    a constant factor per step, so round-off (1e-16 relative) stays below 1e-9 over 20
+    steps here, while a wrong equation would be off by O(h^2) ~ 1e-3 at the first step."""
+    planner, res = particle_plan
+    flow = DiscreteFlow.from_result(res, planner.system)
+    k = 10
+    Q, L = flow.run(res.q[k - 2 : k + 2], res.multipliers[k - 2 : k], 20)
+    np.testing.assert_allclose(Q, res.q[k - 2 : k + 22], atol=1e-9)
+    np.testing.assert_allclose(L, res.multipliers[k - 2 : k + 20], rtol=1e-7, atol=1e-7 * np.max(np.abs(res.multipliers)))
+
+
+def test_flow_with_wrong_multiplier_leaves_the_optimum(particle_plan):
+    planner, res = particle_plan
+    flow = DiscreteFlow.from_result(res, planner.system)
+    k = 10
+    lam = res.multipliers[k - 2 : k].copy()
+    lam[1] *= 1.01
+    Q, _ = flow.run(res.q[k - 2 : k + 2], lam, 5)
+    assert np.max(np.abs(Q - res.q[k - 2 : k + 7])) > 1e-6
+
+
+def test_flow_regularity_matrix_for_the_particle():
+    """For the particle, D13 Lbar_d = (v v^T + e_y e_y^T)/h^4 with v = (1, 0, y) and
+    D3 Phi_d = (-y, 0, 1)/(2h): matrix (9) is regular (its determinant is non-zero)."""
+    flow = DiscreteFlow(get_system("particle"), 0.1)
+    rng = np.random.default_rng(5)
+    x, y, z = rng.normal(size=(3, 3))
+    mat = flow.regularity_matrix(x, y, z, [0.3])
+    h = 0.1
+    v = np.array([1.0, 0.0, y[1]])
+    expected_d13 = (np.outer(v, v) + np.diag([0.0, 1.0, 0.0])) / h**4
+    np.testing.assert_allclose(mat[:3, :3], expected_d13, rtol=1e-10)
+    np.testing.assert_allclose(mat[:3, 3], [-y[1] / (2 * h), 0, 1 / (2 * h)], rtol=1e-12)
+    assert abs(np.linalg.det(mat)) > 1.0
+
+
+def test_flow_is_singular_when_the_cost_ignores_a_control():
+    """With C = u1^2 / 2 only, D13 Lbar_d has rank 1 in R^3 and matrix (9) is singular."""
+    base = get_system("particle")
+    system = make_system(
+        "particle_u1_only", base.coordinate_names, base.control_names,
+        metric=lambda q: ca.SX.eye(3),
+        constraints=lambda q: ca.horzcat(-q[1], 0, 1),
+        controls=lambda q: ca.vertcat(ca.horzcat(1, 0), ca.horzcat(0, 1), ca.horzcat(q[1], 0)),
+        cost=lambda q, qd, u, w: 0.5 * u[0] ** 2,
+    )
+    flow = DiscreteFlow(system, 0.1)
+    q4 = np.array([[0.0, 0.0, 0.0], [0.1, 0.1, 0.01], [0.2, 0.2, 0.03], [0.3, 0.3, 0.07]])
+    with pytest.raises(SingularFlow, match="regularity matrix"):
+        flow.step(q4, np.zeros((2, 1)))
+
+
+def test_loop_rest_to_rest_is_solved():
+    """(0,0,0) -> (0,0,1) at rest: z can only change through the area swept in (x, y)."""
+    planner = Planner(get_system("particle"), 60)
+    res = planner.solve(BoundaryState([0, 0, 0]), BoundaryState([0, 0, 1]), 2.0)
+    assert res.success, res.message
+    q = res.q
+    # Summing the centred constraint telescopes: z_N + z_N-1 - z_1 - z_0 = sum_k y_k (x_k+1 - x_k-1),
+    # a discrete "area" that must equal 2 (z goes 0 -> 1 at rest) exactly, not only to O(h^2).
+    area = np.sum(q[1:-1, 1] * (q[2:, 0] - q[:-2, 0]))
+    assert area == pytest.approx(2.0, abs=1e-9)
+    assert np.ptp(q[:, 0]) > 0.3 and np.ptp(q[:, 1]) > 0.3
+
+
+def test_start_equal_to_goal_stays_put():
+    planner = Planner(get_system("unicycle"), 40)
+    res = planner.solve(BoundaryState([1, 2, 0.3]), BoundaryState([1, 2, 0.3]), 2.0)
+    assert res.success and res.cost == pytest.approx(0.0, abs=1e-20)
+    np.testing.assert_allclose(res.q, np.tile([1, 2, 0.3], (41, 1)), atol=0)
+
+
+def test_free_motion_costs_nothing():
+    """Uniform motion along x meets both boundary states without control."""
+    planner = Planner(get_system("particle"), 40)
+    res = planner.solve(BoundaryState([0, 0, 0], [1, 0, 0]), BoundaryState([2, 0, 0], [1, 0, 0]), 2.0)
+    assert res.success
+    assert res.cost == pytest.approx(0.0, abs=1e-16)
+    np.testing.assert_allclose(res.u, 0.0, atol=1e-8)
+
+
+def test_warm_start_agrees_with_cold_start():
+    planner = Planner(get_system("particle"), 80)
+    first = planner.solve(BoundaryState(START), BoundaryState(GOAL), T)
+    goal2 = [1.01, 0.5, 0.8]
+    warm = planner.solve(BoundaryState(START), BoundaryState(goal2), T)
+    cold = Planner(get_system("particle"), 80).solve(BoundaryState(START), BoundaryState(goal2), T, warm_start=False)
+    assert first.success and warm.success and cold.success
+    assert "warm" in warm.method
+    assert warm.iterations < cold.iterations
+    np.testing.assert_allclose(warm.q, cold.q, atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "name, start, goal, horizon",
+    [
+        ("unicycle", [0, 0, 0], [0, 0.5, 0], 3.0),  # parallel parking: sideways shift
+        ("bicycle", [0, 0, 0, 0], [1.0, 0.5, 0, 0], 3.0),  # lane change
+    ],
+)
+def test_robot_rest_to_rest_manoeuvres(name, start, goal, horizon):
+    system = get_system(name)
+    costs = []
+    for N in (40, 80, 160):
+        res = Planner(system, N).solve(BoundaryState(start), BoundaryState(goal), horizon)
+        assert res.success, res.message
+        assert res.constraint_residual <= 1e-8
+        np.testing.assert_allclose(res.path_q[-1], goal, atol=1e-12)
+        # the path is no straight line: a sideways shift needs heading changes
+        assert np.ptp(res.q[:, 2]) > 0.1
+        # velocities satisfy the nonholonomic constraints at the midpoints
+        h = res.t[1] - res.t[0]
+        mid = res.path_q
+        viol = max(system.constraint_violation(mid[i], res.path_v[i]) for i in range(len(mid)))
+        assert viol < 50 * h**2  # O(h^2): the centred constraint is imposed at the nodes
+        costs.append(res.cost)
+    d1, d2 = costs[0] - costs[1], costs[1] - costs[2]
+    order = math.log2(abs(d1 / d2))
+    assert 1.7 < order < 2.3, costs
+
+
+BAD_REQUESTS = [
+    (dict(start=BoundaryState([0, 0, math.nan])), "start.q", "finite"),
+    (dict(goal=BoundaryState([0, 0, math.inf])), "goal.q", "finite"),
+    (dict(start=BoundaryState([0, 0])), "start.q", "3 entries"),
+    (dict(goal=BoundaryState([1, 0.5, 0.8], [1.0, 0.0, 0.0])), "goal.v", "nonholonomic constraint"),
+    (dict(start=BoundaryState([0, 0, 0], [0, 0, 0, 0])), "start.v", "3 entries"),
+    (dict(horizon=0.0), "horizon", "positive"),
+    (dict(horizon=-1.0), "horizon", "positive"),
+    (dict(horizon=math.nan), "horizon", "positive finite"),
+    (dict(start=BoundaryState([1e12, 0, 0])), "start.q", "magnitude"),
+    (dict(weights=[1.0, -1.0]), "weights", "positive"),
+]
+
+
+@pytest.mark.parametrize("change, field, words", BAD_REQUESTS)
+def test_invalid_requests_name_the_field(change, field, words):
+    planner = Planner(get_system("particle"), 20)
+    args = dict(start=BoundaryState(START), goal=BoundaryState(GOAL), horizon=T)
+    args.update(change)
+    with pytest.raises(InvalidRequest, match=words) as info:
+        planner.solve(**args)
+    assert info.value.field == field
+    assert str(info.value).startswith(field + ":")
+
+
+@pytest.mark.parametrize(
+    "steps, words",
+    [(4, "at least 5"), (0, "at least 5"), (10**6, "configured maximum"), (10.5, "integer")],
+)
+def test_invalid_steps(steps, words):
+    with pytest.raises(InvalidRequest, match=words) as info:
+        Planner(get_system("particle"), steps)
+    assert info.value.field == "steps"
+
+
+def test_unknown_system_lists_the_known_ones():
+    with pytest.raises(InvalidRequest, match="known systems: bicycle, particle, unicycle") as info:
+        get_system("tricycle")
+    assert info.value.field == "system"
+    with pytest.raises(InvalidRequest, match="has no parameter"):
+        get_system("unicycle", mass=3)
+
+
+def test_failed_solve_is_a_result_not_an_exception():
+    planner = Planner(get_system("particle"), 60, PlannerOptions(max_iterations=1, method="newton"))
+    res = planner.solve(BoundaryState([0, 0, 0]), BoundaryState([0, 0, 1]), 2.0)
+    assert not res.success and not res
+    assert res.status in ("max iterations", "solver failed")
+    assert "iterations" in res.message or "solver" in res.message
+
+
+def test_time_limit_is_honoured():
+    planner = Planner(get_system("bicycle"), 400, PlannerOptions(time_limit=0.05, method="auto"))
+    res = planner.solve(BoundaryState([0, 0, 0, 0]), BoundaryState([0, 0.5, 0, 0]), 4.0)
+    assert res.status == "time limit" and not res.success
+    assert res.solve_time < 0.05 * 1.2 + 0.05
+    assert "time limit" in res.message
