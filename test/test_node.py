@@ -1,0 +1,537 @@
+"""vi_planner_node end to end: real node processes, a real rclpy client in pytest.
+
+One node process per built-in system (namespaces /particle, /unicycle, /bicycle) is
+started once for the module, from config/planner.yaml plus overrides; a pytest client
+node calls <ns>/vi_planner/plan and subscribes to the three latched topics.  A few tests
+start short-lived nodes of their own (bad start-up configuration, SIGINT, SIGKILL).
+Every process inherits conftest's loopback-only discovery and private domain id.
+"""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from numpy.testing import assert_allclose
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rosbags.highlevel import AnyReader
+
+from vi_planner import conversions as cv
+from vi_planner import mcap_log
+from vi_planner.client import LATCHED, PlanClient, make_pose
+from vi_planner.params import DEFAULTS, PARAMETERS, markdown_table
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "planner.yaml"
+SYSTEMS = {  # goal pose (x, y, z, yaw) per system
+    "particle": (1.0, 0.5, 0.8, 0.0),
+    "unicycle": (1.0, 0.5, 0.0, 0.8),
+    "bicycle": (1.0, 0.5, 0.0, 0.3),
+}
+CONTROL_NAMES = {"particle": ["u1", "u2"], "unicycle": ["force", "torque"],
+                 "bicycle": ["drive_force", "steering_torque"]}
+
+
+# ------------------------------------------------------------------ processes
+
+
+def ros_arg(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+class NodeProcess:
+    """vi_planner_node in its own process; stdout/stderr go to files for diagnosis."""
+
+    def __init__(self, tmp: Path, namespace: str, params: dict, params_file: Path | None = CONFIG):
+        self.namespace = namespace
+        self.name = f"{namespace}/vi_planner" if namespace != "/" else "/vi_planner"
+        self.out = tmp / f"{namespace.strip('/') or 'root'}.log"
+        args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:={namespace}"]
+        if params_file is not None:
+            args += ["--params-file", str(params_file)]
+        for k, v in params.items():
+            args += ["-p", f"{k}:={ros_arg(v)}"]
+        self._fh = open(self.out, "wb")
+        self.proc = subprocess.Popen(args, stdout=self._fh, stderr=subprocess.STDOUT)
+
+    def output(self) -> str:
+        if not self._fh.closed:
+            self._fh.flush()
+        return self.out.read_text(errors="replace")
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout``; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._fh.close()
+        return self.proc.returncode
+
+
+@pytest.fixture(scope="module")
+def ros():
+    """(utility node, list of client nodes); each PlanClient gets a node of its own
+    because an rclpy node belongs to one executor at a time."""
+    rclpy.init()
+    node = rclpy.create_node("vi_planner_test")
+    clients = []
+    try:
+        yield node, clients
+    finally:
+        # Executors first, then the nodes, then the context.
+        for c in clients:
+            c.destroy()
+        for c in clients:
+            c.node.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def make_client(ros, planner_name):
+    _, clients = ros
+    client = PlanClient(rclpy.create_node(f"vi_planner_test_client_{len(clients)}"), planner_name)
+    clients.append(client)
+    return client
+
+
+@pytest.fixture(scope="module")
+def planners(ros, tmp_path_factory):
+    """{system: (NodeProcess, PlanClient, log_dir)} for the three built-in systems."""
+    tmp = tmp_path_factory.mktemp("nodes")
+    procs = {}
+    for system in SYSTEMS:
+        log_dir = tmp / f"logs_{system}"
+        procs[system] = (NodeProcess(tmp, f"/{system}", {"system": system, "log_dir": str(log_dir)}), log_dir)
+    out = {}
+    try:
+        for system, (proc, log_dir) in procs.items():
+            client = make_client(ros, proc.name)
+            assert client.wait_for_service(30.0), f"{proc.name}/plan never came up:\n{proc.output()}"
+            out[system] = (proc, client, log_dir)
+        yield out
+    finally:
+        codes = {s: p.stop() for s, (p, _) in procs.items()}
+    # SIGINT is a clean stop: exit code 0 for every node.
+    assert codes == {s: 0 for s in SYSTEMS}, {s: procs[s][0].output()[-2000:] for s in SYSTEMS}
+
+
+def call(planners, system, start, goal, timeout=30.0):
+    proc, client, _ = planners[system]
+    try:
+        return client.plan(start, goal, timeout=timeout)
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\nnode output:\n{proc.output()[-3000:]}") from None
+
+
+def set_params(ros, planner_name, **values):
+    """SetParameters through the node's real parameter service; [(successful, reason)]."""
+    node, _ = ros
+    cli = node.create_client(SetParameters, f"{planner_name}/set_parameters")
+    try:
+        assert cli.wait_for_service(10.0)
+        req = SetParameters.Request()
+        for name, value in values.items():
+            pv = ParameterValue()
+            if isinstance(value, bool):
+                pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+            elif isinstance(value, int):
+                pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+            elif isinstance(value, float):
+                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+            else:
+                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+            req.parameters.append(ParameterMsg(name=name, value=pv))
+        future = cli.call_async(req)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+        return [(r.successful, r.reason) for r in future.result().results]
+    finally:
+        node.destroy_client(cli)
+
+
+def node_service(ros, srv_type, name, request):
+    node, _ = ros
+    cli = node.create_client(srv_type, name)
+    try:
+        assert cli.wait_for_service(10.0)
+        future = cli.call_async(request)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+        return future.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def now_ns(ros):
+    return ros[0].get_clock().now().nanoseconds
+
+
+def assert_same(decoded, original, where="msg"):
+    """Decoded (mcap_ros2 / rosbags) message equals the rclpy one, field by field."""
+    if hasattr(original, "get_fields_and_field_types"):
+        for name in original.get_fields_and_field_types():
+            assert_same(getattr(decoded, name), getattr(original, name), f"{where}.{name}")
+    elif isinstance(original, (bytes, bytearray)):
+        assert int(decoded) == original[0], where
+    elif isinstance(original, (list, tuple)) or type(original).__name__ in ("array", "ndarray"):
+        assert len(decoded) == len(original), where
+        for i, (d, o) in enumerate(zip(decoded, original)):
+            assert_same(d, o, f"{where}[{i}]")
+    else:
+        assert decoded == original, where
+
+
+# ------------------------------------------------------------------ end to end
+
+
+@pytest.mark.parametrize("system", list(SYSTEMS))
+def test_each_system_end_to_end(planners, ros, system):
+    goal_xyzyaw = SYSTEMS[system]
+    reply = call(planners, system, make_pose(), make_pose(*goal_xyzyaw))
+    v = reply.values
+    assert reply.ok, reply.status.message
+    assert (v["system"], v["status"], v["start_source"], v["horizon_source"]) == \
+        (system, "solved", "pose", "parameter")
+    for key in ("request_id", "cost", "iterations", "solve_time", "constraint_residual",
+                "stationarity_residual", "mcap_file"):
+        assert v[key] != "", key
+    assert float(v["constraint_residual"]) < 1e-6 and float(v["stationarity_residual"]) < 1e-6
+
+    plan = reply.plan
+    assert plan.header.frame_id == "map" and len(plan.poses) == DEFAULTS["steps"]
+    t, xyz, yaw = cv.path_arrays(plan)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(DEFAULTS["horizon"], abs=1e-9)
+    assert np.all(np.diff(t) > 0)
+    if system == "particle":
+        assert_allclose(xyz[[0, -1]], [[0, 0, 0], goal_xyzyaw[:3]], atol=1e-6)
+    else:
+        assert_allclose(xyz[[0, -1], :2], [[0, 0], goal_xyzyaw[:2]], atol=1e-6)
+        assert_allclose(xyz[:, 2], 0.0)
+        assert_allclose(yaw[[0, -1]], [0.0, goal_xyzyaw[3]], atol=1e-6)  # heading from yaw
+    # The latched topic carries the same plan as the response.
+    assert_same(reply.path, plan, "path")
+
+    names, ct, u = cv.controls_arrays(reply.controls)
+    assert names == CONTROL_NAMES[system]
+    assert len(ct) == len(u) > 0 and 0 < ct[0] and ct[-1] < DEFAULTS["horizon"]
+    assert np.all(np.isfinite(u)) and np.max(np.abs(u)) > 0
+    assert Path(v["mcap_file"]).is_file()
+
+
+def test_odometry_start_begins_moving(planners, ros):
+    """Empty start frame: start from the latest odometry, pose and twist."""
+    node, _ = ros
+    pub = node.create_publisher(Odometry, "/unicycle/odom", 10)
+    x0, y0, th, speed = 0.2, -0.1, 0.3, 0.4
+    try:
+        deadline = time.monotonic() + 10
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for _ in range(5):  # best effort on the node's side: send a few
+            odom = Odometry()
+            odom.header.frame_id, odom.child_frame_id = "map", "base_link"
+            odom.header.stamp = cv.ns_to_stamp(now_ns(ros))
+            odom.pose.pose = make_pose(x0, y0, 0.0, th).pose
+            odom.twist.twist.linear.x = speed
+            pub.publish(odom)
+            time.sleep(0.02)
+        reply = call(planners, "unicycle", make_pose(frame_id=""), make_pose(1.5, 0.5, 0.0, 0.0))
+    finally:
+        node.destroy_publisher(pub)
+    assert reply.ok, reply.status.message
+    assert reply.values["start_source"] == "odometry"
+    t, xyz, yaw = cv.path_arrays(reply.plan)
+    assert_allclose([xyz[0, 0], xyz[0, 1], yaw[0]], [x0, y0, th], atol=1e-6)
+    # The plan starts moving: the first step is speed * h along the heading (a rest start
+    # would move ~ a h^2 / 2, two orders of magnitude less).
+    step = xyz[1, :2] - xyz[0, :2]
+    h = t[1] - t[0]
+    assert np.linalg.norm(step) == pytest.approx(speed * h, rel=0.1)
+    assert math.atan2(step[1], step[0]) == pytest.approx(th, abs=0.05)
+
+
+def test_odometry_start_refused_without_or_with_stale_odometry(planners, ros):
+    reply = call(planners, "particle", make_pose(frame_id=""), make_pose(1.0))
+    assert not reply.ok and reply.plan.poses == []
+    assert "no nav_msgs/Odometry has arrived on /particle/odom" in reply.status.message
+
+    node, _ = ros
+    pub = node.create_publisher(Odometry, "/particle/odom", 10)
+    try:
+        deadline = time.monotonic() + 10
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        odom = Odometry()
+        odom.header.frame_id = "map"
+        odom.header.stamp = cv.ns_to_stamp(now_ns(ros) - 5_000_000_000)
+        odom.pose.pose.orientation.w = 1.0
+        for _ in range(5):
+            pub.publish(odom)
+            time.sleep(0.02)
+        reply = call(planners, "particle", make_pose(frame_id=""), make_pose(1.0))
+    finally:
+        node.destroy_publisher(pub)
+    assert not reply.ok
+    assert "s old, older than odom_max_age=1 s" in reply.status.message
+
+
+def test_odometry_keeps_arriving_while_planning(planners, ros):
+    """The service runs in its own callback group: odometry callbacks run during a solve."""
+    proc, client, _ = planners["bicycle"]
+    node = client.node  # spun by the client's executor while it waits for the response
+    assert set_params(ros, proc.name, warm_start=False) == [(True, "")]  # a full cold solve
+    pub = node.create_publisher(Odometry, "/bicycle/odom", 10)
+    timer = node.create_timer(0.005, lambda: pub.publish(Odometry()))
+    try:
+        reply = call(planners, "bicycle", make_pose(), make_pose(1.0, -0.5, 0.0, -0.3))
+    finally:
+        node.destroy_timer(timer)
+        node.destroy_publisher(pub)
+        set_params(ros, proc.name, warm_start=True)
+    assert reply.ok, reply.status.message
+    solve_time = float(reply.values["solve_time"])
+    during = int(reply.values["odometry_during_plan"])
+    assert solve_time > 0.05, "solve too quick to show anything"
+    assert during >= 3, f"only {during} odometry messages handled during a {solve_time:.2f} s solve"
+
+
+def test_stamps_give_the_horizon(planners, ros):
+    t0 = now_ns(ros)
+    reply = call(planners, "particle", make_pose(stamp_ns=t0), make_pose(1.0, 0.5, 0.8, stamp_ns=t0 + 3_500_000_000))
+    assert reply.ok, reply.status.message
+    assert reply.values["horizon_source"] == "stamps"
+    assert float(reply.values["horizon"]) == 3.5
+    assert cv.stamp_to_ns(reply.plan.header.stamp) == t0
+    assert cv.stamp_to_ns(reply.plan.poses[0].header.stamp) == t0
+    assert cv.stamp_to_ns(reply.plan.poses[-1].header.stamp) == t0 + 3_500_000_000
+
+
+def test_wrong_frame_is_refused(planners, ros):
+    reply = call(planners, "particle", make_pose(frame_id="odom"), make_pose(1.0))
+    assert reply.plan.poses == [] and reply.plan.header.frame_id == "map"
+    assert not reply.ok and cv.status_level(reply.status) == 2
+    assert reply.values["status"] == "invalid request"
+    assert reply.values["field"] == "start.header.frame_id"
+    assert "is 'odom', expected 'map'" in reply.status.message
+    assert reply.controls.points == []
+    log = mcap_log.read_run_log(reply.values["mcap_file"])  # refused requests are logged too
+    assert log.topic_ending("/status").message.message == reply.status.message
+
+
+def test_failed_solve_gives_empty_plan_error_and_log(planners, ros):
+    proc = planners["unicycle"][0]
+    assert set_params(ros, proc.name, max_iterations=1) == [(True, "")]
+    try:
+        reply = call(planners, "unicycle", make_pose(), make_pose(2.0, 1.0, 0.0, 1.5))
+    finally:
+        assert set_params(ros, proc.name, max_iterations=DEFAULTS["max_iterations"]) == [(True, "")]
+    assert reply.plan.poses == [] and reply.controls.points == []
+    assert not reply.ok and reply.values["status"] == "max iterations"
+    assert "raise max_iterations" in reply.status.message
+    log = mcap_log.read_run_log(reply.values["mcap_file"])
+    logged = log.topic_ending("/status").message
+    assert cv.status_level(logged) == 2 and logged.message == reply.status.message
+    assert log.parameters["max_iterations"] == 1
+    assert log.topic_ending("/path").message.poses == []
+
+
+def test_parameters_are_described_and_validated_at_run_time(planners, ros):
+    name = planners["particle"][0].name
+    d = node_service(ros, DescribeParameters, f"{name}/describe_parameters",
+                     DescribeParameters.Request(names=["steps", "system", "horizon"])).descriptors
+    assert d[0].integer_range[0].from_value == 2 and "time steps" in d[0].description
+    assert d[1].read_only and "particle" in d[1].additional_constraints
+    assert d[2].floating_point_range[0].to_value == 3600.0
+
+    (ok, reason), = set_params(ros, name, steps=5000)
+    assert not ok and "exceeds max_steps=1000" in reason
+    (ok, reason), = set_params(ros, name, system="unicycle")
+    assert not ok and "read-only" in reason
+    (ok, reason), = set_params(ros, name, frame_id=" ")
+    assert not ok and "frame_id" in reason and "empty" in reason
+    (ok, reason), = set_params(ros, name, tolerance=-1.0)
+    assert not ok and "tolerance" in reason
+    # An integer for a double parameter is accepted (ros2 param set ... horizon 3).
+    assert set_params(ros, name, horizon=3) == [(True, "")]
+    values = node_service(ros, GetParameters, f"{name}/get_parameters",
+                          GetParameters.Request(names=["horizon", "steps"])).values
+    assert values[0].type == ParameterType.PARAMETER_DOUBLE and values[0].double_value == 3.0
+    assert values[1].integer_value == 100  # refused values kept the old one
+    reply = call(planners, "particle", make_pose(), make_pose(1.0))
+    assert float(reply.values["horizon"]) == 3.0
+    assert set_params(ros, name, horizon=DEFAULTS["horizon"]) == [(True, "")]
+
+
+def test_unwritable_log_dir_does_not_stop_planning(planners, ros, tmp_path):
+    name = planners["particle"][0].name
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert set_params(ros, name, log_dir=str(blocker / "logs")) == [(True, "")]
+    try:
+        reply = call(planners, "particle", make_pose(), make_pose(0.5, 0.5, 0.5))
+    finally:
+        set_params(ros, name, log_dir=str(planners["particle"][2]))
+    assert reply.ok and len(reply.plan.poses) == DEFAULTS["steps"]
+    assert reply.values["mcap_file"] == ""
+    assert "cannot write run log" in reply.values["log_error"]
+    assert "cannot write run log" in reply.status.message
+
+
+def test_run_log_read_back_with_mcap_and_rosbags(planners, ros):
+    start, goal = make_pose(0.1, 0.0, 0.0), make_pose(0.9, -0.4, 0.3)
+    reply = call(planners, "particle", start, goal)
+    assert reply.ok
+    path = Path(reply.values["mcap_file"])
+    assert path.name.endswith(f"Z_{reply.values['request_id']}.mcap")
+    expected = {
+        "/particle/vi_planner/request/start": start,
+        "/particle/vi_planner/request/goal": goal,
+        "/particle/vi_planner/path": reply.path,
+        "/particle/vi_planner/controls": reply.controls,
+        "/particle/vi_planner/status": reply.status,
+    }
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        decoded = {ch.topic: msg for _, ch, _, msg in reader.iter_decoded_messages()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert set(decoded) == set(expected)
+    for topic, original in expected.items():
+        assert_same(decoded[topic], original, topic)
+    assert_same(decoded["/particle/vi_planner/path"], reply.plan, "response plan")
+    params = {k: json.loads(v) for k, v in meta[mcap_log.PARAMETERS_RECORD].items()}
+    assert params == {**DEFAULTS, "system": "particle", "log_dir": str(planners["particle"][2])}
+    assert meta[mcap_log.REQUEST_RECORD]["request_id"] == reply.values["request_id"]
+    bag = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
+    assert bag["message_count"] == 5 and bag["relative_file_paths"] == [path.name]
+
+    with AnyReader([path]) as reader:
+        by_rosbags = {c.topic: reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()}
+    for topic, original in expected.items():
+        assert_same(by_rosbags[topic], original, f"rosbags {topic}")
+
+
+def test_latched_topics_reach_late_subscribers(planners, ros):
+    reply = call(planners, "particle", make_pose(), make_pose(0.3, 0.2, 0.1))
+    late = rclpy.create_node("late_subscriber")
+    got = []
+    late.create_subscription(PathMsg, "/particle/vi_planner/path", got.append, LATCHED)
+    try:
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            rclpy.spin_once(late, timeout_sec=0.1)
+    finally:
+        late.destroy_node()
+    assert got, "a late subscriber did not get the latched path"
+    assert_same(got[-1], reply.plan, "late path")
+
+
+def test_client_command_prints_a_summary(planners):
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.client", "--planner", "/particle/vi_planner",
+                           "--timeout", "20"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "solved" in proc.stdout and "100 poses" in proc.stdout and "run log" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.client", "--planner", "/particle/vi_planner",
+                           "--frame", "odom"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and "expected 'map'" in proc.stdout
+
+
+# ------------------------------------------------------------------ start-up and shutdown
+
+
+@pytest.mark.parametrize("params, reason", [
+    ({"steps": 1}, "parameter 'steps': must be in [2, 100000], got 1"),
+    ({"steps": 2000}, "parameter 'steps': 2000 exceeds max_steps=1000"),
+    ({"system": "car"}, "parameter 'system': must be one of bicycle, particle, unicycle; got 'car'"),
+    ({"horizon": -1.0}, "parameter 'horizon': must be in [0.001, 3600], got -1.0"),
+    ({"horizn": 2.0}, "parameter 'horizn': unknown parameter; did you mean 'horizon'?"),
+    ({"frame_id": 3}, "parameter 'frame_id': must be a string, got int 3"),
+    ({"unicycle.m": 0.0}, "parameter 'unicycle.m': must be in [1e-06, 1e+06], got 0.0"),
+])
+def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason):
+    node = NodeProcess(tmp_path, "/bad", params)
+    try:
+        code = node.proc.wait(60)
+    finally:
+        node.stop()
+    out = node.output()
+    assert code == 1, out
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("vi_planner: bad configuration: "), out
+    assert reason in lines[0]
+
+
+def test_sigint_stops_cleanly_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
+    logs = tmp_path / "logs"
+    procs = [NodeProcess(tmp_path, f"/life{i}", {"system": "bicycle", "log_dir": str(logs / str(i)),
+                                                  "warm_start": False}) for i in (1, 2)]
+    try:
+        for i, proc in enumerate(procs):
+            client = make_client(ros, proc.name)
+            assert client.wait_for_service(30.0), proc.output()
+            for k in range(2):
+                assert client.plan(make_pose(), make_pose(0.5 + k, 0.2, 0.0, 0.1)).ok
+            if i == 1:
+                # Kill while a (cold, ~0.3 s) solve is running.
+                client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
+                time.sleep(0.1)
+                proc.proc.kill()
+        assert procs[0].stop() == 0, procs[0].output()
+        assert procs[1].stop() == -signal.SIGKILL
+    finally:
+        for p in procs:
+            p.stop()
+    for i in (1, 2):
+        files = sorted((logs / str(i)).glob("*.mcap"))
+        assert len(files) >= 2
+        for f in files:  # every finished log is complete and passes CRC validation
+            assert cv.status_level(mcap_log.read_run_log(f).topic_ending("/status").message) == 0
+    assert not list((logs / "1").glob("*.part"))
+
+
+def cv_request(start, goal):
+    from nav_msgs.srv import GetPlan
+
+    return GetPlan.Request(start=start, goal=goal)
+
+
+# ------------------------------------------------------------------ the parameter table
+
+
+def test_config_yaml_lists_every_parameter_with_its_default():
+    data = yaml.safe_load(CONFIG.read_text())
+    (key,) = data
+    assert key == "/**/vi_planner"
+    assert data[key]["ros__parameters"] == DEFAULTS
+
+
+def test_readme_parameter_table_matches():
+    readme = ROOT / "README.md"
+    if not readme.exists():
+        pytest.skip("README.md not written yet")
+    assert markdown_table() in readme.read_text(), "regenerate with vi_planner.params.markdown_table()"
+
+
+def test_every_parameter_is_documented():
+    for spec in PARAMETERS:
+        assert spec.description and spec.name in DEFAULTS
+        assert (spec.min is None) == (spec.max is None)

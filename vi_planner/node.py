@@ -1,0 +1,313 @@
+"""vi_planner_node: the core planner behind a nav_msgs/srv/GetPlan service.
+
+Thin glue only: parameters (table in :mod:`vi_planner.params`), the ``~/plan`` service,
+latched ``~/path``, ``~/controls`` and ``~/status`` publishers, the odometry
+subscription, and one MCAP run log per request (:mod:`vi_planner.mcap_log`).  Message
+rules and numerics live in :mod:`vi_planner.conversions` and :mod:`vi_planner.core`.
+
+Concurrency: a MultiThreadedExecutor runs the service and the odometry subscription in
+separate callback groups, so odometry keeps arriving while a plan is computed.  The
+service group is mutually exclusive (requests are served one at a time) and the planner
+is additionally guarded by a lock, because it is not thread-safe and parameter changes
+may rebuild it.
+
+Run:  ``vi_planner_node --ros-args -p system:=unicycle``  (or ``python -m vi_planner.node``)
+"""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import sys
+import threading
+import time
+import traceback
+import uuid
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from nav_msgs.srv import GetPlan
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from trajectory_msgs.msg import JointTrajectory
+
+from vi_planner import conversions, mcap_log
+from vi_planner.core import InvalidRequest
+from vi_planner.params import (
+    NODE_NAME,
+    PARAMETERS,
+    SPECS,
+    ParameterError,
+    PlannerConfig,
+    check_all,
+    descriptor,
+)
+
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+# Parameters rclpy declares on every node; not ours to check.
+_RCLPY_OWN = ("use_sim_time", "start_type_description_service")
+
+
+class StartupError(Exception):
+    """Bad start-up configuration; ``str()`` is the one-line reason."""
+
+
+class PlannerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._values = check_all(self._startup_overrides())
+        except ParameterError as exc:
+            raise StartupError(str(exc)) from None
+        for spec in PARAMETERS:
+            # ignore_override: the overrides were already read and checked above (with
+            # int -> double accepted), so the checked value is what gets declared.
+            self.declare_parameter(spec.name, self._values[spec.name], descriptor(spec), ignore_override=True)
+        self.add_pre_set_parameters_callback(self._coerce_parameters)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._values_lock = threading.Lock()
+        self._planner_lock = threading.Lock()
+        self._config = PlannerConfig.from_values(self._values)
+        try:
+            # Built now, not at the first request: that request should not pay for it,
+            # and a configuration the core refuses should stop the node at start-up.
+            self._system, self._planner = self._config.build()
+        except InvalidRequest as exc:
+            raise StartupError(f"cannot build the planner: {exc}") from None
+
+        self._run_id = uuid.uuid4().hex[:6]
+        self._seq = 0
+        self._odom_lock = threading.Lock()
+        self._odom = None
+        self._odom_received_ns = None
+        self._odom_count = 0
+
+        self._path_pub = self.create_publisher(PathMsg, "~/path", LATCHED)
+        self._controls_pub = self.create_publisher(JointTrajectory, "~/controls", LATCHED)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", LATCHED)
+        # Best effort matches both reliable and best-effort odometry publishers, and only
+        # the latest message matters.
+        self._odom_sub = self.create_subscription(
+            Odometry, self._values["odom_topic"], self._on_odometry, qos_profile_sensor_data,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
+        self._service = self.create_service(
+            GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup()
+        )
+        self._service_name = self.resolve_service_name("~/plan")
+        self.get_logger().info(
+            f"ready: system={self._config.system} steps={self._config.steps} "
+            f"service={self._service_name} odometry={self._odom_sub.topic_name} "
+            f"log_dir={self._log_dir()}"
+        )
+
+    # ------------------------------------------------------------------ parameters
+    def _startup_overrides(self) -> dict:
+        # rclpy keeps the --ros-args / params-file values for this node here; reading
+        # them (rather than letting declare_parameter pick them up) lets unknown names
+        # (typos) and type slips be reported with a one-line reason.
+        overrides = getattr(self, "_parameter_overrides", {}) or {}
+        values = {}
+        for name, param in overrides.items():
+            if name in _RCLPY_OWN or name.startswith("qos_overrides."):
+                continue
+            values[name] = param.value
+        return values
+
+    def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        # `ros2 param set /vi_planner horizon 3` sends an integer; accept it for doubles.
+        out = []
+        for p in params:
+            spec = SPECS.get(p.name)
+            if spec is not None and spec.type is float and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
+
+    def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        with self._values_lock:
+            merged = dict(self._values)
+        merged.update({p.name: p.value for p in params if p.name in SPECS})
+        try:
+            check_all(merged)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        with self._values_lock:
+            self._values.update({p.name: p.value for p in params if p.name in SPECS})
+
+    def _log_dir(self, values: dict | None = None) -> Path:
+        return Path(os.path.abspath(os.path.expanduser((values or self._values)["log_dir"])))
+
+    def _current_planner(self, values: dict):
+        """(system, planner) for ``values``; rebuilt only when its configuration changed."""
+        config = PlannerConfig.from_values(values)
+        if config != self._config:
+            self.get_logger().info(f"parameters changed; rebuilding the planner ({config})")
+            self._system, self._planner = config.build()
+            self._config = config
+        return self._system, self._planner
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_odometry(self, msg: Odometry) -> None:
+        with self._odom_lock:
+            self._odom = msg
+            self._odom_received_ns = self.get_clock().now().nanoseconds
+            self._odom_count += 1
+
+    def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+        received_ns = time.time_ns()
+        now_ns = self.get_clock().now().nanoseconds
+        self._seq += 1
+        request_id = f"{self._run_id}-{self._seq:04d}"
+        with self._values_lock:
+            values = dict(self._values)
+        with self._odom_lock:
+            odom, odom_received_ns, odom_count = self._odom, self._odom_received_ns, self._odom_count
+        odom_requested = request.start.header.frame_id == ""
+
+        log_dir = self._log_dir(values)
+        log_path = log_dir / mcap_log.log_file_name(dt.datetime.now(dt.timezone.utc), request_id)
+        log_error = ""
+        try:
+            writer = mcap_log.RunLogWriter(log_path)
+        except mcap_log.LogError as exc:
+            writer, log_error = None, str(exc)
+
+        with self._planner_lock:
+            try:
+                system, planner = self._current_planner(values)
+                outcome = conversions.respond(
+                    planner, system, request.start, request.goal,
+                    frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
+                    odometry=odom, odometry_received_ns=odom_received_ns,
+                    odom_max_age=values["odom_max_age"], odom_topic=self._odom_sub.topic_name,
+                    warm_start=values["warm_start"],
+                )
+            except Exception as exc:  # a bug must cost one request, not the node
+                self.get_logger().error(traceback.format_exc())
+                outcome = self._internal_error(exc, now_ns, values)
+        with self._odom_lock:
+            odom_during_plan = self._odom_count - odom_count
+        outcome.values.update(
+            request_id=request_id,
+            mcap_file=str(log_path) if writer else "",
+            log_error=log_error,
+            odometry_during_plan=odom_during_plan,
+        )
+        done_ns = time.time_ns()
+        status = outcome.status_msg(name=self.get_fully_qualified_name())
+        if writer is not None:
+            try:
+                self._write_log(writer, request, odom if odom_requested else None, received_ns,
+                                outcome, status, done_ns, values, request_id, now_ns, odom_received_ns)
+                mcap_log.prune(log_dir, values["log_max_files"])
+            except (mcap_log.LogError, OSError, ValueError) as exc:
+                writer.abort()
+                # The file is gone; the published status must not point at it.
+                outcome.values.update(mcap_file="", log_error=f"run log not written: {exc}")
+                status = outcome.status_msg(name=self.get_fully_qualified_name())
+        if outcome.values["log_error"]:
+            status.message += f" [{outcome.values['log_error']}]"
+            self.get_logger().warning(outcome.values["log_error"])
+
+        self._path_pub.publish(outcome.path)
+        self._controls_pub.publish(outcome.controls)
+        self._status_pub.publish(status)
+        line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
+                f"{(time.time_ns() - received_ns) * 1e-6:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
+        # Two call sites: an rclpy logger call site must keep one severity.
+        if outcome.ok:
+            self.get_logger().info(line)
+        else:
+            self.get_logger().warning(line)
+        response.plan = outcome.path
+        return response
+
+    def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> conversions.Outcome:
+        frame_id = values["frame_id"]
+        outcome_values = {k: "" for k in conversions.STATUS_KEYS}
+        outcome_values.update(system=values["system"], status="internal error", plan_start_ns=now_ns)
+        return conversions.Outcome(
+            ok=False, status="internal error",
+            message=f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
+            values=outcome_values,
+            path=conversions.empty_path(frame_id, now_ns),
+            controls=conversions.controls_message(None, None, frame_id, now_ns),
+        )
+
+    def _write_log(self, writer, request, odom, received_ns, outcome, status, done_ns,
+                   values, request_id, now_ns, odom_received_ns) -> None:
+        base = self.get_fully_qualified_name()
+        writer.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters(values))
+        writer.add_metadata(mcap_log.REQUEST_RECORD, {
+            "request_id": request_id,
+            "node": base,
+            "now_ns": str(now_ns),
+            "odometry_received_ns": "" if odom_received_ns is None else str(odom_received_ns),
+            "odom_topic": self._odom_sub.topic_name,
+            "service": self._service_name,
+            "solver_method": str(getattr(outcome.result, "method", "")),
+            "solver_stats": json.dumps(getattr(outcome.result, "stats", {}) or {}, default=str),
+        })
+        writer.write(f"{base}/request/start", request.start, received_ns)
+        writer.write(f"{base}/request/goal", request.goal, received_ns)
+        if odom is not None:
+            writer.write(self._odom_sub.topic_name, odom, received_ns)
+        writer.write(self._path_pub.topic_name, outcome.path, done_ns)
+        writer.write(self._controls_pub.topic_name, outcome.controls, done_ns)
+        writer.write(self._status_pub.topic_name, status, done_ns)
+        writer.close()
+
+
+def main(argv=None) -> int:
+    """Console script ``vi_planner_node``; exit code 1 with a one-line reason on bad config."""
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    executor = None
+    try:
+        try:
+            node = PlannerNode()
+        except StartupError as exc:
+            print(f"vi_planner: bad configuration: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 1
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+    finally:
+        # Order matters: executor first, then the node, then the context.
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
