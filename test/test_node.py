@@ -514,6 +514,25 @@ def cv_request(start, goal):
     return GetPlan.Request(start=start, goal=goal)
 
 
+@pytest.mark.slow
+def test_demo_script_makes_a_plan_and_stops_the_node(tmp_path):
+    """README command 1 (runs scripts/setup.sh, hence slow)."""
+    env = {**os.environ, "VI_PLANNER_LOG_DIR": str(tmp_path)}
+    proc = subprocess.run(["bash", str(ROOT / "scripts" / "demo.sh")], capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "vi_planner: solved" in proc.stdout
+    assert "node stopped with exit code 0" in proc.stdout
+    assert len(list(tmp_path.glob("*.mcap"))) == 1
+
+
+def test_launch_file_is_valid_python():
+    # launch/launch_ros are not on PyPI, so the file cannot be run here; it must at least compile.
+    source = (ROOT / "launch" / "planner.launch.py").read_text()
+    compile(source, "planner.launch.py", "exec")
+    assert "vi_planner_node" in source and "planner.yaml" in source
+
+
 # ------------------------------------------------------------------ the parameter table
 
 

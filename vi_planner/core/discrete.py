@@ -38,7 +38,7 @@ class DiscreteModel:
     ``Lbar(qm, q, qp, h, w)``: second-order discrete Lagrangian.
     ``Phi(qm, q, qp, h)``: discrete constraints attached to the middle node.
     ``stage(z, nu, h, w, active)``: scaled stage quantities for the Newton-KKT solver,
-    z = [qm; q; qp]; outputs (grad, hess, c, jac_c, obj, grad_obj), see :meth:`_stage`.
+    z = [qm; q; qp]; outputs (grad, hess, c, jac_c, obj, grad_obj, u), see :meth:`_stage`.
     """
 
     def __init__(self, system: MechanicalSystem, constraint_form: str = "centred"):
@@ -84,12 +84,12 @@ class DiscreteModel:
             Phi = ca.mtimes(mu, (c - b) / h)
         self.Phi = ca.Function("Phi_d", [a, b, c, h], [Phi], ["qm", "q", "qp", "h"], ["Phi"])
 
-        self.stage = self._stage(a, b, c, h, w, Lbar, Phi)
+        self.stage = self._stage(a, b, c, h, w, Lbar, Phi, u)
         # Same stage with the identity Hessian: Gauss-Newton projection onto the
         # constraints and least-squares multipliers (initial guess, see solver).
         self.n_stage_vars = 3 * n
 
-    def _stage(self, a, b, c, h, w, Lbar, Phi) -> ca.Function:
+    def _stage(self, a, b, c, h, w, Lbar, Phi, u) -> ca.Function:
         """Scaled stage: l = h^4 Lbar + active * nu . (h Phi) and its derivatives in z."""
         m = self.system.m
         z = ca.vertcat(a, b, c)
@@ -101,10 +101,11 @@ class DiscreteModel:
         H, g = ca.hessian(lag, z)
         g_obj = ca.gradient(obj, z)
         J = ca.jacobian(con, z)
+        # Dense outputs: the solver reads them through zero-copy numpy buffers.
         return ca.Function(
             "stage",
             [z, nu, h, w, active],
-            [g, H, con, J, obj, g_obj],
+            [ca.densify(x) for x in (g, H, con, J, obj, g_obj, u)],
             ["z", "nu", "h", "w", "active"],
-            ["grad", "hess", "c", "jac_c", "obj", "grad_obj"],
+            ["grad", "hess", "c", "jac_c", "obj", "grad_obj", "u"],
         )

@@ -27,7 +27,10 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dgbsv as _dgbsv
+from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
+from .compiled import compile_function
 from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .result import (
@@ -74,6 +77,9 @@ class PlannerOptions:
     max_steps: int = 20000
     velocity_tolerance: float = 1e-6
     max_magnitude: float = 1e6
+    #: Compile the stage function with the system's C compiler (cached on disk, see
+    #: :mod:`vi_planner.core.compiled`); falls back to CasADi's interpreter.
+    compile: bool = True
 
     def validated(self) -> "PlannerOptions":
         _finite_positive("options.tolerance", self.tolerance)
@@ -154,6 +160,47 @@ class _Deadline(ca.Callback):
         return [1 if time.monotonic() > self.deadline else 0]
 
 
+class _StageBuffers:
+    """Zero-copy evaluation of the mapped stage function into preallocated numpy arrays.
+
+    Converting CasADi DM outputs to numpy took most of a Newton iteration at N = 100;
+    ``Function.buffer`` writes straight into these arrays (CasADi's column-major layout
+    is the C layout of the reversed shape)."""
+
+    def __init__(self, fmap: ca.Function, S: int, n: int, m: int, k: int):
+        self.S, self.n, self.m = S, n, m
+        self.z = np.zeros((S, 3 * n))
+        self.nu = np.zeros((S, m))
+        self.h = np.zeros(S)
+        self.w = np.zeros((S, k))
+        self.active = np.zeros(S)
+        self.out = [
+            np.zeros((S, 3 * n)),
+            np.zeros((S, 3 * n, 3 * n)),
+            np.zeros((S, m)),
+            np.zeros((S, 3 * n, m)),
+            np.zeros(S),
+            np.zeros((S, 3 * n)),
+            np.zeros((S, k)),
+        ]
+        self.buf, self.run = fmap.buffer()
+        for i, a in enumerate((self.z, self.nu, self.h, self.w, self.active)):
+            self.buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.out):
+            self.buf.set_res(i, memoryview(a))
+
+    def __call__(self, Z, NU, h, w, active):
+        self.z[...] = Z
+        self.nu[...] = NU
+        self.h[...] = h
+        self.w[...] = w
+        self.active[...] = active
+        self.run()
+        g, H, c, J, obj, g_obj, u = (a.copy() for a in self.out)
+        # H_s is symmetric, so its column-major block reads the same transposed.
+        return g, H, c, J.transpose(0, 2, 1), obj, g_obj, u
+
+
 class Planner:
     """Optimal trajectories of one system with N steps; build once, call :meth:`solve` often.
 
@@ -180,8 +227,12 @@ class Planner:
         n, m = system.n, system.m
         S = N - 1  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
         self._S = S
-        self._stage_map = self.model.stage.map(S)
-        self._controls_map = self.model.controls.map(S)
+        stage = self.model.stage
+        self.compile_note = "interpreted"
+        if self.options.compile:
+            stage, self.compile_note = compile_function(stage)
+        self._stage_map = stage.map(S)
+        self._stage_eval = _StageBuffers(self._stage_map, S, n, m, system.n_controls)
         self._phi_map = self.model.Phi.map(S)
         active = np.ones(S)
         if self.options.constraint_form == "forward":
@@ -217,9 +268,11 @@ class Planner:
         cols = np.concatenate([cH[self._mH], cA[self._mA], rA[self._mA]])
         self._bw = int(np.max(np.abs(rows - cols))) if rows.size else 0
         bw = self._bw
-        self._lin = (bw + rows - cols) * self._nvar + cols
-        self._diag_q = (bw * self._nvar + self._free_q)
-        self._diag_nu = (bw * self._nvar + self._nu_pos)
+        # LAPACK gbsv band storage, Fortran order: A[i, j] -> AB[2 bw + i - j, j], with bw
+        # extra rows for the fill-in of partial pivoting.
+        self._ab_rows = 3 * bw + 1
+        self._lin = cols * self._ab_rows + (2 * bw + rows - cols)
+        self._diag_nu = self._nu_pos * self._ab_rows + 2 * bw
         self._mg = gz >= 0
         self._mc = gn >= 0
         # Free-q-only banded (lower) storage of sum_s (H_s + rho A_s^T A_s): a Cholesky
@@ -479,18 +532,17 @@ class Planner:
             msg = _failure_message(status, self.options, stats)
             return PlanResult(success=False, status=status, message=msg, **base)
         Q = ctx.nodes(X)
-        ev = ctx.evaluate(Q, nu)
+        ev = ctx.final_ev if ctx.final_ev is not None and ctx.final_ev[0] is X else None
+        ev = ev[1] if ev is not None else ctx.evaluate(Q, nu)
         stat, cres = ctx.measures(ev)
         h = ctx.h
         lam = np.zeros((self._S, s.m))
         if s.m:
-            lam[ev["mc_rows"]] = 0.0
             lam_flat = np.zeros(self._S * s.m)
             mc = self._mc.ravel()
             lam_flat[mc] = nu / h**3
             lam = lam_flat.reshape(self._S, s.m)
-        Z = ctx.stage_inputs(Q)
-        u = np.asarray(self._controls_map(Z[0], Z[1], Z[2], h)).T
+        u = ev["u"]
         cost = float(np.sum(ev["obj"])) / h**3
         V = np.empty_like(Q)
         V[1:-1] = (Q[2:] - Q[:-2]) / (2 * h)
@@ -602,6 +654,8 @@ class _Solve:
         self.deadline = deadline
         self.iterations = 0
         self.note = ""  # why Newton stopped, when the status alone does not say
+        self._last_ev = None
+        self.final_ev = None  # (X, evaluation) of a converged Newton solve
 
     def expired(self) -> bool:
         return time.monotonic() > self.deadline
@@ -613,29 +667,16 @@ class _Solve:
         Q[2 : N - 1] = np.asarray(X).reshape(N - 3, n)
         return Q
 
-    def stage_inputs(self, Q):
-        S = self.p._S
-        return Q[0:S].T, Q[1 : S + 1].T, Q[2 : S + 2].T
-
     def evaluate(self, Q, nu):
         """Stage quantities of the scaled problem at nodes Q, multipliers nu."""
         p = self.p
         S, n, m = p._S, p.system.n, p.system.m
-        Z = np.vstack(self.stage_inputs(Q))
+        Z = np.concatenate([Q[0:S], Q[1 : S + 1], Q[2 : S + 2]], axis=1)  # (S, 3n)
         NU = np.zeros(S * m)
         if m:
             NU[p._mc.ravel()] = nu
-        out = p._stage_map(Z, NU.reshape(S, m).T, self.h, self.w, p._active[None, :])
-        g, H, c, J, obj, g_obj = (o.full() for o in out)
-        return {
-            "g": g.T,  # (S, 3n)
-            "H": H.reshape(3 * n, S, 3 * n).transpose(1, 0, 2),
-            "c": c.T,  # (S, m)
-            "J": J.reshape(m, S, 3 * n).transpose(1, 0, 2),
-            "obj": obj.ravel(),
-            "g_obj": g_obj.T,
-            "mc_rows": slice(0, 0),
-        }
+        g, H, c, J, obj, g_obj, u = p._stage_eval(Z, NU.reshape(S, m), self.h, self.w, p._active)
+        return {"g": g, "H": H, "c": c, "J": J, "obj": obj, "g_obj": g_obj, "u": u}
 
     def residual(self, ev, use_obj_only=False):
         p = self.p
@@ -668,17 +709,16 @@ class _Solve:
         else:
             H = ev["H"]
         vals = np.concatenate([H[p._mH], ev["J"][p._mA], ev["J"][p._mA]])
-        ab = np.bincount(p._lin, weights=vals, minlength=(2 * p._bw + 1) * p._nvar)
+        ab = np.bincount(p._lin, weights=vals, minlength=p._ab_rows * p._nvar)
         if delta_nu:
             ab[p._diag_nu] -= delta_nu
-        return ab.reshape(2 * p._bw + 1, p._nvar)
+        return ab.reshape(p._nvar, p._ab_rows).T  # Fortran-ordered band matrix
 
     def lin_solve(self, ab, rhs):
         bw = self.p._bw
-        try:
-            d = scipy.linalg.solve_banded((bw, bw), ab, rhs, check_finite=False)
-        except (np.linalg.LinAlgError, ValueError):
-            return None
+        _, _, d, info = _dgbsv(bw, bw, ab, rhs, overwrite_ab=1, overwrite_b=0)
+        if info != 0:
+            return None  # exactly singular
         return d if np.all(np.isfinite(d)) else None
 
     def split(self, vec):
@@ -707,12 +747,6 @@ class _Solve:
             return X
         if perturbation is not None:
             return self.project(self._perturb(Xr, tt, p0, pT, *perturbation).ravel())[0]
-        Q = self.nodes(X)
-        ev = self.evaluate(Q, np.zeros(len(p._nu_pos)))
-        nu = self.ls_multipliers(X, ev)
-        stat, cres = self.measures(self.evaluate(Q, nu))
-        if stat <= p.options.tolerance and cres <= p.options.tolerance:
-            return X  # already optimal (e.g. start == goal at rest)
         Xp, ok = self.project(X, max_iter=15)
         if ok:
             return Xp
@@ -749,6 +783,7 @@ class _Solve:
             c = ev["c"][p._mc]
             cmax = float(np.max(np.abs(c), initial=0.0)) / self.h
             if cmax <= tol:
+                self._last_ev = (X, ev)
                 return X, True
             rhs = np.zeros(p._nvar)
             rhs[p._gn[p._mc]] = -c
@@ -764,6 +799,8 @@ class _Solve:
         p = self.p
         if not p.system.m:
             return np.zeros(0)
+        if ev is None and self._last_ev is not None and self._last_ev[0] is X:
+            ev = self._last_ev[1]  # the projection's last evaluation, at this very X
         if ev is None:
             ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)))
         rhs = np.zeros(p._nvar)
@@ -773,7 +810,7 @@ class _Solve:
             return np.zeros(len(p._nu_pos))
         return self.split(d)[1]
 
-    def convexified_hessian(self, ev, delta_last):
+    def convexified_hessian(self, ev, delta_last, only_zero=False):
         """A shift delta such that H + delta S is positive definite on the constraint
         tangent space, tested on H + rho A^T A + delta S by banded Cholesky (Debreu).
 
@@ -795,11 +832,12 @@ class _Solve:
         delta = 0.0 if delta_last <= delta_min else delta_last / 3
         while delta <= 1e6:
             ab = base + delta * p._smooth_band if delta else base
-            try:
-                scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False)
+            _, info = _dpbtrf(ab, lower=1, overwrite_ab=1)
+            if info == 0:
                 return delta
-            except np.linalg.LinAlgError:
-                delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
+            if only_zero:
+                return None
+            delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
         return None
 
     def newton(self, X, nu, max_iter):
@@ -816,11 +854,21 @@ class _Solve:
         F = self.residual(ev)
         pi = 0.0
         delta = 0.0
+        local = False  # in the quadratic-convergence regime the inertia test is skipped
         history = []
         for it in range(max_iter + 1):
             stat, cres = self.measures(ev)
             if stat <= tol and cres <= tol:
-                return SOLVED, X, nu, it
+                # Second-order check: a KKT point whose reduced Hessian is not positive
+                # definite is a saddle of the action, not an optimal plan.
+                if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
+                    self.final_ev = (X, ev)
+                    return SOLVED, X, nu, it
+                self.note = (
+                    "converged to a stationary point that is not a minimum (the reduced "
+                    "Hessian is indefinite); try another horizon or an intermediate goal"
+                )
+                return SOLVER_FAILED, X, nu, it
             history.append(max(stat, cres))
             if len(history) > 5 and min(history[-5:]) > 0.5 * history[-6] and history[-1] <= 1e3 * tol:
                 self._stalled(stat, cres)
@@ -829,9 +877,10 @@ class _Solve:
                 return MAX_ITERATIONS, X, nu, it
             if self.expired():
                 return TIME_LIMIT, X, nu, it
-            delta = self.convexified_hessian(ev, delta)
-            if delta is None:
-                return SOLVER_FAILED, X, nu, it
+            if not local:
+                delta = self.convexified_hessian(ev, delta)
+                if delta is None:
+                    return SOLVER_FAILED, X, nu, it
             d = None
             dnu_reg = 0.0
             for _ in range(4):
@@ -869,6 +918,7 @@ class _Solve:
                     break
                 alpha *= 0.5
             self.iterations += 1
+            local = accepted and alpha == 1.0 and delta == 0.0 and Ft2 <= 0.1 * F2
             if not accepted:
                 if stat <= 1e3 * tol and cres <= 1e3 * tol:
                     self._stalled(stat, cres)

@@ -1,0 +1,89 @@
+"""Compiled stage functions, cached on disk.
+
+The stage function is the only CasADi code evaluated in the planner's inner loop; the
+interpreted SX virtual machine is ~3.5x slower than the same function compiled by gcc.
+Compilation takes ~0.2 s, so the shared library is cached:
+
+- location: ``$VI_PLANNER_CACHE`` if set, else ``$XDG_CACHE_HOME/vi_planner``, else
+  ``~/.cache/vi_planner``;
+- key: SHA-256 of the generated C source, the compiler command and the CasADi version,
+  so any change of the system, its parameters, the discretisation or the toolchain
+  builds a new library (old ones are never reused, and may be deleted at any time).
+
+Without a working C compiler the interpreted function is used; nothing else changes.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+CFLAGS = ("-O2", "-shared", "-fPIC")
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("VI_PLANNER_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "vi_planner"
+
+
+def compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def _source(fn: ca.Function, folder: str) -> bytes:
+    cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+    cg.add(fn)
+    cg.generate(folder + os.sep)
+    return (Path(folder) / f"{fn.name()}.c").read_bytes()
+
+
+def compile_function(fn: ca.Function) -> tuple[ca.Function, str]:
+    """``fn`` compiled (from cache when possible) and a note saying what happened.
+
+    Returns the interpreted ``fn`` itself, with the reason, when compiling fails."""
+    cc = compiler()
+    if cc is None:
+        return fn, "interpreted (no C compiler found)"
+    with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
+        key = hashlib.sha256(
+            _source(fn, tmp) + " ".join((cc, *CFLAGS)).encode() + ca.__version__.encode()
+        ).hexdigest()[:20]
+        # The key is part of the symbol name too, so that libraries of different systems
+        # loaded into one process can never resolve to each other's code.
+        name = f"{fn.name()}_{key}"
+        sx_in = fn.sx_in()
+        renamed = ca.Function(name, sx_in, fn.call(sx_in), fn.name_in(), fn.name_out())
+        _source(renamed, tmp)
+        src_path = Path(tmp) / f"{name}.c"
+        target = cache_dir() / f"{name}.so"
+        if not target.exists():
+            try:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                tmp_so = Path(tmp) / "out.so"
+                subprocess.run(
+                    [cc, *CFLAGS, "-o", str(tmp_so), str(src_path)],
+                    check=True,
+                    capture_output=True,
+                    timeout=120,
+                )
+                # Atomic publish: concurrent builders of the same key never see half a file.
+                staged = target.with_suffix(f".{os.getpid()}.tmp")
+                shutil.copyfile(tmp_so, staged)
+                os.replace(staged, target)
+            except (OSError, subprocess.SubprocessError) as exc:
+                return fn, f"interpreted (compiling failed: {exc})"
+            note = f"compiled to {target}"
+        else:
+            note = f"compiled (cached {target})"
+    try:
+        return ca.external(name, str(target)), note
+    except RuntimeError as exc:  # a corrupt or foreign cache entry
+        return fn, f"interpreted (loading {target} failed: {exc})"
