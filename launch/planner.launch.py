@@ -1,0 +1,27 @@
+"""ros2 launch vi_planner planner.launch.py [params_file:=...]
+
+Thin on purpose: the node needs nothing the launch file does, it only loads
+config/planner.yaml (every parameter with its default) into vi_planner_node.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    default_params = os.path.join(get_package_share_directory("vi_planner"), "config", "planner.yaml")
+    return LaunchDescription([
+        DeclareLaunchArgument("params_file", default_value=default_params,
+                              description="parameters for vi_planner_node"),
+        Node(
+            package="vi_planner",
+            executable="vi_planner_node",
+            name="vi_planner",
+            parameters=[LaunchConfiguration("params_file")],
+            output="screen",
+        ),
+    ])
