@@ -409,10 +409,14 @@ class Planner:
                 # A direct attempt; hard manoeuvres (parking) are handed on to the
                 # coarse-to-fine start below instead of being fought here.
                 coarse_ok = self.steps > 2 * COARSE_STEPS
-                direct_it = min(max_it, DIRECT_ITERATIONS) if coarse_ok else max_it
-                status, X1, nu1, its = ctx.newton(X, ctx.ls_multipliers(X), direct_it)
-                stats["newton_iterations"] = its
-                result_state = (status, X1, nu1, ctx.iterations, "newton")
+                status = None
+                if not (coarse_ok and ctx.degenerate):
+                    # A manoeuvre whose straight interpolation is degenerate (parking, a
+                    # loop) goes straight to the coarse start; others try directly first.
+                    direct_it = min(max_it, DIRECT_ITERATIONS) if coarse_ok else max_it
+                    status, X1, nu1, its = ctx.newton(X, ctx.ls_multipliers(X), direct_it)
+                    stats["newton_iterations"] = its
+                    result_state = (status, X1, nu1, ctx.iterations, "newton")
                 if status not in (SOLVED, TIME_LIMIT) and coarse_ok:
                     Xc = self._coarse_guess(ctx, p0, v0, pT, vT, T, t_nodes, w, stats)
                     if Xc is not None:
@@ -421,7 +425,9 @@ class Planner:
                         stats["coarse_newton_iterations"] = its
                         result_state = (status, X1, nu1, ctx.iterations, "newton (coarse start)")
             if method == "ipopt" or (
-                method == "auto" and result_state[0] != SOLVED and not ctx.expired()
+                method == "auto"
+                and (result_state is None or result_state[0] != SOLVED)
+                and not ctx.expired()
             ):
                 if result_state is not None:
                     stats["newton_status"] = result_state[0]
@@ -656,6 +662,7 @@ class _Solve:
         self.note = ""  # why Newton stopped, when the status alone does not say
         self._last_ev = None
         self.final_ev = None  # (X, evaluation) of a converged Newton solve
+        self.degenerate = False  # the plain interpolation could not be projected
 
     def expired(self) -> bool:
         return time.monotonic() > self.deadline
@@ -748,6 +755,7 @@ class _Solve:
         if perturbation is not None:
             return self.project(self._perturb(Xr, tt, p0, pT, *perturbation).ravel())[0]
         Xp, ok = self.project(X, max_iter=15)
+        self.degenerate = not ok
         if ok:
             return Xp
         # The straight interpolation is a degenerate point of the constraint map (e.g. a
@@ -776,6 +784,7 @@ class _Solve:
         p = self.p
         tol = min(1e-10, p.options.tolerance)
         nu0 = np.zeros(len(p._nu_pos))
+        history = []
         for _ in range(max_iter):
             if self.expired():
                 break
@@ -785,6 +794,11 @@ class _Solve:
             if cmax <= tol:
                 self._last_ev = (X, ev)
                 return X, True
+            # Gauss-Newton on a regular constraint map converges fast; no progress over
+            # three steps means the linearisation is degenerate here: give up early.
+            history.append(cmax)
+            if not math.isfinite(cmax) or (len(history) > 3 and cmax > 0.5 * history[-4]):
+                break
             rhs = np.zeros(p._nvar)
             rhs[p._gn[p._mc]] = -c
             d = self.lin_solve(self.kkt(ev, hessian=False, delta_nu=1e-14), rhs)
