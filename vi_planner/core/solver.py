@@ -302,6 +302,16 @@ class Planner:
         self._deadline_cb = None
         self._last = None  # (X, nu, boundary nodes) of the last successful solve
 
+    def warm_up(self, ipopt: bool = True) -> None:
+        """Build now what the first hard request would otherwise build lazily: the coarse
+        planner of the coarse-to-fine start and (``ipopt=True``) the IPOPT fallback."""
+        if self.steps > 2 * COARSE_STEPS and self._coarse is None:
+            self._coarse = Planner(
+                self.system, COARSE_STEPS, replace(self.options, method="newton", time_limit=None)
+            )
+        if ipopt and self.options.method in ("auto", "ipopt"):
+            self._ipopt_solver()
+
     # ------------------------------------------------------------------ inputs
     def validate(self, start: BoundaryState, goal: BoundaryState, horizon, weights=None):
         """Check a request; returns (p0, v0, pT, vT, T, w) as arrays or raises InvalidRequest."""
@@ -451,12 +461,7 @@ class Planner:
         """Initial guess from a coarse problem (COARSE_STEPS steps) solved from the
         starts in MULTISTART in turn; the first converged coarse plan is interpolated to
         this grid and projected onto the fine constraints."""
-        if self._coarse is None:
-            self._coarse = Planner(
-                self.system,
-                COARSE_STEPS,
-                replace(self.options, method="newton", time_limit=None),
-            )
+        self.warm_up(ipopt=False)
         coarse = self._coarse
         best = None
         for k, pert in enumerate(MULTISTART):
