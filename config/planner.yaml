@@ -25,7 +25,7 @@
     max_steps: 1000
     # frame of every pose in and out; requests in another frame are refused (no TF lookup); non-empty
     frame_id: "map"
-    # solver convergence tolerance (KKT residual); in [1e-14, 1]
+    # solver convergence tolerance: the relative stationarity residual and the constraint residual must both fall below it; in [1e-14, 1]
     tolerance: 1.0e-08
     # solver iteration limit; a request that needs more fails with status 'max iterations'; in [1, 100000]
     max_iterations: 100

@@ -480,32 +480,35 @@ def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason)
     assert reason in lines[0]
 
 
-def test_sigint_stops_cleanly_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
+def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
+    """SIGINT during a solve: exit code 0 and that request's log is still complete.
+    SIGKILL during a solve: the earlier logs are intact, the killed one is only a .part."""
     logs = tmp_path / "logs"
-    procs = [NodeProcess(tmp_path, f"/life{i}", {"system": "bicycle", "log_dir": str(logs / str(i)),
-                                                  "warm_start": False}) for i in (1, 2)]
+    params = {"system": "bicycle", "warm_start": False, "steps": 1000}  # ~0.6 s cold solves
+    procs = {sig: NodeProcess(tmp_path, f"/life_{sig.name}", {**params, "log_dir": str(logs / sig.name)})
+             for sig in (signal.SIGINT, signal.SIGKILL)}
     try:
-        for i, proc in enumerate(procs):
+        for sig, proc in procs.items():
             client = make_client(ros, proc.name)
             assert client.wait_for_service(30.0), proc.output()
-            for k in range(2):
-                assert client.plan(make_pose(), make_pose(0.5 + k, 0.2, 0.0, 0.1)).ok
-            if i == 1:
-                # Kill while a (cold, ~0.3 s) solve is running.
-                client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
-                time.sleep(0.1)
-                proc.proc.kill()
-        assert procs[0].stop() == 0, procs[0].output()
-        assert procs[1].stop() == -signal.SIGKILL
+            for k in range(2):  # two earlier logs, quickly: refused requests are logged too
+                assert not client.plan(make_pose(frame_id="odom"), make_pose(0.5 + k)).ok
+            client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
+            time.sleep(0.15)  # the request is being solved now
+            proc.proc.send_signal(sig)
+            proc.proc.wait(30)
+        assert procs[signal.SIGINT].stop() == 0, procs[signal.SIGINT].output()
+        assert procs[signal.SIGKILL].stop() == -signal.SIGKILL
     finally:
-        for p in procs:
+        for p in procs.values():
             p.stop()
-    for i in (1, 2):
-        files = sorted((logs / str(i)).glob("*.mcap"))
-        assert len(files) >= 2
-        for f in files:  # every finished log is complete and passes CRC validation
-            assert cv.status_level(mcap_log.read_run_log(f).topic_ending("/status").message) == 0
-    assert not list((logs / "1").glob("*.part"))
+    sigint_logs = sorted((logs / "SIGINT").glob("*.mcap"))
+    sigkill_logs = sorted((logs / "SIGKILL").glob("*.mcap"))
+    assert len(sigint_logs) == 3, procs[signal.SIGINT].output()
+    assert len(sigkill_logs) == 2 and len(list((logs / "SIGKILL").glob("*.mcap.part"))) == 1
+    levels = [cv.status_level(mcap_log.read_run_log(f).topic_ending("/status").message)  # CRCs checked
+              for f in sigint_logs + sigkill_logs]
+    assert levels == [2, 2, 0, 2, 2]  # the request in flight at SIGINT was solved and logged
 
 
 def cv_request(start, goal):
@@ -541,6 +544,13 @@ def test_config_yaml_lists_every_parameter_with_its_default():
     (key,) = data
     assert key == "/**/vi_planner"
     assert data[key]["ros__parameters"] == DEFAULTS
+
+
+def test_config_yaml_comments_are_the_descriptions():
+    lines = CONFIG.read_text().splitlines()
+    for spec in PARAMETERS:
+        (i,) = [k for k, line in enumerate(lines) if line.strip().startswith(f"{spec.name}:")]
+        assert lines[i - 1].strip().startswith(f"# {spec.description}"), spec.name
 
 
 def test_readme_parameter_table_matches():

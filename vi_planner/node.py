@@ -114,10 +114,17 @@ class PlannerNode(Node):
         self._service = self.create_service(
             GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup()
         )
-        self._service_name = self.resolve_service_name("~/plan")
+        self._names = {
+            "node": self.get_fully_qualified_name(),
+            "service": self.resolve_service_name("~/plan"),
+            "path": self._path_pub.topic_name,
+            "controls": self._controls_pub.topic_name,
+            "status": self._status_pub.topic_name,
+            "odom": self._odom_sub.topic_name,
+        }
         self.get_logger().info(
             f"ready: system={self._config.system} steps={self._config.steps} "
-            f"service={self._service_name} odometry={self._odom_sub.topic_name} "
+            f"service={self._names['service']} odometry={self._names['odom']} "
             f"log_dir={self._log_dir()}"
         )
 
@@ -203,7 +210,7 @@ class PlannerNode(Node):
                     planner, system, request.start, request.goal,
                     frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
                     odometry=odom, odometry_received_ns=odom_received_ns,
-                    odom_max_age=values["odom_max_age"], odom_topic=self._odom_sub.topic_name,
+                    odom_max_age=values["odom_max_age"], odom_topic=self._names["odom"],
                     warm_start=values["warm_start"],
                 )
             except Exception as exc:  # a bug must cost one request, not the node
@@ -217,32 +224,36 @@ class PlannerNode(Node):
             log_error=log_error,
             odometry_during_plan=odom_during_plan,
         )
-        done_ns = time.time_ns()
-        status = outcome.status_msg(name=self.get_fully_qualified_name())
+        status = outcome.status_msg(name=self._names["node"])
         if writer is not None:
+            # Only names cached at start-up are used from here on: a SIGINT during the
+            # solve shuts the context down, and the run log must still be completed.
             try:
                 self._write_log(writer, request, odom if odom_requested else None, received_ns,
-                                outcome, status, done_ns, values, request_id, now_ns, odom_received_ns)
+                                outcome, status, time.time_ns(), values, request_id, now_ns,
+                                odom_received_ns)
                 mcap_log.prune(log_dir, values["log_max_files"])
-            except (mcap_log.LogError, OSError, ValueError) as exc:
+            except Exception as exc:
                 writer.abort()
                 # The file is gone; the published status must not point at it.
                 outcome.values.update(mcap_file="", log_error=f"run log not written: {exc}")
-                status = outcome.status_msg(name=self.get_fully_qualified_name())
+                status = outcome.status_msg(name=self._names["node"])
         if outcome.values["log_error"]:
             status.message += f" [{outcome.values['log_error']}]"
-            self.get_logger().warning(outcome.values["log_error"])
 
-        self._path_pub.publish(outcome.path)
-        self._controls_pub.publish(outcome.controls)
-        self._status_pub.publish(status)
         line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
                 f"{(time.time_ns() - received_ns) * 1e-6:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
-        # Two call sites: an rclpy logger call site must keep one severity.
-        if outcome.ok:
-            self.get_logger().info(line)
-        else:
-            self.get_logger().warning(line)
+        try:
+            self._path_pub.publish(outcome.path)
+            self._controls_pub.publish(outcome.controls)
+            self._status_pub.publish(status)
+            # Two call sites: an rclpy logger call site must keep one severity.
+            if outcome.ok:
+                self.get_logger().info(line)
+            else:
+                self.get_logger().warning(line)
+        except Exception:  # shutting down: nobody left to publish to
+            print(f"vi_planner: {line} (not published: shutting down)", file=sys.stderr)
         response.plan = outcome.path
         return response
 
@@ -260,25 +271,25 @@ class PlannerNode(Node):
 
     def _write_log(self, writer, request, odom, received_ns, outcome, status, done_ns,
                    values, request_id, now_ns, odom_received_ns) -> None:
-        base = self.get_fully_qualified_name()
+        names = self._names
         writer.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters(values))
         writer.add_metadata(mcap_log.REQUEST_RECORD, {
             "request_id": request_id,
-            "node": base,
+            "node": names["node"],
             "now_ns": str(now_ns),
             "odometry_received_ns": "" if odom_received_ns is None else str(odom_received_ns),
-            "odom_topic": self._odom_sub.topic_name,
-            "service": self._service_name,
+            "odom_topic": names["odom"],
+            "service": names["service"],
             "solver_method": str(getattr(outcome.result, "method", "")),
             "solver_stats": json.dumps(getattr(outcome.result, "stats", {}) or {}, default=str),
         })
-        writer.write(f"{base}/request/start", request.start, received_ns)
-        writer.write(f"{base}/request/goal", request.goal, received_ns)
+        writer.write(f"{names['node']}/request/start", request.start, received_ns)
+        writer.write(f"{names['node']}/request/goal", request.goal, received_ns)
         if odom is not None:
-            writer.write(self._odom_sub.topic_name, odom, received_ns)
-        writer.write(self._path_pub.topic_name, outcome.path, done_ns)
-        writer.write(self._controls_pub.topic_name, outcome.controls, done_ns)
-        writer.write(self._status_pub.topic_name, status, done_ns)
+            writer.write(names["odom"], odom, received_ns)
+        writer.write(names["path"], outcome.path, done_ns)
+        writer.write(names["controls"], outcome.controls, done_ns)
+        writer.write(names["status"], status, done_ns)
         writer.close()
 
 

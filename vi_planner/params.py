@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
@@ -116,7 +117,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "tolerance", float, 1e-8,
-        "solver convergence tolerance (KKT residual)",
+        "solver convergence tolerance: the relative stationarity residual and the constraint "
+        "residual must both fall below it",
         min=1e-14, max=1.0,
     ),
     ParamSpec(
@@ -288,10 +290,12 @@ def descriptor(spec: ParamSpec):
 
 def markdown_table(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
     """The README's parameter table (a test checks the README still matches)."""
+    ros_types = {str: "string", float: "double", int: "integer", bool: "bool"}
     rows = ["| name | type | default | range | read-only | description |", "|---|---|---|---|---|---|"]
     for s in specs:
+        default = json.dumps(s.default)  # YAML spelling: true, "map", 2.0
         rows.append(
-            f"| `{s.name}` | {s.type.__name__} | `{s.default!r}` | {s.rule() or '-'} | "
+            f"| `{s.name}` | {ros_types[s.type]} | `{default}` | {s.rule() or '-'} | "
             f"{'yes' if s.read_only else 'no'} | {s.description} |"
         )
     return "\n".join(rows)
