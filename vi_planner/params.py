@@ -254,7 +254,12 @@ class PlannerConfig:
         system = get_system(self.system, **self.system_params)
         known = {f.name for f in fields(PlannerOptions)}
         options = PlannerOptions(**{k: v for k, v in self.options.items() if k in known})
-        return system, Planner(system, steps=self.steps, options=options)
+        planner = Planner(system, steps=self.steps, options=options)
+        # Build the lazily built parts (coarse start, IPOPT fallback) now, so that the
+        # first hard request does not pay for them inside its time limit.
+        if hasattr(planner, "warm_up"):
+            planner.warm_up()
+        return system, planner
 
 
 def descriptor(spec: ParamSpec):
