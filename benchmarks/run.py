@@ -1,0 +1,1088 @@
+#!/usr/bin/env python3
+"""vi_planner benchmark suite (issue 4): one command, one process, one run.
+
+    .venv/bin/python benchmarks/run.py             # full run (~5-10 min on 2 cores)
+    .venv/bin/python benchmarks/run.py --quick     # smoke run (< 60 s), to a temp dir
+
+Writes ``<out>/latest.json`` (every number), ``<out>/latest.png`` (the plots) and
+``<out>/latest.md`` (the README table).  ``--out`` defaults to benchmarks/results for a
+full run and to a fresh temporary directory for ``--quick`` (a quick run must never
+overwrite the committed results).  ``--no-node`` skips section 5 (no ROS needed).
+
+Sections, all on the same problems (see benchmarks/README.md for the method):
+
+1. vi_planner's solver, N = 25 ... 2000: cold (``warm_start=False``) and warm-started
+   replanning (goal moved by 1 % of the start-goal distance); time, iterations, cost.
+   Also the core's own IPOPT backend (``method="ipopt"``: the same NLP built once with
+   the boundary data as parameters, the issue's "11 ms" approach).
+2. Baseline A: the same discrete problem rebuilt per call with casadi.Opti + IPOPT.
+3. Baseline B: RK4 multiple shooting of the continuous problem, piecewise-constant
+   controls, IPOPT, NLP built once (``vi_planner.reference.RK4ShootingBaseline``).
+4. Accuracy vs time: |cost - J*| against the fine-grid Gauss-collocation reference
+   (``vi_planner.reference.continuous_reference``) for vi_planner and baseline B, and the
+   speed-up of vi_planner over B at equal accuracy.
+5. The ROS node as a subprocess: start to service ready (empty and warm compile cache),
+   service round trip, RSS over 1000 requests.
+
+Every rclpy process (this one and the nodes it starts) runs with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_DOMAIN_ID in 1..100.
+Times are wall clock (time.perf_counter) around the call a user makes.  Medians, p95 and
+min/max over the repeats are reported; ratios are between medians measured in this run.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import gc
+import json
+import math
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+# Loopback-only discovery and a private domain, set before anything can import rclpy.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+if not (os.environ.get("ROS_DOMAIN_ID", "").isdigit() and 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 100):
+    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 100 + 1)
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+
+import casadi as ca  # noqa: E402
+
+from benchmarks.baselines import OptiRebuildBaseline  # noqa: E402
+from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system  # noqa: E402
+
+TOL = 1e-8
+
+#: The issue's problems.  Rest to rest; q0, qT, horizon T.
+PROBLEMS = {
+    "particle": {"q0": [0.0, 0.0, 0.0], "qT": [1.0, 0.5, 0.8], "T": 2.0,
+                 "label": "particle (0,0,0)->(1,0.5,0.8), T=2"},
+    "unicycle": {"q0": [0.0, 0.0, 0.0], "qT": [0.0, 0.5, 0.0], "T": 3.0,
+                 "label": "unicycle parking (0,0,0)->(0,0.5,0), T=3"},
+}
+
+FULL = {
+    "steps": [25, 50, 100, 200, 500, 1000, 2000],
+    "vi_reps": {25: 31, 50: 31, 100: 31, 200: 21, 500: 15, 1000: 11, 2000: 9},
+    "ipopt_reps": {25: 7, 50: 7, 100: 7, 200: 5, 500: 5, 1000: 3, 2000: 3},
+    "a_reps": {25: 7, 50: 7, 100: 7, 200: 5, 500: 3, 1000: 3, 2000: 3},
+    "b_intervals": [25, 50, 100, 200, 400, 800, 1600],
+    "b_reps": {25: 7, 50: 7, 100: 7, 200: 5, 400: 5, 800: 3, 1600: 3},
+    "ref_segments": (200, 400),
+    "fresh_starts": 3,
+    "warm_starts": 3,
+    "requests": 1000,
+    "unicycle_requests": 300,
+    "cold_requests": 300,
+    "rss_every": 20,
+}
+QUICK = {
+    "steps": [25, 100, 200],
+    "vi_reps": {25: 5, 100: 5, 200: 5},
+    "ipopt_reps": {25: 2, 100: 2, 200: 2},
+    "a_reps": {25: 2, 100: 2, 200: 2},
+    "b_intervals": [25, 50, 100],
+    "b_reps": {25: 2, 50: 2, 100: 2},
+    "ref_segments": (50, 100),
+    "fresh_starts": 1,
+    "warm_starts": 1,
+    "requests": 100,
+    "unicycle_requests": 0,
+    "cold_requests": 0,
+    "rss_every": 10,
+}
+
+
+# ---------------------------------------------------------------------------- helpers
+def summary(values, scale=1.0) -> dict:
+    """median, p95, min, max, mean and count of ``values`` times ``scale``."""
+    a = np.asarray([v for v in values if v is not None and math.isfinite(v)], float) * scale
+    if a.size == 0:
+        return {"median": None, "p95": None, "min": None, "max": None, "mean": None, "n": 0}
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "mean": float(a.mean()),
+        "n": int(a.size),
+    }
+
+
+def timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0
+
+
+def moves(system_name: str, count: int, seed: int = 7) -> list[np.ndarray]:
+    """Goal displacements of 1 % of the start-goal distance, in random directions."""
+    p = PROBLEMS[system_name]
+    dist = float(np.linalg.norm(np.subtract(p["qT"], p["q0"])))
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(count, len(p["qT"])))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return [0.01 * dist * row for row in d]
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def ratio(a, b):
+    if a is None or b is None or not b:
+        return None
+    return float(a) / float(b)
+
+
+def environment() -> dict:
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    commit = ""
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                                text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    dirty = ""
+    try:
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "git_commit": commit,
+        "git_modified_files": [ln[3:] for ln in dirty.splitlines() if ln.strip()],
+        "cpu": cpu,
+        "cpus": os.cpu_count(),
+        "loadavg_at_start": list(os.getloadavg()),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "casadi": ca.__version__,
+        "platform": platform.platform(),
+        "ros_domain_id": os.environ["ROS_DOMAIN_ID"],
+    }
+
+
+# ---------------------------------------------------------------------------- sections 1-2
+class _Series:
+    """Per-call records of one method at one N."""
+
+    def __init__(self):
+        self.t, self.inner, self.it, self.cost, self.ok, self.methods = [], [], [], [], [], set()
+
+    def add(self, t, it, cost, ok, inner=None, method=None):
+        self.t.append(t)
+        self.it.append(it)
+        self.cost.append(cost)
+        self.ok.append(bool(ok))
+        if inner is not None:
+            self.inner.append(inner)
+        if method is not None:
+            self.methods.add(str(method))
+
+
+def bench_steps(system_name: str, N: int, cfg: dict) -> tuple[dict, dict, dict]:
+    """Sections 1-2 at one N: vi_planner cold and warm, the core's IPOPT backend (NLP
+    built once) and baseline A, their repeats interleaved round-robin so that load from
+    elsewhere on the machine hits all of them alike."""
+    p = PROBLEMS[system_name]
+    q0, qT, T = np.array(p["q0"]), np.array(p["qT"]), p["T"]
+    z = np.zeros(len(q0))
+    system = get_system(system_name)
+    planner, t_build = timed(Planner, system, N, PlannerOptions(tolerance=TOL, time_limit=60.0))
+    first, t_first = timed(planner.solve, BoundaryState(q0), BoundaryState(qT), T, warm_start=False)
+    ipo = Planner(system, N, PlannerOptions(tolerance=TOL, method="ipopt", time_limit=120.0, max_iterations=500))
+    ipo_first, t_ipo_first = timed(ipo.solve, BoundaryState(q0), BoundaryState(qT), T, warm_start=False)
+    base_a = OptiRebuildBaseline(planner.model, N, tol=TOL)
+
+    n_vi, n_ipo, n_a = cfg["vi_reps"][N], cfg["ipopt_reps"][N], cfg["a_reps"][N]
+    ds = moves(system_name, n_vi)
+    cold, warm, ip, aa = _Series(), _Series(), _Series(), _Series()
+    a_build, a_status = [], set()
+    cost_check = None
+    last_cold = first
+    gc.collect()
+    for r in range(max(n_vi, n_ipo, n_a)):
+        if r < n_vi:
+            # Cold solve to the goal, then the warm-started re-plan to the goal moved by
+            # 1 % of the distance, from the planner's own last (this cold) solution.
+            res, t = timed(planner.solve, BoundaryState(q0), BoundaryState(qT), T, warm_start=False)
+            cold.add(t, res.iterations, res.cost, res.success, res.solve_time, res.method)
+            last_cold = res
+            if res.success:
+                wres, t = timed(planner.solve, BoundaryState(q0), BoundaryState(qT + ds[r]), T, warm_start=True)
+                warm.add(t, wres.iterations, wres.cost, wres.success, wres.solve_time, wres.method)
+                if cost_check is None:  # the re-plan must land where a cold solve lands
+                    chk = planner.solve(BoundaryState(q0), BoundaryState(qT + ds[r]), T, warm_start=False)
+                    cost_check = abs(wres.cost - chk.cost) if wres.success and chk.success else math.inf
+        if r < n_ipo:
+            res, t = timed(ipo.solve, BoundaryState(q0), BoundaryState(qT), T, warm_start=False)
+            ip.add(t, res.iterations, res.cost, res.success, res.solve_time, res.status)
+        if r < n_a:
+            res, t = timed(base_a.solve, q0, z, qT, z, T)
+            aa.add(t, res.iterations, res.cost, res.success)
+            a_build.append(res.build_time)
+            a_status.add(res.status)
+
+    c, w = summary(cold.t, 1e3), summary(warm.t, 1e3)
+    vi = {
+        "steps": N,
+        "build_ms": t_build * 1e3,
+        "compile_note": planner.compile_note,
+        "first_solve_ms": t_first * 1e3,
+        "first_solve_success": bool(first.success),
+        "cold_ms": c,
+        "cold_inner_ms (PlanResult.solve_time)": summary(cold.inner, 1e3),
+        "cold_iterations": summary(cold.it),
+        "cold_cost": float(np.median(cold.cost)),
+        "cold_cost_spread": float(np.max(cold.cost) - np.min(cold.cost)),
+        "cold_all_success": all(cold.ok),
+        "cold_methods": sorted(cold.methods),
+        "warm_ms": w,
+        "warm_iterations": summary(warm.it),
+        "warm_all_success": all(warm.ok) and len(warm.ok) == n_vi,
+        "warm_methods": sorted(warm.methods),
+        "warm_vs_cold_cost_diff": cost_check,
+        "warm_over_cold": ratio(w["median"], c["median"]),
+        "stats_of_last_cold": {k: (v if isinstance(v, (int, float, str)) else str(v))
+                               for k, v in (last_cold.stats or {}).items()},
+    }
+    ipopt_once = {
+        "steps": N,
+        "first_solve_ms (builds the NLP)": t_ipo_first * 1e3,
+        "first_solve_success": bool(ipo_first.success),
+        "cold_ms": summary(ip.t, 1e3),
+        "iterations": summary(ip.it),
+        "cost": float(np.median(ip.cost)),
+        "all_success": all(ip.ok),
+        "statuses": sorted(ip.methods),
+        "ratio_to_vi_cold": ratio(summary(ip.t)["median"], summary(cold.t)["median"]),
+    }
+    a = {
+        "steps": N,
+        "solve_ms": summary(aa.t, 1e3),
+        "build_part_ms": summary(a_build, 1e3),
+        "iterations": summary(aa.it),
+        "cost": float(np.median(aa.cost)),
+        "cost_diff_to_vi": abs(float(np.median(aa.cost)) - vi["cold_cost"]),
+        "all_success": all(aa.ok),
+        "statuses": sorted(a_status),
+        "ratio_to_vi_cold": ratio(summary(aa.t)["median"], summary(cold.t)["median"]),
+    }
+    return vi, ipopt_once, a
+
+
+# ---------------------------------------------------------------------------- sections 3-4
+def reference_cost(system_name: str, cfg: dict) -> dict:
+    from vi_planner.reference import continuous_reference
+
+    p = PROBLEMS[system_name]
+    z = np.zeros(len(p["q0"]))
+    system = get_system(system_name)
+    out = {}
+    for seg in cfg["ref_segments"]:
+        ref, t = timed(continuous_reference, system, p["q0"], z, p["qT"], z, p["T"], segments=seg)
+        out[str(seg)] = {"cost": float(ref.cost), "success": bool(ref.success), "status": ref.status,
+                         "time_s": t, "constraint_violation": float(ref.constraint_violation)}
+    fine, coarse = cfg["ref_segments"][-1], cfg["ref_segments"][0]
+    return {
+        "method": "Gauss-Legendre collocation, degree 3 (order 6), IPOPT tol 1e-12",
+        "segments": fine,
+        "cost": out[str(fine)]["cost"],
+        "uncertainty": abs(out[str(fine)]["cost"] - out[str(coarse)]["cost"]),
+        "runs": out,
+        "success": all(v["success"] for v in out.values()),
+    }
+
+
+def bench_b(system_name: str, M: int, cfg: dict) -> dict:
+    from vi_planner.reference import RK4ShootingBaseline
+
+    p = PROBLEMS[system_name]
+    q0, qT, T = np.array(p["q0"]), np.array(p["qT"]), p["T"]
+    z = np.zeros(len(q0))
+    b, t_build = timed(RK4ShootingBaseline, get_system(system_name), M, tol=TOL)
+    b.solve(q0, z, qT, z, T, warm_start=False)  # first call: loads and warms IPOPT
+    wall, inner, its, costs, ok = [], [], [], [], []
+    warm_wall, warm_inner, warm_ok = [], [], []
+    gc.collect()
+    reps = cfg["b_reps"][M]
+    for d in moves(system_name, reps):
+        res, t = timed(b.solve, q0, z, qT, z, T, warm_start=False)
+        wall.append(t)
+        inner.append(res.solve_time_s)
+        its.append(res.iterations)
+        costs.append(res.cost)
+        ok.append(res.success)
+        # Re-plan to the goal moved by 1 %, from this solution (B's own warm start).
+        res, t = timed(b.solve, q0, z, qT + d, z, T, warm_start=True)
+        warm_wall.append(t)
+        warm_inner.append(res.solve_time_s)
+        warm_ok.append(res.success)
+    return {
+        "intervals": M,
+        "build_ms": t_build * 1e3,
+        "cold_ipopt_ms": summary(inner, 1e3),
+        "cold_wall_ms": summary(wall, 1e3),
+        "iterations": summary(its),
+        "cost": float(np.median(costs)),
+        "all_success": all(ok),
+        "warm_ipopt_ms": summary(warm_inner, 1e3),
+        "warm_wall_ms": summary(warm_wall, 1e3),
+        "warm_all_success": all(warm_ok),
+    }
+
+
+def pareto(points):
+    """(error, time) points -> the front (no other point both faster and more accurate),
+    sorted by decreasing error / increasing time."""
+    pts = sorted((t, e) for e, t in points if e is not None and e > 0 and t is not None)
+    front, best = [], math.inf
+    for t, e in pts:
+        if e < best:
+            front.append((e, t))
+            best = e
+    return front
+
+
+def time_at_error(front, err):
+    """log-log interpolation of time on the Pareto front at error ``err`` (None outside)."""
+    es = np.log([e for e, _ in front])
+    ts = np.log([t for _, t in front])
+    le = math.log(err)
+    if not front or le > es[0] + 1e-12 or le < es[-1] - 1e-12:
+        return None
+    if len(front) == 1:
+        return float(math.exp(ts[0]))
+    return float(math.exp(np.interp(-le, -es, ts)))
+
+
+def equal_accuracy(vi_pts, b_pts) -> dict:
+    fv, fb = pareto(vi_pts), pareto(b_pts)
+    if not fv or not fb:
+        return {"common_error_range": None, "speedups": [], "min_speedup": None}
+    hi = min(fv[0][0], fb[0][0])
+    lo = max(fv[-1][0], fb[-1][0])
+    if lo > hi:
+        return {"common_error_range": None, "speedups": [], "min_speedup": None,
+                "note": "the two error ranges do not overlap"}
+    levels = sorted({hi, lo, *[10.0**k for k in range(-12, 2) if lo <= 10.0**k <= hi]}, reverse=True)
+    if hi / lo > 1.0001:  # also half-decade points
+        levels = sorted(set(levels) | {x for x in np.geomspace(hi, lo, 9)}, reverse=True)
+    rows = []
+    for e in levels:
+        tv, tb = time_at_error(fv, e), time_at_error(fb, e)
+        if tv and tb:
+            rows.append({"error": float(e), "vi_ms": tv * 1e3, "baseline_b_ms": tb * 1e3, "speedup": tb / tv})
+    sp = [r["speedup"] for r in rows]
+    return {
+        "common_error_range": [float(lo), float(hi)],
+        "speedups": rows,
+        "min_speedup": min(sp) if sp else None,
+        "median_speedup": float(np.median(sp)) if sp else None,
+    }
+
+
+# ---------------------------------------------------------------------------- section 5
+def child_env(cache_dir: Path) -> dict:
+    env = dict(os.environ)
+    env["VI_PLANNER_CACHE"] = str(cache_dir)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    # Let the venv's bootstrapper re-exec the child as it does from a plain shell.
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def ros_arg(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+class NodeRun:
+    """A vi_planner node subprocess (``python -m vi_planner.node``), in its own namespace
+    so that no stale graph entry of an earlier run can look like readiness."""
+
+    def __init__(self, tmp: Path, ns: str, cache_dir: Path, params: dict):
+        self.ns = ns
+        self.service = f"/{ns}/vi_planner/plan"
+        self.log_path = tmp / f"{ns}.log"
+        args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:=/{ns}"]
+        for k, v in params.items():
+            args += ["-p", f"{k}:={ros_arg(v)}"]
+        self.args = args
+        self._fh = open(self.log_path, "wb")
+        self.t0 = time.perf_counter()
+        self.proc = subprocess.Popen(args, env=child_env(cache_dir), stdout=self._fh,
+                                     stderr=subprocess.STDOUT, cwd=str(tmp))
+
+    def rss_kib(self) -> tuple[int | None, int | None]:
+        """(VmRSS, VmHWM) in KiB from /proc/<pid>/status."""
+        rss = hwm = None
+        try:
+            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1])
+        except OSError:
+            pass
+        return rss, hwm
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._fh.close()
+        return self.proc.returncode
+
+    def output_tail(self, n=20) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+class RosBench:
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from nav_msgs.srv import GetPlan
+        from rclpy.executors import SingleThreadedExecutor
+
+        from vi_planner.client import LATCHED, make_pose
+        from vi_planner.conversions import stamp_to_ns, status_values
+
+        self.rclpy, self.GetPlan, self.make_pose = rclpy, GetPlan, make_pose
+        self.stamp_to_ns, self.status_values = stamp_to_ns, status_values
+        self.DiagnosticStatus, self.LATCHED = DiagnosticStatus, LATCHED
+        self.SingleThreadedExecutor = SingleThreadedExecutor
+        rclpy.init()
+        self.node = rclpy.create_node("vi_planner_bench_client")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        # Status messages on a node and executor of their own, spun only between
+        # requests, so that reading them never runs inside a timed round trip.
+        self.status_node = rclpy.create_node("vi_planner_bench_status")
+        self.status_executor = SingleThreadedExecutor()
+        self.status_executor.add_node(self.status_node)
+
+    def close(self):
+        self.executor.shutdown()
+        self.status_executor.shutdown()
+        self.node.destroy_node()
+        self.status_node.destroy_node()
+        self.rclpy.try_shutdown()
+
+    def request(self, system_name, goal):
+        q0 = PROBLEMS[system_name]["q0"]
+        if system_name == "particle":
+            start, g = self.make_pose(q0[0], q0[1], q0[2]), self.make_pose(goal[0], goal[1], goal[2])
+        else:  # planar: x, y, yaw
+            start, g = self.make_pose(q0[0], q0[1], 0.0, q0[2]), self.make_pose(goal[0], goal[1], 0.0, goal[2])
+        return self.GetPlan.Request(start=start, goal=g)
+
+    def call(self, client, req, timeout=30.0):
+        t0 = time.perf_counter()
+        fut = client.call_async(req)
+        self.executor.spin_until_future_complete(fut, timeout_sec=timeout)
+        dt_ = time.perf_counter() - t0
+        if not fut.done() or fut.result() is None:
+            raise TimeoutError(f"no response within {timeout} s")
+        return fut.result(), dt_
+
+    def start_and_first_plan(self, run: NodeRun, system_name: str, timeout: float = 60.0) -> dict:
+        client = self.node.create_client(self.GetPlan, run.service)
+        try:
+            deadline = run.t0 + timeout
+            while not client.service_is_ready():
+                if run.proc.poll() is not None:
+                    raise RuntimeError(f"node exited with {run.proc.returncode}:\n{run.output_tail()}")
+                if time.perf_counter() > deadline:
+                    raise TimeoutError(f"{run.service} not ready after {timeout} s")
+                time.sleep(0.002)
+            t_ready = time.perf_counter() - run.t0
+            resp, rtt = self.call(client, self.request(system_name, PROBLEMS[system_name]["qT"]))
+            t_first = time.perf_counter() - run.t0
+            return {"ready_s": t_ready, "first_response_s": t_first, "first_round_trip_ms": rtt * 1e3,
+                    "first_plan_poses": len(resp.plan.poses)}
+        finally:
+            self.node.destroy_client(client)
+
+    def round_trips(self, run: NodeRun, system_name: str, count: int, rss_every: int, warmup: int = 20) -> dict:
+        client = self.node.create_client(self.GetPlan, run.service)
+        statuses = []
+        sub = self.status_node.create_subscription(
+            self.DiagnosticStatus, f"/{run.ns}/vi_planner/status", statuses.append, self.LATCHED)
+        try:
+            if not client.wait_for_service(timeout_sec=60.0):
+                raise TimeoutError(f"{run.service} not available")
+            qT = np.array(PROBLEMS[system_name]["qT"])
+            ds = moves(system_name, 10, seed=11)
+            # Alternate the goal and the goal moved by 1 %: each request is a re-plan.
+            goals = [qT if i % 2 == 0 else qT + ds[(i // 2) % len(ds)] for i in range(count + warmup)]
+            for g in goals[:warmup]:
+                self.call(client, self.request(system_name, g))
+            rss0, hwm0 = run.rss_kib()
+            rtts, solve, ok, rss = [], [], [], [(0, rss0, hwm0)]
+            for i, g in enumerate(goals[warmup:]):
+                resp, rtt = self.call(client, self.request(system_name, g))
+                rtts.append(rtt)
+                ok.append(len(resp.plan.poses) > 0)
+                stamp = str(self.stamp_to_ns(resp.plan.header.stamp))
+                deadline = time.perf_counter() + 2.0
+                found = None
+                while found is None and time.perf_counter() < deadline:
+                    self.status_executor.spin_once(timeout_sec=0.02)
+                    while statuses:
+                        v = self.status_values(statuses.pop())
+                        if v.get("plan_start_ns") == stamp:
+                            found = v
+                    statuses.clear()
+                try:
+                    solve.append(float(found["solve_time"]) if found else None)
+                except (TypeError, ValueError):
+                    solve.append(None)
+                if (i + 1) % rss_every == 0:
+                    r, h = run.rss_kib()
+                    rss.append((i + 1, r, h))
+        finally:
+            self.status_node.destroy_subscription(sub)
+            self.node.destroy_client(client)
+        rtt_ms = np.array(rtts) * 1e3
+        solve_ms = np.array([s * 1e3 if s is not None else np.nan for s in solve])
+        overhead = rtt_ms - solve_ms
+        n_idx = np.array([r[0] for r in rss], float)
+        rss_kib = np.array([r[1] for r in rss], float)
+        growth = self.rss_growth(n_idx, rss_kib)
+        return {
+            "requests": count,
+            "warmup_requests": warmup,
+            "all_returned_a_plan": all(ok),
+            "round_trip_ms": summary(rtt_ms),
+            "node_solve_ms": summary(solve_ms[np.isfinite(solve_ms)]),
+            "overhead_ms (round trip - node solve_time)": summary(overhead[np.isfinite(overhead)]),
+            "round_trip_ms_series": [round(float(x), 4) for x in rtt_ms],
+            "rss_series": [{"after_requests": int(a), "rss_kib": b, "hwm_kib": c} for a, b, c in rss],
+            "rss_mib_start": rss0 / 1024 if rss0 else None,
+            "rss_mib_end": rss[-1][1] / 1024 if rss[-1][1] else None,
+            "peak_rss_mib (VmHWM)": max((r[2] or 0) for r in rss) / 1024,
+            **growth,
+        }
+
+    @staticmethod
+    def rss_growth(n_idx, rss_kib) -> dict:
+        """RSS trend over the second half of the requests (the first half may still see
+        allocator and cache warm-up): least-squares slope, and the growth it predicts
+        over 1000 requests."""
+        half = n_idx >= n_idx[-1] / 2
+        if half.sum() < 3:
+            return {"rss_slope_kib_per_request": None, "rss_growth_mib_per_1000_requests": None}
+        slope = float(np.polyfit(n_idx[half], rss_kib[half], 1)[0])
+        return {
+            "rss_slope_kib_per_request": slope,
+            "rss_growth_mib_per_1000_requests": slope * 1000 / 1024,
+            "rss_change_mib_second_half": float(rss_kib[half][-1] - rss_kib[half][0]) / 1024,
+        }
+
+
+def bench_node(cfg: dict, tmp: Path) -> dict:
+    ros = RosBench()
+    out: dict = {"command": None, "starts": {}, "round_trip": {}}
+    log_dir = tmp / "runs"
+    base_params = {"log_dir": str(log_dir)}
+    counter = [0]
+    blocker = tmp / "not_a_directory"
+    blocker.write_text("a file, so that log_dir below it cannot be created\n")
+    no_log_dir = blocker / "runs"
+
+    def ns():
+        counter[0] += 1
+        return f"bench{os.getpid()}_{counter[0]}"
+
+    try:
+        warm_cache = None
+        fresh, warm = [], []
+        for i in range(cfg["fresh_starts"]):
+            cache = tmp / f"cache_fresh_{i}"
+            cache.mkdir()
+            run = NodeRun(tmp, ns(), cache, base_params)
+            out["command"] = " ".join(run.args[:4]) + " ... (-p log_dir:=<tmp>)"
+            try:
+                r = ros.start_and_first_plan(run, "particle")
+            finally:
+                run.stop()
+            r["cache_files_after"] = sorted(p.name for p in cache.iterdir())
+            fresh.append(r)
+            warm_cache = cache
+            log(f"  node start, empty cache: ready {r['ready_s']:.2f} s, first plan {r['first_response_s']:.2f} s")
+        for _ in range(cfg["warm_starts"]):
+            run = NodeRun(tmp, ns(), warm_cache, base_params)
+            try:
+                r = ros.start_and_first_plan(run, "particle")
+            finally:
+                run.stop()
+            warm.append(r)
+            log(f"  node start, warm cache: ready {r['ready_s']:.2f} s, first plan {r['first_response_s']:.2f} s")
+        for key, runs in (("empty_cache", fresh), ("warm_cache", warm)):
+            out["starts"][key] = {
+                "ready_s": summary([r["ready_s"] for r in runs]),
+                "first_response_s": summary([r["first_response_s"] for r in runs]),
+                "runs": runs,
+            }
+
+        plans = [("particle", "particle_default", cfg["requests"], {}),
+                 ("unicycle", "unicycle", cfg["unicycle_requests"], {"system": "unicycle", "horizon": 3.0}),
+                 ("particle", "particle_cold_requests", cfg["cold_requests"], {"warm_start": False}),
+                 # Diagnosis: the node has no switch for its per-request MCAP run log; a
+                 # log_dir that cannot be created makes it skip the log (and warn).
+                 ("particle", "particle_no_run_log", cfg["cold_requests"],
+                  {"log_dir": str(no_log_dir)})]
+        for system_name, key, count, params in plans:
+            if not count:
+                continue
+            run = NodeRun(tmp, ns(), warm_cache, {**base_params, **params})
+            try:
+                ready = ros.start_and_first_plan(run, system_name)
+                r = ros.round_trips(run, system_name, count, cfg["rss_every"])
+            finally:
+                code = run.stop()
+            r.update(params={"steps": 100, **params}, start=ready, exit_code_after_sigint=code)
+            out["round_trip"][key] = r
+            log(f"  round trip {key}: median {r['round_trip_ms']['median']:.2f} ms, "
+                f"p95 {r['round_trip_ms']['p95']:.2f} ms; RSS {r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} MiB")
+    finally:
+        ros.close()
+        shutil.rmtree(log_dir, ignore_errors=True)
+    return out
+
+
+# ---------------------------------------------------------------------------- targets
+def targets(res: dict) -> list[dict]:
+    rows = []
+
+    def add(name, system, target, measured, met, unit="", note=""):
+        rows.append({"target": name, "system": system, "goal": target,
+                     "measured": measured, "unit": unit, "met": met, "note": note})
+
+    for sname, sec in res["solver"].items():
+        by_n = {r["steps"]: r for r in sec["vi"]}
+        for N, lim in ((100, 2.0), (1000, 30.0)):
+            if N in by_n:
+                m = by_n[N]["cold_ms"]["median"]
+                add(f"cold solve median, N={N}", sname, f"<= {lim:g} ms", m, m <= lim, "ms")
+        if 200 in by_n and 2000 in by_n:
+            g = by_n[2000]["cold_ms"]["median"] / by_n[200]["cold_ms"]["median"]
+            add("growth time(N=2000)/time(N=200), cold", sname, "<= 12", g, g <= 12)
+            gw = by_n[2000]["warm_ms"]["median"] / by_n[200]["warm_ms"]["median"]
+            add("growth time(N=2000)/time(N=200), warm re-plan", sname, "<= 12 (informative)", gw, gw <= 12)
+        if 100 in by_n:
+            w = by_n[100]["warm_over_cold"]
+            add("warm re-plan / cold solve, N=100", sname, "<= 0.5", w, w <= 0.5)
+        worst = max(r["warm_over_cold"] for r in sec["vi"])
+        add("warm re-plan / cold solve, worst over all N", sname, "<= 0.5", worst, worst <= 0.5)
+        acc = sec.get("accuracy", {})
+        for key, label, what in (
+            ("equal_accuracy", "cold solves, B = its IPOPT call only",
+             "B's initial guess (itself a small optimisation) excluded: the conservative comparison"),
+            ("equal_accuracy_b_incl_guess", "cold solves, B = whole call",
+             "B's call including its initial guess, as a user pays it"),
+            ("equal_accuracy_warm_replan", "warm re-plans (goal moved 1 %)",
+             "both from their own last solution"),
+        ):
+            ea = acc.get(key, {})
+            if ea.get("min_speedup") is not None:
+                lo, hi = ea["common_error_range"]
+                add(f"speed-up over baseline B at equal accuracy, {label}", sname, ">= 2",
+                    ea["min_speedup"], ea["min_speedup"] >= 2,
+                    note=f"worst over the common error range {lo:.2g} .. {hi:.2g}; {what}")
+    node = res.get("node")
+    if node:
+        for key, sec in node["round_trip"].items():
+            if key in ("particle_cold_requests", "particle_no_run_log"):
+                continue
+            m = sec["round_trip_ms"]["median"]
+            add("service round trip median, N=100", key, "<= 5 ms", m, m <= 5.0, "ms",
+                note=f"p95 {sec['round_trip_ms']['p95']:.2f} ms")
+            g = sec.get("rss_growth_mib_per_1000_requests")
+            if g is not None:
+                add(f"node RSS not growing over {sec['requests']} requests", key,
+                    "trend < 1 MiB / 1000 requests", g, abs(g) < 1.0, "MiB/1000 req",
+                    note=f"RSS {sec['rss_mib_start']:.1f} -> {sec['rss_mib_end']:.1f} MiB, "
+                         f"peak (VmHWM) {sec['peak_rss_mib (VmHWM)']:.1f} MiB")
+        for key in ("warm_cache", "empty_cache"):
+            s = node["starts"].get(key)
+            if s and s["ready_s"]["median"] is not None:
+                m = s["ready_s"]["median"]
+                add(f"node start to service ready ({key.replace('_', ' ')})", "particle", "<= 3 s", m,
+                    m <= 3.0, "s", note=f"max {s['ready_s']['max']:.2f} s over {s['ready_s']['n']} starts")
+    return rows
+
+
+# ---------------------------------------------------------------------------- output
+def fmt_ms(s, digits=None):
+    if not s or s.get("median") is None:
+        return "-"
+    m = s["median"]
+    d = digits if digits is not None else (2 if m < 10 else 1 if m < 100 else 0)
+    return f"{m:.{d}f} [{s['min']:.{d}f}-{s['max']:.{d}f}]"
+
+
+def markdown(res: dict) -> str:
+    lines = []
+    env = res["environment"]
+    lines.append(f"Run {env['date_utc']}, commit {env['git_commit'][:10]}"
+                 f"{' (modified: ' + ', '.join(env['git_modified_files']) + ')' if env['git_modified_files'] else ''}, "
+                 f"{env['cpus']} x {env['cpu']}, CasADi {env['casadi']}{', QUICK MODE' if res['quick'] else ''}. "
+                 "Times: median [min-max] over the repeats, wall clock; ratios of medians from this run.")
+    lines.append("")
+    lines.append("**Targets**")
+    lines.append("")
+    lines.append("| target | system | goal | measured | met |")
+    lines.append("|---|---|---|---|---|")
+    for t in res["targets"]:
+        m = t["measured"]
+        ms = f"{m:.3g} {t['unit']}".strip() if isinstance(m, (int, float)) else str(m)
+        if t["note"]:
+            ms += f" ({t['note']})"
+        lines.append(f"| {t['target']} | {t['system']} | {t['goal']} | {ms} | {'yes' if t['met'] else '**no**'} |")
+    for sname, sec in res["solver"].items():
+        lines.append("")
+        lines.append(f"**{PROBLEMS[sname]['label']}**, tolerance {TOL:g} (ms)")
+        lines.append("")
+        lines.append("| N | vi_planner cold | iters | warm re-plan | warm/cold | IPOPT, NLP built once | ratio | "
+                     "A: Opti rebuilt per call | ratio | cost | error vs J* |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        ipo = {r["steps"]: r for r in sec["ipopt_once"]}
+        aa = {r["steps"]: r for r in sec["baseline_a"]}
+        for r in sec["vi"]:
+            N = r["steps"]
+            i, a = ipo.get(N), aa.get(N)
+            cm = r["cold_ms"]["median"]
+            err = r.get("error")
+            lines.append(
+                f"| {N} | {fmt_ms(r['cold_ms'])} | {r['cold_iterations']['median']:.0f} | {fmt_ms(r['warm_ms'])} | "
+                f"{r['warm_over_cold']:.2f} | {fmt_ms(i['cold_ms']) if i else '-'} | "
+                f"{ratio(i['cold_ms']['median'], cm) if i else 0:.1f}x | "
+                f"{fmt_ms(a['solve_ms']) if a else '-'} | {ratio(a['solve_ms']['median'], cm) if a else 0:.1f}x | "
+                f"{r['cold_cost']:.8f} | {err:.2e} |" if err is not None else
+                f"| {N} | {fmt_ms(r['cold_ms'])} | ... |")
+        if sec.get("baseline_b"):
+            lines.append("")
+            lines.append("Baseline B (RK4 multiple shooting, NLP built once), cold; IPOPT call only / incl. its "
+                         "initial guess; warm = re-plan to the goal moved 1 %:")
+            lines.append("")
+            lines.append("| intervals | cold, IPOPT call | cold, incl. guess | iters | warm re-plan | cost | error vs J* |")
+            lines.append("|---|---|---|---|---|---|---|")
+            for b in sec["baseline_b"]:
+                e = b.get("error")
+                lines.append(f"| {b['intervals']} | {fmt_ms(b['cold_ipopt_ms'])} | {fmt_ms(b['cold_wall_ms'])} | "
+                             f"{b['iterations']['median']:.0f} | {fmt_ms(b['warm_ipopt_ms'])} | {b['cost']:.8f} | "
+                             f"{e:.2e} |" if e is not None else f"| {b['intervals']} | ... |")
+            for key, what in (("equal_accuracy", "cold, B's IPOPT call only"),
+                              ("equal_accuracy_b_incl_guess", "cold, B incl. its initial guess"),
+                              ("equal_accuracy_warm_replan", "warm re-plans")):
+                ea = sec["accuracy"].get(key, {})
+                if not ea.get("speedups"):
+                    continue
+                rows = ea["speedups"]
+                keep = [r for r in rows if r is rows[0] or r is rows[-1]
+                        or any(abs(math.log10(r["error"]) - k) < 1e-9 for k in range(-12, 2))]
+                lines.append("")
+                lines.append(f"Equal accuracy, {what} (log-log interpolation of the error-time fronts): "
+                             + "; ".join(f"error {r['error']:.1e}: vi {r['vi_ms']:.2f} ms, B {r['baseline_b_ms']:.2f} ms "
+                                         f"(x{r['speedup']:.2g})" for r in keep) + ".")
+    node = res.get("node")
+    if node:
+        lines.append("")
+        lines.append("**ROS node** (`python -m vi_planner.node`, default parameters, log_dir in a temp dir)")
+        lines.append("")
+        lines.append("| measurement | median | p95 | min-max | n |")
+        lines.append("|---|---|---|---|---|")
+        for key, s in node["starts"].items():
+            for what in ("ready_s", "first_response_s"):
+                v = s[what]
+                lines.append(f"| start -> {'service ready' if what == 'ready_s' else 'first plan received'}, "
+                             f"{key.replace('_', ' ')} (s) | {v['median']:.2f} | {v['p95']:.2f} | "
+                             f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
+        for key, r in node["round_trip"].items():
+            for what in ("round_trip_ms", "node_solve_ms", "overhead_ms (round trip - node solve_time)"):
+                v = r[what]
+                lines.append(f"| {key}: {what.replace('_ms', '')} (ms) | {v['median']:.2f} | {v['p95']:.2f} | "
+                             f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
+            lines.append(f"| {key}: RSS start -> end, peak (MiB) | {r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} | "
+                         f"peak {r['peak_rss_mib (VmHWM)']:.1f} | trend {r['rss_growth_mib_per_1000_requests']:+.2f} "
+                         f"MiB/1000 req | {r['requests']} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    systems = list(res["solver"])
+    fig, axes = plt.subplots(2, 3, figsize=(17, 10))
+    for col, sname in enumerate(systems[:2]):
+        sec = res["solver"][sname]
+        ax = axes[0, col]
+        Ns = [r["steps"] for r in sec["vi"]]
+
+        def band(ax, xs, stats, label, style):
+            med = [s["median"] for s in stats]
+            lo = [s["min"] for s in stats]
+            hi = [s["max"] for s in stats]
+            line, = ax.plot(xs, med, style, label=label)
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+
+        band(ax, Ns, [r["cold_ms"] for r in sec["vi"]], "vi_planner cold", "o-")
+        band(ax, Ns, [r["warm_ms"] for r in sec["vi"]], "vi_planner warm re-plan (goal +1 %)", "s-")
+        if sec["ipopt_once"]:
+            band(ax, [r["steps"] for r in sec["ipopt_once"]], [r["cold_ms"] for r in sec["ipopt_once"]],
+                 "same NLP built once, IPOPT", "^--")
+        if sec["baseline_a"]:
+            band(ax, [r["steps"] for r in sec["baseline_a"]], [r["solve_ms"] for r in sec["baseline_a"]],
+                 "A: Opti rebuilt per call, IPOPT", "v--")
+        x = np.array([Ns[0], Ns[-1]], float)
+        y0 = sec["vi"][0]["cold_ms"]["median"]
+        ax.plot(x, y0 * x / x[0], "k:", lw=1, label="slope 1 (linear)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("steps N")
+        ax.set_ylabel("time per request [ms]")
+        ax.set_title(PROBLEMS[sname]["label"], fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+
+        ax = axes[1, col]
+        acc = sec.get("accuracy", {})
+        for key, label, style, tkey, xkey in (("vi", "vi_planner (cold)", "o-", "cold_ms", "steps"),
+                                              ("baseline_b", "B: RK4 shooting (IPOPT call)", "v--", "cold_ipopt_ms",
+                                               "intervals")):
+            rows = [r for r in sec.get(key, []) if r.get("error")]
+            if not rows:
+                continue
+            t = [r[tkey]["median"] for r in rows]
+            e = [r["error"] for r in rows]
+            ax.plot(t, e, style, label=label)
+            for r, ti, ei in zip(rows, t, e):
+                ax.annotate(str(r[xkey]), (ti, ei), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        if sec.get("baseline_b"):
+            rows = [r for r in sec["baseline_b"] if r.get("error")]
+            ax.plot([r["cold_wall_ms"]["median"] for r in rows], [r["error"] for r in rows], "v:", alpha=0.5,
+                    label="B incl. its initial guess")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("time per cold solve [ms]")
+        ax.set_ylabel("|cost - J*| (J*: Gauss collocation reference)")
+        ea = acc.get("equal_accuracy", {})
+        extra = f"; equal accuracy: vi >= {ea['min_speedup']:.2g}x faster" if ea.get("min_speedup") else ""
+        ax.set_title(f"accuracy vs time, {sname}{extra}", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+
+    ax = axes[0, 2]
+    for sname in systems:
+        sec = res["solver"][sname]
+        Ns = [r["steps"] for r in sec["vi"]]
+        ax.plot(Ns, [r["cold_iterations"]["median"] for r in sec["vi"]], "o-", label=f"{sname}: vi cold")
+        ax.plot(Ns, [r["warm_iterations"]["median"] for r in sec["vi"]], "s-", label=f"{sname}: vi warm")
+        if sec["baseline_a"]:
+            ax.plot([r["steps"] for r in sec["baseline_a"]], [r["iterations"]["median"] for r in sec["baseline_a"]],
+                    "v--", label=f"{sname}: A (IPOPT)")
+    ax.set_xscale("log")
+    ax.set_xlabel("steps N")
+    ax.set_ylabel("iterations (vi: all Newton/projection steps)")
+    ax.set_title("iterations", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+
+    ax = axes[1, 2]
+    node = res.get("node")
+    if node and node["round_trip"]:
+        ax2 = ax.twinx()
+        for key, r in node["round_trip"].items():
+            rt = r["round_trip_ms_series"]
+            ax.plot(np.arange(1, len(rt) + 1), rt, ".", ms=2, alpha=0.4,
+                    label=f"{key}: round trip (median {r['round_trip_ms']['median']:.2f} ms)")
+            ser = r["rss_series"]
+            ax2.plot([s["after_requests"] for s in ser], [s["rss_kib"] / 1024 for s in ser], "-", lw=2,
+                     label=f"{key}: RSS")
+        ax.set_yscale("log")
+        ax.set_xlabel("request")
+        ax.set_ylabel("service round trip [ms]")
+        ax2.set_ylabel("node RSS [MiB]")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
+        st = node["starts"]
+        txt = "; ".join(f"{k.replace('_', ' ')}: ready {v['ready_s']['median']:.2f} s" for k, v in st.items())
+        ax.set_title(f"ROS node, N=100 ({txt})", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    else:
+        ax.text(0.5, 0.5, "node section skipped", ha="center", va="center")
+        ax.set_axis_off()
+    env = res["environment"]
+    fig.suptitle(f"vi_planner benchmarks {'(QUICK) ' if res['quick'] else ''}- {env['date_utc']} - "
+                 f"{env['cpus']} x {env['cpu']} - commit {env['git_commit'][:10]}", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def jsonable(x):
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items() if not k.startswith("_")}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ---------------------------------------------------------------------------- main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small smoke run (< 60 s); writes to a temp dir by default")
+    ap.add_argument("--out", type=Path, help="output directory (default: benchmarks/results; --quick: a temp dir)")
+    ap.add_argument("--no-node", action="store_true", help="skip section 5 (the ROS node)")
+    ap.add_argument("--systems", nargs="+", default=list(PROBLEMS), choices=list(PROBLEMS))
+    args = ap.parse_args(argv)
+    cfg = QUICK if args.quick else FULL
+    out_dir = args.out or (Path(tempfile.mkdtemp(prefix="vi_planner_bench_quick_")) if args.quick
+                           else ROOT / "benchmarks" / "results")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    res: dict = {
+        "suite": "vi_planner benchmarks (issue 4)",
+        "quick": bool(args.quick),
+        "command": "benchmarks/run.py" + (" --quick" if args.quick else "") + (" --no-node" if args.no_node else ""),
+        "environment": environment(),
+        "config": {k: (v if not isinstance(v, dict) else {str(a): b for a, b in v.items()}) for k, v in cfg.items()},
+        "tolerance": TOL,
+        "problems": PROBLEMS,
+        "timing": "wall clock (time.perf_counter) around the user-facing call; cold = warm_start=False; "
+                  "medians, p95, min, max over the repeats",
+        "solver": {},
+        "errors": [],
+    }
+    log(f"vi_planner benchmarks ({'quick' if args.quick else 'full'}) -> {out_dir}; ROS_DOMAIN_ID="
+        f"{os.environ['ROS_DOMAIN_ID']}")
+
+    for sname in args.systems:
+        sec = {"vi": [], "ipopt_once": [], "baseline_a": [], "baseline_b": [], "accuracy": {}}
+        res["solver"][sname] = sec
+        try:
+            sec["reference"] = reference_cost(sname, cfg)
+            log(f"{sname}: reference J* = {sec['reference']['cost']:.12f} "
+                f"(+- {sec['reference']['uncertainty']:.1e})")
+        except Exception as exc:  # noqa: BLE001 - record and go on with the other sections
+            res["errors"].append(f"{sname} reference: {exc!r}")
+            traceback.print_exc()
+        J = sec.get("reference", {}).get("cost")
+        if cfg["steps"]:  # load the IPOPT plugin and CasADi's code paths once, untimed
+            N0 = cfg["steps"][0]
+            z = np.zeros(len(PROBLEMS[sname]["q0"]))
+            OptiRebuildBaseline(Planner(get_system(sname), N0).model, N0, tol=TOL).solve(
+                PROBLEMS[sname]["q0"], z, PROBLEMS[sname]["qT"], z, PROBLEMS[sname]["T"])
+        for N in cfg["steps"]:
+            r, i, a = bench_steps(sname, N, cfg)
+            r["error"] = abs(r["cold_cost"] - J) if J is not None else None
+            sec["vi"].append(r)
+            sec["ipopt_once"].append(i)
+            sec["baseline_a"].append(a)
+            log(f"{sname} N={N}: vi cold {fmt_ms(r['cold_ms'])} ms ({r['cold_iterations']['median']:.0f} it), "
+                f"warm {fmt_ms(r['warm_ms'])} ms; IPOPT once {fmt_ms(i['cold_ms'])} ms; "
+                f"A {fmt_ms(a['solve_ms'])} ms")
+        for M in cfg["b_intervals"]:
+            try:
+                b = bench_b(sname, M, cfg)
+            except Exception as exc:  # noqa: BLE001
+                res["errors"].append(f"{sname} baseline B, {M} intervals: {exc!r}")
+                traceback.print_exc()
+                break
+            b["error"] = abs(b["cost"] - J) if J is not None else None
+            sec["baseline_b"].append(b)
+            log(f"{sname} B M={M}: IPOPT {fmt_ms(b['cold_ipopt_ms'])} ms, incl. guess {fmt_ms(b['cold_wall_ms'])} ms, "
+                f"error {b['error'] if b['error'] is not None else float('nan'):.2e}")
+        if J is not None:
+            vi_pts = [(r["error"], r["cold_ms"]["median"] / 1e3) for r in sec["vi"] if r["cold_all_success"]]
+            b_pts = [(b["error"], b["cold_ipopt_ms"]["median"] / 1e3) for b in sec["baseline_b"] if b["all_success"]]
+            b_wall = [(b["error"], b["cold_wall_ms"]["median"] / 1e3) for b in sec["baseline_b"] if b["all_success"]]
+            # Warm re-plans: the accuracy of a discretisation is taken from its cold
+            # solve (the moved goal changes the error by a few per cent at most).
+            vi_warm = [(r["error"], r["warm_ms"]["median"] / 1e3) for r in sec["vi"] if r["warm_all_success"]]
+            b_warm = [(b["error"], b["warm_ipopt_ms"]["median"] / 1e3) for b in sec["baseline_b"]
+                      if b["warm_all_success"]]
+            sec["accuracy"] = {
+                "reference_cost": J,
+                "equal_accuracy": equal_accuracy(vi_pts, b_pts),
+                "equal_accuracy_b_incl_guess": equal_accuracy(vi_pts, b_wall),
+                "equal_accuracy_warm_replan": equal_accuracy(vi_warm, b_warm),
+                "note": "equal_accuracy: vi cold (whole solve call) vs B cold timed by its IPOPT call only "
+                        "(B's kinematic initial guess, which solves a small problem of its own, excluded); "
+                        "_b_incl_guess: B's whole solve call; _warm_replan: both re-planning to the goal "
+                        "moved by 1 % from their own previous solution",
+            }
+
+    if not args.no_node:
+        tmp = Path(tempfile.mkdtemp(prefix="vi_planner_bench_node_"))
+        log("node: start-up, round trip, RSS")
+        try:
+            res["node"] = bench_node(cfg, tmp)
+        except Exception as exc:  # noqa: BLE001
+            res["errors"].append(f"node: {exc!r}")
+            traceback.print_exc()
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    res["targets"] = targets(res)
+    res["total_time_s"] = time.perf_counter() - t_start
+    res["environment"]["loadavg_at_end"] = list(os.getloadavg())
+    res = jsonable(res)
+    (out_dir / "latest.json").write_text(json.dumps(res, indent=1) + "\n")
+    (out_dir / "latest.md").write_text(markdown(res))
+    plot(res, out_dir / "latest.png")
+    log(f"done in {res['total_time_s']:.0f} s: {out_dir / 'latest.json'}, latest.png, latest.md")
+    for t in res["targets"]:
+        m = t["measured"]
+        log(f"  {'MET ' if t['met'] else 'MISS'} {t['system']}: {t['target']}: "
+            f"{m:.3g} {t['unit']} (goal {t['goal']})")
+    if res["errors"]:
+        log("errors: " + "; ".join(res["errors"]))
+    return 1 if res["errors"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
