@@ -298,7 +298,8 @@ def test_odometry_keeps_arriving_while_planning(planners, ros):
     """The service runs in its own callback group: odometry callbacks run during a solve."""
     proc, client, _ = planners["bicycle"]
     node = client.node  # spun by the client's executor while it waits for the response
-    assert set_params(ros, proc.name, warm_start=False) == [(True, "")]  # a full cold solve
+    # A cold solve on a fine grid: a few tenths of a second.
+    assert set_params(ros, proc.name, warm_start=False, steps=1000) == [(True, "")] * 2
     pub = node.create_publisher(Odometry, "/bicycle/odom", 10)
     timer = node.create_timer(0.005, lambda: pub.publish(Odometry()))
     try:
@@ -306,7 +307,7 @@ def test_odometry_keeps_arriving_while_planning(planners, ros):
     finally:
         node.destroy_timer(timer)
         node.destroy_publisher(pub)
-        set_params(ros, proc.name, warm_start=True)
+        set_params(ros, proc.name, warm_start=True, steps=DEFAULTS["steps"])
     assert reply.ok, reply.status.message
     solve_time = float(reply.values["solve_time"])
     during = int(reply.values["odometry_during_plan"])
@@ -481,10 +482,10 @@ def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason)
 
 
 def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
-    """SIGINT during a solve: exit code 0 and that request's log is still complete.
+    """SIGINT during a solve: that request is still answered and logged, exit code 0.
     SIGKILL during a solve: the earlier logs are intact, the killed one is only a .part."""
     logs = tmp_path / "logs"
-    params = {"system": "bicycle", "warm_start": False, "steps": 1000}  # ~0.6 s cold solves
+    params = {"system": "bicycle", "warm_start": False, "steps": 1000}
     procs = {sig: NodeProcess(tmp_path, f"/life_{sig.name}", {**params, "log_dir": str(logs / sig.name)})
              for sig in (signal.SIGINT, signal.SIGKILL)}
     try:
@@ -492,10 +493,20 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
             client = make_client(ros, proc.name)
             assert client.wait_for_service(30.0), proc.output()
             for k in range(2):  # two earlier logs, quickly: refused requests are logged too
-                assert not client.plan(make_pose(frame_id="odom"), make_pose(0.5 + k)).ok
-            client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
-            time.sleep(0.15)  # the request is being solved now
-            proc.proc.send_signal(sig)
+                try:
+                    assert not client.plan(make_pose(frame_id="odom"), make_pose(0.5 + k)).ok
+                except TimeoutError as exc:
+                    raise AssertionError(f"{exc}\n{proc.output()}") from None
+            if sig == signal.SIGINT:  # ~0.3 s, still running at SIGINT: answered and logged
+                future = client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
+                time.sleep(0.05)
+                proc.proc.send_signal(sig)
+                client.executor.spin_until_future_complete(future, timeout_sec=20)
+                assert future.done() and len(future.result().plan.poses) == 1000, proc.output()
+            else:  # parallel parking: seconds of solving, surely still running at SIGKILL
+                client.client.call_async(cv_request(make_pose(), make_pose(0.0, 1.0, 0.0, 0.0)))
+                time.sleep(0.3)
+                proc.proc.send_signal(sig)
             proc.proc.wait(30)
         assert procs[signal.SIGINT].stop() == 0, procs[signal.SIGINT].output()
         assert procs[signal.SIGKILL].stop() == -signal.SIGKILL

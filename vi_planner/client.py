@@ -80,10 +80,19 @@ class PlanClient:
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(node)
 
-    def wait_for_service(self, timeout: float) -> bool:
+    def wait_for_service(self, timeout: float, settle: float = 0.5) -> bool:
+        """True once the service is available, plus ``settle`` seconds.
+
+        The settle time is for Fast DDS: the client sees the service before the service
+        has matched the client's response reader, and a response sent in that window is
+        dropped ("failed to send response (timeout): client will not receive response").
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.client.wait_for_service(timeout_sec=0.2):
+                settled = time.monotonic() + settle
+                while time.monotonic() < settled:
+                    self.executor.spin_once(timeout_sec=0.05)
                 return True
         return False
 

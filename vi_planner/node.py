@@ -18,6 +18,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import signal
 import sys
 import threading
 import time
@@ -32,6 +33,7 @@ from nav_msgs.msg import Path as PathMsg
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -42,6 +44,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner import conversions, mcap_log
@@ -73,14 +76,7 @@ class StartupError(Exception):
 class PlannerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        try:
-            self._values = check_all(self._startup_overrides())
-        except ParameterError as exc:
-            raise StartupError(str(exc)) from None
-        for spec in PARAMETERS:
-            # ignore_override: the overrides were already read and checked above (with
-            # int -> double accepted), so the checked value is what gets declared.
-            self.declare_parameter(spec.name, self._values[spec.name], descriptor(spec), ignore_override=True)
+        self._values = self._declare_parameters()
         self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -129,17 +125,31 @@ class PlannerNode(Node):
         )
 
     # ------------------------------------------------------------------ parameters
-    def _startup_overrides(self) -> dict:
-        # rclpy keeps the --ros-args / params-file values for this node here; reading
-        # them (rather than letting declare_parameter pick them up) lets unknown names
-        # (typos) and type slips be reported with a one-line reason.
-        overrides = getattr(self, "_parameter_overrides", {}) or {}
-        values = {}
-        for name, param in overrides.items():
-            if name in _RCLPY_OWN or name.startswith("qos_overrides."):
-                continue
-            values[name] = param.value
-        return values
+    def _declare_parameters(self) -> dict:
+        """Check the start-up values, then declare every parameter; StartupError if bad."""
+        # rclpy keeps the --ros-args / params-file values for this node in
+        # _parameter_overrides.  Checking them before declaring (instead of letting
+        # declare_parameter pick them up) reports unknown names (typos) and type slips
+        # with a one-line reason, and accepts integers for doubles.
+        overrides = getattr(self, "_parameter_overrides", None)
+        try:
+            if overrides is not None:
+                values = check_all({
+                    name: p.value for name, p in overrides.items()
+                    if name not in _RCLPY_OWN and not name.startswith("qos_overrides.")
+                })
+                for spec in PARAMETERS:
+                    self.declare_parameter(spec.name, values[spec.name], descriptor(spec), ignore_override=True)
+                return values
+            # Without that attribute (another rclpy), let rclpy apply the overrides and
+            # check what was declared; unknown names then go unnoticed.
+            for spec in PARAMETERS:
+                self.declare_parameter(spec.name, spec.default, descriptor(spec))
+            return check_all({spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS})
+        except ParameterError as exc:
+            raise StartupError(str(exc)) from None
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise StartupError(" ".join(str(exc).split())) from None
 
     def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
         # `ros2 param set /vi_planner horizon 3` sends an integer; accept it for doubles.
@@ -293,11 +303,33 @@ class PlannerNode(Node):
         writer.close()
 
 
+def _spin(executor, stop: threading.Event, errors: list) -> None:
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except BaseException as exc:  # reported by main(), which then exits 1
+        errors.append(exc)
+    finally:
+        stop.set()
+
+
 def main(argv=None) -> int:
-    """Console script ``vi_planner_node``; exit code 1 with a one-line reason on bad config."""
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    node = None
-    executor = None
+    """Console script ``vi_planner_node``; exit code 1 with a one-line reason on bad config.
+
+    SIGINT and SIGTERM stop the node cleanly (exit code 0): the executor stops taking new
+    work, a request being solved is finished and logged, then the node and the context
+    are shut down, in that order.
+    """
+    # rclpy's own signal handler shuts the context down from a thread of its own while
+    # main() destroys the node, which now and then crashes (SIGSEGV in destroy_node).
+    # A Python handler that only sets an event keeps the shutdown in one thread and order.
+    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    node = executor = spinner = None
+    errors: list = []
     try:
         try:
             node = PlannerNode()
@@ -306,17 +338,30 @@ def main(argv=None) -> int:
             return 1
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
+        spinner = threading.Thread(target=_spin, args=(executor, stop, errors), name="vi_planner_spin")
+        spinner.start()
+        while not stop.wait(0.5):
             pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
     finally:
         # Order matters: executor first, then the node, then the context.
         if executor is not None:
             executor.shutdown()
+            if spinner is not None:
+                spinner.join()
+            # Executor.shutdown() of rclpy 7 returns without waiting for running callbacks;
+            # wait for them (a solve is bounded by time_limit) so that the request in
+            # flight is answered and logged before its node goes away.
+            tracker = getattr(executor, "_work_tracker", None)
+            if tracker is not None:
+                tracker.wait(node._values["time_limit"] + 10.0 if node is not None else 10.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if errors:
+        print(f"vi_planner: executor stopped: {type(errors[0]).__name__}: {errors[0]}", file=sys.stderr)
+        return 1
     return 0
 
 
