@@ -87,6 +87,7 @@ FULL = {
     "requests": 1000,
     "unicycle_requests": 300,
     "cold_requests": 300,
+    "echo_requests": 300,
     "rss_every": 20,
 }
 QUICK = {
@@ -102,6 +103,7 @@ QUICK = {
     "requests": 100,
     "unicycle_requests": 0,
     "cold_requests": 0,
+    "echo_requests": 50,
     "rss_every": 10,
 }
 
@@ -425,15 +427,19 @@ class NodeRun:
     """A vi_planner node subprocess (``python -m vi_planner.node``), in its own namespace
     so that no stale graph entry of an earlier run can look like readiness."""
 
-    def __init__(self, tmp: Path, ns: str, cache_dir: Path, params: dict):
+    def __init__(self, tmp: Path, ns: str, cache_dir: Path, params: dict, echo: bool = False):
         self.ns = ns
         self.service = f"/{ns}/vi_planner/plan"
         self.log_path = tmp / f"{ns}.log"
-        args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:=/{ns}"]
+        if echo:  # the trivial GetPlan server of --echo-server, same service name
+            args = [sys.executable, str(Path(__file__).resolve()), "--echo-server", ns]
+        else:
+            args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:=/{ns}"]
         for k, v in params.items():
             args += ["-p", f"{k}:={ros_arg(v)}"]
         self.args = args
         self._fh = open(self.log_path, "wb")
+        self.t0_epoch = time.time()
         self.t0 = time.perf_counter()
         self.proc = subprocess.Popen(args, env=child_env(cache_dir), stdout=self._fh,
                                      stderr=subprocess.STDOUT, cwd=str(tmp))
@@ -461,6 +467,29 @@ class NodeRun:
                 self.proc.wait(5)
         self._fh.close()
         return self.proc.returncode
+
+    def callback_ms(self) -> list[int]:
+        """Per-request durations the node logs itself ('... (100 poses, 17 ms)'), 1 ms
+        resolution: time spent in the service callback, solve and run log included."""
+        import re
+
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return []
+        return [int(m) for m in re.findall(r"\(\d+ poses, (\d+) ms\)", text)]
+
+    def logged_ready_s(self) -> float | None:
+        """Seconds from the start of the process to the node's own 'ready:' log line
+        (the ROS log stamp is wall-clock epoch time); the rest of the client-seen
+        ready time is discovery."""
+        import re
+
+        try:
+            m = re.search(r"\[(\d+\.\d+)\] \[[^\]]*\]: ready:", self.log_path.read_text(errors="replace"))
+        except OSError:
+            return None
+        return float(m.group(1)) - self.t0_epoch if m else None
 
     def output_tail(self, n=20) -> str:
         try:
@@ -509,12 +538,21 @@ class RosBench:
         return self.GetPlan.Request(start=start, goal=g)
 
     def call(self, client, req, timeout=30.0):
+        """(response, round trip in s).  Spins with spin_once, not
+        spin_until_future_complete: in this rclpy (Jazzy 7.1) every
+        spin_until_future_complete call leaves three finished tasks in the executor's
+        task list, which each later wait walks through, so a long-lived client slows down
+        by ~25 us per call (3.7 -> 44 ms after 1500 calls against a trivial server)."""
         t0 = time.perf_counter()
         fut = client.call_async(req)
-        self.executor.spin_until_future_complete(fut, timeout_sec=timeout)
+        end = t0 + timeout
+        while not fut.done():
+            if time.perf_counter() > end:
+                raise TimeoutError(f"no response within {timeout} s")
+            self.executor.spin_once(timeout_sec=0.5)
         dt_ = time.perf_counter() - t0
-        if not fut.done() or fut.result() is None:
-            raise TimeoutError(f"no response within {timeout} s")
+        if fut.result() is None:
+            raise RuntimeError("service call failed (no result)")
         return fut.result(), dt_
 
     def start_and_first_plan(self, run: NodeRun, system_name: str, timeout: float = 60.0) -> dict:
@@ -535,7 +573,8 @@ class RosBench:
         finally:
             self.node.destroy_client(client)
 
-    def round_trips(self, run: NodeRun, system_name: str, count: int, rss_every: int, warmup: int = 20) -> dict:
+    def round_trips(self, run: NodeRun, system_name: str, count: int, rss_every: int, warmup: int = 20,
+                    with_status: bool = True) -> dict:
         client = self.node.create_client(self.GetPlan, run.service)
         statuses = []
         sub = self.status_node.create_subscription(
@@ -556,7 +595,7 @@ class RosBench:
                 rtts.append(rtt)
                 ok.append(len(resp.plan.poses) > 0)
                 stamp = str(self.stamp_to_ns(resp.plan.header.stamp))
-                deadline = time.perf_counter() + 2.0
+                deadline = time.perf_counter() + (2.0 if with_status else 0.0)
                 found = None
                 while found is None and time.perf_counter() < deadline:
                     self.status_executor.spin_once(timeout_sec=0.02)
@@ -584,6 +623,7 @@ class RosBench:
         return {
             "requests": count,
             "warmup_requests": warmup,
+            "loadavg": list(os.getloadavg()),
             "all_returned_a_plan": all(ok),
             "round_trip_ms": summary(rtt_ms),
             "node_solve_ms": summary(solve_ms[np.isfinite(solve_ms)]),
@@ -627,33 +667,41 @@ def bench_node(cfg: dict, tmp: Path) -> dict:
         return f"bench{os.getpid()}_{counter[0]}"
 
     try:
+        # Empty-cache and warm-cache starts alternate (the warm cache is the one the
+        # first empty-cache start filled), so that machine load hits both alike.
         warm_cache = None
         fresh, warm = [], []
-        for i in range(cfg["fresh_starts"]):
-            cache = tmp / f"cache_fresh_{i}"
-            cache.mkdir()
-            run = NodeRun(tmp, ns(), cache, base_params)
-            out["command"] = " ".join(run.args[:4]) + " ... (-p log_dir:=<tmp>)"
-            try:
-                r = ros.start_and_first_plan(run, "particle")
-            finally:
-                run.stop()
-            r["cache_files_after"] = sorted(p.name for p in cache.iterdir())
-            fresh.append(r)
-            warm_cache = cache
-            log(f"  node start, empty cache: ready {r['ready_s']:.2f} s, first plan {r['first_response_s']:.2f} s")
-        for _ in range(cfg["warm_starts"]):
-            run = NodeRun(tmp, ns(), warm_cache, base_params)
-            try:
-                r = ros.start_and_first_plan(run, "particle")
-            finally:
-                run.stop()
-            warm.append(r)
-            log(f"  node start, warm cache: ready {r['ready_s']:.2f} s, first plan {r['first_response_s']:.2f} s")
+        for i in range(max(cfg["fresh_starts"], cfg["warm_starts"])):
+            for kind in ("empty", "warm"):
+                if kind == "empty" and i >= cfg["fresh_starts"] or kind == "warm" and i >= cfg["warm_starts"]:
+                    continue
+                if kind == "empty":
+                    cache = tmp / f"cache_fresh_{i}"
+                    cache.mkdir()
+                else:
+                    cache = warm_cache
+                run = NodeRun(tmp, ns(), cache, base_params)
+                out["command"] = " ".join(run.args[:4]) + " --ros-args -r __ns:=/<ns> -p log_dir:=<tmp>"
+                try:
+                    r = ros.start_and_first_plan(run, "particle")
+                finally:
+                    run.stop()
+                r["node_logged_ready_s"] = run.logged_ready_s()
+                if kind == "empty":
+                    r["cache_files_after"] = sorted(p.name for p in cache.iterdir())
+                    fresh.append(r)
+                    warm_cache = warm_cache or cache
+                else:
+                    warm.append(r)
+                nl = r["node_logged_ready_s"]
+                log(f"  node start, {kind} cache: service ready (seen by the client) {r['ready_s']:.2f} s, "
+                    f"node logged 'ready' {nl if nl is not None else float('nan'):.2f} s, "
+                    f"first plan {r['first_response_s']:.2f} s")
         for key, runs in (("empty_cache", fresh), ("warm_cache", warm)):
             out["starts"][key] = {
                 "ready_s": summary([r["ready_s"] for r in runs]),
                 "first_response_s": summary([r["first_response_s"] for r in runs]),
+                "node_logged_ready_s": summary([r["node_logged_ready_s"] for r in runs]),
                 "runs": runs,
             }
 
@@ -664,6 +712,19 @@ def bench_node(cfg: dict, tmp: Path) -> dict:
                  # log_dir that cannot be created makes it skip the log (and warn).
                  ("particle", "particle_no_run_log", cfg["cold_requests"],
                   {"log_dir": str(no_log_dir)})]
+        # The floor: the same client against a trivial rclpy GetPlan server that returns a
+        # fixed 100-pose path at once (MultiThreadedExecutor, like the node).
+        run = NodeRun(tmp, ns(), warm_cache, {}, echo=True)
+        try:
+            ros.start_and_first_plan(run, "particle")
+            r = ros.round_trips(run, "particle", cfg["echo_requests"], cfg["rss_every"], with_status=False)
+        finally:
+            run.stop()
+        out["rclpy_floor"] = {k: r[k] for k in ("requests", "round_trip_ms", "loadavg", "round_trip_ms_series")}
+        out["rclpy_floor"]["what"] = ("trivial rclpy GetPlan server (MultiThreadedExecutor) answering with a "
+                                      "fixed 100-pose path, same client: the transport + rclpy cost alone")
+        log(f"  round trip to a trivial rclpy GetPlan server: median {r['round_trip_ms']['median']:.2f} ms, "
+            f"p95 {r['round_trip_ms']['p95']:.2f} ms")
         for system_name, key, count, params in plans:
             if not count:
                 continue
@@ -673,6 +734,8 @@ def bench_node(cfg: dict, tmp: Path) -> dict:
                 r = ros.round_trips(run, system_name, count, cfg["rss_every"])
             finally:
                 code = run.stop()
+            cb = run.callback_ms()[-count:]
+            r["node_callback_ms (node's own log line, 1 ms resolution)"] = summary(cb) if cb else None
             r.update(params={"steps": 100, **params}, start=ready, exit_code_after_sigint=code)
             out["round_trip"][key] = r
             log(f"  round trip {key}: median {r['round_trip_ms']['median']:.2f} ms, "
@@ -831,10 +894,19 @@ def markdown(res: dict) -> str:
                 lines.append(f"| start -> {'service ready' if what == 'ready_s' else 'first plan received'}, "
                              f"{key.replace('_', ' ')} (s) | {v['median']:.2f} | {v['p95']:.2f} | "
                              f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
+        fl = node.get("rclpy_floor")
+        if fl:
+            v = fl["round_trip_ms"]
+            lines.append(f"| floor: trivial rclpy GetPlan server, 100-pose reply: round trip (ms) | {v['median']:.2f} | "
+                         f"{v['p95']:.2f} | {v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
         for key, r in node["round_trip"].items():
-            for what in ("round_trip_ms", "node_solve_ms", "overhead_ms (round trip - node solve_time)"):
-                v = r[what]
-                lines.append(f"| {key}: {what.replace('_ms', '')} (ms) | {v['median']:.2f} | {v['p95']:.2f} | "
+            for what in ("round_trip_ms", "node_callback_ms (node's own log line, 1 ms resolution)", "node_solve_ms"):
+                v = r.get(what)
+                if not v:
+                    continue
+                label = {"round_trip_ms": "round trip", "node_solve_ms": "solve (status solve_time)"}.get(
+                    what, "service callback (node log, 1 ms res.)")
+                lines.append(f"| {key}: {label} (ms) | {v['median']:.2f} | {v['p95']:.2f} | "
                              f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
             lines.append(f"| {key}: RSS start -> end, peak (MiB) | {r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} | "
                          f"peak {r['peak_rss_mib (VmHWM)']:.1f} | trend {r['rss_growth_mib_per_1000_requests']:+.2f} "
@@ -849,7 +921,7 @@ def plot(res: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     systems = list(res["solver"])
-    fig, axes = plt.subplots(2, 3, figsize=(17, 10))
+    fig, axes = plt.subplots(2, 4, figsize=(23, 10))
     for col, sname in enumerate(systems[:2]):
         sec = res["solver"][sname]
         ax = axes[0, col]
@@ -924,31 +996,53 @@ def plot(res: dict, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
 
-    ax = axes[1, 2]
     node = res.get("node")
-    if node and node["round_trip"]:
-        ax2 = ax.twinx()
+    if node and node.get("round_trip"):
+        ax = axes[0, 3]
+        data, labels = [], []
+        if node.get("rclpy_floor"):
+            data.append(node["rclpy_floor"]["round_trip_ms_series"])
+            labels.append("trivial rclpy\nserver (floor)")
         for key, r in node["round_trip"].items():
-            rt = r["round_trip_ms_series"]
-            ax.plot(np.arange(1, len(rt) + 1), rt, ".", ms=2, alpha=0.4,
-                    label=f"{key}: round trip (median {r['round_trip_ms']['median']:.2f} ms)")
-            ser = r["rss_series"]
-            ax2.plot([s["after_requests"] for s in ser], [s["rss_kib"] / 1024 for s in ser], "-", lw=2,
-                     label=f"{key}: RSS")
+            data.append(r["round_trip_ms_series"])
+            labels.append(key.replace("particle_", "particle\n").replace("_", " "))
+        ax.boxplot(data, whis=(5, 95), showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+        ax.axhline(5.0, color="r", ls=":", lw=1, label="target 5 ms (N=100)")
         ax.set_yscale("log")
-        ax.set_xlabel("request")
-        ax.set_ylabel("service round trip [ms]")
-        ax2.set_ylabel("node RSS [MiB]")
-        h1, l1 = ax.get_legend_handles_labels()
-        h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
-        st = node["starts"]
-        txt = "; ".join(f"{k.replace('_', ' ')}: ready {v['ready_s']['median']:.2f} s" for k, v in st.items())
-        ax.set_title(f"ROS node, N=100 ({txt})", fontsize=9)
+        ax.set_ylabel("service round trip [ms] (box: quartiles, whiskers: p5-p95)")
+        ax.set_title("service round trip, node already warm, N=100", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+
+        ax = axes[1, 2]
+        for key, r in node["round_trip"].items():
+            ser = r["rss_series"]
+            ax.plot([s_["after_requests"] for s_ in ser], [s_["rss_kib"] / 1024 for s_ in ser], "-", lw=2, label=key)
+        ax.set_xlabel("requests served (after 20 warm-up requests)")
+        ax.set_ylabel("node RSS (VmRSS) [MiB]")
+        ax.set_title("node memory over sequential requests", fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+
+        ax = axes[1, 3]
+        st = node["starts"]
+        kinds = [k for k in ("empty_cache", "warm_cache") if k in st]
+        for off, what, label in ((-0.2, "ready_s", "service ready"), (0.2, "first_response_s", "first plan received")):
+            med = [st[k][what]["median"] for k in kinds]
+            lo = [st[k][what]["median"] - st[k][what]["min"] for k in kinds]
+            hi = [st[k][what]["max"] - st[k][what]["median"] for k in kinds]
+            ax.bar(np.arange(len(kinds)) + off, med, width=0.4, yerr=[lo, hi], capsize=4, label=label)
+        ax.axhline(3.0, color="r", ls=":", lw=1, label="target 3 s")
+        ax.set_xticks(range(len(kinds)), [k.replace("_", " ") for k in kinds])
+        ax.set_ylabel("seconds from process start (median, min-max)")
+        ax.set_title("node cold start (default parameters)", fontsize=10)
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.legend(fontsize=8)
     else:
-        ax.text(0.5, 0.5, "node section skipped", ha="center", va="center")
-        ax.set_axis_off()
+        for ax in (axes[0, 3], axes[1, 2], axes[1, 3]):
+            ax.text(0.5, 0.5, "node section skipped", ha="center", va="center")
+            ax.set_axis_off()
     env = res["environment"]
     fig.suptitle(f"vi_planner benchmarks {'(QUICK) ' if res['quick'] else ''}- {env['date_utc']} - "
                  f"{env['cpus']} x {env['cpu']} - commit {env['git_commit'][:10]}", fontsize=11)
@@ -972,13 +1066,54 @@ def jsonable(x):
 
 
 # ---------------------------------------------------------------------------- main
+def echo_server(ns: str) -> int:
+    """``--echo-server NS``: a trivial GetPlan server at /NS/vi_planner/plan (section 5's
+    floor); stops on SIGINT."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from nav_msgs.srv import GetPlan
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    rclpy.init()
+    node = rclpy.create_node("vi_planner", namespace=f"/{ns}")
+    poses = []
+    for i in range(100):
+        p = PoseStamped()
+        p.header.frame_id = "map"
+        p.pose.position.x = i / 99
+        p.pose.orientation.w = 1.0
+        poses.append(p)
+
+    def on_plan(request, response):
+        response.plan = PathMsg(poses=poses)
+        response.plan.header.frame_id = "map"
+        return response
+
+    node.create_service(GetPlan, "~/plan", on_plan)
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small smoke run (< 60 s); writes to a temp dir by default")
     ap.add_argument("--out", type=Path, help="output directory (default: benchmarks/results; --quick: a temp dir)")
     ap.add_argument("--no-node", action="store_true", help="skip section 5 (the ROS node)")
     ap.add_argument("--systems", nargs="+", default=list(PROBLEMS), choices=list(PROBLEMS))
+    ap.add_argument("--echo-server", metavar="NS", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.echo_server:
+        return echo_server(args.echo_server)
     cfg = QUICK if args.quick else FULL
     out_dir = args.out or (Path(tempfile.mkdtemp(prefix="vi_planner_bench_quick_")) if args.quick
                            else ROOT / "benchmarks" / "results")
