@@ -104,7 +104,11 @@ def test_type_hash_comes_from_the_installed_description():
 
 def test_definition_falls_back_to_sys_prefix(monkeypatch):
     monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
-    assert "MSG: std_msgs/Header" in mcap_log.message_definition("nav_msgs/msg/Odometry")
+    mcap_log.message_definition.cache_clear()  # definitions are cached per type
+    try:
+        assert "MSG: std_msgs/Header" in mcap_log.message_definition("nav_msgs/msg/Odometry")
+    finally:
+        mcap_log.message_definition.cache_clear()
 
 
 def test_unknown_type_says_where_it_looked():

@@ -22,6 +22,7 @@ No ROS node code here: the writer takes message objects and plain dicts.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import os
 import re
@@ -61,6 +62,17 @@ LATCHED_QOS = {
     "liveliness_lease_duration": dict(_INFINITE),
     "avoid_ros_namespace_conventions": False,
 }
+
+# libyaml's dumper when PyYAML was built with it: the pure-Python one costs milliseconds
+# per request.
+_Dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def _yaml(data) -> str:
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False)
+
+
+_LATCHED_QOS_YAML = _yaml([LATCHED_QOS])
 
 _PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
@@ -123,6 +135,7 @@ def _dependencies(pkg: str, text: str) -> set[str]:
     return deps
 
 
+@functools.lru_cache(maxsize=None)
 def message_definition(type_name: str) -> str:
     """The full concatenated .msg definition, as rosbag2 stores it in a schema.
 
@@ -145,6 +158,7 @@ def message_definition(type_name: str) -> str:
     return text_of(f"{pkg}/{name}")
 
 
+@functools.lru_cache(maxsize=None)
 def type_hash(type_name: str) -> str:
     """RIHS01 type hash from the installed type description (.json), or '' if absent."""
     try:
@@ -156,6 +170,11 @@ def type_hash(type_name: str) -> str:
         if item.get("type_name") == type_name:
             return str(item.get("hash_string", ""))
     return ""
+
+
+@functools.lru_cache(maxsize=None)
+def _encoder(type_name: str):
+    return serialize_dynamic(type_name, message_definition(type_name))[type_name]
 
 
 def ros_type_name(msg: Any) -> str:
@@ -250,12 +269,11 @@ class RunLogWriter:
             message_encoding="cdr",
             schema_id=self._schemas[type_name],
             metadata={
-                "offered_qos_profiles": yaml.safe_dump([LATCHED_QOS], sort_keys=False),
+                "offered_qos_profiles": _LATCHED_QOS_YAML,
                 "topic_type_hash": type_hash(type_name),
             },
         )
-        encoders = serialize_dynamic(type_name, definition)
-        ch = _Channel(channel_id, type_name, encoders[type_name])
+        ch = _Channel(channel_id, type_name, _encoder(type_name))
         self._channels[topic] = ch
         return ch
 
@@ -312,7 +330,7 @@ class RunLogWriter:
             "custom_data": {},
             "ros_distro": self.ros_distro,
         }
-        return yaml.safe_dump(info, sort_keys=False)
+        return _yaml(info)
 
     def close(self) -> Path:
         """Write the rosbag2 record, footer and CRCs, sync, rename to the final name."""
