@@ -365,16 +365,21 @@ def symplectic_defect(maps: StepMaps, x0, steps: int):
     P_k = D Upsilon(x_k-1) ... D Upsilon(x_0), B an orthonormal basis of the tangent space
     at x0.  Also returns the round-off scale eps |W(x_k)| |P_k B|^2 / |B^T W(x_0) B|, the
     size of the cancelling terms: a defect at that level is round-off.
-    Returns dict with arrays defect, scale, tangency (|G(x_k) P_k B| / |P_k B|), and the
-    orbit."""
+    Returns dict with arrays defect, scale, tangency (|G(x_k) P_k B| / |P_k B|), the
+    orbit, and ``stopped`` (why the run ended early, or None)."""
     x = np.asarray(x0, float)
     B = maps.tangent_basis(x)
     W0 = maps.omega(x)
     ref = np.linalg.norm(B.T @ W0 @ B)
     P = B.copy()
     defects, scales, tang, orbit = [], [], [], [x]
+    stopped = None
     for _ in range(steps):
-        xn = maps.step(x)
+        try:
+            xn = maps.step(x)
+        except (RuntimeError, np.linalg.LinAlgError) as exc:
+            stopped = str(exc)  # the orbit left the region where the map is defined
+            break
         P = maps.jacobian(x, xn) @ P
         Wn = maps.omega(xn)
         D = P.T @ Wn @ P - B.T @ W0 @ B
@@ -385,7 +390,7 @@ def symplectic_defect(maps: StepMaps, x0, steps: int):
         x = xn
         orbit.append(x)
     return {"defect": np.array(defects), "scale": np.array(scales), "tangency": np.array(tang),
-            "orbit": np.array(orbit)}
+            "orbit": np.array(orbit), "stopped": stopped}
 
 
 def discrete_energy(cel: ContinuousEL, h: float):
@@ -755,13 +760,10 @@ def symplecticity_composite(name: str, h_target=0.05, k_max=60, fraction=0.25):
     out = {"h": h, "start_time": float(res.t[c])}
     for variant in VARIANTS:
         maps = StepMaps(system, h, variant=variant)
-        try:
-            d = symplectic_defect(maps, maps.window(res.q, res.multipliers, c), k_max)
-        except (RuntimeError, np.linalg.LinAlgError) as exc:
-            out[variant] = {"error": str(exc)}
-            continue
+        d = symplectic_defect(maps, maps.window(res.q, res.multipliers, c), k_max)
         out[variant] = {"k": list(range(1, len(d["defect"]) + 1)), "defect": d["defect"].tolist(),
-                        "roundoff_scale": d["scale"].tolist(), "tangency": float(np.max(d["tangency"]))}
+                        "roundoff_scale": d["scale"].tolist(), "tangency": float(np.max(d["tangency"])),
+                        "stopped": d["stopped"]}
     return out
 
 
@@ -856,7 +858,8 @@ def energy_study(hs=(0.04, 0.02, 0.01), t_end=30.0, offset_window=(25.0, 30.0), 
 
 
 def energy_along_plans(steps=(41, 81, 161, 321)):
-    """max - min of E_d over the windows of optimal plans of the particle problem."""
+    """max - min of E_d over the windows of optimal plans of the particle problem, and the
+    period-2 component of their multipliers (:func:`multiplier_alternation`)."""
     problem = CONVERGENCE_PROBLEMS["particle"]
     system = get_system("particle")
     cel = ContinuousEL(system)
@@ -871,7 +874,9 @@ def energy_along_plans(steps=(41, 81, 161, 321)):
         rows["h"].append(h)
         rows["mean"].append(float(E.mean()))
         rows["variation"].append(float(E.max() - E.min()))
+        rows.setdefault("multiplier_alternation", []).append(multiplier_alternation(res))
     rows["order_variation"] = fit_order(rows["N"], rows["variation"])
+    rows["order_multiplier_alternation"] = fit_order(rows["N"], rows["multiplier_alternation"])
     return rows
 
 
@@ -924,3 +929,17 @@ def multiplier_alternation(res) -> float:
     alt = lam[1:-1] - 0.5 * (lam[:-2] + lam[2:])
     inner = alt[N // 4 : 3 * N // 4]
     return float(np.max(np.abs(inner)) / np.max(np.abs(lam)))
+
+
+def forward_form_regularity(name: str, h_target=0.05):
+    """Singular values of the regularity matrix (9) on a window of an optimal plan with
+    the forward constraint of eq. (17): Phi_d(q_k-1, q_k, q_k+1) = mu(q_k)(q_k+1 - q_k)/h
+    does not depend on its first slot, so the block D1 Phi_d of (9) vanishes and (9) is
+    singular: Upsilon_d of sec. 2.3 is not defined for this discretisation."""
+    res = plan_for_structure(name, h_target, constraint_form="forward")
+    h = float(res.t[1] - res.t[0])
+    flow = DiscreteFlow(get_system(name), h, constraint_form="forward")
+    c = res.steps // 2
+    s = np.linalg.svd(flow.regularity_matrix(res.q[c - 1], res.q[c], res.q[c + 1], res.multipliers[c - 1]),
+                      compute_uv=False)
+    return {"h": h, "singular_values": s.tolist(), "relative_smallest": float(s[-1] / s[0])}
