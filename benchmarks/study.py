@@ -168,6 +168,7 @@ def part_symplecticity(cfg, out_dir, log):
     axes[1].set_xlabel("h")
     axes[2].set_title("k steps from the window at t = T/4 (h = 0.05)", fontsize=9)
     axes[2].set_xlabel("k")
+    axes[2].set_ylim(1e-17, 1e10)  # the bicycle contrast's orbit diverges (defect 1e17 and up)
     for ax in axes:
         ax.set_ylabel("|B^T (P^T W(x') P - W(x)) B| / |B^T W(x) B|")
         ax.grid(True, which="both", alpha=0.3)
