@@ -270,3 +270,34 @@ def test_time_limit_is_honoured():
     assert res.status == "time limit" and not res.success
     assert res.solve_time < 0.05 * 1.2 + 0.05
     assert "time limit" in res.message
+
+
+def test_bicycle_steering_singularity_is_refused():
+    """Y_1 of the bicycle carries tan(phi): boundary states at |phi| >= pi/2 are refused,
+    and a plan through the singularity is reported as a failure, not as a plan."""
+    planner = Planner(get_system("bicycle"), 25, PlannerOptions(constraint_form="forward"))
+    with pytest.raises(InvalidRequest, match="steering angle phi") as info:
+        planner.solve(BoundaryState([0, 0, 0, 2.0]), BoundaryState([1, 0, 0, 0]), 2.0)
+    assert info.value.field == "start.q"
+    # A converged point whose nodes pass |phi| = pi/2 must not be reported as solved:
+    # hand the result builder such a point (nodes of a plan with phi pushed past pi/2).
+    from vi_planner.core.solver import _Solve
+
+    ok = planner.solve(BoundaryState([0, 0, 0, 0]), BoundaryState([1, 0.1, 0, 0]), 3.0)
+    assert ok.success, ok.message
+    X = ok.q[2:-2].copy()
+    X[len(X) // 2, 3] = 2.0
+    h = ok.t[1] - ok.t[0]
+    fixed = (ok.q[0], ok.q[1], ok.q[-2], ok.q[-1])
+    ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
+    nu = np.zeros(len(planner._nu_pos))
+    res = planner._result("solved", X.ravel(), nu, 1, "newton", ctx, ok.t, 3.0,
+                          ok.start.q, ok.start.v, ok.goal.q, ok.goal.v, {})
+    assert not res.success and res.status == "solver failed"
+    assert "leaves the bicycle model's domain" in res.message
+
+
+def test_flow_refuses_the_forward_constraint():
+    with pytest.raises(InvalidRequest, match="centred constraint") as info:
+        DiscreteFlow(get_system("particle"), 0.1, constraint_form="forward")
+    assert info.value.field == "constraint_form"

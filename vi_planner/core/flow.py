@@ -44,6 +44,15 @@ class DiscreteFlow:
     ):
         if not (np.isfinite(h) and h > 0):
             raise InvalidRequest("h", f"must be a positive finite step, got {h!r}")
+        if constraint_form != "centred":
+            # eq. (17) attaches mu(q_k)(q_k+1 - q_k) to stage k; it does not depend on the
+            # stage's first node, so lambda_k+1 is absent from the Euler-Lagrange equation
+            # at node k and matrix (9) is singular for every state.
+            raise InvalidRequest(
+                "constraint_form",
+                "the discrete flow is defined for the centred constraint of sec. 3.2 only: with "
+                "the forward form of eq. (17) matrix (9) is singular everywhere",
+            )
         self.system = system
         self.model = DiscreteModel(system, constraint_form)
         self.h = float(h)

@@ -333,6 +333,8 @@ class Planner:
                     f"(allowed {self.options.velocity_tolerance:g}); give a velocity in the "
                     f"distribution D spanned by the control directions ({', '.join(s.control_names)})",
                 )
+            if s.domain_margin(q) <= 0:
+                raise InvalidRequest(f"{name}.q", f"outside the {s.name} model's domain: {s.domain_description}")
             out += [q, v]
         if weights is None:
             w = np.asarray(s.control_weights, float)
@@ -568,6 +570,10 @@ class Planner:
             path_q = Q.copy()
             path_v = V.copy()
         path_t[-1] = T  # exact end time despite round-off
+        if status == SOLVED and s.domain_margin(Q) <= 0:
+            # A converged plan through a singularity of the model is no plan.
+            status = SOLVER_FAILED
+            stats["note"] = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
         ok = status == SOLVED
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"

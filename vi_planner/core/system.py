@@ -54,6 +54,18 @@ class MechanicalSystem:
     translation_symmetries: tuple[int, ...] = ()
     #: Default control weights w passed to ``cost``.
     control_weights: tuple[float, ...] = ()
+    #: Optional ``domain(q) -> d`` whose entries must stay positive where the description
+    #: is valid (e.g. a steering angle short of the tan(phi) singularity), and its text.
+    domain: ca.Function | None = None
+    domain_description: str = ""
+
+    def domain_margin(self, q) -> float:
+        """min_i domain(q)_i over the rows of ``q`` (+inf without a domain)."""
+        if self.domain is None:
+            return float("inf")
+        q = np.atleast_2d(np.asarray(q, float))
+        d = np.asarray(self.domain.map(q.shape[0])(q.T), float)
+        return float(np.min(d))
 
     @property
     def n(self) -> int:
@@ -102,6 +114,8 @@ def make_system(
     pose_coordinates: Mapping[str, int] | None = None,
     description: str = "",
     translation_symmetries: Sequence[int] = (),
+    domain: Callable[[ca.SX], ca.SX] | None = None,
+    domain_description: str = "",
 ) -> MechanicalSystem:
     """Build a :class:`MechanicalSystem` from Python callables of CasADi symbols.
 
@@ -158,6 +172,8 @@ def make_system(
         controls=ca.Function(f"{name}_Y", [q], [Y]),
         cost=ca.Function(f"{name}_C", [q, qd, u, w_sym], [C]),
         control_weights=tuple(float(x) for x in w),
+        domain=ca.Function(f"{name}_domain", [q], [ca.vec(ca.SX(domain(q)))]) if domain else None,
+        domain_description=domain_description,
         normalization=normalization,
         params=dict(params or {}),
         pose_coordinates=dict(pose_coordinates or {}),

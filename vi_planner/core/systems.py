@@ -102,6 +102,9 @@ def bicycle(
         pose_coordinates={"x": 0, "y": 1, "yaw": 2},
         description="kinematic car (rear-axle reference, front-wheel steering)",
         translation_symmetries=(0, 1),
+        # Y_1 carries tan(phi): the description breaks down at |phi| = pi/2.
+        domain=lambda q: ca.cos(q[3]),
+        domain_description="the steering angle phi must stay within (-pi/2, pi/2), where tan(phi) is finite",
     )
 
 
