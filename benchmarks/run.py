@@ -76,16 +76,16 @@ PROBLEMS = {
 
 FULL = {
     "steps": [25, 50, 100, 200, 500, 1000, 2000],
-    "vi_reps": {25: 31, 50: 31, 100: 31, 200: 21, 500: 15, 1000: 11, 2000: 9},
-    "ipopt_reps": {25: 7, 50: 7, 100: 7, 200: 5, 500: 5, 1000: 3, 2000: 3},
-    "a_reps": {25: 7, 50: 7, 100: 7, 200: 5, 500: 3, 1000: 3, 2000: 3},
+    "vi_reps": {25: 41, 50: 41, 100: 41, 200: 31, 500: 21, 1000: 15, 2000: 11},
+    "ipopt_reps": {25: 9, 50: 9, 100: 9, 200: 7, 500: 5, 1000: 5, 2000: 3},
+    "a_reps": {25: 9, 50: 9, 100: 9, 200: 7, 500: 5, 1000: 3, 2000: 3},
     "b_intervals": [25, 50, 100, 200, 400, 800, 1600],
-    "b_reps": {25: 7, 50: 7, 100: 7, 200: 5, 400: 5, 800: 3, 1600: 3},
+    "b_reps": {25: 9, 50: 9, 100: 9, 200: 7, 400: 5, 800: 5, 1600: 3},
     "ref_segments": (200, 400),
-    "fresh_starts": 3,
-    "warm_starts": 3,
+    "fresh_starts": 5,
+    "warm_starts": 5,
     "requests": 1000,
-    "unicycle_requests": 300,
+    "unicycle_requests": 1000,
     "cold_requests": 300,
     "echo_requests": 300,
     "rss_every": 20,
@@ -794,7 +794,7 @@ def targets(res: dict) -> list[dict]:
             add("service round trip median, N=100", key, "<= 5 ms", m, m <= 5.0, "ms",
                 note=f"p95 {sec['round_trip_ms']['p95']:.2f} ms")
             g = sec.get("rss_growth_mib_per_1000_requests")
-            if g is not None:
+            if g is not None and sec["requests"] >= 1000:
                 add(f"node RSS not growing over {sec['requests']} requests", key,
                     "trend < 1 MiB / 1000 requests", g, abs(g) < 1.0, "MiB/1000 req",
                     note=f"RSS {sec['rss_mib_start']:.1f} -> {sec['rss_mib_end']:.1f} MiB, "
@@ -817,6 +817,89 @@ def fmt_ms(s, digits=None):
     return f"{m:.{d}f} [{s['min']:.{d}f}-{s['max']:.{d}f}]"
 
 
+def summary_table(res: dict) -> list[str]:
+    """The compact table for the top-level README: one row per target, one column per
+    system, measured value and verdict."""
+    verdict = {(t["target"], t["system"]): t for t in res["targets"]}
+    systems = list(res["solver"])
+
+    def cell(target, system, fmt):
+        t = verdict.get((target, system))
+        if t is None:
+            return "-"
+        return f"{fmt(t)} {'✅' if t['met'] else '❌'}"
+
+    def by_n(system, N):
+        return next((r for r in res["solver"][system]["vi"] if r["steps"] == N), None)
+
+    def ms(s):
+        return f"{s['median']:.3g} ms [{s['min']:.3g}-{s['max']:.3g}]"
+
+    head = "| | " + " | ".join(PROBLEMS[s]["label"].split(" (")[0] for s in systems) + " | target |"
+    rows = [head, "|---|" + "---|" * len(systems) + "---|"]
+
+    def row(label, cells, goal):
+        rows.append(f"| {label} | " + " | ".join(cells) + f" | {goal} |")
+
+    for N, lim in ((100, "≤ 2 ms"), (1000, "≤ 30 ms")):
+        row(f"solver, cold, N = {N}: median [min-max]",
+            [cell(f"cold solve median, N={N}", s, lambda t, s=s: ms(by_n(s, N)["cold_ms"])) for s in systems], lim)
+    row("growth cold time(N=2000) / time(N=200)",
+        [cell("growth time(N=2000)/time(N=200), cold", s, lambda t: f"{t['measured']:.1f}") for s in systems], "≤ 12")
+    row("warm re-plan (goal moved 1 %), N = 100: median, ratio to cold",
+        [cell("warm re-plan / cold solve, N=100", s,
+              lambda t, s=s: f"{by_n(s, 100)['warm_ms']['median']:.3g} ms, {t['measured']:.2f}") for s in systems],
+        "≤ 0.5 of cold")
+    row("warm / cold, worst over N = 25 ... 2000",
+        [cell("warm re-plan / cold solve, worst over all N", s, lambda t: f"{t['measured']:.2f}") for s in systems],
+        "≤ 0.5")
+    for N in (100, 1000):
+        cells = []
+        for s in systems:
+            sec = res["solver"][s]
+            a = next((r for r in sec["baseline_a"] if r["steps"] == N), None)
+            i = next((r for r in sec["ipopt_once"] if r["steps"] == N), None)
+            cells.append("-" if a is None or i is None else
+                         f"A {a['solve_ms']['median']:.3g} ms ({a['ratio_to_vi_cold']:.0f}x), "
+                         f"built once {i['cold_ms']['median']:.3g} ms ({i['ratio_to_vi_cold']:.1f}x)")
+        row(f"baselines at N = {N}: rebuilt per call (A) / NLP built once, IPOPT; (x slower than vi cold)",
+            cells, "far ahead of both")
+    for label, key in (("B's IPOPT call only", "cold solves, B = its IPOPT call only"),
+                       ("B's whole call", "cold solves, B = whole call"),
+                       ("warm re-plans", "warm re-plans (goal moved 1 %)")):
+        row(f"speed-up over B at equal accuracy, worst over the common range ({label})",
+            [cell(f"speed-up over baseline B at equal accuracy, {key}", s, lambda t: f"{t['measured']:.2g}x")
+             for s in systems], "≥ 2x")
+    node = res.get("node")
+    if node:
+        cells = []
+        for s in systems:
+            key = "particle_default" if s == "particle" else s
+            cells.append(cell("service round trip median, N=100", key,
+                              lambda t, key=key: f"{t['measured']:.3g} ms (p95 "
+                                                 f"{node['round_trip'][key]['round_trip_ms']['p95']:.3g} ms)"))
+        row("service round trip, N = 100, warm node: median (p95)", cells, "≤ 5 ms")
+        cells = []
+        for s in systems:
+            key = "particle_default" if s == "particle" else s
+            r = node["round_trip"].get(key)
+            cells.append(cell(f"node RSS not growing over {r['requests']} requests" if r else "", key,
+                              lambda t, r=r: f"{r['rss_mib_start']:.0f} -> {r['rss_mib_end']:.0f} MiB, peak "
+                                             f"{r['peak_rss_mib (VmHWM)']:.0f} MiB, trend {t['measured']:+.2f} MiB/1000"))
+        row("node RSS over 1000 requests", cells, "reported, not growing")
+        for kind in ("warm_cache", "empty_cache"):
+            row(f"node start to service ready, {kind.replace('_', ' ')}: median (max)",
+                [cell(f"node start to service ready ({kind.replace('_', ' ')})", "particle",
+                      lambda t: f"{t['measured']:.2f} s ({node['starts'][kind]['ready_s']['max']:.2f} s)")]
+                + ["(same node code)"] * (len(systems) - 1), "≤ 3 s")
+        fl = node.get("rclpy_floor")
+        if fl:
+            row("context: round trip to a trivial rclpy GetPlan server (same client)",
+                [f"{fl['round_trip_ms']['median']:.3g} ms (p95 {fl['round_trip_ms']['p95']:.3g} ms)"]
+                + [""] * (len(systems) - 1), "")
+    return rows
+
+
 def markdown(res: dict) -> str:
     lines = []
     env = res["environment"]
@@ -824,6 +907,10 @@ def markdown(res: dict) -> str:
                  f"{' (modified: ' + ', '.join(env['git_modified_files']) + ')' if env['git_modified_files'] else ''}, "
                  f"{env['cpus']} x {env['cpu']}, CasADi {env['casadi']}{', QUICK MODE' if res['quick'] else ''}. "
                  "Times: median [min-max] over the repeats, wall clock; ratios of medians from this run.")
+    lines.append("")
+    lines.append("**Summary** (✅ target met, ❌ missed; medians over the repeats of this run)")
+    lines.append("")
+    lines.extend(summary_table(res))
     lines.append("")
     lines.append("**Targets**")
     lines.append("")
@@ -1209,6 +1296,13 @@ def main(argv=None) -> int:
     (out_dir / "latest.json").write_text(json.dumps(res, indent=1) + "\n")
     (out_dir / "latest.md").write_text(markdown(res))
     plot(res, out_dir / "latest.png")
+    readme = ROOT / "benchmarks" / "README.md"
+    if not args.quick and out_dir.resolve() == (ROOT / "benchmarks" / "results").resolve() and readme.exists():
+        text = readme.read_text()
+        a, b = "<!-- results:begin -->", "<!-- results:end -->"
+        if a in text and b in text:
+            head, rest = text.split(a, 1)
+            readme.write_text(head + a + "\n" + markdown(res) + b + rest.split(b, 1)[1])
     log(f"done in {res['total_time_s']:.0f} s: {out_dir / 'latest.json'}, latest.png, latest.md")
     for t in res["targets"]:
         m = t["measured"]
