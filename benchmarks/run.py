@@ -84,8 +84,8 @@ FULL = {
     "ref_segments": (200, 400),
     "fresh_starts": 5,
     "warm_starts": 5,
-    "requests": 1000,
-    "unicycle_requests": 1000,
+    "requests": 2000,
+    "unicycle_requests": 2000,
     "cold_requests": 300,
     "echo_requests": 300,
     "rss_every": 20,
@@ -637,19 +637,23 @@ class RosBench:
         }
 
     @staticmethod
-    def rss_growth(n_idx, rss_kib) -> dict:
-        """RSS trend over the second half of the requests (the first half may still see
-        allocator and cache warm-up): least-squares slope, and the growth it predicts
-        over 1000 requests."""
-        half = n_idx >= n_idx[-1] / 2
-        if half.sum() < 3:
-            return {"rss_slope_kib_per_request": None, "rss_growth_mib_per_1000_requests": None}
-        slope = float(np.polyfit(n_idx[half], rss_kib[half], 1)[0])
-        return {
-            "rss_slope_kib_per_request": slope,
-            "rss_growth_mib_per_1000_requests": slope * 1000 / 1024,
-            "rss_change_mib_second_half": float(rss_kib[half][-1] - rss_kib[half][0]) / 1024,
-        }
+    def rss_growth(n_idx, rss_kib, window: int = 1000) -> dict:
+        """RSS change over the first ``window`` requests (includes warm-up: allocator
+        arenas, caches) and over the following ``window`` requests, plus the
+        least-squares trend over everything after the first window."""
+        def at(k):
+            return float(np.interp(k, n_idx, rss_kib)) / 1024
+
+        out = {"rss_window_requests": window,
+               "rss_change_mib_first_window": at(min(window, n_idx[-1])) - at(0),
+               "rss_change_mib_second_window": None, "rss_trend_mib_per_1000_after_first_window": None}
+        if n_idx[-1] >= 2 * window:
+            out["rss_change_mib_second_window"] = at(2 * window) - at(window)
+        late = n_idx >= window
+        if late.sum() >= 3:
+            out["rss_trend_mib_per_1000_after_first_window"] = float(
+                np.polyfit(n_idx[late], rss_kib[late], 1)[0]) * 1000 / 1024
+        return out
 
 
 def bench_node(cfg: dict, tmp: Path) -> dict:
@@ -793,11 +797,13 @@ def targets(res: dict) -> list[dict]:
             m = sec["round_trip_ms"]["median"]
             add("service round trip median, N=100", key, "<= 5 ms", m, m <= 5.0, "ms",
                 note=f"p95 {sec['round_trip_ms']['p95']:.2f} ms")
-            g = sec.get("rss_growth_mib_per_1000_requests")
-            if g is not None and sec["requests"] >= 1000:
-                add(f"node RSS not growing over {sec['requests']} requests", key,
-                    "trend < 1 MiB / 1000 requests", g, abs(g) < 1.0, "MiB/1000 req",
-                    note=f"RSS {sec['rss_mib_start']:.1f} -> {sec['rss_mib_end']:.1f} MiB, "
+            g = sec.get("rss_change_mib_second_window")
+            if g is not None:
+                w = sec["rss_window_requests"]
+                add(f"node RSS not growing over {w} requests (requests {w}..{2 * w})", key,
+                    f"change < 1 MiB over {w} requests", g, abs(g) < 1.0, "MiB",
+                    note=f"first {w} requests (warm-up): {sec['rss_change_mib_first_window']:+.2f} MiB; "
+                         f"RSS {sec['rss_mib_start']:.1f} -> {sec['rss_mib_end']:.1f} MiB over {sec['requests']}, "
                          f"peak (VmHWM) {sec['peak_rss_mib (VmHWM)']:.1f} MiB")
         for key in ("warm_cache", "empty_cache"):
             s = node["starts"].get(key)
@@ -883,10 +889,13 @@ def summary_table(res: dict) -> list[str]:
         for s in systems:
             key = "particle_default" if s == "particle" else s
             r = node["round_trip"].get(key)
-            cells.append(cell(f"node RSS not growing over {r['requests']} requests" if r else "", key,
-                              lambda t, r=r: f"{r['rss_mib_start']:.0f} -> {r['rss_mib_end']:.0f} MiB, peak "
-                                             f"{r['peak_rss_mib (VmHWM)']:.0f} MiB, trend {t['measured']:+.2f} MiB/1000"))
-        row("node RSS over 1000 requests", cells, "reported, not growing")
+            w = r["rss_window_requests"] if r else 1000
+            cells.append(cell(f"node RSS not growing over {w} requests (requests {w}..{2 * w})", key,
+                              lambda t, r=r: f"{t['measured']:+.2f} MiB (first 1000: "
+                                             f"{r['rss_change_mib_first_window']:+.2f}; peak "
+                                             f"{r['peak_rss_mib (VmHWM)']:.0f} MiB)"))
+        row("node RSS change over requests 1000..2000 (first 1000: warm-up), peak", cells,
+            "reported, not growing")
         for kind in ("warm_cache", "empty_cache"):
             row(f"node start to service ready, {kind.replace('_', ' ')}: median (max)",
                 [cell(f"node start to service ready ({kind.replace('_', ' ')})", "particle",
@@ -995,9 +1004,10 @@ def markdown(res: dict) -> str:
                     what, "service callback (node log, 1 ms res.)")
                 lines.append(f"| {key}: {label} (ms) | {v['median']:.2f} | {v['p95']:.2f} | "
                              f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
-            lines.append(f"| {key}: RSS start -> end, peak (MiB) | {r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} | "
-                         f"peak {r['peak_rss_mib (VmHWM)']:.1f} | trend {r['rss_growth_mib_per_1000_requests']:+.2f} "
-                         f"MiB/1000 req | {r['requests']} |")
+            c1, c2 = r.get("rss_change_mib_first_window"), r.get("rss_change_mib_second_window")
+            lines.append(f"| {key}: RSS start -> end (MiB); change over requests 0..1000, 1000..2000 | "
+                         f"{r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} | peak {r['peak_rss_mib (VmHWM)']:.1f} | "
+                         f"{c1:+.2f}, {'-' if c2 is None else f'{c2:+.2f}'} | {r['requests']} |")
     return "\n".join(lines) + "\n"
 
 
