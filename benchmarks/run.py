@@ -84,11 +84,11 @@ FULL = {
     "ref_segments": (200, 400),
     "fresh_starts": 5,
     "warm_starts": 5,
-    "requests": 2000,
-    "unicycle_requests": 2000,
+    "requests": 5000,
+    "unicycle_requests": 5000,
     "cold_requests": 300,
     "echo_requests": 300,
-    "rss_every": 20,
+    "rss_every": 50,
 }
 QUICK = {
     "steps": [25, 100, 200],
@@ -638,22 +638,26 @@ class RosBench:
 
     @staticmethod
     def rss_growth(n_idx, rss_kib, window: int = 1000) -> dict:
-        """RSS change over the first ``window`` requests (includes warm-up: allocator
-        arenas, caches) and over the following ``window`` requests, plus the
-        least-squares trend over everything after the first window."""
+        """RSS change over each block of ``window`` requests; the first block includes
+        warm-up (allocator arenas, caches).  The verdict uses the least-squares trend over
+        all requests after the first block: a leak of ~1 KiB per request shows as
+        ~1 MiB per 1000 requests, while a single allocator step (~1.7 MiB seen here) over
+        a 4000-request window moves the trend by well under that."""
         def at(k):
             return float(np.interp(k, n_idx, rss_kib)) / 1024
 
-        out = {"rss_window_requests": window,
-               "rss_change_mib_first_window": at(min(window, n_idx[-1])) - at(0),
-               "rss_change_mib_second_window": None, "rss_trend_mib_per_1000_after_first_window": None}
-        if n_idx[-1] >= 2 * window:
-            out["rss_change_mib_second_window"] = at(2 * window) - at(window)
+        last = int(n_idx[-1])
+        blocks = [at(min(k + window, last)) - at(k) for k in range(0, last, window)]
         late = n_idx >= window
-        if late.sum() >= 3:
-            out["rss_trend_mib_per_1000_after_first_window"] = float(
-                np.polyfit(n_idx[late], rss_kib[late], 1)[0]) * 1000 / 1024
-        return out
+        trend = (float(np.polyfit(n_idx[late], rss_kib[late], 1)[0]) * 1000 / 1024
+                 if late.sum() >= 3 and last >= 2 * window else None)
+        return {
+            "rss_window_requests": window,
+            "rss_change_mib_per_block": blocks,
+            "rss_change_mib_first_window": blocks[0] if blocks else None,
+            "rss_change_mib_after_first_window": at(last) - at(window) if last >= 2 * window else None,
+            "rss_trend_mib_per_1000_after_first_window": trend,
+        }
 
 
 def bench_node(cfg: dict, tmp: Path) -> dict:
@@ -797,14 +801,15 @@ def targets(res: dict) -> list[dict]:
             m = sec["round_trip_ms"]["median"]
             add("service round trip median, N=100", key, "<= 5 ms", m, m <= 5.0, "ms",
                 note=f"p95 {sec['round_trip_ms']['p95']:.2f} ms")
-            g = sec.get("rss_change_mib_second_window")
+            g = sec.get("rss_trend_mib_per_1000_after_first_window")
             if g is not None:
                 w = sec["rss_window_requests"]
-                add(f"node RSS not growing over {w} requests (requests {w}..{2 * w})", key,
-                    f"change < 1 MiB over {w} requests", g, abs(g) < 1.0, "MiB",
-                    note=f"first {w} requests (warm-up): {sec['rss_change_mib_first_window']:+.2f} MiB; "
-                         f"RSS {sec['rss_mib_start']:.1f} -> {sec['rss_mib_end']:.1f} MiB over {sec['requests']}, "
-                         f"peak (VmHWM) {sec['peak_rss_mib (VmHWM)']:.1f} MiB")
+                add(f"node RSS not growing (trend over requests {w}..{sec['requests']})", key,
+                    "< 1 MiB per 1000 requests", g, abs(g) < 1.0, "MiB/1000 req",
+                    note=f"change per 1000 requests: "
+                         + ", ".join(f"{c:+.2f}" for c in sec["rss_change_mib_per_block"])
+                         + f" MiB (the first block is warm-up); RSS {sec['rss_mib_start']:.1f} -> "
+                           f"{sec['rss_mib_end']:.1f} MiB, peak (VmHWM) {sec['peak_rss_mib (VmHWM)']:.1f} MiB")
         for key in ("warm_cache", "empty_cache"):
             s = node["starts"].get(key)
             if s and s["ready_s"]["median"] is not None:
@@ -889,13 +894,14 @@ def summary_table(res: dict) -> list[str]:
         for s in systems:
             key = "particle_default" if s == "particle" else s
             r = node["round_trip"].get(key)
-            w = r["rss_window_requests"] if r else 1000
-            cells.append(cell(f"node RSS not growing over {w} requests (requests {w}..{2 * w})", key,
-                              lambda t, r=r: f"{t['measured']:+.2f} MiB (first 1000: "
-                                             f"{r['rss_change_mib_first_window']:+.2f}; peak "
-                                             f"{r['peak_rss_mib (VmHWM)']:.0f} MiB)"))
-        row("node RSS change over requests 1000..2000 (first 1000: warm-up), peak", cells,
-            "reported, not growing")
+            name = (f"node RSS not growing (trend over requests {r['rss_window_requests']}..{r['requests']})"
+                    if r else "")
+            cells.append(cell(name, key, lambda t, r=r: f"{r['rss_mib_start']:.0f} -> {r['rss_mib_end']:.0f} MiB "
+                                                        f"(peak {r['peak_rss_mib (VmHWM)']:.0f}); first 1000 requests "
+                                                        f"{r['rss_change_mib_first_window']:+.1f} MiB, then "
+                                                        f"{t['measured']:+.2f} MiB/1000"))
+        row("node RSS over 5000 requests: start -> end (peak); trend after the first 1000", cells,
+            "reported; not growing")
         for kind in ("warm_cache", "empty_cache"):
             row(f"node start to service ready, {kind.replace('_', ' ')}: median (max)",
                 [cell(f"node start to service ready ({kind.replace('_', ' ')})", "particle",
@@ -1004,10 +1010,10 @@ def markdown(res: dict) -> str:
                     what, "service callback (node log, 1 ms res.)")
                 lines.append(f"| {key}: {label} (ms) | {v['median']:.2f} | {v['p95']:.2f} | "
                              f"{v['min']:.2f}-{v['max']:.2f} | {v['n']} |")
-            c1, c2 = r.get("rss_change_mib_first_window"), r.get("rss_change_mib_second_window")
-            lines.append(f"| {key}: RSS start -> end (MiB); change over requests 0..1000, 1000..2000 | "
+            blocks = ", ".join(f"{c:+.2f}" for c in r.get("rss_change_mib_per_block") or [])
+            lines.append(f"| {key}: RSS start -> end (MiB); change per 1000 requests | "
                          f"{r['rss_mib_start']:.1f} -> {r['rss_mib_end']:.1f} | peak {r['peak_rss_mib (VmHWM)']:.1f} | "
-                         f"{c1:+.2f}, {'-' if c2 is None else f'{c2:+.2f}'} | {r['requests']} |")
+                         f"{blocks} | {r['requests']} |")
     return "\n".join(lines) + "\n"
 
 
