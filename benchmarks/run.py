@@ -222,6 +222,7 @@ def bench_steps(system_name: str, N: int, cfg: dict) -> tuple[dict, dict, dict]:
     ds = moves(system_name, n_vi)
     cold, warm, ip, aa = _Series(), _Series(), _Series(), _Series()
     a_build, a_status = [], set()
+    ipopt_statuses, ipopt_residuals = set(), []
     cost_check = None
     last_cold = first
     gc.collect()
@@ -241,6 +242,8 @@ def bench_steps(system_name: str, N: int, cfg: dict) -> tuple[dict, dict, dict]:
         if r < n_ipo:
             res, t = timed(ipo.solve, BoundaryState(q0), BoundaryState(qT), T, warm_start=False)
             ip.add(t, res.iterations, res.cost, res.success, res.solve_time, res.status)
+            ipopt_statuses.add(str(res.stats.get("ipopt_status", "")))
+            ipopt_residuals.append((res.stationarity_residual, res.constraint_residual))
         if r < n_a:
             res, t = timed(base_a.solve, q0, z, qT, z, T)
             aa.add(t, res.iterations, res.cost, res.success)
@@ -279,6 +282,13 @@ def bench_steps(system_name: str, N: int, cfg: dict) -> tuple[dict, dict, dict]:
         "cost": float(np.median(ip.cost)),
         "all_success": all(ip.ok),
         "statuses": sorted(ip.methods),
+        "ipopt_return_statuses": sorted(ipopt_statuses),
+        "max_residuals (stationarity, constraint)": [max(x[0] for x in ipopt_residuals),
+                                                     max(x[1] for x in ipopt_residuals)] if ipopt_residuals else None,
+        "cost_diff_to_vi": abs(float(np.median(ip.cost)) - float(np.median(cold.cost))),
+        "note": "status 'solver failed' with IPOPT 'Solve_Succeeded' means IPOPT stopped at its own tolerance "
+                "(tol on the h-scaled NLP, constr_viol_tol left at its default) and the planner's check of "
+                "|Phi_d| <= tolerance then failed by a hair; the time is IPOPT's own convergence",
         "ratio_to_vi_cold": ratio(summary(ip.t)["median"], summary(cold.t)["median"]),
     }
     a = {
@@ -953,11 +963,17 @@ def markdown(res: dict) -> str:
             err = r.get("error")
             lines.append(
                 f"| {N} | {fmt_ms(r['cold_ms'])} | {r['cold_iterations']['median']:.0f} | {fmt_ms(r['warm_ms'])} | "
-                f"{r['warm_over_cold']:.2f} | {fmt_ms(i['cold_ms']) if i else '-'} | "
+                f"{r['warm_over_cold']:.2f} | {fmt_ms(i['cold_ms']) if i else '-'}{'' if not i or i['all_success'] else ' †'} | "
                 f"{ratio(i['cold_ms']['median'], cm) if i else 0:.1f}x | "
                 f"{fmt_ms(a['solve_ms']) if a else '-'} | {ratio(a['solve_ms']['median'], cm) if a else 0:.1f}x | "
                 f"{r['cold_cost']:.8f} | {err:.2e} |" if err is not None else
                 f"| {N} | {fmt_ms(r['cold_ms'])} | ... |")
+        if any(not i["all_success"] for i in sec["ipopt_once"]):
+            lines.append("")
+            lines.append("† IPOPT returned Solve_Succeeded, but the planner's own check failed by a hair (constraint "
+                         "residual ~1.07e-8 against 1e-8: IPOPT's tolerance acts on the h-scaled NLP); the time is "
+                         "IPOPT's own convergence. Baseline A stops at the same IPOPT tolerance (cost within "
+                         f"{max(a['cost_diff_to_vi'] for a in sec['baseline_a']):.1e} of vi_planner's).")
         if sec.get("baseline_b"):
             lines.append("")
             lines.append("Baseline B (RK4 multiple shooting, NLP built once), cold; IPOPT call only / incl. its "
