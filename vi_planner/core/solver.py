@@ -28,6 +28,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dgbsv as _dgbsv
+from scipy.linalg.lapack import dgbtrf as _dgbtrf
+from scipy.linalg.lapack import dgbtrs as _dgbtrs
 from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
 from .compiled import compile_function
@@ -48,12 +50,14 @@ METHODS = ("auto", "newton", "ipopt")
 MIN_STEPS = 5
 #: Steps of the coarse problem that seeds hard cold starts, and the Newton iterations a
 #: direct cold start gets before the coarse-to-fine start takes over.
-COARSE_STEPS = 24
+COARSE_STEPS = 16
+COARSE_CANDIDATES = 2
 DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
 #: Perturbations (amplitude, sign pattern seed) tried on the coarse problem; None is the
 #: plain interpolation (perturbed only if its constraint map is degenerate).
-MULTISTART = (None, (0.2, 0), (0.2, 1), (0.5, 2), (0.5, 3), (1.0, 4))
+MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
+#: (None is skipped when the fine interpolation was already found degenerate.)
 
 
 @dataclass(frozen=True)
@@ -415,12 +419,14 @@ class Planner:
                 result_state = (status, X, nu, ctx.iterations, "newton (warm)")
         X_best = None
         if result_state is None and not ctx.expired():
-            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes)
+            coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
+            # With a coarse start available, a degenerate interpolation is not perturbed
+            # here: the coarse start replaces it (and perturbs at the coarse level).
+            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturb=not coarse_ok)
             stats["guess_time_s"] = time.monotonic() - t_begin
             if newton_ok:
                 # A direct attempt; hard manoeuvres (parking) are handed on to the
                 # coarse-to-fine start below instead of being fought here.
-                coarse_ok = self.steps > 2 * COARSE_STEPS
                 status = None
                 if not (coarse_ok and ctx.degenerate):
                     # A manoeuvre whose straight interpolation is degenerate (parking, a
@@ -443,6 +449,8 @@ class Planner:
             ):
                 if result_state is not None:
                     stats["newton_status"] = result_state[0]
+                if ctx.degenerate and X_best is X:  # still the unperturbed interpolation
+                    X_best = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturbation=(0.2, 0))
                 status, X2, nu2, its, ipopt_status = ctx.ipopt(X_best)
                 stats["ipopt_status"] = ipopt_status
                 result_state = (status, X2, nu2, ctx.iterations, "ipopt")
@@ -461,14 +469,19 @@ class Planner:
 
     def _coarse_guess(self, ctx, p0, v0, pT, vT, T, t_nodes, w, stats):
         """Initial guess from a coarse problem (COARSE_STEPS steps) solved from the
-        starts in MULTISTART in turn; the first converged coarse plan is interpolated to
-        this grid and projected onto the fine constraints."""
+        starts in MULTISTART in turn; the cheapest of the first COARSE_CANDIDATES
+        converged coarse plans is interpolated to this grid and projected onto the fine
+        constraints.  (Small perturbations alone can settle in a poor local minimum: a
+        unicycle shifted sideways by 1 m found a 5x costlier plan from the 0.2 start.)"""
         self.warm_up(ipopt=False)
         coarse = self._coarse
         best = None
+        converged = 0
         for k, pert in enumerate(MULTISTART):
             if ctx.expired():
                 break
+            if pert is None and ctx.degenerate:
+                continue  # the fine interpolation was degenerate: so is the coarse one
             hc, fixed_c = coarse._step_and_fixed(p0, v0, pT, vT, T)
             cctx = _Solve(coarse, hc, w, fixed_c, ctx.deadline)
             _, tc = coarse.grid(T)
@@ -478,8 +491,11 @@ class Planner:
             if status != SOLVED:
                 continue
             cost = float(np.sum(cctx.evaluate(cctx.nodes(Xc), nuc)["obj"])) / cctx.h**3
-            best = (cost, cctx.nodes(Xc), tc, k)
-            break
+            if best is None or cost < best[0]:
+                best = (cost, cctx.nodes(Xc), tc, k)
+            converged += 1
+            if converged == COARSE_CANDIDATES:
+                break
         if best is None:
             stats["coarse_status"] = "no coarse start converged"
             return None
@@ -672,6 +688,7 @@ class _Solve:
         self.iterations = 0
         self.note = ""  # why Newton stopped, when the status alone does not say
         self._last_ev = None
+        self._proj_lu = None
         self.final_ev = None  # (X, evaluation) of a converged Newton solve
         self.degenerate = False  # the plain interpolation could not be projected
 
@@ -744,12 +761,13 @@ class _Solve:
         return vec[p._free_q], vec[p._nu_pos]
 
     # --- phases ---------------------------------------------------------
-    def cold_guess(self, p0, v0, pT, vT, T, t_nodes, perturbation=None):
+    def cold_guess(self, p0, v0, pT, vT, T, t_nodes, perturbation=None, perturb=True):
         """Hermite interpolation, perturbed, projected onto the discrete constraints.
 
         ``perturbation=(amplitude, seed)`` forces a perturbation of that relative size
         and sign pattern; by default the plain interpolation is projected, and perturbed
-        only when that fails."""
+        only when that fails (with ``perturb=False`` the degenerate interpolation is
+        returned as it is, and ``self.degenerate`` says so)."""
         p = self.p
         N, n = p.steps, p.system.n
         tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
@@ -769,6 +787,8 @@ class _Solve:
         self.degenerate = not ok
         if ok:
             return Xp
+        if not perturb:
+            return X
         # The straight interpolation is a degenerate point of the constraint map (e.g. a
         # rest-to-rest particle path with x = y = 0 cannot change z): perturb, project.
         return self.project(self._perturb(Xr, tt, p0, pT, 0.2, 0).ravel())[0]
@@ -791,11 +811,16 @@ class _Solve:
 
     def project(self, X, max_iter=50):
         """Gauss-Newton steps onto the discrete constraints, each the correction of least
-        second-difference energy."""
+        second-difference energy.
+
+        Chord variant: the banded LU of the first step is reused (a back substitution
+        per step) while it still shrinks the violation fourfold per step, and refreshed
+        otherwise; the last factorisation also serves :meth:`ls_multipliers`."""
         p = self.p
         tol = min(1e-10, p.options.tolerance)
         nu0 = np.zeros(len(p._nu_pos))
         history = []
+        lu = None
         for _ in range(max_iter):
             if self.expired():
                 break
@@ -804,15 +829,20 @@ class _Solve:
             cmax = float(np.max(np.abs(c), initial=0.0)) / self.h
             if cmax <= tol:
                 self._last_ev = (X, ev)
+                self._proj_lu = lu
                 return X, True
             # Gauss-Newton on a regular constraint map converges fast; no progress over
             # three steps means the linearisation is degenerate here: give up early.
             history.append(cmax)
             if not math.isfinite(cmax) or (len(history) > 3 and cmax > 0.5 * history[-4]):
                 break
+            if lu is None or (len(history) > 1 and cmax > 0.25 * history[-2]):
+                lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
+                if lu is None:
+                    break
             rhs = np.zeros(p._nvar)
             rhs[p._gn[p._mc]] = -c
-            d = self.lin_solve(self.kkt(ev, hessian=False, delta_nu=1e-14), rhs)
+            d = self.back_solve(lu, rhs)
             if d is None:
                 break
             dq, _ = self.split(d)
@@ -820,17 +850,33 @@ class _Solve:
             X = X + dq
         return X, False
 
+    def factor(self, ab):
+        bw = self.p._bw
+        lu, piv, info = _dgbtrf(ab, bw, bw, overwrite_ab=1)
+        return (lu, piv) if info == 0 else None
+
+    def back_solve(self, lu, rhs):
+        bw = self.p._bw
+        d, info = _dgbtrs(lu[0], bw, bw, rhs, lu[1])
+        return d if info == 0 and np.all(np.isfinite(d)) else None
+
     def ls_multipliers(self, X, ev=None):
+        """Least-squares multipliers in the smoothing metric (a starting value for Newton;
+        with the projection's factorisation when it just ended at this X)."""
         p = self.p
         if not p.system.m:
             return np.zeros(0)
+        lu = None
         if ev is None and self._last_ev is not None and self._last_ev[0] is X:
             ev = self._last_ev[1]  # the projection's last evaluation, at this very X
+            lu = self._proj_lu
         if ev is None:
             ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)))
         rhs = np.zeros(p._nvar)
         rhs[p._free_q] = -self.residual(ev, use_obj_only=True)[p._free_q]
-        d = self.lin_solve(self.kkt(ev, hessian=False, delta_nu=1e-14), rhs)
+        if lu is None:
+            lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
+        d = self.back_solve(lu, rhs) if lu is not None else None
         if d is None:
             return np.zeros(len(p._nu_pos))
         return self.split(d)[1]
