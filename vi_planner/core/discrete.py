@@ -101,6 +101,14 @@ class DiscreteModel:
         H, g = ca.hessian(lag, z)
         g_obj = ca.gradient(obj, z)
         J = ca.jacobian(con, z)
+        # First-order stage (no Hessian) for the initial-guess projection: ~3x cheaper.
+        self.stage_first_order = ca.Function(
+            "stage_first_order",
+            [z, nu, h, w, active],
+            [ca.densify(x) for x in (con, J, obj, g_obj)],
+            ["z", "nu", "h", "w", "active"],
+            ["c", "jac_c", "obj", "grad_obj"],
+        )
         # Dense outputs: the solver reads them through zero-copy numpy buffers.
         return ca.Function(
             "stage",

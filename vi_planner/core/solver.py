@@ -171,22 +171,19 @@ class _StageBuffers:
     ``Function.buffer`` writes straight into these arrays (CasADi's column-major layout
     is the C layout of the reversed shape)."""
 
-    def __init__(self, fmap: ca.Function, S: int, n: int, m: int, k: int):
+    def __init__(self, fmap: ca.Function, S: int, n: int, m: int, k: int, first_order=False):
         self.S, self.n, self.m = S, n, m
+        self.first_order = first_order
         self.z = np.zeros((S, 3 * n))
         self.nu = np.zeros((S, m))
         self.h = np.zeros(S)
         self.w = np.zeros((S, k))
         self.active = np.zeros(S)
-        self.out = [
-            np.zeros((S, 3 * n)),
-            np.zeros((S, 3 * n, 3 * n)),
-            np.zeros((S, m)),
-            np.zeros((S, 3 * n, m)),
-            np.zeros(S),
-            np.zeros((S, 3 * n)),
-            np.zeros((S, k)),
-        ]
+        if first_order:  # c, jac_c, obj, grad_obj
+            shapes = [(S, m), (S, 3 * n, m), (S,), (S, 3 * n)]
+        else:  # grad, hess, c, jac_c, obj, grad_obj, u
+            shapes = [(S, 3 * n), (S, 3 * n, 3 * n), (S, m), (S, 3 * n, m), (S,), (S, 3 * n), (S, k)]
+        self.out = [np.zeros(sh) for sh in shapes]
         self.buf, self.run = fmap.buffer()
         for i, a in enumerate((self.z, self.nu, self.h, self.w, self.active)):
             self.buf.set_arg(i, memoryview(a))
@@ -200,9 +197,12 @@ class _StageBuffers:
         self.w[...] = w
         self.active[...] = active
         self.run()
+        if self.first_order:
+            c, J, obj, g_obj = (a.copy() for a in self.out)
+            return {"c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj}
         g, H, c, J, obj, g_obj, u = (a.copy() for a in self.out)
         # H_s is symmetric, so its column-major block reads the same transposed.
-        return g, H, c, J.transpose(0, 2, 1), obj, g_obj, u
+        return {"g": g, "H": H, "c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj, "u": u}
 
 
 class Planner:
@@ -231,12 +231,14 @@ class Planner:
         n, m = system.n, system.m
         S = N - 1  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
         self._S = S
-        stage = self.model.stage
+        stage, stage1 = self.model.stage, self.model.stage_first_order
         self.compile_note = "interpreted"
         if self.options.compile:
             stage, self.compile_note = compile_function(stage)
+            stage1, _ = compile_function(stage1)
         self._stage_map = stage.map(S)
         self._stage_eval = _StageBuffers(self._stage_map, S, n, m, system.n_controls)
+        self._stage1_eval = _StageBuffers(stage1.map(S), S, n, m, system.n_controls, first_order=True)
         self._phi_map = self.model.Phi.map(S)
         active = np.ones(S)
         if self.options.constraint_form == "forward":
@@ -298,6 +300,7 @@ class Planner:
         # fixed nodes.
         d2 = np.array([1.0, -2.0, 1.0])
         self._smooth_stage = np.broadcast_to(np.kron(np.outer(d2, d2), np.eye(n)), (S, 3 * n, 3 * n))
+        self._smooth_vals = self._smooth_stage[self._mH]
         self._smooth_band = np.bincount(
             self._linq, weights=self._smooth_stage[self._mHq], minlength=(self._bwq + 1) * nq
         ).reshape(self._bwq + 1, nq)
@@ -702,16 +705,17 @@ class _Solve:
         Q[2 : N - 1] = np.asarray(X).reshape(N - 3, n)
         return Q
 
-    def evaluate(self, Q, nu):
-        """Stage quantities of the scaled problem at nodes Q, multipliers nu."""
+    def evaluate(self, Q, nu, first_order=False):
+        """Stage quantities of the scaled problem at nodes Q, multipliers nu
+        (``first_order``: only c, J, obj and grad_obj, without the Hessian)."""
         p = self.p
-        S, n, m = p._S, p.system.n, p.system.m
+        S, m = p._S, p.system.m
         Z = np.concatenate([Q[0:S], Q[1 : S + 1], Q[2 : S + 2]], axis=1)  # (S, 3n)
         NU = np.zeros(S * m)
         if m:
             NU[p._mc.ravel()] = nu
-        g, H, c, J, obj, g_obj, u = p._stage_eval(Z, NU.reshape(S, m), self.h, self.w, p._active)
-        return {"g": g, "H": H, "c": c, "J": J, "obj": obj, "g_obj": g_obj, "u": u}
+        fn = p._stage1_eval if first_order else p._stage_eval
+        return fn(Z, NU.reshape(S, m), self.h, self.w, p._active)
 
     def residual(self, ev, use_obj_only=False):
         p = self.p
@@ -738,12 +742,13 @@ class _Solve:
         puts S alone in place of H."""
         p = self.p
         if not hessian:
-            H = p._smooth_stage
+            Hv = p._smooth_vals
         elif delta_q:
-            H = ev["H"] + delta_q * p._smooth_stage
+            Hv = ev["H"][p._mH] + delta_q * p._smooth_vals
         else:
-            H = ev["H"]
-        vals = np.concatenate([H[p._mH], ev["J"][p._mA], ev["J"][p._mA]])
+            Hv = ev["H"][p._mH]
+        A = ev["J"][p._mA]
+        vals = np.concatenate([Hv, A, A])
         ab = np.bincount(p._lin, weights=vals, minlength=p._ab_rows * p._nvar)
         if delta_nu:
             ab[p._diag_nu] -= delta_nu
@@ -824,7 +829,7 @@ class _Solve:
         for _ in range(max_iter):
             if self.expired():
                 break
-            ev = self.evaluate(self.nodes(X), nu0)
+            ev = self.evaluate(self.nodes(X), nu0, first_order=True)
             c = ev["c"][p._mc]
             cmax = float(np.max(np.abs(c), initial=0.0)) / self.h
             if cmax <= tol:
@@ -871,7 +876,7 @@ class _Solve:
             ev = self._last_ev[1]  # the projection's last evaluation, at this very X
             lu = self._proj_lu
         if ev is None:
-            ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)))
+            ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)), first_order=True)
         rhs = np.zeros(p._nvar)
         rhs[p._free_q] = -self.residual(ev, use_obj_only=True)[p._free_q]
         if lu is None:
