@@ -54,6 +54,11 @@ COARSE_STEPS = 16
 COARSE_CANDIDATES = 2
 DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
+#: Grid sequencing: a cold solve with at least 4 * SEQUENCE_STEPS steps first solves the
+#: same request with SEQUENCE_STEPS steps, interpolates that plan (nodes and multipliers,
+#: cubic in time) to its own grid and starts Newton there; it then needs about as many
+#: iterations as a warm re-plan (2-3) instead of a full cold start.
+SEQUENCE_STEPS = 100
 #: Perturbations (amplitude, sign pattern seed) tried on the coarse problem; None is the
 #: plain interpolation (perturbed only if its constraint map is degenerate).
 MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
@@ -306,6 +311,7 @@ class Planner:
         ).reshape(self._bwq + 1, nq)
         self._ipopt = None
         self._coarse = None
+        self._sequence = None
         self._deadline_cb = None
         self._last = None  # (X, nu, boundary nodes) of the last successful solve
 
@@ -316,6 +322,9 @@ class Planner:
             self._coarse = Planner(
                 self.system, COARSE_STEPS, replace(self.options, method="newton", time_limit=None)
             )
+        if self.steps >= 4 * SEQUENCE_STEPS and self._sequence is None:
+            self._sequence = Planner(self.system, SEQUENCE_STEPS, replace(self.options, method="newton"))
+            self._sequence.warm_up(ipopt=False)
         if ipopt and self.options.method in ("auto", "ipopt"):
             self._ipopt_solver()
 
@@ -392,6 +401,8 @@ class Planner:
         horizon: float,
         weights=None,
         warm_start=True,
+        *,
+        deadline: float | None = None,
     ) -> PlanResult:
         """Plan from ``start`` to ``goal`` over ``horizon`` seconds.
 
@@ -399,11 +410,13 @@ class Planner:
         :class:`PlanResult` whose ``success``/``status`` say what happened.
         ``warm_start``: ``True`` reuses this planner's last successful solution,
         a :class:`PlanResult` of the same system and N is used as given, ``False`` is cold.
+        ``deadline`` (a ``time.monotonic()`` instant) applies when it is earlier than the
+        time limit, e.g. when this solve is one phase of a larger one.
         """
         t_begin = time.monotonic()
         p0, v0, pT, vT, T, w = self.validate(start, goal, horizon, weights)
         limit = self.options.time_limit
-        deadline = t_begin + limit if limit is not None else math.inf
+        deadline = min(t_begin + limit if limit is not None else math.inf, deadline or math.inf)
         h, t_nodes = self.grid(T)
         fixed = self.boundary_nodes(p0, v0, pT, vT, h)
         ctx = _Solve(self, h, w, fixed, deadline)
@@ -420,6 +433,18 @@ class Planner:
             stats["warm_newton_iterations"] = its
             if status == SOLVED:
                 result_state = (status, X, nu, ctx.iterations, "newton (warm)")
+        if (
+            result_state is None
+            and newton_ok
+            and self.steps >= 4 * SEQUENCE_STEPS
+            and not ctx.expired()
+        ):
+            seq = self._sequenced_guess(ctx, start, goal, T, weights, t_nodes, stats)
+            if seq is not None:
+                status, X1, nu1, its = ctx.newton(*seq, max_it)
+                stats["sequenced_newton_iterations"] = its
+                if status == SOLVED:
+                    result_state = (status, X1, nu1, ctx.iterations, "newton (sequenced)")
         X_best = None
         if result_state is None and not ctx.expired():
             coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
@@ -469,6 +494,26 @@ class Planner:
         if res.success:
             self._last = (X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed))
         return res
+
+    def _sequenced_guess(self, ctx, start, goal, T, weights, t_nodes, stats):
+        """(X, nu) on this grid from a cold solve with SEQUENCE_STEPS steps, or None."""
+        self.warm_up(ipopt=False)
+        res = self._sequence.solve(start, goal, T, weights=weights, warm_start=False, deadline=ctx.deadline)
+        ctx.iterations += res.iterations
+        stats["sequence_status"] = res.status
+        if not res.success:
+            return None
+        from scipy.interpolate import CubicSpline
+
+        N = self.steps
+        X = CubicSpline(res.t, res.q, axis=0)(t_nodes[2 : N - 1]).ravel()
+        if not self.system.m:
+            return X, np.zeros(0)
+        # Multipliers in the paper's convention are comparable across grids; the solver's
+        # scaled ones are lambda h^3 (see _result).
+        lam = CubicSpline(res.t[1:-1], res.multipliers, axis=0)(t_nodes[1:N])
+        nu = (lam[self._active > 0] * ctx.h**3).ravel()
+        return X, nu
 
     def _coarse_guess(self, ctx, p0, v0, pT, vT, T, t_nodes, w, stats):
         """Initial guess from a coarse problem (COARSE_STEPS steps) solved from the
@@ -1025,6 +1070,14 @@ class _Solve:
         ev = self.evaluate(self.nodes(X), nu)
         stat, cres = self.measures(ev)
         tol = p.options.tolerance
+        if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not (stat <= tol and cres <= tol):
+            # IPOPT's tolerance applies to its own scaling of the problem; a few Newton
+            # steps from its point bring our residuals below ours (quadratic convergence).
+            pst, Xn, nun, _ = self.newton(X, nu, 5)
+            if pst == SOLVED:
+                X, nu = Xn, nun
+                ev = self.final_ev[1]
+                stat, cres = self.measures(ev)
         if stat <= tol and cres <= tol:
             status = SOLVED
         elif ret in ("User_Requested_Stop", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
