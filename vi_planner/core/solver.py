@@ -309,6 +309,14 @@ class Planner:
         self._smooth_band = np.bincount(
             self._linq, weights=self._smooth_stage[self._mHq], minlength=(self._bwq + 1) * nq
         ).reshape(self._bwq + 1, nq)
+        qs = ca.SX.sym("q", n)
+        mu_dense = ca.Function("mu_dense", [qs], [ca.densify(system.constraints(qs))])
+        self._mu_q = np.zeros(n)
+        self._mu_out = np.zeros((n, m))  # column-major (m, n) = C-order (n, m)
+        mu_buf, self._mu_run = mu_dense.buffer()
+        mu_buf.set_arg(0, memoryview(self._mu_q))
+        mu_buf.set_res(0, memoryview(self._mu_out))
+        self._mu_buf = mu_buf  # keeps the buffer (and its views) alive
         self._ipopt = None
         self._coarse = None
         self._sequence = None
@@ -341,7 +349,7 @@ class Planner:
                 raise InvalidRequest(name, f"must be a BoundaryState, got {type(bsv).__name__}")
             q = self._vector(f"{name}.q", bsv.q)
             v = np.zeros(s.n) if bsv.v is None else self._vector(f"{name}.v", bsv.v)
-            viol = s.constraint_violation(q, v)
+            viol = self._constraint_violation(q, v)
             if viol > self.options.velocity_tolerance * max(1.0, float(np.max(np.abs(v)))):
                 raise InvalidRequest(
                     f"{name}.v",
@@ -359,6 +367,14 @@ class Planner:
             if np.any(w <= 0):
                 raise InvalidRequest("weights", f"control weights must be positive, got {w.tolist()}")
         return out[0], out[1], out[2], out[3], T, w
+
+    def _constraint_violation(self, q, v) -> float:
+        """|mu(q) v|_inf through a zero-copy buffer (a DM call costs ~50 us per request)."""
+        if not self.system.m:
+            return 0.0
+        self._mu_q[...] = q
+        self._mu_run()
+        return float(np.max(np.abs(self._mu_out.T @ v)))
 
     def _vector(self, field, value, size=None, what=None):
         size = self.system.n if size is None else size
