@@ -10,6 +10,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -248,3 +249,174 @@ def test_prune_keeps_the_newest(tmp_path):
     assert [p.name for p in removed] == names[:3]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[3:] + ["other.mcap"])
     assert mcap_log.prune(tmp_path, keep=0) == []
+
+
+# ------------------------------------------------------------------ the fast encoder
+
+
+def random_message(cls, rng, depth=0):
+    """An rclpy message of type ``cls`` with random contents: strings of odd lengths
+    (unicode too), sequences of 0..3 elements, every primitive type."""
+    import importlib
+
+    from rosidl_parser import definition as d
+
+    def value(t):
+        if isinstance(t, d.BasicType):
+            n = t.typename
+            if n == "boolean":
+                return bool(rng.integers(2))
+            if n == "octet":
+                return bytes([int(rng.integers(256))])
+            if n in ("float", "double"):
+                return float(rng.normal() * 1e3) if n == "double" else float(np.float32(rng.normal()))
+            if n == "char":
+                raise KeyError(n)
+            bits = int("".join(c for c in n if c.isdigit()))
+            lo, hi = (0, 2 ** bits) if n.startswith("uint") else (-2 ** (bits - 1), 2 ** (bits - 1))
+            return int(rng.integers(lo, hi, dtype=np.int64) if bits < 64 else rng.integers(0, 2 ** 62))
+        if isinstance(t, d.AbstractString) and not isinstance(t, d.AbstractWString):
+            return "".join(rng.choice(list("ab_☃é\\x7f")) for _ in range(int(rng.integers(0, 7))))
+        if isinstance(t, d.NamespacedType):
+            return random_message(getattr(importlib.import_module(".".join(t.namespaces)), t.name), rng, depth + 1)
+        raise KeyError(type(t).__name__)
+
+    msg = cls()
+    for (name, _), t in zip(cls.get_fields_and_field_types().items(), cls.SLOT_TYPES):
+        if isinstance(t, d.Array):
+            current = getattr(msg, name)
+            values = [value(t.value_type) for _ in range(t.size)]
+            if isinstance(current, np.ndarray):
+                current[:] = values
+            else:
+                setattr(msg, name, values)
+        elif isinstance(t, d.AbstractSequence):
+            top = t.maximum_size if isinstance(t, d.BoundedSequence) else 3
+            setattr(msg, name, [value(t.value_type) for _ in range(int(rng.integers(0, top + 1)) if depth < 3 else 0)])
+        else:
+            setattr(msg, name, value(t))
+    return msg
+
+
+def all_message_types():
+    import importlib
+
+    out = []
+    for pkg in ("std_msgs", "builtin_interfaces", "geometry_msgs", "nav_msgs", "trajectory_msgs",
+                "diagnostic_msgs", "sensor_msgs", "shape_msgs", "visualization_msgs"):
+        mod = importlib.import_module(f"{pkg}.msg")
+        out += [(f"{pkg}/msg/{n}", getattr(mod, n)) for n in sorted(dir(mod))
+                if isinstance(getattr(mod, n), type) and hasattr(getattr(mod, n), "get_fields_and_field_types")]
+    return out
+
+
+def test_fast_encoder_writes_mcap_ros2s_bytes():
+    """The generated encoder is a speed-up of mcap_ros2's, byte for byte, on every message
+    type of the installed common interfaces (random contents, 4 messages each)."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for type_name, cls in all_message_types():
+        fast = mcap_log._fast_encoder(type_name)
+        if fast is None:  # wstring / char: mcap_ros2's encoder is used for these
+            continue
+        slow = mcap_log._encoder(type_name)
+        for _ in range(4):
+            try:
+                msg = random_message(cls, rng)
+            except KeyError:
+                break
+            try:
+                expected = slow(mcap_log.to_plain(msg))
+            except (TypeError, ValueError):
+                continue  # e.g. byte[] as a list of bytes: mcap_ros2 cannot encode it at all
+            assert fast(msg) == expected, type_name
+            checked += 1
+    assert checked > 300
+
+
+def test_encoded_bytes_are_the_rmw_serialization():
+    """The node publishes the encoder's bytes as they are: rclpy must read them back."""
+    from rclpy.serialization import deserialize_message
+
+    rng = np.random.default_rng(5)
+    for cls in (PathMsg, JointTrajectory, DiagnosticStatus, Odometry, PoseStamped):
+        for _ in range(5):
+            msg = random_message(cls, rng)
+            assert deserialize_message(mcap_log.encode(msg), cls) == msg, cls.__name__
+
+
+def test_writer_logs_given_bytes_and_falls_back_for_odd_values(tmp_path):
+    msgs = sample_messages()
+    out = tmp_path / "run.mcap"
+    odd = DiagnosticStatus(message="a number for a string")
+    odd._name = 5  # the fast encoder fails on it; mcap_ros2's converts (str(5))
+    assert mcap_log.encode(odd) is None
+    with mcap_log.RunLogWriter(out) as w:
+        w.write("/p", msgs["/vi_planner/path"], T0, data=mcap_log.encode(msgs["/vi_planner/path"]))
+        w.write("/s", odd, T0)
+    log = mcap_log.read_run_log(out)
+    assert_same(log.by_topic("/p")[0].message, msgs["/vi_planner/path"])
+    assert log.by_topic("/s")[0].message.name == "5"
+
+
+# ------------------------------------------------------------------ background writing
+
+
+def test_log_queue_runs_jobs_in_order_after_their_gate():
+    import threading
+
+    done = []
+    q = mcap_log.LogQueue(maxsize=4)
+    gate = threading.Event()
+    q.submit(lambda: done.append(1), gate=gate)
+    q.submit(lambda: done.append(2))
+    assert not q.drain(0.2) and done == []  # job 1 waits for its gate, job 2 behind it
+    gate.set()
+    assert q.drain(10) and done == [1, 2] and q.pending() == 0
+
+
+def test_log_queue_applies_back_pressure_and_survives_failures():
+    import threading
+    import time
+
+    release = threading.Event()
+    errors = []
+    q = mcap_log.LogQueue(maxsize=2, on_error=errors.append)
+    q.submit(release.wait)  # taken by the thread: blocks it
+
+    def fail():
+        raise mcap_log.LogError("disk full")
+
+    q.submit(fail)
+    q.submit(lambda: None)  # the queue (2) is now full
+    t0 = time.monotonic()
+    blocked = threading.Thread(target=q.submit, args=(lambda: None,))
+    blocked.start()
+    blocked.join(0.3)
+    assert blocked.is_alive(), "submit to a full queue must wait"
+    release.set()
+    blocked.join(10)
+    assert not blocked.is_alive() and q.close(10)
+    assert errors == ["disk full"] and q.take_failures() == ["disk full"] and q.take_failures() == []
+    assert time.monotonic() - t0 < 10
+
+
+def test_prune_by_total_size_removes_the_oldest(tmp_path):
+    names = [f"2025010{i}T000000.000000Z_r-{i:04d}.mcap" for i in range(1, 7)]
+    for n in names:
+        (tmp_path / n).write_bytes(b"x" * 100)
+    (tmp_path / "notes.mcap").write_bytes(b"x" * 10_000)  # not a run log name: not counted
+    removed = mcap_log.prune(tmp_path, max_bytes=350)
+    assert [p.name for p in removed] == names[:3]
+    assert mcap_log.prune(tmp_path, keep=1, max_bytes=10_000) == [tmp_path / names[3], tmp_path / names[4]]
+    # The newest log stays even if it alone is over the limit.
+    assert mcap_log.prune(tmp_path, max_bytes=10) == [] and (tmp_path / names[5]).exists()
+
+
+def test_stale_part_files_are_removed(tmp_path):
+    old, fresh = tmp_path / "a.mcap.part", tmp_path / "b.mcap.part"
+    old.write_bytes(b"")
+    fresh.write_bytes(b"")
+    os.utime(old, (0, 0))
+    assert mcap_log.remove_stale_parts(tmp_path, older_than=60) == [old]
+    assert fresh.exists() and not old.exists()

@@ -17,6 +17,12 @@ A file is written as ``<name>.mcap.part`` and renamed when complete (footer and 
 written, data flushed to disk), so a process killed mid-request leaves at most a
 ``.part`` file and every ``.mcap`` in the directory is whole.
 
+Speed (a run log per request must not dominate a ~1 ms solve): messages are CDR-encoded
+by encoders generated once per type from the message definition (:func:`encode`; the
+same bytes as mcap_ros2's encoder, ~10x faster, which is also the serialized form the
+rmw publishes), definitions and hashes are cached per type, and :class:`LogQueue`
+lets a node finish its logs in a background thread.
+
 No ROS node code here: the writer takes message objects and plain dicts.
 """
 from __future__ import annotations
@@ -25,11 +31,15 @@ import datetime as _dt
 import functools
 import json
 import os
+import queue
 import re
+import struct
 import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import yaml
 from mcap.reader import make_reader
@@ -177,6 +187,206 @@ def _encoder(type_name: str):
     return serialize_dynamic(type_name, message_definition(type_name))[type_name]
 
 
+# --------------------------------------------------------------------------- fast CDR
+
+# Struct characters and sizes of the fixed-size primitives (CDR little endian, as the
+# mcap_ros2 encoder writes them).
+_PRIM_FMT = {
+    "bool": ("?", 1), "byte": ("B", 1), "int8": ("b", 1), "uint8": ("B", 1),
+    "int16": ("h", 2), "uint16": ("H", 2), "int32": ("i", 4), "uint32": ("I", 4),
+    "int64": ("q", 8), "uint64": ("Q", 8), "float32": ("f", 4), "float64": ("d", 8),
+}
+
+
+class _Unsupported(Exception):
+    """A definition the fast encoder does not handle (wstring): use mcap_ros2's."""
+
+
+def _u8(v):
+    # rclpy hands `byte` fields out as bytes of length 1.
+    return v[0] if isinstance(v, (bytes, bytearray)) else int(v)
+
+
+def _u8s(values):
+    return list(values) if isinstance(values, (bytes, bytearray)) else [_u8(v) for v in values]
+
+
+def _msgdefs(type_name: str) -> dict:
+    from mcap_ros2._dynamic import TimeDefinition, _for_each_msgdef
+
+    defs = {"builtin_interfaces/Time": TimeDefinition, "builtin_interfaces/Duration": TimeDefinition}
+
+    def add(name, short, spec):
+        defs[name] = spec
+        defs[short] = spec
+
+    _for_each_msgdef(type_name, message_definition(type_name), add)
+    return defs
+
+
+class _EncoderSource:
+    """Python source of one encoder function, generated from a message definition.
+
+    The generated code writes exactly the bytes of mcap_ros2's CDR encoder (same
+    alignment rules: each primitive aligned to its size, relative to the end of the
+    4-byte encapsulation header; nothing written for empty sequences), but packs each
+    run of consecutive fixed-size fields (nested messages flattened) with one
+    precompiled ``struct.Struct`` per alignment residue, instead of one Python call
+    per field.
+    """
+
+    def __init__(self, defs: dict):
+        self.defs = defs
+        self.lines: list[str] = []
+        self.consts: dict[str, Any] = {"_u8": _u8, "_u8s": _u8s, "_struct": struct}
+        self.run: list[tuple[str, int, str, int]] = []  # (struct char, size, expression, count)
+        self.n = 0
+
+    def name(self, prefix: str) -> str:
+        self.n += 1
+        return f"{prefix}{self.n}"
+
+    def emit(self, indent: int, line: str) -> None:
+        self.lines.append("    " * indent + line)
+
+    def flush(self, indent: int) -> None:
+        if not self.run:
+            return
+        structs = []
+        for residue in range(8):
+            fmt, offset = "<", residue
+            for char, size, _, count in self.run:
+                pad = -offset % size
+                fmt += "x" * pad + (f"{count}{char}" if count != 1 else char)
+                offset += pad + size * count
+            structs.append(struct.Struct(fmt))
+        values = ", ".join(expr for _, _, expr, _ in self.run)
+        run_name = self.name("_RUN")
+        if len({s.format for s in structs}) == 1:
+            self.consts[run_name] = structs[0]
+            self.emit(indent, f"b += {run_name}.pack({values})")
+        else:
+            self.consts[run_name] = tuple(structs)
+            self.emit(indent, f"b += {run_name}[(len(b) - 4) & 7].pack({values})")
+        self.run = []
+
+    def length(self, indent: int, expr: str) -> None:
+        """uint32 length prefix, aligned to 4 (len(b) - 4 and len(b) agree mod 4)."""
+        self.flush(indent)
+        self.consts.setdefault("_LEN", tuple(struct.Struct("<" + "x" * (-r % 4) + "I") for r in range(4)))
+        self.emit(indent, f"b += _LEN[len(b) & 3].pack({expr})")
+
+    def string(self, indent: int, expr: str) -> None:
+        s = self.name("s")
+        self.emit(indent, f"{s} = {expr}.encode()")
+        self.length(indent, f"len({s}) + 1")
+        self.emit(indent, f"b += {s}")
+        self.emit(indent, 'b += b"\\0"')
+
+    def message(self, spec, var: str, indent: int) -> None:
+        if not spec.fields:
+            self.run.append(("B", 1, "0", 1))  # ROS 2 gives empty messages one uint8
+        for f in spec.fields:
+            t = f.type
+            expr = f"{var}.{f.name}"
+            if t.type in ("wstring", "char"):  # rare; left to mcap_ros2's encoder
+                raise _Unsupported(t.type)
+            if not t.is_primitive_type():
+                sub = self.defs[f"{t.pkg_name}/{t.type}"]
+                if not t.is_array:
+                    self.message(sub, expr, indent)
+                    continue
+                seq = self.name("q")
+                self.flush(indent)
+                self.emit(indent, f"{seq} = {expr}")
+                if t.is_fixed_size_array():
+                    self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{f.name}')")
+                else:
+                    if t.is_upper_bound:
+                        self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
+                    self.length(indent, f"len({seq})")
+                item = self.name("e")
+                self.emit(indent, f"for {item} in {seq}:")
+                self.message(sub, item, indent + 1)
+                self.flush(indent + 1)
+                continue
+            if t.type == "string":
+                if not t.is_array:
+                    self.flush(indent)
+                    self.string(indent, expr)
+                    continue
+                seq = self.name("q")
+                self.flush(indent)
+                self.emit(indent, f"{seq} = {expr}")
+                if t.is_fixed_size_array():
+                    self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{f.name}')")
+                else:
+                    if t.is_upper_bound:
+                        self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
+                    self.length(indent, f"len({seq})")
+                item = self.name("e")
+                self.emit(indent, f"for {item} in {seq}:")
+                self.string(indent + 1, item)
+                continue
+            char, size = _PRIM_FMT[t.type]
+            conv = "_u8s" if t.type == "byte" else ""
+            if not t.is_array:
+                self.run.append((char, size, f"_u8({expr})" if t.type == "byte" else expr, 1))
+            elif t.is_fixed_size_array():
+                seq = self.name("q")
+                self.flush(indent)
+                self.emit(indent, f"{seq} = {conv}({expr})" if conv else f"{seq} = {expr}")
+                self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{f.name}')")
+                self.run.append((char, size, f"*{seq}", t.array_size))
+                self.flush(indent)
+            else:
+                seq = self.name("q")
+                self.flush(indent)
+                self.emit(indent, f"{seq} = {conv}({expr})" if conv else f"{seq} = {expr}")
+                if t.is_upper_bound:
+                    self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
+                self.length(indent, f"len({seq})")
+                self.emit(indent, f"if {seq}:")
+                if size > 1:
+                    self.emit(indent + 1, f'b += b"\\0" * ((4 - len(b)) & {size - 1})')
+                self.emit(indent + 1, f"b += _struct.pack('<%d{char}' % len({seq}), *{seq})")
+
+
+@functools.lru_cache(maxsize=None)
+def _fast_encoder(type_name: str):
+    """A compiled encoder for rclpy messages of ``type_name``, or None if unsupported."""
+    defs = _msgdefs(type_name)
+    pkg, _, name = _split_type(type_name)
+    src = _EncoderSource(defs)
+    try:
+        src.message(defs[f"{pkg}/{name}"], "m", 1)
+    except (_Unsupported, KeyError):
+        return None
+    src.flush(1)
+    code = "def encode(m):\n    b = bytearray(b'\\x00\\x01\\x00\\x00')\n" + "\n".join(src.lines) + "\n    return bytes(b)\n"
+    namespace = dict(src.consts)
+    exec(compile(code, f"<cdr encoder {type_name}>", "exec"), namespace)
+    encode = namespace["encode"]
+    encode.source = code
+    return encode
+
+
+def encode(msg: Any, type_name: str | None = None) -> bytes | None:
+    """CDR bytes of an rclpy message by the fast encoder; None if it cannot do the type.
+
+    The bytes are the serialized form the rmw layer uses as well (same layout as Fast
+    CDR; padding is zero, and nothing trails the last field), so they can be
+    published as they are (``Publisher.publish(bytes)``).
+    """
+    encoder = _fast_encoder(type_name or ros_type_name(msg))
+    if encoder is None:
+        return None
+    try:
+        return encoder(msg)
+    except Exception:  # an unexpected value type; the caller falls back
+        return None
+
+
 def ros_type_name(msg: Any) -> str:
     """'nav_msgs/msg/Path' for an rclpy message object."""
     module = type(msg).__module__.split(".")
@@ -223,7 +433,7 @@ def log_file_name(when: _dt.datetime, request_id: str) -> str:
 class _Channel:
     id: int
     type_name: str
-    encoder: Any
+    encoder: Any  # the fast encoder, None if the type needs mcap_ros2's
     count: int = 0
     sequence: int = 0
 
@@ -273,25 +483,39 @@ class RunLogWriter:
                 "topic_type_hash": type_hash(type_name),
             },
         )
-        ch = _Channel(channel_id, type_name, _encoder(type_name))
+        ch = _Channel(channel_id, type_name, _fast_encoder(type_name))
         self._channels[topic] = ch
         return ch
 
-    def write(self, topic: str, msg: Any, log_time_ns: int, type_name: str | None = None) -> None:
-        """Append one message (an rclpy message, or a plain dict with ``type_name``)."""
+    def write(self, topic: str, msg: Any, log_time_ns: int, type_name: str | None = None,
+              data: bytes | None = None) -> None:
+        """Append one message (an rclpy message, or a plain dict with ``type_name``);
+        ``data``: its CDR bytes from :func:`encode`, if the caller has them already."""
         type_name = type_name or ros_type_name(msg)
         ch = self._channel(topic, type_name)
-        data = ch.encoder(to_plain(msg) if not isinstance(msg, Mapping) else msg)
-        self._writer.add_message(
-            channel_id=ch.id, log_time=int(log_time_ns), publish_time=int(log_time_ns),
-            sequence=ch.sequence, data=data,
-        )
+        if data is None and ch.encoder is not None and not isinstance(msg, Mapping):
+            try:
+                data = ch.encoder(msg)
+            except Exception:  # an unexpected value type: mcap_ros2's encoder converts it
+                data = None
+        if data is None:
+            data = _encoder(type_name)(to_plain(msg) if not isinstance(msg, Mapping) else msg)
+        try:
+            self._writer.add_message(
+                channel_id=ch.id, log_time=int(log_time_ns), publish_time=int(log_time_ns),
+                sequence=ch.sequence, data=data,
+            )
+        except OSError as exc:  # a chunk is flushed to the file: ENOSPC and the like
+            raise LogError(f"cannot write run log {self.path}: {exc.strerror or exc}") from None
         ch.sequence += 1
         ch.count += 1
         self._times.append(int(log_time_ns))
 
     def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        try:
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        except OSError as exc:
+            raise LogError(f"cannot write run log {self.path}: {exc.strerror or exc}") from None
 
     def _bag_metadata(self) -> str:
         start = min(self._times) if self._times else 0
@@ -330,7 +554,9 @@ class RunLogWriter:
             "custom_data": {},
             "ros_distro": self.ros_distro,
         }
-        return _yaml(info)
+        # JSON is YAML (1.2 flow style), which rosbag2 reads with yaml-cpp; PyYAML's
+        # dumper cost 0.6 ms per run log, json 0.03 ms.
+        return json.dumps(info)
 
     def close(self) -> Path:
         """Write the rosbag2 record, footer and CRCs, sync, rename to the final name."""
@@ -371,19 +597,146 @@ class RunLogWriter:
             self.abort()
 
 
-def prune(log_dir: str | os.PathLike, keep: int) -> list[Path]:
-    """Delete the oldest run logs so that at most ``keep`` remain (0: keep all)."""
-    if keep <= 0:
+def _run_logs(log_dir: Path) -> list[tuple[str, int]]:
+    """(name, size) of the run logs in ``log_dir`` (``<UTC time>Z_<id>.mcap``), oldest first."""
+    out = []
+    try:
+        with os.scandir(log_dir) as entries:
+            for e in entries:
+                if e.name.endswith(".mcap") and "Z_" in e.name:
+                    try:
+                        out.append((e.name, e.stat(follow_symlinks=False).st_size))
+                    except OSError:
+                        pass  # removed meanwhile
+    except OSError:
         return []
-    files = sorted(Path(log_dir).glob("*Z_*.mcap"))
+    out.sort()
+    return out
+
+
+def prune(log_dir: str | os.PathLike, keep: int = 0, max_bytes: int = 0) -> list[Path]:
+    """Delete the oldest run logs until at most ``keep`` remain and they take at most
+    ``max_bytes`` (0: no limit).  The newest log is never deleted, so a single log
+    larger than ``max_bytes`` stays until the next one is written."""
+    if keep <= 0 and max_bytes <= 0:
+        return []
+    log_dir = Path(log_dir)
+    files = _run_logs(log_dir)
+    count, total = len(files), sum(size for _, size in files)
     removed = []
-    for path in files[: max(0, len(files) - keep)]:
+    for name, size in files[:-1]:
+        if (keep <= 0 or count <= keep) and (max_bytes <= 0 or total <= max_bytes):
+            break
         try:
-            path.unlink()
-            removed.append(path)
+            (log_dir / name).unlink()
+            removed.append(log_dir / name)
+        except FileNotFoundError:
+            pass  # someone else removed it
         except OSError:
-            pass  # someone else removed it, or it is not ours to remove
+            continue  # not ours to remove: it still counts
+        count, total = count - 1, total - size
     return removed
+
+
+def remove_stale_parts(log_dir: str | os.PathLike, older_than: float = 60.0) -> list[Path]:
+    """Delete ``*.mcap.part`` files not modified for ``older_than`` seconds: left by a
+    process killed while writing (a live writer finishes its file within a second)."""
+    removed = []
+    now = time.time()
+    try:
+        parts = list(Path(log_dir).glob("*.mcap.part"))
+    except OSError:
+        return removed
+    for part in parts:
+        try:
+            if now - part.stat().st_mtime > older_than:
+                part.unlink()
+                removed.append(part)
+        except OSError:
+            pass
+    return removed
+
+
+class LogQueue:
+    """Finishes run logs in one background thread, in the order they were submitted.
+
+    A job is a callable that writes and closes one run log.  ``submit`` blocks while
+    ``maxsize`` jobs are waiting, so a slow disk slows the caller down instead of
+    letting memory grow (back-pressure).  A job may wait for a ``gate`` event (the
+    node sets it once the service response is sent, so that the response is not
+    delayed by the log being written).  :meth:`drain` waits until every submitted
+    job is done (the node calls it before it exits on SIGINT).  Failures are kept for
+    :meth:`take_failures` and passed to ``on_error``; the thread never dies of one.
+    """
+
+    #: Longest wait for a gate; a response that is never sent does not hold logs back.
+    GATE_TIMEOUT = 0.5
+
+    def __init__(self, maxsize: int = 32, on_error: Callable[[str], None] | None = None):
+        self.maxsize = int(maxsize)
+        self._jobs: queue.Queue = queue.Queue(self.maxsize)
+        self._on_error = on_error
+        self._failures: list[str] = []
+        self._failures_lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="vi_planner_log", daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Callable[[], Any], gate: threading.Event | None = None) -> None:
+        """Queue one job; blocks while the queue is full."""
+        self._jobs.put((job, gate))
+
+    def pending(self) -> int:
+        """Jobs submitted and not finished yet."""
+        return self._jobs.unfinished_tasks
+
+    def _run(self) -> None:
+        while True:
+            item = self._jobs.get()
+            try:
+                if item is None:
+                    return
+                job, gate = item
+                if gate is not None:
+                    gate.wait(self.GATE_TIMEOUT)
+                job()
+            except Exception as exc:  # noqa: BLE001 - one bad log must not stop the others
+                self._fail(str(exc) or type(exc).__name__)
+            finally:
+                self._jobs.task_done()
+
+    def _fail(self, reason: str) -> None:
+        with self._failures_lock:
+            self._failures.append(reason)
+        if self._on_error is not None:
+            try:
+                self._on_error(reason)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def take_failures(self) -> list[str]:
+        """The failures since the last call, oldest first."""
+        with self._failures_lock:
+            out, self._failures = self._failures, []
+        return out
+
+    def drain(self, timeout: float | None = None) -> bool:
+        """Wait until every submitted job is done; False if ``timeout`` passed first."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._jobs.all_tasks_done:
+            while self._jobs.unfinished_tasks:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return False
+                self._jobs.all_tasks_done.wait(remaining)
+        return True
+
+    def close(self, timeout: float | None = None) -> bool:
+        """Drain, then stop the thread; False if the jobs did not finish in time."""
+        done = self.drain(timeout)
+        if done:
+            self._jobs.put(None)
+            self._thread.join(timeout)
+        return done
 
 
 # --------------------------------------------------------------------------- reading
