@@ -243,6 +243,63 @@ def test_controls_are_effort_at_time_from_start(systems):
     assert cv.controls_message(s, None, "map", 0).points == []
 
 
+# The builders fill message slots directly (for speed); the result must be exactly what
+# the constructors give.  These are the old, constructor-based conversions.
+def reference_path(system, result, frame_id, start_ns):
+    from nav_msgs.msg import Path
+
+    path = Path()
+    path.header.frame_id = frame_id
+    path.header.stamp = cv.ns_to_stamp(start_ns)
+    coords = system.pose_coordinates
+    for t, q in zip(np.asarray(result.path_t, float), np.asarray(result.path_q, float)):
+        p = PoseStamped()
+        p.header.frame_id = frame_id
+        p.header.stamp = cv.ns_to_stamp(start_ns + int(round(t * 1e9)))
+        for axis in "xyz":
+            if axis in coords:
+                setattr(p.pose.position, axis, float(q[coords[axis]]))
+        if "yaw" in coords:
+            p.pose.orientation = cv.quaternion_from_yaw(float(q[coords["yaw"]]))
+        path.poses.append(p)
+    return path
+
+
+def reference_controls(system, result, frame_id, start_ns):
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    traj = JointTrajectory()
+    traj.header.frame_id = frame_id
+    traj.header.stamp = cv.ns_to_stamp(start_ns)
+    traj.joint_names = list(system.control_names)
+    for t, u in zip(np.asarray(result.u_t, float), np.asarray(result.u, float)):
+        point = JointTrajectoryPoint()
+        point.effort = [float(x) for x in np.atleast_1d(u)]
+        point.time_from_start = cv.seconds_to_duration(t)
+        traj.points.append(point)
+    return traj
+
+
+@pytest.mark.parametrize("name", ["particle", "unicycle", "bicycle"])
+def test_fast_builders_give_the_constructors_messages(systems, name):
+    from nav_msgs.msg import Path
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    s = systems[name]
+    res = fake_result(s)
+    res.path_t = np.linspace(0.0, 2.0, 7) + np.array([0, 0.5e-9, 1.5e-9, 2.5e-9, 1e-3, 0.3333333, 0])
+    res.path_q = np.random.default_rng(3).normal(size=(7, s.n)) * 10
+    for start_ns in (0, 1_700_000_000 * SEC + 999_999_999):
+        path = cv.path_message(s, res, "map", start_ns)
+        assert path == reference_path(s, res, "map", start_ns)
+        assert deserialize_message(serialize_message(path), Path) == path  # rclpy's C side reads it
+        controls = cv.controls_message(s, res, "odom", start_ns)
+        assert controls == reference_controls(s, res, "odom", start_ns)
+        assert deserialize_message(serialize_message(controls), JointTrajectory) == controls
+    assert cv._slots_match(PoseStamped)  # else the fast path is silently not used
+
+
 def test_status_levels_and_values():
     ok = cv.status_message(True, "fine", {"system": "unicycle", "cost": 0.1 + 0.2, "iterations": 3})
     assert ok.level == DiagnosticStatus.OK and cv.status_level(ok) == 0
