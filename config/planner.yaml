@@ -37,6 +37,10 @@
     log_dir: "~/.ros/vi_planner/runs"
     # keep at most this many run logs in log_dir, deleting the oldest (0: keep all); in [0, 1e+06]
     log_max_files: 0
+    # keep the run logs in log_dir within this many bytes, deleting the oldest (0: no limit); in [0, 1e+15]
+    log_max_bytes: 0
+    # run logs waiting to be written in the background; when full, requests wait (back-pressure); a SIGKILL loses at most these; in [1, 10000] (read-only)
+    log_queue_size: 32
     # nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty; non-empty (read-only)
     odom_topic: "odom"
     # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]

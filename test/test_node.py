@@ -483,7 +483,7 @@ def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason)
 
 def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
     """SIGINT during a solve: that request is still answered and logged, exit code 0.
-    SIGKILL during a solve: the earlier logs are intact, the killed one is only a .part."""
+    SIGKILL during a solve: the earlier logs are intact, the killed one has no .mcap."""
     logs = tmp_path / "logs"
     params = {"system": "bicycle", "warm_start": False, "steps": 1000}
     procs = {sig: NodeProcess(tmp_path, f"/life_{sig.name}", {**params, "log_dir": str(logs / sig.name)})
@@ -517,7 +517,9 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
     sigint_logs = sorted((logs / "SIGINT").glob("*.mcap"))
     sigkill_logs = sorted((logs / "SIGKILL").glob("*.mcap"))
     assert len(sigint_logs) == 3, procs[signal.SIGINT].output()
-    assert len(sigkill_logs) == 2 and len(list((logs / "SIGKILL").glob("*.mcap.part"))) == 1
+    # The killed request's run log was never started (logs are written after the
+    # response); a kill while the log thread writes leaves at most a .part file.
+    assert len(sigkill_logs) == 2 and len(list((logs / "SIGKILL").glob("*.mcap.part"))) <= 1
     levels = [cv.status_level(mcap_log.read_run_log(f).topic_ending("/status").message)  # CRCs checked
               for f in sigint_logs + sigkill_logs]
     # The request in flight at SIGINT was logged, with the outcome its response had.

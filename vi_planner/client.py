@@ -108,8 +108,9 @@ class PlanClient:
         plan = future.result().plan
         stamp = stamp_to_ns(plan.header.stamp)
 
-        # The topics are published before the response is sent, but arrive on their own
-        # connections; match them to this request by the plan's start stamp.
+        # The node publishes the topics right after the response (once the run log is
+        # written), on their own connections; match them to this request by the plan's
+        # start stamp.
         def find(msgs, key):
             return next((m for m in reversed(msgs) if key(m)), None)
 

@@ -11,11 +11,20 @@ service group is mutually exclusive (requests are served one at a time) and the 
 is additionally guarded by a lock, because it is not thread-safe and parameter changes
 may rebuild it.
 
+After the response: the service callback only plans and builds the response.  Once
+the response is sent, one background thread (:class:`vi_planner.mcap_log.LogQueue`)
+writes the request's run log, then publishes ``~/path``, ``~/controls`` and ``~/status``
+(so a status names a file that is already complete, or says why there is none) and
+logs one line.  The queue is bounded (``log_queue_size``): when it is full, the next
+request waits (back-pressure).  SIGINT/SIGTERM drain it before the node exits; a
+SIGKILL loses at most the logs still queued, and never leaves a partial ``.mcap``.
+
 Run:  ``vi_planner_node --ros-args -p system:=unicycle``  (or ``python -m vi_planner.node``)
 """
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import json
 import os
 import signal
@@ -69,6 +78,27 @@ LATCHED = QoSProfile(
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service")
 
 
+def _raw_publishing_works() -> bool:
+    """True if bytes from mcap_log.encode deserialize to the same messages in this rmw.
+
+    Then the node publishes those bytes (one encoding serves topic and run log)
+    instead of handing rclpy the message object to convert again."""
+    from diagnostic_msgs.msg import KeyValue
+    from rclpy.serialization import deserialize_message
+
+    path = conversions.empty_path("map", 1_700_000_000_123_456_789)
+    path.poses = [conversions.pose_stamped("odom", 1, 2, 0.5, -1.5, 2.5, 0.0, 0.0, 0.6, 0.8)]
+    controls = conversions.controls_message(None, None, "map", 5)
+    controls.joint_names = ["a", "bc"]
+    controls.points = [conversions.trajectory_point([1.5, -2.0], 0, 7)]
+    status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/x", message="é",
+                              values=[KeyValue(key="k", value="v")])
+    try:
+        return all(deserialize_message(mcap_log.encode(m), type(m)) == m for m in (path, controls, status))
+    except Exception:  # noqa: BLE001 - then publish message objects
+        return False
+
+
 class StartupError(Exception):
     """Bad start-up configuration; ``str()`` is the one-line reason."""
 
@@ -110,6 +140,19 @@ class PlannerNode(Node):
         self._service = self.create_service(
             GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup()
         )
+        # Run logs are written by a background thread once the response is sent: the
+        # executor calls srv.send_response(response, header) right after _on_plan
+        # returns, and this wrapper then opens the gate of that request's log job.
+        self._logs = mcap_log.LogQueue(
+            self._values["log_queue_size"],
+            on_error=lambda reason: self.get_logger().error(f"after a response: {reason}"),
+        )
+        self._response_sent = None
+        self._rclpy_send_response = self._service.send_response
+        self._service.send_response = self._send_response
+        self._publish_raw = _raw_publishing_works()
+        # .part files a killed node left behind (a live writer finishes within a second).
+        mcap_log.remove_stale_parts(self._log_dir(), older_than=60.0)
         self._names = {
             "node": self.get_fully_qualified_name(),
             "service": self.resolve_service_name("~/plan"),
@@ -205,13 +248,7 @@ class PlannerNode(Node):
             odom, odom_received_ns, odom_count = self._odom, self._odom_received_ns, self._odom_count
         odom_requested = request.start.header.frame_id == ""
 
-        log_dir = self._log_dir(values)
-        log_path = log_dir / mcap_log.log_file_name(dt.datetime.now(dt.timezone.utc), request_id)
-        log_error = ""
-        try:
-            writer = mcap_log.RunLogWriter(log_path)
-        except mcap_log.LogError as exc:
-            writer, log_error = None, str(exc)
+        log_path = self._log_dir(values) / mcap_log.log_file_name(dt.datetime.now(dt.timezone.utc), request_id)
 
         with self._planner_lock:
             try:
@@ -229,57 +266,73 @@ class PlannerNode(Node):
         with self._odom_lock:
             odom_during_plan = self._odom_count - odom_count
         outcome.values.update(
-            request_id=request_id,
-            mcap_file=str(log_path) if writer else "",
-            log_error=log_error,
+            request_id=request_id, mcap_file=str(log_path), log_error="",
             odometry_during_plan=odom_during_plan,
         )
-        status = outcome.status_msg(name=self._names["node"])
-        if writer is not None:
-            # Only names cached at start-up are used from here on: a SIGINT during the
-            # solve shuts the context down, and the run log must still be completed.
-            try:
-                self._write_log(writer, request, odom if odom_requested else None, received_ns,
-                                outcome, status, time.time_ns(), values, request_id, now_ns,
-                                odom_received_ns)
-                mcap_log.prune(log_dir, values["log_max_files"])
-            except Exception as exc:
-                writer.abort()
-                # The file is gone; the published status must not point at it.
-                outcome.values.update(mcap_file="", log_error=f"run log not written: {exc}")
-                status = outcome.status_msg(name=self._names["node"])
-        if outcome.values["log_error"]:
-            status.message += f" [{outcome.values['log_error']}]"
-
-        line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
-                f"{(time.time_ns() - received_ns) * 1e-6:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
-        try:
-            self._path_pub.publish(outcome.path)
-            self._controls_pub.publish(outcome.controls)
-            self._status_pub.publish(status)
-            # Two call sites: an rclpy logger call site must keep one severity.
-            if outcome.ok:
-                self.get_logger().info(line)
-            else:
-                self.get_logger().warning(line)
-        except Exception:  # shutting down: nobody left to publish to
-            print(f"vi_planner: {line} (not published: shutting down)", file=sys.stderr)
+        callback_ms = (time.time_ns() - received_ns) * 1e-6
+        sent = threading.Event()
+        self._response_sent = sent
+        # The run log, publishing and the node's log line come after the response (the
+        # background thread waits for the gate `sent`), off the caller's path.
+        # Blocks while log_queue_size jobs are waiting: back-pressure.
+        self._logs.submit(functools.partial(
+            self._after_response, log_path, request, odom if odom_requested else None, received_ns,
+            outcome, values, request_id, now_ns, odom_received_ns, callback_ms,
+        ), gate=sent)
         response.plan = outcome.path
         return response
 
-    def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> conversions.Outcome:
-        frame_id = values["frame_id"]
-        outcome_values = {k: "" for k in conversions.STATUS_KEYS}
-        outcome_values.update(system=values["system"], status="internal error", plan_start_ns=now_ns)
-        return conversions.Outcome(
-            ok=False, status="internal error",
-            message=f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
-            values=outcome_values,
-            path=conversions.empty_path(frame_id, now_ns),
-            controls=conversions.controls_message(None, None, frame_id, now_ns),
-        )
+    def _after_response(self, log_path, request, odom, received_ns, outcome, values,
+                        request_id, now_ns, odom_received_ns, callback_ms) -> None:
+        """Log thread, once the response is sent: write the run log, then publish the
+        latched topics and log one line.
 
-    def _write_log(self, writer, request, odom, received_ns, outcome, status, done_ns,
+        The run log comes first so that the published status is true: once a client has
+        the status, the file it names exists (complete); if the file could not be
+        written, ``mcap_file`` is empty and the status message and ``log_error`` say
+        why.  Only names cached at start-up are used: the node may be shutting down
+        (SIGINT) while queued requests are finished."""
+        done_ns = time.time_ns()
+        names = self._names
+        status = outcome.status_msg(name=names["node"])
+        # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
+        # expects) and the same bytes are logged and published.
+        encoded = {key: mcap_log.encode(msg) for key, msg in
+                   (("path", outcome.path), ("controls", outcome.controls), ("status", status))}
+        writer = None
+        try:
+            writer = mcap_log.RunLogWriter(log_path)
+            self._write_log(writer, request, odom, received_ns, outcome, status, encoded,
+                            done_ns, values, request_id, now_ns, odom_received_ns)
+        except Exception as exc:  # noqa: BLE001 - the request is answered; report, go on
+            if writer is not None:
+                writer.abort()
+            reason = str(exc) if isinstance(exc, mcap_log.LogError) else \
+                f"cannot write run log {log_path}: {type(exc).__name__}: {exc}"
+            outcome.values.update(mcap_file="", log_error=reason)
+            status = outcome.status_msg(name=names["node"])
+            status.message += f" [{reason}]"
+            encoded["status"] = mcap_log.encode(status)
+        finally:
+            if writer is not None:
+                mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
+        line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
+                f"{callback_ms:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
+        try:
+            for key, pub, msg in (("path", self._path_pub, outcome.path),
+                                  ("controls", self._controls_pub, outcome.controls),
+                                  ("status", self._status_pub, status)):
+                pub.publish(encoded[key] if self._publish_raw and encoded[key] is not None else msg)
+            # Two call sites: an rclpy logger call site must keep one severity.
+            if outcome.ok and not outcome.values["log_error"]:
+                self.get_logger().info(line)
+            else:
+                self.get_logger().warning(line + (f" [{outcome.values['log_error']}]"
+                                                  if outcome.values["log_error"] else ""))
+        except Exception as exc:  # noqa: BLE001 - shutting down: nobody left to publish to
+            print(f"vi_planner: {line} (not published: {type(exc).__name__}: {exc})", file=sys.stderr)
+
+    def _write_log(self, writer, request, odom, received_ns, outcome, status, encoded, done_ns,
                    values, request_id, now_ns, odom_received_ns) -> None:
         names = self._names
         writer.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters(values))
@@ -297,10 +350,35 @@ class PlannerNode(Node):
         writer.write(f"{names['node']}/request/goal", request.goal, received_ns)
         if odom is not None:
             writer.write(names["odom"], odom, received_ns)
-        writer.write(names["path"], outcome.path, done_ns)
-        writer.write(names["controls"], outcome.controls, done_ns)
-        writer.write(names["status"], status, done_ns)
+        writer.write(names["path"], outcome.path, done_ns, data=encoded["path"])
+        writer.write(names["controls"], outcome.controls, done_ns, data=encoded["controls"])
+        writer.write(names["status"], status, done_ns, data=encoded["status"])
         writer.close()
+
+    def _send_response(self, response, header) -> None:
+        """Service.send_response, then let the background writer start on this request's log."""
+        try:
+            self._rclpy_send_response(response, header)
+        finally:
+            sent, self._response_sent = self._response_sent, None
+            if sent is not None:
+                sent.set()
+
+    def finish_logs(self, timeout: float) -> bool:
+        """Write every run log still queued (SIGINT/SIGTERM path); False on timeout."""
+        return self._logs.close(timeout)
+
+    def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> conversions.Outcome:
+        frame_id = values["frame_id"]
+        outcome_values = {k: "" for k in conversions.STATUS_KEYS}
+        outcome_values.update(system=values["system"], status="internal error", plan_start_ns=now_ns)
+        return conversions.Outcome(
+            ok=False, status="internal error",
+            message=f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
+            values=outcome_values,
+            path=conversions.empty_path(frame_id, now_ns),
+            controls=conversions.controls_message(None, None, frame_id, now_ns),
+        )
 
 
 def _spin(executor, stop: threading.Event, errors: list) -> None:
@@ -357,6 +435,9 @@ def main(argv=None) -> int:
             if tracker is not None:
                 tracker.wait(node._values["time_limit"] + 10.0 if node is not None else 10.0)
         if node is not None:
+            # Run logs still queued are written before the node goes away.
+            if not node.finish_logs(60.0):
+                print("vi_planner: run logs still queued after 60 s; giving up on them", file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
     if errors:

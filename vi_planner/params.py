@@ -148,6 +148,17 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         min=0, max=1000000,
     ),
     ParamSpec(
+        "log_max_bytes", int, 0,
+        "keep the run logs in log_dir within this many bytes, deleting the oldest (0: no limit)",
+        min=0, max=10**15,
+    ),
+    ParamSpec(
+        "log_queue_size", int, 32,
+        "run logs waiting to be written in the background; when full, requests wait (back-pressure); "
+        "a SIGKILL loses at most these",
+        min=1, max=10000, read_only=True,
+    ),
+    ParamSpec(
         "odom_topic", str, "odom",
         "nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty",
         constraints="non-empty", read_only=True,
@@ -304,3 +315,26 @@ def markdown_table(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
             f"{'yes' if s.read_only else 'no'} | {s.description} |"
         )
     return "\n".join(rows)
+
+
+_CONFIG_HEADER = """\
+# vi_planner_node parameters: every parameter with its default (see README, "Parameters").
+# Use:  vi_planner_node --ros-args --params-file config/planner.yaml
+# Values here are the built-in defaults, so this file changes nothing until you edit it.
+/**/vi_planner:  # any namespace
+  ros__parameters:
+"""
+
+
+def config_yaml(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
+    """config/planner.yaml: each parameter's default, its description and rule as a comment
+    (regenerate with ``python -c "from vi_planner.params import config_yaml; print(config_yaml(), end='')"``)."""
+    import yaml
+
+    lines = [_CONFIG_HEADER.rstrip("\n")]
+    for s in specs:
+        rule = s.rule()
+        comment = s.description + (f"; {rule}" if rule else "") + (" (read-only)" if s.read_only else "")
+        value = json.dumps(s.default) if s.type in (str, bool) else yaml.safe_dump(s.default).split("\n")[0]
+        lines += [f"    # {comment}", f"    {s.name}: {value}"]
+    return "\n".join(lines) + "\n"
