@@ -60,10 +60,20 @@ def test_yaw_quaternion_round_trip(yaw):
     assert cv.yaw_from_quaternion(cv.quaternion_from_yaw(yaw), "f") == pytest.approx(yaw, abs=1e-12)
 
 
-def test_yaw_ignores_quaternion_scale():
+def test_non_unit_quaternion_is_refused():
+    """A forgotten normalisation is bad input (issue 5), not silently rescaled."""
     q = cv.quaternion_from_yaw(0.8)
-    scaled = Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w)
-    assert cv.yaw_from_quaternion(scaled, "f") == pytest.approx(0.8)
+    with pytest.raises(InvalidRequest) as err:
+        cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w), "goal.pose.orientation")
+    assert err.value.field == "goal.pose.orientation"
+    assert str(err.value) == (
+        f"goal.pose.orientation: orientation (0.0, 0.0, {3 * q.z}, {3 * q.w}) is not a unit quaternion "
+        "(norm 3); normalise it, or for heading θ send (x, y, z, w) = (0, 0, sin(θ/2), cos(θ/2))")
+
+
+def test_nearly_unit_quaternion_typed_by_hand_is_accepted():
+    # 0.389, 0.921: heading 0.8 rad to three digits (the README's example)
+    assert cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.389, w=0.921), "f") == pytest.approx(0.8, abs=2e-3)
 
 
 def test_zero_quaternion_is_refused_with_a_hint():
@@ -131,6 +141,14 @@ def test_wrong_frame_is_refused_naming_the_expected_frame(systems, which):
     assert "TF" in str(err.value)
 
 
+def test_a_huge_frame_name_is_cut_in_the_message(systems):
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], pose(frame="x" * 100_000), pose(1.0))
+    assert str(err.value) == (
+        f"start.header.frame_id: is {'x' * 64!r}... (100000 characters), expected 'map' (the frame_id "
+        "parameter); vi_planner does no TF lookup, so transform the pose into that frame first")
+
+
 def test_leading_slash_names_the_same_frame(systems):
     r = request(systems["particle"], pose(frame="/map"), pose(1.0, frame="map"))
     assert r.start_source == "pose"
@@ -147,7 +165,23 @@ def test_stamps_give_the_horizon(systems):
     assert (r.horizon, r.horizon_source, r.start_ns) == (3.5, "stamps", 50 * SEC)
 
 
-@pytest.mark.parametrize("t_start, t_goal", [(50, 50), (50, 40), (0, 40), (50, 0)])
+@pytest.mark.parametrize("t_start, t_goal, message", [
+    (50, 50, "goal.header.stamp: equals start.header.stamp, so the horizon from the stamps would be 0 s; "
+             "stamp the goal later than the start (horizon = goal - start), or leave either stamp zero "
+             "to use the horizon parameter (1.25 s)"),
+    (50, 40, "goal.header.stamp: is 10 s before start.header.stamp, so the horizon from the stamps would "
+             "be -10 s; stamp the goal later than the start (horizon = goal - start), or leave either "
+             "stamp zero to use the horizon parameter (1.25 s)"),
+    (50, 50 + 3601, "goal.header.stamp: the horizon from the stamps, 3601 s, is outside [0.001, 3600] s "
+                    "(the range of the horizon parameter)"),
+])
+def test_stamps_that_give_no_valid_horizon_are_refused(systems, t_start, t_goal, message):
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], pose(stamp_ns=t_start * SEC), pose(1.0, stamp_ns=t_goal * SEC), horizon=1.25)
+    assert err.value.field == "goal.header.stamp" and str(err.value) == message
+
+
+@pytest.mark.parametrize("t_start, t_goal", [(0, 40), (50, 0)])
 def test_otherwise_the_horizon_parameter(systems, t_start, t_goal):
     r = request(systems["particle"], pose(stamp_ns=t_start * SEC), pose(1.0, stamp_ns=t_goal * SEC), horizon=1.25)
     assert (r.horizon, r.horizon_source) == (1.25, "parameter")

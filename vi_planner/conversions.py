@@ -11,8 +11,9 @@ interface live here, so the node and ``vi-planner replay`` apply exactly the sam
 - an empty ``start.header.frame_id`` means "start from the robot's current state": the
   latest odometry, pose and twist, refused when missing or older than ``odom_max_age``;
 - poses (and odometry) in a frame other than ``frame_id`` are refused (no TF lookup);
-- both stamps set and goal later than start: the horizon is their difference;
-  otherwise the horizon parameter.
+- both stamps set: the horizon is their difference, refused unless the goal's is later
+  and the difference is within :data:`HORIZON_RANGE`; otherwise the horizon parameter;
+- orientations (where the system has a heading) must be unit quaternions.
 
 Outbound: a core ``PlanResult`` becomes ``nav_msgs/Path``, ``trajectory_msgs/
 JointTrajectory`` and ``diagnostic_msgs/DiagnosticStatus``.
@@ -58,19 +59,28 @@ def seconds_to_duration(t: float):
 # --------------------------------------------------------------------------- geometry
 
 
-def yaw_from_quaternion(q: Any, field: str) -> float:
-    """Heading of a quaternion (rotation about z, ZYX convention).
+#: A quaternion is taken as a rotation if | |q|^2 - 1 | is at most this (RViz's test):
+#: three-digit values typed by hand pass, a forgotten normalisation does not.
+UNIT_QUATERNION_TOLERANCE = 1e-2
 
-    The quaternion need not be normalised, but the zero quaternion (an uninitialised
-    orientation) is refused: it has no heading and usually means a forgotten ``w = 1``.
+
+def yaw_from_quaternion(q: Any, field: str) -> float:
+    """Heading of a unit quaternion (rotation about z, ZYX convention).
+
+    The zero quaternion (an uninitialised orientation, usually a forgotten ``w = 1``)
+    and quaternions that are not unit length within :data:`UNIT_QUATERNION_TOLERANCE`
+    (a missing normalisation, or not a rotation at all) are refused.
     """
     x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
-    norm = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(norm) or norm < 1e-9:
+    norm2 = x * x + y * y + z * z + w * w
+    hint = "for heading θ send (x, y, z, w) = (0, 0, sin(θ/2), cos(θ/2))"
+    if not math.isfinite(norm2) or norm2 < 1e-18:
+        raise InvalidRequest(field, f"orientation ({x}, {y}, {z}, {w}) is not a rotation; {hint}")
+    if abs(norm2 - 1.0) > UNIT_QUATERNION_TOLERANCE:
         raise InvalidRequest(
             field,
-            f"orientation ({x}, {y}, {z}, {w}) is not a rotation; for heading θ send "
-            "(x, y, z, w) = (0, 0, sin(θ/2), cos(θ/2))",
+            f"orientation ({x}, {y}, {z}, {w}) is not a unit quaternion (norm {math.sqrt(norm2):.6g}); "
+            f"normalise it, or {hint}",
         )
     return _yaw(q)
 
@@ -148,6 +158,10 @@ def state_from_odometry(system: Any, odom: Any, field: str = "start") -> tuple[n
 # --------------------------------------------------------------------------- requests
 
 
+#: Plan durations accepted [s], from the horizon parameter or from the stamps.
+HORIZON_RANGE = (1e-3, 3600.0)
+
+
 @dataclass(frozen=True)
 class PlanRequest:
     """A GetPlan request in the core's terms."""
@@ -166,9 +180,17 @@ def _check_frame(actual: str, expected: str, field: str) -> None:
     if actual.lstrip("/") != expected.lstrip("/"):
         raise InvalidRequest(
             field,
-            f"is {actual!r}, expected {expected!r} (the frame_id parameter); vi_planner does "
+            f"is {_quoted(actual)}, expected {expected!r} (the frame_id parameter); vi_planner does "
             "no TF lookup, so transform the pose into that frame first",
         )
+
+
+def _quoted(text: str, limit: int = 64) -> str:
+    """repr(text), cut after ``limit`` characters: a caller's garbage must not become a
+    megabyte of status message."""
+    if len(text) <= limit:
+        return repr(text)
+    return f"{text[:limit]!r}... ({len(text)} characters)"
 
 
 def plan_request(
@@ -217,8 +239,23 @@ def plan_request(
         q0, v0 = configuration_from_pose(system, start.pose, "start.pose"), np.zeros(system.n)
         start_source = "pose"
     t_start, t_goal = stamp_to_ns(start.header.stamp), stamp_to_ns(goal.header.stamp)
-    if t_start > 0 and t_goal > t_start:
+    if t_start > 0 and t_goal > 0:
         T, horizon_source = (t_goal - t_start) * 1e-9, "stamps"
+        lo, hi = HORIZON_RANGE
+        if t_goal <= t_start:
+            when = "equals" if t_goal == t_start else f"is {-T:.9g} s before"
+            raise InvalidRequest(
+                "goal.header.stamp",
+                f"{when} start.header.stamp, so the horizon from the stamps would be {T:.9g} s; "
+                "stamp the goal later than the start (horizon = goal - start), or leave either "
+                f"stamp zero to use the horizon parameter ({float(horizon):g} s)",
+            )
+        if not lo <= T <= hi:
+            raise InvalidRequest(
+                "goal.header.stamp",
+                f"the horizon from the stamps, {T:.9g} s, is outside [{lo:g}, {hi:g}] s "
+                "(the range of the horizon parameter)",
+            )
     else:
         T, horizon_source = float(horizon), "parameter"
     return PlanRequest(
@@ -397,8 +434,11 @@ def status_level(status: Any) -> int:
 
 def result_values(result: Any) -> dict[str, Any]:
     """The status key/values that come from a PlanResult."""
+    stats = getattr(result, "stats", None) or {}
     return {
         "status": result.status,
+        # The solver's own word: IPOPT's return status when IPOPT ran last, else ours.
+        "solver_status": str(stats.get("ipopt_status") or result.status),
         "cost": float(result.cost),
         "iterations": int(result.iterations),
         "solve_time": float(result.solve_time),
@@ -436,7 +476,7 @@ def controls_arrays(traj: Any) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 #: Status key/values every response carries, in this order ("" when not applicable).
 STATUS_KEYS = (
-    "request_id", "system", "status", "field", "start_source", "horizon", "horizon_source",
+    "request_id", "system", "status", "solver_status", "field", "start_source", "horizon", "horizon_source",
     "steps", "cost", "iterations", "solve_time", "constraint_residual",
     "stationarity_residual", "plan_start_ns", "mcap_file", "log_error",
 )
