@@ -17,11 +17,11 @@
     unicycle.m: 1.0
     # unicycle: moment of inertia about the vertical axis [kg m^2] (used when system=unicycle); in [1e-06, 1e+06]
     unicycle.J: 0.1
-    # plan duration T [s] when the request's stamps do not give one (goal.header.stamp later than start.header.stamp); in [0.001, 3600]
+    # plan duration T [s] when the request's stamps do not give one (start.header.stamp or goal.header.stamp zero); in [0.001, 3600]
     horizon: 2.0
-    # number of time steps N of the discretisation (changing it rebuilds the planner); in [2, 100000]
+    # number of time steps N of the discretisation (changing it rebuilds the planner); in [5, 100000]
     steps: 100
-    # largest steps value accepted (bounds the solver's memory and time); in [2, 100000]
+    # largest steps value accepted (bounds the solver's memory and time); in [5, 100000]
     max_steps: 1000
     # frame of every pose in and out; requests in another frame are refused (no TF lookup); non-empty
     frame_id: "map"
@@ -29,6 +29,8 @@
     tolerance: 1.0e-08
     # solver iteration limit; a request that needs more fails with status 'max iterations'; in [1, 100000]
     max_iterations: 100
+    # solver: 'auto' (Newton on the KKT conditions, IPOPT if that fails), 'newton' or 'ipopt' alone; one of auto, newton, ipopt
+    method: "auto"
     # wall-clock limit per solve [s]; a request that needs longer fails with status 'time limit'; in [0.001, 3600]
     time_limit: 5.0
     # start each solve from the previous solution (fast re-planning); false makes every request independent of earlier ones, as `vi-planner replay` solves

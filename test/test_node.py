@@ -359,7 +359,7 @@ def test_parameters_are_described_and_validated_at_run_time(planners, ros):
     name = planners["particle"][0].name
     d = node_service(ros, DescribeParameters, f"{name}/describe_parameters",
                      DescribeParameters.Request(names=["steps", "system", "horizon"])).descriptors
-    assert d[0].integer_range[0].from_value == 2 and "time steps" in d[0].description
+    assert d[0].integer_range[0].from_value == 5 and "time steps" in d[0].description
     assert d[1].read_only and "particle" in d[1].additional_constraints
     assert d[2].floating_point_range[0].to_value == 3600.0
 
@@ -460,7 +460,7 @@ def test_client_command_prints_a_summary(planners):
 
 
 @pytest.mark.parametrize("params, reason", [
-    ({"steps": 1}, "parameter 'steps': must be in [2, 100000], got 1"),
+    ({"steps": 4}, "parameter 'steps': must be in [5, 100000], got 4"),
     ({"steps": 2000}, "parameter 'steps': 2000 exceeds max_steps=1000"),
     ({"system": "car"}, "parameter 'system': must be one of bicycle, particle, unicycle; got 'car'"),
     ({"horizon": -1.0}, "parameter 'horizon': must be in [0.001, 3600], got -1.0"),

@@ -113,6 +113,7 @@ class PlannerNode(Node):
 
         self._values_lock = threading.Lock()
         self._planner_lock = threading.Lock()
+        self._pending_planner = None
         self._config = PlannerConfig.from_values(self._values)
         try:
             # Built now, not at the first request: that request should not pay for it,
@@ -205,18 +206,35 @@ class PlannerNode(Node):
         return out
 
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """On-set callback: the table's rules, then (if the planner's configuration
+        changes) the planner is built right here, so that a configuration the core
+        refuses is refused with the core's reason, the old values kept, and no request
+        pays for the rebuild inside its time limit."""
         with self._values_lock:
             merged = dict(self._values)
         merged.update({p.name: p.value for p in params if p.name in SPECS})
         try:
-            check_all(merged)
+            merged = check_all(merged)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        config = PlannerConfig.from_values(merged)
+        self._pending_planner = None
+        if config != self._config:
+            try:
+                self._pending_planner = (config, *config.build())
+            except Exception as exc:  # noqa: BLE001 - InvalidRequest, or out of memory
+                return SetParametersResult(successful=False, reason=f"cannot build the planner: {exc}")
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         with self._values_lock:
             self._values.update({p.name: p.value for p in params if p.name in SPECS})
+        pending, self._pending_planner = self._pending_planner, None
+        if pending is not None:
+            config, system, planner = pending
+            with self._planner_lock:  # waits for a solve in progress
+                self._config, self._system, self._planner = config, system, planner
+            self.get_logger().info(f"parameters changed; planner rebuilt ({config})")
 
     def _log_dir(self, values: dict | None = None) -> Path:
         return Path(os.path.abspath(os.path.expanduser((values or self._values)["log_dir"])))

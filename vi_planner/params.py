@@ -18,7 +18,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
+from vi_planner.conversions import HORIZON_RANGE
 from vi_planner.core import get_system, list_systems
+from vi_planner.core.solver import METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
 
 NODE_NAME = "vi_planner"
@@ -97,18 +99,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "horizon", float, 2.0,
         "plan duration T [s] when the request's stamps do not give one "
-        "(goal.header.stamp later than start.header.stamp)",
-        min=1e-3, max=3600.0,
+        "(start.header.stamp or goal.header.stamp zero)",
+        min=HORIZON_RANGE[0], max=HORIZON_RANGE[1],
     ),
     ParamSpec(
         "steps", int, 100,
         "number of time steps N of the discretisation (changing it rebuilds the planner)",
-        min=2, max=100000, constraints="<= max_steps",
+        min=MIN_STEPS, max=100000, constraints="<= max_steps",
     ),
     ParamSpec(
         "max_steps", int, 1000,
         "largest steps value accepted (bounds the solver's memory and time)",
-        min=2, max=100000,
+        min=MIN_STEPS, max=100000,
     ),
     ParamSpec(
         "frame_id", str, "map",
@@ -125,6 +127,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "max_iterations", int, 100,
         "solver iteration limit; a request that needs more fails with status 'max iterations'",
         min=1, max=100000,
+    ),
+    ParamSpec(
+        "method", str, "auto",
+        "solver: 'auto' (Newton on the KKT conditions, IPOPT if that fails), 'newton' or 'ipopt' alone",
+        choices=tuple(METHODS),
     ),
     ParamSpec(
         "time_limit", float, 5.0,
@@ -253,6 +260,7 @@ class PlannerConfig:
                 "max_iterations": int(values["max_iterations"]),
                 "time_limit": float(values["time_limit"]),
                 "max_steps": int(values["max_steps"]),
+                "method": str(values.get("method", "auto")),
             },
         )
 
@@ -270,6 +278,9 @@ class PlannerConfig:
         # first hard request does not pay for them inside its time limit.
         if hasattr(planner, "warm_up"):
             planner.warm_up()
+        # The core imports scipy.interpolate inside its coarse-to-fine start; the first
+        # request that needs it would pay 0.1-0.3 s of import inside its time limit.
+        import scipy.interpolate  # noqa: F401
         return system, planner
 
 
