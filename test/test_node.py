@@ -59,7 +59,9 @@ def ros_arg(value):
 class NodeProcess:
     """vi_planner_node in its own process; stdout/stderr go to files for diagnosis."""
 
-    def __init__(self, tmp: Path, namespace: str, params: dict, params_file: Path | None = CONFIG):
+    def __init__(self, tmp: Path, namespace: str, params: dict, params_file: Path | None = CONFIG,
+                 prefix: list[str] | None = None):
+        """``prefix``: a command the node is run under (it must exec the rest)."""
         self.namespace = namespace
         self.name = f"{namespace}/vi_planner" if namespace != "/" else "/vi_planner"
         self.out = tmp / f"{namespace.strip('/') or 'root'}.log"
@@ -68,8 +70,8 @@ class NodeProcess:
             args += ["--params-file", str(params_file)]
         for k, v in params.items():
             args += ["-p", f"{k}:={ros_arg(v)}"]
-        self._fh = open(self.out, "wb")
-        self.proc = subprocess.Popen(args, stdout=self._fh, stderr=subprocess.STDOUT)
+        self._fh = open(self.out, "ab")
+        self.proc = subprocess.Popen([*(prefix or []), *args], stdout=self._fh, stderr=subprocess.STDOUT)
 
     def output(self) -> str:
         if not self._fh.closed:

@@ -149,6 +149,8 @@ class PlannerNode(Node):
             on_error=lambda reason: self.get_logger().error(f"after a response: {reason}"),
         )
         self._response_sent = None
+        self._unwritten: list[dict] = []  # log thread only
+        self._unwritten_count = 0
         self._rclpy_send_response = self._service.send_response
         self._service.send_response = self._send_response
         self._publish_raw = _raw_publishing_works()
@@ -327,13 +329,16 @@ class PlannerNode(Node):
                 writer.abort()
             reason = str(exc) if isinstance(exc, mcap_log.LogError) else \
                 f"cannot write run log {log_path}: {type(exc).__name__}: {exc}"
+            # The next log that is written says which ones are missing, and why.
+            self._unwritten.append({"request_id": request_id, "file": str(log_path), "reason": reason})
+            self._unwritten_count += 1
+            del self._unwritten[:-20]
             outcome.values.update(mcap_file="", log_error=reason)
             status = outcome.status_msg(name=names["node"])
             status.message += f" [{reason}]"
             encoded["status"] = mcap_log.encode(status)
-        finally:
-            if writer is not None:
-                mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
+        finally:  # also after a failure: rotation may make room for the next one
+            mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
         line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
                 f"{callback_ms:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
         try:
@@ -363,6 +368,8 @@ class PlannerNode(Node):
             "service": names["service"],
             "solver_method": str(getattr(outcome.result, "method", "")),
             "solver_stats": json.dumps(getattr(outcome.result, "stats", {}) or {}, default=str),
+            # Run logs of earlier requests that could not be written (disk full, ...).
+            "unwritten_logs": json.dumps({"count": self._unwritten_count, "last": self._unwritten}),
         })
         writer.write(f"{names['node']}/request/start", request.start, received_ns)
         writer.write(f"{names['node']}/request/goal", request.goal, received_ns)
@@ -372,6 +379,7 @@ class PlannerNode(Node):
         writer.write(names["controls"], outcome.controls, done_ns, data=encoded["controls"])
         writer.write(names["status"], status, done_ns, data=encoded["status"])
         writer.close()
+        self._unwritten, self._unwritten_count = [], 0
 
     def _send_response(self, response, header) -> None:
         """Service.send_response, then let the background writer start on this request's log."""
