@@ -528,6 +528,29 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
     assert levels == [2, 2, 0 if in_flight_ok else 2, 2, 2]
 
 
+def test_a_response_fast_dds_could_not_send_is_sent_again():
+    """Fast DDS drops a response (rclpy only warns) while the service has not yet matched
+    a new client's response reader; the node sends it again, then opens the log gate."""
+    import threading
+    import warnings
+    from types import SimpleNamespace
+
+    from vi_planner.node import PlannerNode
+
+    calls, logged = [], []
+
+    def send(response, header):
+        calls.append((response, header))
+        if len(calls) < 3:
+            warnings.warn("failed to send response (timeout): client will not receive response", RuntimeWarning)
+
+    gate = threading.Event()
+    logger = SimpleNamespace(warning=logged.append, error=logged.append)
+    fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=gate, get_logger=lambda: logger)
+    PlannerNode._send_response(fake, "response", "header")
+    assert calls == [("response", "header")] * 3 and gate.is_set() and logged == []
+
+
 def cv_request(start, goal):
     from nav_msgs.srv import GetPlan
 

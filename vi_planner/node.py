@@ -33,6 +33,7 @@ import threading
 import time
 import traceback
 import uuid
+import warnings
 from pathlib import Path
 
 import rclpy
@@ -74,6 +75,8 @@ LATCHED = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+#: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
+RESPONSE_RETRY = 3.0
 # Parameters rclpy declares on every node; not ours to check.
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service")
 
@@ -382,9 +385,33 @@ class PlannerNode(Node):
         self._unwritten, self._unwritten_count = [], 0
 
     def _send_response(self, response, header) -> None:
-        """Service.send_response, then let the background writer start on this request's log."""
+        """Service.send_response, then let the background writer start on this request's log.
+
+        A client that calls right after discovering the service can be unknown to the
+        service's response writer for a moment; Fast DDS then sends nothing and rclpy
+        only warns ("failed to send response (timeout): client will not receive
+        response").  The response is sent again until it goes out, for up to
+        RESPONSE_RETRY seconds, so that a new client's first answer is not lost."""
         try:
-            self._rclpy_send_response(response, header)
+            deadline = time.monotonic() + RESPONSE_RETRY
+            while True:
+                # catch_warnings is process-wide, not per thread; at worst another
+                # thread's warning is reported here instead of by itself.
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    self._rclpy_send_response(response, header)
+                lost = any("failed to send response" in str(w.message) for w in caught)
+                for w in caught:
+                    if "failed to send response" not in str(w.message):
+                        self.get_logger().warning(f"{w.category.__name__}: {w.message}")
+                if not lost:
+                    break
+                if time.monotonic() > deadline:
+                    self.get_logger().error(
+                        f"a response could not be sent for {RESPONSE_RETRY:g} s: the client is gone "
+                        "or was never matched; it will not receive it")
+                    break
+                time.sleep(0.02)
         finally:
             sent, self._response_sent = self._response_sent, None
             if sent is not None:
