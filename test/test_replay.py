@@ -112,3 +112,11 @@ def test_cli_dispatches_replay():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "agree within tolerance" in proc.stdout
+
+
+def test_committed_failure_log_names_the_solvers_status():
+    log = mcap_log.read_run_log(DATA / "failed_max_iterations.mcap")
+    values = {kv.key: kv.value for kv in log.topic_ending("/status").message.values}
+    assert (values["status"], values["solver_status"]) == ("max iterations", "Maximum_Iterations_Exceeded"), REGENERATE
+    assert log.parameters["method"] == "auto"
+    assert log.request["unwritten_logs"] == '{"count": 0, "last": []}'
