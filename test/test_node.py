@@ -586,6 +586,12 @@ def test_config_yaml_lists_every_parameter_with_its_default():
     assert data[key]["ros__parameters"] == DEFAULTS
 
 
+def test_config_yaml_is_generated_from_the_table():
+    from vi_planner.params import config_yaml
+
+    assert CONFIG.read_text() == config_yaml(), "regenerate with vi_planner.params.config_yaml()"
+
+
 def test_config_yaml_comments_are_the_descriptions():
     lines = CONFIG.read_text().splitlines()
     for spec in PARAMETERS:

@@ -760,6 +760,32 @@ def test_four_clients_at_once_get_their_own_answers(ros, tmp_path):
         assert run.proc.stop() == 0
 
 
+@pytest.mark.slow
+def test_a_burst_of_30_callers_at_once_is_answered(ros, tmp_path):
+    """30 clients (each its own DDS request writer) call at the same moment: all wait in
+    the service's request queue (depth 100, not the default 10) and all are answered."""
+    run = start_node(ros, tmp_path, "/rel_burst30", {"system": "particle"})
+    node = run.client.node
+    try:
+        clients = [node.create_client(GetPlan, f"{run.name}/plan") for _ in range(30)]
+        for c in clients:
+            assert c.wait_for_service(timeout_sec=30)
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:  # let the server match every client
+            run.client.executor.spin_once(timeout_sec=0.05)
+        futures = [c.call_async(GetPlan.Request(start=make_pose(), goal=make_pose(0.3 + 0.01 * k, 0.2, 0.1)))
+                   for k, c in enumerate(clients)]
+        deadline = time.monotonic() + 60
+        while not all(f.done() for f in futures) and time.monotonic() < deadline:
+            run.client.executor.spin_once(timeout_sec=0.05)
+        assert sum(f.done() for f in futures) == 30, run.proc.output()[-2000:]
+        for k, f in enumerate(futures):
+            _, xyz, _ = cv.path_arrays(f.result().plan)
+            np.testing.assert_allclose(xyz[-1], [0.3 + 0.01 * k, 0.2, 0.1], atol=1e-9)
+    finally:
+        assert run.proc.stop() == 0
+
+
 def rss_kib(pid: int) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):

@@ -101,7 +101,12 @@ class PlanClient:
         seen = {status_values(s).get("request_id") for s in self._status}
         t0 = time.monotonic()
         future = self.client.call_async(GetPlan.Request(start=start, goal=goal))
-        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        # spin_once, not spin_until_future_complete: in this rclpy (Jazzy 7.1) each
+        # spin_until_future_complete call leaves finished tasks in the executor, and
+        # every later call walks them, so a long-lived client slowed down per call.
+        deadline = t0 + timeout
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.5, max(0.0, deadline - time.monotonic())))
         if not future.done():
             raise TimeoutError(f"no response from {self.planner}/plan within {timeout:g} s")
         round_trip = time.monotonic() - t0

@@ -75,6 +75,12 @@ LATCHED = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+#: The services' default QoS, but room for 100 waiting requests instead of 10: requests
+#: are served one at a time, and with 10 a burst from more callers lost the oldest.
+SERVICE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0
 # Parameters rclpy declares on every node; not ours to check.
@@ -142,7 +148,8 @@ class PlannerNode(Node):
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self._service = self.create_service(
-            GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup()
+            GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup(),
+            qos_profile=SERVICE_QOS,
         )
         # Run logs are written by a background thread once the response is sent: the
         # executor calls srv.send_response(response, header) right after _on_plan
