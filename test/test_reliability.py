@@ -937,6 +937,31 @@ def test_sigkill_while_logs_are_queued_leaves_only_whole_files(ros, tmp_path):
     assert len(list(run.log_dir.glob("*.part"))) <= 1
 
 
+@pytest.mark.slow
+def test_sigint_writes_every_queued_log_before_exit(ros, tmp_path):
+    """SIGINT in the middle of a burst: the node exits 0 and every request it answered
+    has its run log, whole (the queue is drained before the node goes away)."""
+    run = start_node(ros, tmp_path, "/rel_drain", {"system": "particle", "warm_start": False})
+    futures = [run.client.client.call_async(GetPlan.Request(start=make_pose(), goal=make_pose(0.2 + 0.02 * k, 0.3, 0.4)))
+               for k in range(10)]
+    deadline = time.monotonic() + 30
+    while sum(f.done() for f in futures) < 3 and time.monotonic() < deadline:
+        run.client.executor.spin_once(timeout_sec=0.01)
+    run.proc.proc.send_signal(signal.SIGINT)
+    end = time.monotonic() + 5
+    while time.monotonic() < end and run.proc.proc.poll() is None:
+        run.client.executor.spin_once(timeout_sec=0.05)
+    assert run.proc.stop() == 0, run.proc.output()[-2000:]
+    answered = [f.result() for f in futures if f.done()]
+    served = re.findall(r"request \S+: .* -> (\S+\.mcap)", run.proc.output())
+    files = log_files(run.log_dir)
+    assert len(answered) >= 3 and len(served) >= len(answered)
+    assert sorted(Path(p).name for p in served) == [f.name for f in files]
+    for f in files:
+        mcap_log.read_run_log(f)
+    assert list(run.log_dir.glob("*.part")) == []
+
+
 @pytest.fixture(scope="module")
 def failing(ros, tmp_path_factory):
     run = start_node(ros, tmp_path_factory.mktemp("failing"), "/rel_fail", {"system": "particle"})
