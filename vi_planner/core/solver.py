@@ -27,6 +27,9 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 import scipy.linalg
+# Imported here, not in _coarse_guess: the first import costs 0.1-0.3 s, which the
+# first hard request paid inside its time limit (limit 0.05 s answered after 0.17 s).
+from scipy.interpolate import CubicSpline
 from scipy.linalg.lapack import dgbsv as _dgbsv
 from scipy.linalg.lapack import dgbtrf as _dgbtrf
 from scipy.linalg.lapack import dgbtrs as _dgbtrs
@@ -54,6 +57,9 @@ COARSE_STEPS = 16
 COARSE_CANDIDATES = 2
 DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
+#: Rough cost of one IPOPT iteration per step (measured ~0.1 ms/step here, doubled):
+#: the fallback is skipped when less time than one iteration is left.
+IPOPT_SECONDS_PER_STEP = 2e-4
 #: Grid sequencing: a cold solve with at least 4 * SEQUENCE_STEPS steps first solves the
 #: same request with SEQUENCE_STEPS steps, interpolates that plan (nodes and multipliers,
 #: cubic in time) to its own grid and starts Newton there; it then needs about as many
@@ -342,7 +348,7 @@ class Planner:
         s = self.system
         T = _finite_positive("horizon", horizon)
         if T > 1e6:
-            raise InvalidRequest("horizon", f"{T} s is beyond the supported 1e6 s")
+            raise InvalidRequest("horizon", f"{T:g} s is beyond the supported 1e6 s")
         out = []
         for name, bsv in (("start", start), ("goal", goal)):
             if not isinstance(bsv, BoundaryState):
@@ -486,10 +492,13 @@ class Planner:
                         status, X1, nu1, its = ctx.newton(Xc, ctx.ls_multipliers(Xc), max_it)
                         stats["coarse_newton_iterations"] = its
                         result_state = (status, X1, nu1, ctx.iterations, "newton (coarse start)")
+            # IPOPT's first iteration cannot be interrupted (~0.1 ms per step on this
+            # class of machine): as a fallback it only starts when it can finish in time.
+            ipopt_time = IPOPT_SECONDS_PER_STEP * self.steps
             if method == "ipopt" or (
                 method == "auto"
                 and (result_state is None or result_state[0] != SOLVED)
-                and not ctx.expired()
+                and ctx.deadline - time.monotonic() > ipopt_time
             ):
                 if result_state is not None:
                     stats["newton_status"] = result_state[0]
@@ -519,7 +528,6 @@ class Planner:
         stats["sequence_status"] = res.status
         if not res.success:
             return None
-        from scipy.interpolate import CubicSpline
 
         N = self.steps
         X = CubicSpline(res.t, res.q, axis=0)(t_nodes[2 : N - 1]).ravel()
@@ -565,7 +573,6 @@ class Planner:
             return None
         stats["coarse_cost"], stats["coarse_start"] = best[0], best[3]
         # Cubic interpolation in time of the coarse nodes (which straddle [0, T]).
-        from scipy.interpolate import CubicSpline
 
         spline = CubicSpline(best[2], best[1], axis=0)
         X = spline(t_nodes[2 : self.steps - 1]).ravel()
@@ -724,6 +731,12 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
     solver = f" (solver status: {solver})" if solver else ""
     if stats.get("note") and status == SOLVER_FAILED:
         return f"solver failed: {stats['note']}"
+    if stats.get("ipopt_status") in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and status == SOLVER_FAILED:
+        return (
+            f"solver failed: IPOPT reported {stats['ipopt_status']} on its scaled problem, but the "
+            f"planner's own residuals are above tolerance {options.tolerance:g}{reached}; the problem "
+            "is badly scaled (e.g. a very distant goal for a short horizon): try a longer horizon"
+        )
     if status == TIME_LIMIT:
         return (
             f"time limit of {options.time_limit:g} s reached before convergence{solver}{reached}; "
