@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from msg_compare import assert_same  # noqa: E402  (test/ is on sys.path)
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -67,19 +69,6 @@ def write_sample(path):
     return msgs
 
 
-def assert_same(decoded, original, where="msg"):
-    """Field-by-field comparison of a decoded message with the rclpy original."""
-    if hasattr(original, "get_fields_and_field_types"):
-        for name in original.get_fields_and_field_types():
-            assert_same(getattr(decoded, name), getattr(original, name), f"{where}.{name}")
-    elif isinstance(original, (bytes, bytearray)):
-        assert int(decoded) == original[0], where
-    elif isinstance(original, (list, tuple)) or type(original).__name__ in ("array", "ndarray"):
-        assert len(decoded) == len(original), where
-        for i, (d, o) in enumerate(zip(decoded, original)):
-            assert_same(d, o, f"{where}[{i}]")
-    else:
-        assert decoded == original, where
 
 
 # ------------------------------------------------------------------ definitions

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from msg_compare import assert_same  # noqa: E402  (test/ is on sys.path)
 import rclpy
 import yaml
 from mcap.reader import make_reader
@@ -187,19 +189,6 @@ def now_ns(ros):
     return ros[0].get_clock().now().nanoseconds
 
 
-def assert_same(decoded, original, where="msg"):
-    """Decoded (mcap_ros2 / rosbags) message equals the rclpy one, field by field."""
-    if hasattr(original, "get_fields_and_field_types"):
-        for name in original.get_fields_and_field_types():
-            assert_same(getattr(decoded, name), getattr(original, name), f"{where}.{name}")
-    elif isinstance(original, (bytes, bytearray)):
-        assert int(decoded) == original[0], where
-    elif isinstance(original, (list, tuple)) or type(original).__name__ in ("array", "ndarray"):
-        assert len(decoded) == len(original), where
-        for i, (d, o) in enumerate(zip(decoded, original)):
-            assert_same(d, o, f"{where}[{i}]")
-    else:
-        assert decoded == original, where
 
 
 # ------------------------------------------------------------------ end to end

@@ -359,7 +359,7 @@ CASES = [
          "invalid request: goal.header.stamp: the horizon from the stamps, 10000 s, is outside "
          "[0.001, 3600] s (the range of the horizon parameter)", "goal.header.stamp",
          lower=lambda c: raises(lambda: solve(c, "particle", [0, 0, 0], [1, 0.5, 0.8], T=1e7),
-                                "horizon", "horizon: 10000000.0 s is beyond the supported 1e6 s")),
+                                "horizon", "horizon: 1e+07 s is beyond the supported 1e6 s")),
     Case("unknown_start_frame", "particle", make_pose(frame_id="odom"), make_pose(1, 0.5, 0.8),
          f"invalid request: start.header.frame_id: is 'odom', expected 'map' {NO_TF}", "start.header.frame_id",
          lower=lambda c: raises(lambda: rules(c, "particle", make_pose(frame_id="odom"), make_pose(1)),
