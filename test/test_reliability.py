@@ -113,7 +113,7 @@ from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from nav_msgs.srv import GetPlan  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from test_node import NodeProcess, node_service, set_params  # noqa: E402
+from test_node import NodeProcess, make_client, node_service, ros, set_params  # noqa: E402,F401  (ros: fixture)
 
 from vi_planner import conversions as cv  # noqa: E402
 from vi_planner import mcap_log  # noqa: E402
@@ -133,29 +133,6 @@ NODES = {
     "particle": ("/rel_particle", {"system": "particle", "warm_start": False}),
     "unicycle": ("/rel_unicycle", {"system": "unicycle", "warm_start": False}),
 }
-
-
-@pytest.fixture(scope="module")
-def ros():
-    rclpy.init()
-    node = rclpy.create_node("reliability_test")
-    clients: list[PlanClient] = []
-    try:
-        yield node, clients
-    finally:
-        for c in clients:
-            c.destroy()
-        for c in clients:
-            c.node.destroy_node()
-        node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def make_client(ros, planner_name: str) -> PlanClient:
-    _, clients = ros
-    client = PlanClient(rclpy.create_node(f"reliability_client_{len(clients)}"), planner_name)
-    clients.append(client)
-    return client
 
 
 @dataclass
