@@ -32,6 +32,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vi_planner.core import BoundaryState, InvalidRequest
+from vi_planner.core.result import INVALID_REQUEST
 
 # --------------------------------------------------------------------------- time
 
@@ -539,9 +540,9 @@ def respond(
         )
         result = planner.solve(request.start, request.goal, horizon=request.horizon, warm_start=warm_start)
     except InvalidRequest as exc:
-        values.update(status="invalid request", field=exc.field, plan_start_ns=fallback_start_ns)
+        values.update(status=INVALID_REQUEST, field=exc.field, plan_start_ns=fallback_start_ns)
         return Outcome(
-            ok=False, status="invalid request", message=f"invalid request: {exc}", values=values,
+            ok=False, status=INVALID_REQUEST, message=f"{INVALID_REQUEST}: {exc}", values=values,
             path=empty_path(frame_id, fallback_start_ns),
             controls=controls_message(system, None, frame_id, fallback_start_ns),
             request=request,

@@ -85,9 +85,6 @@ class DiscreteModel:
         self.Phi = ca.Function("Phi_d", [a, b, c, h], [Phi], ["qm", "q", "qp", "h"], ["Phi"])
 
         self.stage = self._stage(a, b, c, h, w, Lbar, Phi, u)
-        # Same stage with the identity Hessian: Gauss-Newton projection onto the
-        # constraints and least-squares multipliers (initial guess, see solver).
-        self.n_stage_vars = 3 * n
 
     def _stage(self, a, b, c, h, w, Lbar, Phi, u) -> ca.Function:
         """Scaled stage: l = h^4 Lbar + active * nu . (h Phi) and its derivatives in z."""

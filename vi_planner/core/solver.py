@@ -637,11 +637,7 @@ class Planner:
         stat, cres = ctx.measures(ev)
         h = ctx.h
         lam = np.zeros((self._S, s.m))
-        if s.m:
-            lam_flat = np.zeros(self._S * s.m)
-            mc = self._mc.ravel()
-            lam_flat[mc] = nu / h**3
-            lam = lam_flat.reshape(self._S, s.m)
+        lam[self._mc] = nu / h**3  # rows of constraints not imposed stay zero
         u = ev["u"]
         cost = float(np.sum(ev["obj"])) / h**3
         V = np.empty_like(Q)
