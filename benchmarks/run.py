@@ -515,12 +515,13 @@ class RosBench:
         from nav_msgs.srv import GetPlan
         from rclpy.executors import SingleThreadedExecutor
 
-        from vi_planner.client import LATCHED, make_pose
+        from vi_planner.client import make_pose
         from vi_planner.conversions import stamp_to_ns, status_values
+        from vi_planner.qos import LATCHED, SERVICE_QOS
 
         self.rclpy, self.GetPlan, self.make_pose = rclpy, GetPlan, make_pose
         self.stamp_to_ns, self.status_values = stamp_to_ns, status_values
-        self.DiagnosticStatus, self.LATCHED = DiagnosticStatus, LATCHED
+        self.DiagnosticStatus, self.LATCHED, self.SERVICE_QOS = DiagnosticStatus, LATCHED, SERVICE_QOS
         self.SingleThreadedExecutor = SingleThreadedExecutor
         rclpy.init()
         self.node = rclpy.create_node("vi_planner_bench_client")
@@ -566,7 +567,7 @@ class RosBench:
         return fut.result(), dt_
 
     def start_and_first_plan(self, run: NodeRun, system_name: str, timeout: float = 60.0) -> dict:
-        client = self.node.create_client(self.GetPlan, run.service)
+        client = self.node.create_client(self.GetPlan, run.service, qos_profile=self.SERVICE_QOS)
         try:
             deadline = run.t0 + timeout
             while not client.service_is_ready():
@@ -585,7 +586,7 @@ class RosBench:
 
     def round_trips(self, run: NodeRun, system_name: str, count: int, rss_every: int, warmup: int = 20,
                     with_status: bool = True) -> dict:
-        client = self.node.create_client(self.GetPlan, run.service)
+        client = self.node.create_client(self.GetPlan, run.service, qos_profile=self.SERVICE_QOS)
         statuses = []
         sub = self.status_node.create_subscription(
             self.DiagnosticStatus, f"/{run.ns}/vi_planner/status", statuses.append, self.LATCHED)

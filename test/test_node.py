@@ -33,7 +33,8 @@ from rosbags.highlevel import AnyReader
 
 from vi_planner import conversions as cv
 from vi_planner import mcap_log
-from vi_planner.client import LATCHED, PlanClient, make_pose
+from vi_planner.client import PlanClient, make_pose
+from vi_planner.qos import LATCHED
 from vi_planner.params import DEFAULTS, PARAMETERS, markdown_table
 
 pytestmark = pytest.mark.ros

@@ -65,12 +65,13 @@ def load_client(argv: list[str]) -> int:
 
     from vi_planner.client import make_pose
     from vi_planner.conversions import path_arrays
+    from vi_planner.qos import SERVICE_QOS
 
     rclpy.init()
     node = rclpy.create_node(f"reliability_load_{args.id}")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    client = node.create_client(GetPlan, f"{args.planner}/plan")
+    client = node.create_client(GetPlan, f"{args.planner}/plan", qos_profile=SERVICE_QOS)
     results = []
     try:
         if not client.wait_for_service(timeout_sec=60.0):
@@ -117,7 +118,8 @@ from test_node import NodeProcess, make_client, node_service, ros, set_params  #
 
 from vi_planner import conversions as cv  # noqa: E402
 from vi_planner import mcap_log  # noqa: E402
-from vi_planner.client import LATCHED, PlanClient, make_pose  # noqa: E402
+from vi_planner.client import PlanClient, make_pose  # noqa: E402
+from vi_planner.qos import LATCHED, SERVICE_QOS  # noqa: E402
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system  # noqa: E402
 from vi_planner.params import DEFAULTS, ParameterError, PlannerConfig, check_all  # noqa: E402
 
@@ -740,11 +742,16 @@ def test_four_clients_at_once_get_their_own_answers(ros, tmp_path):
 @pytest.mark.slow
 def test_a_burst_of_30_callers_at_once_is_answered(ros, tmp_path):
     """30 clients (each its own DDS request writer) call at the same moment: all wait in
-    the service's request queue (depth 100, not the default 10) and all are answered."""
+    the service's request queue (depth 100, not the default 10) and all are answered.
+
+    The clients use SERVICE_QOS as the README asks callers to: every response reaches
+    all 30 response readers of this process, and with the default depth of 10 a loaded
+    machine lost some of them (13 to 23 of 30 answered in 6 runs beside three busy
+    processes)."""
     run = start_node(ros, tmp_path, "/rel_burst30", {"system": "particle"})
     node = run.client.node
     try:
-        clients = [node.create_client(GetPlan, f"{run.name}/plan") for _ in range(30)]
+        clients = [node.create_client(GetPlan, f"{run.name}/plan", qos_profile=SERVICE_QOS) for _ in range(30)]
         for c in clients:
             assert c.wait_for_service(timeout_sec=30)
         t_end = time.monotonic() + 1.0
@@ -755,7 +762,7 @@ def test_a_burst_of_30_callers_at_once_is_answered(ros, tmp_path):
         deadline = time.monotonic() + 60
         while not all(f.done() for f in futures) and time.monotonic() < deadline:
             run.client.executor.spin_once(timeout_sec=0.05)
-        assert sum(f.done() for f in futures) == 30, run.proc.output()[-2000:]
+        assert sum(f.done() for f in futures) == 30, run.proc.output()
         for k, f in enumerate(futures):
             _, xyz, _ = cv.path_arrays(f.result().plan)
             np.testing.assert_allclose(xyz[-1], [0.3 + 0.01 * k, 0.2, 0.1], atol=1e-9)

@@ -28,7 +28,6 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner.conversions import (
@@ -40,12 +39,7 @@ from vi_planner.conversions import (
     status_level,
     status_values,
 )
-
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-
+from vi_planner.qos import LATCHED, SERVICE_QOS
 
 @dataclass
 class Reply:
@@ -70,7 +64,7 @@ class PlanClient:
     def __init__(self, node, planner: str = "/vi_planner"):
         self.node = node
         self.planner = planner.rstrip("/")
-        self.client = node.create_client(GetPlan, f"{self.planner}/plan")
+        self.client = node.create_client(GetPlan, f"{self.planner}/plan", qos_profile=SERVICE_QOS)
         self._status: list[DiagnosticStatus] = []
         self._paths: list[Path] = []
         self._controls: list[JointTrajectory] = []

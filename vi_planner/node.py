@@ -47,17 +47,12 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner import conversions, mcap_log
+from vi_planner.qos import LATCHED, SERVICE_QOS
 from vi_planner.core import InvalidRequest
 from vi_planner.params import (
     NODE_NAME,
@@ -69,20 +64,13 @@ from vi_planner.params import (
     descriptor,
 )
 
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-#: The services' default QoS, but room for 100 waiting requests instead of 10: requests
-#: are served one at a time, and with 10 a burst from more callers lost the oldest.
-SERVICE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-)
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0
+#: How long the node stays up after its last response before it is destroyed [s].  Fast
+#: DDS hands a response to its sending thread; a writer destroyed right after that can
+#: take the unsent sample with it (seen under load: SIGINT during a solve, the request
+#: answered and logged, and the caller never got the answer).
+RESPONSE_LINGER = 1.0
 # Parameters rclpy declares on every node; not ours to check.
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service")
 
@@ -159,6 +147,7 @@ class PlannerNode(Node):
             on_error=lambda reason: self.get_logger().error(f"after a response: {reason}"),
         )
         self._response_sent = None
+        self._last_response = None  # time.monotonic() of the last response sent
         self._unwritten: list[dict] = []  # log thread only
         self._unwritten_count = 0
         self._rclpy_send_response = self._service.send_response
@@ -420,6 +409,7 @@ class PlannerNode(Node):
                     break
                 time.sleep(0.02)
         finally:
+            self._last_response = time.monotonic()
             sent, self._response_sent = self._response_sent, None
             if sent is not None:
                 sent.set()
@@ -427,6 +417,12 @@ class PlannerNode(Node):
     def finish_logs(self, timeout: float) -> bool:
         """Write every run log still queued (SIGINT/SIGTERM path); False on timeout."""
         return self._logs.close(timeout)
+
+    def linger(self, seconds: float = RESPONSE_LINGER) -> None:
+        """Wait until the last response is ``seconds`` old, so that it leaves the
+        process before the service is destroyed (SIGINT/SIGTERM path)."""
+        if self._last_response is not None:
+            time.sleep(max(0.0, self._last_response + seconds - time.monotonic()))
 
     def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> conversions.Outcome:
         frame_id = values["frame_id"]
@@ -498,6 +494,7 @@ def main(argv=None) -> int:
             # Run logs still queued are written before the node goes away.
             if not node.finish_logs(60.0):
                 print("vi_planner: run logs still queued after 60 s; giving up on them", file=sys.stderr)
+            node.linger()
             node.destroy_node()
         rclpy.try_shutdown()
     if errors:
