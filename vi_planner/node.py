@@ -257,6 +257,16 @@ class PlannerNode(Node):
             self._odom_count += 1
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+        # The solve has priority over the run logs of earlier requests (LogQueue.checkpoint).
+        with self._logs.foreground():
+            job, outcome, sent = self._plan(request)
+        # Blocks while log_queue_size jobs are waiting: back-pressure.
+        self._logs.submit(job, gate=sent)
+        response.plan = outcome.path
+        return response
+
+    def _plan(self, request: GetPlan.Request):
+        """(log job, outcome, gate) of one request; the job runs once the gate is set."""
         received_ns = time.time_ns()
         now_ns = self.get_clock().now().nanoseconds
         self._seq += 1
@@ -293,13 +303,11 @@ class PlannerNode(Node):
         self._response_sent = sent
         # The run log, publishing and the node's log line come after the response (the
         # background thread waits for the gate `sent`), off the caller's path.
-        # Blocks while log_queue_size jobs are waiting: back-pressure.
-        self._logs.submit(functools.partial(
+        job = functools.partial(
             self._after_response, log_path, request, odom if odom_requested else None, received_ns,
             outcome, values, request_id, now_ns, odom_received_ns, callback_ms,
-        ), gate=sent)
-        response.plan = outcome.path
-        return response
+        )
+        return job, outcome, sent
 
     def _after_response(self, log_path, request, odom, received_ns, outcome, values,
                         request_id, now_ns, odom_received_ns, callback_ms) -> None:
@@ -312,6 +320,8 @@ class PlannerNode(Node):
         why.  Only names cached at start-up are used: the node may be shutting down
         (SIGINT) while queued requests are finished."""
         done_ns = time.time_ns()
+        checkpoint = self._logs.checkpoint
+        checkpoint()
         names = self._names
         status = outcome.status_msg(name=names["node"])
         # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
@@ -320,6 +330,7 @@ class PlannerNode(Node):
                    (("path", outcome.path), ("controls", outcome.controls), ("status", status))}
         writer = None
         try:
+            checkpoint()
             writer = mcap_log.RunLogWriter(log_path)
             self._write_log(writer, request, odom, received_ns, outcome, status, encoded,
                             done_ns, values, request_id, now_ns, odom_received_ns)
@@ -340,11 +351,13 @@ class PlannerNode(Node):
             mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
         line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
                 f"{callback_ms:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
+        checkpoint()
         try:
             for key, pub, msg in (("path", self._path_pub, outcome.path),
                                   ("controls", self._controls_pub, outcome.controls),
                                   ("status", self._status_pub, status)):
                 pub.publish(encoded[key] if self._publish_raw and encoded[key] is not None else msg)
+            checkpoint()
             # Two call sites: an rclpy logger call site must keep one severity.
             if outcome.ok and not outcome.values["log_error"]:
                 self.get_logger().info(line)
@@ -377,6 +390,7 @@ class PlannerNode(Node):
         writer.write(names["path"], outcome.path, done_ns, data=encoded["path"])
         writer.write(names["controls"], outcome.controls, done_ns, data=encoded["controls"])
         writer.write(names["status"], status, done_ns, data=encoded["status"])
+        self._logs.checkpoint()
         writer.close()
         self._unwritten, self._unwritten_count = [], 0
 
@@ -389,30 +403,34 @@ class PlannerNode(Node):
         response").  The response is sent again until it goes out, for up to
         RESPONSE_RETRY seconds, so that a new client's first answer is not lost."""
         try:
-            deadline = time.monotonic() + RESPONSE_RETRY
-            while True:
-                # catch_warnings is process-wide, not per thread; at worst another
-                # thread's warning is reported here instead of by itself.
-                with warnings.catch_warnings(record=True) as caught:
-                    warnings.simplefilter("always")
-                    self._rclpy_send_response(response, header)
-                lost = any("failed to send response" in str(w.message) for w in caught)
-                for w in caught:
-                    if "failed to send response" not in str(w.message):
-                        self.get_logger().warning(f"{w.category.__name__}: {w.message}")
-                if not lost:
-                    break
-                if time.monotonic() > deadline:
-                    self.get_logger().error(
-                        f"a response could not be sent for {RESPONSE_RETRY:g} s: the client is gone "
-                        "or was never matched; it will not receive it")
-                    break
-                time.sleep(0.02)
+            with self._logs.foreground():
+                self._send_until_sent(response, header)
         finally:
             self._last_response = time.monotonic()
             sent, self._response_sent = self._response_sent, None
             if sent is not None:
                 sent.set()
+
+    def _send_until_sent(self, response, header) -> None:
+        deadline = time.monotonic() + RESPONSE_RETRY
+        while True:
+            # catch_warnings is process-wide, not per thread; at worst another
+            # thread's warning is reported here instead of by itself.
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                self._rclpy_send_response(response, header)
+            lost = any("failed to send response" in str(w.message) for w in caught)
+            for w in caught:
+                if "failed to send response" not in str(w.message):
+                    self.get_logger().warning(f"{w.category.__name__}: {w.message}")
+            if not lost:
+                return
+            if time.monotonic() > deadline:
+                self.get_logger().error(
+                    f"a response could not be sent for {RESPONSE_RETRY:g} s: the client is gone "
+                    "or was never matched; it will not receive it")
+                return
+            time.sleep(0.02)
 
     def finish_logs(self, timeout: float) -> bool:
         """Write every run log still queued (SIGINT/SIGTERM path); False on timeout."""
