@@ -71,6 +71,11 @@ MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
 #: (None is skipped when the fine interpolation was already found degenerate.)
 
 
+def _amax(a) -> float:
+    """max |a|, 0 for an empty array (np.max(np.abs(a), initial=0) at half the cost)."""
+    return float(np.abs(a).max()) if a.size else 0.0
+
+
 @dataclass(frozen=True)
 class PlannerOptions:
     """Solver options; fixed when a :class:`Planner` is built.
@@ -796,15 +801,16 @@ class _Solve:
             F[p._gn[p._mc]] += ev["c"][p._mc]
         return F
 
-    def measures(self, ev):
-        """(stationarity, constraint) residuals, see :class:`PlanResult`."""
+    def measures(self, ev, F=None, G0=None):
+        """(stationarity, constraint) residuals, see :class:`PlanResult` (``F``, ``G0``:
+        this evaluation's residual and objective gradient, when already computed)."""
         p = self.p
-        F = self.residual(ev)
-        G0 = self.residual(ev, use_obj_only=True)
+        F = self.residual(ev) if F is None else F
+        G0 = self.residual(ev, use_obj_only=True) if G0 is None else G0
         fq, g0 = F[p._free_q], G0[p._free_q]
-        scale = max(np.max(np.abs(g0), initial=0.0), np.max(np.abs(fq - g0), initial=0.0), self.h**2)
-        stat = float(np.max(np.abs(fq), initial=0.0) / scale)
-        cres = float(np.max(np.abs(ev["c"][p._mc]), initial=0.0) / self.h) if p.system.m else 0.0
+        scale = max(_amax(g0), _amax(fq - g0), self.h**2)
+        stat = _amax(fq) / scale
+        cres = _amax(ev["c"][p._mc]) / self.h if p.system.m else 0.0
         return stat, cres
 
     def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
@@ -901,7 +907,7 @@ class _Solve:
                 break
             ev = self.evaluate(self.nodes(X), nu0, first_order=True)
             c = ev["c"][p._mc]
-            cmax = float(np.max(np.abs(c), initial=0.0)) / self.h
+            cmax = _amax(c) / self.h
             if cmax <= tol:
                 self._last_ev = (X, ev)
                 self._proj_lu = lu
@@ -969,9 +975,9 @@ class _Solve:
         p = self.p
         H = ev["H"]
         J = ev["J"]
-        scale = max(float(np.max(np.abs(H), initial=0.0)), 1e-300)
-        rho = 1e4 * scale / max(float(np.max(np.abs(J), initial=0.0)) ** 2, 1e-300)
-        HA = H + rho * np.einsum("sra,srb->sab", J, J) if p.system.m else H
+        scale = max(_amax(H), 1e-300)
+        rho = 1e4 * scale / max(_amax(J) ** 2, 1e-300)
+        HA = H + rho * (J.transpose(0, 2, 1) @ J) if p.system.m else H
         base = np.bincount(p._linq, weights=HA[p._mHq], minlength=(p._bwq + 1) * p._nq)
         base = base.reshape(p._bwq + 1, p._nq)
         delta_min = 1e-8
@@ -1003,7 +1009,8 @@ class _Solve:
         local = False  # in the quadratic-convergence regime the inertia test is skipped
         history = []
         for it in range(max_iter + 1):
-            stat, cres = self.measures(ev)
+            G0 = self.residual(ev, use_obj_only=True)
+            stat, cres = self.measures(ev, F, G0)
             if stat <= tol and cres <= tol:
                 # Second-order check: a KKT point whose reduced Hessian is not positive
                 # definite is a saddle of the action, not an optimal plan.
@@ -1038,11 +1045,12 @@ class _Solve:
                 return SOLVER_FAILED, X, nu, it
             dq, dnu = self.split(d)
             c = ev["c"][p._mc] if m else np.zeros(0)
-            g_obj = self.residual(ev, use_obj_only=True)[p._free_q]
-            f0 = float(np.sum(ev["obj"]))
-            pi = max(pi, 2.0 * float(np.max(np.abs(nu + dnu), initial=0.0)))
-            phi0 = f0 + pi * float(np.sum(np.abs(c)))
-            dphi = float(g_obj @ dq) - pi * float(np.sum(np.abs(c)))
+            g_obj = G0[p._free_q]
+            f0 = float(ev["obj"].sum())
+            pi = max(pi, 2.0 * _amax(nu + dnu))
+            c1 = float(np.abs(c).sum())
+            phi0 = f0 + pi * c1
+            dphi = float(g_obj @ dq) - pi * c1
             F2 = float(F @ F)
             alpha = 1.0
             accepted = False
@@ -1058,7 +1066,7 @@ class _Solve:
                     accepted = True
                     break
                 ct = evt["c"][p._mc] if m else np.zeros(0)
-                phit = float(np.sum(evt["obj"])) + pi * float(np.sum(np.abs(ct)))
+                phit = float(evt["obj"].sum()) + pi * float(np.abs(ct).sum())
                 if phit <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     accepted = True
                     break
