@@ -489,9 +489,10 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
                     assert not client.plan(make_pose(frame_id="odom"), make_pose(0.5 + k)).ok
                 except TimeoutError as exc:
                     raise AssertionError(f"{exc}\n{proc.output()}") from None
-            if sig == signal.SIGINT:  # ~0.3 s, still running at SIGINT: answered and logged
-                future = client.client.call_async(cv_request(make_pose(), make_pose(1.0, -0.5, 0.0, -0.3)))
-                time.sleep(0.05)
+            if sig == signal.SIGINT:  # parallel parking, still solving at SIGINT: answered, logged
+                # (A 60 ms solve raced the signal: under load the request could arrive after it.)
+                future = client.client.call_async(cv_request(make_pose(), make_pose(0.0, 1.0, 0.0, 0.0)))
+                time.sleep(0.3)
                 proc.proc.send_signal(sig)
                 client.executor.spin_until_future_complete(future, timeout_sec=20)
                 assert future.done(), f"the request in flight at SIGINT got no response\n{proc.output()}"
