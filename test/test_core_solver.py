@@ -213,6 +213,23 @@ def test_robot_rest_to_rest_manoeuvres(name, start, goal, horizon):
     assert 1.7 < order < 2.3, costs
 
 
+def test_small_grids_start_from_the_multistart_too():
+    """A 1 m sideways shift of the unicycle at N = 25 (too few steps for a coarser grid):
+    the multistart runs on the grid itself.  Before, N = 25 settled in a local minimum
+    4.6x costlier than N = 100's.  The costs at N = 25, 50, 100 now converge at order 2,
+    which they cannot if one grid found another minimum."""
+    system = get_system("unicycle")
+    costs = []
+    for N in (25, 50, 100):
+        res = Planner(system, N).solve(BoundaryState([0, 0, 0]), BoundaryState([0, 1.0, 0]), 3.0)
+        assert res.success, res.message
+        costs.append(res.cost)
+    assert "multistart" in Planner(system, 25).solve(
+        BoundaryState([0, 0, 0]), BoundaryState([0, 1.0, 0]), 3.0).method
+    order = math.log2((costs[0] - costs[1]) / (costs[1] - costs[2]))
+    assert 1.7 < order < 2.4, costs
+
+
 BAD_REQUESTS = [
     (dict(start=BoundaryState([0, 0, math.nan])), "start.q", "finite"),
     (dict(goal=BoundaryState([0, 0, math.inf])), "goal.q", "finite"),

@@ -290,16 +290,16 @@ def test_odometry_keeps_arriving_while_planning(planners, ros):
     """The service runs in its own callback group: odometry callbacks run during a solve."""
     proc, client, _ = planners["bicycle"]
     node = client.node  # spun by the client's executor while it waits for the response
-    # A cold solve on a fine grid: a few tenths of a second.
-    assert set_params(ros, proc.name, warm_start=False, steps=1000) == [(True, "")] * 2
+    # A cold parallel parking on a fine grid: it runs into the time limit of 0.5 s.
+    assert set_params(ros, proc.name, warm_start=False, steps=1000, time_limit=0.5) == [(True, "")] * 3
     pub = node.create_publisher(Odometry, "/bicycle/odom", 10)
     timer = node.create_timer(0.005, lambda: pub.publish(Odometry()))
     try:
-        reply = call(planners, "bicycle", make_pose(), make_pose(1.0, -0.5, 0.0, -0.3))
+        reply = call(planners, "bicycle", make_pose(), make_pose(0.0, 1.0, 0.0, 0.0))
     finally:
         node.destroy_timer(timer)
         node.destroy_publisher(pub)
-        set_params(ros, proc.name, warm_start=True, steps=DEFAULTS["steps"])
+        set_params(ros, proc.name, warm_start=True, steps=DEFAULTS["steps"], time_limit=DEFAULTS["time_limit"])
     # Success is not the point here (and not asserted): only that the solve took a while.
     solve_time = float(reply.values["solve_time"])
     during = int(reply.values["odometry_during_plan"])

@@ -8,12 +8,13 @@ a specific reason, keeps serving, and logs the run.
   message rules: frames, stamps, odometry), asserting ``InvalidRequest.field`` and its
   message.  Parameters set to bad values at run time (refused with the reason, old value
   kept) and at start-up (exit code 1).  A log directory that disappears or is blocked.
-- Time limits: a deliberately slow problem answers within 20 % + 50 ms of the limit
-  with status "time limit" and no path.
+- Time limits: a deliberately slow problem answers within 20 % + 50 ms of the limit,
+  with no path and a status that says why (the limit, or Newton's failure with the
+  fallback not started for lack of time).
 - Concurrency and load (slow): 4 client processes x 50 requests at once; a soak of
   1 000 sequential requests (memory, file descriptors, log rotation).
 - Faults (slow): SIGKILL mid-solve and mid-log-writing, restart; solver failure
-  (non-convergence, IPOPT restoration failure); the odometry publisher dies; a log
+  (non-convergence, an IPOPT failure); the odometry publisher dies; a log
   directory that fills up (a 128 KiB tmpfs mounted in a private mount namespace of the
   node process only, see ``private_tmpfs``).
 
@@ -635,12 +636,15 @@ def test_log_directory_that_cannot_be_written(ros, nodes, tmp_path):
 
 @pytest.mark.parametrize("limit", [0.25, 0.6])
 def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
-    """Parallel parking of the bicycle with 1000 steps, cold: seconds of work.  The
-    answer comes back at most 20 % + 50 ms after the limit (the issue's bound, measured
-    by the client from call to response), status "time limit", no path."""
+    """Parallel parking of the bicycle with 1000 steps, cold: seconds of work (IPOPT).
+    The answer comes back at most 20 % + 50 ms after the limit (the issue's bound,
+    measured by the client from call to response), no path, and the status says why:
+    "time limit" when the limit was reached or left too little time for the IPOPT
+    fallback, or Newton's failure with a note that the fallback was not started."""
     run = start_node(ros, tmp_path, f"/rel_time_{int(limit * 1000)}", {
         "system": "bicycle", "steps": 1000, "warm_start": False, "time_limit": limit,
         "max_iterations": 100000})
+    statuses = []
     try:
         executor = run.client.executor
         for goal in ((0.0, 1.0, 0.0, 0.0), (0.0, -1.0, 0.0, 0.0)):
@@ -656,17 +660,28 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
             assert elapsed <= 1.2 * limit + 0.05, f"answered {elapsed:.3f} s after the call, limit {limit} s"
             status = wait_for_status(run, future.result().plan)
             values = cv.status_values(status)
-            assert values["status"] == "time limit" and float(values["solve_time"]) <= 1.2 * limit + 0.05
-            assert re.fullmatch(
-                rf"time limit: time limit of {limit:g} s reached before convergence( \(solver status: \w+\))?"
-                r"(; residuals reached: stationarity \S+, constraints \S+)?; raise time_limit, lower steps, "
-                r"or give a nearer goal", status.message), status.message
+            statuses.append(values["status"])
+            assert float(values["solve_time"]) <= 1.2 * limit + 0.05
+            reached = r"(; residuals reached: stationarity \S+, constraints \S+)?"
+            skipped = (rf"the IPOPT fallback was not started \(about \S+ s needed, \S+ s of the time limit "
+                       rf"of {limit:g} s left: raise time_limit to let it run\)")
+            if values["status"] == "time limit":
+                assert re.fullmatch(
+                    rf"time limit: (time limit of {limit:g} s reached before convergence( \(solver status: \w+\))?"
+                    rf"|Newton found no plan and the time limit of {limit:g} s leaves too little for the IPOPT "
+                    rf"fallback \(about \S+ s at this number of steps, \S+ s left\)){reached}; raise time_limit, "
+                    r"lower steps, or give a nearer goal", status.message), status.message
+            else:
+                assert values["status"] == "solver failed", status.message
+                assert re.fullmatch(rf"solver failed: solver failed{reached}; {skipped}; .*", status.message), \
+                    status.message
             log = mcap_log.read_run_log(values["mcap_file"])
             assert log.topic_ending("/path").message.poses == [] and log.topic_ending("/status").message.message == status.message
         reply = run.plan(make_pose(), make_pose(0.5, 0.2, 0.0, 0.1))  # and it serves on
         assert reply.ok, reply.status.message
     finally:
         assert run.proc.stop() == 0
+    assert "time limit" in statuses, statuses  # at least one of them used all its time
 
 
 def wait_for_status(run: Running, plan, timeout: float = 10.0) -> DiagnosticStatus:
@@ -956,12 +971,14 @@ def failing(ros, tmp_path_factory):
 
 
 RESTORATION = {"method": "ipopt", "tolerance": 1e-12, "max_iterations": 1000}
-#: An IPOPT restoration failure of the particle (found by a search; deterministic here).
+#: An IPOPT failure of the particle (found by a search; deterministic for a given code:
+#: IPOPT's status name changes with the initial guess, Restoration_Failed before the
+#: projection's early exit, Search_Direction_Becomes_Too_Small after it).
 FAR_GOAL = (6636.575710174066, 19724.738539297916, 2091.674723362768)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["non-convergence", "restoration failure"])
+@pytest.mark.parametrize("kind", ["non-convergence", "IPOPT failure"])
 def test_solver_failure_reports_the_solvers_status_and_residuals(ros, failing, kind):
     """ERROR with the solver's own status name and the residuals reached; nothing is
     published as a plan; the node serves on."""
@@ -985,8 +1002,10 @@ def test_solver_failure_reports_the_solvers_status_and_residuals(ros, failing, k
     if kind == "non-convergence":
         assert v["status"] == "max iterations" and "no convergence within 1 iterations" in reply.status.message
     else:
-        assert (v["status"], v["solver_status"]) == ("solver failed", "Restoration_Failed")
-        assert "(solver status: Restoration_Failed)" in reply.status.message
+        assert v["status"] == "solver failed"
+        assert re.fullmatch(r"[A-Z][A-Za-z_]+", v["solver_status"]), v["solver_status"]  # IPOPT's own name
+        assert v["solver_status"] not in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        assert f"(solver status: {v['solver_status']})" in reply.status.message
     assert v["solver_status"] == (result.stats.get("ipopt_status") or result.status)
     stat, cons = float(v["stationarity_residual"]), float(v["constraint_residual"])
     assert (stat, cons) == (result.stationarity_residual, result.constraint_residual)

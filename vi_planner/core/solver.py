@@ -475,36 +475,38 @@ class Planner:
         X_best = None
         if result_state is None and not ctx.expired():
             coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
-            # With a coarse start available, a degenerate interpolation is not perturbed
-            # here: the coarse start replaces it (and perturbs at the coarse level).
-            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturb=not coarse_ok)
+            # A degenerate interpolation is not perturbed here: the multistart below
+            # replaces it (and perturbs on the coarse grid, or on this one when N is small).
+            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturb=not newton_ok)
             stats["guess_time_s"] = time.monotonic() - t_begin
             if newton_ok:
                 # A direct attempt; hard manoeuvres (parking) are handed on to the
-                # coarse-to-fine start below instead of being fought here.
+                # multistart below instead of being fought here.
                 status = None
-                if not (coarse_ok and ctx.degenerate):
+                if not ctx.degenerate:
                     # A manoeuvre whose straight interpolation is degenerate (parking, a
-                    # loop) goes straight to the coarse start; others try directly first.
+                    # loop) goes straight to the multistart; others try directly first.
                     direct_it = min(max_it, DIRECT_ITERATIONS) if coarse_ok else max_it
                     status, X1, nu1, its = ctx.newton(X, ctx.ls_multipliers(X), direct_it)
                     stats["newton_iterations"] = its
                     result_state = (status, X1, nu1, ctx.iterations, "newton")
-                if status not in (SOLVED, TIME_LIMIT) and coarse_ok:
-                    Xc = self._coarse_guess(ctx, p0, v0, pT, vT, T, t_nodes, w, stats)
-                    if Xc is not None:
+                if status not in (SOLVED, TIME_LIMIT):
+                    coarse_start = self._coarse_guess(ctx, p0, v0, pT, vT, T, t_nodes, w, stats)
+                    if coarse_start is not None:
+                        Xc, nuc = coarse_start
                         X_best = Xc
-                        status, X1, nu1, its = ctx.newton(Xc, ctx.ls_multipliers(Xc), max_it)
+                        status, X1, nu1, its = ctx.newton(Xc, nuc, max_it)
                         stats["coarse_newton_iterations"] = its
-                        result_state = (status, X1, nu1, ctx.iterations, "newton (coarse start)")
+                        used = "newton (coarse start)" if self._coarse is not None else "newton (multistart)"
+                        result_state = (status, X1, nu1, ctx.iterations, used)
             # IPOPT's first iteration cannot be interrupted (~0.1 ms per step on this
             # class of machine): as a fallback it only starts when it can finish in time.
             ipopt_time = IPOPT_SECONDS_PER_STEP * self.steps
-            if method == "ipopt" or (
-                method == "auto"
-                and (result_state is None or result_state[0] != SOLVED)
-                and ctx.deadline - time.monotonic() > ipopt_time
-            ):
+            left = ctx.deadline - time.monotonic()
+            unsolved = result_state is None or result_state[0] != SOLVED
+            if method == "auto" and unsolved and 0 < left <= ipopt_time:
+                stats["ipopt_skipped"] = {"needs_s": ipopt_time, "left_s": left}
+            if method == "ipopt" or (method == "auto" and unsolved and left > ipopt_time):
                 if result_state is not None:
                     stats["newton_status"] = result_state[0]
                 if ctx.degenerate and X_best is X:  # still the unperturbed interpolation
@@ -545,13 +547,14 @@ class Planner:
         return X, nu
 
     def _coarse_guess(self, ctx, p0, v0, pT, vT, T, t_nodes, w, stats):
-        """Initial guess from a coarse problem (COARSE_STEPS steps) solved from the
-        starts in MULTISTART in turn; the cheapest of the first COARSE_CANDIDATES
-        converged coarse plans is interpolated to this grid and projected onto the fine
-        constraints.  (Small perturbations alone can settle in a poor local minimum: a
-        unicycle shifted sideways by 1 m found a 5x costlier plan from the 0.2 start.)"""
+        """(X, nu) from a coarse problem (COARSE_STEPS steps; this grid itself when N is
+        at most twice that) solved from the starts in MULTISTART in turn: the cheapest
+        of the first COARSE_CANDIDATES converged coarse plans, interpolated to this grid.
+        (Small perturbations alone can settle in a poor local minimum: a unicycle shifted
+        sideways by 1 m found a 5x costlier plan from the 0.2 start, and at N = 25, with
+        no multistart, a plan 4.6x costlier than at N = 100.)"""
         self.warm_up(ipopt=False)
-        coarse = self._coarse
+        coarse = self._coarse if self._coarse is not None else self
         best = None
         converged = 0
         for k, pert in enumerate(MULTISTART):
@@ -567,9 +570,11 @@ class Planner:
             ctx.iterations += cctx.iterations
             if status != SOLVED:
                 continue
-            cost = float(np.sum(cctx.evaluate(cctx.nodes(Xc), nuc)["obj"])) / cctx.h**3
+            ev_c = cctx.final_ev[1] if cctx.final_ev is not None and cctx.final_ev[0] is Xc else \
+                cctx.evaluate(cctx.nodes(Xc), nuc)
+            cost = float(ev_c["obj"].sum()) / cctx.h**3
             if best is None or cost < best[0]:
-                best = (cost, cctx.nodes(Xc), tc, k)
+                best = (cost, cctx.nodes(Xc), tc, k, nuc, cctx.h)
             converged += 1
             if converged == COARSE_CANDIDATES:
                 break
@@ -579,10 +584,17 @@ class Planner:
         stats["coarse_cost"], stats["coarse_start"] = best[0], best[3]
         # Cubic interpolation in time of the coarse nodes (which straddle [0, T]).
 
-        spline = CubicSpline(best[2], best[1], axis=0)
-        X = spline(t_nodes[2 : self.steps - 1]).ravel()
-        X, _ = ctx.project(X)
-        return X
+        # Newton starts from the interpolated nodes and multipliers as they are: projecting
+        # them onto the fine constraints first cost more (0.4 ms and one more Newton
+        # iteration for the unicycle parking at N = 100) than it saved.
+        X = CubicSpline(best[2], best[1], axis=0)(t_nodes[2 : self.steps - 1]).ravel()
+        if not self.system.m:
+            return X, np.zeros(0)
+        _, _, tc, _, nuc, hc = best
+        lam_c = np.zeros((coarse._S, self.system.m))
+        lam_c[coarse._mc] = nuc / hc**3  # the paper's multipliers, comparable across grids
+        lam = CubicSpline(tc[1 : coarse.steps], lam_c, axis=0)(t_nodes[1 : self.steps])
+        return X, lam[self._mc] * ctx.h**3
 
     def _step_and_fixed(self, p0, v0, pT, vT, T):
         h, _ = self.grid(T)
@@ -730,8 +742,19 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
         reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
     solver = stats.get("ipopt_status") or stats.get("newton_status") or ""
     solver = f" (solver status: {solver})" if solver else ""
+    skipped = stats.get("ipopt_skipped")
+    if skipped:  # Newton found no plan and the fallback could not finish in the time left
+        needs, left = f"{skipped['needs_s']:.2g}", f"{skipped['left_s']:.2g}"
+        if status == TIME_LIMIT:
+            return (
+                f"Newton found no plan and the time limit of {options.time_limit:g} s leaves too little "
+                f"for the IPOPT fallback (about {needs} s at this number of steps, {left} s left){reached}; "
+                "raise time_limit, lower steps, or give a nearer goal"
+            )
+        reached += (f"; the IPOPT fallback was not started (about {needs} s needed, {left} s of the time "
+                    f"limit of {options.time_limit:g} s left: raise time_limit to let it run)")
     if stats.get("note") and status == SOLVER_FAILED:
-        return f"solver failed: {stats['note']}"
+        return f"solver failed: {stats['note']}{reached}"
     if stats.get("ipopt_status") in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and status == SOLVER_FAILED:
         return (
             f"solver failed: IPOPT reported {stats['ipopt_status']} on its scaled problem, but the "
@@ -912,10 +935,11 @@ class _Solve:
                 self._last_ev = (X, ev)
                 self._proj_lu = lu
                 return X, True
-            # Gauss-Newton on a regular constraint map converges fast; no progress over
-            # three steps means the linearisation is degenerate here: give up early.
+            # Gauss-Newton on a regular constraint map converges fast (fourfold per step
+            # or better); not even halving over two steps means the linearisation is
+            # degenerate here: give up early.
             history.append(cmax)
-            if not math.isfinite(cmax) or (len(history) > 3 and cmax > 0.5 * history[-4]):
+            if not math.isfinite(cmax) or (len(history) > 2 and cmax > 0.5 * history[-3]):
                 break
             if lu is None or (len(history) > 1 and cmax > 0.25 * history[-2]):
                 lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
