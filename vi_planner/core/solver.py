@@ -29,7 +29,6 @@ import numpy as np
 import scipy.linalg
 # Imported here, not in _coarse_guess: the first import costs 0.1-0.3 s, which the
 # first hard request paid inside its time limit (limit 0.05 s answered after 0.17 s).
-from scipy.interpolate import CubicSpline
 from scipy.linalg.lapack import dgbsv as _dgbsv
 from scipy.linalg.lapack import dgbtrf as _dgbtrf
 from scipy.linalg.lapack import dgbtrs as _dgbtrs
@@ -57,6 +56,8 @@ COARSE_STEPS = 16
 COARSE_CANDIDATES = 2
 DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
+#: The coarse plans only start the fine solve: converged this far, not to the tolerance.
+COARSE_TOLERANCE = 1e-6
 #: Rough cost of one IPOPT iteration per step (measured ~0.1 ms/step here, doubled):
 #: the fallback is skipped when less time than one iteration is left.
 IPOPT_SECONDS_PER_STEP = 2e-4
@@ -69,6 +70,25 @@ SEQUENCE_STEPS = 100
 #: plain interpolation (perturbed only if its constraint map is degenerate).
 MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
 #: (None is skipped when the fine interpolation was already found degenerate.)
+
+
+def _interpolate(t_src, Y, t_dst):
+    """Cubic Hermite interpolation of the rows of Y, given on the uniform grid t_src, at
+    t_dst, with centred-difference slopes (one-sided at the ends).  An initial guess
+    for Newton, at a tenth of the cost of scipy's CubicSpline at these sizes (and with
+    the same Newton iteration counts on the coarse-start and sequenced problems)."""
+    Y = np.asarray(Y, float)
+    dt = (t_src[-1] - t_src[0]) / (len(t_src) - 1)
+    slopes = np.empty_like(Y)
+    slopes[1:-1] = (Y[2:] - Y[:-2]) / (2 * dt)
+    slopes[0] = (Y[1] - Y[0]) / dt
+    slopes[-1] = (Y[-1] - Y[-2]) / dt
+    x = (np.asarray(t_dst, float) - t_src[0]) / dt
+    i = np.clip(np.floor(x).astype(int), 0, len(t_src) - 2)
+    s = (x - i)[:, None]
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1) * Y[i] + (s3 - 2 * s2 + s) * dt * slopes[i]
+            + (-2 * s3 + 3 * s2) * Y[i + 1] + (s3 - s2) * dt * slopes[i + 1])
 
 
 def _amax(a) -> float:
@@ -339,7 +359,9 @@ class Planner:
         planner of the coarse-to-fine start and (``ipopt=True``) the IPOPT fallback."""
         if self.steps > 2 * COARSE_STEPS and self._coarse is None:
             self._coarse = Planner(
-                self.system, COARSE_STEPS, replace(self.options, method="newton", time_limit=None)
+                self.system, COARSE_STEPS,
+                replace(self.options, method="newton", time_limit=None,
+                        tolerance=max(self.options.tolerance, COARSE_TOLERANCE)),
             )
         if self.steps >= 4 * SEQUENCE_STEPS and self._sequence is None:
             self._sequence = Planner(self.system, SEQUENCE_STEPS, replace(self.options, method="newton"))
@@ -537,12 +559,12 @@ class Planner:
             return None
 
         N = self.steps
-        X = CubicSpline(res.t, res.q, axis=0)(t_nodes[2 : N - 1]).ravel()
+        X = _interpolate(res.t, res.q, t_nodes[2 : N - 1]).ravel()
         if not self.system.m:
             return X, np.zeros(0)
         # Multipliers in the paper's convention are comparable across grids; the solver's
         # scaled ones are lambda h^3 (see _result).
-        lam = CubicSpline(res.t[1:-1], res.multipliers, axis=0)(t_nodes[1:N])
+        lam = _interpolate(res.t[1:-1], res.multipliers, t_nodes[1:N])
         nu = (lam[self._active > 0] * ctx.h**3).ravel()
         return X, nu
 
@@ -587,13 +609,13 @@ class Planner:
         # Newton starts from the interpolated nodes and multipliers as they are: projecting
         # them onto the fine constraints first cost more (0.4 ms and one more Newton
         # iteration for the unicycle parking at N = 100) than it saved.
-        X = CubicSpline(best[2], best[1], axis=0)(t_nodes[2 : self.steps - 1]).ravel()
+        X = _interpolate(best[2], best[1], t_nodes[2 : self.steps - 1]).ravel()
         if not self.system.m:
             return X, np.zeros(0)
         _, _, tc, _, nuc, hc = best
         lam_c = np.zeros((coarse._S, self.system.m))
         lam_c[coarse._mc] = nuc / hc**3  # the paper's multipliers, comparable across grids
-        lam = CubicSpline(tc[1 : coarse.steps], lam_c, axis=0)(t_nodes[1 : self.steps])
+        lam = _interpolate(tc[1 : coarse.steps], lam_c, t_nodes[1 : self.steps])
         return X, lam[self._mc] * ctx.h**3
 
     def _step_and_fixed(self, p0, v0, pT, vT, T):
