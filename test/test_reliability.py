@@ -833,11 +833,13 @@ def test_soak_of_1000_requests(ros, tmp_path):
             while not fut.done() and time.monotonic() < deadline:  # spin_once: flat cost per call
                 executor.spin_once(timeout_sec=0.5)
             assert fut.done() and len(fut.result().plan.poses) == 100, (k, run.proc.output()[-2000:])
+            if k % 100 == 0:
+                # The status is published after the run log is renamed and rotation ran.
+                wait_for_status(run, fut.result().plan)
             if k in (100, 1000):
                 quiet(run)
                 samples[k] = (rss_kib(pid), open_fds(pid, run.log_dir))
             if k % 100 == 0:
-                quiet(run, idle=0.05)  # rotation runs right after each rename
                 files = log_files(run.log_dir)
                 assert len(files) <= max_files and sum(f.stat().st_size for f in files) <= max_bytes
         (rss100, fds100), (rss1000, fds1000) = samples[100], samples[1000]
