@@ -15,8 +15,11 @@ Initial guess (math notes sec. 4: an infeasible straight line made IPOPT fail): 
 Hermite interpolation of the boundary data, perturbed so that the linearised constraints
 are not degenerate (a straight rest-to-rest line is a critical point of the particle's
 constraint map), then projected onto the discrete constraints by minimum-norm
-Gauss-Newton steps.  Multipliers start from least squares.  If Newton does not converge,
-``method="auto"`` falls back to IPOPT (built lazily, once) from the same guess.
+Gauss-Newton steps.  Multipliers start from least squares.  Where that interpolation is
+degenerate (parking, loops) or Newton fails from it, a multistart on a 16-step grid (on
+the grid itself when N <= 32) gives the start instead, interpolated; N >= 400 starts from
+a 100-step solution (grid sequencing).  If Newton does not converge, ``method="auto"``
+falls back to IPOPT (built lazily, once), when the time left lets it finish.
 """
 from __future__ import annotations
 
