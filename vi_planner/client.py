@@ -20,7 +20,6 @@ import math
 import sys
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -40,6 +39,7 @@ from vi_planner.conversions import (
     status_values,
 )
 from vi_planner.qos import LATCHED, SERVICE_QOS
+
 
 @dataclass
 class Reply:

@@ -52,7 +52,6 @@ from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner import conversions, mcap_log
-from vi_planner.qos import LATCHED, SERVICE_QOS
 from vi_planner.core import InvalidRequest
 from vi_planner.params import (
     NODE_NAME,
@@ -63,6 +62,7 @@ from vi_planner.params import (
     check_all,
     descriptor,
 )
+from vi_planner.qos import LATCHED, SERVICE_QOS
 
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0

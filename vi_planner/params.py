@@ -278,9 +278,6 @@ class PlannerConfig:
         # first hard request does not pay for them inside its time limit.
         if hasattr(planner, "warm_up"):
             planner.warm_up()
-        # The core imports scipy.interpolate inside its coarse-to-fine start; the first
-        # request that needs it would pay 0.1-0.3 s of import inside its time limit.
-        import scipy.interpolate  # noqa: F401
         return system, planner
 
 

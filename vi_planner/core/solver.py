@@ -29,9 +29,6 @@ from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
-# Imported here, not in _coarse_guess: the first import costs 0.1-0.3 s, which the
-# first hard request paid inside its time limit (limit 0.05 s answered after 0.17 s).
 from scipy.linalg.lapack import dgbsv as _dgbsv
 from scipy.linalg.lapack import dgbtrf as _dgbtrf
 from scipy.linalg.lapack import dgbtrs as _dgbtrs
@@ -608,7 +605,6 @@ class Planner:
             return None
         stats["coarse_cost"], stats["coarse_start"] = best[0], best[3]
         # Cubic interpolation in time of the coarse nodes (which straddle [0, T]).
-
         # Newton starts from the interpolated nodes and multipliers as they are: projecting
         # them onto the fine constraints first cost more (0.4 ms and one more Newton
         # iteration for the unicycle parking at N = 100) than it saved.
@@ -776,10 +772,11 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
                 f"for the IPOPT fallback (about {needs} s at this number of steps, {left} s left){reached}; "
                 "raise time_limit, lower steps, or give a nearer goal"
             )
-        reached += (f"; the IPOPT fallback was not started (about {needs} s needed, {left} s of the time "
-                    f"limit of {options.time_limit:g} s left: raise time_limit to let it run)")
+        skipped = (f"; the IPOPT fallback was not started (about {needs} s needed, {left} s of the time "
+                   f"limit of {options.time_limit:g} s left: raise time_limit to let it run)")
+        reached += skipped
     if stats.get("note") and status == SOLVER_FAILED:
-        return f"solver failed: {stats['note']}{reached}"
+        return f"solver failed: {stats['note']}{skipped or ''}"
     if stats.get("ipopt_status") in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and status == SOLVER_FAILED:
         return (
             f"solver failed: IPOPT reported {stats['ipopt_status']} on its scaled problem, but the "
@@ -898,7 +895,7 @@ class _Solve:
         only when that fails (with ``perturb=False`` the degenerate interpolation is
         returned as it is, and ``self.degenerate`` says so)."""
         p = self.p
-        N, n = p.steps, p.system.n
+        N = p.steps
         tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
         h00 = 2 * tt**3 - 3 * tt**2 + 1
         h10 = tt**3 - 2 * tt**2 + tt
