@@ -33,7 +33,7 @@
     method: "auto"
     # wall-clock limit per solve [s]; a request that needs longer fails with status 'time limit'; in [0.001, 3600]
     time_limit: 5.0
-    # start each solve from the previous solution (fast re-planning); false makes every request independent of earlier ones, as `vi-planner replay` solves
+    # start each solve from the previous solution (fast re-planning; a goal or start moved by more than half the start-goal distance is solved cold); false makes every request independent of earlier ones, as `vi-planner replay` solves
     warm_start: true
     # directory for the per-request MCAP run logs (created if missing; '~' expands); if it cannot be written, planning goes on and the status says so; non-empty
     log_dir: "~/.ros/vi_planner/runs"

@@ -185,6 +185,29 @@ def test_warm_start_agrees_with_cold_start():
     np.testing.assert_allclose(warm.q, cold.q, atol=1e-7)
 
 
+def test_a_jump_of_the_goal_is_solved_cold_and_finds_the_cold_minimum():
+    """Warm starts follow the last plan's local minimum.  A unicycle sent to goals far
+    from each other in turn found plans up to 27x costlier than cold solves; a jump larger
+    than WARM_MAX_CHANGE x the manoeuvre is now solved cold, a small move still warm."""
+    from vi_planner.core.solver import WARM_MAX_CHANGE
+
+    rng = np.random.default_rng(1)
+    goals = [rng.uniform(-1, 1, 3) * [1.5, 1.5, 1.0] for _ in range(8)]
+    warm_planner, cold_planner = Planner(get_system("unicycle"), 60), Planner(get_system("unicycle"), 60)
+    start = BoundaryState([0, 0, 0])
+    for g in goals:
+        warm = warm_planner.solve(start, BoundaryState(g), 3.0)  # warm_start=True: the default
+        cold = cold_planner.solve(start, BoundaryState(g), 3.0, warm_start=False)
+        assert warm.success and cold.success
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-6), (g, warm.method, warm.cost, cold.cost)
+    assert "warm_start_skipped" in warm.stats and "warm" not in warm.method
+    near = goals[-1] * (1 + 0.5 * WARM_MAX_CHANGE)  # moved by a quarter of the manoeuvre
+    res = warm_planner.solve(start, BoundaryState(near), 3.0)
+    assert res.success and "warm" in res.method
+    assert res.cost == pytest.approx(cold_planner.solve(start, BoundaryState(near), 3.0, warm_start=False).cost,
+                                     rel=1e-6)
+
+
 @pytest.mark.parametrize(
     "name, start, goal, horizon",
     [

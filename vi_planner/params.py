@@ -140,7 +140,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "warm_start", bool, True,
-        "start each solve from the previous solution (fast re-planning); false makes every "
+        "start each solve from the previous solution (fast re-planning; a goal or start moved "
+        "by more than half the start-goal distance is solved cold); false makes every "
         "request independent of earlier ones, as `vi-planner replay` solves",
     ),
     ParamSpec(

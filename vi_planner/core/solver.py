@@ -58,6 +58,10 @@ DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
 #: The coarse plans only start the fine solve: converged this far, not to the tolerance.
 COARSE_TOLERANCE = 1e-6
+#: A warm start is used when the boundary nodes moved by at most this fraction of the
+#: distance between start and goal (changes of 2 to 50 %, 120 random re-plans per system
+#: with fewer for the bicycle: the warm start found the cold solve's minimum every time).
+WARM_MAX_CHANGE = 0.5
 #: Rough cost of one IPOPT iteration per step (measured ~0.1 ms/step here, doubled):
 #: the fallback is skipped when less time than one iteration is left.
 IPOPT_SECONDS_PER_STEP = 2e-4
@@ -475,10 +479,12 @@ class Planner:
         method = self.options.method
         newton_ok = method in ("auto", "newton")
         max_it = self.options.max_iterations
-        warm = self._warm_guess(warm_start, fixed)
+        warm = self._warm_guess(warm_start, fixed, stats)
         if newton_ok and warm is not None:
             X, nu = warm
-            status, X, nu, its = ctx.newton(X, nu, max_it)
+            # Next to the last optimum: no inertia test before the first step (the test at
+            # convergence still rejects a saddle, and a poor step turns the test back on).
+            status, X, nu, its = ctx.newton(X, nu, max_it, local=True)
             stats["warm_newton_iterations"] = its
             if status == SOLVED:
                 result_state = (status, X, nu, ctx.iterations, "newton (warm)")
@@ -621,7 +627,7 @@ class Planner:
         h, _ = self.grid(T)
         return h, self.boundary_nodes(p0, v0, pT, vT, h)
 
-    def _warm_guess(self, warm_start, fixed):
+    def _warm_guess(self, warm_start, fixed, stats):
         if warm_start is False or warm_start is None:
             return None
         if isinstance(warm_start, PlanResult):
@@ -641,6 +647,16 @@ class Planner:
             X, nu, old_fixed = self._last
             X = X.copy()
         else:
+            return None
+        # A warm start follows the local minimum of the last plan.  After a jump of the
+        # boundary data comparable to the manoeuvre itself that is often a poor one (a
+        # unicycle sent to 25 random goals in turn: warm plans up to 27x costlier than
+        # cold ones, 16 times); such requests are solved cold.
+        change = max(float(np.linalg.norm(fixed[1] - old_fixed[1])), float(np.linalg.norm(fixed[2] - old_fixed[2])))
+        size = max(float(np.linalg.norm(fixed[2] - fixed[1])), float(np.linalg.norm(old_fixed[2] - old_fixed[1])))
+        if change > WARM_MAX_CHANGE * size:
+            stats["warm_start_skipped"] = (
+                f"boundary moved by {change:.3g}, more than {WARM_MAX_CHANGE:g} x the manoeuvre ({size:.3g})")
             return None
         # Blend the change of the boundary nodes into the interior, linearly in the index.
         N, n = self.steps, self.system.n
@@ -1038,7 +1054,7 @@ class _Solve:
             delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
         return None
 
-    def newton(self, X, nu, max_iter):
+    def newton(self, X, nu, max_iter, local=False):
         """SQP / Newton on the KKT conditions of eq. (8).
 
         The Hessian is shifted until the reduced Hessian is positive definite (so each step
@@ -1052,7 +1068,8 @@ class _Solve:
         F = self.residual(ev)
         pi = 0.0
         delta = 0.0
-        local = False  # in the quadratic-convergence regime the inertia test is skipped
+        # In the quadratic-convergence regime the inertia test is skipped (``local``: start
+        # there, for a warm start next to the last optimum).
         history = []
         for it in range(max_iter + 1):
             G0 = self.residual(ev, use_obj_only=True)
