@@ -253,6 +253,19 @@ def test_small_grids_start_from_the_multistart_too():
     assert 1.7 < order < 2.4, costs
 
 
+def test_newton_without_a_converging_start_says_so():
+    """A bicycle manoeuvre that needs the steering angle near pi/2 (IPOPT, given the
+    time, leaves the model's domain): with method='newton' the answer is "solver failed"
+    naming both starts tried, not the direct attempt's "no convergence within 1000
+    iterations" (it was cut at 12) or a "time limit" that was never reached."""
+    options = PlannerOptions(method="newton", max_iterations=1000, time_limit=600.0)
+    res = Planner(get_system("bicycle"), 60, options).solve(
+        BoundaryState([0, 0, 0, 0]), BoundaryState([-0.3133, 0.8819, -0.3586, 0.0]), 3.0)
+    assert res.status == "solver failed", res.message
+    assert res.message.startswith("solver failed: Newton converged neither from the interpolated guess "
+                                  "(12 iterations) nor from any start of the multistart (16-step plans)")
+
+
 BAD_REQUESTS = [
     (dict(start=BoundaryState([0, 0, math.nan])), "start.q", "finite"),
     (dict(goal=BoundaryState([0, 0, math.inf])), "goal.q", "finite"),

@@ -501,6 +501,7 @@ class Planner:
                 if status == SOLVED:
                     result_state = (status, X1, nu1, ctx.iterations, "newton (sequenced)")
         X_best = None
+        no_start = False  # the multistart found no coarse plan either
         if result_state is None and not ctx.expired():
             coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
             # A degenerate interpolation is not perturbed here: the multistart below
@@ -527,6 +528,8 @@ class Planner:
                         stats["coarse_newton_iterations"] = its
                         used = "newton (coarse start)" if self._coarse is not None else "newton (multistart)"
                         result_state = (status, X1, nu1, ctx.iterations, used)
+                    else:
+                        no_start = not ctx.expired()
             # IPOPT's first iteration cannot be interrupted (~0.1 ms per step on this
             # class of machine): as a fallback it only starts when it can finish in time.
             ipopt_time = IPOPT_SECONDS_PER_STEP * self.steps
@@ -542,6 +545,21 @@ class Planner:
                 status, X2, nu2, its, ipopt_status = ctx.ipopt(X_best)
                 stats["ipopt_status"] = ipopt_status
                 result_state = (status, X2, nu2, ctx.iterations, "ipopt")
+            if no_start and (result_state is None or result_state[4] != "ipopt"):
+                # Not "max iterations" of a direct attempt cut short for the multistart, nor a
+                # "time limit" that was not reached: say that no start led anywhere.
+                grid = (self._coarse or self).steps
+                starts = (f"neither from the interpolated guess ({stats['newton_iterations']} iterations) nor "
+                          f"from any start of the multistart ({grid}-step plans)"
+                          if result_state is not None else
+                          f"from none of the multistart's starts ({grid}-step plans; the "
+                          "interpolated guess is degenerate)")
+                ctx.note = (
+                    f"Newton converged {starts}; the manoeuvre may be too hard for this system and "
+                    "horizon: try a longer horizon, an intermediate goal, or method 'auto' (IPOPT fallback)"
+                )
+                X_fail, nu_fail = (result_state[1], result_state[2]) if result_state is not None else (None, None)
+                result_state = (SOLVER_FAILED, X_fail, nu_fail, ctx.iterations, "newton")
         if result_state is None:
             result_state = (TIME_LIMIT, None, None, ctx.iterations, "")
         status, X, nu, its, used = result_state
