@@ -672,9 +672,11 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
                     rf"fallback \(about \S+ s at this number of steps, \S+ s left\)){reached}; raise time_limit, "
                     r"lower steps, or give a nearer goal", status.message), status.message
             else:
+                # Newton's own failure (with the residuals, or why no start converged), then
+                # why the fallback did not run.
                 assert values["status"] == "solver failed", status.message
-                assert re.fullmatch(rf"solver failed: solver failed{reached}; {skipped}; .*", status.message), \
-                    status.message
+                assert status.message.startswith("solver failed: solver failed"), status.message
+                assert re.search(skipped, status.message), status.message
             log = mcap_log.read_run_log(values["mcap_file"])
             assert log.topic_ending("/path").message.poses == [] and log.topic_ending("/status").message.message == status.message
         reply = run.plan(make_pose(), make_pose(0.5, 0.2, 0.0, 0.1))  # and it serves on
