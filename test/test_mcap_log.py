@@ -371,6 +371,7 @@ def test_log_queue_jobs_wait_at_checkpoints_while_foreground_work_runs():
     import time
 
     q = mcap_log.LogQueue(maxsize=4)
+    q.CHECKPOINT_TIMEOUT = 30.0  # so that only the section can release the checkpoint here
     steps = []
     started = threading.Event()
 
