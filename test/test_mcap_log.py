@@ -364,43 +364,6 @@ def test_log_queue_runs_jobs_in_order_after_their_gate():
     assert q.drain(10) and done == [1, 2] and q.pending() == 0
 
 
-def test_log_queue_jobs_wait_at_checkpoints_while_foreground_work_runs():
-    """A job's checkpoint holds while a foreground section is open (nested sections
-    too), goes on when the last one closes, and never waits longer than its timeout."""
-    import threading
-    import time
-
-    q = mcap_log.LogQueue(maxsize=4)
-    q.CHECKPOINT_TIMEOUT = 30.0  # so that only the section can release the checkpoint here
-    steps = []
-    started = threading.Event()
-
-    def job():
-        steps.append("a")
-        started.set()
-        time.sleep(0.05)  # the foreground section opens meanwhile
-        q.checkpoint()
-        steps.append("b")
-
-    with q.foreground():
-        q.submit(job)
-        assert started.wait(10)
-        with q.foreground():
-            pass  # a nested section closing does not release the outer one
-        time.sleep(0.15)
-        assert steps == ["a"], "the job went past its checkpoint during foreground work"
-    assert q.drain(10) and steps == ["a", "b"]
-    # Starved by a section that stays open, a checkpoint still returns after its timeout.
-    q.CHECKPOINT_TIMEOUT = 0.1
-    with q.foreground():
-        t0 = time.monotonic()
-        q.submit(q.checkpoint)
-        assert q.drain(10)
-        waited = time.monotonic() - t0
-    assert 0.1 <= waited < 5, waited
-    assert q.close(10)
-
-
 def test_log_queue_applies_back_pressure_and_survives_failures():
     import threading
     import time

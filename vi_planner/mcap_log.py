@@ -27,7 +27,6 @@ No ROS node code here: the writer takes message objects and plain dicts.
 """
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import functools
 import json
@@ -668,17 +667,10 @@ class LogQueue:
     delayed by the log being written).  :meth:`drain` waits until every submitted
     job is done (the node calls it before it exits on SIGINT).  Failures are kept for
     :meth:`take_failures` and passed to ``on_error``; the thread never dies of one.
-
-    Foreground work comes first: while a :meth:`foreground` section is open (the node
-    wraps the solve of a request and the sending of its response), a job that calls
-    :meth:`checkpoint` waits there, so that the log of the last request does not compete
-    with the next request for the interpreter lock and the cores.
     """
 
     #: Longest wait for a gate; a response that is never sent does not hold logs back.
     GATE_TIMEOUT = 0.5
-    #: Longest wait at one checkpoint: under back-to-back requests logs still progress.
-    CHECKPOINT_TIMEOUT = 0.25
 
     def __init__(self, maxsize: int = 32, on_error: Callable[[str], None] | None = None):
         self.maxsize = int(maxsize)
@@ -686,36 +678,12 @@ class LogQueue:
         self._on_error = on_error
         self._failures: list[str] = []
         self._failures_lock = threading.Lock()
-        self._busy = 0  # foreground sections open
-        self._busy_lock = threading.Lock()
-        self._idle = threading.Event()
-        self._idle.set()
         self._thread = threading.Thread(target=self._run, name="vi_planner_log", daemon=True)
         self._thread.start()
 
     def submit(self, job: Callable[[], Any], gate: threading.Event | None = None) -> None:
         """Queue one job; blocks while the queue is full."""
         self._jobs.put((job, gate))
-
-    @contextlib.contextmanager
-    def foreground(self):
-        """While open (sections may overlap), jobs wait at their next checkpoint."""
-        with self._busy_lock:
-            self._busy += 1
-            self._idle.clear()
-        try:
-            yield
-        finally:
-            with self._busy_lock:
-                self._busy -= 1
-                if not self._busy:
-                    self._idle.set()
-
-    def checkpoint(self) -> None:
-        """Called by a job between its steps: wait while foreground work runs, at most
-        CHECKPOINT_TIMEOUT."""
-        if not self._idle.is_set():
-            self._idle.wait(self.CHECKPOINT_TIMEOUT)
 
     def pending(self) -> int:
         """Jobs submitted and not finished yet."""

@@ -257,9 +257,7 @@ class PlannerNode(Node):
             self._odom_count += 1
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
-        # The solve has priority over the run logs of earlier requests (LogQueue.checkpoint).
-        with self._logs.foreground():
-            job, outcome, sent = self._plan(request)
+        job, outcome, sent = self._plan(request)
         # Blocks while log_queue_size jobs are waiting: back-pressure.
         self._logs.submit(job, gate=sent)
         response.plan = outcome.path
@@ -320,8 +318,6 @@ class PlannerNode(Node):
         why.  Only names cached at start-up are used: the node may be shutting down
         (SIGINT) while queued requests are finished."""
         done_ns = time.time_ns()
-        checkpoint = self._logs.checkpoint
-        checkpoint()
         names = self._names
         status = outcome.status_msg(name=names["node"])
         # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
@@ -330,7 +326,6 @@ class PlannerNode(Node):
                    (("path", outcome.path), ("controls", outcome.controls), ("status", status))}
         writer = None
         try:
-            checkpoint()
             writer = mcap_log.RunLogWriter(log_path)
             self._write_log(writer, request, odom, received_ns, outcome, status, encoded,
                             done_ns, values, request_id, now_ns, odom_received_ns)
@@ -351,13 +346,11 @@ class PlannerNode(Node):
             mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
         line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
                 f"{callback_ms:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
-        checkpoint()
         try:
             for key, pub, msg in (("path", self._path_pub, outcome.path),
                                   ("controls", self._controls_pub, outcome.controls),
                                   ("status", self._status_pub, status)):
                 pub.publish(encoded[key] if self._publish_raw and encoded[key] is not None else msg)
-            checkpoint()
             # Two call sites: an rclpy logger call site must keep one severity.
             if outcome.ok and not outcome.values["log_error"]:
                 self.get_logger().info(line)
@@ -390,7 +383,6 @@ class PlannerNode(Node):
         writer.write(names["path"], outcome.path, done_ns, data=encoded["path"])
         writer.write(names["controls"], outcome.controls, done_ns, data=encoded["controls"])
         writer.write(names["status"], status, done_ns, data=encoded["status"])
-        self._logs.checkpoint()
         writer.close()
         self._unwritten, self._unwritten_count = [], 0
 
@@ -403,8 +395,7 @@ class PlannerNode(Node):
         response").  The response is sent again until it goes out, for up to
         RESPONSE_RETRY seconds, so that a new client's first answer is not lost."""
         try:
-            with self._logs.foreground():
-                self._send_until_sent(response, header)
+            self._send_until_sent(response, header)
         finally:
             self._last_response = time.monotonic()
             sent, self._response_sent = self._response_sent, None
