@@ -283,6 +283,22 @@ class _EncoderSource:
         self.emit(indent, f"b += {s}")
         self.emit(indent, 'b += b"\\0"')
 
+    def sequence(self, indent: int, expr: str, t, name: str) -> str:
+        """Length check or prefix of the array field ``expr`` and the head of the loop over
+        it; returns the loop variable (the element's code goes at ``indent + 1``)."""
+        seq = self.name("q")
+        self.flush(indent)
+        self.emit(indent, f"{seq} = {expr}")
+        if t.is_fixed_size_array():
+            self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{name}')")
+        else:
+            if t.is_upper_bound:
+                self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
+            self.length(indent, f"len({seq})")
+        item = self.name("e")
+        self.emit(indent, f"for {item} in {seq}:")
+        return item
+
     def message(self, spec, var: str, indent: int) -> None:
         if not spec.fields:
             self.run.append(("B", 1, "0", 1))  # ROS 2 gives empty messages one uint8
@@ -296,17 +312,7 @@ class _EncoderSource:
                 if not t.is_array:
                     self.message(sub, expr, indent)
                     continue
-                seq = self.name("q")
-                self.flush(indent)
-                self.emit(indent, f"{seq} = {expr}")
-                if t.is_fixed_size_array():
-                    self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{f.name}')")
-                else:
-                    if t.is_upper_bound:
-                        self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
-                    self.length(indent, f"len({seq})")
-                item = self.name("e")
-                self.emit(indent, f"for {item} in {seq}:")
+                item = self.sequence(indent, expr, t, f.name)
                 self.message(sub, item, indent + 1)
                 self.flush(indent + 1)
                 continue
@@ -315,17 +321,7 @@ class _EncoderSource:
                     self.flush(indent)
                     self.string(indent, expr)
                     continue
-                seq = self.name("q")
-                self.flush(indent)
-                self.emit(indent, f"{seq} = {expr}")
-                if t.is_fixed_size_array():
-                    self.emit(indent, f"if len({seq}) != {t.array_size}: raise ValueError('{f.name}')")
-                else:
-                    if t.is_upper_bound:
-                        self.emit(indent, f"{seq} = {seq}[:{t.array_size}]")
-                    self.length(indent, f"len({seq})")
-                item = self.name("e")
-                self.emit(indent, f"for {item} in {seq}:")
+                item = self.sequence(indent, expr, t, f.name)
                 self.string(indent + 1, item)
                 continue
             char, size = _PRIM_FMT[t.type]
