@@ -451,6 +451,17 @@ def test_client_command_prints_a_summary(planners):
 # ------------------------------------------------------------------ start-up and shutdown
 
 
+def start_and_wait_for_exit(tmp_path, name, params):
+    """(exit code, output, non-empty output lines) of a node that is expected to stop."""
+    node = NodeProcess(tmp_path, name, params)
+    try:
+        code = node.proc.wait(60)
+    finally:
+        node.stop()
+    out = node.output()
+    return code, out, [line for line in out.splitlines() if line.strip()]
+
+
 @pytest.mark.parametrize("params, reason", [
     ({"steps": 4}, "parameter 'steps': must be in [5, 100000], got 4"),
     ({"steps": 2000}, "parameter 'steps': 2000 exceeds max_steps=1000"),
@@ -461,14 +472,8 @@ def test_client_command_prints_a_summary(planners):
     ({"unicycle.m": 0.0}, "parameter 'unicycle.m': must be in [1e-06, 1e+06], got 0.0"),
 ])
 def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason):
-    node = NodeProcess(tmp_path, "/bad", params)
-    try:
-        code = node.proc.wait(60)
-    finally:
-        node.stop()
-    out = node.output()
+    code, out, lines = start_and_wait_for_exit(tmp_path, "/bad", params)
     assert code == 1, out
-    lines = [line for line in out.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("vi_planner: bad configuration: "), out
     assert reason in lines[0]
 

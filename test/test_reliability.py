@@ -115,7 +115,9 @@ from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from nav_msgs.srv import GetPlan  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from test_node import NodeProcess, make_client, node_service, ros, set_params  # noqa: E402,F401  (ros: fixture)
+from test_node import (  # noqa: E402,F401  (ros: fixture)
+    NodeProcess, make_client, node_service, ros, set_params, start_and_wait_for_exit,
+)
 
 from vi_planner import conversions as cv  # noqa: E402
 from vi_planner import mcap_log  # noqa: E402
@@ -587,13 +589,8 @@ STARTUP_PARAMETER_CASES = [
 
 @pytest.mark.parametrize("params, reason", STARTUP_PARAMETER_CASES)
 def test_bad_parameter_at_start_up_exits_1_with_the_reason(tmp_path, params, reason):
-    node = NodeProcess(tmp_path, "/rel_bad", params)
-    try:
-        code = node.proc.wait(60)
-    finally:
-        node.stop()
-    lines = [line for line in node.output().splitlines() if line.strip()]
-    assert code == 1 and lines == [f"vi_planner: bad configuration: {reason}"], node.output()
+    code, out, lines = start_and_wait_for_exit(tmp_path, "/rel_bad", params)
+    assert code == 1 and lines == [f"vi_planner: bad configuration: {reason}"], out
 
 
 # ------------------------------------------------------------------ bad input: the log directory
