@@ -544,7 +544,6 @@ def test_a_response_fast_dds_could_not_send_is_sent_again():
     logger = SimpleNamespace(warning=logged.append, error=logged.append)
     fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=gate, get_logger=lambda: logger,
                            _last_response=None)
-    fake._send_until_sent = lambda response, header: PlannerNode._send_until_sent(fake, response, header)
     PlannerNode._send_response(fake, "response", "header")
     assert calls == [("response", "header")] * 3 and gate.is_set() and logged == []
     assert fake._last_response is not None  # the linger before shutdown counts from here

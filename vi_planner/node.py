@@ -257,14 +257,6 @@ class PlannerNode(Node):
             self._odom_count += 1
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
-        job, outcome, sent = self._plan(request)
-        # Blocks while log_queue_size jobs are waiting: back-pressure.
-        self._logs.submit(job, gate=sent)
-        response.plan = outcome.path
-        return response
-
-    def _plan(self, request: GetPlan.Request):
-        """(log job, outcome, gate) of one request; the job runs once the gate is set."""
         received_ns = time.time_ns()
         now_ns = self.get_clock().now().nanoseconds
         self._seq += 1
@@ -301,11 +293,13 @@ class PlannerNode(Node):
         self._response_sent = sent
         # The run log, publishing and the node's log line come after the response (the
         # background thread waits for the gate `sent`), off the caller's path.
-        job = functools.partial(
+        # Blocks while log_queue_size jobs are waiting: back-pressure.
+        self._logs.submit(functools.partial(
             self._after_response, log_path, request, odom if odom_requested else None, received_ns,
             outcome, values, request_id, now_ns, odom_received_ns, callback_ms,
-        )
-        return job, outcome, sent
+        ), gate=sent)
+        response.plan = outcome.path
+        return response
 
     def _after_response(self, log_path, request, odom, received_ns, outcome, values,
                         request_id, now_ns, odom_received_ns, callback_ms) -> None:
@@ -395,33 +389,30 @@ class PlannerNode(Node):
         response").  The response is sent again until it goes out, for up to
         RESPONSE_RETRY seconds, so that a new client's first answer is not lost."""
         try:
-            self._send_until_sent(response, header)
+            deadline = time.monotonic() + RESPONSE_RETRY
+            while True:
+                # catch_warnings is process-wide, not per thread; at worst another
+                # thread's warning is reported here instead of by itself.
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    self._rclpy_send_response(response, header)
+                lost = any("failed to send response" in str(w.message) for w in caught)
+                for w in caught:
+                    if "failed to send response" not in str(w.message):
+                        self.get_logger().warning(f"{w.category.__name__}: {w.message}")
+                if not lost:
+                    break
+                if time.monotonic() > deadline:
+                    self.get_logger().error(
+                        f"a response could not be sent for {RESPONSE_RETRY:g} s: the client is gone "
+                        "or was never matched; it will not receive it")
+                    break
+                time.sleep(0.02)
         finally:
             self._last_response = time.monotonic()
             sent, self._response_sent = self._response_sent, None
             if sent is not None:
                 sent.set()
-
-    def _send_until_sent(self, response, header) -> None:
-        deadline = time.monotonic() + RESPONSE_RETRY
-        while True:
-            # catch_warnings is process-wide, not per thread; at worst another
-            # thread's warning is reported here instead of by itself.
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                self._rclpy_send_response(response, header)
-            lost = any("failed to send response" in str(w.message) for w in caught)
-            for w in caught:
-                if "failed to send response" not in str(w.message):
-                    self.get_logger().warning(f"{w.category.__name__}: {w.message}")
-            if not lost:
-                return
-            if time.monotonic() > deadline:
-                self.get_logger().error(
-                    f"a response could not be sent for {RESPONSE_RETRY:g} s: the client is gone "
-                    "or was never matched; it will not receive it")
-                return
-            time.sleep(0.02)
 
     def finish_logs(self, timeout: float) -> bool:
         """Write every run log still queued (SIGINT/SIGTERM path); False on timeout."""
