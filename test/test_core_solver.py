@@ -253,6 +253,35 @@ def test_small_grids_start_from_the_multistart_too():
     assert 1.7 < order < 2.4, costs
 
 
+def test_batched_multistart_solves_each_start_as_its_own_problem():
+    """The multistart solves its first two starts as one block-diagonal problem.  Each
+    copy of the batch must be a plan of the single problem, converged by the single
+    planner's own residuals, and the same plan as that start solved on its own."""
+    from vi_planner.core.solver import COARSE_ITERATIONS, MULTISTART, SOLVED, _Solve
+
+    single = Planner(get_system("unicycle"), 16, PlannerOptions(tolerance=1e-9))
+    batch = single._batch()
+    p0, pT, zero, horizon = np.zeros(3), np.array([0.0, 0.5, 0.0]), np.zeros(3), 3.0
+    h, t = single.grid(horizon)
+    fixed = single.boundary_nodes(p0, zero, pT, zero, h)
+    starts = MULTISTART[1:3]
+    one = _Solve(single, h, np.ones(2), fixed, math.inf)
+    both = _Solve(batch, h, np.ones(2), fixed, math.inf)
+    X, ok = both.project(np.concatenate([one.interpolation(p0, zero, pT, zero, horizon, t, s) for s in starts]))
+    assert ok
+    status, X, nu, _ = both.newton(X, both.ls_multipliers(X), COARSE_ITERATIONS)
+    assert status == SOLVED
+    for i, start in enumerate(starts):
+        Xi, nui = np.split(X, 2)[i], np.split(nu, 2)[i]
+        stat, cres = one.measures(one.evaluate(one.nodes(Xi), nui))
+        assert stat <= 1e-9 and cres <= 1e-9
+        alone = _Solve(single, h, np.ones(2), fixed, math.inf)
+        Xa = alone.cold_guess(p0, zero, pT, zero, horizon, t, perturbation=start)
+        st, Xa, _, _ = alone.newton(Xa, alone.ls_multipliers(Xa), COARSE_ITERATIONS)
+        assert st == SOLVED
+        assert np.max(np.abs(Xa - Xi)) < 1e-6
+
+
 def test_newton_without_a_converging_start_says_so():
     """A bicycle manoeuvre that needs the steering angle near pi/2 (IPOPT, given the
     time, leaves the model's domain): with method='newton' the answer is "solver failed"

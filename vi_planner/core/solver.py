@@ -17,7 +17,9 @@ are not degenerate (a straight rest-to-rest line is a critical point of the part
 constraint map), then projected onto the discrete constraints by minimum-norm
 Gauss-Newton steps.  Multipliers start from least squares.  Where that interpolation is
 degenerate (parking, loops) or Newton fails from it, a multistart on a 16-step grid (on
-the grid itself when N <= 32) gives the start instead, interpolated; N >= 400 starts from
+the grid itself when N <= 32) gives the start instead, interpolated; its first two starts
+are solved together as one block-diagonal problem, so that the interpreter's overhead of
+a Newton iteration is paid once for both; N >= 400 starts from
 a 100-step solution (grid sequencing).  If Newton does not converge, ``method="auto"``
 falls back to IPOPT (built lazily, once), when the time left lets it finish.
 """
@@ -251,7 +253,17 @@ class Planner:
     The planner is not thread-safe: guard it with a lock when several threads share it.
     """
 
-    def __init__(self, system: MechanicalSystem, steps: int, options: PlannerOptions | None = None):
+    def __init__(
+        self,
+        system: MechanicalSystem,
+        steps: int,
+        options: PlannerOptions | None = None,
+        *,
+        _batch_of: "Planner | None" = None,
+        _copies: int = 1,
+    ):
+        # ``_batch_of``/``_copies`` (internal): ``_copies`` independent copies of the
+        # planner ``_batch_of``, solved as one problem (see :meth:`_batch`).
         if not isinstance(system, MechanicalSystem):
             raise InvalidRequest("system", f"must be a MechanicalSystem, got {type(system).__name__}")
         self.options = (options or PlannerOptions()).validated()
@@ -267,25 +279,34 @@ class Planner:
             )
         self.system = system
         self.steps = N = int(steps)
-        self.model = DiscreteModel(system, self.options.constraint_form)
         n, m = system.n, system.m
-        S = N - 1  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
-        self._S = S
-        stage, stage1 = self.model.stage, self.model.stage_first_order
-        self.compile_note = "interpreted"
-        if self.options.compile:
-            stage, self.compile_note = compile_function(stage)
-            stage1, _ = compile_function(stage1)
-        self._stage_map = stage.map(S)
-        self._stage_eval = _StageBuffers(self._stage_map, S, n, m, system.n_controls)
-        self._stage1_eval = _StageBuffers(stage1.map(S), S, n, m, system.n_controls, first_order=True)
+        self._n, self._m = n, m
+        B = self._copies = int(_copies)
+        S = N - 1  # stages k = 1 .. N-1 of one copy, stage k = (q_k-1, q_k, q_k+1)
+        self._chain_stages = S
+        if _batch_of is None:
+            self.model = DiscreteModel(system, self.options.constraint_form)
+            stage, stage1 = self.model.stage, self.model.stage_first_order
+            self.compile_note = "interpreted"
+            if self.options.compile:
+                stage, self.compile_note = compile_function(stage)
+                stage1, _ = compile_function(stage1)
+        else:
+            self.model, self.compile_note = _batch_of.model, _batch_of.compile_note
+            stage, stage1 = _batch_of._stage_fn, _batch_of._stage1_fn
+        self._stage_fn, self._stage1_fn = stage, stage1
+        self._S = B * S  # stage rows of all copies
+        self._stage_map = stage.map(B * S)
+        self._stage_eval = _StageBuffers(self._stage_map, B * S, n, m, system.n_controls)
+        self._stage1_eval = _StageBuffers(stage1.map(B * S), B * S, n, m, system.n_controls, first_order=True)
         self._phi_map = self.model.Phi.map(S)
         active = np.ones(S)
         if self.options.constraint_form == "forward":
             active[-1] = 0.0  # mu(q_N-1)(q_N - q_N-1) involves fixed nodes only
         self._active = active
 
-        # Unknowns ordered node by node: [nu_1, q_2, nu_2, ..., q_N-2, nu_N-2, nu_N-1].
+        # Unknowns ordered node by node: [nu_1, q_2, nu_2, ..., q_N-2, nu_N-2, nu_N-1]
+        # (for a batch, the copies one after the other).
         qidx = -np.ones((N + 1, n), dtype=np.int64)
         nuidx = -np.ones((N + 1, m), dtype=np.int64)
         pos = 0
@@ -296,12 +317,23 @@ class Planner:
             if m and active[t - 1]:
                 nuidx[t] = np.arange(pos, pos + m)
                 pos += m
-        self._nvar = pos
-        self._qidx, self._nuidx = qidx, nuidx
-        self._free_q = qidx[2 : N - 1].ravel()  # global indices of the free q, node-major
-        self._nu_pos = nuidx[1:N].ravel()[nuidx[1:N].ravel() >= 0]
+        free_q = qidx[2 : N - 1].ravel()  # global indices of the free q, node-major
+        nu_pos = nuidx[1:N].ravel()[nuidx[1:N].ravel() >= 0]
         gz = np.concatenate([qidx[0 : N - 1], qidx[1:N], qidx[2 : N + 1]], axis=1)  # (S, 3n)
         gn = nuidx[1:N]  # (S, m)
+        if B > 1:
+            # Copies one after the other: a block-diagonal KKT matrix, same bandwidth.
+            def tile(idx):
+                return np.concatenate([np.where(idx >= 0, idx + b * pos, -1) for b in range(B)])
+
+            gz, gn = tile(gz), tile(gn)
+            free_q = np.concatenate([free_q + b * pos for b in range(B)])
+            nu_pos = np.concatenate([nu_pos + b * pos for b in range(B)])
+            active = np.tile(active, B)
+            S = B * S
+        self._nvar = B * pos
+        self._free_q, self._nu_pos = free_q, nu_pos
+        self._stage_active = active
         self._gz, self._gn = gz, gn
 
         rH = np.broadcast_to(gz[:, :, None], (S, 3 * n, 3 * n))
@@ -321,6 +353,7 @@ class Planner:
         self._diag_nu = self._nu_pos * self._ab_rows + 2 * bw
         self._mg = gz >= 0
         self._mc = gn >= 0
+        self._gz_m, self._gn_m = gz[self._mg], gn[self._mc]
         # Free-q-only banded (lower) storage of sum_s (H_s + rho A_s^T A_s): a Cholesky
         # factorisation of it tells whether the reduced Hessian is positive definite
         # (Debreu), i.e. whether the KKT matrix has the inertia of a minimiser.
@@ -353,6 +386,7 @@ class Planner:
         mu_buf.set_res(0, memoryview(self._mu_out))
         self._mu_buf = mu_buf  # keeps the buffer (and its views) alive
         self._ipopt = None
+        self._batch_planner = None
         self._coarse = None
         self._sequence = None
         self._deadline_cb = None
@@ -367,6 +401,8 @@ class Planner:
                 replace(self.options, method="newton", time_limit=None,
                         tolerance=max(self.options.tolerance, COARSE_TOLERANCE)),
             )
+        if self.options.method in ("auto", "newton"):
+            (self._coarse if self._coarse is not None else self)._batch()
         if self.steps >= 4 * SEQUENCE_STEPS and self._sequence is None:
             self._sequence = Planner(self.system, SEQUENCE_STEPS, replace(self.options, method="newton"))
             self._sequence.warm_up(ipopt=False)
@@ -601,16 +637,18 @@ class Planner:
         no multistart, a plan 4.6x costlier than at N = 100.)"""
         self.warm_up(ipopt=False)
         coarse = self._coarse if self._coarse is not None else self
-        best = None
+        hc, fixed_c = coarse._step_and_fixed(p0, v0, pT, vT, T)
+        _, tc = coarse.grid(T)
+        # (The fine interpolation was degenerate: so is the coarse one, skip it.)
+        starts = [(k, pert) for k, pert in enumerate(MULTISTART) if not (pert is None and ctx.degenerate)]
+        best = coarse._batched_starts(ctx, starts[:COARSE_CANDIDATES], hc, w, fixed_c, (p0, v0, pT, vT, T, tc))
+        stats["coarse_batched"] = best is not None
         converged = 0
-        for k, pert in enumerate(MULTISTART):
+        for k, pert in starts if best is None else ():
+            # One start after the other, until COARSE_CANDIDATES of them converged.
             if ctx.expired():
                 break
-            if pert is None and ctx.degenerate:
-                continue  # the fine interpolation was degenerate: so is the coarse one
-            hc, fixed_c = coarse._step_and_fixed(p0, v0, pT, vT, T)
             cctx = _Solve(coarse, hc, w, fixed_c, ctx.deadline)
-            _, tc = coarse.grid(T)
             Xc = cctx.cold_guess(p0, v0, pT, vT, T, tc, perturbation=pert)
             status, Xc, nuc, _ = cctx.newton(Xc, cctx.ls_multipliers(Xc), COARSE_ITERATIONS)
             ctx.iterations += cctx.iterations
@@ -640,6 +678,43 @@ class Planner:
         lam_c[coarse._mc] = nuc / hc**3  # the paper's multipliers, comparable across grids
         lam = _interpolate(tc[1 : coarse.steps], lam_c, t_nodes[1 : self.steps])
         return X, lam[self._mc] * ctx.h**3
+
+    def _batch(self) -> "Planner":
+        """COARSE_CANDIDATES copies of this planner as one problem (built once)."""
+        if self._batch_planner is None:
+            self._batch_planner = Planner(
+                self.system, self.steps, self.options, _batch_of=self, _copies=COARSE_CANDIDATES)
+        return self._batch_planner
+
+    def _batched_starts(self, ctx, starts, h, w, fixed, request):
+        """The cheapest of the plans from ``starts`` (a list of (index, perturbation)),
+        all solved at once as one block-diagonal problem: the Python overhead of a Newton
+        iteration is paid once for all of them, with one step length and one Hessian
+        shift for all.  None unless every start converged (the caller then solves them
+        one by one); otherwise (cost, nodes, t, start index, multipliers, h)."""
+        if len(starts) < 2 or ctx.expired():
+            return None
+        batch = self._batch()
+        if len(starts) != batch._copies:
+            return None
+        p0, v0, pT, vT, T, t_nodes = request
+        one = _Solve(self, h, w, fixed, ctx.deadline)
+        X = np.concatenate([one.interpolation(p0, v0, pT, vT, T, t_nodes, pert) for _, pert in starts])
+        bctx = _Solve(batch, h, w, fixed, ctx.deadline)
+        try:
+            X, ok = bctx.project(X)
+            if not ok:
+                return None
+            status, X, nu, _ = bctx.newton(X, bctx.ls_multipliers(X), COARSE_ITERATIONS)
+        finally:
+            ctx.iterations += bctx.iterations
+        if status != SOLVED:
+            return None
+        S = self._S
+        costs = bctx.final_ev[1]["obj"].reshape(batch._copies, S).sum(axis=1) / h**3
+        i = int(np.argmin(costs))
+        return (float(costs[i]), bctx.nodes(X)[i], t_nodes, starts[i][0],
+                nu.reshape(batch._copies, -1)[i].copy(), h)
 
     def _step_and_fixed(self, p0, v0, pT, vT, T):
         h, _ = self.grid(T)
@@ -853,31 +928,33 @@ class _Solve:
         return time.monotonic() > self.deadline
 
     def nodes(self, X):
-        N, n = self.p.steps, self.p.system.n
-        Q = np.empty((N + 1, n))
-        Q[0], Q[1], Q[N - 1], Q[N] = self.fixed
-        Q[2 : N - 1] = np.asarray(X).reshape(N - 3, n)
-        return Q
+        """All nodes (N+1, n) for the free ones X; (copies, N+1, n) for a batch."""
+        p = self.p
+        N, n, B = p.steps, p._n, p._copies
+        Q = np.empty((B, N + 1, n))
+        Q[:, 0], Q[:, 1], Q[:, N - 1], Q[:, N] = self.fixed
+        Q[:, 2 : N - 1] = np.asarray(X).reshape(B, N - 3, n)
+        return Q[0] if B == 1 else Q
 
     def evaluate(self, Q, nu, first_order=False):
         """Stage quantities of the scaled problem at nodes Q, multipliers nu
         (``first_order``: only c, J, obj and grad_obj, without the Hessian)."""
         p = self.p
-        S, m = p._S, p.system.m
-        Z = np.concatenate([Q[0:S], Q[1 : S + 1], Q[2 : S + 2]], axis=1)  # (S, 3n)
-        NU = np.zeros(S * m)
+        S, m, n = p._chain_stages, p._m, p._n
+        Q = Q.reshape(-1, S + 2, n)
+        Z = np.concatenate([Q[:, 0:S], Q[:, 1 : S + 1], Q[:, 2 : S + 2]], axis=2)  # (copies, S, 3n)
+        NU = np.zeros(p._S * m)
         if m:
             NU[p._mc.ravel()] = nu
         fn = p._stage1_eval if first_order else p._stage_eval
-        return fn(Z, NU.reshape(S, m), self.h, self.w, p._active)
+        return fn(Z.reshape(p._S, 3 * n), NU.reshape(p._S, m), self.h, self.w, p._stage_active)
 
     def residual(self, ev, use_obj_only=False):
         p = self.p
-        F = np.zeros(p._nvar)
         g = ev["g_obj"] if use_obj_only else ev["g"]
-        F += np.bincount(p._gz[p._mg], weights=g[p._mg], minlength=p._nvar)
-        if p.system.m:
-            F[p._gn[p._mc]] += ev["c"][p._mc]
+        F = np.bincount(p._gz_m, weights=g[p._mg], minlength=p._nvar)
+        if p._m:
+            F[p._gn_m] += ev["c"][p._mc]
         return F
 
     def measures(self, ev, F=None, G0=None):
@@ -929,20 +1006,11 @@ class _Solve:
         only when that fails (with ``perturb=False`` the degenerate interpolation is
         returned as it is, and ``self.degenerate`` says so)."""
         p = self.p
-        N = p.steps
-        tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
-        h00 = 2 * tt**3 - 3 * tt**2 + 1
-        h10 = tt**3 - 2 * tt**2 + tt
-        h01 = -2 * tt**3 + 3 * tt**2
-        h11 = tt**3 - tt**2
-        Xr = (
-            h00[:, None] * p0 + h10[:, None] * T * v0 + h01[:, None] * pT + h11[:, None] * T * vT
-        )
-        X = Xr.ravel().copy()
+        X = self.interpolation(p0, v0, pT, vT, T, t_nodes)
         if not p.system.m:
             return X
         if perturbation is not None:
-            return self.project(self._perturb(Xr, tt, p0, pT, *perturbation).ravel())[0]
+            return self.project(self.interpolation(p0, v0, pT, vT, T, t_nodes, perturbation))[0]
         Xp, ok = self.project(X, max_iter=15)
         self.degenerate = not ok
         if ok:
@@ -951,7 +1019,21 @@ class _Solve:
             return X
         # The straight interpolation is a degenerate point of the constraint map (e.g. a
         # rest-to-rest particle path with x = y = 0 cannot change z): perturb, project.
-        return self.project(self._perturb(Xr, tt, p0, pT, 0.2, 0).ravel())[0]
+        return self.project(self.interpolation(p0, v0, pT, vT, T, t_nodes, (0.2, 0)))[0]
+
+    def interpolation(self, p0, v0, pT, vT, T, t_nodes, perturbation=None):
+        """The free nodes of the cubic Hermite interpolation of the boundary states,
+        with the perturbation (amplitude, seed) of :meth:`_perturb` when one is given."""
+        N = self.p.steps
+        tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
+        h00 = 2 * tt**3 - 3 * tt**2 + 1
+        h10 = tt**3 - 2 * tt**2 + tt
+        h01 = -2 * tt**3 + 3 * tt**2
+        h11 = tt**3 - tt**2
+        Xr = h00[:, None] * p0 + h10[:, None] * T * v0 + h01[:, None] * pT + h11[:, None] * T * vT
+        if perturbation is not None:
+            Xr = self._perturb(Xr, tt, p0, pT, *perturbation)
+        return Xr.ravel()
 
     @staticmethod
     def _perturb(Xr, tt, p0, pT, amplitude, seed):
