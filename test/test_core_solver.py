@@ -262,12 +262,12 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
     single = Planner(get_system("unicycle"), 16, PlannerOptions(tolerance=1e-9))
     batch = single._batch()
     p0, pT, zero, horizon = np.zeros(3), np.array([0.0, 0.5, 0.0]), np.zeros(3), 3.0
-    h, t = single.grid(horizon)
+    h, _ = single.grid(horizon)
     fixed = single.boundary_nodes(p0, zero, pT, zero, h)
     starts = MULTISTART[1:3]
     one = _Solve(single, h, np.ones(2), fixed, math.inf)
     both = _Solve(batch, h, np.ones(2), fixed, math.inf)
-    X, ok = both.project(np.concatenate([one.interpolation(p0, zero, pT, zero, horizon, t, s) for s in starts]))
+    X, ok = both.project(np.concatenate([one.interpolation(p0, zero, pT, zero, horizon, s) for s in starts]))
     assert ok
     status, X, nu, _ = both.newton(X, both.ls_multipliers(X), COARSE_ITERATIONS)
     assert status == SOLVED
@@ -276,7 +276,7 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
         stat, cres = one.measures(one.evaluate(one.nodes(Xi), nui))
         assert stat <= 1e-9 and cres <= 1e-9
         alone = _Solve(single, h, np.ones(2), fixed, math.inf)
-        Xa = alone.cold_guess(p0, zero, pT, zero, horizon, t, perturbation=start)
+        Xa = alone.cold_guess(p0, zero, pT, zero, horizon, perturbation=start)
         st, Xa, _, _ = alone.newton(Xa, alone.ls_multipliers(Xa), COARSE_ITERATIONS)
         assert st == SOLVED
         assert np.max(np.abs(Xa - Xi)) < 1e-6

@@ -25,6 +25,7 @@ falls back to IPOPT (built lazily, once), when the time left lets it finish.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -60,6 +61,10 @@ DIRECT_ITERATIONS = 12
 COARSE_ITERATIONS = 40
 #: The coarse plans only start the fine solve: converged this far, not to the tolerance.
 COARSE_TOLERANCE = 1e-6
+#: Initial guesses are projected onto the discrete constraints this far (velocity units):
+#: only a start for Newton, which converges the rest quadratically.  (1e-10 took twice
+#: the projection steps, and no Newton iteration fewer.)
+PROJECTION_TOLERANCE = 1e-4
 #: A warm start is used when the boundary nodes moved by at most this fraction of the
 #: distance between start and goal (changes of 2 to 50 %, 120 random re-plans per system
 #: with fewer for the bicycle: the warm start found the cold solve's minimum every time).
@@ -95,6 +100,18 @@ def _interpolate(t_src, Y, t_dst):
     s2, s3 = s * s, s * s * s
     return ((2 * s3 - 3 * s2 + 1) * Y[i] + (s3 - 2 * s2 + s) * dt * slopes[i]
             + (-2 * s3 + 3 * s2) * Y[i + 1] + (s3 - s2) * dt * slopes[i + 1])
+
+
+@functools.lru_cache(maxsize=64)
+def _sign_pattern(seed: int, n: int) -> np.ndarray:
+    """Signs of the multistart's perturbation of n coordinates: + + - - + + ... for
+    seed 0, random (reproducible) otherwise."""
+    if seed:
+        signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=n)
+    else:
+        signs = np.array([1.0 if (i // 2) % 2 == 0 else -1.0 for i in range(n)])
+    signs.flags.writeable = False  # shared by every call
+    return signs
 
 
 def _amax(a) -> float:
@@ -226,6 +243,7 @@ class _StageBuffers:
         else:  # grad, hess, c, jac_c, obj, grad_obj, u
             shapes = [(S, 3 * n), (S, 3 * n, 3 * n), (S, m), (S, 3 * n, m), (S,), (S, 3 * n), (S, k)]
         self.out = [np.zeros(sh) for sh in shapes]
+        self._constants = None
         self.buf, self.run = fmap.buffer()
         for i, a in enumerate((self.z, self.nu, self.h, self.w, self.active)):
             self.buf.set_arg(i, memoryview(a))
@@ -235,9 +253,14 @@ class _StageBuffers:
     def __call__(self, Z, NU, h, w, active):
         self.z[...] = Z
         self.nu[...] = NU
-        self.h[...] = h
-        self.w[...] = w
-        self.active[...] = active
+        # Step, weights and active flags stay the same through a solve (the weights and
+        # flags are the same array objects, never changed in place: see _Solve).
+        c = self._constants
+        if c is None or h != c[0] or w is not c[1] or active is not c[2]:
+            self.h[...] = h
+            self.w[...] = w
+            self.active[...] = active
+            self._constants = (h, w, active)
         self.run()
         if self.first_order:
             c, J, obj, g_obj = (a.copy() for a in self.out)
@@ -354,6 +377,7 @@ class Planner:
         self._mg = gz >= 0
         self._mc = gn >= 0
         self._gz_m, self._gn_m = gz[self._mg], gn[self._mc]
+        self._all_active = bool(np.all(self._mc))  # one multiplier vector per stage
         # Free-q-only banded (lower) storage of sum_s (H_s + rho A_s^T A_s): a Cholesky
         # factorisation of it tells whether the reduced Hessian is positive definite
         # (Debreu), i.e. whether the KKT matrix has the inertia of a minimiser.
@@ -385,6 +409,15 @@ class Planner:
         mu_buf.set_arg(0, memoryview(self._mu_q))
         mu_buf.set_res(0, memoryview(self._mu_out))
         self._mu_buf = mu_buf  # keeps the buffer (and its views) alive
+        # Cubic Hermite basis (h00, h10, h01, h11) at the free nodes' relative times (the
+        # same for every horizon), and the multistart's perturbation shapes: smooth bumps
+        # vanishing with their slope at both ends, alternating in shape over coordinates.
+        _, t_unit = self.grid(1.0)
+        tt = np.clip(t_unit[2 : N - 1], 0.0, 1.0)
+        self._hermite = np.stack(
+            [2 * tt**3 - 3 * tt**2 + 1, tt**3 - 2 * tt**2 + tt, -2 * tt**3 + 3 * tt**2, tt**3 - tt**2], axis=1)
+        bump = np.sin(np.pi * tt) ** 2
+        self._bumps = np.stack([bump, bump * np.cos(np.pi * tt)], axis=1)[:, np.arange(n) % 2]
         self._ipopt = None
         self._batch_planner = None
         self._coarse = None
@@ -542,7 +575,7 @@ class Planner:
             coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
             # A degenerate interpolation is not perturbed here: the multistart below
             # replaces it (and perturbs on the coarse grid, or on this one when N is small).
-            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturb=not newton_ok)
+            X_best = X = ctx.cold_guess(p0, v0, pT, vT, T, perturb=not newton_ok)
             stats["guess_time_s"] = time.monotonic() - t_begin
             if newton_ok:
                 # A direct attempt; hard manoeuvres (parking) are handed on to the
@@ -577,7 +610,7 @@ class Planner:
                 if result_state is not None:
                     stats["newton_status"] = result_state[0]
                 if ctx.degenerate and X_best is X:  # still the unperturbed interpolation
-                    X_best = ctx.cold_guess(p0, v0, pT, vT, T, t_nodes, perturbation=(0.2, 0))
+                    X_best = ctx.cold_guess(p0, v0, pT, vT, T, perturbation=(0.2, 0))
                 status, X2, nu2, its, ipopt_status = ctx.ipopt(X_best)
                 stats["ipopt_status"] = ipopt_status
                 result_state = (status, X2, nu2, ctx.iterations, "ipopt")
@@ -649,7 +682,7 @@ class Planner:
             if ctx.expired():
                 break
             cctx = _Solve(coarse, hc, w, fixed_c, ctx.deadline)
-            Xc = cctx.cold_guess(p0, v0, pT, vT, T, tc, perturbation=pert)
+            Xc = cctx.cold_guess(p0, v0, pT, vT, T, perturbation=pert)
             status, Xc, nuc, _ = cctx.newton(Xc, cctx.ls_multipliers(Xc), COARSE_ITERATIONS)
             ctx.iterations += cctx.iterations
             if status != SOLVED:
@@ -699,7 +732,7 @@ class Planner:
             return None
         p0, v0, pT, vT, T, t_nodes = request
         one = _Solve(self, h, w, fixed, ctx.deadline)
-        X = np.concatenate([one.interpolation(p0, v0, pT, vT, T, t_nodes, pert) for _, pert in starts])
+        X = np.concatenate([one.interpolation(p0, v0, pT, vT, T, pert) for _, pert in starts])
         bctx = _Solve(batch, h, w, fixed, ctx.deadline)
         try:
             X, ok = bctx.project(X)
@@ -914,7 +947,7 @@ class _Solve:
     def __init__(self, planner: Planner, h, w, fixed, deadline):
         self.p = planner
         self.h = float(h)
-        self.w = np.asarray(w, float)
+        self.w = np.array(w, float)  # a copy of its own (see _StageBuffers.__call__)
         self.fixed = fixed
         self.deadline = deadline
         self.iterations = 0
@@ -943,8 +976,10 @@ class _Solve:
         S, m, n = p._chain_stages, p._m, p._n
         Q = Q.reshape(-1, S + 2, n)
         Z = np.concatenate([Q[:, 0:S], Q[:, 1 : S + 1], Q[:, 2 : S + 2]], axis=2)  # (copies, S, 3n)
-        NU = np.zeros(p._S * m)
-        if m:
+        if p._all_active:
+            NU = nu
+        else:
+            NU = np.zeros(p._S * m)
             NU[p._mc.ravel()] = nu
         fn = p._stage1_eval if first_order else p._stage_eval
         return fn(Z.reshape(p._S, 3 * n), NU.reshape(p._S, m), self.h, self.w, p._stage_active)
@@ -998,7 +1033,7 @@ class _Solve:
         return vec[p._free_q], vec[p._nu_pos]
 
     # --- phases ---------------------------------------------------------
-    def cold_guess(self, p0, v0, pT, vT, T, t_nodes, perturbation=None, perturb=True):
+    def cold_guess(self, p0, v0, pT, vT, T, perturbation=None, perturb=True):
         """Hermite interpolation, perturbed, projected onto the discrete constraints.
 
         ``perturbation=(amplitude, seed)`` forces a perturbation of that relative size
@@ -1006,11 +1041,11 @@ class _Solve:
         only when that fails (with ``perturb=False`` the degenerate interpolation is
         returned as it is, and ``self.degenerate`` says so)."""
         p = self.p
-        X = self.interpolation(p0, v0, pT, vT, T, t_nodes)
+        X = self.interpolation(p0, v0, pT, vT, T)
         if not p.system.m:
             return X
         if perturbation is not None:
-            return self.project(self.interpolation(p0, v0, pT, vT, T, t_nodes, perturbation))[0]
+            return self.project(self.interpolation(p0, v0, pT, vT, T, perturbation))[0]
         Xp, ok = self.project(X, max_iter=15)
         self.degenerate = not ok
         if ok:
@@ -1019,37 +1054,19 @@ class _Solve:
             return X
         # The straight interpolation is a degenerate point of the constraint map (e.g. a
         # rest-to-rest particle path with x = y = 0 cannot change z): perturb, project.
-        return self.project(self.interpolation(p0, v0, pT, vT, T, t_nodes, (0.2, 0)))[0]
+        return self.project(self.interpolation(p0, v0, pT, vT, T, (0.2, 0)))[0]
 
-    def interpolation(self, p0, v0, pT, vT, T, t_nodes, perturbation=None):
-        """The free nodes of the cubic Hermite interpolation of the boundary states,
-        with the perturbation (amplitude, seed) of :meth:`_perturb` when one is given."""
-        N = self.p.steps
-        tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)
-        h00 = 2 * tt**3 - 3 * tt**2 + 1
-        h10 = tt**3 - 2 * tt**2 + tt
-        h01 = -2 * tt**3 + 3 * tt**2
-        h11 = tt**3 - tt**2
-        Xr = h00[:, None] * p0 + h10[:, None] * T * v0 + h01[:, None] * pT + h11[:, None] * T * vT
+    def interpolation(self, p0, v0, pT, vT, T, perturbation=None):
+        """The free nodes of the cubic Hermite interpolation of the boundary states, with
+        a perturbation when one is given: the planner's bumps (see ``_bumps``) scaled by
+        ``amplitude`` x max(1, |pT - p0|), with the sign pattern ``seed``."""
+        p = self.p
+        Xr = p._hermite @ np.stack([p0, T * v0, pT, T * vT])
         if perturbation is not None:
-            Xr = self._perturb(Xr, tt, p0, pT, *perturbation)
+            amplitude, seed = perturbation
+            scale = max(1.0, float(np.max(np.abs(pT - p0))))
+            Xr += (amplitude * scale) * _sign_pattern(seed, p._n) * p._bumps
         return Xr.ravel()
-
-    @staticmethod
-    def _perturb(Xr, tt, p0, pT, amplitude, seed):
-        """Smooth bumps vanishing with their slope at both ends, alternating in shape over
-        the coordinates, with a sign pattern chosen by ``seed``."""
-        n = Xr.shape[1]
-        scale = max(1.0, float(np.max(np.abs(pT - p0))))
-        bump = np.sin(np.pi * tt) ** 2
-        signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=n) if seed else np.array(
-            [1.0 if (i // 2) % 2 == 0 else -1.0 for i in range(n)]
-        )
-        out = Xr.copy()
-        for i in range(n):
-            shape = bump if i % 2 == 0 else bump * np.cos(np.pi * tt)
-            out[:, i] += amplitude * scale * signs[i] * shape
-        return out
 
     def project(self, X, max_iter=50):
         """Gauss-Newton steps onto the discrete constraints, each the correction of least
@@ -1059,7 +1076,7 @@ class _Solve:
         per step) while it still shrinks the violation fourfold per step, and refreshed
         otherwise; the last factorisation also serves :meth:`ls_multipliers`."""
         p = self.p
-        tol = min(1e-10, p.options.tolerance)
+        tol = PROJECTION_TOLERANCE
         nu0 = np.zeros(len(p._nu_pos))
         history = []
         lu = None
