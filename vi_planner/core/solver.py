@@ -240,7 +240,7 @@ class _StageBuffers:
         self.active = np.zeros(S)
         if first_order:  # c, jac_c, obj, grad_obj
             shapes = [(S, m), (S, 3 * n, m), (S,), (S, 3 * n)]
-        else:  # grad, hess, c, jac_c, obj, grad_obj, u
+        else:  # grad, hess, c, jac_c, obj, grad_obj, u, jtj
             shapes = [(S, 3 * n), (S, 3 * n, 3 * n), (S, m), (S, 3 * n, m), (S,), (S, 3 * n), (S, k)]
         self.out = [np.zeros(sh) for sh in shapes]
         self._constants = None
@@ -266,7 +266,7 @@ class _StageBuffers:
             c, J, obj, g_obj = (a.copy() for a in self.out)
             return {"c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj}
         g, H, c, J, obj, g_obj, u = (a.copy() for a in self.out)
-        # H_s is symmetric, so its column-major block reads the same transposed.
+        # H_s and J^T J are symmetric, so their column-major blocks read the same transposed.
         return {"g": g, "H": H, "c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj, "u": u}
 
 
@@ -362,6 +362,7 @@ class Planner:
         rH = np.broadcast_to(gz[:, :, None], (S, 3 * n, 3 * n))
         cH = np.broadcast_to(gz[:, None, :], (S, 3 * n, 3 * n))
         self._mH = (rH >= 0) & (cH >= 0)
+        self._iH = np.flatnonzero(self._mH)
         rA = np.broadcast_to(gn[:, :, None], (S, m, 3 * n))
         cA = np.broadcast_to(gz[:, None, :], (S, m, 3 * n))
         self._mA = (rA >= 0) & (cA >= 0)
@@ -390,6 +391,7 @@ class Planner:
         self._mHq = (rq >= 0) & (cq >= 0) & (rq >= cq)
         self._bwq = int(np.max(rq[self._mHq] - cq[self._mHq])) if np.any(self._mHq) else 0
         self._linq = (rq[self._mHq] - cq[self._mHq]) * nq + cq[self._mHq]
+        self._iHq = np.flatnonzero(self._mHq)  # (take is faster than the boolean mask)
         self._nq = nq
         # Smoothing metric for the initial-guess projection: the Hessian of
         # sum_k 1/2 |q_k+1 - 2 q_k + q_k-1|^2 (positive definite on the free nodes), so that
@@ -1011,9 +1013,9 @@ class _Solve:
         if not hessian:
             Hv = p._smooth_vals
         elif delta_q:
-            Hv = ev["H"][p._mH] + delta_q * p._smooth_vals
+            Hv = ev["H"].take(p._iH) + delta_q * p._smooth_vals
         else:
-            Hv = ev["H"][p._mH]
+            Hv = ev["H"].take(p._iH)
         A = ev["J"][p._mA]
         vals = np.concatenate([Hv, A, A])
         ab = np.bincount(p._lin, weights=vals, minlength=p._ab_rows * p._nvar)
@@ -1156,8 +1158,8 @@ class _Solve:
         J = ev["J"]
         scale = max(_amax(H), 1e-300)
         rho = 1e4 * scale / max(_amax(J) ** 2, 1e-300)
-        HA = H + rho * (J.transpose(0, 2, 1) @ J) if p.system.m else H
-        base = np.bincount(p._linq, weights=HA[p._mHq], minlength=(p._bwq + 1) * p._nq)
+        HA = H + rho * (J.transpose(0, 2, 1) @ J) if p._m else H
+        base = np.bincount(p._linq, weights=HA.take(p._iHq), minlength=(p._bwq + 1) * p._nq)
         base = base.reshape(p._bwq + 1, p._nq)
         delta_min = 1e-8
         delta = 0.0 if delta_last <= delta_min else delta_last / 3
