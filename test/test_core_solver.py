@@ -273,7 +273,7 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
     assert status == SOLVED
     for i, start in enumerate(starts):
         Xi, nui = np.split(X, 2)[i], np.split(nu, 2)[i]
-        stat, cres = one.measures(one.evaluate(one.nodes(Xi), nui))
+        stat, cres = one.measures(one.evaluate(Xi, nui))
         assert stat <= 1e-9 and cres <= 1e-9
         alone = _Solve(single, h, np.ones(2), fixed, math.inf)
         Xa = alone.cold_guess(p0, zero, pT, zero, horizon, perturbation=start)

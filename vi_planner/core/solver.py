@@ -250,17 +250,27 @@ class _StageBuffers:
         for i, a in enumerate(self.out):
             self.buf.set_res(i, memoryview(a))
 
-    def __call__(self, Z, NU, h, w, active):
-        self.z[...] = Z
-        self.nu[...] = NU
-        # Step, weights and active flags stay the same through a solve (the weights and
-        # flags are the same array objects, never changed in place: see _Solve).
+    def __call__(self, X, NU, ctx: "_Solve"):
+        """Evaluate at the free nodes X (all copies), multipliers NU (S, m), for ``ctx``."""
+        p = ctx.p
+        S, n = p._chain_stages, p._n
+        z = self.z.reshape(p._copies, S, 3, n)  # stage s: (q_s, q_s+1, q_s+2)
+        # The fixed nodes, step, weights and active flags stay the same through a solve
+        # (the same objects, never changed in place: see _Solve); only X and NU change.
         c = self._constants
-        if c is None or h != c[0] or w is not c[1] or active is not c[2]:
-            self.h[...] = h
-            self.w[...] = w
-            self.active[...] = active
-            self._constants = (h, w, active)
+        if c is None or ctx.fixed is not c[0] or ctx.h != c[1] or ctx.w is not c[2]:
+            q0, q1, qa, qb = ctx.fixed
+            z[:, 0, 0], z[:, 1, 0], z[:, 0, 1] = q0, q1, q1
+            z[:, S - 1, 1], z[:, S - 2, 2], z[:, S - 1, 2] = qa, qa, qb
+            self.h[...] = ctx.h
+            self.w[...] = ctx.w
+            self.active[...] = p._stage_active
+            self._constants = (ctx.fixed, ctx.h, ctx.w)
+        Xr = X.reshape(p._copies, S - 2, n)
+        z[:, 2:, 0] = Xr
+        z[:, 1 : S - 1, 1] = Xr
+        z[:, : S - 2, 2] = Xr
+        self.nu[...] = NU
         self.run()
         if self.first_order:
             c, J, obj, g_obj = (a.copy() for a in self.out)
@@ -690,7 +700,7 @@ class Planner:
             if status != SOLVED:
                 continue
             ev_c = cctx.final_ev[1] if cctx.final_ev is not None and cctx.final_ev[0] is Xc else \
-                cctx.evaluate(cctx.nodes(Xc), nuc)
+                cctx.evaluate(Xc, nuc)
             cost = float(ev_c["obj"].sum()) / cctx.h**3
             if best is None or cost < best[0]:
                 best = (cost, cctx.nodes(Xc), tc, k, nuc, cctx.h)
@@ -815,7 +825,7 @@ class Planner:
             return PlanResult(success=False, status=status, message=msg, **base)
         Q = ctx.nodes(X)
         ev = ctx.final_ev if ctx.final_ev is not None and ctx.final_ev[0] is X else None
-        ev = ev[1] if ev is not None else ctx.evaluate(Q, nu)
+        ev = ev[1] if ev is not None else ctx.evaluate(X, nu)
         stat, cres = ctx.measures(ev)
         h = ctx.h
         lam = np.zeros((self._S, s.m))
@@ -971,20 +981,18 @@ class _Solve:
         Q[:, 2 : N - 1] = np.asarray(X).reshape(B, N - 3, n)
         return Q[0] if B == 1 else Q
 
-    def evaluate(self, Q, nu, first_order=False):
-        """Stage quantities of the scaled problem at nodes Q, multipliers nu
+    def evaluate(self, X, nu, first_order=False):
+        """Stage quantities of the scaled problem at free nodes X, multipliers nu
         (``first_order``: only c, J, obj and grad_obj, without the Hessian)."""
         p = self.p
-        S, m, n = p._chain_stages, p._m, p._n
-        Q = Q.reshape(-1, S + 2, n)
-        Z = np.concatenate([Q[:, 0:S], Q[:, 1 : S + 1], Q[:, 2 : S + 2]], axis=2)  # (copies, S, 3n)
+        m = p._m
         if p._all_active:
             NU = nu
         else:
             NU = np.zeros(p._S * m)
             NU[p._mc.ravel()] = nu
         fn = p._stage1_eval if first_order else p._stage_eval
-        return fn(Z.reshape(p._S, 3 * n), NU.reshape(p._S, m), self.h, self.w, p._stage_active)
+        return fn(X, NU.reshape(p._S, m), self)
 
     def residual(self, ev, use_obj_only=False):
         p = self.p
@@ -1085,7 +1093,7 @@ class _Solve:
         for _ in range(max_iter):
             if self.expired():
                 break
-            ev = self.evaluate(self.nodes(X), nu0, first_order=True)
+            ev = self.evaluate(X, nu0, first_order=True)
             c = ev["c"][p._mc]
             cmax = _amax(c) / self.h
             if cmax <= tol:
@@ -1133,7 +1141,7 @@ class _Solve:
             ev = self._last_ev[1]  # the projection's last evaluation, at this very X
             lu = self._proj_lu
         if ev is None:
-            ev = self.evaluate(self.nodes(X), np.zeros(len(p._nu_pos)), first_order=True)
+            ev = self.evaluate(X, np.zeros(len(p._nu_pos)), first_order=True)
         rhs = np.zeros(p._nvar)
         rhs[p._free_q] = -self.residual(ev, use_obj_only=True)[p._free_q]
         if lu is None:
@@ -1183,7 +1191,7 @@ class _Solve:
         p = self.p
         tol = p.options.tolerance
         m = p.system.m
-        ev = self.evaluate(self.nodes(X), nu)
+        ev = self.evaluate(X, nu)
         F = self.residual(ev)
         pi = 0.0
         delta = 0.0
@@ -1238,7 +1246,7 @@ class _Solve:
             accepted = False
             for _ in range(40):
                 Xt, nut = X + alpha * dq, nu + alpha * dnu
-                evt = self.evaluate(self.nodes(Xt), nut)
+                evt = self.evaluate(Xt, nut)
                 Ft = self.residual(evt)
                 Ft2 = float(Ft @ Ft)
                 if not math.isfinite(Ft2):
@@ -1282,7 +1290,7 @@ class _Solve:
         # IPOPT minimised h^2 sum Lbar with constraints h Phi: nu (for h^4 sum Lbar) = h^2 lam_g.
         nu = sol["lam_g"].full().ravel() * self.h**2 if p.system.m else np.zeros(0)
         ret = st.get("return_status", "unknown")
-        ev = self.evaluate(self.nodes(X), nu)
+        ev = self.evaluate(X, nu)
         stat, cres = self.measures(ev)
         tol = p.options.tolerance
         if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not (stat <= tol and cres <= tol):
