@@ -402,6 +402,7 @@ class Planner:
         self._bwq = int(np.max(rq[self._mHq] - cq[self._mHq])) if np.any(self._mHq) else 0
         self._linq = (rq[self._mHq] - cq[self._mHq]) * nq + cq[self._mHq]
         self._iHq = np.flatnonzero(self._mHq)  # (take is faster than the boolean mask)
+        self._gzq_m = gzq[self._mg]  # free-q position of each stage-gradient entry
         self._nq = nq
         # Smoothing metric for the initial-guess projection: the Hessian of
         # sum_k 1/2 |q_k+1 - 2 q_k + q_k-1|^2 (positive definite on the free nodes), so that
@@ -994,24 +995,35 @@ class _Solve:
         fn = p._stage1_eval if first_order else p._stage_eval
         return fn(X, NU.reshape(p._S, m), self)
 
-    def residual(self, ev, use_obj_only=False):
+    def residual(self, ev):
+        """The KKT residual: Lagrangian gradient at the free nodes, constraints at the
+        multipliers' places."""
         p = self.p
-        g = ev["g_obj"] if use_obj_only else ev["g"]
-        F = np.bincount(p._gz_m, weights=g[p._mg], minlength=p._nvar)
+        F = np.bincount(p._gz_m, weights=ev["g"][p._mg], minlength=p._nvar)
         if p._m:
-            F[p._gn_m] += ev["c"][p._mc]
+            F[p._gn_m] += ev["c"].ravel() if p._all_active else ev["c"][p._mc]
         return F
+
+    def objective_gradient(self, ev):
+        """Gradient of the (scaled) objective alone at the free nodes."""
+        p = self.p
+        return np.bincount(p._gzq_m, weights=ev["g_obj"][p._mg], minlength=p._nq)
+
+    def constraints(self, ev):
+        """The imposed discrete constraints (scaled), one entry per multiplier."""
+        p = self.p
+        return ev["c"].ravel() if p._all_active else ev["c"][p._mc]
 
     def measures(self, ev, F=None, G0=None):
         """(stationarity, constraint) residuals, see :class:`PlanResult` (``F``, ``G0``:
         this evaluation's residual and objective gradient, when already computed)."""
         p = self.p
         F = self.residual(ev) if F is None else F
-        G0 = self.residual(ev, use_obj_only=True) if G0 is None else G0
-        fq, g0 = F[p._free_q], G0[p._free_q]
+        g0 = self.objective_gradient(ev) if G0 is None else G0
+        fq = F[p._free_q]
         scale = max(_amax(g0), _amax(fq - g0), self.h**2)
         stat = _amax(fq) / scale
-        cres = _amax(ev["c"][p._mc]) / self.h if p.system.m else 0.0
+        cres = _amax(self.constraints(ev)) / self.h if p._m else 0.0
         return stat, cres
 
     def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
@@ -1094,7 +1106,7 @@ class _Solve:
             if self.expired():
                 break
             ev = self.evaluate(X, nu0, first_order=True)
-            c = ev["c"][p._mc]
+            c = self.constraints(ev)
             cmax = _amax(c) / self.h
             if cmax <= tol:
                 self._last_ev = (X, ev)
@@ -1111,7 +1123,7 @@ class _Solve:
                 if lu is None:
                     break
             rhs = np.zeros(p._nvar)
-            rhs[p._gn[p._mc]] = -c
+            rhs[p._gn_m] = -c
             d = self.back_solve(lu, rhs)
             if d is None:
                 break
@@ -1143,7 +1155,7 @@ class _Solve:
         if ev is None:
             ev = self.evaluate(X, np.zeros(len(p._nu_pos)), first_order=True)
         rhs = np.zeros(p._nvar)
-        rhs[p._free_q] = -self.residual(ev, use_obj_only=True)[p._free_q]
+        rhs[p._free_q] = -self.objective_gradient(ev)
         if lu is None:
             lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
         d = self.back_solve(lu, rhs) if lu is not None else None
@@ -1199,7 +1211,7 @@ class _Solve:
         # there, for a warm start next to the last optimum).
         history = []
         for it in range(max_iter + 1):
-            G0 = self.residual(ev, use_obj_only=True)
+            G0 = self.objective_gradient(ev)
             stat, cres = self.measures(ev, F, G0)
             if stat <= tol and cres <= tol:
                 # Second-order check: a KKT point whose reduced Hessian is not positive
@@ -1234,8 +1246,8 @@ class _Solve:
             if d is None:
                 return SOLVER_FAILED, X, nu, it
             dq, dnu = self.split(d)
-            c = ev["c"][p._mc] if m else np.zeros(0)
-            g_obj = G0[p._free_q]
+            c = self.constraints(ev)
+            g_obj = G0
             f0 = float(ev["obj"].sum())
             pi = max(pi, 2.0 * _amax(nu + dnu))
             c1 = float(np.abs(c).sum())
@@ -1255,7 +1267,7 @@ class _Solve:
                 if Ft2 <= (1 - 1e-4 * alpha) * F2:
                     accepted = True
                     break
-                ct = evt["c"][p._mc] if m else np.zeros(0)
+                ct = self.constraints(evt)
                 phit = float(evt["obj"].sum()) + pi * float(np.abs(ct).sum())
                 if phit <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
                     accepted = True
