@@ -185,6 +185,26 @@ def test_warm_start_agrees_with_cold_start():
     np.testing.assert_allclose(warm.q, cold.q, atol=1e-7)
 
 
+def test_warm_replan_reuses_the_last_factorisation_only_for_the_same_step_and_weights():
+    """A 1 % goal change: the first step back-substitutes with the last solve's KKT
+    factors, the second is a full Newton step, and the plan is the cold solve's.  With
+    another horizon (another step h) or other weights the factors are not reused."""
+    system = get_system("unicycle")
+    goal = np.array([1.0, 0.5, 0.3])
+    for change, fresh in ((dict(), False), (dict(horizon=3.3), True), (dict(weights=[2.0, 1.0]), True)):
+        planner = Planner(system, 100)
+        assert planner.solve(BoundaryState(START), BoundaryState(goal), 3.0).success
+        request = dict(horizon=3.0, weights=None) | change
+        warm = planner.solve(BoundaryState(START), BoundaryState(1.01 * goal), **request)
+        cold = Planner(system, 100).solve(BoundaryState(START), BoundaryState(1.01 * goal), warm_start=False,
+                                          **request)
+        assert warm.success and cold.success and "warm" in warm.method, warm.message
+        assert warm.stats["warm_first_step"] == ("newton" if fresh else "simplified")
+        np.testing.assert_allclose(warm.q, cold.q, atol=1e-7)
+        if not fresh:
+            assert warm.iterations == 2
+
+
 def test_a_jump_of_the_goal_is_solved_cold_and_finds_the_cold_minimum():
     """Warm starts follow the last plan's local minimum.  A unicycle sent to goals far
     from each other in turn found plans up to 27x costlier than cold solves; a jump larger

@@ -436,7 +436,9 @@ class Planner:
         self._coarse = None
         self._sequence = None
         self._deadline_cb = None
-        self._last = None  # (X, nu, boundary nodes) of the last successful solve
+        # (X, nu, boundary nodes, (h, w, LU factors of its KKT matrix) or None) of the last
+        # successful solve
+        self._last = None
 
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
@@ -561,13 +563,14 @@ class Planner:
         method = self.options.method
         newton_ok = method in ("auto", "newton")
         max_it = self.options.max_iterations
-        warm = self._warm_guess(warm_start, fixed, stats)
+        warm = self._warm_guess(warm_start, fixed, stats, ctx)
         if newton_ok and warm is not None:
-            X, nu = warm
+            X, nu, lu = warm
             # Next to the last optimum: no inertia test before the first step (the test at
             # convergence still rejects a saddle, and a poor step turns the test back on).
-            status, X, nu, its = ctx.newton(X, nu, max_it, local=True)
+            status, X, nu, its = ctx.newton(X, nu, max_it, local=True, lu=lu)
             stats["warm_newton_iterations"] = its
+            stats["warm_first_step"] = "simplified" if ctx.simplified_first_step else "newton"
             if status == SOLVED:
                 result_state = (status, X, nu, ctx.iterations, "newton (warm)")
         if (
@@ -652,7 +655,8 @@ class Planner:
         res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res.solve_time = time.monotonic() - t_begin
         if res.success:
-            self._last = (X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed))
+            lu = (ctx.h, ctx.w, ctx.final_lu) if ctx.final_lu is not None else None
+            self._last = (X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed), lu)
         return res
 
     def _sequenced_guess(self, ctx, start, goal, T, weights, t_nodes, stats):
@@ -766,7 +770,8 @@ class Planner:
         h, _ = self.grid(T)
         return h, self.boundary_nodes(p0, v0, pT, vT, h)
 
-    def _warm_guess(self, warm_start, fixed, stats):
+    def _warm_guess(self, warm_start, fixed, stats, ctx):
+        """(X, nu, LU factors for a first simplified Newton step or None), or None."""
         if warm_start is False or warm_start is None:
             return None
         if isinstance(warm_start, PlanResult):
@@ -782,9 +787,13 @@ class Planner:
             h_old = (warm_start.t[1] - warm_start.t[0]) if len(warm_start.t) > 1 else 1.0
             lam = np.asarray(warm_start.multipliers, float)
             nu = (lam[self._active > 0] * h_old**3).ravel() if self.system.m else np.zeros(0)
+            lu = None
         elif self._last is not None:
-            X, nu, old_fixed = self._last
+            X, nu, old_fixed, factors = self._last
             X = X.copy()
+            # The last KKT matrix serves only for the same step and weights.
+            same = factors is not None and factors[0] == ctx.h and np.array_equal(factors[1], ctx.w)
+            lu = factors[2] if same else None
         else:
             return None
         # A warm start follows the local minimum of the last plan.  After a jump of the
@@ -804,7 +813,7 @@ class Planner:
         d0 = fixed[1] - old_fixed[1]
         d1 = fixed[2] - old_fixed[2]
         Xr += (1 - s)[:, None] * d0 + s[:, None] * d1
-        return Xr.ravel(), nu.copy()
+        return Xr.ravel(), nu.copy(), lu
 
     # ------------------------------------------------------------------ result
     def _result(self, status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats) -> PlanResult:
@@ -968,6 +977,8 @@ class _Solve:
         self._last_ev = None
         self._proj_lu = None
         self.final_ev = None  # (X, evaluation) of a converged Newton solve
+        self.final_lu = None  # LU factors of its last (unmodified) KKT matrix
+        self.simplified_first_step = False  # Newton's first step reused given factors
         self.degenerate = False  # the plain interpolation could not be projected
 
     def expired(self) -> bool:
@@ -1044,11 +1055,12 @@ class _Solve:
         return ab.reshape(p._nvar, p._ab_rows).T  # Fortran-ordered band matrix
 
     def lin_solve(self, ab, rhs):
+        """(solution, LU factors) of the banded system; (None, None) when singular."""
         bw = self.p._bw
-        _, _, d, info = _dgbsv(bw, bw, ab, rhs, overwrite_ab=1, overwrite_b=0)
+        lu, piv, d, info = _dgbsv(bw, bw, ab, rhs, overwrite_ab=1, overwrite_b=0)
         if info != 0:
-            return None  # exactly singular
-        return d if np.all(np.isfinite(d)) else None
+            return None, None  # exactly singular
+        return (d, (lu, piv)) if np.all(np.isfinite(d)) else (None, None)
 
     def split(self, vec):
         p = self.p
@@ -1193,13 +1205,19 @@ class _Solve:
             delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
         return None
 
-    def newton(self, X, nu, max_iter, local=False):
+    def newton(self, X, nu, max_iter, local=False, lu=None):
         """SQP / Newton on the KKT conditions of eq. (8).
 
         The Hessian is shifted until the reduced Hessian is positive definite (so each step
         heads for a minimiser, not a saddle), and steps are damped on the l1 merit
         f + pi |c|_1; a full step that halves the KKT residual is always taken (fast local
-        convergence without the Maratos effect)."""
+        convergence without the Maratos effect).
+
+        ``lu``: LU factors of the KKT matrix at a nearby point (the last solve's): the
+        first step is then a simplified Newton step with them, a back substitution
+        instead of a factorisation.  A warm re-plan's first step lands within the second
+        order of the change (1 % goal change: residual 1e-4 instead of 1e-2), and the
+        next, full, step converges: one factorisation instead of two."""
         p = self.p
         tol = p.options.tolerance
         m = p.system.m
@@ -1207,6 +1225,7 @@ class _Solve:
         F = self.residual(ev)
         pi = 0.0
         delta = 0.0
+        last_lu = None
         # In the quadratic-convergence regime the inertia test is skipped (``local``: start
         # there, for a warm start next to the last optimum).
         history = []
@@ -1218,6 +1237,7 @@ class _Solve:
                 # definite is a saddle of the action, not an optimal plan.
                 if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
                     self.final_ev = (X, ev)
+                    self.final_lu = last_lu
                     return SOLVED, X, nu, it
                 self.note = (
                     "converged to a stationary point that is not a minimum (the reduced "
@@ -1237,14 +1257,20 @@ class _Solve:
                 if delta is None:
                     return SOLVER_FAILED, X, nu, it
             d = None
-            dnu_reg = 0.0
-            for _ in range(4):
-                d = self.lin_solve(self.kkt(ev, delta_q=delta, delta_nu=dnu_reg), -F)
-                if d is not None:
-                    break
-                dnu_reg = 1e-12 if dnu_reg == 0 else dnu_reg * 1e3
+            if lu is not None and it == 0:
+                d = self.back_solve(lu, -F)
+                self.simplified_first_step = d is not None
             if d is None:
-                return SOLVER_FAILED, X, nu, it
+                dnu_reg = 0.0
+                for _ in range(4):
+                    d, factors = self.lin_solve(self.kkt(ev, delta_q=delta, delta_nu=dnu_reg), -F)
+                    if d is not None:
+                        break
+                    dnu_reg = 1e-12 if dnu_reg == 0 else dnu_reg * 1e3
+                if d is None:
+                    return SOLVER_FAILED, X, nu, it
+                # Factors of the unmodified KKT matrix serve the next warm re-plan.
+                last_lu = factors if delta == 0.0 and dnu_reg == 0.0 else None
             dq, dnu = self.split(d)
             c = self.constraints(ev)
             g_obj = G0
