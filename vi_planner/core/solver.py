@@ -581,7 +581,9 @@ class Planner:
         ):
             seq = self._sequenced_guess(ctx, start, goal, T, weights, t_nodes, stats)
             if seq is not None:
-                status, X1, nu1, its = ctx.newton(*seq, max_it)
+                # From an interpolated minimum, like a warm start: no inertia test before
+                # the first step (the test at convergence still applies).
+                status, X1, nu1, its = ctx.newton(*seq, max_it, local=True)
                 stats["sequenced_newton_iterations"] = its
                 if status == SOLVED:
                     result_state = (status, X1, nu1, ctx.iterations, "newton (sequenced)")
@@ -609,7 +611,7 @@ class Planner:
                     if coarse_start is not None:
                         Xc, nuc = coarse_start
                         X_best = Xc
-                        status, X1, nu1, its = ctx.newton(Xc, nuc, max_it)
+                        status, X1, nu1, its = ctx.newton(Xc, nuc, max_it, local=True)  # no first inertia test: see the sequenced start
                         stats["coarse_newton_iterations"] = its
                         used = "newton (coarse start)" if self._coarse is not None else "newton (multistart)"
                         result_state = (status, X1, nu1, ctx.iterations, used)
