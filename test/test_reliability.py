@@ -633,7 +633,8 @@ def test_log_directory_that_cannot_be_written(ros, nodes, tmp_path):
 
 @pytest.mark.parametrize("limit", [0.25, 0.6])
 def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
-    """Parallel parking of the bicycle with 1000 steps, cold: seconds of work (IPOPT).
+    """Parallel parking of the bicycle with 1000 steps, cold: seconds of work (IPOPT),
+    after Newton found no plan.
     The answer comes back at most 20 % + 50 ms after the limit (the issue's bound,
     measured by the client from call to response), no path, and the status says why:
     "time limit" when the limit was reached or left too little time for the IPOPT
@@ -680,7 +681,12 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
         assert reply.ok, reply.status.message
     finally:
         assert run.proc.stop() == 0
-    assert "time limit" in statuses, statuses  # at least one of them used all its time
+    if limit > 0.5:
+        # Newton gives up after ~0.1-0.2 s; with 0.6 s the IPOPT fallback (~0.2 s needed at
+        # 1000 steps) starts and the deadline must stop it: at least one of the two uses
+        # all its time.  With 0.25 s the fallback does not fit, and Newton's failure may
+        # come before the limit: either answer above is right.
+        assert "time limit" in statuses, statuses
 
 
 def wait_for_status(run: Running, plan, timeout: float = 10.0) -> DiagnosticStatus:

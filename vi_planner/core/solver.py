@@ -611,7 +611,7 @@ class Planner:
                     if coarse_start is not None:
                         Xc, nuc = coarse_start
                         X_best = Xc
-                        status, X1, nu1, its = ctx.newton(Xc, nuc, max_it, local=True)  # no first inertia test: see the sequenced start
+                        status, X1, nu1, its = ctx.newton(Xc, nuc, max_it, local=True)  # (see the sequenced start)
                         stats["coarse_newton_iterations"] = its
                         used = "newton (coarse start)" if self._coarse is not None else "newton (multistart)"
                         result_state = (status, X1, nu1, ctx.iterations, used)
