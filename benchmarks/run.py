@@ -784,11 +784,14 @@ def targets(res: dict) -> list[dict]:
             add("growth time(N=2000)/time(N=200), cold", sname, "<= 12", g, g <= 12)
             gw = by_n[2000]["warm_ms"]["median"] / by_n[200]["warm_ms"]["median"]
             add("growth time(N=2000)/time(N=200), warm re-plan", sname, "<= 12 (informative)", gw, gw <= 12)
-        if 100 in by_n:
-            w = by_n[100]["warm_over_cold"]
-            add("warm re-plan / cold solve, N=100", sname, "<= 0.5", w, w <= 0.5)
-        worst = max(r["warm_over_cold"] for r in sec["vi"])
-        add("warm re-plan / cold solve, worst over all N", sname, "<= 0.5", worst, worst <= 0.5)
+        for N in (100, 1000):
+            if N in by_n:
+                w = by_n[N]["warm_over_cold"]
+                add(f"warm re-plan / cold solve, N={N}", sname, "<= 0.5", w, w <= 0.5)
+        worst_row = max(sec["vi"], key=lambda r: r["warm_over_cold"])
+        worst = worst_row["warm_over_cold"]
+        add("warm re-plan / cold solve, worst over all N", sname, "<= 0.5", worst, worst <= 0.5,
+            note=f"at N={worst_row['steps']}")
         acc = sec.get("accuracy", {})
         for key, label, what in (
             ("equal_accuracy", "cold solves, B = its IPOPT call only",
@@ -868,12 +871,15 @@ def summary_table(res: dict) -> list[str]:
             [cell(f"cold solve median, N={N}", s, lambda t, s=s: ms(by_n(s, N)["cold_ms"])) for s in systems], lim)
     row("growth cold time(N=2000) / time(N=200)",
         [cell("growth time(N=2000)/time(N=200), cold", s, lambda t: f"{t['measured']:.1f}") for s in systems], "≤ 12")
-    row("warm re-plan (goal moved 1 %), N = 100: median, ratio to cold",
-        [cell("warm re-plan / cold solve, N=100", s,
-              lambda t, s=s: f"{by_n(s, 100)['warm_ms']['median']:.3g} ms, {t['measured']:.2f}") for s in systems],
-        "≤ 0.5 of cold")
+    for N in (100, 1000):
+        row(f"warm re-plan (goal moved 1 %), N = {N}: median, ratio to cold",
+            [cell(f"warm re-plan / cold solve, N={N}", s,
+                  lambda t, s=s, N=N: f"{by_n(s, N)['warm_ms']['median']:.3g} ms, {t['measured']:.2f}")
+             for s in systems],
+            "≤ 0.5 of cold")
     row("warm / cold, worst over N = 25 ... 2000",
-        [cell("warm re-plan / cold solve, worst over all N", s, lambda t: f"{t['measured']:.2f}") for s in systems],
+        [cell("warm re-plan / cold solve, worst over all N", s,
+              lambda t: f"{t['measured']:.2f} ({t['note'].replace('at N=', 'N = ')})") for s in systems],
         "≤ 0.5")
     for N in (100, 1000):
         cells = []
