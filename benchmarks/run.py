@@ -820,7 +820,7 @@ def targets(res: dict) -> list[dict]:
                 w = sec["rss_window_requests"]
                 add(f"node RSS not growing (trend over requests {w}..{sec['requests']})", key,
                     "< 1 MiB per 1000 requests", g, abs(g) < 1.0, "MiB/1000 req",
-                    note=f"change per 1000 requests: "
+                    note="change per 1000 requests: "
                          + ", ".join(f"{c:+.2f}" for c in sec["rss_change_mib_per_block"])
                          + f" MiB (the first block is warm-up); RSS {sec['rss_mib_start']:.1f} -> "
                            f"{sec['rss_mib_end']:.1f} MiB, peak (VmHWM) {sec['peak_rss_mib (VmHWM)']:.1f} MiB")

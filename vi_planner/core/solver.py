@@ -240,7 +240,7 @@ class _StageBuffers:
         self.active = np.zeros(S)
         if first_order:  # c, jac_c, obj, grad_obj
             shapes = [(S, m), (S, 3 * n, m), (S,), (S, 3 * n)]
-        else:  # grad, hess, c, jac_c, obj, grad_obj, u, jtj
+        else:  # grad, hess, c, jac_c, obj, grad_obj, u
             shapes = [(S, 3 * n), (S, 3 * n, 3 * n), (S, m), (S, 3 * n, m), (S,), (S, 3 * n), (S, k)]
         self.out = [np.zeros(sh) for sh in shapes]
         self._constants = None
@@ -276,7 +276,7 @@ class _StageBuffers:
             c, J, obj, g_obj = (a.copy() for a in self.out)
             return {"c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj}
         g, H, c, J, obj, g_obj, u = (a.copy() for a in self.out)
-        # H_s and J^T J are symmetric, so their column-major blocks read the same transposed.
+        # H_s is symmetric, so its column-major block reads the same transposed.
         return {"g": g, "H": H, "c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj, "u": u}
 
 
@@ -1217,12 +1217,12 @@ class _Solve:
 
         ``lu``: LU factors of the KKT matrix at a nearby point (the last solve's): the
         first step is then a simplified Newton step with them, a back substitution
-        instead of a factorisation.  A warm re-plan's first step lands within the second
-        order of the change (1 % goal change: residual 1e-4 instead of 1e-2), and the
-        next, full, step converges: one factorisation instead of two."""
+        instead of a factorisation.  A warm re-plan still converges in two steps (1 %
+        goal change: relative stationarity 2e-2 and constraints 2e-5 after the
+        simplified step, converged after the next, full one), with one factorisation
+        instead of two."""
         p = self.p
         tol = p.options.tolerance
-        m = p.system.m
         ev = self.evaluate(X, nu)
         F = self.residual(ev)
         pi = 0.0
