@@ -506,11 +506,12 @@ class Planner:
         if a.shape != (size,):
             names = ", ".join(self.system.coordinate_names) if what is None else what
             raise InvalidRequest(field, f"must have {size} entries ({names}), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
+        magnitude = _amax(a)  # NaN if any entry is NaN
+        if not math.isfinite(magnitude):
             raise InvalidRequest(field, f"must be finite, got {a.tolist()}")
-        if np.max(np.abs(a)) > self.options.max_magnitude:
+        if magnitude > self.options.max_magnitude:
             raise InvalidRequest(
-                field, f"magnitude {np.max(np.abs(a)):.3g} exceeds the supported {self.options.max_magnitude:g}"
+                field, f"magnitude {magnitude:.3g} exceeds the supported {self.options.max_magnitude:g}"
             )
         return a
 
@@ -836,9 +837,11 @@ class Planner:
             msg = _failure_message(status, self.options, stats)
             return PlanResult(success=False, status=status, message=msg, **base)
         Q = ctx.nodes(X)
-        ev = ctx.final_ev if ctx.final_ev is not None and ctx.final_ev[0] is X else None
-        ev = ev[1] if ev is not None else ctx.evaluate(X, nu)
-        stat, cres = ctx.measures(ev)
+        if ctx.final_ev is not None and ctx.final_ev[0] is X:  # Newton's last evaluation
+            _, ev, (stat, cres) = ctx.final_ev
+        else:
+            ev = ctx.evaluate(X, nu)
+            stat, cres = ctx.measures(ev)
         h = ctx.h
         lam = np.zeros((self._S, s.m))
         lam[self._mc] = nu / h**3  # rows of constraints not imposed stay zero
@@ -978,7 +981,7 @@ class _Solve:
         self.note = ""  # why Newton stopped, when the status alone does not say
         self._last_ev = None
         self._proj_lu = None
-        self.final_ev = None  # (X, evaluation) of a converged Newton solve
+        self.final_ev = None  # (X, evaluation, its measures) of a converged Newton solve
         self.final_lu = None  # LU factors of its last (unmodified) KKT matrix
         self.simplified_first_step = False  # Newton's first step reused given factors
         self.degenerate = False  # the plain interpolation could not be projected
@@ -1238,7 +1241,7 @@ class _Solve:
                 # Second-order check: a KKT point whose reduced Hessian is not positive
                 # definite is a saddle of the action, not an optimal plan.
                 if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
-                    self.final_ev = (X, ev)
+                    self.final_ev = (X, ev, (stat, cres))
                     self.final_lu = last_lu
                     return SOLVED, X, nu, it
                 self.note = (
@@ -1339,8 +1342,7 @@ class _Solve:
             pst, Xn, nun, _ = self.newton(X, nu, 5)
             if pst == SOLVED:
                 X, nu = Xn, nun
-                ev = self.final_ev[1]
-                stat, cres = self.measures(ev)
+                _, ev, (stat, cres) = self.final_ev
         if stat <= tol and cres <= tol:
             status = SOLVED
         elif ret in ("User_Requested_Stop", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
