@@ -1,4 +1,10 @@
-"""Baseline A of the benchmark suite: the naive approach.
+"""Baselines of the benchmark suite on the *same* discrete problem as vi_planner.
+
+- :class:`OptiRebuildBaseline`, baseline A of ``run.py``: the naive approach.
+- :class:`StagewiseBaseline` (``solvers.py``): the problem in stagewise form, built
+  once, for the structure-exploiting solvers in the casadi wheel (fatrop) and others.
+
+Baseline A
 
 The *same* discrete problem as vi_planner (paper sec. 3.1/3.2, eqs. 15-17; the
 planner's own ``DiscreteModel.Lbar`` and ``DiscreteModel.Phi`` CasADi functions, the
@@ -33,7 +39,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["OptiResult", "OptiRebuildBaseline", "hermite_guess"]
+__all__ = ["OptiResult", "OptiRebuildBaseline", "StagewiseBaseline", "hermite_guess"]
 
 
 @dataclass
@@ -68,6 +74,14 @@ def hermite_guess(p0, v0, pT, vT, T, t, bump: float = 0.2) -> np.ndarray:
     return Q
 
 
+def centred_boundary(N, p0, v0, pT, vT, T):
+    """(h, node times, fixed pairs (q_0, q_1, q_N-1, q_N)) of the core's default grid."""
+    h = T / (N - 1)
+    p0, v0, pT, vT = (np.asarray(a, float) for a in (p0, v0, pT, vT))
+    t = (np.arange(N + 1) - 0.5) * h  # node k at t_k = (k - 1/2) h
+    return h, t, (p0 - 0.5 * h * v0, p0 + 0.5 * h * v0, pT - 0.5 * h * vT, pT + 0.5 * h * vT)
+
+
 class OptiRebuildBaseline:
     """Baseline A: ``solve`` builds a new ``casadi.Opti`` problem on every call.
 
@@ -83,11 +97,7 @@ class OptiRebuildBaseline:
         self.max_iter = int(max_iter)
 
     def boundary(self, p0, v0, pT, vT, T):
-        N = self.steps
-        h = T / (N - 1)
-        p0, v0, pT, vT = (np.asarray(a, float) for a in (p0, v0, pT, vT))
-        t = (np.arange(N + 1) - 0.5) * h  # node k at t_k = (k - 1/2) h
-        return h, t, (p0 - 0.5 * h * v0, p0 + 0.5 * h * v0, pT - 0.5 * h * vT, pT + 0.5 * h * vT)
+        return centred_boundary(self.steps, p0, v0, pT, vT, T)
 
     def solve(self, p0, v0, pT, vT, T, weights=None) -> OptiResult:
         s, N = self.system, self.steps
@@ -130,3 +140,86 @@ class OptiRebuildBaseline:
             build_time=build,
             q=Qv,
         )
+
+
+class StagewiseBaseline:
+    """The same discrete problem in stagewise (optimal-control) form, built once.
+
+    State x_k = (q_k, q_k+1), control u_k = q_k+2, k = 0 .. N-2; dynamics
+    x_k+1 = (x_k[n:], u_k) (linear gap closing); stage cost h^2 Lbar_d(x_k, u_k) and
+    path constraint h Phi_d(x_k, u_k) = 0; x_0 and x_N-1 fixed by the boundary pairs
+    (parameters).  This is the layout fatrop's structure detection expects (per stage:
+    dynamics first, then the path constraints).  ``solver``/``options`` go to
+    ``Opti.solver``; the boundary data and the initial guess are arguments of the
+    function that is built once, so a call is the solver's run only.
+    """
+
+    def __init__(self, model, steps: int, solver: str, options: dict, weights=None):
+        s = model.system
+        self.model, self.system, self.steps = model, s, int(steps)
+        n, N = s.n, self.steps
+        w = np.asarray(s.control_weights if weights is None else weights, float)
+        opti = ca.Opti()
+        h = opti.parameter()
+        first, last = opti.parameter(2 * n), opti.parameter(2 * n)
+        xs = [opti.variable(2 * n)]
+        us = []
+        for _ in range(N - 1):
+            us.append(opti.variable(n))
+            xs.append(opti.variable(2 * n))
+        cost = 0
+        for k in range(N - 1):
+            opti.subject_to(xs[k + 1] == ca.vertcat(xs[k][n:], us[k]))
+            a, b, c = xs[k][:n], xs[k][n:], us[k]
+            if k == 0:
+                opti.subject_to(xs[0] == first)
+            if s.m:
+                opti.subject_to(h * model.Phi(a, b, c, h) == 0)
+            cost += h**2 * model.Lbar(a, b, c, h, w)
+        opti.subject_to(xs[N - 1] == last)
+        opti.minimize(cost)
+        opti.solver(solver, options)
+        t0 = time.perf_counter()
+        self.fn = opti.to_function("stagewise", [h, first, last, *xs, *us], [ca.horzcat(*xs), cost])
+        self.build_time = time.perf_counter() - t0
+        self._opti, self._params, self._vars = opti, (h, first, last), (xs, us)
+
+    def _inputs(self, p0, v0, pT, vT, T, guess):
+        N = self.steps
+        h, t, (q0, q1, qa, qb) = centred_boundary(N, p0, v0, pT, vT, T)
+        if guess is None:
+            guess = np.vstack([q0, q1, hermite_guess(p0, v0, pT, vT, T, t[2 : N - 1]), qa, qb])
+        xs = [np.r_[guess[k], guess[k + 1]] for k in range(N)]
+        us = [guess[k + 2] for k in range(N - 1)]
+        return h, np.r_[q0, q1], np.r_[qa, qb], xs, us
+
+    def iterations(self, p0, v0, pT, vT, T, guess=None):
+        """(iterations, return status) of one solve through ``Opti.solve``, which
+        reports them (the function built once does not)."""
+        h, first, last, xs, us = self._inputs(p0, v0, pT, vT, T, guess)
+        opti = self._opti
+        for sym, val in zip(self._params, (h, first, last)):
+            opti.set_value(sym, val)
+        for sym, val in zip(self._vars[0] + self._vars[1], xs + us):
+            opti.set_initial(sym, val)
+        try:
+            opti.solve()
+        except RuntimeError:
+            pass  # a failed solve: its status says why
+        try:
+            stats = opti.stats()
+        except RuntimeError as exc:  # (sqpmethod after some failures)
+            return -1, f"no stats: {exc}".splitlines()[0]
+        return int(stats.get("iter_count", -1)), str(stats.get("return_status", "unknown"))
+
+    def solve(self, p0, v0, pT, vT, T, guess=None):
+        """(q (N+1, n), cost in the planner's convention h sum Lbar_d, wall time s);
+        ``guess``: all nodes (N+1, n), default the Hermite interpolation with a bump."""
+        n = self.system.n
+        h, first, last, xs, us = self._inputs(p0, v0, pT, vT, T, guess)
+        t0 = time.perf_counter()
+        X, cost = self.fn(h, first, last, *xs, *us)
+        elapsed = time.perf_counter() - t0
+        X = np.asarray(X, float)  # (2n, N): column k is x_k
+        q = np.vstack([X[:n, :].T, X[n:, -1]])
+        return q, float(cost) / h, elapsed

@@ -98,3 +98,23 @@ def test_equal_accuracy_interpolation():
     assert equal_accuracy([(1e-2, 1.0)], [(1e-5, 1.0)])["min_speedup"] is None
     s = summary([3.0, 1.0, 2.0], 1e3)
     assert (s["median"], s["min"], s["max"], s["n"]) == (2000.0, 1000.0, 3000.0, 3)
+
+
+def test_general_solvers_study_runs_and_reaches_the_planners_optimum(tmp_path):
+    """benchmarks/solvers.py --quick: fatrop and IPOPT on the stagewise form of the
+    problem (written independently of the planner's KKT code) reach vi_planner's
+    optimum; the JSON holds a row per problem with the timings (not asserted)."""
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "solvers.py"), "--quick", "--out", str(tmp_path)],
+        cwd=str(tmp_path), capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    res = json.loads((tmp_path / "solvers.json").read_text())
+    assert res["quick"] is True and {r["system"] for r in res["rows"]} == {"particle", "unicycle"}
+    for row in res["rows"]:
+        assert row["vi_cold_ms"] > 0
+        for label in ("fatrop", "ipopt (stagewise)"):
+            s = row["solvers"][label]
+            assert s["solved"], (row["system"], label, s)
+            assert s["median_ms"] > 0 and s["ratio_to_vi"] > 0
+    assert "| particle | 25 |" in res["table"]
