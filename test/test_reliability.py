@@ -34,7 +34,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -108,13 +108,10 @@ if __name__ == "__main__":
 
 # ------------------------------------------------------------------ test set-up
 
-import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from nav_msgs.msg import Path as PathMsg  # noqa: E402
 from nav_msgs.srv import GetPlan  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from test_node import (  # noqa: E402,F401  (ros: fixture)
     NodeProcess, make_client, node_service, ros, set_params, start_and_wait_for_exit,
 )
@@ -122,7 +119,7 @@ from test_node import (  # noqa: E402,F401  (ros: fixture)
 from vi_planner import conversions as cv  # noqa: E402
 from vi_planner import mcap_log  # noqa: E402
 from vi_planner.client import PlanClient, make_pose  # noqa: E402
-from vi_planner.qos import LATCHED, SERVICE_QOS  # noqa: E402
+from vi_planner.qos import SERVICE_QOS  # noqa: E402
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system  # noqa: E402
 from vi_planner.params import DEFAULTS, ParameterError, PlannerConfig, check_all  # noqa: E402
 

@@ -312,7 +312,7 @@ class StepMaps:
     # --- the map --------------------------------------------------------------------
     def step(self, x, tol=1e-14, max_iter=30):
         """Upsilon(x) by Newton's method on the step equations."""
-        n, m = self.n, self.m
+        n = self.n
         Q, NU = self.unpack(x)
         y = np.concatenate([3 * Q[3] - 3 * Q[2] + Q[1], 2 * NU[1] - NU[0]])
         for _ in range(max_iter):

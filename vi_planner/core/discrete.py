@@ -48,7 +48,7 @@ class DiscreteModel:
             )
         self.system = system
         self.constraint_form = constraint_form
-        n, k, m = system.n, system.n_controls, system.m
+        n, k = system.n, system.n_controls
         a = ca.SX.sym("a", n)
         b = ca.SX.sym("b", n)
         c = ca.SX.sym("c", n)
