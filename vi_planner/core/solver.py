@@ -670,16 +670,22 @@ class Planner:
         stats["sequence_status"] = res.status
         if not res.success:
             return None
+        return self._start_from(res.t, res.q, res.multipliers, t_nodes, ctx.h)
 
+    def _start_from(self, t_src, Q, lam, t_nodes, h):
+        """(X, nu) on this grid, step h, from a plan on another grid: nodes Q at times
+        t_src and the paper's multipliers lam at t_src[1:-1], interpolated cubically in
+        time (those multipliers are comparable across grids)."""
         N = self.steps
-        X = _interpolate(res.t, res.q, t_nodes[2 : N - 1]).ravel()
+        X = _interpolate(t_src, Q, t_nodes[2 : N - 1]).ravel()
         if not self.system.m:
             return X, np.zeros(0)
-        # Multipliers in the paper's convention are comparable across grids; the solver's
-        # scaled ones are lambda h^3 (see _result).
-        lam = _interpolate(res.t[1:-1], res.multipliers, t_nodes[1:N])
-        nu = (lam[self._active > 0] * ctx.h**3).ravel()
-        return X, nu
+        return X, self._scaled_multipliers(_interpolate(t_src[1:-1], lam, t_nodes[1:N]), h)
+
+    def _scaled_multipliers(self, lam, h):
+        """The solver's multipliers nu = lambda h^3 (see _result) of the imposed
+        constraints, from the paper's lambda, one row per stage."""
+        return lam[self._mc] * h**3
 
     def _coarse_guess(self, ctx, p0, v0, pT, vT, T, t_nodes, w, stats):
         """(X, nu) from a coarse problem (COARSE_STEPS steps; this grid itself when N is
@@ -719,18 +725,13 @@ class Planner:
             stats["coarse_status"] = "no coarse start converged"
             return None
         stats["coarse_cost"], stats["coarse_start"] = best[0], best[3]
-        # Cubic interpolation in time of the coarse nodes (which straddle [0, T]).
         # Newton starts from the interpolated nodes and multipliers as they are: projecting
         # them onto the fine constraints first cost more (0.4 ms and one more Newton
         # iteration for the unicycle parking at N = 100) than it saved.
-        X = _interpolate(best[2], best[1], t_nodes[2 : self.steps - 1]).ravel()
-        if not self.system.m:
-            return X, np.zeros(0)
-        _, _, tc, _, nuc, hc = best
+        _, Qc, tc, _, nuc, hc = best
         lam_c = np.zeros((coarse._S, self.system.m))
-        lam_c[coarse._mc] = nuc / hc**3  # the paper's multipliers, comparable across grids
-        lam = _interpolate(tc[1 : coarse.steps], lam_c, t_nodes[1 : self.steps])
-        return X, lam[self._mc] * ctx.h**3
+        lam_c[coarse._mc] = nuc / hc**3  # the paper's multipliers (rows not imposed: zero)
+        return self._start_from(tc, Qc, lam_c, t_nodes, ctx.h)
 
     def _batch(self) -> "Planner":
         """COARSE_CANDIDATES copies of this planner as one problem (built once)."""
@@ -745,11 +746,9 @@ class Planner:
         iteration is paid once for all of them, with one step length and one Hessian
         shift for all.  None unless every start converged (the caller then solves them
         one by one); otherwise (cost, nodes, t, start index, multipliers, h)."""
-        if len(starts) < 2 or ctx.expired():
+        if len(starts) != COARSE_CANDIDATES or ctx.expired():
             return None
         batch = self._batch()
-        if len(starts) != batch._copies:
-            return None
         p0, v0, pT, vT, T, t_nodes = request
         one = _Solve(self, h, w, fixed, ctx.deadline)
         X = np.concatenate([one.interpolation(p0, v0, pT, vT, T, pert) for _, pert in starts])
@@ -789,7 +788,7 @@ class Planner:
             old_fixed = (Q[0], Q[1], Q[-2], Q[-1])
             h_old = (warm_start.t[1] - warm_start.t[0]) if len(warm_start.t) > 1 else 1.0
             lam = np.asarray(warm_start.multipliers, float)
-            nu = (lam[self._active > 0] * h_old**3).ravel() if self.system.m else np.zeros(0)
+            nu = self._scaled_multipliers(lam, h_old) if self.system.m else np.zeros(0)
             lu = None
         elif self._last is not None:
             X, nu, old_fixed, factors = self._last
@@ -1017,7 +1016,7 @@ class _Solve:
         p = self.p
         F = np.bincount(p._gz_m, weights=ev["g"][p._mg], minlength=p._nvar)
         if p._m:
-            F[p._gn_m] += ev["c"].ravel() if p._all_active else ev["c"][p._mc]
+            F[p._gn_m] += self.constraints(ev)
         return F
 
     def objective_gradient(self, ev):
@@ -1195,7 +1194,7 @@ class _Solve:
         J = ev["J"]
         scale = max(_amax(H), 1e-300)
         rho = 1e4 * scale / max(_amax(J) ** 2, 1e-300)
-        HA = H + rho * (J.transpose(0, 2, 1) @ J) if p._m else H
+        HA = H + rho * np.einsum("sra,srb->sab", J, J) if p._m else H  # (faster than matmul here)
         base = np.bincount(p._linq, weights=HA.take(p._iHq), minlength=(p._bwq + 1) * p._nq)
         base = base.reshape(p._bwq + 1, p._nq)
         delta_min = 1e-8
@@ -1278,12 +1277,11 @@ class _Solve:
                 last_lu = factors if delta == 0.0 and dnu_reg == 0.0 else None
             dq, dnu = self.split(d)
             c = self.constraints(ev)
-            g_obj = G0
             f0 = float(ev["obj"].sum())
             pi = max(pi, 2.0 * _amax(nu + dnu))
             c1 = float(np.abs(c).sum())
             phi0 = f0 + pi * c1
-            dphi = float(g_obj @ dq) - pi * c1
+            dphi = float(G0 @ dq) - pi * c1
             F2 = float(F @ F)
             alpha = 1.0
             accepted = False
