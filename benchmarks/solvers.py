@@ -32,16 +32,10 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-sys.path.insert(0, str(HERE))
 
-from baselines import StagewiseBaseline  # noqa: E402
+from benchmarks.baselines import StagewiseBaseline  # noqa: E402
+from benchmarks.run import PROBLEMS, TOL  # noqa: E402  (the main suite's problems)
 from vi_planner.core import BoundaryState, Planner, get_system  # noqa: E402
-
-PROBLEMS = {  # the main suite's problems (run.PROBLEMS)
-    "particle": ([0.0, 0.0, 0.0], [1.0, 0.5, 0.8], 2.0),
-    "unicycle": ([0.0, 0.0, 0.0], [0.0, 0.5, 0.0], 3.0),
-}
-TOL = 1e-8
 SOLVERS = {
     "fatrop": ("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,
                           "fatrop": {"print_level": 0, "tol": TOL}}),
@@ -67,10 +61,10 @@ def constraint_residual(model, q, h) -> float:
 
 def run(steps, repeats, log):
     rows = []
-    for name, (q0, qT, T) in PROBLEMS.items():
+    for name, problem in PROBLEMS.items():
         system = get_system(name)
         zero = np.zeros(system.n)
-        p0, pT = np.array(q0), np.array(qT)
+        p0, pT, T = np.array(problem["q0"]), np.array(problem["qT"]), problem["T"]
         for N in steps:
             planner = Planner(system, N)
             planner.warm_up()
