@@ -652,10 +652,14 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
                   f"(bound {1.2 * limit + 0.05:.3f} s)")
             assert future.done(), run.proc.output()
             assert future.result().plan.poses == []
-            assert elapsed <= 1.2 * limit + 0.05, f"answered {elapsed:.3f} s after the call, limit {limit} s"
             status = wait_for_status(run, future.result().plan)
             values = cv.status_values(status)
             statuses.append(values["status"])
+            # (The node's own solve time in the message says whether a late answer was
+            # the solve or the way to and from the node.)
+            assert elapsed <= 1.2 * limit + 0.05, (
+                f"answered {elapsed:.3f} s after the call, limit {limit} s; the node's solve took "
+                f"{values['solve_time']} s: {status.message}")
             assert float(values["solve_time"]) <= 1.2 * limit + 0.05
             reached = r"(; residuals reached: stationarity \S+, constraints \S+)?"
             skipped = (rf"the IPOPT fallback was not started \(about \S+ s needed, \S+ s of the time limit "
