@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,7 @@ def ros():
     try:
         yield node, clients
     finally:
+        _SERVICE_CLIENTS.clear()
         # Executors first, then the nodes, then the context.
         for c in clients:
             c.destroy()
@@ -151,39 +153,53 @@ def call(planners, system, start, goal, timeout=30.0):
 
 def set_params(ros, planner_name, **values):
     """SetParameters through the node's real parameter service; [(successful, reason)]."""
-    node, _ = ros
-    cli = node.create_client(SetParameters, f"{planner_name}/set_parameters")
-    try:
-        assert cli.wait_for_service(10.0)
-        req = SetParameters.Request()
-        for name, value in values.items():
-            pv = ParameterValue()
-            if isinstance(value, bool):
-                pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-            elif isinstance(value, int):
-                pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-            elif isinstance(value, float):
-                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-            else:
-                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
-            req.parameters.append(ParameterMsg(name=name, value=pv))
-        future = cli.call_async(req)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-        return [(r.successful, r.reason) for r in future.result().results]
-    finally:
-        node.destroy_client(cli)
+    req = SetParameters.Request()
+    for name, value in values.items():
+        pv = ParameterValue()
+        if isinstance(value, bool):
+            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+        else:
+            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
+        req.parameters.append(ParameterMsg(name=name, value=pv))
+    response = node_service(ros, SetParameters, f"{planner_name}/set_parameters", req)
+    return [(r.successful, r.reason) for r in response.results]
 
 
-def node_service(ros, srv_type, name, request):
+# (utility node id, service name) -> client; emptied when the ros fixture ends.
+_SERVICE_CLIENTS = {}
+
+
+def node_service(ros, srv_type, name, request, timeout=10.0, attempt=2.0):
+    """Call one of a node's services and return the response.
+
+    Fast DDS drops a response when the server has not matched the client's response
+    reader within 100 ms (see PlanClient.wait_for_service). A client created just
+    before its call can hit that window on a loaded machine, and then waits forever.
+    So one client per service is kept for the module, and a request left without an
+    answer for ``attempt`` seconds is sent again: every service called here (get,
+    set and describe parameters) is idempotent.
+    """
     node, _ = ros
-    cli = node.create_client(srv_type, name)
-    try:
-        assert cli.wait_for_service(10.0)
+    cli = _SERVICE_CLIENTS.get((id(node), name))
+    if cli is None:
+        cli = node.create_client(srv_type, name)
+        assert cli.wait_for_service(timeout), f"{name} not available within {timeout:g} s"
+        _SERVICE_CLIENTS[(id(node), name)] = cli
+    deadline, sent = time.monotonic() + timeout, 0
+    while (left := deadline - time.monotonic()) > 0:
         future = cli.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
-        return future.result()
-    finally:
-        node.destroy_client(cli)
+        sent += 1
+        rclpy.spin_until_future_complete(node, future, timeout_sec=min(attempt, left))
+        if future.done():
+            if sent > 1:
+                warnings.warn(f"{name}: answered after {sent} requests; the first went unanswered")
+            return future.result()
+        cli.remove_pending_request(future)
+    raise AssertionError(f"no response from {name} within {timeout:g} s ({sent} requests sent)")
 
 
 def now_ns(ros):
