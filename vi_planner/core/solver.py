@@ -65,6 +65,8 @@ COARSE_TOLERANCE = 1e-6
 #: only a start for Newton, which converges the rest quadratically.  (1e-10 took twice
 #: the projection steps, and no Newton iteration fewer.)
 PROJECTION_TOLERANCE = 1e-4
+#: The multipliers' diagonal in the projection's KKT matrix (A may lose rank).
+PROJECTION_REGULARISATION = 1e-14
 #: A warm start is used when the boundary nodes moved by at most this fraction of the
 #: distance between start and goal (changes of 2 to 50 %, 120 random re-plans per system
 #: with fewer for the bicycle: the warm start found the cold solve's minimum every time).
@@ -1134,8 +1136,9 @@ class _Solve:
             history.append(cmax)
             if not math.isfinite(cmax) or (len(history) > 2 and cmax > 0.5 * history[-3]):
                 break
-            if lu is None or (len(history) > 1 and cmax > 0.25 * history[-2]):
-                lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
+            fresh = lu is None or (len(history) > 1 and cmax > 0.25 * history[-2])
+            if fresh:
+                lu = self.factor(self.kkt(ev, hessian=False, delta_nu=PROJECTION_REGULARISATION))
                 if lu is None:
                     break
             rhs = np.zeros(p._nvar)
@@ -1143,7 +1146,14 @@ class _Solve:
             d = self.back_solve(lu, rhs)
             if d is None:
                 break
-            dq, _ = self.split(d)
+            dq, dnu = self.split(d)
+            # The regularised rows read A dq - eps dnu = -c: eps |dnu| is what the
+            # linearisation leaves of the violation.  On a regular constraint map that is
+            # round-off (below 1e-12 of |c| in the suite's problems); where the map is
+            # degenerate (a straight sideways parking path) it is 0.7-1.0 of |c|, and the
+            # steps that follow cannot halve the violation either: give up now.
+            if fresh and PROJECTION_REGULARISATION * _amax(dnu) > 0.5 * _amax(c):
+                break
             self.iterations += 1
             X = X + dq
         return X, False
@@ -1173,7 +1183,7 @@ class _Solve:
         rhs = np.zeros(p._nvar)
         rhs[p._free_q] = -self.objective_gradient(ev)
         if lu is None:
-            lu = self.factor(self.kkt(ev, hessian=False, delta_nu=1e-14))
+            lu = self.factor(self.kkt(ev, hessian=False, delta_nu=PROJECTION_REGULARISATION))
         d = self.back_solve(lu, rhs) if lu is not None else None
         if d is None:
             return np.zeros(len(p._nu_pos))
