@@ -302,6 +302,40 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
         assert np.max(np.abs(Xa - Xi)) < 1e-6
 
 
+@pytest.mark.parametrize("goal, degenerate", [([0.0, 0.5, 0.0], True), ([1.0, 0.5, 0.8], False)])
+def test_projection_gives_up_at_once_only_where_the_linearised_constraints_cannot_be_met(goal, degenerate):
+    """The straight interpolation of a sideways parking keeps the heading at zero, where
+    the unicycle cannot move sideways to first order: no correction of the linearised
+    constraints removes even half the violation, and the projection stops at its first
+    Gauss-Newton solve, without a step.  Checked against a dense least-squares solve with a
+    finite-difference Jacobian; a regular goal is projected onto the constraints."""
+    from vi_planner.core.solver import PROJECTION_TOLERANCE, _Solve
+
+    planner = Planner(get_system("unicycle"), 40, PlannerOptions())
+    p0, pT, zero, horizon = np.zeros(3), np.array(goal), np.zeros(3), 3.0
+    h, _ = planner.grid(horizon)
+    ctx = _Solve(planner, h, np.ones(2), planner.boundary_nodes(p0, zero, pT, zero, h), math.inf)
+    X = ctx.interpolation(p0, zero, pT, zero, horizon)
+    nu0 = np.zeros(len(planner._nu_pos))
+
+    def c(Y):
+        return ctx.constraints(ctx.evaluate(Y, nu0, first_order=True)).copy()
+
+    # Central differences: a one-sided difference would see the O(eps) second-order
+    # term of the heading, which the linearisation does not have.
+    c0, eps = c(X), 1e-6
+    A = np.stack([(c(X + eps * e) - c(X - eps * e)) / (2 * eps) for e in np.eye(len(X))], axis=1)
+    dq = np.linalg.lstsq(A, -c0, rcond=None)[0]
+    left = np.max(np.abs(c0 + A @ dq)) / np.max(np.abs(c0))
+    Xp, ok = ctx.project(X)
+    if degenerate:
+        assert left > 0.5
+        assert not ok and ctx.iterations == 0  # no step taken
+    else:
+        assert left < 1e-6
+        assert ok and np.max(np.abs(c(Xp))) / h <= PROJECTION_TOLERANCE
+
+
 def test_newton_without_a_converging_start_says_so():
     """A bicycle manoeuvre that needs the steering angle near pi/2 (IPOPT, given the
     time, leaves the model's domain): with method='newton' the answer is "solver failed"
