@@ -1,4 +1,4 @@
-"""Compiled stage functions, cached on disk.
+"""Compiled stage functions (and the Newton kernel, :mod:`.kernel`), cached on disk.
 
 The stage function is the only CasADi code evaluated in the planner's inner loop; the
 interpreted SX virtual machine is ~3.5x slower than the same function compiled by gcc.
@@ -45,6 +45,37 @@ def _source(fn: ca.Function, folder: str) -> bytes:
     return (Path(folder) / f"{fn.name()}.c").read_bytes()
 
 
+def _build(src_path: Path, target: Path, cc: str, tmp: str) -> None:
+    """Compile ``src_path`` to the shared library ``target`` (published atomically:
+    concurrent builders of the same key never see half a file)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp_so = Path(tmp) / "out.so"
+    subprocess.run([cc, *CFLAGS, "-o", str(tmp_so), str(src_path)], check=True, capture_output=True, timeout=120)
+    staged = target.with_suffix(f".{os.getpid()}.tmp")
+    shutil.copyfile(tmp_so, staged)
+    os.replace(staged, target)
+
+
+def compile_source(name: str, source: bytes) -> tuple[Path | None, str]:
+    """The shared library of the C ``source`` (from cache when possible), or None, and
+    a note saying what happened."""
+    cc = compiler()
+    if cc is None:
+        return None, "no C compiler found"
+    key = hashlib.sha256(source + " ".join((cc, *CFLAGS)).encode()).hexdigest()[:20]
+    target = cache_dir() / f"{name}_{key}.so"
+    if target.exists():
+        return target, f"compiled (cached {target})"
+    with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
+        src_path = Path(tmp) / f"{name}.c"
+        src_path.write_bytes(source)
+        try:
+            _build(src_path, target, cc, tmp)
+        except (OSError, subprocess.SubprocessError) as exc:
+            return None, f"compiling failed: {exc}"
+    return target, f"compiled to {target}"
+
+
 def compile_function(fn: ca.Function) -> tuple[ca.Function, str]:
     """``fn`` compiled (from cache when possible) and a note saying what happened.
 
@@ -66,18 +97,7 @@ def compile_function(fn: ca.Function) -> tuple[ca.Function, str]:
         target = cache_dir() / f"{name}.so"
         if not target.exists():
             try:
-                target.parent.mkdir(parents=True, exist_ok=True)
-                tmp_so = Path(tmp) / "out.so"
-                subprocess.run(
-                    [cc, *CFLAGS, "-o", str(tmp_so), str(src_path)],
-                    check=True,
-                    capture_output=True,
-                    timeout=120,
-                )
-                # Atomic publish: concurrent builders of the same key never see half a file.
-                staged = target.with_suffix(f".{os.getpid()}.tmp")
-                shutil.copyfile(tmp_so, staged)
-                os.replace(staged, target)
+                _build(src_path, target, cc, tmp)
             except (OSError, subprocess.SubprocessError) as exc:
                 return fn, f"interpreted (compiling failed: {exc})"
             note = f"compiled to {target}"

@@ -37,6 +37,7 @@ from scipy.linalg.lapack import dgbtrf as _dgbtrf
 from scipy.linalg.lapack import dgbtrs as _dgbtrs
 from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
+from . import kernel as _kernel
 from .compiled import compile_function
 from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
@@ -79,6 +80,11 @@ IPOPT_SECONDS_PER_STEP = 2e-4
 #: cubic in time) to its own grid and starts Newton there; it then needs about as many
 #: iterations as a warm re-plan (2-3) instead of a full cold start.
 SEQUENCE_STEPS = 100
+#: Why Newton's KKT point is refused (the test at convergence).
+SADDLE_NOTE = (
+    "converged to a stationary point that is not a minimum (the reduced Hessian is "
+    "indefinite); try another horizon or an intermediate goal"
+)
 #: Perturbations (amplitude, sign pattern seed) tried on the coarse problem; None is the
 #: plain interpolation (perturbed only if its constraint map is degenerate).
 MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
@@ -252,15 +258,14 @@ class _StageBuffers:
         for i, a in enumerate(self.out):
             self.buf.set_res(i, memoryview(a))
 
-    def __call__(self, X, NU, ctx: "_Solve"):
-        """Evaluate at the free nodes X (all copies), multipliers NU (S, m), for ``ctx``."""
+    def prepare(self, ctx: "_Solve"):
+        """Write what stays the same through a solve: fixed nodes, step, weights and
+        active flags (the same objects, never changed in place: see _Solve)."""
         p = ctx.p
         S, n = p._chain_stages, p._n
-        z = self.z.reshape(p._copies, S, 3, n)  # stage s: (q_s, q_s+1, q_s+2)
-        # The fixed nodes, step, weights and active flags stay the same through a solve
-        # (the same objects, never changed in place: see _Solve); only X and NU change.
         c = self._constants
         if c is None or ctx.fixed is not c[0] or ctx.h != c[1] or ctx.w is not c[2]:
+            z = self.z.reshape(p._copies, S, 3, n)  # stage s: (q_s, q_s+1, q_s+2)
             q0, q1, qa, qb = ctx.fixed
             z[:, 0, 0], z[:, 1, 0], z[:, 0, 1] = q0, q1, q1
             z[:, S - 1, 1], z[:, S - 2, 2], z[:, S - 1, 2] = qa, qa, qb
@@ -268,12 +273,23 @@ class _StageBuffers:
             self.w[...] = ctx.w
             self.active[...] = p._stage_active
             self._constants = (ctx.fixed, ctx.h, ctx.w)
+
+    def __call__(self, X, NU, ctx: "_Solve"):
+        """Evaluate at the free nodes X (all copies), multipliers NU (S, m), for ``ctx``."""
+        p = ctx.p
+        S, n = p._chain_stages, p._n
+        self.prepare(ctx)
+        z = self.z.reshape(p._copies, S, 3, n)
         Xr = X.reshape(p._copies, S - 2, n)
         z[:, 2:, 0] = Xr
         z[:, 1 : S - 1, 1] = Xr
         z[:, : S - 2, 2] = Xr
         self.nu[...] = NU
         self.run()
+        return self.snapshot()
+
+    def snapshot(self) -> dict:
+        """Copies of the outputs of the last evaluation."""
         if self.first_order:
             c, J, obj, g_obj = (a.copy() for a in self.out)
             return {"c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj}
@@ -434,6 +450,7 @@ class Planner:
         bump = np.sin(np.pi * tt) ** 2
         self._bumps = np.stack([bump, bump * np.cos(np.pi * tt)], axis=1)[:, np.arange(n) % 2]
         self._ipopt = None
+        self._kernel = None  # the compiled Newton loop, False when there is none
         self._batch_planner = None
         self._coarse = None
         self._sequence = None
@@ -441,6 +458,16 @@ class Planner:
         # (X, nu, boundary nodes, (h, w, LU factors of its KKT matrix) or None) of the last
         # successful solve
         self._last = None
+
+    def _newton_kernel(self):
+        """The compiled Newton loop for this planner (built on first use), or None: with
+        ``compile=False``, or when the kernel cannot be built here (see :mod:`.kernel`)."""
+        if not _kernel.ENABLED:
+            return None
+        if self._kernel is None:
+            lib = _kernel.library() if self.options.compile else None
+            self._kernel = _kernel.NewtonKernel(self, lib) if lib is not None and lib.newton else False
+        return self._kernel or None
 
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
@@ -1234,6 +1261,9 @@ class _Solve:
         simplified step, converged after the next, full one), with one factorisation
         instead of two."""
         p = self.p
+        kernel = p._newton_kernel()
+        if kernel is not None:
+            return self._newton_compiled(kernel, X, nu, max_iter, local, lu)
         tol = p.options.tolerance
         ev = self.evaluate(X, nu)
         F = self.residual(ev)
@@ -1253,10 +1283,7 @@ class _Solve:
                     self.final_ev = (X, ev, (stat, cres))
                     self.final_lu = last_lu
                     return SOLVED, X, nu, it
-                self.note = (
-                    "converged to a stationary point that is not a minimum (the reduced "
-                    "Hessian is indefinite); try another horizon or an intermediate goal"
-                )
+                self.note = SADDLE_NOTE
                 return SOLVER_FAILED, X, nu, it
             history.append(max(stat, cres))
             if len(history) > 5 and min(history[-5:]) > 0.5 * history[-6] and history[-1] <= 1e3 * tol:
@@ -1320,6 +1347,25 @@ class _Solve:
                 return SOLVER_FAILED, X, nu, it
             X, nu, ev, F = Xt, nut, evt, Ft
         return MAX_ITERATIONS, X, nu, max_iter
+
+    def _newton_compiled(self, kernel, X, nu, max_iter, local, lu):
+        """:meth:`newton` by the compiled loop (:mod:`.kernel`): the same steps, results
+        and side effects (iterations, notes, final evaluation and factors)."""
+        code, X, nu, it, iterations, simplified, factors, (stat, cres) = kernel.run(
+            self, X, nu, max_iter, local, lu)
+        self.iterations += iterations
+        if lu is not None:
+            self.simplified_first_step = simplified
+        if code == _kernel.SOLVED:
+            self.final_ev = (X, self.p._stage_eval.snapshot(), (stat, cres))
+            self.final_lu = factors
+            return SOLVED, X, nu, it
+        if code == _kernel.SADDLE:
+            self.note = SADDLE_NOTE
+        elif code == _kernel.STALLED:
+            self._stalled(stat, cres)
+        status = {_kernel.MAX_ITERATIONS: MAX_ITERATIONS, _kernel.TIME_LIMIT: TIME_LIMIT}.get(code, SOLVER_FAILED)
+        return status, X, nu, it
 
     def _stalled(self, stat, cres):
         self.note = (

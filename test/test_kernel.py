@@ -1,0 +1,113 @@
+"""The compiled Newton loop (vi_planner.core.kernel) against the numpy loop it replaces.
+
+The two run the same steps on the same banded matrices, so they must agree: same
+statuses, notes, iteration counts, plans and warm-start factors, on cold solves,
+warm re-plans, failures and time limits.  And without a compiler the planner must fall
+back to the numpy loop and say why.
+"""
+import math
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+from vi_planner.core import kernel
+
+pytestmark = pytest.mark.skipif(kernel.library().newton is None, reason=kernel.library().note)
+
+
+def solve_both(system, steps, requests, **options):
+    """Each request (start, goal, horizon, warm_start) through a planner with the kernel
+    and one without: the two lists of results."""
+    out = []
+    for enabled in (True, False):
+        kernel.ENABLED = enabled
+        try:
+            planner = Planner(get_system(system), steps, PlannerOptions(**options))
+            out.append([planner.solve(BoundaryState(np.array(a, float)), BoundaryState(np.array(b, float)), T,
+                                      warm_start=w) for a, b, T, w in requests])
+        finally:
+            kernel.ENABLED = True
+    return out
+
+
+def assert_same(compiled, reference):
+    for c, r in zip(compiled, reference):
+        assert (c.status, c.method, c.iterations, c.message) == (r.status, r.method, r.iterations, r.message)
+        assert c.stats.get("warm_first_step") == r.stats.get("warm_first_step")
+        if r.q is not None:
+            np.testing.assert_allclose(c.q, r.q, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(c.multipliers, r.multipliers, rtol=1e-9, atol=1e-12)
+            assert c.stationarity_residual == pytest.approx(r.stationarity_residual, rel=1e-6, abs=1e-15)
+            assert c.cost == pytest.approx(r.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("system, steps, goal, T", [
+    ("particle", 100, [1.0, 0.5, 0.8], 2.0),      # direct Newton
+    ("unicycle", 100, [0.0, 0.5, 0.0], 3.0),      # degenerate: the batched multistart
+    ("unicycle", 25, [1.0, -0.5, 2.0], 3.0),      # small grid, own multistart
+    ("bicycle", 60, [1.0, 0.5, 0.3, 0.0], 3.0),   # m = 2 constraints
+    ("particle", 400, [1.0, 0.5, 0.8], 2.0),      # grid sequencing
+])
+def test_the_compiled_loop_takes_the_numpy_loops_steps(system, steps, goal, T):
+    n = len(goal)
+    moved = list(np.array(goal) * 1.01)
+    requests = [(np.zeros(n), goal, T, False), (np.zeros(n), moved, T, True)]  # cold, then warm
+    compiled, reference = solve_both(system, steps, requests)
+    assert all(r.success for r in reference), [r.message for r in reference]
+    if system == "particle":  # (elsewhere the last KKT matrix may have been shifted)
+        assert reference[1].stats["warm_first_step"] == "simplified"
+    assert_same(compiled, reference)
+
+
+def test_failures_and_limits_are_the_numpy_loops():
+    """Max iterations, the time limit, and Newton without a converging start."""
+    far = [(np.zeros(3), [1.0, 0.5, 0.8], 2.0, False)]
+    assert_same(*solve_both("particle", 100, far, max_iterations=1))
+    parking = [(np.zeros(3), [0.0, 1.0, 0.0], 0.5, False)]
+    compiled, reference = solve_both("unicycle", 50, parking, method="newton", max_iterations=3)
+    assert not reference[0].success
+    assert_same(compiled, reference)
+    # A time limit stops the compiled loop too (it reads the same monotonic clock).
+    kernel.ENABLED = True
+    planner = Planner(get_system("bicycle"), 1000, PlannerOptions(time_limit=0.05, method="newton",
+                                                                   max_iterations=100000))
+    result = planner.solve(BoundaryState(np.zeros(4)), BoundaryState(np.array([0.0, 1.0, 0.0, 0.0])), 3.0,
+                           warm_start=False)
+    assert not result.success
+    assert result.solve_time < 0.05 * 1.2 + 0.05, result.solve_time
+
+
+def test_without_a_compiler_the_numpy_loop_runs_and_says_why(tmp_path):
+    """A fresh process with an empty cache and a compiler that fails."""
+    script = textwrap.dedent("""
+        import numpy as np
+        from vi_planner.core import BoundaryState, Planner, get_system, kernel
+        lib = kernel.library()
+        assert lib.newton is None, lib.note
+        print(lib.note)
+        p = Planner(get_system("particle"), 50)
+        r = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0)
+        assert r.success and p._newton_kernel() is None, r.message
+    """)
+    env = {"VI_PLANNER_CACHE": str(tmp_path / "cache"), "CC": "/bin/false", "PATH": "/usr/bin:/bin",
+           "HOME": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "compiling failed" in proc.stdout
+
+
+def test_the_kernel_is_cached_by_its_source(tmp_path, monkeypatch):
+    """Built once into the cache; a changed source is another library."""
+    from vi_planner.core.compiled import compile_source
+
+    monkeypatch.setenv("VI_PLANNER_CACHE", str(tmp_path))
+    first, note1 = compile_source("vi_newton", kernel.SOURCE.encode())
+    again, note2 = compile_source("vi_newton", kernel.SOURCE.encode())
+    other, _ = compile_source("vi_newton", (kernel.SOURCE + "\n/* changed */\n").encode())
+    assert first == again and first.exists() and note1.startswith("compiled to") and "cached" in note2
+    assert other != first and other.exists()
+    assert math.isfinite(first.stat().st_size)
