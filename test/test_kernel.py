@@ -111,3 +111,14 @@ def test_the_kernel_is_cached_by_its_source(tmp_path, monkeypatch):
     assert first == again and first.exists() and note1.startswith("compiled to") and "cached" in note2
     assert other != first and other.exists()
     assert math.isfinite(first.stat().st_size)
+
+
+def test_the_kernel_calls_the_casadi_library_already_loaded():
+    """The casadi wheel ships libcasadi twice (libcasadi.so and libcasadi.so.3.x); the
+    kernel must use the copy the casadi module loaded, not map a second CasADi."""
+    planner = Planner(get_system("unicycle"), 30)
+    assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([0.0, 0.5, 0.0])), 3.0).success
+    assert planner._newton_kernel() is not None
+    with open("/proc/self/maps") as maps:
+        paths = {line.split()[-1] for line in maps if "/libcasadi.so" in line}
+    assert len(paths) == 1, paths

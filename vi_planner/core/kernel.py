@@ -16,11 +16,10 @@ uses the numpy loop and ``kernel_note()`` says why.
 from __future__ import annotations
 
 import ctypes
-import glob
 import math
 import os
 
-import casadi as ca
+import casadi  # noqa: F401  (loads libcasadi, whose entry point the kernel calls)
 import numpy as np
 
 from .compiled import compile_source
@@ -372,6 +371,16 @@ def _capsule_pointer(capsule) -> int:
     return get_pointer(capsule, get_name(capsule))
 
 
+def _loaded_library(prefix: str) -> str:
+    """Path of the loaded shared library whose file name starts with ``prefix``."""
+    with open("/proc/self/maps") as maps:
+        for line in maps:
+            fields = line.split()
+            if len(fields) >= 6 and os.path.basename(fields[-1]).startswith(prefix):
+                return fields[-1]
+    raise OSError(f"{prefix} is not loaded in this process")
+
+
 class _Library:
     """The compiled kernel and the C entry points it calls (or why there is none)."""
 
@@ -390,8 +399,12 @@ class _Library:
             from scipy.linalg import cython_lapack
 
             self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k]) for k in ("dgbsv", "dgbtrs", "dpbtrf")}
-            libs = sorted(glob.glob(os.path.join(os.path.dirname(ca.__file__), "libcasadi.so*")))
-            self.eval = ctypes.cast(ctypes.CDLL(libs[0])["_ZN6casadi21_function_buffer_evalEPv"], _PTR).value
+            # The evaluation entry point of CasADi's function buffer (what
+            # ``Function.buffer()`` calls), from the libcasadi this process has loaded:
+            # the wheel ships two identical copies, and loading the other would put a
+            # second CasADi into the process.
+            casadi_lib = ctypes.CDLL(_loaded_library("libcasadi.so"))
+            self.eval = ctypes.cast(casadi_lib["_ZN6casadi21_function_buffer_evalEPv"], _PTR).value
             self.newton = fn
             self.note = note
         except (OSError, AttributeError, KeyError, IndexError) as exc:
