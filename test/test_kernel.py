@@ -1,4 +1,5 @@
-"""The compiled Newton loop (vi_planner.core.kernel) against the numpy loop it replaces.
+"""The compiled Newton loop and projection (vi_planner.core.kernel) against the numpy
+loops they replace.
 
 The two run the same steps on the same banded matrices, so they must agree: same
 statuses, notes, iteration counts, plans and warm-start factors, on cold solves,
@@ -61,6 +62,32 @@ def test_the_compiled_loop_takes_the_numpy_loops_steps(system, steps, goal, T):
     if system == "particle":  # (elsewhere the last KKT matrix may have been shifted)
         assert reference[1].stats["warm_first_step"] == "simplified"
     assert_same(compiled, reference)
+
+
+@pytest.mark.parametrize("goal", [[1.0, 0.5, 0.8], [0.0, 0.5, 0.0]])  # regular, degenerate
+def test_the_compiled_projection_is_the_numpy_projection(goal):
+    """Same projected nodes, outcome and steps; and its factors (handed to the least-
+    squares multipliers in scipy's convention) give the same multipliers."""
+    from vi_planner.core.solver import _Solve
+
+    planner = Planner(get_system("unicycle"), 40)
+    p0, pT, zero = np.zeros(3), np.array(goal), np.zeros(3)
+    h, _ = planner.grid(3.0)
+    fixed = planner.boundary_nodes(p0, zero, pT, zero, h)
+    out = []
+    for enabled in (True, False):
+        kernel.ENABLED = enabled
+        try:
+            ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
+            X, ok = ctx.project(ctx.interpolation(p0, zero, pT, zero, 3.0, (0.3, 0) if goal[0] else None))
+            out.append((X, ok, ctx.iterations, ctx.ls_multipliers(X) if ok else None))
+        finally:
+            kernel.ENABLED = True
+    (Xc, okc, itc, nuc), (Xn, okn, itn, nun) = out
+    assert (okc, itc) == (okn, itn) and okc == bool(goal[0])
+    np.testing.assert_array_equal(Xc, Xn)
+    if okn:
+        np.testing.assert_allclose(nuc, nun, rtol=1e-12, atol=1e-15)
 
 
 def test_failures_and_limits_are_the_numpy_loops():

@@ -1,9 +1,10 @@
-"""The Newton iteration of :meth:`_Solve.newton`, compiled.
+"""The Newton iteration of :meth:`_Solve.newton` and the projection of
+:meth:`_Solve.project`, compiled.
 
 At the sizes a robot asks for (N ~ 100, and the 16-step problems of the multistart) a
 Newton iteration in numpy is mostly interpreter overhead: ~70 numpy and LAPACK calls of
 a few microseconds each around ~50 us of arithmetic.  This module runs the same
-iteration in C, step for step: the same stage function (through CasADi's function
+iterations in C, step for step: the same stage function (through CasADi's function
 buffer, compiled or interpreted), the same banded KKT matrix, inertia test, merit
 function and line search, and LAPACK from scipy (``scipy.linalg.cython_lapack``).  The
 numpy loop stays as the reference and the fallback.
@@ -34,6 +35,7 @@ typedef void (*eval_t)(void *);
 typedef void (*dgbsv_t)(int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
 typedef void (*dgbtrs_t)(char *, int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
 typedef void (*dpbtrf_t)(char *, int *, int *, double *, int *, int *);
+typedef void (*dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, int *);
 
 /* One planner's problem: sizes, index maps, stage buffers, workspace (all owned by
    Python).  Only int64, double and pointer fields, so no padding questions. */
@@ -59,8 +61,19 @@ typedef struct {
     dgbsv_t dgbsv;
     dgbtrs_t dgbtrs;
     dpbtrf_t dpbtrf;
+    dgbtrf_t dgbtrf;
     double *F, *Ft, *G0, *cvec, *d, *rhs, *qbase, *qwork, *Xt, *nut;
 } Problem;
+
+/* One projection (see _Solve.project). */
+typedef struct {
+    double h, tol, reg, deadline;
+    int64_t max_iter;
+    double *lu;
+    int *piv;
+    /* outputs */
+    int64_t ok, steps, has_lu;
+} ProjCall;
 
 /* One call: inputs, and what Newton reports. */
 typedef struct {
@@ -196,9 +209,12 @@ static double convexified_hessian(const Problem *p, double delta_last, int only_
     return -1.0;
 }
 
-static void kkt(const Problem *p, double *ab, double delta_q, double delta_nu) {
+/* The banded KKT matrix; hessian = 0 puts the smoothing metric in place of H. */
+static void kkt(const Problem *p, double *ab, int hessian, double delta_q, double delta_nu) {
     memset(ab, 0, sizeof(double) * p->ab_rows * p->nvar);
-    if (delta_q != 0.0)
+    if (!hessian)
+        for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->smooth_vals[i];
+    else if (delta_q != 0.0)
         for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->H[p->H_src[i]] + delta_q * p->smooth_vals[i];
     else
         for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->H[p->H_src[i]];
@@ -228,6 +244,47 @@ static int back_solve(const Problem *p, const double *lu, const int *piv, const 
     for (int64_t i = 0; i < p->nvar; i++) p->d[i] = -F[i];
     p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, (double *)lu, &ldab, (int *)piv, p->d, &n, &info);
     return info == 0 && all_finite(p->d, p->nvar);
+}
+
+/* _Solve.project, step for step: Gauss-Newton onto the constraints, chord variant. */
+int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu0) {
+    double hist[3] = {0.0, 0.0, 0.0}; /* the last three violations, newest last */
+    int64_t count = 0;
+    call->ok = call->steps = call->has_lu = 0;
+    int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
+    char trans = 'N';
+    for (int64_t k = 0; k < call->max_iter; k++) {
+        if (now() > call->deadline) break;
+        evaluate(p, X, nu0);
+        for (int64_t j = 0; j < p->nc; j++) p->cvec[j] = p->c[p->c_src[j]];
+        double camax = amax(p->cvec, p->nc), cmax = camax / call->h;
+        if (cmax <= call->tol) { call->ok = 1; break; }
+        hist[0] = hist[1]; hist[1] = hist[2]; hist[2] = cmax;
+        count++;
+        /* Not even halving over two steps: the linearisation is degenerate here. */
+        if (!isfinite(cmax) || (count > 2 && cmax > 0.5 * hist[0])) break;
+        int fresh = !call->has_lu || (count > 1 && cmax > 0.25 * hist[1]);
+        if (fresh) {
+            kkt(p, call->lu, 0, 0.0, call->reg);
+            p->dgbtrf(&n, &n, &kl, &kl, call->lu, &ldab, call->piv, &info);
+            if (info != 0) { call->has_lu = 0; break; }
+            call->has_lu = 1;
+        }
+        memset(p->d, 0, sizeof(double) * p->nvar);
+        for (int64_t j = 0; j < p->nc; j++) p->d[p->c_dst[j]] = -p->cvec[j];
+        p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, call->lu, &ldab, call->piv, p->d, &n, &info);
+        if (info != 0 || !all_finite(p->d, p->nvar)) break;
+        /* eps |dnu| is what the linearisation leaves of the violation (see project). */
+        double dnu = 0.0;
+        for (int64_t j = 0; j < p->nnu; j++) {
+            double v = fabs(p->d[p->nu_pos[j]]);
+            if (v > dnu) dnu = v;
+        }
+        if (fresh && call->reg * dnu > 0.5 * camax) break;
+        call->steps++;
+        for (int64_t i = 0; i < p->nx; i++) X[i] += p->d[p->free_q[i]];
+    }
+    return call->ok;
 }
 
 /* _Solve.newton, step for step.  X (nx) and nu (nnu) are updated in place. */
@@ -278,7 +335,7 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
             double dnu_reg = 0.0;
             if (next == last_lu) next = 1 - next;
             for (int k = 0; k < 4; k++) {
-                kkt(p, call->lu[next], delta, dnu_reg);
+                kkt(p, call->lu[next], 1, delta, dnu_reg);
                 ok = lin_solve(p, call->lu[next], call->piv[next], F);
                 if (ok) break;
                 dnu_reg = dnu_reg == 0.0 ? 1e-12 : dnu_reg * 1e3;
@@ -345,7 +402,7 @@ _PROBLEM_FIELDS = (
     + [("nH", _I64)] + [(k, _PTR) for k in ("H_src", "H_lin", "smooth_vals")]
     + [("nA", _I64)] + [(k, _PTR) for k in ("A_src", "A_lin1", "A_lin2", "diag_nu")]
     + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "smooth_band")]
-    + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf")]
+    + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")]
     + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "rhs", "qbase", "qwork", "Xt", "nut")]
 )
 
@@ -381,11 +438,18 @@ def _loaded_library(prefix: str) -> str:
     raise OSError(f"{prefix} is not loaded in this process")
 
 
+class _ProjCall(ctypes.Structure):
+    _fields_ = [
+        ("h", _F64), ("tol", _F64), ("reg", _F64), ("deadline", _F64), ("max_iter", _I64),
+        ("lu", _PTR), ("piv", _PTR), ("ok", _I64), ("steps", _I64), ("has_lu", _I64),
+    ]
+
+
 class _Library:
     """The compiled kernel and the C entry points it calls (or why there is none)."""
 
     def __init__(self):
-        self.newton = None
+        self.newton = self.project = None
         self.note = ""
         try:
             path, note = compile_source("vi_newton", SOURCE.encode())
@@ -396,19 +460,23 @@ class _Library:
             fn = lib.vi_newton
             fn.restype = _I64
             fn.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_Call), _PTR, _PTR]
+            proj = lib.vi_project
+            proj.restype = _I64
+            proj.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_ProjCall), _PTR, _PTR]
             from scipy.linalg import cython_lapack
 
-            self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k]) for k in ("dgbsv", "dgbtrs", "dpbtrf")}
+            self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k])
+                           for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")}
             # The evaluation entry point of CasADi's function buffer (what
             # ``Function.buffer()`` calls), from the libcasadi this process has loaded:
             # the wheel ships two identical copies, and loading the other would put a
             # second CasADi into the process.
             casadi_lib = ctypes.CDLL(_loaded_library("libcasadi.so"))
             self.eval = ctypes.cast(casadi_lib["_ZN6casadi21_function_buffer_evalEPv"], _PTR).value
-            self.newton = fn
+            self.newton, self.project = fn, proj
             self.note = note
         except (OSError, AttributeError, KeyError, IndexError) as exc:
-            self.newton = None
+            self.newton = self.project = None
             self.note = f"numpy Newton loop (kernel unavailable: {exc})"
 
 
@@ -470,14 +538,10 @@ class NewtonKernel:
         work = {k: arr(np.zeros(sz)) for k, sz in (
             ("cvec", max(nnu, 1)), ("rhs", p._nvar), ("qbase", rows_q * p._nq), ("qwork", rows_q * p._nq),
             ("Xt", nx), ("nut", max(nnu, 1)))}
-        out = sb.out  # grad, hess, c, jac_c, obj, grad_obj, u
-        prob = _Problem(
+        shared = dict(
             nx=nx, nnu=nnu, nvar=p._nvar, nq=p._nq, bw=p._bw, ab_rows=p._ab_rows, bwq=p._bwq, n3=n3, m=m,
-            nH_all=out[1].size, nJ_all=out[3].size, nobj=out[4].size,
-            z=_ptr(sb.z), nu_in=_ptr(sb.nu), zx0=_ptr(zx0), zx1=_ptr(zx1), zx2=_ptr(zx2),
-            nu_dst=_ptr(nu_dst) if nu_dst is not None else None,
-            eval=lib.eval, eval_buf=_capsule_pointer(sb.buf._self()),
-            g=_ptr(out[0]), H=_ptr(out[1]), c=_ptr(out[2]), J=_ptr(out[3]), obj=_ptr(out[4]), gobj=_ptr(out[5]),
+            zx0=_ptr(zx0), zx1=_ptr(zx1), zx2=_ptr(zx2), nu_dst=_ptr(nu_dst) if nu_dst is not None else None,
+            eval=lib.eval,
             ng=len(g_src), g_src=_ptr(g_src), g_dst=_ptr(arr(p._gz_m, np.int64)), gq_dst=_ptr(arr(p._gzq_m, np.int64)),
             nc=len(c_src), c_src=_ptr(c_src), c_dst=_ptr(arr(p._gn_m if m else np.zeros(0), np.int64)),
             free_q=_ptr(arr(p._free_q, np.int64)), nu_pos=_ptr(arr(p._nu_pos, np.int64)),
@@ -487,9 +551,26 @@ class NewtonKernel:
             A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(p._diag_nu, np.int64)),
             nHq=len(p._iHq), Hq_src=_ptr(arr(p._iHq, np.int64)), Hq_lin=_ptr(Hq_lin), smooth_band=_ptr(smooth_band),
             dgbsv=lib.lapack["dgbsv"], dgbtrs=lib.lapack["dgbtrs"], dpbtrf=lib.lapack["dpbtrf"],
+            dgbtrf=lib.lapack["dgbtrf"],
             F=_ptr(self.F), Ft=_ptr(self.Ft), G0=_ptr(self.G0), d=_ptr(self.d),
             **{k: _ptr(v) for k, v in work.items()},
         )
+
+        def buffer(sb):
+            return dict(z=_ptr(sb.z), nu_in=_ptr(sb.nu), eval_buf=_capsule_pointer(sb.buf._self()))
+
+        out = sb.out  # grad, hess, c, jac_c, obj, grad_obj, u
+        prob = _Problem(
+            nH_all=out[1].size, nJ_all=out[3].size, nobj=out[4].size, **buffer(sb),
+            g=_ptr(out[0]), H=_ptr(out[1]), c=_ptr(out[2]), J=_ptr(out[3]), obj=_ptr(out[4]), gobj=_ptr(out[5]),
+            **shared)
+        sb1 = p._stage1_eval
+        out1 = sb1.out  # c, jac_c, obj, grad_obj: what the projection uses
+        prob1 = _Problem(
+            nH_all=0, nJ_all=out1[1].size, nobj=out1[2].size, **buffer(sb1),
+            c=_ptr(out1[0]), J=_ptr(out1[1]), obj=_ptr(out1[2]), gobj=_ptr(out1[3]), **shared)
+        self._prob1 = prob1
+        self._nu0 = arr(np.zeros(max(nnu, 1)))
         self._keep = keep
         self._prob = prob
         self._nx, self._nnu = nx, nnu
@@ -507,12 +588,28 @@ class NewtonKernel:
         call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
                      max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
-            call.lu_in, call.piv_in = _ptr(lu[0]), _ptr(lu[1])
+            # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
+            # (Both kept in locals: the C side only has their addresses.)
+            lu_in, piv_in = np.asfortranarray(lu[0], dtype=np.float64), np.ascontiguousarray(lu[1], dtype=np.int32) + 1
+            call.lu_in, call.piv_in = _ptr(lu_in), _ptr(piv_in)
         for k in range(2):
             call.lu[k], call.piv[k] = _ptr(lus[k]), _ptr(pivs[k])
         self.lib.newton(ctypes.byref(self._prob), ctypes.byref(call), _ptr(X), _ptr(nu) if nu.size else None)
         factors = None
         if call.status == SOLVED and call.last_lu >= 0:
-            factors = (lus[call.last_lu], pivs[call.last_lu])
+            factors = (lus[call.last_lu], pivs[call.last_lu] - 1)  # (scipy's 0-based pivots)
         return (call.status, X, nu, call.it, call.iterations, bool(call.simplified), factors,
                 (call.stat, call.cres))
+
+    def project(self, ctx, X, max_iter, tol, reg):
+        """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of
+        the last factorisation or None)."""
+        p = self.planner
+        p._stage1_eval.prepare(ctx)
+        X = np.array(X, dtype=np.float64)
+        lu = np.empty((p._ab_rows, p._nvar), order="F")
+        piv = np.empty(p._nvar, dtype=np.int32)
+        call = _ProjCall(h=ctx.h, tol=tol, reg=reg, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
+                         max_iter=max_iter, lu=_ptr(lu), piv=_ptr(piv))
+        self.lib.project(ctypes.byref(self._prob1), ctypes.byref(call), _ptr(X), _ptr(self._nu0))
+        return X, bool(call.ok), call.steps, ((lu, piv - 1) if call.has_lu else None)  # (0-based, as scipy)

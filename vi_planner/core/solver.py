@@ -1143,6 +1143,14 @@ class _Solve:
         per step) while it still shrinks the violation fourfold per step, and refreshed
         otherwise; the last factorisation also serves :meth:`ls_multipliers`."""
         p = self.p
+        kernel = p._newton_kernel()
+        if kernel is not None:
+            X, ok, steps, lu = kernel.project(self, X, max_iter, PROJECTION_TOLERANCE, PROJECTION_REGULARISATION)
+            self.iterations += steps
+            if ok:
+                self._last_ev = (X, p._stage1_eval.snapshot())
+                self._proj_lu = lu
+            return X, ok
         tol = PROJECTION_TOLERANCE
         nu0 = np.zeros(len(p._nu_pos))
         history = []
