@@ -12,7 +12,7 @@ numpy loop stays as the reference and the fallback.
 The library is built with the C compiler and cached like the stage functions (see
 :mod:`vi_planner.core.compiled`); its key is the hash of the source below.  Without a
 compiler, or when the library or one of its entry points cannot be loaded, the planner
-uses the numpy loop and ``kernel_note()`` says why.
+uses the numpy loop and ``library().note`` says why (the node logs it at start).
 """
 from __future__ import annotations
 

@@ -471,7 +471,9 @@ class Planner:
 
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
-        planner of the coarse-to-fine start and (``ipopt=True``) the IPOPT fallback."""
+        planner of the coarse-to-fine start, the compiled Newton loop (compiling it when
+        the cache has none, ~0.5 s) and (``ipopt=True``) the IPOPT fallback."""
+        self._newton_kernel()
         if self.steps > 2 * COARSE_STEPS and self._coarse is None:
             self._coarse = Planner(
                 self.system, COARSE_STEPS,
@@ -479,7 +481,10 @@ class Planner:
                         tolerance=max(self.options.tolerance, COARSE_TOLERANCE)),
             )
         if self.options.method in ("auto", "newton"):
-            (self._coarse if self._coarse is not None else self)._batch()
+            batch = (self._coarse if self._coarse is not None else self)._batch()
+            batch._newton_kernel()
+            if self._coarse is not None:
+                self._coarse._newton_kernel()
         if self.steps >= 4 * SEQUENCE_STEPS and self._sequence is None:
             self._sequence = Planner(self.system, SEQUENCE_STEPS, replace(self.options, method="newton"))
             self._sequence.warm_up(ipopt=False)
