@@ -570,6 +570,9 @@ class NewtonKernel:
             nH_all=0, nJ_all=out1[1].size, nobj=out1[2].size, **buffer(sb1),
             c=_ptr(out1[0]), J=_ptr(out1[1]), obj=_ptr(out1[2]), gobj=_ptr(out1[3]), **shared)
         self._prob1 = prob1
+        # Band buffers of the Newton loop: (LU band, LAPACK pivots), see run().
+        self._bands = [(np.zeros((p._ab_rows, p._nvar), order="F"), np.zeros(p._nvar, dtype=np.int32))
+                       for _ in range(3)]
         self._nu0 = arr(np.zeros(max(nnu, 1)))
         self._keep = keep
         self._prob = prob
@@ -582,9 +585,10 @@ class NewtonKernel:
         p._stage_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
-        shape = (p._ab_rows, p._nvar)
-        lus = [np.empty(shape, order="F"), np.empty(shape, order="F")]
-        pivs = [np.empty(p._nvar, dtype=np.int32), np.empty(p._nvar, dtype=np.int32)]
+        # Two of the three band buffers (not the one holding the given factors, which
+        # the last solve returned): reused, because fresh megabyte arrays at N = 1000
+        # cost their page faults at every solve.
+        lus = [b for b in self._bands if lu is None or b[0] is not lu[0]][:2]
         call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
                      max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
@@ -593,11 +597,12 @@ class NewtonKernel:
             lu_in, piv_in = np.asfortranarray(lu[0], dtype=np.float64), np.ascontiguousarray(lu[1], dtype=np.int32) + 1
             call.lu_in, call.piv_in = _ptr(lu_in), _ptr(piv_in)
         for k in range(2):
-            call.lu[k], call.piv[k] = _ptr(lus[k]), _ptr(pivs[k])
+            call.lu[k], call.piv[k] = _ptr(lus[k][0]), _ptr(lus[k][1])
         self.lib.newton(ctypes.byref(self._prob), ctypes.byref(call), _ptr(X), _ptr(nu) if nu.size else None)
         factors = None
         if call.status == SOLVED and call.last_lu >= 0:
-            factors = (lus[call.last_lu], pivs[call.last_lu] - 1)  # (scipy's 0-based pivots)
+            band, piv = lus[call.last_lu]
+            factors = (band, piv - 1)  # (scipy's 0-based pivots)
         return (call.status, X, nu, call.it, call.iterations, bool(call.simplified), factors,
                 (call.stat, call.cres))
 

@@ -288,8 +288,12 @@ class _StageBuffers:
         self.run()
         return self.snapshot()
 
-    def snapshot(self) -> dict:
-        """Copies of the outputs of the last evaluation."""
+    def snapshot(self, derivatives=True) -> dict:
+        """Copies of the outputs of the last evaluation (``derivatives=False``: without
+        the Hessian and the constraint Jacobian of the full evaluation, the largest)."""
+        if not derivatives and not self.first_order:
+            g, _, c, _, obj, g_obj, u = self.out
+            return {"g": g.copy(), "c": c.copy(), "obj": obj.copy(), "g_obj": g_obj.copy(), "u": u.copy()}
         if self.first_order:
             c, J, obj, g_obj = (a.copy() for a in self.out)
             return {"c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj}
@@ -1370,7 +1374,8 @@ class _Solve:
         if lu is not None:
             self.simplified_first_step = simplified
         if code == _kernel.SOLVED:
-            self.final_ev = (X, self.p._stage_eval.snapshot(), (stat, cres))
+            # (What the final evaluation serves for: cost, controls, residuals.)
+            self.final_ev = (X, self.p._stage_eval.snapshot(derivatives=False), (stat, cres))
             self.final_lu = factors
             return SOLVED, X, nu, it
         if code == _kernel.SADDLE:
