@@ -90,6 +90,26 @@ def test_the_compiled_projection_is_the_numpy_projection(goal):
         np.testing.assert_allclose(nuc, nun, rtol=1e-12, atol=1e-15)
 
 
+def test_a_failed_solve_leaves_the_kept_factors_intact():
+    """The loop reuses its band buffers; the factors a planner keeps for its next warm
+    re-plan must survive a later solve that fails (cold, or with other factors)."""
+    from vi_planner.core.solver import MAX_ITERATIONS, _Solve
+
+    planner = Planner(get_system("unicycle"), 60)
+    assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.3])), 3.0).success
+    band, piv = planner._last[3][2]
+    kept = band.copy(), piv.copy()
+    h, _ = planner.grid(3.0)
+    goal = np.array([1.0, 0.5, 0.35])  # (unshifted steps: both buffers get written)
+    fixed = planner.boundary_nodes(np.zeros(3), np.zeros(3), goal, np.zeros(3), h)
+    for _ in range(3):  # more runs than there are buffers
+        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
+        X = ctx.cold_guess(np.zeros(3), np.zeros(3), goal, np.zeros(3), 3.0)
+        assert ctx.newton(X, ctx.ls_multipliers(X), 3)[0] == MAX_ITERATIONS
+    np.testing.assert_array_equal(band, kept[0])
+    np.testing.assert_array_equal(piv, kept[1])
+
+
 def test_failures_and_limits_are_the_numpy_loops():
     """Max iterations, the time limit, and Newton without a converging start."""
     far = [(np.zeros(3), [1.0, 0.5, 0.8], 2.0, False)]

@@ -585,10 +585,12 @@ class NewtonKernel:
         p._stage_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
-        # Two of the three band buffers (not the one holding the given factors, which
-        # the last solve returned): reused, because fresh megabyte arrays at N = 1000
-        # cost their page faults at every solve.
-        lus = [b for b in self._bands if lu is None or b[0] is not lu[0]][:2]
+        # Two of the three band buffers, reused (fresh megabyte arrays at N = 1000 cost
+        # their page faults at every solve), but never the one whose factors the planner
+        # keeps for its next warm re-plan (they are also the ``lu`` given here, if any):
+        # a solve that fails must leave them intact.
+        kept = p._last[3][2][0] if p._last is not None and p._last[3] is not None else None
+        lus = [b for b in self._bands if b[0] is not kept and (lu is None or b[0] is not lu[0])][:2]
         call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
                      max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
