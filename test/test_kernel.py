@@ -46,18 +46,22 @@ def assert_same(compiled, reference):
             assert c.cost == pytest.approx(r.cost, rel=1e-12)
 
 
-@pytest.mark.parametrize("system, steps, goal, T", [
-    ("particle", 100, [1.0, 0.5, 0.8], 2.0),      # direct Newton
-    ("unicycle", 100, [0.0, 0.5, 0.0], 3.0),      # degenerate: the batched multistart
-    ("unicycle", 25, [1.0, -0.5, 2.0], 3.0),      # small grid, own multistart
-    ("bicycle", 60, [1.0, 0.5, 0.3, 0.0], 3.0),   # m = 2 constraints
-    ("particle", 400, [1.0, 0.5, 0.8], 2.0),      # grid sequencing
+FORWARD = {"constraint_form": "forward", "boundary": "forward"}  # (last stage without multiplier)
+
+
+@pytest.mark.parametrize("system, steps, goal, T, options", [
+    ("particle", 100, [1.0, 0.5, 0.8], 2.0, {}),      # direct Newton
+    ("unicycle", 100, [0.0, 0.5, 0.0], 3.0, {}),      # degenerate: the batched multistart
+    ("unicycle", 25, [1.0, -0.5, 2.0], 3.0, {}),      # small grid, own multistart
+    ("bicycle", 60, [1.0, 0.5, 0.3, 0.0], 3.0, {}),   # m = 2 constraints
+    ("particle", 400, [1.0, 0.5, 0.8], 2.0, {}),      # grid sequencing
+    ("unicycle", 80, [1.0, 0.5, 0.3], 3.0, FORWARD),  # not every stage constrained
 ])
-def test_the_compiled_loop_takes_the_numpy_loops_steps(system, steps, goal, T):
+def test_the_compiled_loop_takes_the_numpy_loops_steps(system, steps, goal, T, options):
     n = len(goal)
     moved = list(np.array(goal) * 1.01)
     requests = [(np.zeros(n), goal, T, False), (np.zeros(n), moved, T, True)]  # cold, then warm
-    compiled, reference = solve_both(system, steps, requests)
+    compiled, reference = solve_both(system, steps, requests, **options)
     assert all(r.success for r in reference), [r.message for r in reference]
     if system == "particle":  # (elsewhere the last KKT matrix may have been shifted)
         assert reference[1].stats["warm_first_step"] == "simplified"
@@ -88,6 +92,27 @@ def test_the_compiled_projection_is_the_numpy_projection(goal):
     np.testing.assert_array_equal(Xc, Xn)
     if okn:
         np.testing.assert_allclose(nuc, nun, rtol=1e-12, atol=1e-15)
+
+
+def test_a_system_without_constraints():
+    """m = 0: no multipliers, no constraint Jacobian (a fully actuated point)."""
+    import casadi as ca
+
+    from vi_planner.core import make_system
+
+    point = make_system("point", ["x", "y"], ["ux", "uy"], metric=lambda q: ca.SX.eye(2),
+                        constraints=lambda q: ca.SX(0, 2), controls=lambda q: ca.SX.eye(2))
+    out = []
+    for enabled in (True, False):
+        kernel.ENABLED = enabled
+        try:
+            planner = Planner(point, 50)
+            out.append([planner.solve(BoundaryState(np.zeros(2)), BoundaryState(np.array(g)), 2.0)
+                        for g in ([1.0, 0.5], [1.01, 0.5])])
+        finally:
+            kernel.ENABLED = True
+    assert all(r.success for r in out[1])
+    assert_same(*out)
 
 
 def test_a_failed_solve_leaves_the_kept_factors_intact():
