@@ -177,8 +177,8 @@ def test_the_kernel_is_cached_by_its_source(tmp_path, monkeypatch):
     from vi_planner.core.compiled import compile_source
 
     monkeypatch.setenv("VI_PLANNER_CACHE", str(tmp_path))
-    first, note1 = compile_source("vi_newton", kernel.SOURCE.encode())
-    again, note2 = compile_source("vi_newton", kernel.SOURCE.encode())
+    first, note1 = compile_source("vi_newton", kernel.SOURCE.encode(), kernel.CFLAGS)
+    again, note2 = compile_source("vi_newton", kernel.SOURCE.encode(), kernel.CFLAGS)
     other, _ = compile_source("vi_newton", (kernel.SOURCE + "\n/* changed */\n").encode())
     assert first == again and first.exists() and note1.startswith("compiled to") and "cached" in note2
     assert other != first and other.exists()

@@ -45,24 +45,25 @@ def _source(fn: ca.Function, folder: str) -> bytes:
     return (Path(folder) / f"{fn.name()}.c").read_bytes()
 
 
-def _build(src_path: Path, target: Path, cc: str, tmp: str) -> None:
+def _build(src_path: Path, target: Path, cc: str, tmp: str, flags=CFLAGS) -> None:
     """Compile ``src_path`` to the shared library ``target`` (published atomically:
     concurrent builders of the same key never see half a file)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp_so = Path(tmp) / "out.so"
-    subprocess.run([cc, *CFLAGS, "-o", str(tmp_so), str(src_path)], check=True, capture_output=True, timeout=120)
+    subprocess.run([cc, *flags, "-o", str(tmp_so), str(src_path)], check=True, capture_output=True, timeout=120)
     staged = target.with_suffix(f".{os.getpid()}.tmp")
     shutil.copyfile(tmp_so, staged)
     os.replace(staged, target)
 
 
-def compile_source(name: str, source: bytes) -> tuple[Path | None, str]:
+def compile_source(name: str, source: bytes, extra_flags=()) -> tuple[Path | None, str]:
     """The shared library of the C ``source`` (from cache when possible), or None, and
     a note saying what happened."""
     cc = compiler()
     if cc is None:
         return None, "no C compiler found"
-    key = hashlib.sha256(source + " ".join((cc, *CFLAGS)).encode()).hexdigest()[:20]
+    flags = (*CFLAGS, *extra_flags)
+    key = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:20]
     target = cache_dir() / f"{name}_{key}.so"
     if target.exists():
         return target, f"compiled (cached {target})"
@@ -70,7 +71,7 @@ def compile_source(name: str, source: bytes) -> tuple[Path | None, str]:
         src_path = Path(tmp) / f"{name}.c"
         src_path.write_bytes(source)
         try:
-            _build(src_path, target, cc, tmp)
+            _build(src_path, target, cc, tmp, flags)
         except (OSError, subprocess.SubprocessError) as exc:
             return None, f"compiling failed: {exc}"
     return target, f"compiled to {target}"

@@ -7,7 +7,15 @@ a few microseconds each around ~50 us of arithmetic.  This module runs the same
 iterations in C, step for step: the same stage function (through CasADi's function
 buffer, compiled or interpreted), the same banded KKT matrix, inertia test, merit
 function and line search, and LAPACK from scipy (``scipy.linalg.cython_lapack``).  The
-numpy loop stays as the reference and the fallback.
+matrices and right-hand sides are assembled in numpy's order, bit for bit; only the
+scalar sums and dot products of the line search (merit, squared residual norms) add
+in another order, so a comparison at the round-off level could in principle come out
+otherwise (the tests compare the two loops).  The numpy loop stays as the reference
+and the fallback.
+
+The compiled loop runs without the interpreter lock.  A C++ exception inside CasADi's
+evaluation cannot pass through it (the process would stop); the stage functions here
+are plain arithmetic and raise none.
 
 The library is built with the C compiler and cached like the stage functions (see
 :mod:`vi_planner.core.compiled`); its key is the hash of the source below.  Without a
@@ -296,7 +304,7 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
     int64_t last_lu = -1, next = 0;
     double pi = 0.0, delta = 0.0, stat = NAN, cres = NAN;
     call->iterations = 0;
-    call->simplified = 0;
+    call->simplified = -1; /* no first step taken */
     evaluate(p, X, nu);
     residual(p, F);
     for (it = 0; it <= call->max_iter; it++) {
@@ -385,6 +393,10 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
 }
 """
 
+#: No fused multiply-adds (gcc's default on aarch64): the loop's arithmetic stays that
+#: of numpy, which never fuses.
+CFLAGS = ("-ffp-contract=off",)
+
 #: False: every planner runs the numpy loop (the reference the tests compare with).
 ENABLED = True
 
@@ -452,7 +464,7 @@ class _Library:
         self.newton = self.project = None
         self.note = ""
         try:
-            path, note = compile_source("vi_newton", SOURCE.encode())
+            path, note = compile_source("vi_newton", SOURCE.encode(), CFLAGS)
             if path is None:
                 self.note = note
                 return
@@ -585,6 +597,8 @@ class NewtonKernel:
         p._stage_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
+        if X.shape != (self._nx,) or nu.shape != (self._nnu,):  # (C would run out of bounds)
+            raise ValueError(f"nodes {X.shape} and multipliers {nu.shape}: expected ({self._nx},), ({self._nnu},)")
         # Two of the three band buffers, reused (fresh megabyte arrays at N = 1000 cost
         # their page faults at every solve), but never the one whose factors the planner
         # keeps for its next warm re-plan (they are also the ``lu`` given here, if any):
@@ -600,13 +614,13 @@ class NewtonKernel:
             call.lu_in, call.piv_in = _ptr(lu_in), _ptr(piv_in)
         for k in range(2):
             call.lu[k], call.piv[k] = _ptr(lus[k][0]), _ptr(lus[k][1])
-        self.lib.newton(ctypes.byref(self._prob), ctypes.byref(call), _ptr(X), _ptr(nu) if nu.size else None)
+        self.lib.newton(ctypes.byref(self._prob), ctypes.byref(call), _ptr(X), _ptr(nu if nu.size else self._nu0))
         factors = None
         if call.status == SOLVED and call.last_lu >= 0:
             band, piv = lus[call.last_lu]
             factors = (band, piv - 1)  # (scipy's 0-based pivots)
-        return (call.status, X, nu, call.it, call.iterations, bool(call.simplified), factors,
-                (call.stat, call.cres))
+        simplified = None if call.simplified < 0 else bool(call.simplified)
+        return call.status, X, nu, call.it, call.iterations, simplified, factors, (call.stat, call.cres)
 
     def project(self, ctx, X, max_iter, tol, reg):
         """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of
@@ -614,6 +628,8 @@ class NewtonKernel:
         p = self.planner
         p._stage1_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)
+        if X.shape != (self._nx,):
+            raise ValueError(f"nodes {X.shape}: expected ({self._nx},)")
         lu = np.empty((p._ab_rows, p._nvar), order="F")
         piv = np.empty(p._nvar, dtype=np.int32)
         call = _ProjCall(h=ctx.h, tol=tol, reg=reg, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,

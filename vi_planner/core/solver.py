@@ -1074,7 +1074,7 @@ class _Solve:
         F = self.residual(ev) if F is None else F
         g0 = self.objective_gradient(ev) if G0 is None else G0
         fq = F[p._free_q]
-        scale = max(_amax(g0), _amax(fq - g0), self.h**2)
+        scale = max(_amax(g0), _amax(fq - g0), self.h * self.h)  # (h * h as the kernel)
         stat = _amax(fq) / scale
         cres = _amax(self.constraints(ev)) / self.h if p._m else 0.0
         return stat, cres
@@ -1247,7 +1247,8 @@ class _Solve:
         H = ev["H"]
         J = ev["J"]
         scale = max(_amax(H), 1e-300)
-        rho = 1e4 * scale / max(_amax(J) ** 2, 1e-300)
+        jmax = _amax(J)
+        rho = 1e4 * scale / max(jmax * jmax, 1e-300)  # (jmax * jmax as the kernel: no OverflowError)
         HA = H + rho * np.einsum("sra,srb->sab", J, J) if p._m else H  # (faster than matmul here)
         base = np.bincount(p._linq, weights=HA.take(p._iHq), minlength=(p._bwq + 1) * p._nq)
         base = base.reshape(p._bwq + 1, p._nq)
@@ -1371,7 +1372,7 @@ class _Solve:
         code, X, nu, it, iterations, simplified, factors, (stat, cres) = kernel.run(
             self, X, nu, max_iter, local, lu)
         self.iterations += iterations
-        if lu is not None:
+        if simplified is not None:  # (a first step was taken with the given factors or not)
             self.simplified_first_step = simplified
         if code == _kernel.SOLVED:
             # (What the final evaluation serves for: cost, controls, residuals.)
