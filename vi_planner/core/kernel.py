@@ -64,7 +64,7 @@ typedef struct {
     int64_t nA;
     const int64_t *A_src, *A_lin1, *A_lin2, *diag_nu;
     int64_t nHq;
-    const int64_t *Hq_src, *Hq_lin;
+    const int64_t *Hq_src, *Hq_lin, *Hq_ja, *Hq_jb; /* H position, band position, J rows a, b */
     const double *smooth_band;
     dgbsv_t dgbsv;
     dgbtrs_t dgbtrs;
@@ -183,19 +183,17 @@ static void measures(const Problem *p, const double *F, const double *G0, double
 
 /* The shift delta of the inertia test (see _Solve.convexified_hessian); -1 for none. */
 static double convexified_hessian(const Problem *p, double delta_last, int only_zero) {
-    int64_t n3 = p->n3, m = p->m, rows = p->bwq + 1, len = rows * p->nq;
+    int64_t m = p->m, rows = p->bwq + 1, len = rows * p->nq;
     double scale = pymax(amax(p->H, p->nH_all), 1e-300);
     double jm = amax(p->J, p->nJ_all);
     double rho = 1e4 * scale / pymax(jm * jm, 1e-300);
     memset(p->qbase, 0, sizeof(double) * len);
     for (int64_t k = 0; k < p->nHq; k++) {
-        int64_t src = p->Hq_src[k];
-        double v = p->H[src];
+        double v = p->H[p->Hq_src[k]];
         if (m) {
-            int64_t s = src / (n3 * n3), ab = src % (n3 * n3), a = ab / n3, b = ab % n3;
-            const double *Js = p->J + s * n3 * m;
+            const double *Ja = p->J + p->Hq_ja[k], *Jb = p->J + p->Hq_jb[k];
             double jj = 0.0;
-            for (int64_t r = 0; r < m; r++) jj += Js[a * m + r] * Js[b * m + r];
+            for (int64_t r = 0; r < m; r++) jj += Ja[r] * Jb[r];
             v += rho * jj;
         }
         p->qbase[p->Hq_lin[k]] += v;
@@ -413,7 +411,7 @@ _PROBLEM_FIELDS = (
     + [("nc", _I64)] + [(k, _PTR) for k in ("c_src", "c_dst", "free_q", "nu_pos")]
     + [("nH", _I64)] + [(k, _PTR) for k in ("H_src", "H_lin", "smooth_vals")]
     + [("nA", _I64)] + [(k, _PTR) for k in ("A_src", "A_lin1", "A_lin2", "diag_nu")]
-    + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "smooth_band")]
+    + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band")]
     + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")]
     + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "rhs", "qbase", "qwork", "Xt", "nut")]
 )
@@ -545,6 +543,12 @@ class NewtonKernel:
         lq = np.asarray(p._linq)
         Hq_lin = arr((lq // p._nq) + (lq % p._nq) * rows_q, np.int64)
         smooth_band = arr(np.asfortranarray(p._smooth_band).ravel(order="F"))
+        # Rows a, b of the stage Jacobian (raw layout (S, 3n, m)) for each inertia-test
+        # entry (s, a, b) of H: J_s^T J_s without divisions in the loop.
+        s_, ab_ = np.divmod(np.asarray(p._iHq), n3 * n3)
+        a_, b_ = np.divmod(ab_, n3)
+        Hq_ja = arr((s_ * n3 + a_) * m, np.int64)
+        Hq_jb = arr((s_ * n3 + b_) * m, np.int64)
         self.F, self.Ft = arr(np.zeros(p._nvar)), arr(np.zeros(p._nvar))
         self.G0, self.d = arr(np.zeros(p._nq)), arr(np.zeros(p._nvar))
         work = {k: arr(np.zeros(sz)) for k, sz in (
@@ -561,7 +565,8 @@ class NewtonKernel:
             smooth_vals=_ptr(arr(p._smooth_vals)),
             nA=nA, A_src=_ptr(A_src), A_lin1=_ptr(arr(lin[nH : nH + nA], np.int64)),
             A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(p._diag_nu, np.int64)),
-            nHq=len(p._iHq), Hq_src=_ptr(arr(p._iHq, np.int64)), Hq_lin=_ptr(Hq_lin), smooth_band=_ptr(smooth_band),
+            nHq=len(p._iHq), Hq_src=_ptr(arr(p._iHq, np.int64)), Hq_lin=_ptr(Hq_lin),
+            Hq_ja=_ptr(Hq_ja), Hq_jb=_ptr(Hq_jb), smooth_band=_ptr(smooth_band),
             dgbsv=lib.lapack["dgbsv"], dgbtrs=lib.lapack["dgbtrs"], dpbtrf=lib.lapack["dpbtrf"],
             dgbtrf=lib.lapack["dgbtrf"],
             F=_ptr(self.F), Ft=_ptr(self.Ft), G0=_ptr(self.G0), d=_ptr(self.d),
