@@ -70,7 +70,7 @@ typedef struct {
     dgbtrs_t dgbtrs;
     dpbtrf_t dpbtrf;
     dgbtrf_t dgbtrf;
-    double *F, *Ft, *G0, *cvec, *d, *rhs, *qbase, *qwork, *Xt, *nut;
+    double *F, *Ft, *G0, *cvec, *d, *qbase, *qwork, *Xt, *nut;
 } Problem;
 
 /* One projection (see _Solve.project). */
@@ -252,6 +252,13 @@ static int back_solve(const Problem *p, const double *lu, const int *piv, const 
     return info == 0 && all_finite(p->d, p->nvar);
 }
 
+/* The struct sizes, checked against the Python declarations at load. */
+void vi_sizes(int64_t *out) {
+    out[0] = (int64_t)sizeof(Problem);
+    out[1] = (int64_t)sizeof(Call);
+    out[2] = (int64_t)sizeof(ProjCall);
+}
+
 /* _Solve.project, step for step: Gauss-Newton onto the constraints, chord variant. */
 int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu0) {
     double hist[3] = {0.0, 0.0, 0.0}; /* the last three violations, newest last */
@@ -413,7 +420,7 @@ _PROBLEM_FIELDS = (
     + [("nA", _I64)] + [(k, _PTR) for k in ("A_src", "A_lin1", "A_lin2", "diag_nu")]
     + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band")]
     + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")]
-    + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "rhs", "qbase", "qwork", "Xt", "nut")]
+    + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut")]
 )
 
 
@@ -473,6 +480,11 @@ class _Library:
             proj = lib.vi_project
             proj.restype = _I64
             proj.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_ProjCall), _PTR, _PTR]
+            sizes = (ctypes.c_int64 * 3)()
+            lib.vi_sizes(sizes)
+            expected = (ctypes.sizeof(_Problem), ctypes.sizeof(_Call), ctypes.sizeof(_ProjCall))
+            if tuple(sizes) != expected:
+                raise OSError(f"structs of the C source {tuple(sizes)} and of this module {expected} differ")
             from scipy.linalg import cython_lapack
 
             self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k])
@@ -502,10 +514,6 @@ def library() -> _Library:
 
 def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
-
-
-def _i64(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 class NewtonKernel:
@@ -552,7 +560,7 @@ class NewtonKernel:
         self.F, self.Ft = arr(np.zeros(p._nvar)), arr(np.zeros(p._nvar))
         self.G0, self.d = arr(np.zeros(p._nq)), arr(np.zeros(p._nvar))
         work = {k: arr(np.zeros(sz)) for k, sz in (
-            ("cvec", max(nnu, 1)), ("rhs", p._nvar), ("qbase", rows_q * p._nq), ("qwork", rows_q * p._nq),
+            ("cvec", max(nnu, 1)), ("qbase", rows_q * p._nq), ("qwork", rows_q * p._nq),
             ("Xt", nx), ("nut", max(nnu, 1)))}
         shared = dict(
             nx=nx, nnu=nnu, nvar=p._nvar, nq=p._nq, bw=p._bw, ab_rows=p._ab_rows, bwq=p._bwq, n3=n3, m=m,

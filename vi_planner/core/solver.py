@@ -148,8 +148,9 @@ class PlannerOptions:
     max_steps: int = 20000
     velocity_tolerance: float = 1e-6
     max_magnitude: float = 1e6
-    #: Compile the stage function with the system's C compiler (cached on disk, see
-    #: :mod:`vi_planner.core.compiled`); falls back to CasADi's interpreter.
+    #: Compile the stage function and the Newton loop with the system's C compiler
+    #: (cached on disk, see :mod:`vi_planner.core.compiled` and :mod:`.kernel`); falls
+    #: back to CasADi's interpreter and the numpy loop.
     compile: bool = True
 
     def validated(self) -> "PlannerOptions":
