@@ -136,21 +136,35 @@ def test_a_failed_solve_leaves_the_kept_factors_intact():
 
 
 def test_failures_and_limits_are_the_numpy_loops():
-    """Max iterations, the time limit, and Newton without a converging start."""
+    """Max iterations, and Newton without a converging start."""
     far = [(np.zeros(3), [1.0, 0.5, 0.8], 2.0, False)]
     assert_same(*solve_both("particle", 100, far, max_iterations=1))
     parking = [(np.zeros(3), [0.0, 1.0, 0.0], 0.5, False)]
     compiled, reference = solve_both("unicycle", 50, parking, method="newton", max_iterations=3)
     assert not reference[0].success
     assert_same(compiled, reference)
-    # A time limit stops the compiled loop too (it reads the same monotonic clock).
-    kernel.ENABLED = True
-    planner = Planner(get_system("bicycle"), 1000, PlannerOptions(time_limit=0.05, method="newton",
-                                                                   max_iterations=100000))
-    result = planner.solve(BoundaryState(np.zeros(4)), BoundaryState(np.array([0.0, 1.0, 0.0, 0.0])), 3.0,
-                           warm_start=False)
-    assert not result.success
-    assert result.solve_time < 0.05 * 1.2 + 0.05, result.solve_time
+
+
+def test_the_compiled_loop_reads_the_deadline_on_the_monotonic_clock():
+    """A deadline just past stops it before its first step; one 1000 s ahead does not
+    (a loop on another clock, e.g. the wall clock at ~1.7e9 s, would stop at once)."""
+    import time
+
+    from vi_planner.core.solver import SOLVED, TIME_LIMIT, _Solve
+
+    planner = Planner(get_system("unicycle"), 60)
+    assert planner._newton_kernel() is not None
+    p0, pT, zero = np.zeros(3), np.array([1.0, 0.5, 0.3]), np.zeros(3)
+    h, _ = planner.grid(3.0)
+    fixed = planner.boundary_nodes(p0, zero, pT, zero, h)
+    for ahead, expected in ((-1.0, TIME_LIMIT), (1000.0, SOLVED)):
+        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
+        X = ctx.cold_guess(p0, zero, pT, zero, 3.0)
+        nu = ctx.ls_multipliers(X)
+        ctx.deadline = time.monotonic() + ahead
+        status, _, _, it = ctx.newton(X, nu, 50)
+        assert status == expected
+        assert (it == 0) == (expected == TIME_LIMIT)
 
 
 def test_without_a_compiler_the_numpy_loop_runs_and_says_why(tmp_path):
@@ -182,7 +196,6 @@ def test_the_kernel_is_cached_by_its_source(tmp_path, monkeypatch):
     other, _ = compile_source("vi_newton", (kernel.SOURCE + "\n/* changed */\n").encode())
     assert first == again and first.exists() and note1.startswith("compiled to") and "cached" in note2
     assert other != first and other.exists()
-    assert math.isfinite(first.stat().st_size)
 
 
 def test_the_kernel_calls_the_casadi_library_already_loaded():
