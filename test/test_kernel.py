@@ -20,19 +20,26 @@ from vi_planner.core import kernel
 pytestmark = pytest.mark.skipif(kernel.library().newton is None, reason=kernel.library().note)
 
 
-def solve_both(system, steps, requests, **options):
-    """Each request (start, goal, horizon, warm_start) through a planner with the kernel
-    and one without: the two lists of results."""
+def both_loops(run):
+    """[run() with the compiled loop, run() with the numpy loop]."""
     out = []
     for enabled in (True, False):
         kernel.ENABLED = enabled
         try:
-            planner = Planner(get_system(system), steps, PlannerOptions(**options))
-            out.append([planner.solve(BoundaryState(np.array(a, float)), BoundaryState(np.array(b, float)), T,
-                                      warm_start=w) for a, b, T, w in requests])
+            out.append(run())
         finally:
             kernel.ENABLED = True
     return out
+
+
+def solve_both(system, steps, requests, **options):
+    """Each request (start, goal, horizon, warm_start) through a planner with the kernel
+    and one without: the two lists of results."""
+    def run():
+        planner = Planner(get_system(system), steps, PlannerOptions(**options))
+        return [planner.solve(BoundaryState(np.array(a, float)), BoundaryState(np.array(b, float)), T, warm_start=w)
+                for a, b, T, w in requests]
+    return both_loops(run)
 
 
 def assert_same(compiled, reference):
@@ -78,16 +85,12 @@ def test_the_compiled_projection_is_the_numpy_projection(goal):
     p0, pT, zero = np.zeros(3), np.array(goal), np.zeros(3)
     h, _ = planner.grid(3.0)
     fixed = planner.boundary_nodes(p0, zero, pT, zero, h)
-    out = []
-    for enabled in (True, False):
-        kernel.ENABLED = enabled
-        try:
-            ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
-            X, ok = ctx.project(ctx.interpolation(p0, zero, pT, zero, 3.0, (0.3, 0) if goal[0] else None))
-            out.append((X, ok, ctx.iterations, ctx.ls_multipliers(X) if ok else None))
-        finally:
-            kernel.ENABLED = True
-    (Xc, okc, itc, nuc), (Xn, okn, itn, nun) = out
+
+    def run():
+        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
+        X, ok = ctx.project(ctx.interpolation(p0, zero, pT, zero, 3.0, (0.3, 0) if goal[0] else None))
+        return X, ok, ctx.iterations, ctx.ls_multipliers(X) if ok else None
+    (Xc, okc, itc, nuc), (Xn, okn, itn, nun) = both_loops(run)
     assert (okc, itc) == (okn, itn) and okc == bool(goal[0])
     np.testing.assert_array_equal(Xc, Xn)
     if okn:
@@ -102,15 +105,12 @@ def test_a_system_without_constraints():
 
     point = make_system("point", ["x", "y"], ["ux", "uy"], metric=lambda q: ca.SX.eye(2),
                         constraints=lambda q: ca.SX(0, 2), controls=lambda q: ca.SX.eye(2))
-    out = []
-    for enabled in (True, False):
-        kernel.ENABLED = enabled
-        try:
-            planner = Planner(point, 50)
-            out.append([planner.solve(BoundaryState(np.zeros(2)), BoundaryState(np.array(g)), 2.0)
-                        for g in ([1.0, 0.5], [1.01, 0.5])])
-        finally:
-            kernel.ENABLED = True
+
+    def run():
+        planner = Planner(point, 50)
+        return [planner.solve(BoundaryState(np.zeros(2)), BoundaryState(np.array(g)), 2.0)
+                for g in ([1.0, 0.5], [1.01, 0.5])]
+    out = both_loops(run)
     assert all(r.success for r in out[1])
     assert_same(*out)
 
@@ -122,7 +122,7 @@ def test_a_failed_solve_leaves_the_kept_factors_intact():
 
     planner = Planner(get_system("unicycle"), 60)
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.3])), 3.0).success
-    band, piv = planner._last[3][2]
+    band, piv = planner._kept_factors()
     kept = band.copy(), piv.copy()
     h, _ = planner.grid(3.0)
     goal = np.array([1.0, 0.5, 0.35])  # (unshifted steps: both buffers get written)

@@ -25,7 +25,6 @@ uses the numpy loop and ``library().note`` says why (the node logs it at start).
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 
 import casadi  # noqa: F401  (loads libcasadi, whose entry point the kernel calls)
@@ -437,6 +436,13 @@ class _Call(ctypes.Structure):
     ]
 
 
+class _ProjCall(ctypes.Structure):
+    _fields_ = [
+        ("h", _F64), ("tol", _F64), ("reg", _F64), ("deadline", _F64), ("max_iter", _I64),
+        ("lu", _PTR), ("piv", _PTR), ("ok", _I64), ("steps", _I64), ("has_lu", _I64),
+    ]
+
+
 def _capsule_pointer(capsule) -> int:
     get_name = ctypes.pythonapi.PyCapsule_GetName
     get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
@@ -453,13 +459,6 @@ def _loaded_library(prefix: str) -> str:
             if len(fields) >= 6 and os.path.basename(fields[-1]).startswith(prefix):
                 return fields[-1]
     raise OSError(f"{prefix} is not loaded in this process")
-
-
-class _ProjCall(ctypes.Structure):
-    _fields_ = [
-        ("h", _F64), ("tol", _F64), ("reg", _F64), ("deadline", _F64), ("max_iter", _I64),
-        ("lu", _PTR), ("piv", _PTR), ("ok", _I64), ("steps", _I64), ("has_lu", _I64),
-    ]
 
 
 class _Library:
@@ -616,10 +615,12 @@ class NewtonKernel:
         # their page faults at every solve), but never the one whose factors the planner
         # keeps for its next warm re-plan (they are also the ``lu`` given here, if any):
         # a solve that fails must leave them intact.
-        kept = p._last[3][2][0] if p._last is not None and p._last[3] is not None else None
-        lus = [b for b in self._bands if b[0] is not kept and (lu is None or b[0] is not lu[0])][:2]
-        call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
-                     max_iter=max_iter, local=int(bool(local)))
+        kept = p._kept_factors()
+        held = [f[0] for f in (kept, lu) if f is not None]
+        lus = [b for b in self._bands if not any(b[0] is a for a in held)][:2]
+        # (An infinite deadline is fine: the C side compares, now() > inf is false.)
+        call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline, max_iter=max_iter,
+                     local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
             # (Both kept in locals: the C side only has their addresses.)
@@ -645,7 +646,7 @@ class NewtonKernel:
             raise ValueError(f"nodes {X.shape}: expected ({self._nx},)")
         lu = np.empty((p._ab_rows, p._nvar), order="F")
         piv = np.empty(p._nvar, dtype=np.int32)
-        call = _ProjCall(h=ctx.h, tol=tol, reg=reg, deadline=ctx.deadline if math.isfinite(ctx.deadline) else 1e300,
-                         max_iter=max_iter, lu=_ptr(lu), piv=_ptr(piv))
+        call = _ProjCall(h=ctx.h, tol=tol, reg=reg, deadline=ctx.deadline, max_iter=max_iter, lu=_ptr(lu),
+                         piv=_ptr(piv))
         self.lib.project(ctypes.byref(self._prob1), ctypes.byref(call), _ptr(X), _ptr(self._nu0))
         return X, bool(call.ok), call.steps, ((lu, piv - 1) if call.has_lu else None)  # (0-based, as scipy)

@@ -464,6 +464,10 @@ class Planner:
         # successful solve
         self._last = None
 
+    def _kept_factors(self):
+        """The LU factors (band, pivots) kept in ``_last`` for the next warm re-plan, or None."""
+        return self._last[3][2] if self._last is not None and self._last[3] is not None else None
+
     def _newton_kernel(self):
         """The compiled Newton loop for this planner (built on first use), or None: with
         ``compile=False``, or when the kernel cannot be built here (see :mod:`.kernel`)."""
