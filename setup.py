@@ -7,7 +7,7 @@ package_name = "vi_planner"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=find_packages(exclude=["test", "test.*"]),
+    packages=find_packages(include=["vi_planner", "vi_planner.*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -23,8 +23,8 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "vi-planner = vi_planner.cli:main",
-            "vi_planner_node = vi_planner.node:main",
+            "vi-planner = vi_planner.tools.cli:main",
+            "vi_planner_node = vi_planner.ros.node:main",
         ],
     },
 )

@@ -17,9 +17,9 @@ Sections, all on the same problems (see benchmarks/README.md for the method):
    the boundary data as parameters, the issue's "11 ms" approach).
 2. Baseline A: the same discrete problem rebuilt per call with casadi.Opti + IPOPT.
 3. Baseline B: RK4 multiple shooting of the continuous problem, piecewise-constant
-   controls, IPOPT, NLP built once (``vi_planner.reference.RK4ShootingBaseline``).
+   controls, IPOPT, NLP built once (``study.reference.RK4ShootingBaseline``).
 4. Accuracy vs time: |cost - J*| against the fine-grid Gauss-collocation reference
-   (``vi_planner.reference.continuous_reference``) for vi_planner and baseline B, and the
+   (``study.reference.continuous_reference``) for vi_planner and baseline B, and the
    speed-up of vi_planner over B at equal accuracy.
 5. The ROS node as a subprocess: start to service ready (empty and warm compile cache),
    service round trip, RSS over 1000 requests.
@@ -307,7 +307,7 @@ def bench_steps(system_name: str, N: int, cfg: dict) -> tuple[dict, dict, dict]:
 
 # ---------------------------------------------------------------------------- sections 3-4
 def reference_cost(system_name: str, cfg: dict) -> dict:
-    from vi_planner.reference import continuous_reference
+    from study.reference import continuous_reference
 
     p = PROBLEMS[system_name]
     z = np.zeros(len(p["q0"]))
@@ -329,7 +329,7 @@ def reference_cost(system_name: str, cfg: dict) -> dict:
 
 
 def bench_b(system_name: str, M: int, cfg: dict) -> dict:
-    from vi_planner.reference import RK4ShootingBaseline
+    from study.reference import RK4ShootingBaseline
 
     p = PROBLEMS[system_name]
     q0, qT, T = np.array(p["q0"]), np.array(p["qT"]), p["T"]
@@ -434,7 +434,7 @@ def ros_arg(value) -> str:
 
 
 class NodeRun:
-    """A vi_planner node subprocess (``python -m vi_planner.node``), in its own namespace
+    """A vi_planner node subprocess (``python -m vi_planner.ros.node``), in its own namespace
     so that no stale graph entry of an earlier run can look like readiness."""
 
     def __init__(self, tmp: Path, ns: str, cache_dir: Path, params: dict, echo: bool = False):
@@ -444,7 +444,7 @@ class NodeRun:
         if echo:  # the trivial GetPlan server of --echo-server, same service name
             args = [sys.executable, str(Path(__file__).resolve()), "--echo-server", ns]
         else:
-            args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:=/{ns}"]
+            args = [sys.executable, "-m", "vi_planner.ros.node", "--ros-args", "-r", f"__ns:=/{ns}"]
         for k, v in params.items():
             args += ["-p", f"{k}:={ros_arg(v)}"]
         self.args = args
@@ -515,9 +515,9 @@ class RosBench:
         from nav_msgs.srv import GetPlan
         from rclpy.executors import SingleThreadedExecutor
 
-        from vi_planner.client import make_pose
-        from vi_planner.conversions import stamp_to_ns, status_values
-        from vi_planner.qos import LATCHED, SERVICE_QOS
+        from vi_planner.ros.client import make_pose
+        from vi_planner.ros.conversions import stamp_to_ns, status_values
+        from vi_planner.ros.qos import LATCHED, SERVICE_QOS
 
         self.rclpy, self.GetPlan, self.make_pose = rclpy, GetPlan, make_pose
         self.stamp_to_ns, self.status_values = stamp_to_ns, status_values
@@ -1009,7 +1009,7 @@ def markdown(res: dict) -> str:
     node = res.get("node")
     if node:
         lines.append("")
-        lines.append("**ROS node** (`python -m vi_planner.node`, default parameters, log_dir in a temp dir)")
+        lines.append("**ROS node** (`python -m vi_planner.ros.node`, default parameters, log_dir in a temp dir)")
         lines.append("")
         lines.append("| measurement | median | p95 | min-max | n |")
         lines.append("|---|---|---|---|---|")

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/study.py            # full study -> docs/figures/*.png, study.json
     .venv/bin/python benchmarks/study.py --quick    # reduced version -> build/study-quick/
 
-Parts (the measurements live in vi_planner/validation.py, which the tests also call):
+Parts (the measurements live in study/validation.py, which the tests also call):
 
 1. convergence.png   cost and trajectory error against the collocation reference,
                      N = 25..800, both constraint forms x both boundary treatments
@@ -34,7 +34,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from vi_planner import validation as V  # noqa: E402
+from study import validation as V  # noqa: E402
 
 SYSTEMS = ("particle", "unicycle", "bicycle")
 FORM_STYLE = {

@@ -13,7 +13,7 @@ echo "ROS_DOMAIN_ID=$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_
 
 node_args=(--ros-args --params-file config/planner.yaml)
 if [ -n "${VI_PLANNER_LOG_DIR:-}" ]; then node_args+=(-p "log_dir:=$VI_PLANNER_LOG_DIR"); fi
-.venv/bin/python -m vi_planner.node "${node_args[@]}" &
+.venv/bin/python -m vi_planner.ros.node "${node_args[@]}" &
 node_pid=$!
 stop_node() {
   if kill -0 "$node_pid" 2>/dev/null; then
@@ -27,7 +27,7 @@ stop_node() {
 trap 'stop_node || true' EXIT
 
 client_rc=0
-.venv/bin/python -m vi_planner.client --timeout 60 "$@" || client_rc=$?
+.venv/bin/python -m vi_planner.ros.client --timeout 60 "$@" || client_rc=$?
 trap - EXIT
 node_rc=0
 stop_node || node_rc=$?

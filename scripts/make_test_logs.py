@@ -32,8 +32,8 @@ os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 import rclpy  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
-from vi_planner.client import PlanClient, make_pose  # noqa: E402
-from vi_planner.conversions import ns_to_stamp  # noqa: E402
+from vi_planner.ros.client import PlanClient, make_pose  # noqa: E402
+from vi_planner.ros.conversions import ns_to_stamp  # noqa: E402
 
 #: file name -> (system, extra parameters, start kwargs or "odometry", goal pose (x, y, z, yaw))
 CASES = {
@@ -50,7 +50,7 @@ def run_case(rnode, tmp: Path, name: str, case) -> Path:
     system, params, start, goal = case
     ns = "/" + name.split(".")[0]
     log_dir = tmp / ns.strip("/")
-    args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:={ns}",
+    args = [sys.executable, "-m", "vi_planner.ros.node", "--ros-args", "-r", f"__ns:={ns}",
             "-p", f"system:={system}", "-p", f"log_dir:={log_dir}", "-p", "warm_start:=false"]
     for k, v in params.items():
         args += ["-p", f"{k}:={v}"]

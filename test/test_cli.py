@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-CMD = [sys.executable, "-m", "vi_planner.cli", "plan"]
+CMD = [sys.executable, "-m", "vi_planner.tools.cli", "plan"]
 
 
 def run(*args):

@@ -14,7 +14,7 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry
 from numpy.testing import assert_allclose
 
-from vi_planner import conversions as cv
+from vi_planner.ros import conversions as cv
 from vi_planner.core import InvalidRequest, get_system
 
 SEC = 1_000_000_000

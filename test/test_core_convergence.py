@@ -1,6 +1,6 @@
 """Order of convergence of the discrete optimum to the continuous one.
 
-The continuous optimum comes from vi_planner.reference: Gauss-Legendre collocation of the
+The continuous optimum comes from study.reference: Gauss-Legendre collocation of the
 first-order system obtained by eliminating the constraint (state (q, w), qdot = Y(q) w),
 a transcription that shares no code with the discrete variational planner."""
 import math
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
-from vi_planner.reference import continuous_reference
+from study.reference import continuous_reference
 
 CASES = {
     "particle": ([0, 0, 0], [1, 0.5, 0.8], 2.0),

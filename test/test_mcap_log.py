@@ -26,7 +26,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from vi_planner import mcap_log
+from vi_planner.runlog import mcap_log
 
 T0 = 1_700_000_000_000_000_000
 
@@ -215,7 +215,7 @@ def test_killed_writer_leaves_earlier_files_intact(tmp_path):
     script = textwrap.dedent(f"""
         import os
         from diagnostic_msgs.msg import DiagnosticStatus
-        from vi_planner import mcap_log
+        from vi_planner.runlog import mcap_log
         with mcap_log.RunLogWriter({str(tmp_path / 'first.mcap')!r}) as w:
             w.write("/s", DiagnosticStatus(message="first"), 1)
         w = mcap_log.RunLogWriter({str(tmp_path / 'second.mcap')!r})

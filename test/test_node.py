@@ -32,11 +32,11 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rosbags.highlevel import AnyReader
 
-from vi_planner import conversions as cv
-from vi_planner import mcap_log
-from vi_planner.client import PlanClient, make_pose
-from vi_planner.qos import LATCHED
-from vi_planner.params import DEFAULTS, PARAMETERS, markdown_table
+from vi_planner.ros import conversions as cv
+from vi_planner.runlog import mcap_log
+from vi_planner.ros.client import PlanClient, make_pose
+from vi_planner.ros.qos import LATCHED
+from vi_planner.ros.params import DEFAULTS, PARAMETERS, markdown_table
 
 pytestmark = pytest.mark.ros
 
@@ -69,7 +69,7 @@ class NodeProcess:
         self.namespace = namespace
         self.name = f"{namespace}/vi_planner" if namespace != "/" else "/vi_planner"
         self.out = tmp / f"{namespace.strip('/') or 'root'}.log"
-        args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:={namespace}"]
+        args = [sys.executable, "-m", "vi_planner.ros.node", "--ros-args", "-r", f"__ns:={namespace}"]
         if params_file is not None:
             args += ["--params-file", str(params_file)]
         for k, v in params.items():
@@ -455,11 +455,11 @@ def test_latched_topics_reach_late_subscribers(planners, ros):
 
 
 def test_client_command_prints_a_summary(planners):
-    proc = subprocess.run([sys.executable, "-m", "vi_planner.client", "--planner", "/particle/vi_planner",
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.ros.client", "--planner", "/particle/vi_planner",
                            "--timeout", "20"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "solved" in proc.stdout and "100 poses" in proc.stdout and "run log" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "vi_planner.client", "--planner", "/particle/vi_planner",
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.ros.client", "--planner", "/particle/vi_planner",
                            "--frame", "odom"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and "expected 'map'" in proc.stdout
 
@@ -547,7 +547,7 @@ def test_a_response_fast_dds_could_not_send_is_sent_again():
     import warnings
     from types import SimpleNamespace
 
-    from vi_planner.node import PlannerNode
+    from vi_planner.ros.node import PlannerNode
 
     calls, logged = [], []
 
@@ -601,9 +601,9 @@ def test_config_yaml_lists_every_parameter_with_its_default():
 
 
 def test_config_yaml_is_generated_from_the_table():
-    from vi_planner.params import config_yaml
+    from vi_planner.ros.params import config_yaml
 
-    assert CONFIG.read_text() == config_yaml(), "regenerate with vi_planner.params.config_yaml()"
+    assert CONFIG.read_text() == config_yaml(), "regenerate with vi_planner.ros.params.config_yaml()"
 
 
 def test_config_yaml_comments_are_the_descriptions():
@@ -617,7 +617,7 @@ def test_readme_parameter_table_matches():
     readme = ROOT / "README.md"
     if not readme.exists():
         pytest.skip("README.md not written yet")
-    assert markdown_table() in readme.read_text(), "regenerate with vi_planner.params.markdown_table()"
+    assert markdown_table() in readme.read_text(), "regenerate with vi_planner.ros.params.markdown_table()"
 
 
 def test_every_parameter_is_documented():

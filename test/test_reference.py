@@ -1,4 +1,4 @@
-"""The continuous-time references (vi_planner.reference) against independent facts.
+"""The continuous-time references (study.reference) against independent facts.
 
 Nothing here compares the code with its own output at the same resolution: the checks
 are the paper's particle equations (by finite differences of the trajectory), the
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from vi_planner.core import get_system
-from vi_planner.reference import RK4ShootingBaseline, continuous_reference
+from study.reference import RK4ShootingBaseline, continuous_reference
 
 Z3 = np.zeros(3)
 Z4 = np.zeros(4)

@@ -4,7 +4,7 @@ a specific reason, keeps serving, and logs the run.
 - Bad input (>= 20 cases): each end to end through ``~/plan`` (the exact DiagnosticStatus
   message the caller sees, the node still alive and answering the next valid request
   correctly, the run's MCAP file recording the failure) and the same input one layer
-  down, against ``vi_planner.core`` (or ``vi_planner.conversions`` for the node's
+  down, against ``vi_planner.core`` (or ``vi_planner.ros.conversions`` for the node's
   message rules: frames, stamps, odometry), asserting ``InvalidRequest.field`` and its
   message.  Parameters set to bad values at run time (refused with the reason, old value
   kept) and at start-up (exit code 1).  A log directory that disappears or is blocked.
@@ -64,9 +64,9 @@ def load_client(argv: list[str]) -> int:
     from nav_msgs.srv import GetPlan
     from rclpy.executors import SingleThreadedExecutor
 
-    from vi_planner.client import make_pose
-    from vi_planner.conversions import path_arrays
-    from vi_planner.qos import SERVICE_QOS
+    from vi_planner.ros.client import make_pose
+    from vi_planner.ros.conversions import path_arrays
+    from vi_planner.ros.qos import SERVICE_QOS
 
     rclpy.init()
     node = rclpy.create_node(f"reliability_load_{args.id}")
@@ -116,12 +116,12 @@ from test_node import (  # noqa: E402,F401  (ros: fixture)
     NodeProcess, make_client, node_service, ros, set_params, start_and_wait_for_exit,
 )
 
-from vi_planner import conversions as cv  # noqa: E402
-from vi_planner import mcap_log  # noqa: E402
-from vi_planner.client import PlanClient, make_pose  # noqa: E402
-from vi_planner.qos import SERVICE_QOS  # noqa: E402
+from vi_planner.ros import conversions as cv  # noqa: E402
+from vi_planner.runlog import mcap_log  # noqa: E402
+from vi_planner.ros.client import PlanClient, make_pose  # noqa: E402
+from vi_planner.ros.qos import SERVICE_QOS  # noqa: E402
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system  # noqa: E402
-from vi_planner.params import DEFAULTS, ParameterError, PlannerConfig, check_all  # noqa: E402
+from vi_planner.ros.params import DEFAULTS, ParameterError, PlannerConfig, check_all  # noqa: E402
 
 pytestmark = pytest.mark.ros
 NAN, INF = float("nan"), float("inf")
@@ -1043,8 +1043,8 @@ def test_solver_failure_reports_the_solvers_status_and_residuals(ros, failing, k
 ODOM_PUBLISHER = """
 import sys, time, rclpy
 from nav_msgs.msg import Odometry
-from vi_planner.client import make_pose
-from vi_planner.conversions import ns_to_stamp
+from vi_planner.ros.client import make_pose
+from vi_planner.ros.conversions import ns_to_stamp
 rclpy.init()
 node = rclpy.create_node("reliability_odometry")
 pub = node.create_publisher(Odometry, sys.argv[1], 10)

@@ -12,7 +12,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 
-from vi_planner import mcap_log, replay
+from vi_planner.runlog import mcap_log
+from vi_planner.tools import replay
 
 DATA = Path(__file__).resolve().parent / "data"
 LOGS = sorted(DATA.glob("*.mcap"))
@@ -108,7 +109,7 @@ def test_unreadable_files_exit_2(tmp_path, capsys):
 
 
 def test_cli_dispatches_replay():
-    proc = subprocess.run([sys.executable, "-m", "vi_planner.cli", "replay", str(DATA / "particle.mcap")],
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "replay", str(DATA / "particle.mcap")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "agree within tolerance" in proc.stdout

@@ -1,9 +1,9 @@
 """vi_planner_node: the core planner behind a nav_msgs/srv/GetPlan service.
 
-Thin glue only: parameters (table in :mod:`vi_planner.params`), the ``~/plan`` service,
+Thin glue only: parameters (table in :mod:`vi_planner.ros.params`), the ``~/plan`` service,
 latched ``~/path``, ``~/controls`` and ``~/status`` publishers, the odometry
-subscription, and one MCAP run log per request (:mod:`vi_planner.mcap_log`).  Message
-rules and numerics live in :mod:`vi_planner.conversions` and :mod:`vi_planner.core`.
+subscription, and one MCAP run log per request (:mod:`vi_planner.runlog.mcap_log`).  Message
+rules and numerics live in :mod:`vi_planner.ros.conversions` and :mod:`vi_planner.core`.
 
 Concurrency: a MultiThreadedExecutor runs the service and the odometry subscription in
 separate callback groups, so odometry keeps arriving while a plan is computed.  The
@@ -12,14 +12,14 @@ is additionally guarded by a lock, because it is not thread-safe and parameter c
 may rebuild it.
 
 After the response: the service callback only plans and builds the response.  Once
-the response is sent, one background thread (:class:`vi_planner.mcap_log.LogQueue`)
+the response is sent, one background thread (:class:`vi_planner.runlog.mcap_log.LogQueue`)
 writes the request's run log, then publishes ``~/path``, ``~/controls`` and ``~/status``
 (so a status names a file that is already complete, or says why there is none) and
 logs one line.  The queue is bounded (``log_queue_size``): when it is full, the next
 request waits (back-pressure).  SIGINT/SIGTERM drain it before the node exits; a
 SIGKILL loses at most the logs still queued, and never leaves a partial ``.mcap``.
 
-Run:  ``vi_planner_node --ros-args -p system:=unicycle``  (or ``python -m vi_planner.node``)
+Run:  ``vi_planner_node --ros-args -p system:=unicycle``  (or ``python -m vi_planner.ros.node``)
 """
 from __future__ import annotations
 
@@ -51,9 +51,10 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
-from vi_planner import conversions, mcap_log
+from vi_planner.ros import conversions
+from vi_planner.runlog import mcap_log
 from vi_planner.core import InvalidRequest
-from vi_planner.params import (
+from vi_planner.ros.params import (
     NODE_NAME,
     PARAMETERS,
     SPECS,
@@ -62,7 +63,7 @@ from vi_planner.params import (
     check_all,
     descriptor,
 )
-from vi_planner.qos import LATCHED, SERVICE_QOS
+from vi_planner.ros.qos import LATCHED, SERVICE_QOS
 
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0

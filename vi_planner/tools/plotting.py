@@ -6,7 +6,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .core.result import PlanResult  # noqa: E402
+from vi_planner.core.result import PlanResult  # noqa: E402
 
 
 def plot_plan(result: PlanResult, path: str) -> None:

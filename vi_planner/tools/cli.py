@@ -5,7 +5,7 @@ import argparse
 import json
 import sys
 
-from .core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
+from vi_planner.core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
 
 
 def _floats(text: str) -> list[float]:

@@ -3,7 +3,7 @@
 The run log holds the node's parameters, the request (start and goal poses, the
 odometry used) and the published path, controls and status.  Replay rebuilds the
 planner from the logged parameters, sends the logged request through the same rules as
-the node (:func:`vi_planner.conversions.respond`), and compares:
+the node (:func:`vi_planner.ros.conversions.respond`), and compares:
 
 - success: status, path (times, positions, headings) and controls (names, times,
   efforts) within ``--tolerance`` (absolute, and relative to the largest effort);
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vi_planner import conversions as cv
-from vi_planner import mcap_log
-from vi_planner.params import ParameterError, PlannerConfig, check_all
+from vi_planner.ros import conversions as cv
+from vi_planner.runlog import mcap_log
+from vi_planner.ros.params import ParameterError, PlannerConfig, check_all
 
 DEFAULT_TOLERANCE = 1e-6
 _MACHINE_DEPENDENT = {"time limit"}

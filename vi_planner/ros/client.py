@@ -1,9 +1,9 @@
 """A small client for vi_planner_node: call ``~/plan`` and print a summary.
 
-    python -m vi_planner.client                       # default goal, default node /vi_planner
-    python -m vi_planner.client --goal 1 0.5 0.8 0    # goal pose: x y z yaw
-    python -m vi_planner.client --horizon 3           # stamps start=now, goal=now+3 s
-    python -m vi_planner.client --from-odometry       # empty start frame: start from odometry
+    python -m vi_planner.ros.client                       # default goal, default node /vi_planner
+    python -m vi_planner.ros.client --goal 1 0.5 0.8 0    # goal pose: x y z yaw
+    python -m vi_planner.ros.client --horizon 3           # stamps start=now, goal=now+3 s
+    python -m vi_planner.ros.client --from-odometry       # empty start frame: start from odometry
 
 Poses are given as ``x y z yaw``: the particle uses x, y, z; planar systems x, y, yaw.
 Exit code 0 when a plan came back, 1 when the planner refused or failed (the reason is
@@ -29,7 +29,7 @@ from nav_msgs.srv import GetPlan
 from rclpy.executors import SingleThreadedExecutor
 from trajectory_msgs.msg import JointTrajectory
 
-from vi_planner.conversions import (
+from vi_planner.ros.conversions import (
     controls_arrays,
     ns_to_stamp,
     path_arrays,
@@ -38,7 +38,7 @@ from vi_planner.conversions import (
     status_level,
     status_values,
 )
-from vi_planner.qos import LATCHED, SERVICE_QOS
+from vi_planner.ros.qos import LATCHED, SERVICE_QOS
 
 
 @dataclass
@@ -176,7 +176,7 @@ def summary(reply: Reply) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m vi_planner.client", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m vi_planner.ros.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))
     ap.add_argument("--goal", nargs=4, type=float, default=[1.0, 0.5, 0.8, 0.8], metavar=("X", "Y", "Z", "YAW"))

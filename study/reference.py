@@ -53,8 +53,8 @@ from typing import Optional, Sequence
 import casadi as ca
 import numpy as np
 
-from .core.errors import InvalidRequest
-from .core.system import MechanicalSystem
+from vi_planner.core.errors import InvalidRequest
+from vi_planner.core.system import MechanicalSystem
 
 __all__ = [
     "ReducedModel",

@@ -33,9 +33,9 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .core import BoundaryState, DiscreteFlow, Planner, PlannerOptions, discrete_momentum, get_system
-from .core.discrete import DiscreteModel
-from .core.system import MechanicalSystem
+from vi_planner.core import BoundaryState, DiscreteFlow, Planner, PlannerOptions, discrete_momentum, get_system
+from vi_planner.core.discrete import DiscreteModel
+from vi_planner.core.system import MechanicalSystem
 
 # ---------------------------------------------------------------------------------------
 # Benchmark problems (rest to rest unless stated)
@@ -484,7 +484,7 @@ def solve_plan(problem: Problem, steps: int, constraint_form="centred", boundary
 
 
 def reference_solution(problem: Problem, segments=200):
-    from .reference import continuous_reference
+    from study.reference import continuous_reference
 
     system = get_system(problem.system)
     p0, v0, pT, vT = problem.boundary()
@@ -625,7 +625,7 @@ def momentum_run(name: str, steps_per_unit=50, max_time=60.0, max_size=1e3, N_pl
 
     The run stops at ``max_time`` or when max |q| exceeds ``max_size`` (the extremals
     leave every bounded region; see the docs) or the flow becomes singular."""
-    from .core.errors import SingularFlow
+    from vi_planner.core.errors import SingularFlow
 
     problem = CONVERGENCE_PROBLEMS[name]
     system = get_system(problem.system)

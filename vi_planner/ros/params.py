@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
-from vi_planner.conversions import HORIZON_RANGE
+from vi_planner.ros.conversions import HORIZON_RANGE
 from vi_planner.core import get_system, list_systems
 from vi_planner.core.solver import METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
@@ -337,7 +337,7 @@ _CONFIG_HEADER = """\
 
 def config_yaml(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
     """config/planner.yaml: each parameter's default, its description and rule as a comment
-    (regenerate with ``python -c "from vi_planner.params import config_yaml; print(config_yaml(), end='')"``)."""
+    (regenerate with ``python -c "from vi_planner.ros.params import config_yaml; print(config_yaml(), end='')"``)."""
     import yaml
 
     lines = [_CONFIG_HEADER.rstrip("\n")]

@@ -1,0 +1,2 @@
+"""Command-line tools: ``vi-planner plan`` (:mod:`.cli`), ``vi-planner replay``
+(:mod:`.replay`) and the plan plot (:mod:`.plotting`)."""
