@@ -39,7 +39,6 @@ import math
 import os
 import platform
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -61,6 +60,8 @@ os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 import casadi as ca  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "test"))
+import harness  # noqa: E402  (test/harness.py: the node processes the tests use too)
 from benchmarks.baselines import OptiRebuildBaseline  # noqa: E402
 from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system  # noqa: E402
 
@@ -427,56 +428,20 @@ def child_env(cache_dir: Path) -> dict:
     return env
 
 
-def ros_arg(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else str(value)
-
-
-class NodeRun:
-    """A vi_planner node subprocess (``python -m vi_planner.ros.node``), in its own namespace
-    so that no stale graph entry of an earlier run can look like readiness."""
+class NodeRun(harness.NodeProcess):
+    """A vi_planner node subprocess (the tests' harness), in its own namespace so that no
+    stale graph entry of an earlier run can look like readiness; with ``echo``, the
+    trivial GetPlan server of --echo-server under the same service name instead."""
 
     def __init__(self, tmp: Path, ns: str, cache_dir: Path, params: dict, echo: bool = False):
         self.ns = ns
         self.service = f"/{ns}/vi_planner/plan"
         self.log_path = tmp / f"{ns}.log"
-        if echo:  # the trivial GetPlan server of --echo-server, same service name
-            args = [sys.executable, str(Path(__file__).resolve()), "--echo-server", ns]
-        else:
-            args = [sys.executable, "-m", "vi_planner.ros.node", "--ros-args", "-r", f"__ns:=/{ns}"]
-        for k, v in params.items():
-            args += ["-p", f"{k}:={ros_arg(v)}"]
-        self.args = args
-        self._fh = open(self.log_path, "wb")
-        self.t0_epoch = time.time()
-        self.t0 = time.perf_counter()
-        self.proc = subprocess.Popen(args, env=child_env(cache_dir), stdout=self._fh,
-                                     stderr=subprocess.STDOUT, cwd=str(tmp))
-
-    def rss_kib(self) -> tuple[int | None, int | None]:
-        """(VmRSS, VmHWM) in KiB from /proc/<pid>/status."""
-        rss = hwm = None
-        try:
-            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    rss = int(line.split()[1])
-                elif line.startswith("VmHWM:"):
-                    hwm = int(line.split()[1])
-        except OSError:
-            pass
-        return rss, hwm
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._fh.close()
-        return self.proc.returncode
+        command = None
+        if echo:
+            command = [sys.executable, str(Path(__file__).resolve()), "--echo-server", ns]
+        super().__init__(tmp, f"/{ns}", params, params_file=None, command=command,
+                         env=child_env(cache_dir), cwd=tmp, out=self.log_path)
 
     def callback_ms(self) -> list[int]:
         """Per-request durations the node logs itself ('... (100 poses, 17 ms)'), 1 ms

@@ -704,11 +704,11 @@ class RK4ShootingBaseline:
         hs = ca.SX.sym("h")
         f = model.dynamics
         ws = ca.SX.sym("weights", k)
-        l = model.running_cost
-        k1, c1 = f(xs, us), l(xs, us, ws)
-        k2, c2 = f(xs + hs / 2 * k1, us), l(xs + hs / 2 * k1, us, ws)
-        k3, c3 = f(xs + hs / 2 * k2, us), l(xs + hs / 2 * k2, us, ws)
-        k4, c4 = f(xs + hs * k3, us), l(xs + hs * k3, us, ws)
+        cost = model.running_cost
+        k1, c1 = f(xs, us), cost(xs, us, ws)
+        k2, c2 = f(xs + hs / 2 * k1, us), cost(xs + hs / 2 * k1, us, ws)
+        k3, c3 = f(xs + hs / 2 * k2, us), cost(xs + hs / 2 * k2, us, ws)
+        k4, c4 = f(xs + hs * k3, us), cost(xs + hs * k3, us, ws)
         x_next = xs + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         c_step = hs / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
         step = ca.Function("rk4_step", [xs, us, hs, ws], [x_next, c_step])

@@ -27,21 +27,19 @@ from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from numpy.testing import assert_allclose
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import DescribeParameters, GetParameters
 from rosbags.highlevel import AnyReader
 
+from harness import CONFIG, ROOT, NodeProcess, make_client, node_service, now_ns, set_params, start_and_wait_for_exit
 from vi_planner.ros import conversions as cv
 from vi_planner.runlog import mcap_log
-from vi_planner.ros.client import PlanClient, make_pose
+from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import LATCHED
 from vi_planner.ros.params import DEFAULTS, PARAMETERS, markdown_table
 
 pytestmark = pytest.mark.ros
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "config" / "planner.yaml"
 SYSTEMS = {  # goal pose (x, y, z, yaw) per system
     "particle": (1.0, 0.5, 0.8, 0.0),
     "unicycle": (1.0, 0.5, 0.0, 0.8),
@@ -52,74 +50,6 @@ CONTROL_NAMES = {"particle": ["u1", "u2"], "unicycle": ["force", "torque"],
 
 
 # ------------------------------------------------------------------ processes
-
-
-def ros_arg(value):
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else str(value)
-
-
-class NodeProcess:
-    """vi_planner_node in its own process; stdout/stderr go to files for diagnosis."""
-
-    def __init__(self, tmp: Path, namespace: str, params: dict, params_file: Path | None = CONFIG,
-                 prefix: list[str] | None = None):
-        """``prefix``: a command the node is run under (it must exec the rest)."""
-        self.namespace = namespace
-        self.name = f"{namespace}/vi_planner" if namespace != "/" else "/vi_planner"
-        self.out = tmp / f"{namespace.strip('/') or 'root'}.log"
-        args = [sys.executable, "-m", "vi_planner.ros.node", "--ros-args", "-r", f"__ns:={namespace}"]
-        if params_file is not None:
-            args += ["--params-file", str(params_file)]
-        for k, v in params.items():
-            args += ["-p", f"{k}:={ros_arg(v)}"]
-        self._fh = open(self.out, "ab")
-        self.proc = subprocess.Popen([*(prefix or []), *args], stdout=self._fh, stderr=subprocess.STDOUT)
-
-    def output(self) -> str:
-        if not self._fh.closed:
-            self._fh.flush()
-        return self.out.read_text(errors="replace")
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGINT, then SIGKILL after ``timeout``; the exit code."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._fh.close()
-        return self.proc.returncode
-
-
-@pytest.fixture(scope="module")
-def ros():
-    """(utility node, list of client nodes); each PlanClient gets a node of its own
-    because an rclpy node belongs to one executor at a time."""
-    rclpy.init()
-    node = rclpy.create_node("vi_planner_test")
-    clients = []
-    try:
-        yield node, clients
-    finally:
-        _SERVICE_CLIENTS.clear()
-        # Executors first, then the nodes, then the context.
-        for c in clients:
-            c.destroy()
-        for c in clients:
-            c.node.destroy_node()
-        node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def make_client(ros, planner_name):
-    _, clients = ros
-    client = PlanClient(rclpy.create_node(f"vi_planner_test_client_{len(clients)}"), planner_name)
-    clients.append(client)
-    return client
 
 
 @pytest.fixture(scope="module")
@@ -149,63 +79,6 @@ def call(planners, system, start, goal, timeout=30.0):
         return client.plan(start, goal, timeout=timeout)
     except TimeoutError as exc:
         raise AssertionError(f"{exc}\nnode output:\n{proc.output()[-3000:]}") from None
-
-
-def set_params(ros, planner_name, **values):
-    """SetParameters through the node's real parameter service; [(successful, reason)]."""
-    req = SetParameters.Request()
-    for name, value in values.items():
-        pv = ParameterValue()
-        if isinstance(value, bool):
-            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-        elif isinstance(value, int):
-            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-        elif isinstance(value, float):
-            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-        else:
-            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
-        req.parameters.append(ParameterMsg(name=name, value=pv))
-    response = node_service(ros, SetParameters, f"{planner_name}/set_parameters", req)
-    return [(r.successful, r.reason) for r in response.results]
-
-
-# (utility node id, service name) -> client; emptied when the ros fixture ends.
-_SERVICE_CLIENTS = {}
-
-
-def node_service(ros, srv_type, name, request, timeout=10.0, attempt=2.0):
-    """Call one of a node's services and return the response.
-
-    Fast DDS drops a response when the server has not matched the client's response
-    reader within 100 ms (see PlanClient.wait_for_service). A client created just
-    before its call can hit that window on a loaded machine, and then waits forever.
-    So one client per service is kept for the module, and a request left without an
-    answer for ``attempt`` seconds is sent again: every service called here (get,
-    set and describe parameters) is idempotent.
-    """
-    node, _ = ros
-    cli = _SERVICE_CLIENTS.get((id(node), name))
-    if cli is None:
-        cli = node.create_client(srv_type, name)
-        assert cli.wait_for_service(timeout), f"{name} not available within {timeout:g} s"
-        _SERVICE_CLIENTS[(id(node), name)] = cli
-    deadline, sent = time.monotonic() + timeout, 0
-    while (left := deadline - time.monotonic()) > 0:
-        future = cli.call_async(request)
-        sent += 1
-        rclpy.spin_until_future_complete(node, future, timeout_sec=min(attempt, left))
-        if future.done():
-            if sent > 1:
-                warnings.warn(f"{name}: answered after {sent} requests; the first went unanswered")
-            return future.result()
-        cli.remove_pending_request(future)
-    raise AssertionError(f"no response from {name} within {timeout:g} s ({sent} requests sent)")
-
-
-def now_ns(ros):
-    return ros[0].get_clock().now().nanoseconds
-
-
 
 
 # ------------------------------------------------------------------ end to end
@@ -467,17 +340,6 @@ def test_client_command_prints_a_summary(planners):
 # ------------------------------------------------------------------ start-up and shutdown
 
 
-def start_and_wait_for_exit(tmp_path, name, params):
-    """(exit code, output, non-empty output lines) of a node that is expected to stop."""
-    node = NodeProcess(tmp_path, name, params)
-    try:
-        code = node.proc.wait(60)
-    finally:
-        node.stop()
-    out = node.output()
-    return code, out, [line for line in out.splitlines() if line.strip()]
-
-
 @pytest.mark.parametrize("params, reason", [
     ({"steps": 4}, "parameter 'steps': must be in [5, 100000], got 4"),
     ({"steps": 2000}, "parameter 'steps': 2000 exceeds max_steps=1000"),
@@ -544,7 +406,6 @@ def test_a_response_fast_dds_could_not_send_is_sent_again():
     """Fast DDS drops a response (rclpy only warns) while the service has not yet matched
     a new client's response reader; the node sends it again, then opens the log gate."""
     import threading
-    import warnings
     from types import SimpleNamespace
 
     from vi_planner.ros.node import PlannerNode

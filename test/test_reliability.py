@@ -112,9 +112,7 @@ from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from nav_msgs.srv import GetPlan  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
-from test_node import (  # noqa: E402,F401  (ros: fixture)
-    NodeProcess, make_client, node_service, ros, set_params, start_and_wait_for_exit,
-)
+from harness import NodeProcess, make_client, node_service, set_params, start_and_wait_for_exit  # noqa: E402
 
 from vi_planner.ros import conversions as cv  # noqa: E402
 from vi_planner.runlog import mcap_log  # noqa: E402
@@ -129,13 +127,13 @@ SEC = 1_000_000_000
 HINT = "for heading θ send (x, y, z, w) = (0, 0, sin(θ/2), cos(θ/2))"
 NO_TF = "(the frame_id parameter); vi_planner does no TF lookup, so transform the pose into that frame first"
 
-#: The two nodes of the bad-input section (cold solves, so that a node's answer equals
-#: the in-process core's bit for bit).
 #: The unicycle node's odom_max_age (s): long enough that fresh odometry stays fresh while
 #: a loaded machine takes seconds between publishing it and the request that uses it, so
 #: that a case about another rule is not refused as stale instead.
 ODOM_MAX_AGE = 20.0
 STALE_AGE = 60  # s: the stale-odometry case's age, well past ODOM_MAX_AGE
+#: The two nodes of the bad-input section (cold solves, so that a node's answer equals
+#: the in-process core's bit for bit).
 NODES = {
     "particle": ("/rel_particle", {"system": "particle", "warm_start": False}),
     "unicycle": ("/rel_unicycle", {"system": "unicycle", "warm_start": False, "odom_max_age": ODOM_MAX_AGE}),
