@@ -34,7 +34,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from benchmarks.baselines import StagewiseBaseline  # noqa: E402
-from benchmarks.run import PROBLEMS, TOL  # noqa: E402  (the main suite's problems)
+from benchmarks.common import PROBLEMS, TOL  # noqa: E402  (the main suite's problems)
 from vi_planner.core import BoundaryState, Planner, get_system  # noqa: E402
 SOLVERS = {
     "fatrop": ("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,

@@ -81,7 +81,8 @@ def test_quick_run_writes_json_png_and_table(tmp_path):
 
 
 def test_equal_accuracy_interpolation():
-    from benchmarks.run import equal_accuracy, pareto, summary
+    from benchmarks.accuracy import equal_accuracy, pareto
+    from benchmarks.common import summary
 
     # Second-order methods: error = c h^2, time ~ N. B is 3x slower at equal N and has
     # the same error constant, so it is 3x slower at any equal accuracy.
