@@ -37,6 +37,7 @@ from scipy.linalg.lapack import dgbtrf as _dgbtrf
 from scipy.linalg.lapack import dgbtrs as _dgbtrs
 from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
+from . import angles as _angles
 from . import kernel as _kernel
 from .compiled import compile_function
 from .discrete import CONSTRAINT_FORMS, DiscreteModel
@@ -501,8 +502,11 @@ class Planner:
             self._ipopt_solver()
 
     # ------------------------------------------------------------------ inputs
-    def validate(self, start: BoundaryState, goal: BoundaryState, horizon, weights=None):
-        """Check a request; returns (p0, v0, pT, vT, T, w) as arrays or raises InvalidRequest."""
+    def validate(self, start: BoundaryState, goal: BoundaryState, horizon, weights=None, angles="nearest"):
+        """Check a request; returns (p0, v0, pT, vT, T, w) as arrays or raises InvalidRequest.
+
+        pT is the goal to plan: with ``angles="nearest"`` its angle coordinates are the
+        representatives nearest the start (see :mod:`.angles`), with ``"literal"`` as given."""
         s = self.system
         T = _finite_positive("horizon", horizon)
         if T > 1e6:
@@ -524,6 +528,7 @@ class Planner:
             if s.domain_margin(q) <= 0:
                 raise InvalidRequest(f"{name}.q", f"outside the {s.name} model's domain: {s.domain_description}")
             out += [q, v]
+        out[2] = _angles.nearest_goal(s.angle_indices, out[0], out[2], angles)
         if weights is None:
             w = np.asarray(s.control_weights, float)
         else:
@@ -584,6 +589,7 @@ class Planner:
         warm_start=True,
         *,
         deadline: float | None = None,
+        angles: str = "nearest",
     ) -> PlanResult:
         """Plan from ``start`` to ``goal`` over ``horizon`` seconds.
 
@@ -593,15 +599,23 @@ class Planner:
         a :class:`PlanResult` of the same system and N is used as given, ``False`` is cold.
         ``deadline`` (a ``time.monotonic()`` instant) applies when it is earlier than the
         time limit, e.g. when this solve is one phase of a larger one.
+        ``angles``: ``"nearest"`` plans each goal angle coordinate (the system's
+        ``angle_coordinates``, e.g. a heading) as the representative modulo 2 pi nearest
+        the start; ``"literal"`` as given, for goals that mean whole turns.  The result's
+        goal and path end at the angle planned; ``stats["goal_wrapped"]`` and the message
+        say when it differs from the given one.
         """
         t_begin = time.monotonic()
-        p0, v0, pT, vT, T, w = self.validate(start, goal, horizon, weights)
+        p0, v0, pT, vT, T, w = self.validate(start, goal, horizon, weights, angles)
         limit = self.options.time_limit
         deadline = min(t_begin + limit if limit is not None else math.inf, deadline or math.inf)
         h, t_nodes = self.grid(T)
         fixed = self.boundary_nodes(p0, v0, pT, vT, h)
         ctx = _Solve(self, h, w, fixed, deadline)
         stats: dict = {}
+        shifts = _angles.goal_shifts(self.system.coordinate_names, self.system.angle_indices, goal.q, pT)
+        if shifts:
+            stats["goal_wrapped"] = shifts
 
         result_state = None
         method = self.options.method
@@ -623,7 +637,7 @@ class Planner:
             and self.steps >= 4 * SEQUENCE_STEPS
             and not ctx.expired()
         ):
-            seq = self._sequenced_guess(ctx, start, goal, T, weights, t_nodes, stats)
+            seq = self._sequenced_guess(ctx, start, goal, T, weights, t_nodes, stats, angles)
             if seq is not None:
                 # From an interpolated minimum, like a warm start: no inertia test before
                 # the first step (the test at convergence still applies).
@@ -700,15 +714,18 @@ class Planner:
             stats["note"] = ctx.note
         res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res.solve_time = time.monotonic() - t_begin
+        if shifts:
+            res.message = f"{res.message}; {_angles.shift_note(shifts)}"
         if res.success:
             lu = (ctx.h, ctx.w, ctx.final_lu) if ctx.final_lu is not None else None
             self._last = (X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed), lu)
         return res
 
-    def _sequenced_guess(self, ctx, start, goal, T, weights, t_nodes, stats):
+    def _sequenced_guess(self, ctx, start, goal, T, weights, t_nodes, stats, angles):
         """(X, nu) on this grid from a cold solve with SEQUENCE_STEPS steps, or None."""
         self.warm_up(ipopt=False)
-        res = self._sequence.solve(start, goal, T, weights=weights, warm_start=False, deadline=ctx.deadline)
+        res = self._sequence.solve(start, goal, T, weights=weights, warm_start=False, deadline=ctx.deadline,
+                                   angles=angles)
         ctx.iterations += res.iterations
         stats["sequence_status"] = res.status
         if not res.success:
@@ -841,6 +858,14 @@ class Planner:
             lu = factors[2] if same else None
         else:
             return None
+        # The last plan shifted by whole turns of its angle coordinates is an equally good
+        # plan (the system is periodic in them): start from the copy next to this start.
+        turns = _angles.turns_between(self.system.angle_indices, old_fixed[1], fixed[1])
+        if turns is not None:
+            X = (X.reshape(self.steps - 3, -1) + _angles.TWO_PI * turns).ravel()
+            old_fixed = tuple(f + _angles.TWO_PI * turns for f in old_fixed)
+            stats["warm_start_turns"] = {self.system.coordinate_names[i]: int(turns[i])
+                                         for i in np.flatnonzero(turns)}
         # A warm start follows the local minimum of the last plan.  After a jump of the
         # boundary data comparable to the manoeuvre itself that is often a poor one (a
         # unicycle sent to 25 random goals in turn: warm plans up to 27x costlier than

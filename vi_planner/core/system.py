@@ -58,6 +58,29 @@ class MechanicalSystem:
     #: is valid (e.g. a steering angle short of the tan(phi) singularity), and its text.
     domain: ca.Function | None = None
     domain_description: str = ""
+    #: Names of the coordinates that are angles on the circle (the description is 2 pi
+    #: periodic in them): the planner takes a goal angle modulo 2 pi, see
+    #: :mod:`vi_planner.core.angles`.  A bounded angle (a steering angle) is not one.
+    angle_coordinates: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        names = self.angle_coordinates
+        if isinstance(names, str) or not all(isinstance(a, str) for a in names):
+            raise InvalidSystem(
+                f"{self.name}: angle_coordinates must be a sequence of coordinate names, got {names!r}")
+        unknown = [a for a in names if a not in self.coordinate_names]
+        if unknown:
+            raise InvalidSystem(
+                f"{self.name}: angle_coordinates {unknown} are not coordinates; the coordinates are "
+                f"{', '.join(self.coordinate_names)}")
+        if len(set(names)) != len(names):
+            raise InvalidSystem(f"{self.name}: angle_coordinates must be unique, got {list(names)}")
+        object.__setattr__(self, "angle_coordinates", tuple(names))
+
+    @property
+    def angle_indices(self) -> tuple[int, ...]:
+        """Indices of ``angle_coordinates`` in the configuration."""
+        return tuple(self.coordinate_names.index(a) for a in self.angle_coordinates)
 
     def domain_margin(self, q) -> float:
         """min_i domain(q)_i over the rows of ``q`` (+inf without a domain)."""
@@ -116,6 +139,7 @@ def make_system(
     translation_symmetries: Sequence[int] = (),
     domain: Callable[[ca.SX], ca.SX] | None = None,
     domain_description: str = "",
+    angle_coordinates: Sequence[str] = (),
 ) -> MechanicalSystem:
     """Build a :class:`MechanicalSystem` from Python callables of CasADi symbols.
 
@@ -123,6 +147,8 @@ def make_system(
     ``potential(q)`` take the n x 1 ``SX`` configuration; ``cost(q, qdot, u, w)`` defaults
     to 1/2 sum_a w_a u_a^2; ``control_weights`` are the default w (all ones).  The description
     is checked for dimensions, symmetry of M, and mu Y = 0 at a few sample points.
+    ``angle_coordinates`` names the coordinates that are angles on the circle; the
+    description must be 2 pi periodic in each (checked at the same points).
     """
     _check_normalization(normalization)
     coordinate_names = tuple(coordinate_names)
@@ -179,6 +205,8 @@ def make_system(
         pose_coordinates=dict(pose_coordinates or {}),
         description=description,
         translation_symmetries=tuple(translation_symmetries),
+        # (a bare string is passed on for __post_init__ to refuse)
+        angle_coordinates=angle_coordinates if isinstance(angle_coordinates, str) else tuple(angle_coordinates),
     )
     _check_sample_points(system)
     return system
@@ -206,3 +234,28 @@ def _check_sample_points(system: MechanicalSystem) -> None:
                     f"{system.name}: control directions must span ker mu (mu Y = 0), "
                     f"got |mu Y| = {np.max(np.abs(mu @ Y)):.3g} at q={q}"
                 )
+        for i in system.angle_indices:
+            _check_periodic(system, q, i, rng)
+
+
+def _check_periodic(system: MechanicalSystem, q, i: int, rng) -> None:
+    """Every function of the description takes the same values at q and q + 2 pi e_i."""
+    shifted = np.array(q, float)
+    shifted[i] += 2 * np.pi
+    qd = rng.uniform(-1, 1, system.n)
+    u = rng.uniform(-1, 1, system.n_controls)
+    w = np.ones(system.n_controls)
+    parts = [("metric", system.metric, ()), ("potential", system.potential, ()),
+             ("constraints", system.constraints, ()), ("controls", system.controls, ()),
+             ("cost", system.cost, (qd, u, w))]
+    if system.domain is not None:
+        parts.append(("domain", system.domain, ()))
+    for what, fn, args in parts:
+        a = np.asarray(fn(q, *args), float)
+        b = np.asarray(fn(shifted, *args), float)
+        if a.size and np.max(np.abs(a - b)) > 1e-9 * max(1.0, float(np.max(np.abs(a)))):
+            raise InvalidSystem(
+                f"{system.name}: {system.coordinate_names[i]} is declared an angle, but the {what} "
+                f"is not 2 pi periodic in it (differs by {np.max(np.abs(a - b)):.3g} at q={q}); "
+                "declare only coordinates on the circle in angle_coordinates"
+            )

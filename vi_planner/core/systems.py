@@ -52,6 +52,7 @@ def unicycle(m: float = 1.0, J: float = 0.1, normalization: str = "identity") ->
         pose_coordinates={"x": 0, "y": 1, "yaw": 2},
         description="knife edge / differential-drive robot",
         translation_symmetries=(0, 1),
+        angle_coordinates=("theta",),
     )
 
 
@@ -105,6 +106,8 @@ def bicycle(
         # Y_1 carries tan(phi): the description breaks down at |phi| = pi/2.
         domain=lambda q: ca.cos(q[3]),
         domain_description="the steering angle phi must stay within (-pi/2, pi/2), where tan(phi) is finite",
+        # The heading is on the circle; phi is not (its domain is an interval).
+        angle_coordinates=("theta",),
     )
 
 
