@@ -56,3 +56,50 @@ def test_solver_failure_exits_1():
               "--method", "newton")
     assert out.returncode == 1
     assert "vi-planner:" in out.stderr and "solved" not in out.stdout.split(";")[0]
+
+
+# ------------------------------------------------------------------ headings
+
+
+def plan_json(*args):
+    out = run("--system", "unicycle", "--start", "0,0,3.0", "--json", *args)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_a_goal_heading_costs_the_same_whichever_turn_it_is_written_in():
+    import math
+
+    wrapped = plan_json("--goal=-1,0,-3.0")
+    prewrapped = plan_json(f"--goal=-1,0,{-3.0 + 2 * math.pi!r}")  # the same heading, nearest the start
+    assert wrapped["success"] and prewrapped["success"]
+    assert wrapped["cost"] == pytest.approx(prewrapped["cost"], rel=1e-9)
+    assert wrapped["path_q"][-1][2] == pytest.approx(-3.0 + 2 * math.pi, abs=1e-12)
+    assert wrapped["stats"]["goal_wrapped"]["theta"]["turns"] == 1
+    assert "goal_wrapped" not in prewrapped["stats"]
+    # The summary line says so too.
+    out = run("--system", "unicycle", "--start", "0,0,3.0", "--goal=-1,0,-3.0")
+    assert out.returncode == 0 and "goal theta -3 planned as 3.28319" in out.stdout
+
+
+def test_literal_angles_plan_the_goal_heading_as_given():
+    import dataclasses
+
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+
+    literal = plan_json("--goal=-1,0,-3.0", "--literal-angles")
+    nearest = plan_json("--goal=-1,0,-3.0")
+    # The literal reading: the same request for a unicycle whose heading is no angle.
+    system = dataclasses.replace(get_system("unicycle"), angle_coordinates=())
+    ref = Planner(system, 100, PlannerOptions(time_limit=10.0)).solve(
+        BoundaryState([0, 0, 3.0]), BoundaryState([-1, 0, -3.0]), 2.0)
+    assert literal["success"] and ref.success
+    assert literal["cost"] == pytest.approx(ref.cost, rel=1e-9)
+    assert literal["path_q"][-1][2] == -3.0 and "goal_wrapped" not in literal["stats"]
+    assert literal["cost"] > 2 * nearest["cost"]
+
+
+def test_literal_angles_flag_is_documented():
+    out = subprocess.run(CMD + ["--help"], capture_output=True, text=True, timeout=60)
+    text = " ".join(out.stdout.split())  # (argparse wraps the help text)
+    assert "--literal-angles" in text and "whole turns" in text

@@ -46,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--constraint-form", choices=("centred", "forward"), default="centred")
     plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
     plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
+    plan.add_argument("--literal-angles", action="store_true",
+                      help="plan the goal's angle coordinates (the heading theta) exactly as given, for "
+                           "goals that mean whole turns (start 0, goal 6.2832 is one full turn); by "
+                           "default a goal angle is taken modulo 2 pi, the representative nearest the start")
     plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
     plan.add_argument("--plot", metavar="FILE.png", default=None, help="write path and controls")
     rep = sub.add_parser("replay", help="re-solve a logged request and compare (see README)")
@@ -71,6 +75,7 @@ def run_plan(args) -> int:
             BoundaryState(args.start, args.start_velocity),
             BoundaryState(args.goal, args.goal_velocity),
             args.horizon,
+            angles="literal" if args.literal_angles else "nearest",
         )
     except PlanningError as exc:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
@@ -86,6 +91,8 @@ def run_plan(args) -> int:
             f"{result.system}: {result.status}; cost {result.cost:.9g}; {result.iterations} iterations "
             f"({result.method}); {result.solve_time * 1e3:.1f} ms; constraint residual "
             f"{result.constraint_residual:.2e}; stationarity residual {result.stationarity_residual:.2e}"
+            + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
+                      for name, s in result.stats.get("goal_wrapped", {}).items())
         )
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
