@@ -396,3 +396,20 @@ def test_respond_turns_invalid_requests_into_failures(systems):
     out = cv.respond(planner, s, pose(frame="odom"), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert out.values["field"] == "start.header.frame_id" and len(planner.calls) == 1
     assert out.path.header.frame_id == "map" and cv.stamp_to_ns(out.path.header.stamp) == 5 * SEC
+
+
+def test_respond_plans_a_goal_heading_the_short_way_round(systems):
+    # A quaternion carries no turn count: yaw 3.0 to yaw -3.0 is a turn of 0.28 rad.
+    from vi_planner.core import BoundaryState, Planner
+
+    s = systems["unicycle"]
+    planner = Planner(s, 50)
+    out = cv.respond(planner, s, pose(yaw=3.0), pose(-1.0, yaw=-3.0), frame_id="map", horizon=2.0,
+                     now_ns=5 * SEC, warm_start=False)
+    assert out.ok, out.message
+    ref = Planner(s, 50).solve(BoundaryState([0, 0, 3.0]), BoundaryState([-1, 0, 2 * math.pi - 3.0]), 2.0)
+    assert out.values["cost"] == pytest.approx(ref.cost, rel=1e-9)
+    t, xyz, yaw = cv.path_arrays(out.path)
+    assert_allclose(yaw, np.angle(np.exp(1j * ref.path_q[:, 2])), atol=1e-9)
+    assert_allclose(xyz[:, :2], ref.path_q[:, :2], atol=1e-9)
+    assert "planned as" in out.message
