@@ -19,8 +19,6 @@ from vi_planner.core import (
     get_system,
     make_system,
 )
-from vi_planner.core.angles import nearest_goal
-
 TWO_PI = 2 * math.pi
 
 
@@ -165,6 +163,8 @@ def test_make_system_checks_the_angle_coordinates():
 
 
 def test_the_rule_picks_the_nearest_representative_and_the_positive_half_turn():
+    from vi_planner.core.angles import nearest_goal
+
     values = [0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, TWO_PI, 1e3, -1e3, 0.1, -3.1, 3.1]
     pairs = [(s, g) for s in values for g in values + [s + math.pi, s - math.pi]]
     pairs += np.random.default_rng(7).uniform(-50, 50, (2000, 2)).tolist()

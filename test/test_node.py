@@ -277,6 +277,28 @@ def test_odometry_start_begins_moving(planners, ros):
     assert math.atan2(step[1], step[0]) == pytest.approx(th, abs=0.05)
 
 
+def test_goal_heading_is_taken_modulo_two_pi_and_a_replan_across_pi_stays_warm(planners, ros):
+    """A quaternion carries no turn count: yaw 3.0 to yaw -3.0 is a turn of 0.28 rad, and
+    a re-plan from a heading past pi (read as 3.2 - 2 pi) warm-starts from that plan."""
+    from vi_planner.core import BoundaryState, Planner, get_system
+
+    reply = call(planners, "unicycle", make_pose(yaw=3.0), make_pose(-1.0, 0.0, 0.0, -3.0))
+    assert reply.ok, reply.status.message
+    _, xyz, yaw = cv.path_arrays(reply.plan)
+    turned = np.unwrap(yaw)
+    assert turned[-1] - turned[0] == pytest.approx(2 * math.pi - 6.0, abs=1e-6)  # not -6 rad
+    assert np.max(np.abs(turned - 3.0)) <= math.pi
+    assert "theta -3 planned as 3.28319" in reply.status.message
+    ref = Planner(get_system("unicycle"), DEFAULTS["steps"]).solve(
+        BoundaryState([0, 0, 3.0]), BoundaryState([-1, 0, 2 * math.pi - 3.0]), DEFAULTS["horizon"])
+    assert float(reply.values["cost"]) == pytest.approx(ref.cost, rel=1e-6)
+    again = call(planners, "unicycle", make_pose(-0.01, 0.0, 0.0, 3.2), make_pose(-1.0, 0.0, 0.0, -3.0))
+    assert again.ok, again.status.message
+    assert "(newton (warm))" in again.status.message
+    _, _, yaw = cv.path_arrays(again.plan)
+    assert abs(np.unwrap(yaw)[-1] - np.unwrap(yaw)[0]) < 0.2
+
+
 def test_odometry_start_refused_without_or_with_stale_odometry(planners, ros):
     reply = call(planners, "particle", make_pose(frame_id=""), make_pose(1.0))
     assert not reply.ok and reply.plan.poses == []
