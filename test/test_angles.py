@@ -151,8 +151,10 @@ def test_make_system_checks_the_angle_coordinates():
     assert _planar(("theta",)).angle_indices == (1,)
     with pytest.raises(InvalidSystem, match=r"\['heading'\] are not coordinates"):
         _planar(("heading",))
-    with pytest.raises(InvalidSystem, match="sequence of coordinate names"):
-        _planar("theta")
+    for bad in ("theta", 1, (1,)):
+        with pytest.raises(InvalidSystem, match="sequence of coordinate names"):
+            _planar(bad)
+    assert _planar(None).angle_coordinates == _planar([]).angle_coordinates == ()
     with pytest.raises(InvalidSystem, match="unique"):
         _planar(("theta", "theta"))
     # A declared angle in which the description is not 2 pi periodic is no angle.

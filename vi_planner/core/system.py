@@ -64,10 +64,10 @@ class MechanicalSystem:
     angle_coordinates: tuple[str, ...] = ()
 
     def __post_init__(self):
-        names = self.angle_coordinates
-        if isinstance(names, str) or not all(isinstance(a, str) for a in names):
+        names = () if self.angle_coordinates is None else self.angle_coordinates
+        if not isinstance(names, (tuple, list)) or not all(isinstance(a, str) for a in names):
             raise InvalidSystem(
-                f"{self.name}: angle_coordinates must be a sequence of coordinate names, got {names!r}")
+                f"{self.name}: angle_coordinates must be a sequence of coordinate names (a tuple or list), got {names!r}")
         unknown = [a for a in names if a not in self.coordinate_names]
         if unknown:
             raise InvalidSystem(
@@ -205,8 +205,7 @@ def make_system(
         pose_coordinates=dict(pose_coordinates or {}),
         description=description,
         translation_symmetries=tuple(translation_symmetries),
-        # (a bare string is passed on for __post_init__ to refuse)
-        angle_coordinates=angle_coordinates if isinstance(angle_coordinates, str) else tuple(angle_coordinates),
+        angle_coordinates=angle_coordinates,  # (checked by MechanicalSystem)
     )
     _check_sample_points(system)
     return system
