@@ -19,6 +19,7 @@ from vi_planner.core import (
     get_system,
     make_system,
 )
+
 TWO_PI = 2 * math.pi
 
 
@@ -80,7 +81,7 @@ def test_random_plans_turn_at_most_half_a_turn_and_cost_as_the_prewrapped_goal()
         assert res.success and ref.success, (res.message, ref.message)
         assert abs(res.path_q[-1, 2] - res.path_q[0, 2]) <= math.pi + 1e-9
         assert res.cost == pytest.approx(ref.cost, rel=1e-9)
-    assert long_way >= 8  # the draw holds goals written the long way round (12 with this seed)
+    assert long_way >= 8  # the draw holds goals written the long way round (14 with this seed)
 
 
 def test_a_bicycle_goal_written_the_long_way_round_is_solved():

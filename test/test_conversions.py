@@ -409,7 +409,7 @@ def test_respond_plans_a_goal_heading_the_short_way_round(systems):
     assert out.ok, out.message
     ref = Planner(s, 50).solve(BoundaryState([0, 0, 3.0]), BoundaryState([-1, 0, 2 * math.pi - 3.0]), 2.0)
     assert out.values["cost"] == pytest.approx(ref.cost, rel=1e-9)
-    t, xyz, yaw = cv.path_arrays(out.path)
+    _, xyz, yaw = cv.path_arrays(out.path)
     assert_allclose(yaw, np.angle(np.exp(1j * ref.path_q[:, 2])), atol=1e-9)
     assert_allclose(xyz[:, :2], ref.path_q[:, :2], atol=1e-9)
     assert "planned as" in out.message

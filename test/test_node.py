@@ -285,6 +285,7 @@ def test_goal_heading_is_taken_modulo_two_pi_and_a_replan_across_pi_stays_warm(p
     reply = call(planners, "unicycle", make_pose(yaw=3.0), make_pose(-1.0, 0.0, 0.0, -3.0))
     assert reply.ok, reply.status.message
     _, xyz, yaw = cv.path_arrays(reply.plan)
+    assert_allclose(xyz[-1, :2], [-1.0, 0.0], atol=1e-6)
     turned = np.unwrap(yaw)
     assert turned[-1] - turned[0] == pytest.approx(2 * math.pi - 6.0, abs=1e-6)  # not -6 rad
     assert np.max(np.abs(turned - 3.0)) <= math.pi

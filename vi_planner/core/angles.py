@@ -43,7 +43,7 @@ def turns_to_nearest(start: float, goal: float) -> int:
     d = goal - start
     if -math.pi < d <= math.pi:
         return 0
-    k = int(math.ceil((d - math.pi) / TWO_PI))
+    k = math.ceil((d - math.pi) / TWO_PI)
     # (the quotient's rounding can land one turn off next to a half turn)
     r = d - k * TWO_PI
     return k - 1 if r <= -math.pi else k + 1 if r > math.pi else k
@@ -75,7 +75,7 @@ def goal_shifts(coordinate_names, angle_indices, given, planned) -> dict:
             out[coordinate_names[i]] = {
                 "given": float(given[i]),
                 "planned": float(planned[i]),
-                "turns": int(round((planned[i] - given[i]) / TWO_PI)),
+                "turns": round(float(planned[i] - given[i]) / TWO_PI),
             }
     return out
 

@@ -67,7 +67,8 @@ class MechanicalSystem:
         names = () if self.angle_coordinates is None else self.angle_coordinates
         if not isinstance(names, (tuple, list)) or not all(isinstance(a, str) for a in names):
             raise InvalidSystem(
-                f"{self.name}: angle_coordinates must be a sequence of coordinate names (a tuple or list), got {names!r}")
+                f"{self.name}: angle_coordinates must be a sequence of coordinate names (a tuple or list), "
+                f"got {names!r}")
         unknown = [a for a in names if a not in self.coordinate_names]
         if unknown:
             raise InvalidSystem(
