@@ -23,11 +23,13 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- casadi, mcap and mcap-ros2-support have no rosdep keys: install them with
-       pip from requirements.txt (see README, "In a colcon workspace"). -->
+  <!-- rosdep installs these three with pip (keys casadi-pip, mcap-ros2-support, which
+       pulls in mcap, and python3-rosbags-pip); requirements.txt pins the tested casadi. -->
+  <exec_depend>casadi-pip</exec_depend>
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <!-- rosbags (test only): pip, from requirements.txt. -->
+  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
