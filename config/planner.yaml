@@ -1,4 +1,4 @@
-# vi_planner_node parameters: every parameter with its default (see README, "Parameters").
+# vi_planner_node parameters: every parameter with its default (see docs/parameters.md).
 # Use:  vi_planner_node --ros-args --params-file config/planner.yaml
 # Values here are the built-in defaults, so this file changes nothing until you edit it.
 /**/vi_planner:  # any namespace

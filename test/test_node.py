@@ -36,7 +36,7 @@ from vi_planner.ros import conversions as cv
 from vi_planner.runlog import mcap_log
 from vi_planner.ros.client import PlanClient, make_pose
 from vi_planner.ros.qos import LATCHED
-from vi_planner.ros.params import DEFAULTS, PARAMETERS, markdown_table
+from vi_planner.ros.params import DEFAULTS, PARAMETERS
 
 pytestmark = pytest.mark.ros
 
@@ -611,13 +611,6 @@ def test_config_yaml_comments_are_the_descriptions():
     for spec in PARAMETERS:
         (i,) = [k for k, line in enumerate(lines) if line.strip().startswith(f"{spec.name}:")]
         assert lines[i - 1].strip().startswith(f"# {spec.description}"), spec.name
-
-
-def test_readme_parameter_table_matches():
-    readme = ROOT / "README.md"
-    if not readme.exists():
-        pytest.skip("README.md not written yet")
-    assert markdown_table() in readme.read_text(), "regenerate with vi_planner.ros.params.markdown_table()"
 
 
 def test_every_parameter_is_documented():

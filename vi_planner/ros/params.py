@@ -3,7 +3,8 @@
 Each :class:`ParamSpec` row gives name, type, default, description, range or choices and
 whether it is read-only.  Everything else is derived from the table: the ROS parameter
 descriptors, start-up and on-set validation with a one-line reason, the defaults in
-``config/planner.yaml`` (a test keeps the two in sync) and the README table.
+``config/planner.yaml`` and docs/parameters.md (``vi-planner params --yaml`` and
+``--markdown`` print them; tests keep the files in sync).
 
 This module has no rclpy import at module level so that ``vi-planner replay`` and the
 tests can rebuild a planner from logged parameter values without a ROS graph; only
@@ -314,7 +315,7 @@ def descriptor(spec: ParamSpec):
 
 
 def markdown_table(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
-    """The README's parameter table (a test checks the README still matches)."""
+    """The parameter table of docs/parameters.md (``vi-planner params --markdown``)."""
     ros_types = {str: "string", float: "double", int: "integer", bool: "bool"}
     rows = ["| name | type | default | range | read-only | description |", "|---|---|---|---|---|---|"]
     for s in specs:
@@ -327,7 +328,7 @@ def markdown_table(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
 
 
 _CONFIG_HEADER = """\
-# vi_planner_node parameters: every parameter with its default (see README, "Parameters").
+# vi_planner_node parameters: every parameter with its default (see docs/parameters.md).
 # Use:  vi_planner_node --ros-args --params-file config/planner.yaml
 # Values here are the built-in defaults, so this file changes nothing until you edit it.
 /**/vi_planner:  # any namespace
@@ -337,7 +338,7 @@ _CONFIG_HEADER = """\
 
 def config_yaml(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
     """config/planner.yaml: each parameter's default, its description and rule as a comment
-    (regenerate with ``python -c "from vi_planner.ros.params import config_yaml; print(config_yaml(), end='')"``)."""
+    (regenerate with ``vi-planner params --yaml > config/planner.yaml``)."""
     import yaml
 
     lines = [_CONFIG_HEADER.rstrip("\n")]

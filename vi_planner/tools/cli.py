@@ -1,4 +1,5 @@
-"""Command line: ``vi-planner plan ...`` (no ROS needed) and ``vi-planner replay FILE.mcap``."""
+"""Command line: ``vi-planner plan ...`` (no ROS needed), ``vi-planner replay FILE.mcap`` and
+``vi-planner params --markdown`` (the parameter reference, docs/parameters.md)."""
 from __future__ import annotations
 
 import argparse
@@ -48,9 +49,22 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
     plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
     plan.add_argument("--plot", metavar="FILE.png", default=None, help="write path and controls")
-    rep = sub.add_parser("replay", help="re-solve a logged request and compare (see README)")
+    rep = sub.add_parser("replay", help="re-solve a logged request and compare (docs/runlogs.md)")
     rep.add_argument("args", nargs=argparse.REMAINDER)
+    _add_params_command(sub)
     return parser
+
+
+def _add_params_command(sub) -> None:
+    """``vi-planner params``: listed here for ``--help``; run by :func:`run_params`."""
+    params = sub.add_parser("params", help="print the node's parameter table (docs/parameters.md)")
+    params.add_argument("args", nargs=argparse.REMAINDER, help="--markdown (default) or --yaml")
+
+
+def run_params(argv: list[str]) -> int:
+    from .params_doc import main as params_main
+
+    return params_main(argv)
 
 
 def run_plan(args) -> int:
@@ -99,6 +113,8 @@ def main(argv=None) -> int:
         from .replay import main as replay_main
 
         return replay_main(argv[1:])
+    if argv[:1] == ["params"]:
+        return run_params(argv[1:])
     args = build_parser().parse_args(argv)
     return run_plan(args)
 
