@@ -11,20 +11,19 @@ planner's own ``DiscreteModel.Lbar`` and ``DiscreteModel.Phi`` CasADi functions,
 centred boundary treatment of the core), written the way a CasADi user would write it
 first: a fresh :class:`casadi.Opti` problem is built for every request and handed to
 IPOPT (MUMPS, exact Hessian).  Building the NLP, its derivative functions and the IPOPT
-instance is therefore part of every solve, which is what the issue measured at about
-90 ms for N = 100.
+instance is therefore part of every solve.
 
 Problem (identical to :class:`vi_planner.core.Planner` with the default options):
 
 - grid h = T/(N-1); fixed boundary pairs centred on the boundary times,
-  q_0, q_1 = p0 -/+ h v0/2 and q_N-1, q_N = pT -/+ h vT/2 (math notes sec. 4);
+  q_0, q_1 = p0 -/+ h v0/2 and q_N-1, q_N = pT -/+ h vT/2 (docs/core.md, "Grid");
 - unknowns q_2 .. q_N-2;
 - cost  h sum_{k=1}^{N-1} Lbar_d(q_k-1, q_k, q_k+1)  (a midpoint rule over [0, T]);
 - constraints Phi_d(q_k-1, q_k, q_k+1) = 0, k = 1 .. N-1 (centred form of sec. 3.2).
 
-Two courtesies keep the baseline from failing for reasons the notes already warn about
-(sec. 4, "Conditioning"): IPOPT sees the objective scaled by h (h^2 sum Lbar, the same
-scaling the core's IPOPT backend uses) and the constraints scaled by h, and the initial
+Two courtesies keep the baseline from failing for known reasons (the h^-4 factors of the
+action, see vi_planner/core/discrete.py, "Scaling"): IPOPT sees the objective scaled by h
+(h^2 sum Lbar, the same scaling the core's IPOPT backend uses) and the constraints scaled by h, and the initial
 guess is a cubic Hermite interpolation of the boundary data with a smooth bump added, so
 that the linearised constraints are not degenerate (a straight rest-to-rest line is a
 critical point of the constraint map, e.g. for the unicycle's sideways parking).  The

@@ -67,7 +67,7 @@ def test_particle_trajectory_converges_at_second_order(references):
 
 
 def test_forward_boundary_pairs_are_only_first_order(references):
-    """math notes sec. 4: q0 = p0, q1 = p0 + h v0 with h = T/N costs an order."""
+    """q0 = p0, q1 = p0 + h v0 with h = T/N costs an order (docs/core.md, "Grid")."""
     ref = references["particle"]
     errs = [abs(r.cost - ref.cost) for r in plans("particle", (50, 100, 200), boundary="forward")]
     obs = orders(errs)
