@@ -61,7 +61,7 @@ def test_yaw_quaternion_round_trip(yaw):
 
 
 def test_non_unit_quaternion_is_refused():
-    """A forgotten normalisation is bad input (issue 5), not silently rescaled."""
+    """A forgotten normalisation is bad input, not silently rescaled."""
     q = cv.quaternion_from_yaw(0.8)
     with pytest.raises(InvalidRequest) as err:
         cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w), "goal.pose.orientation")
