@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "test"))
 TOL = 1e-8
 
 
-#: The issue's problems.  Rest to rest; q0, qT, horizon T.
+#: The benchmark problems.  Rest to rest; q0, qT, horizon T.
 PROBLEMS = {
     "particle": {"q0": [0.0, 0.0, 0.0], "qT": [1.0, 0.5, 0.8], "T": 2.0,
                  "label": "particle (0,0,0)->(1,0.5,0.8), T=2"},

@@ -1,4 +1,4 @@
-"""The run's targets (the issue's numbers against this run's medians) and its output:
+"""The run's targets (the performance targets against this run's medians) and its output:
 the Markdown table, the plots and the JSON."""
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ module each (``common.py`` holds the problems and helpers, ``report.py`` the out
 1. (``solver_scaling.py``) vi_planner's solver, N = 25 ... 2000: cold (``warm_start=False``) and warm-started
    replanning (goal moved by 1 % of the start-goal distance); time, iterations, cost.
    Also the core's own IPOPT backend (``method="ipopt"``: the same NLP built once with
-   the boundary data as parameters, the issue's "11 ms" approach).
+   the boundary data as parameters).
 2. Baseline A: the same discrete problem rebuilt per call with casadi.Opti + IPOPT.
 3. (``accuracy.py``) Baseline B: RK4 multiple shooting of the continuous problem, piecewise-constant
    controls, IPOPT, NLP built once (``study.reference.RK4ShootingBaseline``).
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     res: dict = {
-        "suite": "vi_planner benchmarks (issue 4)",
+        "suite": "vi_planner benchmarks",
         "quick": bool(args.quick),
         "command": "benchmarks/run.py" + (" --quick" if args.quick else "") + (" --no-node" if args.no_node else ""),
         "environment": environment(),

@@ -1,4 +1,4 @@
-"""General NLP solvers on vi_planner's own discrete problem, built once (issue 4's ideas).
+"""General NLP solvers on vi_planner's own discrete problem, built once.
 
     .venv/bin/python benchmarks/solvers.py            # N = 100 and 1000, ~1 min
     .venv/bin/python benchmarks/solvers.py --quick    # N = 25, a few seconds
