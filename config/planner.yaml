@@ -47,3 +47,5 @@
     odom_topic: "odom"
     # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]
     odom_max_age: 1.0
+    # how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped further ahead is refused (clocks that disagree, or use_sim_time set on one side only); in [0, 60]
+    odom_future_tolerance: 0.1

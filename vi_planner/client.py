@@ -10,8 +10,13 @@ Exit code 0 when a plan came back, 1 when the planner refused or failed (the rea
 printed), 2 when the node could not be reached.
 
 :class:`PlanClient` is the reusable part (also used by scripts/make_test_logs.py): it
-calls the service and pairs the response with the latched ``~/status``, ``~/path`` and
-``~/controls`` messages of the same request (same plan start stamp).
+calls the service and pairs the response with the ``~/status``, ``~/path`` and
+``~/controls`` messages of the same request by the key the status carries (the
+request's sequence number and digests; see :mod:`vi_planner.pairing`).  Several
+callers may use the node at once, with the same stamps.
+
+Arguments are checked before anything is sent: a bad one is one line on stderr and
+exit code 2.
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ import argparse
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import rclpy
@@ -29,16 +35,18 @@ from nav_msgs.srv import GetPlan
 from rclpy.executors import SingleThreadedExecutor
 from trajectory_msgs.msg import JointTrajectory
 
+from vi_planner import pairing, rclpy_compat
 from vi_planner.conversions import (
+    HORIZON_RANGE,
     controls_arrays,
     ns_to_stamp,
     path_arrays,
     quaternion_from_yaw,
-    stamp_to_ns,
     status_level,
     status_values,
 )
-from vi_planner.qos import LATCHED, SERVICE_QOS
+from vi_planner.pairing import AmbiguousReply, PairingError  # noqa: F401  (re-exported)
+from vi_planner.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 
 
 @dataclass
@@ -59,20 +67,45 @@ class Reply:
 
 
 class PlanClient:
-    """Calls ``<node>/plan`` and collects the matching latched topic messages."""
+    """Calls ``<node>/plan`` and collects the matching ``~/status``, ``~/path`` and
+    ``~/controls`` messages (pairing rules: :mod:`vi_planner.pairing`)."""
+
+    #: Messages of each topic kept by the client: enough for the answers to other
+    #: callers that arrive between a call and its own status.
+    KEEP = {"status": 4 * STATUS_HISTORY.depth, "path": 4 * PLAN_HISTORY.depth,
+            "controls": 4 * PLAN_HISTORY.depth}
 
     def __init__(self, node, planner: str = "/vi_planner"):
         self.node = node
         self.planner = planner.rstrip("/")
         self.client = node.create_client(GetPlan, f"{self.planner}/plan", qos_profile=SERVICE_QOS)
-        self._status: list[DiagnosticStatus] = []
-        self._paths: list[Path] = []
-        self._controls: list[JointTrajectory] = []
-        node.create_subscription(DiagnosticStatus, f"{self.planner}/status", self._status.append, LATCHED)
-        node.create_subscription(Path, f"{self.planner}/path", self._paths.append, LATCHED)
-        node.create_subscription(JointTrajectory, f"{self.planner}/controls", self._controls.append, LATCHED)
+        self._status: deque[DiagnosticStatus] = deque(maxlen=self.KEEP["status"])
+        self._paths: deque[Path] = deque(maxlen=self.KEEP["path"])
+        self._controls: deque[JointTrajectory] = deque(maxlen=self.KEEP["controls"])
+        # Messages of each topic received so far (the deques keep the newest).
+        self._arrived = {"status": 0, "path": 0, "controls": 0}
+        for kind, msg_type, box, qos in (("status", DiagnosticStatus, self._status, STATUS_HISTORY),
+                                         ("path", Path, self._paths, PLAN_HISTORY),
+                                         ("controls", JointTrajectory, self._controls, PLAN_HISTORY)):
+            node.create_subscription(msg_type, f"{self.planner}/{kind}", self._receiver(kind, box), qos)
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(node)
+
+    def _receiver(self, kind, box):
+        def receive(msg):
+            box.append(msg)
+            self._arrived[kind] += 1
+        return receive
+
+    def _since(self, kind: str, box: deque, first: int) -> list:
+        """Messages of ``kind`` that arrived after the first ``first``; PairingError if
+        some of them were dropped already (more arrived than the client keeps)."""
+        new = self._arrived[kind] - first
+        if new > len(box):
+            raise PairingError(
+                f"more than {box.maxlen} {self.planner}/{kind} messages arrived during one call; "
+                "cannot tell whether this request's was among the dropped ones")
+        return list(box)[len(box) - new:] if new else []
 
     def wait_for_service(self, timeout: float, settle: float = 0.5) -> bool:
         """True once the service is available, plus ``settle`` seconds.
@@ -91,10 +124,17 @@ class PlanClient:
         return False
 
     def plan(self, start: PoseStamped, goal: PoseStamped, timeout: float = 30.0) -> Reply:
-        """Call the service; raise TimeoutError naming what did not arrive."""
-        seen = {status_values(s).get("request_id") for s in self._status}
+        """Call the service and pair the answer with its topic messages.
+
+        Raises TimeoutError naming what did not arrive, :class:`AmbiguousReply` when
+        more than one status matches the request's key, :class:`PairingError` when the
+        pairing cannot be made (see :mod:`vi_planner.pairing`)."""
+        request = GetPlan.Request(start=start, goal=goal)
+        req_digest = pairing.request_digest(request)
+        # Only messages that arrive after the request is sent can belong to it.
+        first = dict(self._arrived)
         t0 = time.monotonic()
-        future = self.client.call_async(GetPlan.Request(start=start, goal=goal))
+        future, sequence = rclpy_compat.call_async_with_sequence_number(self.client, request)
         # spin_once, not spin_until_future_complete: in this rclpy (Jazzy 7.1) each
         # spin_until_future_complete call leaves finished tasks in the executor, and
         # every later call walks them, so a long-lived client slowed down per call.
@@ -105,25 +145,43 @@ class PlanClient:
             raise TimeoutError(f"no response from {self.planner}/plan within {timeout:g} s")
         round_trip = time.monotonic() - t0
         plan = future.result().plan
-        stamp = stamp_to_ns(plan.header.stamp)
+        plan_digest = pairing.message_digest(plan)
 
         # The node publishes the topics right after the response (once the run log is
-        # written), on their own connections; match them to this request by the plan's
-        # start stamp.
-        def find(msgs, key):
-            return next((m for m in reversed(msgs) if key(m)), None)
+        # written), on their own connections.
+        digests: dict[int, str] = {}  # id(message) -> digest, computed once per message
+
+        def find(kind, box, digest):
+            for m in self._since(kind, box, first[kind]):
+                if id(m) not in digests:
+                    digests[id(m)] = pairing.message_digest(m)
+                if digests[id(m)] == digest:
+                    return m
+            return None
 
         deadline = time.monotonic() + 5.0
         while True:
-            status = find(self._status, lambda s: status_values(s).get("plan_start_ns") == str(stamp)
-                          and status_values(s).get("request_id") not in seen)
-            path = find(self._paths, lambda p: stamp_to_ns(p.header.stamp) == stamp)
-            controls = find(self._controls, lambda c: stamp_to_ns(c.header.stamp) == stamp)
+            statuses = pairing.matching_statuses(
+                self._since("status", self._status, first["status"]), sequence, req_digest, plan_digest)
+            if len(statuses) > 1:
+                raise AmbiguousReply(
+                    f"{len(statuses)} statuses on {self.planner}/status match this request "
+                    f"(request_sequence {sequence}, request_digest {req_digest}, path_digest "
+                    f"{plan_digest}): another caller sent the same request as its call number "
+                    f"{sequence} and got the same plan; its request_id "
+                    f"{', '.join(status_values(s).get('request_id', '?') for s in statuses)}")
+            status = statuses[0] if statuses else None
+            path = controls = None
+            if status is not None:
+                v = status_values(status)
+                path = find("path", self._paths, v.get(pairing.PATH_DIGEST))
+                controls = find("controls", self._controls, v.get(pairing.CONTROLS_DIGEST))
             if status is not None and path is not None and controls is not None:
                 return Reply(plan, status, path, controls, round_trip)
             if time.monotonic() > deadline:
                 missing = [n for n, m in (("status", status), ("path", path), ("controls", controls)) if m is None]
-                raise TimeoutError(f"response arrived but no matching {', '.join(missing)} on {self.planner}/*")
+                raise TimeoutError(f"response arrived but no matching {', '.join(missing)} on {self.planner}/* "
+                                   f"(request_sequence {sequence}, request_digest {req_digest})")
             self.executor.spin_once(timeout_sec=0.05)
 
     def destroy(self) -> None:
@@ -175,16 +233,43 @@ def summary(reply: Reply) -> str:
     return "\n".join(lines)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line on stderr (exit code 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def check_arguments(args) -> str | None:
+    """The first thing wrong with the parsed arguments, as one line; None if fine."""
+    lo, hi = HORIZON_RANGE
+    if args.horizon is not None and not (math.isfinite(args.horizon) and lo <= args.horizon <= hi):
+        return f"--horizon: must be a number of seconds in [{lo:g}, {hi:g}] (the node's horizon range), got {args.horizon!r}"
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        return f"--timeout: must be a positive number of seconds, got {args.timeout!r}"
+    for flag, values in (("--start", args.start), ("--goal", args.goal)):
+        for name, value in zip(("X", "Y", "Z", "YAW"), values):
+            if not math.isfinite(value):
+                return f"{flag}: {name} must be a finite number, got {value!r}"
+    return None
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m vi_planner.client", description=__doc__.split("\n\n")[0])
+    ap = _Parser(prog="python -m vi_planner.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))
     ap.add_argument("--goal", nargs=4, type=float, default=[1.0, 0.5, 0.8, 0.8], metavar=("X", "Y", "Z", "YAW"))
     ap.add_argument("--frame", default="map", help="frame_id of both poses (default map)")
-    ap.add_argument("--horizon", type=float, help="stamp the poses now and now+HORIZON (else the node's horizon)")
+    ap.add_argument("--horizon", type=float,
+                    help=f"stamp the poses now and now+HORIZON, HORIZON in [{HORIZON_RANGE[0]:g}, "
+                         f"{HORIZON_RANGE[1]:g}] s (else the node's horizon)")
     ap.add_argument("--from-odometry", action="store_true", help="empty start frame: start from odometry")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the service (default 30)")
     args = ap.parse_args(argv)
+    problem = check_arguments(args)
+    if problem is not None:
+        print(f"{ap.prog}: error: {problem}", file=sys.stderr)
+        return 2
 
     rclpy.init()
     node = None
@@ -196,13 +281,14 @@ def main(argv=None) -> int:
             print(f"vi_planner client: {args.planner}/plan not available after {args.timeout:g} s "
                   "(is the node running, with the same ROS_DOMAIN_ID?)", file=sys.stderr)
             return 2
-        now = node.get_clock().now().nanoseconds if args.horizon else 0
+        stamped = args.horizon is not None
+        now = node.get_clock().now().nanoseconds if stamped else 0
         start = make_pose(*args.start, frame_id="" if args.from_odometry else args.frame, stamp_ns=now)
         goal = make_pose(*args.goal, frame_id=args.frame,
-                         stamp_ns=now + int(args.horizon * 1e9) if args.horizon else 0)
+                         stamp_ns=now + round(args.horizon * 1e9) if stamped else 0)
         try:
             reply = client.plan(start, goal, timeout=args.timeout)
-        except TimeoutError as exc:
+        except (TimeoutError, PairingError) as exc:
             print(f"vi_planner client: {exc}", file=sys.stderr)
             return 2
         print(summary(reply))

@@ -11,8 +11,14 @@ interface live here, so the node and ``vi-planner replay`` apply exactly the sam
 - an empty ``start.header.frame_id`` means "start from the robot's current state": the
   latest odometry, pose and twist, refused when missing or older than ``odom_max_age``;
 - poses (and odometry) in a frame other than ``frame_id`` are refused (no TF lookup);
+- stamps are ``builtin_interfaces/Time`` values: ``sec`` >= 0 and ``nanosec`` below
+  1e9 (a time since the epoch, normalised), else refused naming the field;
 - both stamps set: the horizon is their difference, refused unless the goal's is later
   and the difference is within :data:`HORIZON_RANGE`; otherwise the horizon parameter;
+- odometry stamped more than ``odom_future_tolerance`` ahead of the node's clock is
+  refused (clocks that disagree, or use_sim_time set on one side only);
+- a node clock that reads 0 (use_sim_time true and no ``/clock`` message yet) refuses
+  every request: plans would be stamped 0 and odometry ages meaningless;
 - orientations (where the system has a heading) must be unit quaternions.
 
 Outbound: a core ``PlanResult`` becomes ``nav_msgs/Path``, ``trajectory_msgs/
@@ -40,6 +46,24 @@ from vi_planner.core.result import INVALID_REQUEST
 def stamp_to_ns(stamp: Any) -> int:
     """builtin_interfaces/Time (or anything with sec, nanosec) -> integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def check_stamp(stamp: Any, field: str) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds, or :class:`InvalidRequest`
+    naming ``field.sec`` / ``field.nanosec``: a stamp is a time since the epoch
+    (``sec`` >= 0) in normalised form (``nanosec`` < 1e9)."""
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0:
+        raise InvalidRequest(
+            f"{field}.sec",
+            f"is {sec}; a stamp is a time since the epoch and cannot be negative (0 means unset)",
+        )
+    if not 0 <= nanosec < 1_000_000_000:
+        raise InvalidRequest(
+            f"{field}.nanosec",
+            f"is {nanosec}, must be below 1000000000; carry whole seconds into {field}.sec",
+        )
+    return sec * 1_000_000_000 + nanosec
 
 
 def ns_to_stamp(ns: int):
@@ -161,6 +185,9 @@ def state_from_odometry(system: Any, odom: Any, field: str = "start") -> tuple[n
 
 #: Plan durations accepted [s], from the horizon parameter or from the stamps.
 HORIZON_RANGE = (1e-3, 3600.0)
+#: Default of the odom_future_tolerance parameter [s]: how far ahead of the node's clock
+#: an odometry stamp may be (clock offset between two machines, stamping jitter).
+ODOM_FUTURE_TOLERANCE = 0.1
 
 
 @dataclass(frozen=True)
@@ -206,6 +233,7 @@ def plan_request(
     odometry_received_ns: int | None = None,
     odom_max_age: float = math.inf,
     odom_topic: str = "odom",
+    odom_future_tolerance: float = ODOM_FUTURE_TOLERANCE,
 ) -> PlanRequest:
     """Apply the node's request rules (module docstring) to GetPlan's start and goal.
 
@@ -213,6 +241,14 @@ def plan_request(
     ``now_ns`` minus its header stamp (the receive time if the stamp is zero).
     Raises :class:`InvalidRequest` with the offending field and what to do.
     """
+    if int(now_ns) <= 0:
+        raise InvalidRequest(
+            "clock",
+            f"the node's clock reads {int(now_ns)}: use_sim_time is true and no /clock message has "
+            "arrived; publish /clock (the simulator), or run the node with use_sim_time false",
+        )
+    t_start = check_stamp(start.header.stamp, "start.header.stamp")
+    t_goal = check_stamp(goal.header.stamp, "goal.header.stamp")
     _check_frame(str(goal.header.frame_id), frame_id, "goal.header.frame_id")
     q_goal = configuration_from_pose(system, goal.pose, "goal.pose")
     if str(start.header.frame_id) == "":
@@ -223,9 +259,17 @@ def plan_request(
                 f"nav_msgs/Odometry has arrived on {odom_topic}; publish odometry or give a "
                 f"start pose in {frame_id!r}",
             )
-        stamp_ns = stamp_to_ns(odometry.header.stamp)
+        stamp_ns = check_stamp(odometry.header.stamp, "odometry.header.stamp")
         reference = stamp_ns if stamp_ns else (odometry_received_ns or 0)
         age = (now_ns - reference) * 1e-9
+        if -age > odom_future_tolerance:
+            raise InvalidRequest(
+                "odometry.header.stamp",
+                f"latest odometry on {odom_topic} is stamped {-age:.3g} s ahead of the node's clock, "
+                f"more than odom_future_tolerance={odom_future_tolerance:g} s; check that the "
+                "odometry publisher's clock and the node's agree (NTP/chrony) and that use_sim_time "
+                "is the same for both",
+            )
         if age > odom_max_age:
             raise InvalidRequest(
                 "start",
@@ -239,7 +283,6 @@ def plan_request(
         _check_frame(str(start.header.frame_id), frame_id, "start.header.frame_id")
         q0, v0 = configuration_from_pose(system, start.pose, "start.pose"), np.zeros(system.n)
         start_source = "pose"
-    t_start, t_goal = stamp_to_ns(start.header.stamp), stamp_to_ns(goal.header.stamp)
     if t_start > 0 and t_goal > 0:
         T, horizon_source = (t_goal - t_start) * 1e-9, "stamps"
         lo, hi = HORIZON_RANGE
@@ -513,6 +556,7 @@ def respond(
     odometry_received_ns: int | None = None,
     odom_max_age: float = math.inf,
     odom_topic: str = "odom",
+    odom_future_tolerance: float = ODOM_FUTURE_TOLERANCE,
     warm_start: bool = True,
 ) -> Outcome:
     """One GetPlan request end to end: messages in, core solve, messages out.
@@ -525,14 +569,17 @@ def respond(
     values: dict[str, Any] = {k: "" for k in STATUS_KEYS}
     values["system"] = system.name
     values["steps"] = getattr(planner, "steps", "")
-    t_start = stamp_to_ns(start.header.stamp)
+    try:
+        t_start = check_stamp(start.header.stamp, "start.header.stamp")
+    except InvalidRequest:  # refused below; the empty answer is stamped now
+        t_start = 0
     fallback_start_ns = t_start if t_start > 0 else int(now_ns)
     request = None
     try:
         request = plan_request(
             system, start, goal, frame_id=frame_id, horizon=horizon, now_ns=now_ns,
             odometry=odometry, odometry_received_ns=odometry_received_ns,
-            odom_max_age=odom_max_age, odom_topic=odom_topic,
+            odom_max_age=odom_max_age, odom_topic=odom_topic, odom_future_tolerance=odom_future_tolerance,
         )
         values.update(
             start_source=request.start_source, horizon=float(request.horizon),

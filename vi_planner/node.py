@@ -51,7 +51,7 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
-from vi_planner import conversions, mcap_log
+from vi_planner import conversions, mcap_log, pairing, rclpy_compat
 from vi_planner.core import InvalidRequest
 from vi_planner.params import (
     NODE_NAME,
@@ -62,7 +62,7 @@ from vi_planner.params import (
     check_all,
     descriptor,
 )
-from vi_planner.qos import LATCHED, SERVICE_QOS
+from vi_planner.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0
@@ -126,9 +126,9 @@ class PlannerNode(Node):
         self._odom_received_ns = None
         self._odom_count = 0
 
-        self._path_pub = self.create_publisher(PathMsg, "~/path", LATCHED)
-        self._controls_pub = self.create_publisher(JointTrajectory, "~/controls", LATCHED)
-        self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", LATCHED)
+        self._path_pub = self.create_publisher(PathMsg, "~/path", PLAN_HISTORY)
+        self._controls_pub = self.create_publisher(JointTrajectory, "~/controls", PLAN_HISTORY)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", STATUS_HISTORY)
         # Best effort matches both reliable and best-effort odometry publishers, and only
         # the latest message matters.
         self._odom_sub = self.create_subscription(
@@ -277,6 +277,7 @@ class PlannerNode(Node):
                     frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
                     odometry=odom, odometry_received_ns=odom_received_ns,
                     odom_max_age=values["odom_max_age"], odom_topic=self._names["odom"],
+                    odom_future_tolerance=values["odom_future_tolerance"],
                     warm_start=values["warm_start"],
                 )
             except Exception as exc:  # a bug must cost one request, not the node
@@ -287,10 +288,14 @@ class PlannerNode(Node):
         outcome.values.update(
             request_id=request_id, mcap_file=str(log_path), log_error="",
             odometry_during_plan=odom_during_plan,
+            # The pairing key (vi_planner.pairing): the sequence number is filled in by
+            # _send_response, from the request header; the digests by _after_response.
+            **{key: "" for key in pairing.KEYS},
         )
+        outcome.values[pairing.REQUEST_DIGEST] = pairing.request_digest(request)
         callback_ms = (time.time_ns() - received_ns) * 1e-6
         sent = threading.Event()
-        self._response_sent = sent
+        self._response_sent = (sent, outcome.values)
         # The run log, publishing and the node's log line come after the response (the
         # background thread waits for the gate `sent`), off the caller's path.
         # Blocks while log_queue_size jobs are waiting: back-pressure.
@@ -313,11 +318,14 @@ class PlannerNode(Node):
         (SIGINT) while queued requests are finished."""
         done_ns = time.time_ns()
         names = self._names
-        status = outcome.status_msg(name=names["node"])
         # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
-        # expects) and the same bytes are logged and published.
+        # expects) and the same bytes are logged, published and digested for the status.
         encoded = {key: mcap_log.encode(msg) for key, msg in
-                   (("path", outcome.path), ("controls", outcome.controls), ("status", status))}
+                   (("path", outcome.path), ("controls", outcome.controls))}
+        outcome.values[pairing.PATH_DIGEST] = pairing.message_digest(outcome.path, encoded["path"])
+        outcome.values[pairing.CONTROLS_DIGEST] = pairing.message_digest(outcome.controls, encoded["controls"])
+        status = outcome.status_msg(name=names["node"])
+        encoded["status"] = mcap_log.encode(status)
         writer = None
         try:
             writer = mcap_log.RunLogWriter(log_path)
@@ -410,8 +418,13 @@ class PlannerNode(Node):
                 time.sleep(0.02)
         finally:
             self._last_response = time.monotonic()
-            sent, self._response_sent = self._response_sent, None
-            if sent is not None:
+            pending, self._response_sent = self._response_sent, None
+            if pending is not None:
+                sent, values = pending
+                try:
+                    values[pairing.REQUEST_SEQUENCE] = rclpy_compat.request_sequence_number(header)
+                except rclpy_compat.UnsupportedRclpy as exc:  # callers then cannot pair: say why
+                    self.get_logger().error(f"status without request_sequence: {exc}")
                 sent.set()
 
     def finish_logs(self, timeout: float) -> bool:

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
-from vi_planner.conversions import HORIZON_RANGE
+from vi_planner.conversions import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
 from vi_planner.core.solver import METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
@@ -175,6 +175,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "odom_max_age", float, 1.0,
         "oldest odometry accepted as a start state [s] (age = now - header.stamp)",
         min=0.0, max=3600.0,
+    ),
+    ParamSpec(
+        "odom_future_tolerance", float, ODOM_FUTURE_TOLERANCE,
+        "how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped "
+        "further ahead is refused (clocks that disagree, or use_sim_time set on one side only)",
+        min=0.0, max=60.0,
     ),
 )
 

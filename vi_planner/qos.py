@@ -1,7 +1,17 @@
 """The QoS profiles of vi_planner's ROS interface, for the node and for its callers.
 
-``LATCHED`` is the profile of ``~/path``, ``~/controls`` and ``~/status``: a subscriber
-that joins late still gets the last plan.
+``STATUS_HISTORY`` (``~/status``) and ``PLAN_HISTORY`` (``~/path``, ``~/controls``) are
+the node's publishers: RELIABLE, TRANSIENT_LOCAL, KEEP_LAST with a history of
+:data:`STATUS_DEPTH` and :data:`PLAN_DEPTH` messages.  Several callers use the node at
+once and each one picks its own messages out of these topics
+(:mod:`vi_planner.pairing`); with a history of one, a message still on its way to a
+slow caller was replaced by the next caller's, and a caller that joins late still gets
+the recent ones.  Callers that pair (:class:`vi_planner.client.PlanClient`) subscribe
+with the same profiles.
+
+``LATCHED`` is the same but depth 1: for a subscriber that only wants the last plan
+(``ros2 topic echo``, RViz).  It matches the node's publishers (depth is not part of
+QoS matching), and a late joiner gets the newest message only.
 
 ``SERVICE_QOS`` is the services' default profile with a history of 100 instead of 10,
 and is meant for both ends of ``~/plan``:
@@ -18,10 +28,22 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+#: Statuses the node keeps for callers (small messages: about 1 kB each).
+STATUS_DEPTH = 100
+#: Paths and controls the node keeps (a path is about 90 bytes per pose).
+PLAN_DEPTH = 16
+
+
+def _latched(depth: int) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+
+STATUS_HISTORY = _latched(STATUS_DEPTH)
+PLAN_HISTORY = _latched(PLAN_DEPTH)
+LATCHED = _latched(1)
 
 SERVICE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,

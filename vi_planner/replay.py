@@ -77,6 +77,7 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
         odometry=odoms[-1].message if odoms else None,
         odometry_received_ns=_int_or_none(req.get("odometry_received_ns")),
         odom_max_age=values["odom_max_age"], odom_topic=req.get("odom_topic", values["odom_topic"]),
+        odom_future_tolerance=values["odom_future_tolerance"],
         warm_start=False,
     )
 
