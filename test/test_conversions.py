@@ -224,6 +224,83 @@ def test_odometry_in_another_frame_is_refused(systems):
     assert err.value.field == "odometry.header.frame_id"
 
 
+def stamped(sec, nanosec, **kw):
+    p = pose(**kw)
+    p.header.stamp = Time(sec=sec, nanosec=nanosec)
+    return p
+
+
+@pytest.mark.parametrize("which, sec, nanosec, field, message", [
+    # start -5 s, goal +5 s: used to fall back on the horizon parameter and solve.
+    ("start", -5, 0, "start.header.stamp.sec",
+     "is -5; a stamp is a time since the epoch and cannot be negative (0 means unset)"),
+    ("goal", -1, 999_999_999, "goal.header.stamp.sec",
+     "is -1; a stamp is a time since the epoch and cannot be negative (0 means unset)"),
+    # nanosec 1.5e9 with sec 0 used to give T = 1.5 s from the stamps.
+    ("goal", 0, 1_500_000_000, "goal.header.stamp.nanosec",
+     "is 1500000000, must be below 1000000000; carry whole seconds into goal.header.stamp.sec"),
+    ("start", 50, 1_000_000_000, "start.header.stamp.nanosec",
+     "is 1000000000, must be below 1000000000; carry whole seconds into start.header.stamp.sec"),
+])
+def test_stamps_out_of_range_are_refused_naming_the_field(systems, which, sec, nanosec, field, message):
+    good = {"start": pose(stamp_ns=5 * SEC), "goal": pose(1.0, stamp_ns=55 * SEC)}
+    good[which] = stamped(sec, nanosec, x=1.0 if which == "goal" else 0.0)
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], good["start"], good["goal"])
+    assert err.value.field == field and str(err.value) == f"{field}: {message}"
+
+
+def test_the_largest_valid_nanosec_is_accepted(systems):
+    r = request(systems["particle"], stamped(50, 999_999_999), pose(1.0, stamp_ns=52 * SEC))
+    assert r.horizon == pytest.approx(1.000000001, abs=1e-15) and r.horizon_source == "stamps"
+
+
+def test_odometry_stamp_out_of_range_is_refused(systems):
+    odom = odometry(stamp_ns=0)
+    odom.header.stamp = Time(sec=99, nanosec=2_000_000_000)
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=5.0)
+    assert err.value.field == "odometry.header.stamp.nanosec"
+
+
+@pytest.mark.parametrize("ahead", [3600.0, 5.0, 0.11])
+def test_odometry_from_the_future_is_refused_with_the_reason(systems, ahead):
+    """An hour ahead used to be accepted (negative age is never too old)."""
+    odom = odometry(stamp_ns=100 * SEC + round(ahead * SEC))
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=1.0,
+                odom_topic="/robot/odom", odom_future_tolerance=0.1)
+    assert err.value.field == "odometry.header.stamp"
+    assert str(err.value) == (
+        f"odometry.header.stamp: latest odometry on /robot/odom is stamped {ahead:.3g} s ahead of the "
+        "node's clock, more than odom_future_tolerance=0.1 s; check that the odometry publisher's clock "
+        "and the node's agree (NTP/chrony) and that use_sim_time is the same for both")
+
+
+@pytest.mark.parametrize("ahead, tolerance", [(0.09, 0.1), (0.1, 0.1), (2.0, 2.5)])
+def test_odometry_slightly_ahead_within_the_tolerance_is_used(systems, ahead, tolerance):
+    odom = odometry(0.2, stamp_ns=100 * SEC + round(ahead * SEC))
+    r = request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=1.0,
+                odom_future_tolerance=tolerance)
+    assert r.start_source == "odometry" and r.start.q[0] == 0.2
+
+
+def test_the_default_future_tolerance_is_the_parameters_default(systems):
+    from vi_planner.params import DEFAULTS
+
+    assert DEFAULTS["odom_future_tolerance"] == cv.ODOM_FUTURE_TOLERANCE == 0.1
+    with pytest.raises(InvalidRequest):  # default of plan_request: the same 0.1 s
+        request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odometry(stamp_ns=100 * SEC + SEC // 5))
+
+
+def test_a_clock_at_zero_refuses_every_request(systems):
+    """use_sim_time true and no /clock yet: the node's clock reads 0."""
+    with pytest.raises(InvalidRequest) as err:
+        request(systems["particle"], pose(), pose(1.0), now_ns=0)
+    assert err.value.field == "clock"
+    assert "use_sim_time is true and no /clock message has arrived" in str(err.value)
+
+
 # ------------------------------------------------------------------ results
 
 
