@@ -556,12 +556,14 @@ def test_a_response_fast_dds_could_not_send_is_sent_again():
         if len(calls) < 3:
             warnings.warn("failed to send response (timeout): client will not receive response", RuntimeWarning)
 
-    gate = threading.Event()
+    gate, values = threading.Event(), {}
+    header = SimpleNamespace(sequence_number=7)  # as rmw_request_id_t
     logger = SimpleNamespace(warning=logged.append, error=logged.append)
-    fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=gate, get_logger=lambda: logger,
+    fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=(gate, values), get_logger=lambda: logger,
                            _last_response=None)
-    PlannerNode._send_response(fake, "response", "header")
-    assert calls == [("response", "header")] * 3 and gate.is_set() and logged == []
+    PlannerNode._send_response(fake, "response", header)
+    assert calls == [("response", header)] * 3 and gate.is_set() and logged == []
+    assert values == {"request_sequence": 7}  # the pairing key, for the status
     assert fake._last_response is not None  # the linger before shutdown counts from here
 
 
