@@ -26,13 +26,13 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import rclpy  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from test_node import NodeProcess, make_client, ros  # noqa: E402,F401  (ros: fixture)
+import rclpy
+from nav_msgs.msg import Odometry
+from test_node import NodeProcess, make_client, ros  # noqa: F401  (ros: fixture)
 
-from vi_planner import conversions as cv  # noqa: E402
-from vi_planner import mcap_log  # noqa: E402
-from vi_planner.client import PlanClient, make_pose  # noqa: E402
+from vi_planner import conversions as cv
+from vi_planner import mcap_log
+from vi_planner.client import PlanClient, make_pose
 
 pytestmark = pytest.mark.ros
 SEC = 1_000_000_000
@@ -224,6 +224,20 @@ def test_both_sides_see_the_same_request_sequence_number(ros):
     finally:
         executor.shutdown()
         n.destroy_node()
+
+
+def test_an_rclpy_without_the_pending_table_is_reported_not_guessed():
+    from types import SimpleNamespace
+
+    from vi_planner import rclpy_compat
+
+    sent = []
+    other = SimpleNamespace(call_async=sent.append)  # an rclpy Client laid out differently
+    with pytest.raises(rclpy_compat.UnsupportedRclpy, match="_pending_requests"):
+        rclpy_compat.call_async_with_sequence_number(other, "request")
+    assert sent == []  # refused before anything was sent
+    with pytest.raises(rclpy_compat.UnsupportedRclpy, match="sequence_number"):
+        rclpy_compat.request_sequence_number(SimpleNamespace(request_id=SimpleNamespace()))
 
 
 def test_a_digest_survives_the_wire_and_tells_messages_apart():

@@ -45,7 +45,7 @@ from vi_planner.conversions import (
     status_level,
     status_values,
 )
-from vi_planner.pairing import AmbiguousReply, PairingError  # noqa: F401  (re-exported)
+from vi_planner.pairing import AmbiguousReply, PairingError
 from vi_planner.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 
 
@@ -134,7 +134,10 @@ class PlanClient:
         # Only messages that arrive after the request is sent can belong to it.
         first = dict(self._arrived)
         t0 = time.monotonic()
-        future, sequence = rclpy_compat.call_async_with_sequence_number(self.client, request)
+        try:
+            future, sequence = rclpy_compat.call_async_with_sequence_number(self.client, request)
+        except rclpy_compat.UnsupportedRclpy as exc:
+            raise PairingError(f"cannot pair answers with requests with this rclpy: {exc}") from None
         # spin_once, not spin_until_future_complete: in this rclpy (Jazzy 7.1) each
         # spin_until_future_complete call leaves finished tasks in the executor, and
         # every later call walks them, so a long-lived client slowed down per call.

@@ -15,7 +15,8 @@ After the response: the service callback only plans and builds the response.  On
 the response is sent, one background thread (:class:`vi_planner.mcap_log.LogQueue`)
 writes the request's run log, then publishes ``~/path``, ``~/controls`` and ``~/status``
 (so a status names a file that is already complete, or says why there is none) and
-logs one line.  The queue is bounded (``log_queue_size``): when it is full, the next
+logs one line.  Each status carries the key that lets a caller pick its own status,
+path and controls out of the shared topics (:mod:`vi_planner.pairing`).  The queue is bounded (``log_queue_size``): when it is full, the next
 request waits (back-pressure).  SIGINT/SIGTERM drain it before the node exits; a
 SIGKILL loses at most the logs still queued, and never leaves a partial ``.mcap``.
 

@@ -32,7 +32,8 @@ A digest is the first 128 bits of SHA-256 over the message's CDR bytes as
 from __future__ import annotations
 
 import hashlib
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 from vi_planner import mcap_log
 from vi_planner.conversions import status_values
