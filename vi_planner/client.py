@@ -154,8 +154,14 @@ class PlanClient:
         # written), on their own connections.
         digests: dict[int, str] = {}  # id(message) -> digest, computed once per message
 
+        # Both are stamped with the plan's start (cheap to compare, and digesting a
+        # 1000-pose path takes milliseconds).
+        stamp = (plan.header.stamp.sec, plan.header.stamp.nanosec)
+
         def find(kind, box, digest):
             for m in self._since(kind, box, first[kind]):
+                if (m.header.stamp.sec, m.header.stamp.nanosec) != stamp:
+                    continue
                 if id(m) not in digests:
                     digests[id(m)] = pairing.message_digest(m)
                 if digests[id(m)] == digest:
