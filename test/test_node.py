@@ -35,7 +35,7 @@ from rosbags.highlevel import AnyReader
 from vi_planner import conversions as cv
 from vi_planner import mcap_log
 from vi_planner.client import PlanClient, make_pose
-from vi_planner.qos import LATCHED
+from vi_planner.qos import LATCHED, PLAN_DEPTH
 from vi_planner.params import DEFAULTS, PARAMETERS, markdown_table
 
 pytestmark = pytest.mark.ros
@@ -445,13 +445,16 @@ def test_latched_topics_reach_late_subscribers(planners, ros):
     got = []
     late.create_subscription(PathMsg, "/particle/vi_planner/path", got.append, LATCHED)
     try:
+        # The node keeps the last PLAN_DEPTH paths; a late subscriber gets them oldest
+        # first, and the newest is the last one.
         deadline = time.monotonic() + 10
-        while not got and time.monotonic() < deadline:
+        while not (got and got[-1] == reply.plan) and time.monotonic() < deadline:
             rclpy.spin_once(late, timeout_sec=0.1)
     finally:
         late.destroy_node()
     assert got, "a late subscriber did not get the latched path"
     assert_same(got[-1], reply.plan, "late path")
+    assert len(got) <= PLAN_DEPTH
 
 
 def test_client_command_prints_a_summary(planners):
