@@ -35,7 +35,7 @@ from harness import CONFIG, ROOT, NodeProcess, make_client, node_service, now_ns
 from vi_planner.ros import conversions as cv
 from vi_planner.runlog import mcap_log
 from vi_planner.ros.client import make_pose
-from vi_planner.ros.qos import LATCHED
+from vi_planner.ros.qos import LATCHED, PLAN_DEPTH
 from vi_planner.ros.params import DEFAULTS, PARAMETERS
 
 pytestmark = pytest.mark.ros
@@ -341,13 +341,16 @@ def test_latched_topics_reach_late_subscribers(planners, ros):
     got = []
     late.create_subscription(PathMsg, "/particle/vi_planner/path", got.append, LATCHED)
     try:
+        # The node keeps the last PLAN_DEPTH paths; a late subscriber gets them oldest
+        # first, and the newest is the last one.
         deadline = time.monotonic() + 10
-        while not got and time.monotonic() < deadline:
+        while not (got and got[-1] == reply.plan) and time.monotonic() < deadline:
             rclpy.spin_once(late, timeout_sec=0.1)
     finally:
         late.destroy_node()
     assert got, "a late subscriber did not get the latched path"
     assert_same(got[-1], reply.plan, "late path")
+    assert len(got) <= PLAN_DEPTH
 
 
 def test_client_command_prints_a_summary(planners):
@@ -440,12 +443,14 @@ def test_a_response_fast_dds_could_not_send_is_sent_again():
         if len(calls) < 3:
             warnings.warn("failed to send response (timeout): client will not receive response", RuntimeWarning)
 
-    gate = threading.Event()
+    gate, values = threading.Event(), {}
+    header = SimpleNamespace(sequence_number=7)  # as rmw_request_id_t
     logger = SimpleNamespace(warning=logged.append, error=logged.append)
-    fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=gate, get_logger=lambda: logger,
+    fake = SimpleNamespace(_rclpy_send_response=send, _response_sent=(gate, values), get_logger=lambda: logger,
                            _last_response=None)
-    PlannerNode._send_response(fake, "response", "header")
-    assert calls == [("response", "header")] * 3 and gate.is_set() and logged == []
+    PlannerNode._send_response(fake, "response", header)
+    assert calls == [("response", header)] * 3 and gate.is_set() and logged == []
+    assert values == {"request_sequence": 7}  # the pairing key, for the status
     assert fake._last_response is not None  # the linger before shutdown counts from here
 
 

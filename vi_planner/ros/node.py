@@ -15,7 +15,8 @@ After the response: the service callback only plans and builds the response.  On
 the response is sent, one background thread (:class:`vi_planner.runlog.mcap_log.LogQueue`)
 writes the request's run log, then publishes ``~/path``, ``~/controls`` and ``~/status``
 (so a status names a file that is already complete, or says why there is none) and
-logs one line.  The queue is bounded (``log_queue_size``): when it is full, the next
+logs one line.  Each status carries the key that lets a caller pick its own status,
+path and controls out of the shared topics (:mod:`vi_planner.ros.pairing`).  The queue is bounded (``log_queue_size``): when it is full, the next
 request waits (back-pressure).  SIGINT/SIGTERM drain it before the node exits; a
 SIGKILL loses at most the logs still queued, and never leaves a partial ``.mcap``.
 
@@ -53,6 +54,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner.ros import conversions
 from vi_planner.runlog import mcap_log
+from vi_planner.ros import pairing
+from vi_planner.ros import rclpy_compat
 from vi_planner.core import InvalidRequest
 from vi_planner.ros.params import (
     NODE_NAME,
@@ -63,7 +66,7 @@ from vi_planner.ros.params import (
     check_all,
     descriptor,
 )
-from vi_planner.ros.qos import LATCHED, SERVICE_QOS
+from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 
 #: How long a response that Fast DDS could not send (client not matched yet) is retried [s].
 RESPONSE_RETRY = 3.0
@@ -127,9 +130,9 @@ class PlannerNode(Node):
         self._odom_received_ns = None
         self._odom_count = 0
 
-        self._path_pub = self.create_publisher(PathMsg, "~/path", LATCHED)
-        self._controls_pub = self.create_publisher(JointTrajectory, "~/controls", LATCHED)
-        self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", LATCHED)
+        self._path_pub = self.create_publisher(PathMsg, "~/path", PLAN_HISTORY)
+        self._controls_pub = self.create_publisher(JointTrajectory, "~/controls", PLAN_HISTORY)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", STATUS_HISTORY)
         # Best effort matches both reliable and best-effort odometry publishers, and only
         # the latest message matters.
         self._odom_sub = self.create_subscription(
@@ -278,6 +281,7 @@ class PlannerNode(Node):
                     frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
                     odometry=odom, odometry_received_ns=odom_received_ns,
                     odom_max_age=values["odom_max_age"], odom_topic=self._names["odom"],
+                    odom_future_tolerance=values["odom_future_tolerance"],
                     warm_start=values["warm_start"],
                 )
             except Exception as exc:  # a bug must cost one request, not the node
@@ -288,10 +292,14 @@ class PlannerNode(Node):
         outcome.values.update(
             request_id=request_id, mcap_file=str(log_path), log_error="",
             odometry_during_plan=odom_during_plan,
+            # The pairing key (vi_planner.ros.pairing): the sequence number is filled in by
+            # _send_response, from the request header; the digests by _after_response.
+            **{key: "" for key in pairing.KEYS},
         )
+        outcome.values[pairing.REQUEST_DIGEST] = pairing.request_digest(request)
         callback_ms = (time.time_ns() - received_ns) * 1e-6
         sent = threading.Event()
-        self._response_sent = sent
+        self._response_sent = (sent, outcome.values)
         # The run log, publishing and the node's log line come after the response (the
         # background thread waits for the gate `sent`), off the caller's path.
         # Blocks while log_queue_size jobs are waiting: back-pressure.
@@ -314,11 +322,14 @@ class PlannerNode(Node):
         (SIGINT) while queued requests are finished."""
         done_ns = time.time_ns()
         names = self._names
-        status = outcome.status_msg(name=names["node"])
         # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
-        # expects) and the same bytes are logged and published.
+        # expects) and the same bytes are logged, published and digested for the status.
         encoded = {key: mcap_log.encode(msg) for key, msg in
-                   (("path", outcome.path), ("controls", outcome.controls), ("status", status))}
+                   (("path", outcome.path), ("controls", outcome.controls))}
+        outcome.values[pairing.PATH_DIGEST] = pairing.message_digest(outcome.path, encoded["path"])
+        outcome.values[pairing.CONTROLS_DIGEST] = pairing.message_digest(outcome.controls, encoded["controls"])
+        status = outcome.status_msg(name=names["node"])
+        encoded["status"] = mcap_log.encode(status)
         writer = None
         try:
             writer = mcap_log.RunLogWriter(log_path)
@@ -411,8 +422,13 @@ class PlannerNode(Node):
                 time.sleep(0.02)
         finally:
             self._last_response = time.monotonic()
-            sent, self._response_sent = self._response_sent, None
-            if sent is not None:
+            pending, self._response_sent = self._response_sent, None
+            if pending is not None:
+                sent, values = pending
+                try:
+                    values[pairing.REQUEST_SEQUENCE] = rclpy_compat.request_sequence_number(header)
+                except rclpy_compat.UnsupportedRclpy as exc:  # callers then cannot pair: say why
+                    self.get_logger().error(f"status without request_sequence: {exc}")
                 sent.set()
 
     def finish_logs(self, timeout: float) -> bool:
