@@ -209,7 +209,7 @@ def test_a_jump_of_the_goal_is_solved_cold_and_finds_the_cold_minimum():
     """Warm starts follow the last plan's local minimum.  A unicycle sent to goals far
     from each other in turn found plans up to 27x costlier than cold solves; a jump larger
     than WARM_MAX_CHANGE x the manoeuvre is now solved cold, a small move still warm."""
-    from vi_planner.core.solver import WARM_MAX_CHANGE
+    from vi_planner.core.starts import WARM_MAX_CHANGE
 
     rng = np.random.default_rng(1)
     goals = [rng.uniform(-1, 1, 3) * [1.5, 1.5, 1.0] for _ in range(8)]
@@ -277,17 +277,19 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
     """The multistart solves its first two starts as one block-diagonal problem.  Each
     copy of the batch must be a plan of the single problem, converged by the single
     planner's own residuals, and the same plan as that start solved on its own."""
-    from vi_planner.core.solver import COARSE_ITERATIONS, MULTISTART, SOLVED, _Solve
+    from vi_planner.core.newton import Solve
+    from vi_planner.core.result import SOLVED
+    from vi_planner.core.starts import COARSE_ITERATIONS, MULTISTART, cold_guess, interpolation
 
     single = Planner(get_system("unicycle"), 16, PlannerOptions(tolerance=1e-9))
-    batch = single._batch()
+    batch = single.starts.batch()
     p0, pT, zero, horizon = np.zeros(3), np.array([0.0, 0.5, 0.0]), np.zeros(3), 3.0
     h, _ = single.grid(horizon)
     fixed = single.boundary_nodes(p0, zero, pT, zero, h)
     starts = MULTISTART[1:3]
-    one = _Solve(single, h, np.ones(2), fixed, math.inf)
-    both = _Solve(batch, h, np.ones(2), fixed, math.inf)
-    X, ok = both.project(np.concatenate([one.interpolation(p0, zero, pT, zero, horizon, s) for s in starts]))
+    one = Solve(single, h, np.ones(2), fixed, math.inf)
+    both = Solve(batch, h, np.ones(2), fixed, math.inf)
+    X, ok = both.project(np.concatenate([interpolation(single, p0, zero, pT, zero, horizon, s) for s in starts]))
     assert ok
     status, X, nu, _ = both.newton(X, both.ls_multipliers(X), COARSE_ITERATIONS)
     assert status == SOLVED
@@ -295,8 +297,8 @@ def test_batched_multistart_solves_each_start_as_its_own_problem():
         Xi, nui = np.split(X, 2)[i], np.split(nu, 2)[i]
         stat, cres = one.measures(one.evaluate(Xi, nui))
         assert stat <= 1e-9 and cres <= 1e-9
-        alone = _Solve(single, h, np.ones(2), fixed, math.inf)
-        Xa = alone.cold_guess(p0, zero, pT, zero, horizon, perturbation=start)
+        alone = Solve(single, h, np.ones(2), fixed, math.inf)
+        Xa = cold_guess(alone, p0, zero, pT, zero, horizon, perturbation=start)
         st, Xa, _, _ = alone.newton(Xa, alone.ls_multipliers(Xa), COARSE_ITERATIONS)
         assert st == SOLVED
         assert np.max(np.abs(Xa - Xi)) < 1e-6
@@ -309,14 +311,15 @@ def test_projection_gives_up_at_once_only_where_the_linearised_constraints_canno
     constraints removes even half the violation, and the projection stops at its first
     Gauss-Newton solve, without a step.  Checked against a dense least-squares solve with a
     finite-difference Jacobian; a regular goal is projected onto the constraints."""
-    from vi_planner.core.solver import PROJECTION_TOLERANCE, _Solve
+    from vi_planner.core.newton import PROJECTION_TOLERANCE, Solve
+    from vi_planner.core.starts import interpolation
 
     planner = Planner(get_system("unicycle"), 40, PlannerOptions())
     p0, pT, zero, horizon = np.zeros(3), np.array(goal), np.zeros(3), 3.0
     h, _ = planner.grid(horizon)
-    ctx = _Solve(planner, h, np.ones(2), planner.boundary_nodes(p0, zero, pT, zero, h), math.inf)
-    X = ctx.interpolation(p0, zero, pT, zero, horizon)
-    nu0 = np.zeros(len(planner._nu_pos))
+    ctx = Solve(planner, h, np.ones(2), planner.boundary_nodes(p0, zero, pT, zero, h), math.inf)
+    X = interpolation(planner, p0, zero, pT, zero, horizon)
+    nu0 = np.zeros(planner.layout.n_multipliers)
 
     def c(Y):
         return ctx.constraints(ctx.evaluate(Y, nu0, first_order=True)).copy()
@@ -417,7 +420,7 @@ def test_bicycle_steering_singularity_is_refused():
     assert info.value.field == "start.q"
     # A converged point whose nodes pass |phi| = pi/2 must not be reported as solved:
     # hand the result builder such a point (nodes of a plan with phi pushed past pi/2).
-    from vi_planner.core.solver import _Solve
+    from vi_planner.core.newton import Solve
 
     ok = planner.solve(BoundaryState([0, 0, 0, 0]), BoundaryState([1, 0.1, 0, 0]), 3.0)
     assert ok.success, ok.message
@@ -425,8 +428,8 @@ def test_bicycle_steering_singularity_is_refused():
     X[len(X) // 2, 3] = 2.0
     h = ok.t[1] - ok.t[0]
     fixed = (ok.q[0], ok.q[1], ok.q[-2], ok.q[-1])
-    ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
-    nu = np.zeros(len(planner._nu_pos))
+    ctx = Solve(planner, h, np.ones(2), fixed, math.inf)
+    nu = np.zeros(planner.layout.n_multipliers)
     res = planner._result("solved", X.ravel(), nu, 1, "newton", ctx, ok.t, 3.0,
                           ok.start.q, ok.start.v, ok.goal.q, ok.goal.v, {})
     assert not res.success and res.status == "solver failed"

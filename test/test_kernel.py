@@ -79,7 +79,8 @@ def test_the_compiled_loop_takes_the_numpy_loops_steps(system, steps, goal, T, o
 def test_the_compiled_projection_is_the_numpy_projection(goal):
     """Same projected nodes, outcome and steps; and its factors (handed to the least-
     squares multipliers in scipy's convention) give the same multipliers."""
-    from vi_planner.core.solver import _Solve
+    from vi_planner.core.newton import Solve
+    from vi_planner.core.starts import interpolation
 
     planner = Planner(get_system("unicycle"), 40)
     p0, pT, zero = np.zeros(3), np.array(goal), np.zeros(3)
@@ -87,8 +88,8 @@ def test_the_compiled_projection_is_the_numpy_projection(goal):
     fixed = planner.boundary_nodes(p0, zero, pT, zero, h)
 
     def run():
-        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
-        X, ok = ctx.project(ctx.interpolation(p0, zero, pT, zero, 3.0, (0.3, 0) if goal[0] else None))
+        ctx = Solve(planner, h, np.ones(2), fixed, math.inf)
+        X, ok = ctx.project(interpolation(planner, p0, zero, pT, zero, 3.0, (0.3, 0) if goal[0] else None))
         return X, ok, ctx.iterations, ctx.ls_multipliers(X) if ok else None
     (Xc, okc, itc, nuc), (Xn, okn, itn, nun) = both_loops(run)
     assert (okc, itc) == (okn, itn) and okc == bool(goal[0])
@@ -118,18 +119,20 @@ def test_a_system_without_constraints():
 def test_a_failed_solve_leaves_the_kept_factors_intact():
     """The loop reuses its band buffers; the factors a planner keeps for its next warm
     re-plan must survive a later solve that fails (cold, or with other factors)."""
-    from vi_planner.core.solver import MAX_ITERATIONS, _Solve
+    from vi_planner.core.newton import Solve
+    from vi_planner.core.result import MAX_ITERATIONS
+    from vi_planner.core.starts import cold_guess
 
     planner = Planner(get_system("unicycle"), 60)
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.3])), 3.0).success
-    band, piv = planner._kept_factors()
+    band, piv = planner.kept_factors
     kept = band.copy(), piv.copy()
     h, _ = planner.grid(3.0)
     goal = np.array([1.0, 0.5, 0.35])  # (unshifted steps: both buffers get written)
     fixed = planner.boundary_nodes(np.zeros(3), np.zeros(3), goal, np.zeros(3), h)
     for _ in range(3):  # more runs than there are buffers
-        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
-        X = ctx.cold_guess(np.zeros(3), np.zeros(3), goal, np.zeros(3), 3.0)
+        ctx = Solve(planner, h, np.ones(2), fixed, math.inf)
+        X = cold_guess(ctx, np.zeros(3), np.zeros(3), goal, np.zeros(3), 3.0)
         assert ctx.newton(X, ctx.ls_multipliers(X), 3)[0] == MAX_ITERATIONS
     np.testing.assert_array_equal(band, kept[0])
     np.testing.assert_array_equal(piv, kept[1])
@@ -150,16 +153,18 @@ def test_the_compiled_loop_reads_the_deadline_on_the_monotonic_clock():
     (a loop on another clock, e.g. the wall clock at ~1.7e9 s, would stop at once)."""
     import time
 
-    from vi_planner.core.solver import SOLVED, TIME_LIMIT, _Solve
+    from vi_planner.core.newton import Solve
+    from vi_planner.core.result import SOLVED, TIME_LIMIT
+    from vi_planner.core.starts import cold_guess
 
     planner = Planner(get_system("unicycle"), 60)
-    assert planner._newton_kernel() is not None
+    assert planner.newton_kernel() is not None
     p0, pT, zero = np.zeros(3), np.array([1.0, 0.5, 0.3]), np.zeros(3)
     h, _ = planner.grid(3.0)
     fixed = planner.boundary_nodes(p0, zero, pT, zero, h)
     for ahead, expected in ((-1.0, TIME_LIMIT), (1000.0, SOLVED)):
-        ctx = _Solve(planner, h, np.ones(2), fixed, math.inf)
-        X = ctx.cold_guess(p0, zero, pT, zero, 3.0)
+        ctx = Solve(planner, h, np.ones(2), fixed, math.inf)
+        X = cold_guess(ctx, p0, zero, pT, zero, 3.0)
         nu = ctx.ls_multipliers(X)
         ctx.deadline = time.monotonic() + ahead
         status, _, _, it = ctx.newton(X, nu, 50)
@@ -177,7 +182,7 @@ def test_without_a_compiler_the_numpy_loop_runs_and_says_why(tmp_path):
         print(lib.note)
         p = Planner(get_system("particle"), 50)
         r = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0)
-        assert r.success and p._newton_kernel() is None, r.message
+        assert r.success and p.newton_kernel() is None, r.message
     """)
     env = {"VI_PLANNER_CACHE": str(tmp_path / "cache"), "CC": "/bin/false", "PATH": "/usr/bin:/bin",
            "HOME": str(tmp_path)}
@@ -203,7 +208,7 @@ def test_the_kernel_calls_the_casadi_library_already_loaded():
     kernel must use the copy the casadi module loaded, not map a second CasADi."""
     planner = Planner(get_system("unicycle"), 30)
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([0.0, 0.5, 0.0])), 3.0).success
-    assert planner._newton_kernel() is not None
+    assert planner.newton_kernel() is not None
     with open("/proc/self/maps") as maps:
         paths = {line.split()[-1] for line in maps if "/libcasadi.so" in line}
     assert len(paths) == 1, paths

@@ -17,7 +17,8 @@ __all__ = [
 ]
 from .discrete import DiscreteModel
 from .result import BoundaryState, PlanResult
-from .solver import Planner, PlannerOptions
+from .options import PlannerOptions
+from .planner import Planner
 
 __all__ += ["DiscreteModel", "BoundaryState", "PlanResult", "Planner", "PlannerOptions"]
 from .flow import DiscreteFlow, discrete_momentum

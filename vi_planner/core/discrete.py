@@ -15,7 +15,7 @@ and nothing hand-derived per system:
 All stage functions take the three consecutive nodes (the middle one is q_k), the step h
 and the control weights w, so that boundary data, horizon and weights stay parameters.
 
-Scaling (math notes sec. 4, "Conditioning"): the action carries h^-4 factors.  The solver
+Scaling (docs/solver.md, "Conditioning"): the action carries h^-4 factors.  The solver
 works with the *scaled* stage objective h^4 Lbar_d and scaled constraint h Phi_d, whose
 derivatives are O(1) in h; multipliers are converted back to the paper's convention
 (extremals of sum_k Lbar_d + lambda_k . Phi_d, eq. (8)) when a result is reported.

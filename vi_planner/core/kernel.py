@@ -1,5 +1,5 @@
-"""The Newton iteration of :meth:`_Solve.newton` and the projection of
-:meth:`_Solve.project`, compiled.
+"""The Newton iteration of :meth:`Solve.newton` and the projection of
+:meth:`Solve.project` (:mod:`.newton`), compiled.
 
 At the sizes a robot asks for (N ~ 100, and the 16-step problems of the multistart) a
 Newton iteration in numpy is mostly interpreter overhead: ~70 numpy and LAPACK calls of
@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import ctypes
 import os
+from typing import NamedTuple
 
 import casadi  # noqa: F401  (loads libcasadi, whose entry point the kernel calls)
 import numpy as np
 
 from .compiled import compile_source
+from .layout import BandedKKTLayout, BandLU
 
 SOURCE = r"""
 #include <math.h>
@@ -515,16 +517,36 @@ def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-class NewtonKernel:
-    """The compiled Newton loop bound to one planner's stage buffers and index maps."""
+class KernelNewton(NamedTuple):
+    """What one run of the compiled Newton loop reports."""
+    code: int  #: one of the status codes SOLVED .. NO_DESCENT
+    X: np.ndarray
+    nu: np.ndarray
+    iteration: int  #: the loop index it stopped at (as the numpy loop returns it)
+    steps: int  #: Newton steps taken
+    simplified: bool | None  #: the first step used the given factors; None: no first step
+    factors: BandLU | None  #: of the last unmodified KKT matrix, when SOLVED
+    stationarity: float
+    constraint_residual: float
 
-    def __init__(self, planner, lib: _Library):
-        p = planner
-        sb = p._stage_eval
-        S, n, m, B = p._S, p._n, p._m, p._copies
-        Sc = p._chain_stages
+
+class KernelProjection(NamedTuple):
+    X: np.ndarray
+    converged: bool
+    steps: int
+    factors: BandLU | None  #: of the last factorisation
+
+
+class NewtonKernel:
+    """The compiled Newton loop bound to one planner's layout and stage buffers."""
+
+    def __init__(self, layout: BandedKKTLayout, stage_eval, first_order_eval, lib: _Library):
+        L = layout
+        sb = stage_eval
+        S, n, m, B = L.stages, L.n, L.m, L.copies
+        Sc = L.chain_stages
         n3 = 3 * n
-        self.lib, self.planner = lib, p
+        self.lib, self.layout = lib, L
         keep = []  # every array the C side points at
 
         def arr(a, dtype=np.float64):
@@ -537,43 +559,47 @@ class NewtonKernel:
         zx1 = arr(zi[:, 1 : Sc - 1, 1].ravel(), np.int64)
         zx2 = arr(zi[:, : Sc - 2, 2].ravel(), np.int64)
         nx = zx0.size
-        nnu = len(p._nu_pos)
-        nu_dst = None if p._all_active else arr(np.flatnonzero(p._mc.ravel()), np.int64)
-        g_src = arr(np.flatnonzero(p._mg), np.int64)
-        c_src = arr(np.flatnonzero(p._mc) if m else np.zeros(0), np.int64)
+        nnu = L.n_multipliers
+        nu_dst = None if L.every_stage_imposed else arr(np.flatnonzero(L.imposed.ravel()), np.int64)
+        g_src = arr(np.flatnonzero(L.free_coordinate), np.int64)
+        c_src = arr(np.flatnonzero(L.imposed) if m else np.zeros(0), np.int64)
         J_raw = np.arange(S * n3 * m).reshape(S, n3, m)
-        A_src = arr(J_raw.transpose(0, 2, 1)[p._mA], np.int64)
-        nH, nA = len(p._iH), len(A_src)
-        lin = p._lin
-        rows_q = p._bwq + 1
-        # _linq is the C-order (bwq + 1, nq) position; LAPACK wants Fortran order.
-        lq = np.asarray(p._linq)
-        Hq_lin = arr((lq // p._nq) + (lq % p._nq) * rows_q, np.int64)
-        smooth_band = arr(np.asfortranarray(p._smooth_band).ravel(order="F"))
+        A_src = arr(J_raw.transpose(0, 2, 1)[L.jacobian_mask], np.int64)
+        nH, nA = len(L.hessian_entries), len(A_src)
+        lin = L.band_position
+        rows_q = L.reduced_bandwidth + 1
+        nq = L.n_free_q
+        # reduced_band_position is the C-order (bwq + 1, nq) position; LAPACK wants Fortran order.
+        lq = np.asarray(L.reduced_band_position)
+        Hq_lin = arr((lq // nq) + (lq % nq) * rows_q, np.int64)
+        smooth_band = arr(np.asfortranarray(L.smoothing_band).ravel(order="F"))
         # Rows a, b of the stage Jacobian (raw layout (S, 3n, m)) for each inertia-test
         # entry (s, a, b) of H: J_s^T J_s without divisions in the loop.
-        s_, ab_ = np.divmod(np.asarray(p._iHq), n3 * n3)
+        s_, ab_ = np.divmod(np.asarray(L.reduced_hessian_entries), n3 * n3)
         a_, b_ = np.divmod(ab_, n3)
         Hq_ja = arr((s_ * n3 + a_) * m, np.int64)
         Hq_jb = arr((s_ * n3 + b_) * m, np.int64)
-        self.F, self.Ft = arr(np.zeros(p._nvar)), arr(np.zeros(p._nvar))
-        self.G0, self.d = arr(np.zeros(p._nq)), arr(np.zeros(p._nvar))
+        nvar = L.n_unknowns
+        self.F, self.Ft = arr(np.zeros(nvar)), arr(np.zeros(nvar))
+        self.G0, self.d = arr(np.zeros(nq)), arr(np.zeros(nvar))
         work = {k: arr(np.zeros(sz)) for k, sz in (
-            ("cvec", max(nnu, 1)), ("qbase", rows_q * p._nq), ("qwork", rows_q * p._nq),
+            ("cvec", max(nnu, 1)), ("qbase", rows_q * nq), ("qwork", rows_q * nq),
             ("Xt", nx), ("nut", max(nnu, 1)))}
         shared = dict(
-            nx=nx, nnu=nnu, nvar=p._nvar, nq=p._nq, bw=p._bw, ab_rows=p._ab_rows, bwq=p._bwq, n3=n3, m=m,
+            nx=nx, nnu=nnu, nvar=nvar, nq=nq, bw=L.bandwidth, ab_rows=L.band_rows, bwq=L.reduced_bandwidth,
+            n3=n3, m=m,
             zx0=_ptr(zx0), zx1=_ptr(zx1), zx2=_ptr(zx2), nu_dst=_ptr(nu_dst) if nu_dst is not None else None,
             eval=lib.eval,
-            ng=len(g_src), g_src=_ptr(g_src), g_dst=_ptr(arr(p._gz_m, np.int64)), gq_dst=_ptr(arr(p._gzq_m, np.int64)),
-            nc=len(c_src), c_src=_ptr(c_src), c_dst=_ptr(arr(p._gn_m if m else np.zeros(0), np.int64)),
-            free_q=_ptr(arr(p._free_q, np.int64)), nu_pos=_ptr(arr(p._nu_pos, np.int64)),
-            nH=nH, H_src=_ptr(arr(p._iH, np.int64)), H_lin=_ptr(arr(lin[:nH], np.int64)),
-            smooth_vals=_ptr(arr(p._smooth_vals)),
+            ng=len(g_src), g_src=_ptr(g_src), g_dst=_ptr(arr(L.gradient_rows, np.int64)),
+            gq_dst=_ptr(arr(L.gradient_free_q, np.int64)),
+            nc=len(c_src), c_src=_ptr(c_src), c_dst=_ptr(arr(L.constraint_rows if m else np.zeros(0), np.int64)),
+            free_q=_ptr(arr(L.free_q, np.int64)), nu_pos=_ptr(arr(L.multiplier_positions, np.int64)),
+            nH=nH, H_src=_ptr(arr(L.hessian_entries, np.int64)), H_lin=_ptr(arr(lin[:nH], np.int64)),
+            smooth_vals=_ptr(arr(L.smoothing_values)),
             nA=nA, A_src=_ptr(A_src), A_lin1=_ptr(arr(lin[nH : nH + nA], np.int64)),
-            A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(p._diag_nu, np.int64)),
-            nHq=len(p._iHq), Hq_src=_ptr(arr(p._iHq, np.int64)), Hq_lin=_ptr(Hq_lin),
-            Hq_ja=_ptr(Hq_ja), Hq_jb=_ptr(Hq_jb), smooth_band=_ptr(smooth_band),
+            A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(L.multiplier_diagonal, np.int64)),
+            nHq=len(L.reduced_hessian_entries), Hq_src=_ptr(arr(L.reduced_hessian_entries, np.int64)),
+            Hq_lin=_ptr(Hq_lin), Hq_ja=_ptr(Hq_ja), Hq_jb=_ptr(Hq_jb), smooth_band=_ptr(smooth_band),
             dgbsv=lib.lapack["dgbsv"], dgbtrs=lib.lapack["dgbtrs"], dpbtrf=lib.lapack["dpbtrf"],
             dgbtrf=lib.lapack["dgbtrf"],
             F=_ptr(self.F), Ft=_ptr(self.Ft), G0=_ptr(self.G0), d=_ptr(self.d),
@@ -583,48 +609,47 @@ class NewtonKernel:
         def buffer(sb):
             return dict(z=_ptr(sb.z), nu_in=_ptr(sb.nu), eval_buf=_capsule_pointer(sb.buf._self()))
 
-        out = sb.out  # grad, hess, c, jac_c, obj, grad_obj, u
+        o = sb.output
         prob = _Problem(
-            nH_all=out[1].size, nJ_all=out[3].size, nobj=out[4].size, **buffer(sb),
-            g=_ptr(out[0]), H=_ptr(out[1]), c=_ptr(out[2]), J=_ptr(out[3]), obj=_ptr(out[4]), gobj=_ptr(out[5]),
-            **shared)
-        sb1 = p._stage1_eval
-        out1 = sb1.out  # c, jac_c, obj, grad_obj: what the projection uses
+            nH_all=o("H").size, nJ_all=o("J").size, nobj=o("obj").size, **buffer(sb),
+            g=_ptr(o("g")), H=_ptr(o("H")), c=_ptr(o("c")), J=_ptr(o("J")), obj=_ptr(o("obj")),
+            gobj=_ptr(o("g_obj")), **shared)
+        sb1 = first_order_eval
+        o1 = sb1.output  # c, jac_c, obj, grad_obj: what the projection uses
         prob1 = _Problem(
-            nH_all=0, nJ_all=out1[1].size, nobj=out1[2].size, **buffer(sb1),
-            c=_ptr(out1[0]), J=_ptr(out1[1]), obj=_ptr(out1[2]), gobj=_ptr(out1[3]), **shared)
+            nH_all=0, nJ_all=o1("J").size, nobj=o1("obj").size, **buffer(sb1),
+            c=_ptr(o1("c")), J=_ptr(o1("J")), obj=_ptr(o1("obj")), gobj=_ptr(o1("g_obj")), **shared)
         self._prob1 = prob1
-        # Band buffers of the Newton loop: (LU band, LAPACK pivots), see run().
-        self._bands = [(np.zeros((p._ab_rows, p._nvar), order="F"), np.zeros(p._nvar, dtype=np.int32))
+        # Band buffers of the Newton loop: (LU band, LAPACK pivots), see newton().
+        self._bands = [(np.zeros((L.band_rows, nvar), order="F"), np.zeros(nvar, dtype=np.int32))
                        for _ in range(3)]
         self._nu0 = arr(np.zeros(max(nnu, 1)))
         self._keep = keep
         self._prob = prob
         self._nx, self._nnu = nx, nnu
 
-    def run(self, ctx, X, nu, max_iter, local, lu):
-        """Newton from (X, nu) for ``ctx``: (code, X, nu, it, iterations, simplified,
-        LU factors of the last unmodified KKT matrix or None, (stat, cres))."""
-        p = self.planner
-        p._stage_eval.prepare(ctx)
+    def newton(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, local: bool,
+               lu: BandLU | None, keep: BandLU | None) -> KernelNewton:
+        """Newton from (X, nu) (:meth:`Solve.newton`), on the stage buffers as prepared
+        for this solve.  ``lu``: factors for a simplified first step; ``keep``: factors
+        held elsewhere (the planner's, for its next warm re-plan) that must survive."""
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
         if X.shape != (self._nx,) or nu.shape != (self._nnu,):  # (C would run out of bounds)
             raise ValueError(f"nodes {X.shape} and multipliers {nu.shape}: expected ({self._nx},), ({self._nnu},)")
         # Two of the three band buffers, reused (fresh megabyte arrays at N = 1000 cost
-        # their page faults at every solve), but never the one whose factors the planner
-        # keeps for its next warm re-plan (they are also the ``lu`` given here, if any):
-        # a solve that fails must leave them intact.
-        kept = p._kept_factors()
-        held = [f[0] for f in (kept, lu) if f is not None]
+        # their page faults at every solve), but never the one whose factors are kept for
+        # the next warm re-plan (they are also the ``lu`` given here, if any): a solve
+        # that fails must leave them intact.
+        held = [f[0] for f in (keep, lu) if f is not None]
         lus = [b for b in self._bands if not any(b[0] is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
-        call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline, max_iter=max_iter,
-                     local=int(bool(local)))
+        call = _Call(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
             # (Both kept in locals: the C side only has their addresses.)
-            lu_in, piv_in = np.asfortranarray(lu[0], dtype=np.float64), np.ascontiguousarray(lu[1], dtype=np.int32) + 1
+            lu_in = np.asfortranarray(lu.band, dtype=np.float64)
+            piv_in = np.ascontiguousarray(lu.pivots, dtype=np.int32) + 1
             call.lu_in, call.piv_in = _ptr(lu_in), _ptr(piv_in)
         for k in range(2):
             call.lu[k], call.piv[k] = _ptr(lus[k][0]), _ptr(lus[k][1])
@@ -632,21 +657,22 @@ class NewtonKernel:
         factors = None
         if call.status == SOLVED and call.last_lu >= 0:
             band, piv = lus[call.last_lu]
-            factors = (band, piv - 1)  # (scipy's 0-based pivots)
+            factors = BandLU(band, piv - 1)  # (scipy's 0-based pivots)
         simplified = None if call.simplified < 0 else bool(call.simplified)
-        return call.status, X, nu, call.it, call.iterations, simplified, factors, (call.stat, call.cres)
+        return KernelNewton(call.status, X, nu, call.it, call.iterations, simplified, factors, call.stat, call.cres)
 
-    def project(self, ctx, X, max_iter, tol, reg):
-        """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of
-        the last factorisation or None)."""
-        p = self.planner
-        p._stage1_eval.prepare(ctx)
+    def project(self, X, *, h: float, deadline: float, max_iter: int, tolerance: float,
+                regularisation: float) -> KernelProjection:
+        """:meth:`Solve.project` from X, on the first-order stage buffers as prepared
+        for this solve."""
+        L = self.layout
         X = np.array(X, dtype=np.float64)
         if X.shape != (self._nx,):
             raise ValueError(f"nodes {X.shape}: expected ({self._nx},)")
-        lu = np.empty((p._ab_rows, p._nvar), order="F")
-        piv = np.empty(p._nvar, dtype=np.int32)
-        call = _ProjCall(h=ctx.h, tol=tol, reg=reg, deadline=ctx.deadline, max_iter=max_iter, lu=_ptr(lu),
-                         piv=_ptr(piv))
+        lu = np.empty((L.band_rows, L.n_unknowns), order="F")
+        piv = np.empty(L.n_unknowns, dtype=np.int32)
+        call = _ProjCall(h=h, tol=tolerance, reg=regularisation, deadline=deadline, max_iter=max_iter,
+                         lu=_ptr(lu), piv=_ptr(piv))
         self.lib.project(ctypes.byref(self._prob1), ctypes.byref(call), _ptr(X), _ptr(self._nu0))
-        return X, bool(call.ok), call.steps, ((lu, piv - 1) if call.has_lu else None)  # (0-based, as scipy)
+        factors = BandLU(lu, piv - 1) if call.has_lu else None  # (0-based, as scipy)
+        return KernelProjection(X, bool(call.ok), call.steps, factors)
