@@ -8,6 +8,8 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
+    # The compiled Newton loop's C sources, compiled at run time (vi_planner/core/kernel.py).
+    package_data={"vi_planner.core": ["csrc/*.c", "csrc/*.h"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -172,35 +172,137 @@ def test_the_compiled_loop_reads_the_deadline_on_the_monotonic_clock():
         assert (it == 0) == (expected == TIME_LIMIT)
 
 
-def test_without_a_compiler_the_numpy_loop_runs_and_says_why(tmp_path):
-    """A fresh process with an empty cache and a compiler that fails."""
-    script = textwrap.dedent("""
-        import numpy as np
-        from vi_planner.core import BoundaryState, Planner, get_system, kernel
-        lib = kernel.library()
-        assert lib.newton is None, lib.note
-        print(lib.note)
-        p = Planner(get_system("particle"), 50)
-        r = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0)
-        assert r.success and p.newton_kernel() is None, r.message
-    """)
-    env = {"VI_PLANNER_CACHE": str(tmp_path / "cache"), "CC": "/bin/false", "PATH": "/usr/bin:/bin",
-           "HOME": str(tmp_path)}
-    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+NO_KERNEL_SCRIPT = textwrap.dedent("""
+    import numpy as np
+    from vi_planner.core import BoundaryState, Planner, get_system, kernel
+    lib = kernel.library()
+    assert lib.newton is None, lib.note
+    p = Planner(get_system("particle"), 50)
+    print(p.loop_note)
+    r = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0)
+    assert r.success and p.newton_kernel() is None, r.message
+""")
+
+
+def run_fresh(tmp_path, script, **env):
+    """``script`` in a fresh process with an empty cache, PATH holding no compiler (an
+    empty directory) and the environment ``env``."""
+    (tmp_path / "bin").mkdir(exist_ok=True)
+    base = {"VI_PLANNER_CACHE": str(tmp_path / "cache"), "PATH": str(tmp_path / "bin"), "HOME": str(tmp_path)}
+    return subprocess.run([sys.executable, "-c", script], env={**base, **env}, capture_output=True, text=True,
+                          timeout=120)
+
+
+def failing_compiler(tmp_path):
+    """A 'compiler' that fails with a message of its own on stderr."""
+    cc = tmp_path / "broken-cc"
+    cc.write_text("#!/bin/sh\necho 'broken-cc: no such target: vi_probe' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    return str(cc)
+
+
+@pytest.mark.parametrize("compiler, note", [
+    (None, "no C compiler found"),             # none on PATH, CC unset
+    ("/nonexistent/cc", "compiling failed"),    # CC names a missing compiler
+    ("broken", "broken-cc: no such target: vi_probe"),  # the compiler's own stderr is kept
+])
+def test_without_a_compiler_the_numpy_loop_runs_and_says_why(tmp_path, compiler, note):
+    """A fresh process where no C compiler works: the planner solves with the numpy
+    loop, and its loop note says which loop runs and why."""
+    env = {} if compiler is None else {"CC": failing_compiler(tmp_path) if compiler == "broken" else compiler}
+    proc = run_fresh(tmp_path, NO_KERNEL_SCRIPT, **env)
     assert proc.returncode == 0, proc.stderr
-    assert "compiling failed" in proc.stdout
+    assert proc.stdout.startswith("numpy Newton loop (kernel unavailable: "), proc.stdout
+    assert note in proc.stdout, proc.stdout
+
+
+def test_a_required_kernel_that_cannot_be_built_fails_instead_of_falling_back(tmp_path):
+    """VI_PLANNER_REQUIRE_KERNEL=1 (as CI sets it): no silent numpy loop, an error that
+    says why."""
+    proc = run_fresh(tmp_path, NO_KERNEL_SCRIPT, CC=failing_compiler(tmp_path), VI_PLANNER_REQUIRE_KERNEL="1")
+    assert proc.returncode != 0
+    assert "KernelUnavailable: VI_PLANNER_REQUIRE_KERNEL=1" in proc.stderr, proc.stderr
+    assert "broken-cc: no such target: vi_probe" in proc.stderr, proc.stderr
+
+
+def test_the_kernel_is_available_where_it_is_required():
+    """Where the environment requires the kernel (CI), this process has it, built with
+    warnings as errors."""
+    if not kernel.required():
+        pytest.skip(f"{kernel.REQUIRE_ENV} is not set")
+    assert kernel.library().newton is not None, kernel.library().note
+    assert all("-Werror" in unit.flags for unit in kernel.sources()[0])
+
+
+def test_required_kernels_compile_warnings_as_errors(tmp_path, monkeypatch):
+    """With the variable set a warning stops the build, and the note holds the
+    compiler's words; without it the same source builds."""
+    from vi_planner.core.compiled import Unit, compile_library
+
+    monkeypatch.setenv("VI_PLANNER_CACHE", str(tmp_path))
+    warns = b"int vi_probe(int x) { int unused; return x; }\n"
+    for require in ("1", "0"):
+        monkeypatch.setenv(kernel.REQUIRE_ENV, require)
+        flags = kernel.sources()[0][0].flags
+        path, note = compile_library("vi_probe", [Unit("probe.c", warns, flags)])
+        if require == "1":
+            assert path is None and "compiling failed" in note and "unused" in note, note
+        else:
+            assert path is not None and path.exists(), note
 
 
 def test_the_kernel_is_cached_by_its_source(tmp_path, monkeypatch):
-    """Built once into the cache; a changed source is another library."""
-    from vi_planner.core.compiled import compile_source
+    """Built once into the cache; a changed source or header is another library."""
+    from vi_planner.core.compiled import Unit, compile_library
 
     monkeypatch.setenv("VI_PLANNER_CACHE", str(tmp_path))
-    first, note1 = compile_source("vi_newton", kernel.SOURCE.encode(), kernel.CFLAGS)
-    again, note2 = compile_source("vi_newton", kernel.SOURCE.encode(), kernel.CFLAGS)
-    other, _ = compile_source("vi_newton", (kernel.SOURCE + "\n/* changed */\n").encode())
+    units, headers = kernel.sources()
+    first, note1 = compile_library("vi_newton", units, headers)
+    again, note2 = compile_library("vi_newton", units, headers)
+    changed = [Unit(u.filename, u.source + b"\n/* changed */\n", u.flags) for u in units]
+    other, _ = compile_library("vi_newton", changed, headers)
+    header_changed, _ = compile_library("vi_newton", units, [(n, b + b"\n/* changed */\n") for n, b in headers])
     assert first == again and first.exists() and note1.startswith("compiled to") and "cached" in note2
-    assert other != first and other.exists()
+    assert len({first, other, header_changed}) == 3 and other.exists() and header_changed.exists()
+
+
+def test_every_struct_field_has_the_offset_the_c_compiler_gave_it():
+    """The ctypes structures are built from the library's own field table (newton.h's
+    X-macro lists, offsetof by the C compiler), every offset checked; a declaration that
+    disagrees is refused rather than used."""
+    import ctypes
+
+    lib = kernel.library()
+    cdll = ctypes.CDLL(str(lib.path))
+    for name, (which, uses) in kernel._STRUCTS.items():
+        rows, size = kernel.struct_fields(cdll, which)
+        cls = getattr(lib, name)
+        assert [f[0] for f in cls._fields_] == [r[0] for r in rows] and set(uses) == {r[0] for r in rows}
+        assert all(getattr(cls, n).offset == off for n, _, off in rows) and ctypes.sizeof(cls) == size
+        # Fields tile the struct: each starts where the last ended (int64, double and
+        # pointers only, so no padding), and the last ends at the struct's end.
+        ends = [off + ctypes.sizeof(kernel._KINDS[kind]) for _, kind, off in rows]
+        assert [r[2] for r in rows[1:]] == ends[:-1] and ends[-1] == size
+        shifted = [(n, k, off + 8 if i == len(rows) // 2 else off) for i, (n, k, off) in enumerate(rows)]
+        with pytest.raises(OSError, match="offset"):
+            kernel.ctypes_struct(name, shifted, size, uses)
+        with pytest.raises(OSError, match="differ"):
+            kernel.ctypes_struct(name, rows, size, uses | {"not_in_c"})
+
+
+def test_an_installed_package_ships_the_kernel_sources(tmp_path):
+    """setup.py's package data holds every file of csrc/ (the kernel compiles them at
+    run time, so an installed package without them has no compiled loop)."""
+    import os
+    from pathlib import Path
+
+    root = Path(kernel.__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "setup.py", "-q", "build_py", "-d", str(tmp_path)], cwd=root,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    shipped = sorted(os.listdir(tmp_path / "vi_planner" / "core" / "csrc"))
+    assert shipped == sorted(f for f in os.listdir(kernel.SOURCE_DIR) if f.endswith((".c", ".h")))
+    assert set(kernel.SOURCES) | set(kernel.HEADERS) <= set(shipped)
 
 
 def test_the_kernel_calls_the_casadi_library_already_loaded():

@@ -1,4 +1,5 @@
-"""Compiled stage functions (and the Newton kernel, :mod:`.kernel`), cached on disk.
+"""Compiled stage functions and the Newton kernel's library (:mod:`.kernel`), cached on
+disk.
 
 The stage function is the only CasADi code evaluated in the planner's inner loop; the
 interpreted SX virtual machine is ~3.5x slower than the same function compiled by gcc.
@@ -11,6 +12,7 @@ Compilation takes ~0.2 s, so the shared library is cached:
   builds a new library (old ones are never reused, and may be deleted at any time).
 
 Without a working C compiler the interpreted function is used; nothing else changes.
+When compiling fails, the note says so with the compiler's own error output.
 """
 from __future__ import annotations
 
@@ -20,10 +22,16 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 
 CFLAGS = ("-O2", "-shared", "-fPIC")
+#: Object files of a library (see :func:`compile_library`): the stage functions' flags
+#: without ``-shared``, so that the same C compiles to the same machine code.
+OBJECT_FLAGS = ("-O2", "-fPIC")
+#: The compiler's error output kept in a note (its end, where the error usually is).
+STDERR_CHARS = 2000
 
 
 def cache_dir() -> Path:
@@ -51,29 +59,68 @@ def _build(src_path: Path, target: Path, cc: str, tmp: str, flags=CFLAGS) -> Non
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp_so = Path(tmp) / "out.so"
     subprocess.run([cc, *flags, "-o", str(tmp_so), str(src_path)], check=True, capture_output=True, timeout=120)
+    _publish(tmp_so, target)
+
+
+def _publish(tmp_so: Path, target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
     staged = target.with_suffix(f".{os.getpid()}.tmp")
     shutil.copyfile(tmp_so, staged)
     os.replace(staged, target)
 
 
-def compile_source(name: str, source: bytes, extra_flags=()) -> tuple[Path | None, str]:
-    """The shared library of the C ``source`` (from cache when possible), or None, and
-    a note saying what happened."""
+def failure(exc: BaseException) -> str:
+    """What went wrong in a compiler run, with the compiler's error output."""
+    err = getattr(exc, "stderr", None)
+    if isinstance(err, bytes):
+        err = err.decode(errors="replace")
+    err = (err or "").strip()
+    if len(err) > STDERR_CHARS:
+        err = "..." + err[-STDERR_CHARS:]
+    return f"{exc}" + (f"; compiler output:\n{err}" if err else "")
+
+
+class Unit(NamedTuple):
+    """One C source file of a library, and its own compiler flags."""
+
+    filename: str
+    source: bytes
+    flags: tuple = ()
+
+
+def compile_library(name: str, units, headers=(), link_flags=()) -> tuple[Path | None, str]:
+    """The shared library of the C files ``units`` (each compiled with OBJECT_FLAGS and
+    its own flags, next to the ``headers``, (filename, bytes) pairs), from cache when
+    possible, or None; and a note saying what happened (with the compiler's error output
+    when compiling failed).  The key covers every file, flag and the compiler."""
     cc = compiler()
     if cc is None:
         return None, "no C compiler found"
-    flags = (*CFLAGS, *extra_flags)
-    key = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:20]
-    target = cache_dir() / f"{name}_{key}.so"
+    digest = hashlib.sha256(" ".join((cc, *OBJECT_FLAGS, *link_flags)).encode())
+    for fname, data in headers:
+        digest.update(f"\0{fname}\0".encode() + data)
+    for unit in units:
+        digest.update(f"\0{unit.filename}\0{' '.join(unit.flags)}\0".encode() + unit.source)
+    target = cache_dir() / f"{name}_{digest.hexdigest()[:20]}.so"
     if target.exists():
         return target, f"compiled (cached {target})"
     with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
-        src_path = Path(tmp) / f"{name}.c"
-        src_path.write_bytes(source)
+        for fname, data in headers:
+            (Path(tmp) / fname).write_bytes(data)
+        objects = []
         try:
-            _build(src_path, target, cc, tmp, flags)
+            for unit in units:
+                (Path(tmp) / unit.filename).write_bytes(unit.source)
+                obj = str(Path(tmp) / (unit.filename + ".o"))
+                subprocess.run([cc, *OBJECT_FLAGS, *unit.flags, "-c", "-o", obj, unit.filename],
+                               cwd=tmp, check=True, capture_output=True, timeout=120)
+                objects.append(obj)
+            tmp_so = Path(tmp) / "out.so"
+            subprocess.run([cc, "-shared", "-o", str(tmp_so), *objects, *link_flags],
+                           cwd=tmp, check=True, capture_output=True, timeout=120)
+            _publish(tmp_so, target)
         except (OSError, subprocess.SubprocessError) as exc:
-            return None, f"compiling failed: {exc}"
+            return None, f"compiling failed: {failure(exc)}"
     return target, f"compiled to {target}"
 
 
@@ -100,7 +147,7 @@ def compile_function(fn: ca.Function) -> tuple[ca.Function, str]:
             try:
                 _build(src_path, target, cc, tmp)
             except (OSError, subprocess.SubprocessError) as exc:
-                return fn, f"interpreted (compiling failed: {exc})"
+                return fn, f"interpreted (compiling failed: {failure(exc)})"
             note = f"compiled to {target}"
         else:
             note = f"compiled (cached {target})"

@@ -17,432 +17,119 @@ The compiled loop runs without the interpreter lock.  A C++ exception inside Cas
 evaluation cannot pass through it (the process would stop); the stage functions here
 are plain arithmetic and raise none.
 
+The C source is ``csrc/newton.c`` and ``csrc/newton.h`` (package data).  The header
+defines the shared structs once, as X-macro field lists; the library exports a table of
+every field (name, kind, offset by the C compiler) from the same lists, and this module
+builds its ctypes structures from that table and checks every offset at load.
+
 The library is built with the C compiler and cached like the stage functions (see
-:mod:`vi_planner.core.compiled`); its key is the hash of the source below.  Without a
-compiler, or when the library or one of its entry points cannot be loaded, the planner
-uses the numpy loop and ``library().note`` says why (the node logs it at start).
+:mod:`vi_planner.core.compiled`); its key is the hash of the sources and flags.  It is
+compiled with ``-Wall -Wextra``, and ``-Werror`` when VI_PLANNER_REQUIRE_KERNEL=1 (CI),
+which also turns a kernel that cannot be built into :class:`KernelUnavailable` instead
+of the numpy loop.  Otherwise, without a compiler, or when the library or one of its
+entry points cannot be loaded, the planner uses the numpy loop and
+``Planner.loop_note`` says why (with the compiler's error output).
 """
 from __future__ import annotations
 
 import ctypes
 import os
+from pathlib import Path
 from typing import NamedTuple
 
 import casadi  # noqa: F401  (loads libcasadi, whose entry point the kernel calls)
 import numpy as np
 
-from .compiled import compile_source
+from .compiled import Unit, compile_library
 from .layout import BandedKKTLayout, BandLU
 
-SOURCE = r"""
-#include <math.h>
-#include <stdint.h>
-#include <string.h>
-#include <time.h>
-
-typedef void (*eval_t)(void *);
-typedef void (*dgbsv_t)(int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
-typedef void (*dgbtrs_t)(char *, int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
-typedef void (*dpbtrf_t)(char *, int *, int *, double *, int *, int *);
-typedef void (*dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, int *);
-
-/* One planner's problem: sizes, index maps, stage buffers, workspace (all owned by
-   Python).  Only int64, double and pointer fields, so no padding questions. */
-typedef struct {
-    int64_t nx, nnu, nvar, nq, bw, ab_rows, bwq, n3, m, nH_all, nJ_all, nobj;
-    double *z, *nu_in;
-    const int64_t *zx0, *zx1, *zx2, *nu_dst;
-    eval_t eval;
-    void *eval_buf;
-    const double *g, *H, *c, *J, *obj, *gobj;
-    int64_t ng;
-    const int64_t *g_src, *g_dst, *gq_dst;
-    int64_t nc;
-    const int64_t *c_src, *c_dst, *free_q, *nu_pos;
-    int64_t nH;
-    const int64_t *H_src, *H_lin;
-    const double *smooth_vals;
-    int64_t nA;
-    const int64_t *A_src, *A_lin1, *A_lin2, *diag_nu;
-    int64_t nHq;
-    const int64_t *Hq_src, *Hq_lin, *Hq_ja, *Hq_jb; /* H position, band position, J rows a, b */
-    const double *smooth_band;
-    dgbsv_t dgbsv;
-    dgbtrs_t dgbtrs;
-    dpbtrf_t dpbtrf;
-    dgbtrf_t dgbtrf;
-    double *F, *Ft, *G0, *cvec, *d, *qbase, *qwork, *Xt, *nut;
-} Problem;
-
-/* One projection (see _Solve.project). */
-typedef struct {
-    double h, tol, reg, deadline;
-    int64_t max_iter;
-    double *lu;
-    int *piv;
-    /* outputs */
-    int64_t ok, steps, has_lu;
-} ProjCall;
-
-/* One call: inputs, and what Newton reports. */
-typedef struct {
-    double h, tol, deadline;
-    int64_t max_iter, local;
-    const double *lu_in;
-    const int *piv_in;
-    double *lu[2];
-    int *piv[2];
-    /* outputs */
-    int64_t status, it, iterations, simplified, last_lu;
-    double stat, cres;
-} Call;
-
-enum { SOLVED = 0, SADDLE = 1, STALLED = 2, MAX_ITERATIONS = 3, TIME_LIMIT = 4,
-       NO_SHIFT = 5, SINGULAR = 6, NO_DESCENT = 7 };
-
-static double now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
-/* Python's max(a, b) and min(a, b), NaN cases included. */
-static double pymax(double a, double b) { return b > a ? b : a; }
-static double pymin(double a, double b) { return b < a ? b : a; }
-
-/* max |a| as numpy computes it: NaN when any entry is NaN, 0 for none. */
-static double amax(const double *a, int64_t n) {
-    double r = 0.0;
-    for (int64_t i = 0; i < n; i++) {
-        double v = fabs(a[i]);
-        if (isnan(v)) return NAN;
-        if (v > r) r = v;
-    }
-    return r;
-}
-
-static void evaluate(const Problem *p, const double *X, const double *nu) {
-    for (int64_t i = 0; i < p->nx; i++) {
-        double v = X[i];
-        p->z[p->zx0[i]] = v;
-        p->z[p->zx1[i]] = v;
-        p->z[p->zx2[i]] = v;
-    }
-    if (p->nu_dst)
-        for (int64_t j = 0; j < p->nnu; j++) p->nu_in[p->nu_dst[j]] = nu[j];
-    else if (p->nnu)
-        memcpy(p->nu_in, nu, sizeof(double) * p->nnu);
-    p->eval(p->eval_buf);
-}
-
-static void residual(const Problem *p, double *F) {
-    memset(F, 0, sizeof(double) * p->nvar);
-    for (int64_t i = 0; i < p->ng; i++) F[p->g_dst[i]] += p->g[p->g_src[i]];
-    for (int64_t j = 0; j < p->nc; j++) F[p->c_dst[j]] += p->c[p->c_src[j]];
-}
-
-static void objective_gradient(const Problem *p, double *G0) {
-    memset(G0, 0, sizeof(double) * p->nq);
-    for (int64_t i = 0; i < p->ng; i++) G0[p->gq_dst[i]] += p->gobj[p->g_src[i]];
-}
-
-/* sum |c| over the imposed constraints, and sum of the stage objectives */
-static double abs_constraints(const Problem *p) {
-    double s = 0.0;
-    for (int64_t j = 0; j < p->nc; j++) s += fabs(p->c[p->c_src[j]]);
-    return s;
-}
-
-static double objective(const Problem *p) {
-    double s = 0.0;
-    for (int64_t i = 0; i < p->nobj; i++) s += p->obj[i];
-    return s;
-}
-
-static void measures(const Problem *p, const double *F, const double *G0, double h,
-                     double *stat, double *cres) {
-    double a0 = amax(G0, p->nq), a1 = 0.0, af = 0.0;
-    for (int64_t k = 0; k < p->nq; k++) {
-        double fq = F[p->free_q[k]];
-        double v = fabs(fq - G0[k]), w = fabs(fq);
-        if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
-        if (isnan(w) || isnan(af)) af = NAN; else if (w > af) af = w;
-    }
-    double scale = pymax(pymax(a0, a1), h * h);
-    *stat = af / scale;
-    if (p->m) {
-        double cm = 0.0;
-        for (int64_t j = 0; j < p->nc; j++) {
-            double v = fabs(p->c[p->c_src[j]]);
-            if (isnan(v) || isnan(cm)) cm = NAN; else if (v > cm) cm = v;
-        }
-        *cres = cm / h;
-    } else {
-        *cres = 0.0;
-    }
-}
-
-/* The shift delta of the inertia test (see _Solve.convexified_hessian); -1 for none. */
-static double convexified_hessian(const Problem *p, double delta_last, int only_zero) {
-    int64_t m = p->m, rows = p->bwq + 1, len = rows * p->nq;
-    double scale = pymax(amax(p->H, p->nH_all), 1e-300);
-    double jm = amax(p->J, p->nJ_all);
-    double rho = 1e4 * scale / pymax(jm * jm, 1e-300);
-    memset(p->qbase, 0, sizeof(double) * len);
-    for (int64_t k = 0; k < p->nHq; k++) {
-        double v = p->H[p->Hq_src[k]];
-        if (m) {
-            const double *Ja = p->J + p->Hq_ja[k], *Jb = p->J + p->Hq_jb[k];
-            double jj = 0.0;
-            for (int64_t r = 0; r < m; r++) jj += Ja[r] * Jb[r];
-            v += rho * jj;
-        }
-        p->qbase[p->Hq_lin[k]] += v;
-    }
-    const double delta_min = 1e-8;
-    double delta = delta_last <= delta_min ? 0.0 : delta_last / 3;
-    char uplo = 'L';
-    int nq = (int)p->nq, kd = (int)p->bwq, ldab = (int)rows, info = 0;
-    while (delta <= 1e6) {
-        if (delta != 0.0)
-            for (int64_t i = 0; i < len; i++) p->qwork[i] = p->qbase[i] + delta * p->smooth_band[i];
-        else
-            memcpy(p->qwork, p->qbase, sizeof(double) * len);
-        p->dpbtrf(&uplo, &nq, &kd, p->qwork, &ldab, &info);
-        if (info == 0) return delta;
-        if (only_zero) return -1.0;
-        delta = (delta_last <= delta_min && delta == 0.0) ? 1e-4 : pymax(delta, delta_min) * 8;
-    }
-    return -1.0;
-}
-
-/* The banded KKT matrix; hessian = 0 puts the smoothing metric in place of H. */
-static void kkt(const Problem *p, double *ab, int hessian, double delta_q, double delta_nu) {
-    memset(ab, 0, sizeof(double) * p->ab_rows * p->nvar);
-    if (!hessian)
-        for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->smooth_vals[i];
-    else if (delta_q != 0.0)
-        for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->H[p->H_src[i]] + delta_q * p->smooth_vals[i];
-    else
-        for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->H[p->H_src[i]];
-    for (int64_t i = 0; i < p->nA; i++) ab[p->A_lin1[i]] += p->J[p->A_src[i]];
-    for (int64_t i = 0; i < p->nA; i++) ab[p->A_lin2[i]] += p->J[p->A_src[i]];
-    if (delta_nu != 0.0)
-        for (int64_t j = 0; j < p->nnu; j++) ab[p->diag_nu[j]] -= delta_nu;
-}
-
-static int all_finite(const double *a, int64_t n) {
-    for (int64_t i = 0; i < n; i++)
-        if (!isfinite(a[i])) return 0;
-    return 1;
-}
-
-/* d = solution of ab d = -F, factorising ab in place; 0 when singular or not finite. */
-static int lin_solve(const Problem *p, double *ab, int *piv, const double *F) {
-    int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
-    for (int64_t i = 0; i < p->nvar; i++) p->d[i] = -F[i];
-    p->dgbsv(&n, &kl, &kl, &nrhs, ab, &ldab, piv, p->d, &n, &info);
-    return info == 0 && all_finite(p->d, p->nvar);
-}
-
-static int back_solve(const Problem *p, const double *lu, const int *piv, const double *F) {
-    char trans = 'N';
-    int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
-    for (int64_t i = 0; i < p->nvar; i++) p->d[i] = -F[i];
-    p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, (double *)lu, &ldab, (int *)piv, p->d, &n, &info);
-    return info == 0 && all_finite(p->d, p->nvar);
-}
-
-/* The struct sizes, checked against the Python declarations at load. */
-void vi_sizes(int64_t *out) {
-    out[0] = (int64_t)sizeof(Problem);
-    out[1] = (int64_t)sizeof(Call);
-    out[2] = (int64_t)sizeof(ProjCall);
-}
-
-/* _Solve.project, step for step: Gauss-Newton onto the constraints, chord variant. */
-int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu0) {
-    double hist[3] = {0.0, 0.0, 0.0}; /* the last three violations, newest last */
-    int64_t count = 0;
-    call->ok = call->steps = call->has_lu = 0;
-    int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
-    char trans = 'N';
-    for (int64_t k = 0; k < call->max_iter; k++) {
-        if (now() > call->deadline) break;
-        evaluate(p, X, nu0);
-        for (int64_t j = 0; j < p->nc; j++) p->cvec[j] = p->c[p->c_src[j]];
-        double camax = amax(p->cvec, p->nc), cmax = camax / call->h;
-        if (cmax <= call->tol) { call->ok = 1; break; }
-        hist[0] = hist[1]; hist[1] = hist[2]; hist[2] = cmax;
-        count++;
-        /* Not even halving over two steps: the linearisation is degenerate here. */
-        if (!isfinite(cmax) || (count > 2 && cmax > 0.5 * hist[0])) break;
-        int fresh = !call->has_lu || (count > 1 && cmax > 0.25 * hist[1]);
-        if (fresh) {
-            kkt(p, call->lu, 0, 0.0, call->reg);
-            p->dgbtrf(&n, &n, &kl, &kl, call->lu, &ldab, call->piv, &info);
-            if (info != 0) { call->has_lu = 0; break; }
-            call->has_lu = 1;
-        }
-        memset(p->d, 0, sizeof(double) * p->nvar);
-        for (int64_t j = 0; j < p->nc; j++) p->d[p->c_dst[j]] = -p->cvec[j];
-        p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, call->lu, &ldab, call->piv, p->d, &n, &info);
-        if (info != 0 || !all_finite(p->d, p->nvar)) break;
-        /* eps |dnu| is what the linearisation leaves of the violation (see project). */
-        double dnu = 0.0;
-        for (int64_t j = 0; j < p->nnu; j++) {
-            double v = fabs(p->d[p->nu_pos[j]]);
-            if (v > dnu) dnu = v;
-        }
-        if (fresh && call->reg * dnu > 0.5 * camax) break;
-        call->steps++;
-        for (int64_t i = 0; i < p->nx; i++) X[i] += p->d[p->free_q[i]];
-    }
-    return call->ok;
-}
-
-/* _Solve.newton, step for step.  X (nx) and nu (nnu) are updated in place. */
-int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
-    const double tol = call->tol, h = call->h;
-    double *F = p->F, *Ft = p->Ft;
-    double hist[8]; /* the last six of max(stat, cres) */
-    int64_t nhist = 0, local = call->local, it;
-    int64_t last_lu = -1, next = 0;
-    double pi = 0.0, delta = 0.0, stat = NAN, cres = NAN;
-    call->iterations = 0;
-    call->simplified = -1; /* no first step taken */
-    evaluate(p, X, nu);
-    residual(p, F);
-    for (it = 0; it <= call->max_iter; it++) {
-        objective_gradient(p, p->G0);
-        measures(p, F, p->G0, h, &stat, &cres);
-        call->stat = stat;
-        call->cres = cres;
-        call->it = it;
-        if (stat <= tol && cres <= tol) {
-            if (convexified_hessian(p, 0.0, 1) == 0.0) {
-                call->last_lu = last_lu;
-                return call->status = SOLVED;
-            }
-            return call->status = SADDLE;
-        }
-        double e = pymax(stat, cres);
-        if (nhist == 6) { memmove(hist, hist + 1, 5 * sizeof(double)); nhist = 5; }
-        hist[nhist++] = e;
-        if (nhist == 6) {
-            double lo = hist[1];
-            for (int k = 2; k < 6; k++) lo = pymin(lo, hist[k]);
-            if (lo > 0.5 * hist[0] && hist[5] <= 1e3 * tol) return call->status = STALLED;
-        }
-        if (it == call->max_iter) return call->status = MAX_ITERATIONS;
-        if (now() > call->deadline) return call->status = TIME_LIMIT;
-        if (!local) {
-            delta = convexified_hessian(p, delta, 0);
-            if (delta < 0) return call->status = NO_SHIFT;
-        }
-        int ok = 0;
-        if (call->lu_in && it == 0) {
-            ok = back_solve(p, call->lu_in, call->piv_in, F);
-            call->simplified = ok;
-        }
-        if (!ok) {
-            double dnu_reg = 0.0;
-            if (next == last_lu) next = 1 - next;
-            for (int k = 0; k < 4; k++) {
-                kkt(p, call->lu[next], 1, delta, dnu_reg);
-                ok = lin_solve(p, call->lu[next], call->piv[next], F);
-                if (ok) break;
-                dnu_reg = dnu_reg == 0.0 ? 1e-12 : dnu_reg * 1e3;
-            }
-            if (!ok) return call->status = SINGULAR;
-            /* Factors of the unmodified KKT matrix serve the next warm re-plan. */
-            last_lu = (delta == 0.0 && dnu_reg == 0.0) ? next : -1;
-        }
-        const double *d = p->d;
-        double f0 = objective(p), c1 = abs_constraints(p);
-        double nmax = 0.0;
-        for (int64_t j = 0; j < p->nnu; j++) {
-            double v = fabs(nu[j] + d[p->nu_pos[j]]);
-            if (isnan(v) || isnan(nmax)) nmax = NAN; else if (v > nmax) nmax = v;
-        }
-        pi = pymax(pi, 2.0 * nmax);
-        double phi0 = f0 + pi * c1, gd = 0.0, F2 = 0.0, Ft2 = 0.0;
-        for (int64_t k = 0; k < p->nq; k++) gd += p->G0[k] * d[p->free_q[k]];
-        double dphi = gd - pi * c1;
-        for (int64_t i = 0; i < p->nvar; i++) F2 += F[i] * F[i];
-        double alpha = 1.0;
-        int accepted = 0;
-        for (int k = 0; k < 40; k++) {
-            for (int64_t i = 0; i < p->nx; i++) p->Xt[i] = X[i] + alpha * d[p->free_q[i]];
-            for (int64_t j = 0; j < p->nnu; j++) p->nut[j] = nu[j] + alpha * d[p->nu_pos[j]];
-            evaluate(p, p->Xt, p->nut);
-            residual(p, Ft);
-            Ft2 = 0.0;
-            for (int64_t i = 0; i < p->nvar; i++) Ft2 += Ft[i] * Ft[i];
-            if (!isfinite(Ft2)) { alpha *= 0.5; continue; }
-            if (Ft2 <= (1 - 1e-4 * alpha) * F2) { accepted = 1; break; }
-            double phit = objective(p) + pi * abs_constraints(p);
-            if (phit <= phi0 + 1e-4 * alpha * pymin(dphi, 0.0)) { accepted = 1; break; }
-            alpha *= 0.5;
-        }
-        call->iterations++;
-        local = accepted && alpha == 1.0 && delta == 0.0 && Ft2 <= 0.1 * F2;
-        if (!accepted) {
-            if (stat <= 1e3 * tol && cres <= 1e3 * tol) return call->status = STALLED;
-            return call->status = NO_DESCENT;
-        }
-        memcpy(X, p->Xt, sizeof(double) * p->nx);
-        memcpy(nu, p->nut, sizeof(double) * p->nnu);
-        double *tmp = F; F = Ft; Ft = tmp;
-    }
-    return call->status = MAX_ITERATIONS;
-}
-"""
+#: The C sources, shipped with the package (``csrc/``).
+SOURCE_DIR = Path(__file__).parent / "csrc"
+SOURCES = ("newton.c",)
+HEADERS = ("newton.h",)
 
 #: No fused multiply-adds (gcc's default on aarch64): the loop's arithmetic stays that
-#: of numpy, which never fuses.
-CFLAGS = ("-ffp-contract=off",)
+#: of numpy, which never fuses.  Warnings on; with VI_PLANNER_REQUIRE_KERNEL=1 (CI) they
+#: are errors.
+CFLAGS = ("-ffp-contract=off", "-Wall", "-Wextra")
+#: Set to 1: a kernel that cannot be built raises :class:`KernelUnavailable` instead of
+#: falling back to the numpy loop, and the kernel is compiled with -Werror.
+REQUIRE_ENV = "VI_PLANNER_REQUIRE_KERNEL"
 
 #: False: every planner runs the numpy loop (the reference the tests compare with).
 ENABLED = True
 
-# Status codes of vi_newton.
+# Status codes of vi_newton (the VI_SOLVED .. VI_NO_DESCENT of newton.h).
 SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT = range(8)
 
 _I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
-
-_PROBLEM_FIELDS = (
-    [(k, _I64) for k in ("nx", "nnu", "nvar", "nq", "bw", "ab_rows", "bwq", "n3", "m", "nH_all", "nJ_all", "nobj")]
-    + [(k, _PTR) for k in ("z", "nu_in", "zx0", "zx1", "zx2", "nu_dst", "eval", "eval_buf",
-                           "g", "H", "c", "J", "obj", "gobj")]
-    + [("ng", _I64)] + [(k, _PTR) for k in ("g_src", "g_dst", "gq_dst")]
-    + [("nc", _I64)] + [(k, _PTR) for k in ("c_src", "c_dst", "free_q", "nu_pos")]
-    + [("nH", _I64)] + [(k, _PTR) for k in ("H_src", "H_lin", "smooth_vals")]
-    + [("nA", _I64)] + [(k, _PTR) for k in ("A_src", "A_lin1", "A_lin2", "diag_nu")]
-    + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band")]
-    + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")]
-    + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut")]
-)
-
-
-class _Problem(ctypes.Structure):
-    _fields_ = _PROBLEM_FIELDS
-
-
-class _Call(ctypes.Structure):
-    _fields_ = [
-        ("h", _F64), ("tol", _F64), ("deadline", _F64), ("max_iter", _I64), ("local", _I64),
-        ("lu_in", _PTR), ("piv_in", _PTR), ("lu", _PTR * 2), ("piv", _PTR * 2),
-        ("status", _I64), ("it", _I64), ("iterations", _I64), ("simplified", _I64), ("last_lu", _I64),
-        ("stat", _F64), ("cres", _F64),
-    ]
+#: ctypes types of the field kinds of newton.h (VI_KIND_I64 .. VI_KIND_PTR2)
+_KINDS = {0: _I64, 1: _F64, 2: _PTR, 3: _PTR * 2}
+#: the structs of newton.h (VI_STRUCT_PROBLEM ..) and the fields this module sets or reads
+_STRUCTS = {
+    "Problem": (0, {
+        "nx", "nnu", "nvar", "nq", "bw", "ab_rows", "bwq", "n3", "m", "nH_all", "nJ_all", "nobj",
+        "z", "nu_in", "zx0", "zx1", "zx2", "nu_dst", "eval", "eval_buf", "g", "H", "c", "J", "obj", "gobj",
+        "ng", "g_src", "g_dst", "gq_dst", "nc", "c_src", "c_dst", "free_q", "nu_pos",
+        "nH", "H_src", "H_lin", "smooth_vals", "nA", "A_src", "A_lin1", "A_lin2", "diag_nu",
+        "nHq", "Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band", "dgbsv", "dgbtrs", "dpbtrf", "dgbtrf",
+        "F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut"}),
+    "Call": (1, {
+        "h", "tol", "deadline", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
+        "status", "it", "iterations", "simplified", "last_lu", "stat", "cres"}),
+    "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
+}
 
 
-class _ProjCall(ctypes.Structure):
-    _fields_ = [
-        ("h", _F64), ("tol", _F64), ("reg", _F64), ("deadline", _F64), ("max_iter", _I64),
-        ("lu", _PTR), ("piv", _PTR), ("ok", _I64), ("steps", _I64), ("has_lu", _I64),
-    ]
+class KernelUnavailable(RuntimeError):
+    """The compiled loop was required (VI_PLANNER_REQUIRE_KERNEL=1) and cannot be built."""
+
+
+def required() -> bool:
+    return os.environ.get(REQUIRE_ENV) == "1"
+
+
+class _FieldRow(ctypes.Structure):
+    """One row of newton.h's vi_field table."""
+    _fields_ = [("name", ctypes.c_char_p), ("kind", _I64), ("offset", _I64)]
+
+
+def struct_fields(lib, which: int) -> tuple[list[tuple[str, int, int]], int]:
+    """The C library's description of struct ``which``: [(name, kind, offset)], size."""
+    fn = lib.vi_struct_fields
+    fn.restype = ctypes.POINTER(_FieldRow)
+    fn.argtypes = [_I64, ctypes.POINTER(_I64), ctypes.POINTER(_I64)]
+    count, size = _I64(), _I64()
+    rows = fn(which, ctypes.byref(count), ctypes.byref(size))
+    if not rows:
+        raise OSError(f"the kernel library does not describe struct {which}")
+    return [(rows[i].name.decode(), rows[i].kind, rows[i].offset) for i in range(count.value)], size.value
+
+
+def ctypes_struct(name: str, rows, size: int, uses: set) -> type:
+    """The ctypes structure of the C struct described by ``rows`` and ``size``, with every
+    field's offset checked (an ABI where ctypes lays the fields out otherwise than the C
+    compiler is refused), and the fields ``uses`` (what this module reads and sets)
+    checked to be exactly those of the C struct."""
+    names = [r[0] for r in rows]
+    if set(names) != uses:
+        raise OSError(f"struct {name} of the C source and of kernel.py differ: C only "
+                      f"{sorted(set(names) - uses)}, Python only {sorted(uses - set(names))}")
+    cls = type(name, (ctypes.Structure,), {"_fields_": [(n, _KINDS[kind]) for n, kind, _ in rows]})
+    for n, _, offset in rows:
+        if getattr(cls, n).offset != offset:
+            raise OSError(f"field {name}.{n}: offset {offset} in C, {getattr(cls, n).offset} in ctypes")
+    if ctypes.sizeof(cls) != size:
+        raise OSError(f"struct {name}: {size} bytes in C, {ctypes.sizeof(cls)} in ctypes")
+    return cls
+
+
+def sources() -> tuple[list[Unit], list[tuple[str, bytes]]]:
+    """The kernel's C units (with their flags) and headers, read from the package."""
+    flags = (*CFLAGS, "-Werror") if required() else CFLAGS
+    units = [Unit(f, (SOURCE_DIR / f).read_bytes(), flags) for f in SOURCES]
+    headers = [(f, (SOURCE_DIR / f).read_bytes()) for f in HEADERS]
+    return units, headers
 
 
 def _capsule_pointer(capsule) -> int:
@@ -469,23 +156,23 @@ class _Library:
     def __init__(self):
         self.newton = self.project = None
         self.note = ""
+        self.path = None
         try:
-            path, note = compile_source("vi_newton", SOURCE.encode(), CFLAGS)
+            units, headers = sources()
+            path, note = compile_library("vi_newton", units, headers)
             if path is None:
                 self.note = note
                 return
             lib = ctypes.CDLL(str(path))
+            self.path = path
+            for name, (which, uses) in _STRUCTS.items():
+                setattr(self, name, ctypes_struct(name, *struct_fields(lib, which), uses))
             fn = lib.vi_newton
             fn.restype = _I64
-            fn.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_Call), _PTR, _PTR]
+            fn.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.Call), _PTR, _PTR]
             proj = lib.vi_project
             proj.restype = _I64
-            proj.argtypes = [ctypes.POINTER(_Problem), ctypes.POINTER(_ProjCall), _PTR, _PTR]
-            sizes = (ctypes.c_int64 * 3)()
-            lib.vi_sizes(sizes)
-            expected = (ctypes.sizeof(_Problem), ctypes.sizeof(_Call), ctypes.sizeof(_ProjCall))
-            if tuple(sizes) != expected:
-                raise OSError(f"structs of the C source {tuple(sizes)} and of this module {expected} differ")
+            proj.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.ProjCall), _PTR, _PTR]
             from scipy.linalg import cython_lapack
 
             self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k])
@@ -500,16 +187,20 @@ class _Library:
             self.note = note
         except (OSError, AttributeError, KeyError, IndexError) as exc:
             self.newton = self.project = None
-            self.note = f"numpy Newton loop (kernel unavailable: {exc})"
+            self.note = f"loading the kernel failed: {exc}"
 
 
 _LIB: _Library | None = None
 
 
 def library() -> _Library:
+    """The kernel library of this process (built on first use).  Raises
+    :class:`KernelUnavailable` when VI_PLANNER_REQUIRE_KERNEL=1 and there is none."""
     global _LIB
     if _LIB is None:
         _LIB = _Library()
+    if _LIB.newton is None and required():
+        raise KernelUnavailable(f"{REQUIRE_ENV}=1, but the compiled Newton loop is unavailable: {_LIB.note}")
     return _LIB
 
 
@@ -610,13 +301,13 @@ class NewtonKernel:
             return dict(z=_ptr(sb.z), nu_in=_ptr(sb.nu), eval_buf=_capsule_pointer(sb.buf._self()))
 
         o = sb.output
-        prob = _Problem(
+        prob = lib.Problem(
             nH_all=o("H").size, nJ_all=o("J").size, nobj=o("obj").size, **buffer(sb),
             g=_ptr(o("g")), H=_ptr(o("H")), c=_ptr(o("c")), J=_ptr(o("J")), obj=_ptr(o("obj")),
             gobj=_ptr(o("g_obj")), **shared)
         sb1 = first_order_eval
         o1 = sb1.output  # c, jac_c, obj, grad_obj: what the projection uses
-        prob1 = _Problem(
+        prob1 = lib.Problem(
             nH_all=0, nJ_all=o1("J").size, nobj=o1("obj").size, **buffer(sb1),
             c=_ptr(o1("c")), J=_ptr(o1("J")), obj=_ptr(o1("obj")), gobj=_ptr(o1("g_obj")), **shared)
         self._prob1 = prob1
@@ -644,7 +335,7 @@ class NewtonKernel:
         held = [f[0] for f in (keep, lu) if f is not None]
         lus = [b for b in self._bands if not any(b[0] is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
-        call = _Call(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, local=int(bool(local)))
+        call = self.lib.Call(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
             # (Both kept in locals: the C side only has their addresses.)
@@ -671,7 +362,7 @@ class NewtonKernel:
             raise ValueError(f"nodes {X.shape}: expected ({self._nx},)")
         lu = np.empty((L.band_rows, L.n_unknowns), order="F")
         piv = np.empty(L.n_unknowns, dtype=np.int32)
-        call = _ProjCall(h=h, tol=tolerance, reg=regularisation, deadline=deadline, max_iter=max_iter,
+        call = self.lib.ProjCall(h=h, tol=tolerance, reg=regularisation, deadline=deadline, max_iter=max_iter,
                          lu=_ptr(lu), piv=_ptr(piv))
         self.lib.project(ctypes.byref(self._prob1), ctypes.byref(call), _ptr(X), _ptr(self._nu0))
         factors = BandLU(lu, piv - 1) if call.has_lu else None  # (0-based, as scipy)

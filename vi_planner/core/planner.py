@@ -151,7 +151,7 @@ class Planner:
             return "numpy Newton loop (the compiled loop is disabled in this process)"
         lib = _kernel.library()
         if lib.newton is None:
-            return f"numpy Newton loop ({lib.note})"
+            return f"numpy Newton loop (kernel unavailable: {lib.note})"
         return f"compiled Newton loop ({lib.note})"
 
     def warm_up(self, ipopt: bool = True) -> None:

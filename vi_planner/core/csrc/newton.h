@@ -1,0 +1,96 @@
+/* The compiled Newton loop of vi_planner (see vi_planner/core/kernel.py).
+
+   The structs below are defined once, by the X-macro field lists: the C structs come
+   from them here, and the library exports a table of every field (name, kind, offset)
+   from the same lists, from which kernel.py builds its ctypes structures and checks
+   every offset.  Fields are int64, double or pointers only. */
+#ifndef VI_PLANNER_NEWTON_H
+#define VI_PLANNER_NEWTON_H
+
+#include <stdint.h>
+
+typedef void (*vi_eval_t)(void *);
+typedef void (*vi_dgbsv_t)(int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
+typedef void (*vi_dgbtrs_t)(char *, int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
+typedef void (*vi_dpbtrf_t)(char *, int *, int *, double *, int *, int *);
+typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, int *);
+
+/* One planner's problem: sizes, index maps, stage buffers, workspace (all owned by
+   Python).  I64(name), F64(name), PTR(type, name), PTR2(type, name) (two pointers). */
+#define VI_PROBLEM_FIELDS(I64, F64, PTR, PTR2) \
+    I64(nx) I64(nnu) I64(nvar) I64(nq) I64(bw) I64(ab_rows) I64(bwq) I64(n3) I64(m) \
+    I64(nH_all) I64(nJ_all) I64(nobj) \
+    PTR(double *, z) PTR(double *, nu_in) \
+    PTR(const int64_t *, zx0) PTR(const int64_t *, zx1) PTR(const int64_t *, zx2) \
+    PTR(const int64_t *, nu_dst) \
+    PTR(vi_eval_t, eval) PTR(void *, eval_buf) \
+    PTR(const double *, g) PTR(const double *, H) PTR(const double *, c) PTR(const double *, J) \
+    PTR(const double *, obj) PTR(const double *, gobj) \
+    I64(ng) PTR(const int64_t *, g_src) PTR(const int64_t *, g_dst) PTR(const int64_t *, gq_dst) \
+    I64(nc) PTR(const int64_t *, c_src) PTR(const int64_t *, c_dst) PTR(const int64_t *, free_q) \
+    PTR(const int64_t *, nu_pos) \
+    I64(nH) PTR(const int64_t *, H_src) PTR(const int64_t *, H_lin) PTR(const double *, smooth_vals) \
+    I64(nA) PTR(const int64_t *, A_src) PTR(const int64_t *, A_lin1) PTR(const int64_t *, A_lin2) \
+    PTR(const int64_t *, diag_nu) \
+    I64(nHq) PTR(const int64_t *, Hq_src) PTR(const int64_t *, Hq_lin) \
+    PTR(const int64_t *, Hq_ja) PTR(const int64_t *, Hq_jb) PTR(const double *, smooth_band) \
+    PTR(vi_dgbsv_t, dgbsv) PTR(vi_dgbtrs_t, dgbtrs) PTR(vi_dpbtrf_t, dpbtrf) PTR(vi_dgbtrf_t, dgbtrf) \
+    PTR(double *, F) PTR(double *, Ft) PTR(double *, G0) PTR(double *, cvec) PTR(double *, d) \
+    PTR(double *, qbase) PTR(double *, qwork) PTR(double *, Xt) PTR(double *, nut)
+
+/* One projection (see Solve.project): inputs, then outputs (ok, steps, has_lu). */
+#define VI_PROJCALL_FIELDS(I64, F64, PTR, PTR2) \
+    F64(h) F64(tol) F64(reg) F64(deadline) I64(max_iter) \
+    PTR(double *, lu) PTR(int *, piv) \
+    I64(ok) I64(steps) I64(has_lu)
+
+/* One Newton call: inputs, then what Newton reports (status .. cres). */
+#define VI_CALL_FIELDS(I64, F64, PTR, PTR2) \
+    F64(h) F64(tol) F64(deadline) I64(max_iter) I64(local) \
+    PTR(const double *, lu_in) PTR(const int *, piv_in) PTR2(double *, lu) PTR2(int *, piv) \
+    I64(status) I64(it) I64(iterations) I64(simplified) I64(last_lu) \
+    F64(stat) F64(cres)
+
+#define VI_DECLARE_I64(name) int64_t name;
+#define VI_DECLARE_F64(name) double name;
+#define VI_DECLARE_PTR(type, name) type name;
+#define VI_DECLARE_PTR2(type, name) type name[2];
+
+typedef struct {
+    VI_PROBLEM_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
+} Problem;
+
+typedef struct {
+    VI_PROJCALL_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
+} ProjCall;
+
+typedef struct {
+    VI_CALL_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
+} Call;
+
+/* The field table: kinds as kernel.py maps them to ctypes. */
+enum { VI_KIND_I64 = 0, VI_KIND_F64 = 1, VI_KIND_PTR = 2, VI_KIND_PTR2 = 3 };
+
+typedef struct {
+    const char *name;
+    int64_t kind;
+    int64_t offset;
+} vi_field;
+
+/* Which struct vi_struct_fields describes. */
+enum { VI_STRUCT_PROBLEM = 0, VI_STRUCT_CALL = 1, VI_STRUCT_PROJCALL = 2 };
+
+/* Status codes of vi_newton. */
+enum { VI_SOLVED = 0, VI_SADDLE = 1, VI_STALLED = 2, VI_MAX_ITERATIONS = 3, VI_TIME_LIMIT = 4,
+       VI_NO_SHIFT = 5, VI_SINGULAR = 6, VI_NO_DESCENT = 7 };
+
+/* The fields of struct `which` (*count of them) and its size; NULL for an unknown one. */
+const vi_field *vi_struct_fields(int64_t which, int64_t *count, int64_t *size);
+
+/* Solve.project, step for step: Gauss-Newton onto the constraints, chord variant. */
+int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu0);
+
+/* Solve.newton, step for step.  X (nx) and nu (nnu) are updated in place. */
+int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu);
+
+#endif
