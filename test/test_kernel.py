@@ -232,6 +232,8 @@ def test_the_kernel_is_available_where_it_is_required():
         pytest.skip(f"{kernel.REQUIRE_ENV} is not set")
     assert kernel.library().newton is not None, kernel.library().note
     assert all("-Werror" in unit.flags for unit in kernel.sources()[0])
+    planner = Planner(get_system("bicycle"), 20)
+    assert planner.newton_kernel() is not None and planner.loop_note.startswith("compiled Newton loop")
 
 
 def test_required_kernels_compile_warnings_as_errors(tmp_path, monkeypatch):
@@ -305,12 +307,68 @@ def test_an_installed_package_ships_the_kernel_sources(tmp_path):
     assert set(kernel.SOURCES) | set(kernel.HEADERS) <= set(shipped)
 
 
-def test_the_kernel_calls_the_casadi_library_already_loaded():
-    """The casadi wheel ships libcasadi twice (libcasadi.so and libcasadi.so.3.x); the
-    kernel must use the copy the casadi module loaded, not map a second CasADi."""
+def test_the_kernel_calls_casadis_generated_code_linked_into_its_own_library():
+    """The stage functions run through the code CasADi generates for them (the entry
+    point ``<name>`` and its ``<name>_work`` sizes), linked into the kernel's library: the
+    library needs nothing from libcasadi, and the loop calls the address of ``<name>``
+    there."""
+    import ctypes
+
     planner = Planner(get_system("unicycle"), 30)
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([0.0, 0.5, 0.0])), 3.0).success
-    assert planner.newton_kernel() is not None
+    k = planner.newton_kernel()
+    assert k is not None
+    cdll = ctypes.CDLL(str(k.lib.path))
+    names = [code.name for code in planner._stage_codes]
+    for prob, name in ((k._prob, names[0]), (k._prob1, names[1])):
+        assert prob.stage == ctypes.cast(cdll[name], ctypes.c_void_p).value
+        assert prob.n_in == 5 and prob.stages == planner.layout.stages
+    nm = subprocess.run(["nm", "-D", "--undefined-only", str(k.lib.path)], capture_output=True, text=True)
+    if nm.returncode != 0:
+        pytest.skip(f"nm is not available: {nm.stderr}")
+    undefined = nm.stdout.split()
+    assert not [s for s in undefined if "casadi" in s.lower() or "pyx" in s.lower()], undefined
+
+
+def test_the_kernel_calls_the_lapack_scipy_calls():
+    """The LAPACK routines the kernel is given are those of the library scipy's LAPACK
+    wrappers are linked against and have loaded (the same code, so the same factors as
+    the numpy loop's), not a second copy."""
+    import os
+
+    import scipy.linalg.lapack  # noqa: F401  (loads scipy's LAPACK)
+
+    from vi_planner.core import lapack
+
+    routines = lapack.find()
+    assert set(routines.addresses) == set(lapack.ROUTINES)
+    loaded = {}  # file -> its mapped address ranges in this process
     with open("/proc/self/maps") as maps:
-        paths = {line.split()[-1] for line in maps if "/libcasadi.so" in line}
-    assert len(paths) == 1, paths
+        for line in maps:
+            fields = line.split()
+            if len(fields) >= 6 and "openblas" in os.path.basename(fields[-1]):
+                lo, hi = (int(x, 16) for x in fields[0].split("-"))
+                loaded.setdefault(os.path.realpath(fields[-1]), []).append((lo, hi))
+    path = os.path.realpath(routines.path)
+    assert path in loaded, (path, list(loaded))
+    for name, address in routines.addresses.items():
+        assert any(lo <= address < hi for lo, hi in loaded[path]), name
+    assert kernel.library().lapack == routines.addresses
+    assert routines.path in kernel.library().note
+
+
+def test_without_lapack_the_numpy_loop_runs_and_says_why(monkeypatch):
+    """No library with the routines: the kernel is refused with the reason, and the
+    planner solves with the numpy loop."""
+    from vi_planner.core import lapack
+
+    monkeypatch.delenv(kernel.REQUIRE_ENV, raising=False)  # (the fallback, not the CI's refusal)
+    monkeypatch.setattr(lapack, "_scipy_bundle", lambda: [])
+    monkeypatch.setattr(lapack, "_system", lambda: [("/nonexistent/liblapack.so", "")])
+    monkeypatch.setattr(kernel, "_LIBS", {})
+    planner = Planner(get_system("particle"), 30)
+    note = planner.loop_note
+    assert note.startswith("numpy Newton loop (kernel unavailable: loading the kernel failed: no LAPACK"), note
+    assert "/nonexistent/liblapack.so" in note
+    assert planner.newton_kernel() is None
+    assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0).success

@@ -124,33 +124,51 @@ def compile_library(name: str, units, headers=(), link_flags=()) -> tuple[Path |
     return target, f"compiled to {target}"
 
 
-def compile_function(fn: ca.Function) -> tuple[ca.Function, str]:
-    """``fn`` compiled (from cache when possible) and a note saying what happened.
+class StageCode(NamedTuple):
+    """The C code of a stage function, renamed so that its name is unique to the code."""
+
+    name: str
+    source: bytes
+
+
+def stage_code(fn: ca.Function, cc: str | None = None) -> StageCode:
+    """The generated C source of ``fn`` under the name ``<name>_<key>``, the key being the
+    SHA-256 of its code, the compiler command (``cc``, default :func:`compiler`) and the
+    CasADi version.  The key is part of the symbol name, so that libraries of different
+    systems loaded into one process can never resolve to each other's code."""
+    cc = cc or compiler() or ""
+    with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
+        key = hashlib.sha256(
+            _source(fn, tmp) + " ".join((cc, *CFLAGS)).encode() + ca.__version__.encode()
+        ).hexdigest()[:20]
+        name = f"{fn.name()}_{key}"
+        sx_in = fn.sx_in()
+        renamed = ca.Function(name, sx_in, fn.call(sx_in), fn.name_in(), fn.name_out())
+        return StageCode(name, _source(renamed, tmp))
+
+
+def compile_function(fn: ca.Function, code: StageCode | None = None) -> tuple[ca.Function, str]:
+    """``fn`` compiled (from cache when possible) and a note saying what happened
+    (``code``: its :func:`stage_code`, when already generated).
 
     Returns the interpreted ``fn`` itself, with the reason, when compiling fails."""
     cc = compiler()
     if cc is None:
         return fn, "interpreted (no C compiler found)"
-    with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
-        key = hashlib.sha256(
-            _source(fn, tmp) + " ".join((cc, *CFLAGS)).encode() + ca.__version__.encode()
-        ).hexdigest()[:20]
-        # The key is part of the symbol name too, so that libraries of different systems
-        # loaded into one process can never resolve to each other's code.
-        name = f"{fn.name()}_{key}"
-        sx_in = fn.sx_in()
-        renamed = ca.Function(name, sx_in, fn.call(sx_in), fn.name_in(), fn.name_out())
-        _source(renamed, tmp)
-        src_path = Path(tmp) / f"{name}.c"
-        target = cache_dir() / f"{name}.so"
-        if not target.exists():
+    code = code or stage_code(fn, cc)
+    name = code.name
+    target = cache_dir() / f"{name}.so"
+    if not target.exists():
+        with tempfile.TemporaryDirectory(prefix="vi_planner_cg_") as tmp:
+            src_path = Path(tmp) / f"{name}.c"
+            src_path.write_bytes(code.source)
             try:
                 _build(src_path, target, cc, tmp)
             except (OSError, subprocess.SubprocessError) as exc:
                 return fn, f"interpreted (compiling failed: {failure(exc)})"
-            note = f"compiled to {target}"
-        else:
-            note = f"compiled (cached {target})"
+        note = f"compiled to {target}"
+    else:
+        note = f"compiled (cached {target})"
     try:
         return ca.external(name, str(target)), note
     except RuntimeError as exc:  # a corrupt or foreign cache entry

@@ -4,18 +4,25 @@
 At the sizes a robot asks for (N ~ 100, and the 16-step problems of the multistart) a
 Newton iteration in numpy is mostly interpreter overhead: ~70 numpy and LAPACK calls of
 a few microseconds each around ~50 us of arithmetic.  This module runs the same
-iterations in C, step for step: the same stage function (through CasADi's function
-buffer, compiled or interpreted), the same banded KKT matrix, inertia test, merit
-function and line search, and LAPACK from scipy (``scipy.linalg.cython_lapack``).  The
-matrices and right-hand sides are assembled in numpy's order, bit for bit; only the
-scalar sums and dot products of the line search (merit, squared residual norms) add
-in another order, so a comparison at the round-off level could in principle come out
-otherwise (the tests compare the two loops).  The numpy loop stays as the reference
-and the fallback.
+iterations in C, step for step: the same banded KKT matrix (:mod:`.layout`), inertia
+test, merit function and line search of paper eq. (8)'s KKT conditions.  The matrices
+and right-hand sides are assembled in numpy's order, bit for bit; only the scalar sums
+and dot products of the line search (merit, squared residual norms) add in another
+order, so a comparison at the round-off level could in principle come out otherwise
+(the tests compare the two loops).  The numpy loop stays as the reference and the
+fallback.
 
-The compiled loop runs without the interpreter lock.  A C++ exception inside CasADi's
-evaluation cannot pass through it (the process would stop); the stage functions here
-are plain arithmetic and raise none.
+What the C loop calls:
+
+- the stage functions through the C code CasADi generates for them (entry points
+  ``<name>`` and ``<name>_work``), linked into the kernel's own library and compiled with
+  the flags of the stage functions the numpy loop calls: the same machine code, so the
+  same stage values.  One library per pair of stage functions (system, constraint form).
+- LAPACK (dgbsv, dgbtrf, dgbtrs, dpbtrf) of the library scipy's LAPACK wrappers use,
+  found by :mod:`.lapack`.
+
+The compiled loop runs without the interpreter lock (ctypes releases it); the generated
+stage code is plain arithmetic.
 
 The C source is ``csrc/newton.c`` and ``csrc/newton.h`` (package data).  The header
 defines the shared structs once, as X-macro field lists; the library exports a table of
@@ -37,9 +44,9 @@ import os
 from pathlib import Path
 from typing import NamedTuple
 
-import casadi  # noqa: F401  (loads libcasadi, whose entry point the kernel calls)
 import numpy as np
 
+from . import lapack
 from .compiled import Unit, compile_library
 from .layout import BandedKKTLayout, BandLU
 
@@ -69,7 +76,8 @@ _KINDS = {0: _I64, 1: _F64, 2: _PTR, 3: _PTR * 2}
 _STRUCTS = {
     "Problem": (0, {
         "nx", "nnu", "nvar", "nq", "bw", "ab_rows", "bwq", "n3", "m", "nH_all", "nJ_all", "nobj",
-        "z", "nu_in", "zx0", "zx1", "zx2", "nu_dst", "eval", "eval_buf", "g", "H", "c", "J", "obj", "gobj",
+        "z", "nu_in", "zx0", "zx1", "zx2", "nu_dst", "stage", "stages", "n_in", "n_out", "in_base", "in_stride",
+        "out_base", "out_stride", "arg", "res", "iw", "w", "g", "H", "c", "J", "obj", "gobj",
         "ng", "g_src", "g_dst", "gq_dst", "nc", "c_src", "c_dst", "free_q", "nu_pos",
         "nH", "H_src", "H_lin", "smooth_vals", "nA", "A_src", "A_lin1", "A_lin2", "diag_nu",
         "nHq", "Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band", "dgbsv", "dgbtrs", "dpbtrf", "dgbtrf",
@@ -132,33 +140,34 @@ def sources() -> tuple[list[Unit], list[tuple[str, bytes]]]:
     return units, headers
 
 
-def _capsule_pointer(capsule) -> int:
-    get_name = ctypes.pythonapi.PyCapsule_GetName
-    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
-    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
-    get_pointer.restype, get_pointer.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
-    return get_pointer(capsule, get_name(capsule))
+class StageEntry(NamedTuple):
+    """A generated stage function in the kernel library: its entry point and the sizes
+    of its work arrays (from ``<name>_work``)."""
 
-
-def _loaded_library(prefix: str) -> str:
-    """Path of the loaded shared library whose file name starts with ``prefix``."""
-    with open("/proc/self/maps") as maps:
-        for line in maps:
-            fields = line.split()
-            if len(fields) >= 6 and os.path.basename(fields[-1]).startswith(prefix):
-                return fields[-1]
-    raise OSError(f"{prefix} is not loaded in this process")
+    address: int
+    n_in: int
+    n_out: int
+    sz_arg: int
+    sz_res: int
+    sz_iw: int
+    sz_w: int
 
 
 class _Library:
-    """The compiled kernel and the C entry points it calls (or why there is none)."""
+    """The compiled kernel, linked with the generated code of the stage functions
+    ``codes`` (:class:`~.compiled.StageCode`), and the C entry points it calls (or why
+    there is none)."""
 
-    def __init__(self):
+    def __init__(self, codes=()):
         self.newton = self.project = None
         self.note = ""
         self.path = None
+        self.stages: dict[str, StageEntry] = {}
         try:
             units, headers = sources()
+            # The stage code with the flags of the stage functions the numpy loop calls
+            # (compile_function): the same machine code, so the same stage values.
+            units += [Unit(f"{code.name}.c", code.source) for code in codes]
             path, note = compile_library("vi_newton", units, headers)
             if path is None:
                 self.note = note
@@ -173,35 +182,45 @@ class _Library:
             proj = lib.vi_project
             proj.restype = _I64
             proj.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.ProjCall), _PTR, _PTR]
-            from scipy.linalg import cython_lapack
-
-            self.lapack = {k: _capsule_pointer(cython_lapack.__pyx_capi__[k])
-                           for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")}
-            # The evaluation entry point of CasADi's function buffer (what
-            # ``Function.buffer()`` calls), from the libcasadi this process has loaded:
-            # the wheel ships two identical copies, and loading the other would put a
-            # second CasADi into the process.
-            casadi_lib = ctypes.CDLL(_loaded_library("libcasadi.so"))
-            self.eval = ctypes.cast(casadi_lib["_ZN6casadi21_function_buffer_evalEPv"], _PTR).value
+            routines = lapack.find()
+            self.lapack = routines.addresses
+            self.stages = {code.name: _stage_entry(lib, code.name) for code in codes}
             self.newton, self.project = fn, proj
-            self.note = note
-        except (OSError, AttributeError, KeyError, IndexError) as exc:
+            self.note = f"{note}; LAPACK from {routines.path}"
+        except (OSError, AttributeError, ValueError) as exc:
             self.newton = self.project = None
             self.note = f"loading the kernel failed: {exc}"
 
 
-_LIB: _Library | None = None
+def _stage_entry(lib, name: str) -> StageEntry:
+    """The entry points CasADi's code generator gives the function ``name``."""
+    ll = ctypes.c_longlong  # (casadi_int of the generated code)
+    for suffix, restype in (("_n_in", ll), ("_n_out", ll), ("_work", ctypes.c_int)):
+        getattr(lib, name + suffix).restype = restype
+    sizes = [ll() for _ in range(4)]
+    work = getattr(lib, name + "_work")
+    work.argtypes = [ctypes.POINTER(ll)] * 4
+    if work(*(ctypes.byref(s) for s in sizes)) != 0:
+        raise OSError(f"{name}_work failed")
+    address = ctypes.cast(getattr(lib, name), _PTR).value
+    return StageEntry(address, getattr(lib, name + "_n_in")(), getattr(lib, name + "_n_out")(),
+                      *(s.value for s in sizes))
 
 
-def library() -> _Library:
-    """The kernel library of this process (built on first use).  Raises
+_LIBS: dict[tuple, _Library] = {}
+
+
+def library(codes=()) -> _Library:
+    """The kernel library with the stage functions ``codes`` (built on first use, once per
+    process and set of stage functions; ``codes=()``: the kernel alone).  Raises
     :class:`KernelUnavailable` when VI_PLANNER_REQUIRE_KERNEL=1 and there is none."""
-    global _LIB
-    if _LIB is None:
-        _LIB = _Library()
-    if _LIB.newton is None and required():
-        raise KernelUnavailable(f"{REQUIRE_ENV}=1, but the compiled Newton loop is unavailable: {_LIB.note}")
-    return _LIB
+    key = tuple(code.name for code in codes)
+    lib = _LIBS.get(key)
+    if lib is None:
+        lib = _LIBS[key] = _Library(codes)
+    if lib.newton is None and required():
+        raise KernelUnavailable(f"{REQUIRE_ENV}=1, but the compiled Newton loop is unavailable: {lib.note}")
+    return lib
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -231,7 +250,8 @@ class KernelProjection(NamedTuple):
 class NewtonKernel:
     """The compiled Newton loop bound to one planner's layout and stage buffers."""
 
-    def __init__(self, layout: BandedKKTLayout, stage_eval, first_order_eval, lib: _Library):
+    def __init__(self, layout: BandedKKTLayout, stage_eval, first_order_eval, lib: _Library,
+                 stage_name: str, first_order_name: str):
         L = layout
         sb = stage_eval
         S, n, m, B = L.stages, L.n, L.m, L.copies
@@ -280,7 +300,6 @@ class NewtonKernel:
             nx=nx, nnu=nnu, nvar=nvar, nq=nq, bw=L.bandwidth, ab_rows=L.band_rows, bwq=L.reduced_bandwidth,
             n3=n3, m=m,
             zx0=_ptr(zx0), zx1=_ptr(zx1), zx2=_ptr(zx2), nu_dst=_ptr(nu_dst) if nu_dst is not None else None,
-            eval=lib.eval,
             ng=len(g_src), g_src=_ptr(g_src), g_dst=_ptr(arr(L.gradient_rows, np.int64)),
             gq_dst=_ptr(arr(L.gradient_free_q, np.int64)),
             nc=len(c_src), c_src=_ptr(c_src), c_dst=_ptr(arr(L.constraint_rows if m else np.zeros(0), np.int64)),
@@ -297,18 +316,33 @@ class NewtonKernel:
             **{k: _ptr(v) for k, v in work.items()},
         )
 
-        def buffer(sb):
-            return dict(z=_ptr(sb.z), nu_in=_ptr(sb.nu), eval_buf=_capsule_pointer(sb.buf._self()))
+        def buffer(sb, name):
+            """The stage function ``name`` of the library on the arrays of ``sb``."""
+            entry = lib.stages[name]
+            ins, outs = sb.inputs, sb.out
+            if (entry.n_in, entry.n_out) != (len(ins), len(outs)):
+                raise ValueError(f"{name} has {entry.n_in} inputs and {entry.n_out} outputs, "
+                                 f"the stage buffers {len(ins)} and {len(outs)}")
+            return dict(
+                z=_ptr(sb.z), nu_in=_ptr(sb.nu), stage=entry.address, stages=S, n_in=len(ins), n_out=len(outs),
+                in_base=_ptr(arr([_ptr(a) for a in ins], np.uint64)),
+                in_stride=_ptr(arr([a.size // S for a in ins], np.int64)),
+                out_base=_ptr(arr([_ptr(a) for a in outs], np.uint64)),
+                out_stride=_ptr(arr([a.size // S for a in outs], np.int64)),
+                arg=_ptr(arr(np.zeros(max(entry.sz_arg, len(ins))), np.uint64)),
+                res=_ptr(arr(np.zeros(max(entry.sz_res, len(outs))), np.uint64)),
+                iw=_ptr(arr(np.zeros(max(entry.sz_iw, 1)), np.int64)),
+                w=_ptr(arr(np.zeros(max(entry.sz_w, 1)))))
 
         o = sb.output
         prob = lib.Problem(
-            nH_all=o("H").size, nJ_all=o("J").size, nobj=o("obj").size, **buffer(sb),
+            nH_all=o("H").size, nJ_all=o("J").size, nobj=o("obj").size, **buffer(sb, stage_name),
             g=_ptr(o("g")), H=_ptr(o("H")), c=_ptr(o("c")), J=_ptr(o("J")), obj=_ptr(o("obj")),
             gobj=_ptr(o("g_obj")), **shared)
         sb1 = first_order_eval
         o1 = sb1.output  # c, jac_c, obj, grad_obj: what the projection uses
         prob1 = lib.Problem(
-            nH_all=0, nJ_all=o1("J").size, nobj=o1("obj").size, **buffer(sb1),
+            nH_all=0, nJ_all=o1("J").size, nobj=o1("obj").size, **buffer(sb1, first_order_name),
             c=_ptr(o1("c")), J=_ptr(o1("J")), obj=_ptr(o1("obj")), gobj=_ptr(o1("g_obj")), **shared)
         self._prob1 = prob1
         # Band buffers of the Newton loop: (LU band, LAPACK pivots), see newton().

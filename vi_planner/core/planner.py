@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from . import kernel as _kernel
-from .compiled import compile_function
+from .compiled import compile_function, compiler, stage_code
 from .discrete import DiscreteModel
 from .errors import InvalidRequest
 from .evaluation import StageBuffers
@@ -96,12 +96,20 @@ class Planner:
             self.model = DiscreteModel(system, self.options.constraint_form)
             stage, stage1 = self.model.stage, self.model.stage_first_order
             self.compile_note = "interpreted"
-            if self.options.compile:
-                stage, self.compile_note = compile_function(stage)
-                stage1, _ = compile_function(stage1)
+            self._stage_codes = None  # the generated C of both, when they are compiled
+            if self.options.compile and compiler() is not None:
+                codes = stage_code(stage), stage_code(stage1)
+                stage, self.compile_note = compile_function(stage, codes[0])
+                stage1, note1 = compile_function(stage1, codes[1])
+                if not (self.compile_note.startswith("compiled") and note1.startswith("compiled")):
+                    codes = None
+                self._stage_codes = codes
+            elif self.options.compile:
+                self.compile_note = "interpreted (no C compiler found)"
         else:
             self.model, self.compile_note = _batch_of.model, _batch_of.compile_note
             stage, stage1 = _batch_of._stage_fn, _batch_of._stage1_fn
+            self._stage_codes = _batch_of._stage_codes
         self._stage_fn, self._stage1_fn = stage, stage1
         active = np.ones(N - 1)  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
         if self.options.constraint_form == "forward":
@@ -137,19 +145,35 @@ class Planner:
         if not _kernel.ENABLED:
             return None
         if self._kernel is None:
-            lib = _kernel.library() if self.options.compile else None
-            self._kernel = (_kernel.NewtonKernel(self.layout, self.stage_eval, self.first_order_eval, lib)
+            lib = self._kernel_library()
+            self._kernel = (_kernel.NewtonKernel(self.layout, self.stage_eval, self.first_order_eval, lib,
+                                                 *(code.name for code in self._stage_codes))
                             if lib is not None and lib.newton else False)
         return self._kernel or None
 
+    def _kernel_library(self):
+        """The kernel library with this planner's stage functions, or None without
+        compiled stage functions."""
+        if not self.options.compile:
+            return None
+        if self._stage_codes is None:
+            if _kernel.required():
+                raise _kernel.KernelUnavailable(
+                    f"{_kernel.REQUIRE_ENV}=1, but the stage functions are not compiled: {self.compile_note}")
+            return None
+        return _kernel.library(self._stage_codes)
+
     @property
     def loop_note(self) -> str:
-        """Which Newton loop this planner runs and why, in one line (for a log)."""
+        """Which Newton loop this planner runs and why, in one line (for a log); builds
+        the compiled loop if it is not built yet."""
         if not self.options.compile:
             return "numpy Newton loop (options.compile is off)"
         if not _kernel.ENABLED:
             return "numpy Newton loop (the compiled loop is disabled in this process)"
-        lib = _kernel.library()
+        lib = self._kernel_library()
+        if lib is None:
+            return f"numpy Newton loop (kernel unavailable: stage functions {self.compile_note})"
         if lib.newton is None:
             return f"numpy Newton loop (kernel unavailable: {lib.note})"
         return f"compiled Newton loop ({lib.note})"

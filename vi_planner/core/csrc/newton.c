@@ -81,7 +81,11 @@ static void evaluate(const Problem *p, const double *X, const double *nu) {
         for (int64_t j = 0; j < p->nnu; j++) p->nu_in[p->nu_dst[j]] = nu[j];
     else if (p->nnu)
         memcpy(p->nu_in, nu, sizeof(double) * p->nnu);
-    p->eval(p->eval_buf);
+    for (int64_t s = 0; s < p->stages; s++) {
+        for (int64_t i = 0; i < p->n_in; i++) p->arg[i] = p->in_base[i] + s * p->in_stride[i];
+        for (int64_t j = 0; j < p->n_out; j++) p->res[j] = p->out_base[j] + s * p->out_stride[j];
+        p->stage(p->arg, p->res, p->iw, p->w, 0); /* (SX code: no memory, returns 0) */
+    }
 }
 
 static void residual(const Problem *p, double *F) {

@@ -9,21 +9,28 @@
 
 #include <stdint.h>
 
-typedef void (*vi_eval_t)(void *);
+/* A stage function as CasADi's code generator emits it (casadi_int is long long there):
+   <name>(arg, res, iw, w, mem), with the work sizes of <name>_work. */
+typedef int (*vi_stage_t)(const double **arg, double **res, long long *iw, double *w, int mem);
 typedef void (*vi_dgbsv_t)(int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
 typedef void (*vi_dgbtrs_t)(char *, int *, int *, int *, int *, double *, int *, int *, double *, int *, int *);
 typedef void (*vi_dpbtrf_t)(char *, int *, int *, double *, int *, int *);
 typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, int *);
 
 /* One planner's problem: sizes, index maps, stage buffers, workspace (all owned by
-   Python).  I64(name), F64(name), PTR(type, name), PTR2(type, name) (two pointers). */
+   Python).  The stage function is evaluated stage by stage: stage s reads input i at
+   in_base[i] + s in_stride[i] and writes output j at out_base[j] + s out_stride[j]
+   (what CasADi's map of the function does), with the work arrays arg, res, iw, w.  I64(name), F64(name), PTR(type, name), PTR2(type, name) (two pointers). */
 #define VI_PROBLEM_FIELDS(I64, F64, PTR, PTR2) \
     I64(nx) I64(nnu) I64(nvar) I64(nq) I64(bw) I64(ab_rows) I64(bwq) I64(n3) I64(m) \
     I64(nH_all) I64(nJ_all) I64(nobj) \
     PTR(double *, z) PTR(double *, nu_in) \
     PTR(const int64_t *, zx0) PTR(const int64_t *, zx1) PTR(const int64_t *, zx2) \
     PTR(const int64_t *, nu_dst) \
-    PTR(vi_eval_t, eval) PTR(void *, eval_buf) \
+    PTR(vi_stage_t, stage) I64(stages) I64(n_in) I64(n_out) \
+    PTR(double *const *, in_base) PTR(const int64_t *, in_stride) \
+    PTR(double *const *, out_base) PTR(const int64_t *, out_stride) \
+    PTR(const double **, arg) PTR(double **, res) PTR(long long *, iw) PTR(double *, w) \
     PTR(const double *, g) PTR(const double *, H) PTR(const double *, c) PTR(const double *, J) \
     PTR(const double *, obj) PTR(const double *, gobj) \
     I64(ng) PTR(const int64_t *, g_src) PTR(const int64_t *, g_dst) PTR(const int64_t *, gq_dst) \
