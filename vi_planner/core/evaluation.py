@@ -8,10 +8,19 @@ that both loops evaluate at the same places.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import casadi as ca
 import numpy as np
 
 from .layout import BandedKKTLayout
+
+
+class _Constants(NamedTuple):
+    """What :meth:`StageBuffers.prepare` last wrote."""
+    fixed: tuple
+    h: float
+    w: np.ndarray
 
 
 class StageBuffers:
@@ -62,7 +71,7 @@ class StageBuffers:
         L = self.layout
         S, n = L.chain_stages, L.n
         c = self._constants
-        if c is None or fixed is not c[0] or h != c[1] or w is not c[2]:
+        if c is None or fixed is not c.fixed or h != c.h or w is not c.w:
             z = self.z.reshape(L.copies, S, 3, n)  # stage s: (q_s, q_s+1, q_s+2)
             q0, q1, qa, qb = fixed
             z[:, 0, 0], z[:, 1, 0], z[:, 0, 1] = q0, q1, q1
@@ -70,7 +79,7 @@ class StageBuffers:
             self.h[...] = h
             self.w[...] = w
             self.active[...] = L.stage_active
-            self._constants = (fixed, h, w)
+            self._constants = _Constants(fixed, h, w)
 
     def __call__(self, X, NU, fixed, h, w):
         """Evaluate at the free nodes X (all copies), multipliers NU (S, m)."""

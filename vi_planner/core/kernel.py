@@ -346,7 +346,8 @@ class NewtonKernel:
             c=_ptr(o1("c")), J=_ptr(o1("J")), obj=_ptr(o1("obj")), gobj=_ptr(o1("g_obj")), **shared)
         self._prob1 = prob1
         # Band buffers of the Newton loop: (LU band, LAPACK pivots), see newton().
-        self._bands = [(np.zeros((L.band_rows, nvar), order="F"), np.zeros(nvar, dtype=np.int32))
+        # (pivots 1-based, as LAPACK writes them)
+        self._bands = [BandLU(np.zeros((L.band_rows, nvar), order="F"), np.zeros(nvar, dtype=np.int32))
                        for _ in range(3)]
         self._nu0 = arr(np.zeros(max(nnu, 1)))
         self._keep = keep
@@ -366,8 +367,8 @@ class NewtonKernel:
         # their page faults at every solve), but never the one whose factors are kept for
         # the next warm re-plan (they are also the ``lu`` given here, if any): a solve
         # that fails must leave them intact.
-        held = [f[0] for f in (keep, lu) if f is not None]
-        lus = [b for b in self._bands if not any(b[0] is a for a in held)][:2]
+        held = [f.band for f in (keep, lu) if f is not None]
+        lus = [b for b in self._bands if not any(b.band is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
         call = self.lib.Call(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
@@ -377,12 +378,12 @@ class NewtonKernel:
             piv_in = np.ascontiguousarray(lu.pivots, dtype=np.int32) + 1
             call.lu_in, call.piv_in = _ptr(lu_in), _ptr(piv_in)
         for k in range(2):
-            call.lu[k], call.piv[k] = _ptr(lus[k][0]), _ptr(lus[k][1])
+            call.lu[k], call.piv[k] = _ptr(lus[k].band), _ptr(lus[k].pivots)
         self.lib.newton(ctypes.byref(self._prob), ctypes.byref(call), _ptr(X), _ptr(nu if nu.size else self._nu0))
         factors = None
         if call.status == SOLVED and call.last_lu >= 0:
-            band, piv = lus[call.last_lu]
-            factors = BandLU(band, piv - 1)  # (scipy's 0-based pivots)
+            kept = lus[call.last_lu]
+            factors = BandLU(kept.band, kept.pivots - 1)  # (scipy's 0-based pivots)
         simplified = None if call.simplified < 0 else bool(call.simplified)
         return KernelNewton(call.status, X, nu, call.it, call.iterations, simplified, factors, call.stat, call.cres)
 

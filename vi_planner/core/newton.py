@@ -25,7 +25,6 @@ from scipy.linalg.lapack import dgbtrs as _dgbtrs
 from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
 from . import kernel as _kernel
-
 from .layout import BandedKKTLayout, BandLU
 from .messages import SADDLE_NOTE, stalled_note
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
