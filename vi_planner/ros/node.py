@@ -172,6 +172,7 @@ class PlannerNode(Node):
             f"service={self._names['service']} odometry={self._names['odom']} "
             f"log_dir={self._log_dir()}"
         )
+        self.get_logger().info(f"Newton loop: {self._planner.loop_note}")
 
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> dict:
@@ -239,7 +240,7 @@ class PlannerNode(Node):
             config, system, planner = pending
             with self._planner_lock:  # waits for a solve in progress
                 self._config, self._system, self._planner = config, system, planner
-            self.get_logger().info(f"parameters changed; planner rebuilt ({config})")
+            self.get_logger().info(f"parameters changed; planner rebuilt ({config}); Newton loop: {planner.loop_note}")
 
     def _log_dir(self, values: dict | None = None) -> Path:
         return Path(os.path.abspath(os.path.expanduser((values or self._values)["log_dir"])))
@@ -250,6 +251,7 @@ class PlannerNode(Node):
         if config != self._config:
             self.get_logger().info(f"parameters changed; rebuilding the planner ({config})")
             self._system, self._planner = config.build()
+            self.get_logger().info(f"Newton loop: {self._planner.loop_note}")
             self._config = config
         return self._system, self._planner
 

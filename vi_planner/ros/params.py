@@ -21,7 +21,7 @@ from typing import Any, Iterable, Mapping
 
 from vi_planner.ros.conversions import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
-from vi_planner.core.solver import METHODS, MIN_STEPS
+from vi_planner.core.options import METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
 
 NODE_NAME = "vi_planner"
