@@ -1,0 +1,140 @@
+"""map_server map files: a YAML description plus an image (PGM, or PNG etc. with Pillow).
+
+The rules are those of nav2_map_server's map_io (ROS 2 Jazzy):
+
+- ``image`` (required): the image file, relative to the YAML file's folder unless absolute;
+- ``resolution`` (required): metres per pixel;
+- ``origin`` (required): [x, y, yaw] of the lower-left pixel's lower-left corner; only
+  yaw = 0 is supported here;
+- ``negate`` (required): 0/1 or false/true;
+- ``occupied_thresh``, ``free_thresh`` (required): thresholds on the occupancy p;
+- ``mode`` (optional): ``trinary`` (default), ``scale`` or ``raw``.
+
+For a grey level v (0..255), p = 1 - v/255, or v/255 with ``negate`` (in float32, as
+map_io computes it). ``trinary``: p >= occupied_thresh gives 100, p <= free_thresh gives
+0 (checked last, so it wins), anything else -1. ``scale``: as trinary, but a p strictly
+between the thresholds gives round(100 (p - free_thresh) / (occupied_thresh -
+free_thresh)). In both, a pixel with alpha < 255 is unknown. ``raw``: the grey level
+itself when it is 0..100, otherwise -1. The image's first row is the map's top row.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from .errors import MapError
+from .grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from .image import read_image
+
+MODES = ("trinary", "scale", "raw")
+
+
+def _number(path, doc, key):
+    if key not in doc:
+        raise MapError(path, key, "is missing (map_server requires it)")
+    v = doc[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise MapError(path, key, f"{v!r} is not a number")
+    if not math.isfinite(v):
+        raise MapError(path, key, f"{v!r} is not finite")
+    return float(v)
+
+
+def read_map_yaml(path: str) -> dict:
+    """The checked fields of a map YAML file: ``image`` (resolved path), ``resolution``,
+    ``origin`` (x, y), ``negate`` (bool), ``occupied_thresh``, ``free_thresh``, ``mode``."""
+    import yaml
+
+    path = os.path.expanduser(str(path))
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = yaml.safe_load(f)
+    except OSError as exc:
+        raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise MapError(path, "map_yaml", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
+
+    image = doc.get("image")
+    if image is None:
+        raise MapError(path, "image", "is missing (map_server requires it)")
+    if not isinstance(image, str) or not image:
+        raise MapError(path, "image", f"{image!r} is not a file name")
+    if not os.path.isabs(image):
+        image = os.path.join(os.path.dirname(path) or ".", image)
+
+    resolution = _number(path, doc, "resolution")
+    if resolution <= 0:
+        raise MapError(path, "resolution", f"{resolution} m/pixel is not positive")
+
+    origin = doc.get("origin")
+    if origin is None:
+        raise MapError(path, "origin", "is missing (map_server requires it)")
+    if not isinstance(origin, (list, tuple)) or len(origin) != 3:
+        raise MapError(path, "origin", f"{origin!r} needs 3 numbers [x, y, yaw]")
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+           for v in origin):
+        raise MapError(path, "origin", f"{origin!r} needs 3 finite numbers [x, y, yaw]")
+    if origin[2] != 0:
+        raise MapError(path, "origin", f"yaw {origin[2]} rad is not supported; only "
+                       "axis-aligned maps (yaw 0) are: rotate the image and set yaw to 0")
+
+    if "negate" not in doc:
+        raise MapError(path, "negate", "is missing (map_server requires it)")
+    negate = doc["negate"]
+    if not isinstance(negate, (bool, int)):
+        raise MapError(path, "negate", f"{negate!r} is neither an integer nor a boolean")
+
+    occ_t = _number(path, doc, "occupied_thresh")
+    free_t = _number(path, doc, "free_thresh")
+    for key, v in (("occupied_thresh", occ_t), ("free_thresh", free_t)):
+        if not 0.0 <= v <= 1.0:
+            raise MapError(path, key, f"{v} is outside 0..1")
+    if free_t > occ_t:
+        raise MapError(path, "free_thresh", f"{free_t} is above occupied_thresh {occ_t}")
+
+    mode = doc.get("mode", "trinary")
+    if mode not in MODES:
+        raise MapError(path, "mode", f"{mode!r} is not one of {', '.join(MODES)}")
+    return {"image": image, "resolution": resolution, "origin": (float(origin[0]), float(origin[1])),
+            "negate": bool(negate), "occupied_thresh": occ_t, "free_thresh": free_t, "mode": mode}
+
+
+def occupancy_from_image(gray: np.ndarray, alpha: np.ndarray | None, *, mode: str = "trinary",
+                         negate: bool = False, occupied_thresh: float = 0.65,
+                         free_thresh: float = 0.25) -> np.ndarray:
+    """map_server's pixel rule: grey levels (uint8, row 0 = top) to occupancy values
+    (int8, row 0 = top; the caller flips)."""
+    gray = np.asarray(gray, dtype=np.uint8)
+    if mode == "raw":
+        return np.where(gray <= OCCUPIED, gray.astype(np.int16), UNKNOWN).astype(np.int8)
+    if mode not in MODES:
+        raise ValueError(f"mode {mode!r} is not one of {MODES}")
+    p = gray.astype(np.float32) / np.float32(255.0)
+    if not negate:
+        p = np.float32(1.0) - p
+    occ_t, free_t = np.float32(occupied_thresh), np.float32(free_thresh)
+    out = np.full(gray.shape, UNKNOWN, dtype=np.int8)
+    out[p >= occ_t] = OCCUPIED
+    out[p <= free_t] = FREE
+    if mode == "scale":
+        between = (p > free_t) & (p < occ_t)
+        if between.any():
+            scaled = (p[between] - free_t) / (occ_t - free_t) * np.float32(100.0)
+            out[between] = np.floor(scaled + np.float32(0.5)).astype(np.int8)
+    if alpha is not None:
+        out[np.asarray(alpha) < 255] = UNKNOWN
+    return out
+
+
+def load_map(yaml_path: str, frame_id: str = "map") -> OccupancyGrid:
+    """Load a map_server map (YAML + image) as an :class:`OccupancyGrid` in ``frame_id``."""
+    meta = read_map_yaml(yaml_path)
+    gray, alpha = read_image(meta["image"])
+    cells = occupancy_from_image(gray, alpha, mode=meta["mode"], negate=meta["negate"],
+                                 occupied_thresh=meta["occupied_thresh"],
+                                 free_thresh=meta["free_thresh"])
+    return OccupancyGrid(cells[::-1], meta["resolution"], meta["origin"], frame_id)

@@ -1,0 +1,321 @@
+"""A collision-free seed path on the grid: 8-connected A* over the cells whose whole
+square keeps the required clearance, then shortcut by a line-of-sight check.
+
+Guarantee: every point of the returned polyline (vertices and the segments between
+them) is at least ``radius`` away from every obstacle cell, measured exactly against
+the cells as squares. A* moves between centres of cells whose closed squares keep the
+clearance (a diagonal step passes through the shared corner, which belongs to both);
+a shortcut is taken only when samples every res/8 along it all lie in cells whose
+clearance exceeds the radius by half the sample spacing (so the points between samples
+keep it too); the legs from the start and to the goal, which may lie in cells closer to
+an obstacle, are checked exactly against the cells.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from ..core.errors import InvalidRequest
+from .distance import DistanceField
+from .errors import NoPath
+
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True, eq=False)
+class SeedPath:
+    """A collision-free polyline from start to goal (map frame, metres)."""
+
+    points: np.ndarray      # (n, 2), points[0] = start, points[-1] = goal
+    length: float           # m
+    radius: float           # the clearance it keeps (footprint radius + clearance), m
+    expanded: int           # A* cells expanded (0 for a straight line)
+
+    def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` >= 2 points evenly spaced by arc length (count, 2) and the heading of
+        the segment each lies on (count,), e.g. to seed a planner's nodes."""
+        count = int(count)
+        if count < 2:
+            raise ValueError("count must be at least 2")
+        seg = np.diff(self.points, axis=0)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        s = np.linspace(0.0, cum[-1], count)
+        k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+        frac = np.where(seg_len[k] > 0, (s - cum[k]) / np.where(seg_len[k] > 0, seg_len[k], 1), 0.0)
+        pts = self.points[k] + frac[:, None] * seg[k]
+        return pts, np.arctan2(seg[k, 1], seg[k, 0])
+
+
+class SeedSearch:
+    """Seed paths on one distance field for one clearance radius (build once per map and
+    radius; :meth:`find` per request). ``radius`` is the footprint radius plus the
+    wanted clearance (m)."""
+
+    def __init__(self, field: DistanceField, radius: float):
+        r = float(radius)
+        if not math.isfinite(r) or r < 0:
+            raise InvalidRequest("radius", f"{radius!r} must be a finite clearance >= 0 m")
+        self.field = field
+        self.radius = r
+        grid = field.grid
+        self._h, self._w = grid.height, grid.width
+        self._res = grid.resolution
+        self._x0, self._y0 = grid.origin
+        clear = field.cell_clearance
+        self._clear = clear
+        self.traversable = clear >= r
+        self._labels, self.regions = ndimage.label(self.traversable, structure=np.ones((3, 3), bool))
+        self._w2 = self._w + 2
+        self._flat = np.pad(self.traversable, 1).ravel().tolist()
+        self._lab = np.pad(self._labels, 1).ravel()
+        self._sizes = np.bincount(self._labels.ravel())
+        self._graph = _grid_graph(self.traversable)
+        # line of sight: sample spacing and the clearance a sampled cell needs
+        self._step = self._res / 8.0
+        self._los_clear = np.pad(clear >= r + self._step / 2.0, 1)
+
+    # -- helpers -------------------------------------------------------------------------
+    def _check_point(self, name, p):
+        p = np.asarray(p, dtype=float).ravel()
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise InvalidRequest(name, f"{p.tolist()} needs two finite numbers (x, y) in metres")
+        xmin, xmax, ymin, ymax = self.field.grid.extent
+        if not (xmin <= p[0] < xmax and ymin <= p[1] < ymax):
+            raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is outside the map "
+                                 f"x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, {ymax:.3f})")
+        c = float(self.field.point_clearance(p)[0])
+        if c < self.radius:
+            where = "inside an obstacle cell" if c == 0 else f"clearance {c:.3f} m"
+            raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is in collision: {where}, "
+                                 f"the footprint needs {self.radius:.3f} m")
+        return p
+
+    def _cell(self, p):
+        return (min(int((p[1] - self._y0) // self._res), self._h - 1),
+                min(int((p[0] - self._x0) // self._res), self._w - 1))
+
+    def _centre(self, node):
+        i, j = divmod(node, self._w2)
+        return np.array([self._x0 + (j - 0.5) * self._res, self._y0 + (i - 0.5) * self._res])
+
+    def _exact_clear(self, a, b):
+        return self.field.segment_clearance(a, b, reach=self.radius) >= self.radius
+
+    def _sampled_clear(self, a, b):
+        n = int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / self._step)) + 1
+        t = np.linspace(0.0, 1.0, n)
+        x = a[0] + t * (b[0] - a[0])
+        y = a[1] + t * (b[1] - a[1])
+        j = np.floor((x - self._x0) / self._res).astype(np.int64) + 1
+        i = np.floor((y - self._y0) / self._res).astype(np.int64) + 1
+        if i.min() < 0 or j.min() < 0 or i.max() > self._h + 1 or j.max() > self._w + 1:
+            return False
+        return bool(self._los_clear[i, j].all())
+
+    def _connections(self, name, p):
+        """Grid nodes reachable from p by a collision-free straight leg, with its length
+        in cells."""
+        i, j = self._cell(p)
+        if self.traversable[i, j]:  # the leg stays inside the cell's square
+            node = (i + 1) * self._w2 + j + 1
+            return {node: float(np.hypot(*(self._centre(node) - p))) / self._res}
+        k = int(math.ceil(self.radius / self._res)) + 2
+        out = {}
+        for ii in range(max(i - k, 0), min(i + k + 1, self._h)):
+            for jj in range(max(j - k, 0), min(j + k + 1, self._w)):
+                if self.traversable[ii, jj]:
+                    node = (ii + 1) * self._w2 + jj + 1
+                    c = self._centre(node)
+                    if self._exact_clear(p, c):
+                        out[node] = float(np.hypot(*(c - p))) / self._res
+        if not out:
+            raise NoPath(f"{name} ({p[0]:.3f}, {p[1]:.3f}) keeps {self.radius:.3f} m of clearance "
+                         "but no straight leg from it reaches a grid cell that does; "
+                         "lower the clearance or use a finer map")
+        return out
+
+    # -- the search --------------------------------------------------------------------
+    def find(self, start, goal) -> SeedPath:
+        """The seed path from ``start`` (x, y) to ``goal`` (x, y).
+
+        Raises InvalidRequest (field ``start`` or ``goal``) for a point outside the map or
+        in collision (with its clearance), and :class:`NoPath` when no collision-free
+        connection exists."""
+        s = self._check_point("start", start)
+        g = self._check_point("goal", goal)
+        r = self.radius
+        if self._sampled_clear(s, g) or self._exact_clear(s, g):
+            return SeedPath(np.array([s, g]), float(np.hypot(*(g - s))), r, 0)
+        entries = self._connections("start", s)
+        exits = self._connections("goal", g)
+        lab = self._lab
+        common = {lab[n] for n in entries} & {lab[n] for n in exits}
+        if not common:
+            raise NoPath(f"start ({s[0]:.3f}, {s[1]:.3f}) and goal ({g[0]:.3f}, {g[1]:.3f}) lie in "
+                         f"different free regions for a clearance of {r:.3f} m "
+                         f"(footprint radius + clearance)")
+        # A* in Python while it is cheaper than a full Dijkstra in C on the region
+        region = int(sum(self._sizes[k] for k in common))
+        budget = max(region // self.ASTAR_SHARE, 64)
+        found = self._astar(entries, exits, self._cell(g), budget)
+        nodes, expanded = found if found is not None else self._dijkstra(entries, exits)
+        pts = self._shortcut([s] + [self._centre(n) for n in self._collapse(nodes)] + [g])
+        seg = np.diff(pts, axis=0)
+        return SeedPath(pts, float(np.hypot(seg[:, 0], seg[:, 1]).sum()), r, expanded)
+
+    #: A* gets region_size / ASTAR_SHARE expansions before the search switches to
+    #: scipy's Dijkstra (an A* expansion in Python costs about as much as 10-30 nodes of
+    #: Dijkstra in C).
+    ASTAR_SHARE = 20
+
+    def _astar(self, entries, exits, goal_cell, budget):
+        w2 = self._w2
+        free = self._flat
+        gi, gj = goal_cell[0] + 1, goal_cell[1] + 1
+        k = _SQRT2 - 1.0
+        steps = ((1, 1.0), (-1, 1.0), (w2, 1.0), (-w2, 1.0),
+                 (w2 + 1, _SQRT2), (w2 - 1, _SQRT2), (-w2 + 1, _SQRT2), (-w2 - 1, _SQRT2))
+        best = {}
+        parent = {}
+        closed = set()
+        heap = []
+        for n, c in entries.items():
+            best[n] = c
+            parent[n] = -1
+            i, j = divmod(n, w2)
+            di, dj = abs(i - gi), abs(j - gj)
+            h = (di + k * dj) if di > dj else (dj + k * di)
+            heapq.heappush(heap, (c + h, h, c, n))
+        push, pop = heapq.heappush, heapq.heappop
+        expanded = 0
+        while heap:
+            _, _, c, n = pop(heap)
+            if n in closed:
+                continue
+            closed.add(n)
+            expanded += 1
+            if n in exits:
+                break
+            if expanded > budget:
+                return None
+            for off, wgt in steps:
+                m = n + off
+                if not free[m]:
+                    continue
+                cm = c + wgt
+                if cm < best.get(m, math.inf):
+                    best[m] = cm
+                    parent[m] = n
+                    i, j = divmod(m, w2)
+                    di, dj = abs(i - gi), abs(j - gj)
+                    h = (di + k * dj) if di > dj else (dj + k * di)
+                    push(heap, (cm + h, h, cm, m))
+        else:  # unreachable when the regions agree; kept as a guard
+            raise NoPath("the search exhausted the free region without reaching the goal")
+        path = [n]
+        while parent[path[-1]] != -1:
+            path.append(parent[path[-1]])
+        return path[::-1], expanded
+
+    def _dijkstra(self, entries, exits):
+        """Shortest 8-connected path by scipy's Dijkstra from all entries at once."""
+        from scipy.sparse.csgraph import dijkstra
+
+        graph, ids, cells = self._graph
+        w2 = self._w2
+
+        def vertex(node):
+            i, j = divmod(node, w2)
+            return ids[i - 1, j - 1]
+
+        src = [vertex(n) for n in entries]
+        dist, pred, origin = dijkstra(graph, directed=False, indices=src, min_only=True,
+                                      return_predecessors=True)
+        cost = {n: dist[vertex(n)] + c for n, c in exits.items()}
+        target = min(cost, key=cost.get)
+        if not math.isfinite(cost[target]):
+            raise NoPath("the search exhausted the free region without reaching the goal")
+        v = vertex(target)
+        chain = [v]
+        while pred[chain[-1]] >= 0:
+            chain.append(pred[chain[-1]])
+        path = [int((cells[k, 0] + 1) * w2 + cells[k, 1] + 1) for k in chain[::-1]]
+        return path, int(np.isfinite(dist).sum())
+
+    @staticmethod
+    def _collapse(nodes):
+        """Keep the nodes where the step direction changes (straight runs stay valid)."""
+        if len(nodes) <= 2:
+            return nodes
+        out = [nodes[0]]
+        for a, b, c in zip(nodes, nodes[1:], nodes[2:]):
+            if b - a != c - b:
+                out.append(b)
+        out.append(nodes[-1])
+        return out
+
+    def _shortcut(self, pts):
+        """Greedy string pulling: from each kept vertex, go as far along as the line of
+        sight allows. Consecutive vertices are always connected (grid runs or checked
+        legs), so the result is never worse than the input."""
+        last = len(pts) - 1
+        out = [pts[0]]
+        i = 0
+        while i < last:
+            j = i + 1
+            while j < last + 1:
+                nxt = j + 1
+                if nxt > last or not self._visible(pts[i], pts[nxt], i == 0 or nxt == last):
+                    break
+                j = nxt
+            out.append(pts[j])
+            i = j
+        return np.array(out)
+
+    def _visible(self, a, b, at_end):
+        if self._sampled_clear(a, b):
+            return True
+        return at_end and self._end_needs_exact(a, b) and self._exact_clear(a, b)
+
+    def _end_needs_exact(self, a, b):
+        """True when a or b lies in a cell that the sampled check refuses outright (the
+        start or goal close to an obstacle)."""
+        for p in (a, b):
+            i, j = self._cell(p)
+            if not self._los_clear[i + 1, j + 1]:
+                return True
+        return False
+
+
+def _grid_graph(traversable):
+    """The 8-connected graph of the traversable cells: (csr matrix, vertex id per cell or
+    -1, cell (row, col) per vertex)."""
+    from scipy.sparse import csr_matrix
+
+    h, w = traversable.shape
+    cells = np.argwhere(traversable)
+    ids = np.full((h, w), -1, dtype=np.int64)
+    ids[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
+    pad = np.pad(ids, 1, constant_values=-1)
+    rows, cols, weights = [], [], []
+    for di, dj, wgt in ((0, 1, 1.0), (1, 0, 1.0), (1, 1, _SQRT2), (1, -1, _SQRT2)):
+        nb = pad[1 + di:1 + di + h, 1 + dj:1 + dj + w]
+        ok = (ids >= 0) & (nb >= 0)
+        rows.append(ids[ok])
+        cols.append(nb[ok])
+        weights.append(np.full(int(ok.sum()), wgt))
+    n = len(cells)
+    graph = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(n, n))
+    return graph, ids, cells
+
+
+def find_seed_path(field: DistanceField, start, goal, radius: float) -> SeedPath:
+    """One-off :class:`SeedSearch` ``(field, radius).find(start, goal)``; keep a
+    SeedSearch to reuse its grid preparation across requests."""
+    return SeedSearch(field, radius).find(start, goal)
