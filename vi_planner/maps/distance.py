@@ -28,13 +28,14 @@ from .grid import DEFAULT_OCCUPIED_THRESHOLD, OccupancyGrid
 
 
 def _bspline_weights(t):
-    """Uniform cubic B-spline weights (4, n) and their derivatives for t in [0, 1]."""
+    """Uniform cubic B-spline weights (4, n), first and second derivatives, t in [0, 1]."""
     s = 1.0 - t
     t2 = t * t
     t3 = t2 * t
     w = np.stack([s * s * s, 3 * t3 - 6 * t2 + 4, -3 * t3 + 3 * t2 + 3 * t + 1, t3]) / 6.0
     dw = np.stack([-s * s, 3 * t2 - 4 * t, -3 * t2 + 2 * t + 1, t2]) / 2.0
-    return w, dw
+    ddw = np.stack([s, 3 * t - 2, -3 * t + 1, t])
+    return w, dw, ddw
 
 
 class DistanceField:
@@ -135,29 +136,43 @@ class DistanceField:
         iv = np.minimum(np.floor(v).astype(np.int64), ny - 2)
         return u - iu, v - iv, iu, iv, inside_u, inside_v
 
-    def evaluate(self, points, gradient: bool = False):
-        """The interpolated signed distance (m) at points (n, 2) in the map frame; with
-        ``gradient=True`` also its gradient (n, 2). Outside the lattice the coordinates
-        are clamped (the gradient's outward component is then 0)."""
+    def evaluate(self, points, gradient: bool = False, hessian: bool = False):
+        """The interpolated signed distance (m) at points (n, 2) in the map frame.
+
+        With ``gradient=True`` also its gradient (n, 2); with ``hessian=True`` also the
+        Hessian (n, 2, 2) (returned after the gradient). Outside the lattice the
+        coordinates are clamped: the value is the edge value, and the derivatives along
+        a clamped axis are 0."""
         tu, tv, iu, iv, inu, inv = self._locate(points)
-        wu, dwu = _bspline_weights(tu)
-        wv, dwv = _bspline_weights(tv)
+        wu, dwu, ddwu = _bspline_weights(tu)
+        wv, dwv, ddwv = _bspline_weights(tv)
         c = self.coefficients
         # patch[a, b, n] = c[iv + a, iu + b] (coefficient rows/cols are offset by the ring)
         rows = iv[None, :] + np.arange(4)[:, None]
         cols = iu[None, :] + np.arange(4)[:, None]
         patch = c[rows[:, None, :], cols[None, :, :]]
         val = np.einsum("an,bn,abn->n", wv, wu, patch)
-        if not gradient:
+        if not (gradient or hessian):
             return val
-        gx = np.einsum("an,bn,abn->n", wv, dwu, patch) / self.resolution * inu
-        gy = np.einsum("an,bn,abn->n", dwv, wu, patch) / self.resolution * inv
-        return val, np.column_stack([gx, gy])
+        out = [val]
+        r = self.resolution
+        if gradient:
+            gx = np.einsum("an,bn,abn->n", wv, dwu, patch) / r * inu
+            gy = np.einsum("an,bn,abn->n", dwv, wu, patch) / r * inv
+            out.append(np.column_stack([gx, gy]))
+        if hessian:
+            hxx = np.einsum("an,bn,abn->n", wv, ddwu, patch) / r**2 * inu
+            hyy = np.einsum("an,bn,abn->n", ddwv, wu, patch) / r**2 * inv
+            hxy = np.einsum("an,bn,abn->n", dwv, dwu, patch) / r**2 * inu * inv
+            out.append(np.stack([np.column_stack([hxx, hxy]), np.column_stack([hxy, hyy])], axis=1))
+        return tuple(out)
 
     def casadi_function(self, name: str = "sdf"):
         """A CasADi Function ``sdf(x, y)`` -> signed distance (m), the same spline as
         :meth:`evaluate` (C2, with derivatives). Built on first use and cached; the
-        coefficients are embedded as constants. For a planner that swaps maps without
+        coefficients are embedded as constants. It is an MX function (a BSpline node):
+        call it from MX expressions; SX graphs cannot embed it, so an SX-based solver
+        evaluates :meth:`evaluate` (value, gradient, Hessian) at its iterates instead. For a planner that swaps maps without
         rebuilding, use :meth:`casadi_spline_data` with ``casadi.bspline`` and
         parametric coefficients instead."""
         if self._casadi is None or self._casadi.name() != name:

@@ -1,0 +1,544 @@
+"""vi_planner.maps: map files, occupancy grids, the signed distance field and the seed search,
+each checked against an independent computation written here."""
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from vi_planner.core.errors import InvalidRequest, PlanningError
+from vi_planner.maps import (DistanceField, MapError, NoPath, OccupancyGrid, SeedSearch,
+                             find_seed_path, load_map, read_map_yaml)
+
+MAPS = os.path.join(os.path.dirname(__file__), "data", "maps")
+
+
+# -- independent helpers -------------------------------------------------------------------
+def parse_pgm_bytes(path):
+    """Width, height, maxval and pixels (row 0 = top) of a P5 file, decoded here."""
+    raw = open(path, "rb").read()
+    lines, pos = [], 0
+    while len(lines) < 4:  # magic, width height, maxval: skip comment lines
+        end = raw.index(b"\n", pos)
+        line = raw[pos:end]
+        pos = end + 1
+        if not line.startswith(b"#"):
+            lines.extend(line.split())
+    assert lines[0] == b"P5"
+    w, h, maxval = int(lines[1]), int(lines[2]), int(lines[3])
+    pixels = np.frombuffer(raw[pos:pos + w * h], dtype=np.uint8).reshape(h, w)
+    return w, h, maxval, pixels
+
+
+def trinary_by_hand(v, negate, occ, free):
+    p = v / 255.0 if negate else (255 - v) / 255.0
+    if p <= free:
+        return 0
+    if p >= occ:
+        return 100
+    return -1
+
+
+def box_distance(points, corners, size):
+    """Distance from each point (n, 2) to the nearest square [c, c + size]^2, brute force."""
+    points = np.atleast_2d(points)
+    gx = np.maximum(np.maximum(corners[None, :, 0] - points[:, None, 0],
+                               points[:, None, 0] - corners[None, :, 0] - size), 0)
+    gy = np.maximum(np.maximum(corners[None, :, 1] - points[:, None, 1],
+                               points[:, None, 1] - corners[None, :, 1] - size), 0)
+    return np.hypot(gx, gy).min(axis=1)
+
+
+def signed_distance_brute(grid, points, unknown_is_obstacle=True):
+    """Exact signed distance to the obstacle squares; outside the map is an obstacle."""
+    obst = (grid.data >= 65) | ((grid.data == -1) if unknown_is_obstacle else False)
+    r = grid.resolution
+    x0, y0 = grid.origin
+    ii, jj = np.nonzero(obst)
+    occ_corners = np.column_stack([x0 + jj * r, y0 + ii * r])
+    fi, fj = np.nonzero(~obst)
+    free_corners = np.column_stack([x0 + fj * r, y0 + fi * r])
+    xmin, xmax, ymin, ymax = grid.extent
+    p = np.atleast_2d(points)
+    to_outside = np.minimum.reduce([p[:, 0] - xmin, xmax - p[:, 0], p[:, 1] - ymin, ymax - p[:, 1]])
+    d_occ = box_distance(p, occ_corners, r) if len(occ_corners) else np.full(len(p), np.inf)
+    d_occ = np.minimum(d_occ, np.maximum(to_outside, 0.0))
+    d_free = box_distance(p, free_corners, r)
+    return np.where(d_occ > 1e-12, d_occ, -d_free)  # 1e-12: coordinates rounded in x0 + j*r
+
+
+class ObstacleChecker:
+    """Exact distance from points to the obstacle cells of a grid (KD-tree + box distance)."""
+
+    def __init__(self, grid):
+        obst = (grid.data >= 65) | (grid.data == -1)
+        ii, jj = np.nonzero(obst)
+        self.r = grid.resolution
+        x0, y0 = grid.origin
+        self.corners = np.column_stack([x0 + jj * self.r, y0 + ii * self.r])
+        self.tree = cKDTree(self.corners + self.r / 2)
+
+    def clear(self, points, radius):
+        """True for each point whose distance to every obstacle square is >= radius."""
+        near = self.tree.query_ball_point(points, radius + self.r * math.sqrt(0.5) + 1e-9)
+        ok = np.ones(len(points), bool)
+        for k, idx in enumerate(near):
+            if idx:
+                ok[k] = box_distance(points[k], self.corners[idx], self.r)[0] >= radius - 1e-9
+        return ok
+
+
+def resample(points, spacing):
+    out = [points[:1]]
+    for a, b in zip(points[:-1], points[1:]):
+        n = max(int(math.ceil(np.hypot(*(b - a)) / spacing)), 1)
+        t = np.linspace(0, 1, n + 1)[1:, None]
+        out.append(a + t * (b - a))
+    return np.vstack(out)
+
+
+def write_pgm(path, pixels, ascii=False, comment=True):
+    pixels = np.asarray(pixels, dtype=np.uint8)
+    h, w = pixels.shape
+    head = ("P2" if ascii else "P5") + "\n" + ("# written by the test\n" if comment else "")
+    head += f"{w} {h}\n255\n"
+    with open(path, "wb") as f:
+        f.write(head.encode())
+        if ascii:
+            f.write("\n".join(" ".join(str(v) for v in row) for row in pixels).encode() + b"\n")
+        else:
+            f.write(pixels.tobytes())
+
+
+def write_yaml(path, **fields):
+    doc = {"image": "m.pgm", "resolution": 0.1, "origin": [1.0, -2.0, 0.0], "negate": 0,
+           "occupied_thresh": 0.65, "free_thresh": 0.196}
+    doc.update(fields)
+    for key in [k for k, v in doc.items() if v is None]:
+        del doc[key]
+    with open(path, "w") as f:
+        f.write("\n".join(f"{k}: {json.dumps(v)}" for k, v in doc.items()) + "\n")
+    return path
+
+
+# -- isolation ---------------------------------------------------------------------------
+def test_maps_import_and_work_without_rclpy():
+    code = """
+import sys
+class _Block:
+    def find_spec(self, name, path=None, target=None):
+        if name == "rclpy" or name.startswith("rclpy.") or name.endswith("_msgs"):
+            raise ImportError(f"{name} is blocked in this test")
+        return None
+sys.meta_path.insert(0, _Block())
+import numpy as np
+import vi_planner.maps as maps
+g = maps.OccupancyGrid(np.zeros((20, 20), np.int8), 0.1, (0.0, 0.0))
+f = maps.DistanceField.build(g)
+p = maps.SeedSearch(f, 0.2).find((0.5, 0.5), (1.5, 1.5))
+v = float(f.casadi_function()(1.0, 1.0))
+import json
+print(json.dumps({"rclpy": "rclpy" in sys.modules, "points": len(p.points), "sdf": v}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout.strip().splitlines()[-1])
+    assert data["rclpy"] is False
+    assert data["points"] == 2
+    assert data["sdf"] == pytest.approx(1.0, abs=1e-9)  # 1 m from the nearest map edge
+
+
+# -- the real maps -----------------------------------------------------------------------
+@pytest.mark.parametrize("name, size, resolution, origin, free", [
+    ("tb3_sandbox", (384, 384), 0.05, (-10.0, -10.0), 0.196),
+    ("depot", (604, 307), 0.05, (0.0, 0.0), 0.25),
+])
+def test_real_maps_match_an_independent_decode(name, size, resolution, origin, free):
+    grid = load_map(os.path.join(MAPS, f"{name}.yaml"))
+    w, h, maxval, pixels = parse_pgm_bytes(os.path.join(MAPS, f"{name}.pgm"))
+    assert (grid.width, grid.height) == size == (w, h)
+    assert maxval == 255
+    assert grid.resolution == resolution
+    assert grid.origin == origin
+    assert grid.frame_id == "map"
+    assert grid.data.dtype == np.int8
+    # every distinct grey level, and 500 random pixels, by the rule computed by hand
+    rng = np.random.default_rng(7)
+    rows = rng.integers(0, h, 500)
+    cols = rng.integers(0, w, 500)
+    for v in np.unique(pixels):
+        r, c = np.argwhere(pixels == v)[0]
+        rows = np.append(rows, r)
+        cols = np.append(cols, c)
+    for r, c in zip(rows, cols):
+        want = trinary_by_hand(int(pixels[r, c]), False, 0.65, free)
+        assert grid.data[h - 1 - r, c] == want, (r, c, pixels[r, c])
+    # the three classes are all present and counted alike
+    for v in np.unique(pixels):
+        want = trinary_by_hand(int(v), False, 0.65, free)
+        assert (grid.data[::-1] == want)[pixels == v].all()
+
+
+# -- the map_server rules on synthetic images ---------------------------------------------
+LEVELS = [0, 49, 50, 89, 90, 128, 150, 165, 166, 180, 191, 192, 205, 206, 254, 255]
+
+# Expected cells for each grey level above, derived by hand from p = 1 - v/255 (or v/255
+# with negate): trinary: p >= occ -> 100, p <= free -> 0, else -1; scale: in between,
+# round(100 (p - free) / (occ - free)); raw: v if v <= 100 else -1.
+CASES = [
+    # mode, negate, occ, free, expected
+    ("trinary", 0, 0.65, 0.196,
+     [100, 100, 100, 100, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0]),
+    ("trinary", 1, 0.65, 0.196,
+     [0, 0, -1, -1, -1, -1, -1, -1, 100, 100, 100, 100, 100, 100, 100, 100]),
+    (None, 0, 0.65, 0.196,  # no mode key: trinary
+     [100, 100, 100, 100, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0]),
+    # thresholds are inclusive: p = 1 at v = 0 is occupied with occ = 1, p = 0 free with free = 0
+    ("trinary", 0, 1.0, 0.0,
+     [100, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0]),
+    ("scale", 0, 0.65, 0.25,
+     # v=90: p=.6471 -> 99.26; 128: .4980 -> 62.01; 150: .4118 -> 40.44; 165: .3529 -> 25.74;
+     # 166: .3490 -> 24.75; 180: .2941 -> 11.03; 191: .2510 -> 0.25; 192: p=.2471 <= free
+     [100, 100, 100, 100, 99, 62, 40, 26, 25, 11, 0, 0, 0, 0, 0, 0]),
+    ("scale", 1, 0.65, 0.25,
+     # negate: p = v/255; 89: .3490 -> 24.75; 90: .3529 -> 25.74; 128: .5020 -> 62.99;
+     # 150: .5882 -> 84.56; 165: p=.6471 -> 99.26; 64..65 not listed; 166 on: >= occ
+     [0, 0, 0, 25, 26, 63, 85, 99, 100, 100, 100, 100, 100, 100, 100, 100]),
+    ("raw", 0, 0.65, 0.196,
+     [0, 49, 50, 89, 90, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1]),
+    ("raw", 1, 0.65, 0.196,  # raw ignores negate
+     [0, 49, 50, 89, 90, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1]),
+]
+
+
+@pytest.mark.parametrize("ascii", [False, True], ids=["P5", "P2"])
+@pytest.mark.parametrize("mode, negate, occ, free, expected", CASES)
+def test_pixel_rules_by_hand(tmp_path, ascii, mode, negate, occ, free, expected):
+    # two rows: the top one holds the levels, the bottom one is white (free unless negated)
+    image = np.array([LEVELS, [255] * len(LEVELS)], dtype=np.uint8)
+    write_pgm(tmp_path / "m.pgm", image, ascii=ascii)
+    yaml_path = write_yaml(tmp_path / "map.yaml", mode=mode, negate=negate,
+                           occupied_thresh=occ, free_thresh=free)
+    grid = load_map(str(yaml_path), frame_id="world")
+    assert (grid.width, grid.height) == (len(LEVELS), 2)
+    assert grid.origin == (1.0, -2.0) and grid.resolution == 0.1 and grid.frame_id == "world"
+    assert grid.data[1].tolist() == expected          # the image's top row is the map's top
+    white = expected[-1]
+    assert grid.data[0].tolist() == [white] * len(LEVELS)
+
+
+def test_image_path_is_relative_to_the_yaml_and_absolute_paths_work(tmp_path):
+    sub = tmp_path / "maps"
+    sub.mkdir()
+    write_pgm(sub / "m.pgm", [[0, 255]])
+    rel = write_yaml(sub / "rel.yaml")
+    absolute = write_yaml(tmp_path / "abs.yaml", image=str(sub / "m.pgm"))
+    cwd = os.getcwd()
+    os.chdir(tmp_path)  # the relative image is found from the YAML's folder, not the cwd
+    try:
+        assert load_map(str(rel)).data.tolist() == [[100, 0]]
+    finally:
+        os.chdir(cwd)
+    assert load_map(str(absolute)).data.tolist() == [[100, 0]]
+    assert read_map_yaml(str(rel))["image"] == str(sub / "m.pgm")
+
+
+def test_png_with_alpha_reads_like_map_server(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    gray = np.array([[0, 128, 255], [255, 0, 205]], dtype=np.uint8)
+    alpha = np.array([[255, 255, 255], [0, 255, 254]], dtype=np.uint8)
+    Image.fromarray(np.stack([gray, alpha], axis=-1), mode="LA").save(tmp_path / "m.png")
+    Image.fromarray(gray, mode="L").save(tmp_path / "g.png")
+    write_pgm(tmp_path / "m.pgm", gray)
+    for mode in ("trinary", "scale"):
+        la = load_map(str(write_yaml(tmp_path / "a.yaml", image="m.png", mode=mode)))
+        plain = load_map(str(write_yaml(tmp_path / "b.yaml", image="g.png", mode=mode)))
+        pgm = load_map(str(write_yaml(tmp_path / "c.yaml", image="m.pgm", mode=mode)))
+        assert plain.data.tolist() == pgm.data.tolist()
+        want = pgm.data.copy()
+        want[::-1][alpha < 255] = -1                   # transparent pixels are unknown
+        assert la.data.tolist() == want.tolist()
+    raw = load_map(str(write_yaml(tmp_path / "d.yaml", image="m.png", mode="raw")))
+    assert raw.data[::-1].tolist() == [[0, -1, -1], [-1, 0, -1]]  # raw ignores alpha
+
+
+@pytest.mark.parametrize("fields, field, words", [
+    ({"image": None}, "image", "missing"),
+    ({"image": ""}, "image", "not a file name"),
+    ({"image": "nothere.pgm"}, "image", "not found"),
+    ({"resolution": None}, "resolution", "missing"),
+    ({"resolution": -0.05}, "resolution", "not positive"),
+    ({"resolution": "fine"}, "resolution", "not a number"),
+    ({"origin": [0.0, 0.0]}, "origin", "3 numbers"),
+    ({"origin": [0.0, "a", 0.0]}, "origin", "finite numbers"),
+    ({"origin": [0.0, 0.0, 0.3]}, "origin", "yaw 0.3"),
+    ({"negate": None}, "negate", "missing"),
+    ({"negate": "maybe"}, "negate", "neither an integer nor a boolean"),
+    ({"occupied_thresh": 1.5}, "occupied_thresh", "outside 0..1"),
+    ({"free_thresh": None}, "free_thresh", "missing"),
+    ({"free_thresh": 0.8}, "free_thresh", "above occupied_thresh"),
+    ({"mode": "fancy"}, "mode", "trinary, scale, raw"),
+])
+def test_bad_yaml_fields_name_the_file_and_field(tmp_path, fields, field, words):
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    path = write_yaml(tmp_path / "map.yaml", **fields)
+    with pytest.raises(MapError) as info:
+        load_map(str(path))
+    err = info.value
+    assert err.field == field
+    assert err.source == str(path) or err.source.endswith("nothere.pgm")
+    assert f": {field}: " in str(err) and words in str(err)
+    assert isinstance(err, InvalidRequest) and isinstance(err, ValueError)
+
+
+def test_bad_files_give_the_typed_error(tmp_path):
+    with pytest.raises(MapError, match="map_yaml: cannot read"):
+        load_map(str(tmp_path / "missing.yaml"))
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    with pytest.raises(MapError, match="map_yaml: needs a mapping"):
+        load_map(str(tmp_path / "list.yaml"))
+    (tmp_path / "m.pgm").write_bytes(b"P5\n4 4\n255\n" + bytes(5))
+    with pytest.raises(MapError, match="image: PGM data holds 5 bytes"):
+        load_map(str(write_yaml(tmp_path / "map.yaml")))
+    (tmp_path / "m.pgm").write_bytes(b"P7\n")
+    with pytest.raises(MapError, match="image:"):
+        load_map(str(write_yaml(tmp_path / "map.yaml")))
+
+
+# -- grids from message fields -----------------------------------------------------------
+def test_grid_from_occupancy_grid_fields_is_row_major_from_the_bottom():
+    data = [0, 100, -1, 0, 0, 100]   # width 3, height 2
+    g = OccupancyGrid.from_msg_fields(data, 3, 2, 0.5, (1.0, 2.0, 0.0), (0, 0, 0, 1), "odom")
+    assert g.data.tolist() == [[0, 100, -1], [0, 0, 100]]
+    assert (g.width, g.height, g.frame_id) == (3, 2, "odom")
+    assert g.extent == (1.0, 2.5, 2.0, 3.0)
+    assert g.obstacle_mask().tolist() == [[False, True, True], [False, False, True]]
+    assert g.obstacle_mask(unknown_is_obstacle=False).tolist() == [[False, True, False], [False, False, True]]
+    with pytest.raises(MapError, match="origin.orientation: a rotated map origin"):
+        OccupancyGrid.from_msg_fields(data, 3, 2, 0.5, (0, 0, 0), (0, 0, math.sin(0.2), math.cos(0.2)))
+    with pytest.raises(MapError, match="data: holds 6 cells, width\\*height is 4"):
+        OccupancyGrid.from_msg_fields(data, 2, 2, 0.5)
+    with pytest.raises(MapError, match="data: cell .* has value 101"):
+        OccupancyGrid.from_msg_fields([101, 0], 2, 1, 0.5)
+    with pytest.raises(MapError, match="resolution: 0.0 m is not positive"):
+        OccupancyGrid.from_msg_fields([0, 0], 2, 1, 0.0)
+    assert not g.data.flags.writeable
+
+
+def test_grid_from_costmap_uses_the_lethal_threshold():
+    cost = [0, 128, 252, 253, 254, 255]
+    g = OccupancyGrid.from_costmap(cost, 6, 1, 0.05)
+    assert g.data.tolist() == [[0, 0, 0, 0, 100, -1]]
+    g = OccupancyGrid.from_costmap(cost, 6, 1, 0.05, lethal_cost=253)
+    assert g.data.tolist() == [[0, 0, 0, 100, 100, -1]]
+    with pytest.raises(MapError, match="lethal_cost"):
+        OccupancyGrid.from_costmap(cost, 6, 1, 0.05, lethal_cost=0)
+
+
+# -- the distance field ------------------------------------------------------------------
+def small_grid(seed=3, shape=(14, 17), res=0.1):
+    rng = np.random.default_rng(seed)
+    data = np.zeros(shape, np.int8)
+    data[rng.random(shape) < 0.12] = 100
+    data[2:5, 3:9] = 100                # a block
+    data[9, 10] = -1                   # one unknown cell
+    return OccupancyGrid(data, res, (-0.3, 0.7))
+
+
+def lattice_points(field):
+    ny, nx = field.lattice_shape
+    x0, y0 = field.lattice_origin
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    return np.column_stack([x0 + xx.ravel() * field.resolution, y0 + yy.ravel() * field.resolution])
+
+
+def test_distance_field_is_exact_on_the_corner_lattice():
+    grid = small_grid()
+    field = DistanceField.build(grid)
+    pts = lattice_points(field)
+    want = signed_distance_brute(grid, pts)
+    assert_allclose(field.values.ravel(), want, atol=1e-12)
+    assert (field.values > 0).any() and (field.values < 0).any()
+    # unknown as free: the unknown cell and the outside no longer count
+    field2 = DistanceField.build(grid, unknown_is_obstacle=False)
+    inside = (pts[:, 0] >= grid.extent[0]) & (pts[:, 0] <= grid.extent[1]) & \
+             (pts[:, 1] >= grid.extent[2]) & (pts[:, 1] <= grid.extent[3])
+    obst = grid.data >= 65
+    ii, jj = np.nonzero(obst)
+    corners = np.column_stack([grid.origin[0] + jj * 0.1, grid.origin[1] + ii * 0.1])
+    d = box_distance(pts[inside], corners, 0.1)
+    got = field2.values.ravel()[inside]
+    assert_allclose(np.maximum(got, 0), d, atol=1e-12)
+
+
+def test_interpolation_matches_scipy_and_the_true_distance():
+    grid = small_grid()
+    field = DistanceField.build(grid)
+    pts = lattice_points(field)
+    assert_allclose(field.evaluate(pts), field.values.ravel(), atol=1e-9)  # interpolating
+    rng = np.random.default_rng(0)
+    xmin, xmax, ymin, ymax = field.bounds
+    q = np.column_stack([rng.uniform(xmin, xmax, 400), rng.uniform(ymin, ymax, 400)])
+    # the same cubic spline, evaluated by scipy
+    coords = np.vstack([(q[:, 1] - field.lattice_origin[1]) / field.resolution,
+                        (q[:, 0] - field.lattice_origin[0]) / field.resolution])
+    ref = ndimage.map_coordinates(field.values, coords, order=3, mode="mirror")
+    assert_allclose(field.evaluate(q), ref, atol=1e-9)
+    # close to the exact signed distance: within 0.6 cell here
+    err = np.abs(field.evaluate(q) - signed_distance_brute(grid, q))
+    assert err.max() < 0.6 * grid.resolution
+    assert np.median(err) < 0.1 * grid.resolution
+
+
+def test_gradient_matches_finite_differences_and_casadi():
+    ca = pytest.importorskip("casadi")
+    grid = small_grid()
+    field = DistanceField.build(grid)
+    rng = np.random.default_rng(1)
+    xmin, xmax, ymin, ymax = field.bounds
+    q = np.column_stack([rng.uniform(xmin + 0.01, xmax - 0.01, 200),
+                         rng.uniform(ymin + 0.01, ymax - 0.01, 200)])
+    val, grad, hess = field.evaluate(q, gradient=True, hessian=True)
+    assert_allclose(val, field.evaluate(q))
+    h = 1e-6
+    fd = np.column_stack([
+        (field.evaluate(q + [h, 0]) - field.evaluate(q - [h, 0])) / (2 * h),
+        (field.evaluate(q + [0, h]) - field.evaluate(q - [0, h])) / (2 * h)])
+    assert_allclose(grad, fd, atol=1e-6)
+    gx = [field.evaluate(q + d, gradient=True)[1] for d in ([h, 0], [-h, 0], [0, h], [0, -h])]
+    fd2 = np.stack([(gx[0] - gx[1]) / (2 * h), (gx[2] - gx[3]) / (2 * h)], axis=1)
+    assert_allclose(hess, fd2, atol=1e-4 / grid.resolution)
+    assert_allclose(hess, np.swapaxes(hess, 1, 2))
+    f = field.casadi_function()
+    x, y = ca.MX.sym("x"), ca.MX.sym("y")
+    df = ca.Function("df", [x, y], [f(x, y), ca.gradient(f(x, y), ca.vertcat(x, y))])
+    dfm = df.map(len(q))
+    v_ca, g_ca = dfm(q[:, 0], q[:, 1])
+    assert_allclose(np.asarray(v_ca).ravel(), val, atol=1e-9)
+    assert_allclose(np.asarray(g_ca).T, grad, atol=1e-8)
+    # outside the lattice the value is clamped (no zero from the spline's support)
+    outside = np.array([[xmax + 1.0, ymin - 1.0]])
+    assert float(f(xmax + 1.0, ymin - 1.0)) == pytest.approx(field.evaluate(outside)[0])
+    assert field.evaluate(outside)[0] == pytest.approx(field.values[0, -1], abs=1e-9)
+
+
+def test_cell_point_and_segment_clearances_are_exact():
+    grid = small_grid(seed=5)
+    field = DistanceField.build(grid)
+    r = grid.resolution
+    # each cell's square against every obstacle square, with 21x21 samples of the square
+    obst = grid.obstacle_mask()
+    ii, jj = np.nonzero(obst)
+    corners = np.column_stack([grid.origin[0] + jj * r, grid.origin[1] + ii * r])
+    s = np.linspace(0, r, 21)
+    for i, j in [(0, 0), (7, 1), (6, 12), (12, 15), (13, 0), (10, 6)]:
+        if obst[i, j]:
+            assert field.cell_clearance[i, j] == 0
+            continue
+        x0, y0 = grid.origin[0] + j * r, grid.origin[1] + i * r
+        sq = np.array([[x0 + a, y0 + b] for a in s for b in s])
+        d = signed_distance_brute(grid, sq).min()
+        assert field.cell_clearance[i, j] == pytest.approx(d, abs=1e-12)
+    rng = np.random.default_rng(2)
+    xmin, xmax, ymin, ymax = grid.extent
+    pts = np.column_stack([rng.uniform(xmin, xmax, 300), rng.uniform(ymin, ymax, 300)])
+    want = np.maximum(signed_distance_brute(grid, pts), 0)  # the outside counts too
+    assert_allclose(field.point_clearance(pts), want, atol=1e-12)
+    for _ in range(30):
+        a, b = pts[rng.integers(300, size=2)]
+        dense = np.linspace(0, 1, 4001)[:, None] * (b - a) + a
+        sampled = np.maximum(signed_distance_brute(grid, dense), 0).min()
+        exact = field.segment_clearance(a, b)
+        assert exact <= sampled + 1e-12
+        assert exact >= sampled - np.hypot(*(b - a)) / 4000  # within the sample spacing
+
+
+# -- the seed search ---------------------------------------------------------------------
+def random_queries(grid, checker, radius, count, rng):
+    """Pairs of points with clearance >= radius by the test's own check; at least half of
+    them with the straight segment blocked."""
+    xmin, xmax, ymin, ymax = grid.extent
+    blocked, open_ = [], []
+    while len(blocked) < count // 2 + count % 2 or len(blocked) + len(open_) < count:
+        p = np.column_stack([rng.uniform(xmin, xmax, 2), rng.uniform(ymin, ymax, 2)])
+        if not checker.clear(p, radius).all():
+            continue
+        straight_ok = checker.clear(resample(p, 0.01), radius).all()
+        (open_ if straight_ok else blocked).append(p)
+    need_open = count - len(blocked)
+    return blocked + open_[:max(need_open, 0)]
+
+
+@pytest.mark.parametrize("name", ["tb3_sandbox", "depot"])
+def test_seed_paths_on_real_maps_keep_the_clearance(name):
+    grid = load_map(os.path.join(MAPS, f"{name}.yaml"))
+    field = DistanceField.build(grid)
+    radius = 0.25                       # a 0.2 m footprint and 5 cm clearance
+    search = SeedSearch(field, radius)
+    checker = ObstacleChecker(grid)
+    rng = np.random.default_rng(11)
+    found = 0
+    for start, goal in random_queries(grid, checker, radius, 20, rng):
+        try:
+            path = search.find(start, goal)
+        except NoPath as exc:       # a start in a closed pocket of the map
+            assert exc.status == "no path" and "different free regions" in exc.reason
+            lab, _ = ndimage.label(search.traversable, structure=np.ones((3, 3)))
+            continue
+        found += 1
+        assert_allclose(path.points[0], start)
+        assert_allclose(path.points[-1], goal)
+        seg = np.diff(path.points, axis=0)
+        assert path.length == pytest.approx(np.hypot(seg[:, 0], seg[:, 1]).sum())
+        assert path.length >= np.hypot(*(goal - start)) - 1e-12
+        dense = resample(path.points, 0.01)
+        assert checker.clear(dense, radius).all(), "a seed path comes closer than the radius"
+        pts, headings = path.sample(50)
+        assert_allclose(pts[0], start) and assert_allclose(pts[-1], goal)
+        assert headings.shape == (50,)
+    assert found >= 15
+
+
+def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():
+    data = np.zeros((60, 60), np.int8)
+    data[:, 30] = 100                   # a wall at x in [3.0, 3.1)
+    data[26:34, 30] = 0                 # a gap 0.8 m wide, y in [2.6, 3.4)
+    grid = OccupancyGrid(data, 0.1, (0.0, 0.0))
+    field = DistanceField.build(grid)
+    start, goal = (1.0, 1.0), (5.0, 1.0)
+    path = SeedSearch(field, 0.25).find(start, goal)
+    dense = resample(path.points, 0.01)
+    assert ObstacleChecker(grid).clear(dense, 0.25).all()
+    crossing = dense[np.argmin(np.abs(dense[:, 0] - 3.05))]
+    assert 2.85 <= crossing[1] <= 3.15  # through the gap, 0.25 m from its lower edge or more
+    with pytest.raises(NoPath) as info:  # a disc of 0.82 m does not fit through 0.8 m
+        SeedSearch(field, 0.41).find(start, goal)
+    assert info.value.status == "no path"
+    assert "different free regions for a clearance of 0.410 m" in str(info.value)
+    assert isinstance(info.value, PlanningError)
+
+
+def test_seed_search_refuses_points_in_collision_with_their_clearance():
+    data = np.zeros((40, 40), np.int8)
+    data[10:20, 10:20] = 100
+    grid = OccupancyGrid(data, 0.1, (0.0, 0.0))
+    search = SeedSearch(DistanceField.build(grid), 0.2)
+    with pytest.raises(InvalidRequest) as info:
+        search.find((1.5, 0.9), (3.5, 3.5))       # 0.1 m below the block
+    assert info.value.field == "start"
+    assert "clearance 0.100 m" in str(info.value) and "needs 0.200 m" in str(info.value)
+    with pytest.raises(InvalidRequest) as info:
+        search.find((0.5, 3.5), (1.5, 1.5))       # inside the block
+    assert info.value.field == "goal" and "inside an obstacle" in str(info.value)
+    with pytest.raises(InvalidRequest, match="start: .* outside the map"):
+        search.find((-1.0, 0.5), (3.5, 3.5))
+    # a start 0.23 m from the block, in a cell that is not clear as a whole: the exact
+    # leg check still lets it out, and the path keeps 0.2 m
+    path = find_seed_path(search.field, (1.5, 0.77), (1.5, 2.3), 0.2)
+    assert ObstacleChecker(grid).clear(resample(path.points, 0.005), 0.2).all()
