@@ -463,10 +463,11 @@ def test_cell_point_and_segment_clearances_are_exact():
 def random_queries(grid, checker, radius, count, rng):
     """Pairs of points with clearance >= radius by the test's own check; at least half of
     them with the straight segment blocked."""
-    xmin, xmax, ymin, ymax = grid.extent
+    free = np.argwhere(grid.data == 0)
     blocked, open_ = [], []
     while len(blocked) < count // 2 + count % 2 or len(blocked) + len(open_) < count:
-        p = np.column_stack([rng.uniform(xmin, xmax, 2), rng.uniform(ymin, ymax, 2)])
+        cells = free[rng.integers(len(free), size=2)]   # uniform in the free cells
+        p = grid.cell_centres(cells[:, 0], cells[:, 1]) + rng.uniform(-0.5, 0.5, (2, 2)) * grid.resolution
         if not checker.clear(p, radius).all():
             continue
         straight_ok = checker.clear(resample(p, 0.01), radius).all()
@@ -542,3 +543,31 @@ def test_seed_search_refuses_points_in_collision_with_their_clearance():
     # leg check still lets it out, and the path keeps 0.2 m
     path = find_seed_path(search.field, (1.5, 0.77), (1.5, 2.3), 0.2)
     assert ObstacleChecker(grid).clear(resample(path.points, 0.005), 0.2).all()
+
+
+def test_shortcuts_pull_tight_around_a_corner_without_cutting_it():
+    data = np.zeros((60, 60), np.int8)
+    data[20:40, 25:35] = 100            # a block x in [2.5, 3.5], y in [2.0, 4.0]
+    grid = OccupancyGrid(data, 0.1, (0.0, 0.0))
+    radius = 0.3
+    path = SeedSearch(DistanceField.build(grid), radius).find((1.0, 3.0), (5.0, 3.0))
+    dense = resample(path.points, 0.002)
+    checker = ObstacleChecker(grid)
+    assert checker.clear(dense, radius).all()
+    # the path hugs the block: vertices sit at cell centres, so its smallest clearance is
+    # within half a cell (and a little) of the radius
+    assert not checker.clear(dense, radius + 0.06).all()
+    assert len(path.points) <= 5
+
+
+def test_a_line_one_centimetre_too_close_is_not_taken():
+    data = np.zeros((60, 60), np.int8)
+    data[20:40, 25:35] = 100            # a block x in [2.5, 3.5], y in [2.0, 4.0]
+    grid = OccupancyGrid(data, 0.1, (0.0, 0.0))
+    radius = 0.32
+    start, goal = np.array([1.0, 1.69]), np.array([5.0, 1.69])  # the line keeps 0.31 m
+    checker = ObstacleChecker(grid)
+    assert not checker.clear(resample(np.array([start, goal]), 0.01), radius).all()
+    path = SeedSearch(DistanceField.build(grid), radius).find(start, goal)
+    assert len(path.points) > 2
+    assert checker.clear(resample(path.points, 0.005), radius).all()
