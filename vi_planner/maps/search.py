@@ -125,14 +125,17 @@ class SeedSearch:
             node = (i + 1) * self._w2 + j + 1
             return {node: float(np.hypot(*(self._centre(node) - p))) / self._res}
         k = int(math.ceil(self.radius / self._res)) + 2
+        i0, j0 = max(i - k, 0), max(j - k, 0)
+        ii, jj = np.nonzero(self.traversable[i0:i + k + 1, j0:j + k + 1])
+        ii, jj = ii + i0, jj + j0
+        centres = np.column_stack([self._x0 + (jj + 0.5) * self._res, self._y0 + (ii + 0.5) * self._res])
+        dist = np.hypot(centres[:, 0] - p[0], centres[:, 1] - p[1])
         out = {}
-        for ii in range(max(i - k, 0), min(i + k + 1, self._h)):
-            for jj in range(max(j - k, 0), min(j + k + 1, self._w)):
-                if self.traversable[ii, jj]:
-                    node = (ii + 1) * self._w2 + jj + 1
-                    c = self._centre(node)
-                    if self._exact_clear(p, c):
-                        out[node] = float(np.hypot(*(c - p))) / self._res
+        for n in np.argsort(dist, kind="stable"):  # the nearest few clear legs are enough
+            if self._exact_clear(p, centres[n]):
+                out[int((ii[n] + 1) * self._w2 + jj[n] + 1)] = float(dist[n]) / self._res
+                if len(out) == self.LEGS:
+                    break
         if not out:
             raise NoPath(f"{name} ({p[0]:.3f}, {p[1]:.3f}) keeps {self.radius:.3f} m of clearance "
                          "but no straight leg from it reaches a grid cell that does; "
@@ -164,7 +167,13 @@ class SeedSearch:
         budget = max(region // self.ASTAR_SHARE, 64)
         found = self._astar(entries, exits, self._cell(g), budget)
         nodes, expanded = found if found is not None else self._dijkstra(entries, exits)
-        pts = self._shortcut([s] + [self._centre(n) for n in self._collapse(nodes)] + [g])
+        pts = [s] + [self._centre(n) for n in self._collapse(nodes)] + [g]
+        for _ in range(3):  # a second pass removes what the first one's choices left
+            fewer = self._shortcut(pts)
+            if len(fewer) == len(pts):
+                break
+            pts = list(fewer)
+        pts = np.array(pts)
         seg = np.diff(pts, axis=0)
         return SeedPath(pts, float(np.hypot(seg[:, 0], seg[:, 1]).sum()), r, expanded)
 
@@ -172,6 +181,8 @@ class SeedSearch:
     #: scipy's Dijkstra (an A* expansion in Python costs about as much as 10-30 nodes of
     #: Dijkstra in C).
     ASTAR_SHARE = 20
+    #: Legs from a start (goal) whose own cell is not clear: the nearest ones that are.
+    LEGS = 6
 
     def _astar(self, entries, exits, goal_cell, budget):
         w2 = self._w2
