@@ -484,7 +484,21 @@ def test_seed_paths_on_real_maps_keep_the_clearance(name):
     search = SeedSearch(field, radius)
     checker = ObstacleChecker(grid)
     rng = np.random.default_rng(11)
-    found = 0
+    found = bounded = 0
+    # the test's own shortest 8-connected paths over the cells the search may use
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    trav = search.traversable
+    h, w = trav.shape
+    ids = np.arange(h * w).reshape(h, w)
+    edges = []
+    for di, dj, cost in ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2)), (1, -1, math.sqrt(2))):
+        a = ids[:h - di, max(-dj, 0):w - max(dj, 0)]
+        b = ids[di:, max(dj, 0):w - max(-dj, 0)]
+        ok = trav.ravel()[a] & trav.ravel()[b]
+        edges.append((a[ok], b[ok], np.full(int(ok.sum()), cost * grid.resolution)))
+    rows, cols, costs = (np.concatenate(x) for x in zip(*edges))
+    graph = coo_matrix((costs, (rows, cols)), shape=(h * w, h * w)).tocsr()
     for start, goal in random_queries(grid, checker, radius, 20, rng):
         try:
             path = search.find(start, goal)
@@ -498,12 +512,19 @@ def test_seed_paths_on_real_maps_keep_the_clearance(name):
         seg = np.diff(path.points, axis=0)
         assert path.length == pytest.approx(np.hypot(seg[:, 0], seg[:, 1]).sum())
         assert path.length >= np.hypot(*(goal - start)) - 1e-12
+        (si, sj), (gi, gj) = (np.floor((p[::-1] - grid.origin[::-1]) / grid.resolution).astype(int)
+                              for p in (start, goal))
+        if trav[si, sj] and trav[gi, gj]:  # no legs: within the A* weight of the shortest
+            shortest = dijkstra(graph, indices=si * w + sj, directed=False)[gi * w + gj]
+            assert path.length <= search.heuristic_weight * shortest + 1.5 * grid.resolution
+            bounded += 1
         dense = resample(path.points, 0.01)
         assert checker.clear(dense, radius).all(), "a seed path comes closer than the radius"
         pts, headings = path.sample(50)
         assert_allclose(pts[0], start) and assert_allclose(pts[-1], goal)
         assert headings.shape == (50,)
     assert found >= 15
+    assert bounded >= 10
 
 
 def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():
@@ -523,6 +544,16 @@ def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():
     assert info.value.status == "no path"
     assert "different free regions for a clearance of 0.410 m" in str(info.value)
     assert isinstance(info.value, PlanningError)
+
+
+def test_seed_search_parameters_are_checked():
+    field = DistanceField.build(OccupancyGrid(np.zeros((5, 5), np.int8), 0.1, (0, 0)))
+    with pytest.raises(InvalidRequest, match="radius: -0.1 must be"):
+        SeedSearch(field, -0.1)
+    with pytest.raises(InvalidRequest, match="heuristic_weight: 0.5 must be >= 1"):
+        SeedSearch(field, 0.1, heuristic_weight=0.5)
+    with pytest.raises(InvalidRequest, match="start: .*two finite numbers"):
+        SeedSearch(field, 0.1).find((float("nan"), 0.2), (0.3, 0.3))
 
 
 def test_seed_search_refuses_points_in_collision_with_their_clearance():

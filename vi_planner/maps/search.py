@@ -54,12 +54,22 @@ class SeedPath:
 class SeedSearch:
     """Seed paths on one distance field for one clearance radius (build once per map and
     radius; :meth:`find` per request). ``radius`` is the footprint radius plus the
-    wanted clearance (m)."""
+    wanted clearance (m).
 
-    def __init__(self, field: DistanceField, radius: float):
+    The search is weighted A* (octile heuristic times ``heuristic_weight``; its grid path
+    is at most that factor longer than the shortest one, and 1 gives the shortest) with
+    a budget of region_size / ASTAR_SHARE expansions, after which scipy's Dijkstra finds
+    the shortest grid path in C. The grid path is then shortcut."""
+
+    def __init__(self, field: DistanceField, radius: float, heuristic_weight: float = 1.2):
         r = float(radius)
         if not math.isfinite(r) or r < 0:
             raise InvalidRequest("radius", f"{radius!r} must be a finite clearance >= 0 m")
+        w = float(heuristic_weight)
+        if not (math.isfinite(w) and w >= 1.0):
+            raise InvalidRequest("heuristic_weight", f"{heuristic_weight!r} must be >= 1 "
+                                 "(1 is plain A*: the shortest grid path)")
+        self.heuristic_weight = w
         self.field = field
         self.radius = r
         grid = field.grid
@@ -189,6 +199,7 @@ class SeedSearch:
         free = self._flat
         gi, gj = goal_cell[0] + 1, goal_cell[1] + 1
         k = _SQRT2 - 1.0
+        wh = self.heuristic_weight
         steps = ((1, 1.0), (-1, 1.0), (w2, 1.0), (-w2, 1.0),
                  (w2 + 1, _SQRT2), (w2 - 1, _SQRT2), (-w2 + 1, _SQRT2), (-w2 - 1, _SQRT2))
         best = {}
@@ -201,7 +212,7 @@ class SeedSearch:
             i, j = divmod(n, w2)
             di, dj = abs(i - gi), abs(j - gj)
             h = (di + k * dj) if di > dj else (dj + k * di)
-            heapq.heappush(heap, (c + h, h, c, n))
+            heapq.heappush(heap, (c + wh * h, h, c, n))
         push, pop = heapq.heappush, heapq.heappop
         expanded = 0
         while heap:
@@ -225,7 +236,7 @@ class SeedSearch:
                     i, j = divmod(m, w2)
                     di, dj = abs(i - gi), abs(j - gj)
                     h = (di + k * dj) if di > dj else (dj + k * di)
-                    push(heap, (cm + h, h, cm, m))
+                    push(heap, (cm + wh * h, h, cm, m))
         else:  # unreachable when the regions agree; kept as a guard
             raise NoPath("the search exhausted the free region without reaching the goal")
         path = [n]
