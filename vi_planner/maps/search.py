@@ -5,10 +5,10 @@ Guarantee: every point of the returned polyline (vertices and the segments betwe
 them) is at least ``radius`` away from every obstacle cell, measured exactly against
 the cells as squares. A* moves between centres of cells whose closed squares keep the
 clearance (a diagonal step passes through the shared corner, which belongs to both);
-a shortcut is taken only when samples every res/8 along it all lie in cells whose
-clearance exceeds the radius by half the sample spacing (so the points between samples
-keep it too); the legs from the start and to the goal, which may lie in cells closer to
-an obstacle, are checked exactly against the cells.
+a shortcut is taken when every cell it crosses is such a cell (found exactly from its
+grid-line crossings), or when samples every res/8 along it all lie in cells keeping the
+radius plus half the sample spacing (so the points between samples keep it too); the legs from the start and to the goal, which may lie in
+cells closer to an obstacle, are checked exactly against the obstacle cells.
 """
 from __future__ import annotations
 
@@ -85,7 +85,8 @@ class SeedSearch:
         self._lab = np.pad(self._labels, 1).ravel()
         self._sizes = np.bincount(self._labels.ravel())
         self._graph = _grid_graph(self.traversable)
-        # line of sight: sample spacing and the clearance a sampled cell needs
+        self._trav_padded = np.pad(self.traversable, 1)
+        # the sampled line of sight: spacing and the clearance a sampled cell needs
         self._step = self._res / 8.0
         self._los_clear = np.pad(clear >= r + self._step / 2.0, 1)
 
@@ -116,14 +117,41 @@ class SeedSearch:
     def _exact_clear(self, a, b):
         return self.field.segment_clearance(a, b, reach=self.radius) >= self.radius
 
+    def _cells_clear(self, a, b):
+        """True when every cell whose interior the segment a-b crosses is traversable: the
+        segment then lies in the union of their closed squares. The cells are found
+        exactly, from the segment's crossings of the grid lines (a crossing through a
+        corner touches the two other cells only at that corner, which needs no check)."""
+        res = self._res
+        d0, d1 = b[0] - a[0], b[1] - a[1]
+        ts = [np.array([0.0, 1.0])]
+        for origin, p0, dp in ((self._x0, a[0], d0), (self._y0, a[1], d1)):
+            if dp != 0.0:
+                lo, hi = sorted(((p0 - origin) / res, (p0 + dp - origin) / res))
+                k = np.arange(math.floor(lo) + 1, math.ceil(hi))
+                ts.append((origin + k * res - p0) / dp)
+        t = np.unique(np.concatenate(ts))
+        t = t[(t >= 0.0) & (t <= 1.0)]
+        keep = np.diff(t) > 1e-12
+        mid = 0.5 * (t[:-1] + t[1:])[keep]
+        if mid.size == 0:
+            mid = np.array([0.5])
+        j = np.floor((a[0] + mid * d0 - self._x0) / res).astype(np.int64) + 1
+        i = np.floor((a[1] + mid * d1 - self._y0) / res).astype(np.int64) + 1
+        if i.min() < 1 or j.min() < 1 or i.max() > self._h or j.max() > self._w:
+            return False
+        return bool(self._trav_padded[i, j].all())
+
     def _sampled_clear(self, a, b):
+        """True when samples at most res/8 apart along a-b all lie in cells keeping
+        radius + res/16: every point of the segment is within res/16 of a sample, so it
+        keeps the radius (a segment that clips the corner of a closer cell passes here
+        and not in :meth:`_cells_clear`)."""
         n = int(math.ceil(math.hypot(b[0] - a[0], b[1] - a[1]) / self._step)) + 1
         t = np.linspace(0.0, 1.0, n)
-        x = a[0] + t * (b[0] - a[0])
-        y = a[1] + t * (b[1] - a[1])
-        j = np.floor((x - self._x0) / self._res).astype(np.int64) + 1
-        i = np.floor((y - self._y0) / self._res).astype(np.int64) + 1
-        if i.min() < 0 or j.min() < 0 or i.max() > self._h + 1 or j.max() > self._w + 1:
+        j = np.floor((a[0] + t * (b[0] - a[0]) - self._x0) / self._res).astype(np.int64) + 1
+        i = np.floor((a[1] + t * (b[1] - a[1]) - self._y0) / self._res).astype(np.int64) + 1
+        if i.min() < 1 or j.min() < 1 or i.max() > self._h or j.max() > self._w:
             return False
         return bool(self._los_clear[i, j].all())
 
@@ -162,7 +190,7 @@ class SeedSearch:
         s = self._check_point("start", start)
         g = self._check_point("goal", goal)
         r = self.radius
-        if self._sampled_clear(s, g) or self._exact_clear(s, g):
+        if self._cells_clear(s, g) or self._sampled_clear(s, g) or self._exact_clear(s, g):
             return SeedPath(np.array([s, g]), float(np.hypot(*(g - s))), r, 0)
         entries = self._connections("start", s)
         exits = self._connections("goal", g)
@@ -300,16 +328,16 @@ class SeedSearch:
         return np.array(out)
 
     def _visible(self, a, b, at_end):
-        if self._sampled_clear(a, b):
+        if self._cells_clear(a, b) or self._sampled_clear(a, b):
             return True
         return at_end and self._end_needs_exact(a, b) and self._exact_clear(a, b)
 
     def _end_needs_exact(self, a, b):
-        """True when a or b lies in a cell that the sampled check refuses outright (the
-        start or goal close to an obstacle)."""
+        """True when a or b lies in a cell that is not traversable (the start or goal
+        close to an obstacle), where only the exact check can accept a leg."""
         for p in (a, b):
             i, j = self._cell(p)
-            if not self._los_clear[i + 1, j + 1]:
+            if not self.traversable[i, j]:
                 return True
         return False
 
