@@ -130,12 +130,9 @@ class SeedSearch:
                 lo, hi = sorted(((p0 - origin) / res, (p0 + dp - origin) / res))
                 k = np.arange(math.floor(lo) + 1, math.ceil(hi))
                 ts.append((origin + k * res - p0) / dp)
-        t = np.unique(np.concatenate(ts))
-        t = t[(t >= 0.0) & (t <= 1.0)]
-        keep = np.diff(t) > 1e-12
+        t = np.sort(np.concatenate(ts))   # crossings lie in (0, 1) by construction
+        keep = np.diff(t) > 1e-12          # drop repeats (a crossing through a corner)
         mid = 0.5 * (t[:-1] + t[1:])[keep]
-        if mid.size == 0:
-            mid = np.array([0.5])
         j = np.floor((a[0] + mid * d0 - self._x0) / res).astype(np.int64) + 1
         i = np.floor((a[1] + mid * d1 - self._y0) / res).astype(np.int64) + 1
         if i.min() < 1 or j.min() < 1 or i.max() > self._h or j.max() > self._w:
@@ -190,7 +187,7 @@ class SeedSearch:
         s = self._check_point("start", start)
         g = self._check_point("goal", goal)
         r = self.radius
-        if self._cells_clear(s, g) or self._sampled_clear(s, g) or self._exact_clear(s, g):
+        if self._sampled_clear(s, g) or self._cells_clear(s, g) or self._exact_clear(s, g):
             return SeedPath(np.array([s, g]), float(np.hypot(*(g - s))), r, 0)
         entries = self._connections("start", s)
         exits = self._connections("goal", g)
@@ -328,7 +325,7 @@ class SeedSearch:
         return np.array(out)
 
     def _visible(self, a, b, at_end):
-        if self._cells_clear(a, b) or self._sampled_clear(a, b):
+        if self._sampled_clear(a, b) or self._cells_clear(a, b):
             return True
         return at_end and self._end_needs_exact(a, b) and self._exact_clear(a, b)
 
