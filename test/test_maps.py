@@ -297,6 +297,18 @@ def test_bad_yaml_fields_name_the_file_and_field(tmp_path, fields, field, words)
     assert isinstance(err, InvalidRequest) and isinstance(err, ValueError)
 
 
+def test_pgm_with_another_maxval_is_scaled_to_8_bits(tmp_path):
+    (tmp_path / "m.pgm").write_bytes(b"P5\n# 16 bit\n4 1\n1000\n" +
+                                     np.array([0, 196, 392, 1000], ">u2").tobytes())
+    grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="raw")))
+    # raw mode shows the 8-bit level: round(v * 255 / 1000) = 0, 50 (49.98), 100 (99.96), 255
+    assert grid.data.tolist() == [[0, 50, 100, -1]]
+    grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="trinary")))
+    assert grid.data.tolist() == [[100, 100, -1, 0]]   # p = 1, 0.804, 0.608, 0
+    (tmp_path / "m.pgm").write_text("P2\n# ascii\n2 1\n15\n0 15\n")
+    assert load_map(str(write_yaml(tmp_path / "map.yaml"))).data.tolist() == [[100, 0]]
+
+
 def test_bad_files_give_the_typed_error(tmp_path):
     with pytest.raises(MapError, match="map_yaml: cannot read"):
         load_map(str(tmp_path / "missing.yaml"))
@@ -422,6 +434,8 @@ def test_gradient_matches_finite_differences_and_casadi():
     v_ca, g_ca = dfm(q[:, 0], q[:, 1])
     assert_allclose(np.asarray(v_ca).ravel(), val, atol=1e-9)
     assert_allclose(np.asarray(g_ca).T, grad, atol=1e-8)
+    with pytest.raises(ValueError, match="finite"):
+        field.evaluate([[np.nan, 0.0]])
     # outside the lattice the value is clamped (no zero from the spline's support)
     outside = np.array([[xmax + 1.0, ymin - 1.0]])
     assert float(f(xmax + 1.0, ymin - 1.0)) == pytest.approx(field.evaluate(outside)[0])

@@ -122,8 +122,10 @@ class DistanceField:
     # -- interpolated field -------------------------------------------------------------
     def _locate(self, points):
         p = np.atleast_2d(np.asarray(points, dtype=float))
-        if p.shape[-1] != 2:
+        if p.ndim != 2 or p.shape[-1] != 2:
             raise ValueError(f"points need shape (n, 2), got {p.shape}")
+        if not np.isfinite(p).all():
+            raise ValueError("points must be finite (x, y) in metres")
         ny, nx = self.values.shape
         x0, y0 = self.lattice_origin
         u = (p[:, 0] - x0) / self.resolution
@@ -252,6 +254,8 @@ class DistanceField:
         """Exact distance (m) from each point (n, 2) to the nearest obstacle cell (0 inside
         one). Points beyond the padded lattice are measured against the padding ring."""
         pts = np.atleast_2d(np.asarray(points, dtype=float))
+        if pts.ndim != 2 or pts.shape[-1] != 2 or not np.isfinite(pts).all():
+            raise ValueError("points need shape (n, 2) and finite values (m)")
         out = np.empty(len(pts))
         for k, p in enumerate(pts):
             reach = self._upper_bound(p)
