@@ -77,7 +77,6 @@ class SeedSearch:
         self._res = grid.resolution
         self._x0, self._y0 = grid.origin
         clear = field.cell_clearance
-        self._clear = clear
         self.traversable = clear >= r
         self._labels, self.regions = ndimage.label(self.traversable, structure=np.ones((3, 3), bool))
         self._w2 = self._w + 2
