@@ -1,6 +1,6 @@
 """Benchmarks of vi_planner.maps: building the distance field and searching seed paths.
 
-    .venv/bin/python benchmarks/maps.py            # ~1 min; prints a table, writes results/maps.json
+    .venv/bin/python benchmarks/maps.py            # ~15 s; prints a table, writes results/maps.json
     .venv/bin/python benchmarks/maps.py --quick    # smoke run (fewer repeats), written to a temp dir
     .venv/bin/python benchmarks/maps.py --out DIR
 

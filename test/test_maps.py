@@ -616,3 +616,21 @@ def test_a_line_one_centimetre_too_close_is_not_taken():
     path = SeedSearch(DistanceField.build(grid), radius).find(start, goal)
     assert len(path.points) > 2
     assert checker.clear(resample(path.points, 0.005), radius).all()
+
+
+@pytest.mark.slow
+def test_benchmark_script_runs_and_writes_its_json(tmp_path):
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, os.path.join(root, "benchmarks", "maps.py"), "--quick",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=300,
+                         cwd=root)
+    assert out.returncode == 0, out.stderr
+    res = json.loads((tmp_path / "maps.json").read_text())
+    assert res["field"]["grid"]["cells"] == 1674 * 1006
+    for key in ("baseline_edt_ms", "transform_ms", "transform_cpu_ms", "spline_prefilter_ms",
+                "casadi_function_ms", "search_preparation_ms"):
+        assert res["field"][key]["n"] >= 1 and res["field"][key]["median"] > 0
+    assert [s["map"] for s in res["search"]] == ["tb3_sandbox", "depot"]
+    for s in res["search"]:
+        assert s["queries"] == 20 and s["find_ms"]["n"] == 20
+    assert "transform (mask + EDT)" in out.stdout
