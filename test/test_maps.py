@@ -471,6 +471,30 @@ def test_cell_point_and_segment_clearances_are_exact():
         exact = field.segment_clearance(a, b)
         assert exact <= sampled + 1e-12
         assert exact >= sampled - np.hypot(*(b - a)) / 4000  # within the sample spacing
+    poly = pts[:12]
+    dense = resample(poly, 0.001)
+    sampled = np.maximum(signed_distance_brute(grid, dense), 0).min()
+    assert sampled - 0.001 <= field.polyline_clearance(poly) <= sampled + 1e-12
+    assert field.polyline_clearance(poly[:1]) == pytest.approx(field.point_clearance(poly[:1])[0])
+    free_pts = pts[field.point_clearance(pts) > 0.02]
+    values = []
+    for _ in range(40):                 # short random walks of 2..6 points from free points
+        steps = rng.normal(size=(rng.integers(1, 6), 2)) * 0.06
+        poly = np.vstack([free_pts[rng.integers(len(free_pts))], np.zeros((len(steps), 2))])
+        poly[1:] = poly[0] + np.cumsum(steps, axis=0)
+        dense = resample(poly, 0.001)
+        sampled = np.maximum(signed_distance_brute(grid, dense), 0).min()
+        got = field.polyline_clearance(poly)
+        assert sampled - 0.001 <= got <= sampled + 1e-12
+        assert got == pytest.approx(min(field.segment_clearance(a, b) for a, b in zip(poly[:-1], poly[1:])))
+        values.append(got)
+    assert sum(v > 0 for v in values) >= 10 and sum(v == 0 for v in values) >= 3
+    # a long segment whose ends are far from the block and whose middle passes 5 cm below it
+    data = np.zeros((60, 60), np.int8)
+    data[20:40, 25:35] = 100            # x in [2.5, 3.5], y in [2.0, 4.0]
+    block = DistanceField.build(OccupancyGrid(data, 0.1, (0.0, 0.0)), unknown_is_obstacle=False)
+    assert block.polyline_clearance([[0.5, 1.95], [5.5, 1.95], [5.5, 5.5]]) == pytest.approx(0.05)
+    assert block.polyline_clearance([[0.5, 1.95], [5.5, 2.05]]) == 0.0
 
 
 # -- the seed search ---------------------------------------------------------------------

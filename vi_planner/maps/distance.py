@@ -219,25 +219,50 @@ class DistanceField:
         return self._cell_clearance
 
     def _padded_obstacles(self):
+        """(obstacle cells, boundary obstacle cells) of the map with its padding ring. A
+        boundary cell has a free edge neighbour; the nearest obstacle point of a free point
+        always lies on one, and a segment from free ends into an obstacle crosses one."""
         if self._occ_padded is None:
-            self._occ_padded = np.pad(self.obstacles, self.pad,
-                                      constant_values=self.outside_is_obstacle)
+            occ = np.pad(self.obstacles, self.pad, constant_values=self.outside_is_obstacle)
+            ext = np.pad(occ, 1, constant_values=self.outside_is_obstacle)
+            free_nb = ~(ext[:-2, 1:-1] & ext[2:, 1:-1] & ext[1:-1, :-2] & ext[1:-1, 2:])
+            self._occ_padded = (occ, occ & free_nb)
         return self._occ_padded
 
+    def _in_obstacle(self, p):
+        occ, _ = self._padded_obstacles()
+        x0, y0 = self.lattice_origin
+        i = int(math.floor((p[1] - y0) / self.resolution))
+        j = int(math.floor((p[0] - x0) / self.resolution))
+        if 0 <= i < occ.shape[0] and 0 <= j < occ.shape[1]:
+            return bool(occ[i, j])
+        return self.outside_is_obstacle
+
     def _obstacle_boxes(self, xmin, xmax, ymin, ymax):
-        """Lower-left corners (n, 2) of the obstacle cells (map and padding) meeting the box."""
-        occ = self._padded_obstacles()
+        """Lower-left corners (n, 2) of the boundary obstacle cells (map and padding)
+        meeting the box."""
+        _, edge = self._padded_obstacles()
         x0, y0 = self.lattice_origin
         r = self.resolution
-        h, w = occ.shape
+        h, w = edge.shape
         j0 = max(int(math.floor((xmin - x0) / r)) - 1, 0)
         j1 = min(int(math.floor((xmax - x0) / r)) + 2, w)
         i0 = max(int(math.floor((ymin - y0) / r)) - 1, 0)
         i1 = min(int(math.floor((ymax - y0) / r)) + 2, h)
         if j0 >= j1 or i0 >= i1:
             return np.empty((0, 2))
-        ii, jj = np.nonzero(occ[i0:i1, j0:j1])
+        ii, jj = np.nonzero(edge[i0:i1, j0:j1])
         return np.column_stack([x0 + (jj + j0) * r, y0 + (ii + i0) * r])
+
+    def _upper_bounds(self, pts):
+        """:meth:`_upper_bound` for points (n, 2), vectorised."""
+        x0, y0 = self.lattice_origin
+        r = self.resolution
+        ny, nx = self.values.shape
+        j = np.clip(np.round((pts[:, 0] - x0) / r), 0, nx - 1).astype(np.int64)
+        i = np.clip(np.round((pts[:, 1] - y0) / r), 0, ny - 1).astype(np.int64)
+        gap = np.hypot(pts[:, 0] - (x0 + j * r), pts[:, 1] - (y0 + i * r))
+        return np.maximum(self.values[i, j], 0.0) + gap + r
 
     def _upper_bound(self, p):
         """An upper bound of the distance from p to the obstacles (a corner value plus the
@@ -258,6 +283,9 @@ class DistanceField:
             raise ValueError("points need shape (n, 2) and finite values (m)")
         out = np.empty(len(pts))
         for k, p in enumerate(pts):
+            if self._in_obstacle(p):
+                out[k] = 0.0
+                continue
             reach = self._upper_bound(p)
             boxes = self._obstacle_boxes(p[0] - reach, p[0] + reach, p[1] - reach, p[1] + reach)
             out[k] = _point_box_distance(p, boxes, self.resolution).min(initial=np.inf)
@@ -270,6 +298,8 @@ class DistanceField:
         ``inf`` means "more than reach" (a faster test against a threshold)."""
         a = np.asarray(a, dtype=float)
         b = np.asarray(b, dtype=float)
+        if self._in_obstacle(a) or self._in_obstacle(b):
+            return 0.0
         if reach is None:
             reach = min(self._upper_bound(a), self._upper_bound(b))
         boxes = self._obstacle_boxes(min(a[0], b[0]) - reach, max(a[0], b[0]) + reach,
@@ -278,38 +308,91 @@ class DistanceField:
             return math.inf
         return float(_segment_box_distance(a, b, boxes, self.resolution).min())
 
+    def polyline_clearance(self, points) -> float:
+        """Exact smallest distance (m) from the polyline through points (n, 2) to the
+        obstacle cells, between the points too: the check that a footprint circle's
+        centre path keeps its radius (compare with the circle's radius)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        if pts.ndim != 2 or pts.shape[-1] != 2 or len(pts) == 0 or not np.isfinite(pts).all():
+            raise ValueError("points need shape (n, 2), n >= 1, and finite values (m)")
+        if len(pts) == 1:
+            return float(self.point_clearance(pts)[0])
+        # bounds first, exact distances only where the minimum can be: a point keeps at
+        # least its cell's clearance, and every point of a segment lies within half its
+        # length of an end
+        occ, _ = self._padded_obstacles()
+        x0, y0 = self.lattice_origin
+        r = self.resolution
+        pi = np.floor((pts[:, 1] - y0) / r).astype(np.int64)
+        pj = np.floor((pts[:, 0] - x0) / r).astype(np.int64)
+        on = (pi >= 0) & (pi < occ.shape[0]) & (pj >= 0) & (pj < occ.shape[1])
+        if occ[pi[on], pj[on]].any() or (self.outside_is_obstacle and not on.all()):
+            return 0.0
+        rows, cols = self.grid.cell_of(pts)
+        inside = (rows >= 0) & (rows < self.grid.height) & (cols >= 0) & (cols < self.grid.width)
+        lb_pt = np.zeros(len(pts))
+        lb_pt[inside] = self.cell_clearance[rows[inside], cols[inside]]
+        a, b = pts[:-1], pts[1:]
+        half = 0.5 * np.hypot(*(b - a).T)
+        lower = np.minimum(lb_pt[:-1], lb_pt[1:]) - half
+        best = float(self._upper_bounds(pts).min())
+        cand = np.nonzero(lower < best)[0]
+        if cand.size == 0:
+            return float(best)
+        a, b, half = a[cand], b[cand], half[cand]
+        lo = np.minimum(a, b).min(axis=0) - best
+        hi = np.maximum(a, b).max(axis=0) + best
+        boxes = self._obstacle_boxes(lo[0], hi[0], lo[1], hi[1])
+        if len(boxes) == 0:
+            return float(best)
+        # pairs whose box centre is near enough the segment's midpoint to matter
+        mid = 0.5 * (a + b)
+        centres = boxes + 0.5 * self.resolution
+        reach = half + best + self.resolution * math.sqrt(0.5)
+        for start in range(0, len(cand), max(1, 2_000_000 // len(boxes))):
+            sl = slice(start, start + max(1, 2_000_000 // len(boxes)))
+            near = np.hypot(centres[None, :, 0] - mid[sl, None, 0],
+                            centres[None, :, 1] - mid[sl, None, 1]) <= reach[sl, None]
+            si, bi = np.nonzero(near)
+            if si.size:
+                d = _segment_box_distance(a[sl][si], b[sl][si], boxes[bi], self.resolution)
+                best = min(best, float(d.min()))
+        return float(best)
+
 
 def _point_box_distance(p, lo, size):
     gap = np.maximum(np.maximum(lo - p, p - (lo + size)), 0.0)
-    return np.hypot(gap[:, 0], gap[:, 1])
+    return np.hypot(gap[..., 0], gap[..., 1])
 
 
 def _segment_box_distance(a, b, lo, size):
-    """Distance from segment a-b to each axis-aligned box [lo, lo + size]^2 (0 on contact).
+    """Distance from segments a-b to axis-aligned boxes [lo, lo + size]^2 (0 on contact),
+    pairwise over broadcast arrays: a, b, lo of shape (..., 2).
 
     Disjoint convex sets are closest at a vertex of one of them: the segment's end points
     against the boxes, the boxes' corners against the segment."""
+    a, b, lo = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float), np.asarray(lo, float))
     hi = lo + size
     d = b - a
     # Liang-Barsky: does the segment meet the box?
-    tmin = np.zeros(len(lo))
-    tmax = np.ones(len(lo))
+    tmin = np.zeros(a.shape[:-1])
+    tmax = np.ones(a.shape[:-1])
     for k in range(2):
-        if abs(d[k]) < 1e-15:
-            outside = (a[k] < lo[:, k]) | (a[k] > hi[:, k])
-            tmin = np.where(outside, 2.0, tmin)
-        else:
-            t1 = (lo[:, k] - a[k]) / d[k]
-            t2 = (hi[:, k] - a[k]) / d[k]
-            tmin = np.maximum(tmin, np.minimum(t1, t2))
-            tmax = np.minimum(tmax, np.maximum(t1, t2))
+        dk = d[..., k]
+        flat = np.abs(dk) < 1e-15
+        safe = np.where(flat, 1.0, dk)
+        t1 = (lo[..., k] - a[..., k]) / safe
+        t2 = (hi[..., k] - a[..., k]) / safe
+        outside = flat & ((a[..., k] < lo[..., k]) | (a[..., k] > hi[..., k]))
+        tmin = np.where(flat, np.where(outside, 2.0, tmin), np.maximum(tmin, np.minimum(t1, t2)))
+        tmax = np.where(flat, tmax, np.minimum(tmax, np.maximum(t1, t2)))
     hit = tmin <= tmax
     dist = np.minimum(_point_box_distance(a, lo, size), _point_box_distance(b, lo, size))
-    dd = float(d @ d)
-    for cx, cy in ((lo[:, 0], lo[:, 1]), (hi[:, 0], lo[:, 1]), (lo[:, 0], hi[:, 1]), (hi[:, 0], hi[:, 1])):
-        if dd > 0:
-            t = np.clip(((cx - a[0]) * d[0] + (cy - a[1]) * d[1]) / dd, 0.0, 1.0)
-        else:
-            t = np.zeros(len(cx))
-        dist = np.minimum(dist, np.hypot(cx - (a[0] + t * d[0]), cy - (a[1] + t * d[1])))
+    dd = np.einsum("...k,...k->...", d, d)
+    safe_dd = np.where(dd > 0, dd, 1.0)
+    for cx, cy in ((lo[..., 0], lo[..., 1]), (hi[..., 0], lo[..., 1]),
+                   (lo[..., 0], hi[..., 1]), (hi[..., 0], hi[..., 1])):
+        t = np.clip(((cx - a[..., 0]) * d[..., 0] + (cy - a[..., 1]) * d[..., 1]) / safe_dd, 0.0, 1.0)
+        t = np.where(dd > 0, t, 0.0)
+        dist = np.minimum(dist, np.hypot(cx - (a[..., 0] + t * d[..., 0]), cy - (a[..., 1] + t * d[..., 1])))
     return np.where(hit, 0.0, dist)
