@@ -13,7 +13,8 @@ Sections:
 - ``search``: on tb3_sandbox and depot, the whole ``SeedSearch.find`` (checks, A* or
   Dijkstra, shortcutting) between random free points with clearance >= radius (fixed
   seed), all queries and the ones whose straight line is blocked; with the share of
-  queries that fell back from A* to Dijkstra.
+  queries that fell back from A* to Dijkstra, and the exact ``polyline_clearance`` of
+  each blocked seed resampled at 101 nodes.
 """
 from __future__ import annotations
 
@@ -130,6 +131,7 @@ def bench_search(name: str, count: int) -> dict:
     queries = free_queries(grid, search, count, rng)
     search.find(*queries[0])                      # warm the code paths
     times, cpu, blocked_times, blocked_cpu, lengths, fallbacks, failures = [], [], [], [], [], 0, 0
+    check_cpu = []
     region = max(int(search._sizes[1:].max(initial=1)), 1)
     for s, g in queries:
         c0, t0 = time.process_time(), time.perf_counter()
@@ -147,6 +149,11 @@ def bench_search(name: str, count: int) -> dict:
             blocked_times.append(dt)
             blocked_cpu.append(dc)
             lengths.append(path.length)
+            nodes, _ = path.sample(101)
+            c0 = time.process_time()
+            clearance = field.polyline_clearance(nodes)
+            check_cpu.append(time.process_time() - c0)
+            assert clearance >= search.radius - 1e-9
         if path.expanded > max(region // SeedSearch.ASTAR_SHARE, 64):
             fallbacks += 1
     return {
@@ -158,6 +165,7 @@ def bench_search(name: str, count: int) -> dict:
         "find_blocked_ms": summary(blocked_times, 1e3),
         "find_blocked_cpu_ms": summary(blocked_cpu, 1e3),
         "blocked_path_length_m": summary(lengths),
+        "polyline_clearance_101_nodes_cpu_ms": summary(check_cpu, 1e3),
         "dijkstra_fallbacks": fallbacks,
     }
 
@@ -204,6 +212,8 @@ def main(argv=None) -> int:
         print(f"  straight line blocked{'':7s} {fmt(s['find_blocked_ms'])} | "
               f"{s['find_blocked_cpu_ms']['median']:8.2f} ms; Dijkstra fallbacks "
               f"{s['dijkstra_fallbacks']}, no path {s['no_path']}")
+        print(f"  exact polyline_clearance of 101 nodes: "
+              f"{s['polyline_clearance_101_nodes_cpu_ms']['median']:.2f} ms CPU (median)")
     out.mkdir(parents=True, exist_ok=True)
     (out / "maps.json").write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {out / 'maps.json'}")
