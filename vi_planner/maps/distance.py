@@ -89,6 +89,7 @@ class DistanceField:
         else:  # all free or all obstacle: a constant beyond any distance in the map
             big = math.hypot(*cells.shape) * res
             values = np.full(boundary.shape, -big if touches_obstacle.all() else big)
+        values.setflags(write=False)
         t1 = time.perf_counter()
         x0 = grid.origin[0] - pad * res
         y0 = grid.origin[1] - pad * res
@@ -105,6 +106,7 @@ class DistanceField:
             t0 = time.perf_counter()
             c = ndimage.spline_filter(self.values, order=3, mode="mirror")
             self._coeffs = np.pad(c, 1, mode="reflect")
+            self._coeffs.setflags(write=False)
             self.timings["spline"] = time.perf_counter() - t0
         return self._coeffs
 
