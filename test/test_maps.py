@@ -449,7 +449,6 @@ def test_cell_point_and_segment_clearances_are_exact():
     # each cell's square against every obstacle square, with 21x21 samples of the square
     obst = grid.obstacle_mask()
     ii, jj = np.nonzero(obst)
-    corners = np.column_stack([grid.origin[0] + jj * r, grid.origin[1] + ii * r])
     s = np.linspace(0, r, 21)
     for i, j in [(0, 0), (7, 1), (6, 12), (12, 15), (13, 0), (10, 6)]:
         if obst[i, j]:
