@@ -1231,7 +1231,7 @@ def echo_server(ns: str) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--quick", action="store_true", help="small smoke run (< 60 s); writes to a temp dir by default")
     ap.add_argument("--out", type=Path, help="output directory (default: benchmarks/results; --quick: a temp dir)")
     ap.add_argument("--no-node", action="store_true", help="skip section 5 (the ROS node)")

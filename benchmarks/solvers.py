@@ -126,7 +126,7 @@ def table(rows) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--quick", action="store_true", help="N = 25 only, 3 repeats")
     ap.add_argument("--out", type=Path, default=HERE / "results", help="output directory")
     args = ap.parse_args(argv)

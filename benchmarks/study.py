@@ -343,7 +343,7 @@ def part_paper(cfg, out_dir, log):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     ap.add_argument("--quick", action="store_true", help="reduced sizes (about a minute)")
     ap.add_argument("--out", default=None, help="output directory (default docs/figures, or build/study-quick)")
     args = ap.parse_args(argv)

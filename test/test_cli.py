@@ -56,3 +56,85 @@ def test_solver_failure_exits_1():
               "--method", "newton")
     assert out.returncode == 1
     assert "vi-planner:" in out.stderr and "solved" not in out.stdout.split(";")[0]
+
+
+def assert_one_line_error(out, words):
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert words in out.stderr
+    assert out.stdout == ""
+
+
+def test_negative_values_are_values():
+    # Each goal/start is checked by its own plan: the first and last poses are the
+    # requested ones (a negative number was read as a number, not as an option).
+    out = run("--system", "unicycle", "--start", "-0.5,-1,0", "--goal", "-1,0,0", "--horizon", "3",
+              "--steps", "40", "--json")
+    assert out.returncode == 0, out.stderr
+    q = json.loads(out.stdout)["path_q"]
+    assert q[0] == pytest.approx([-0.5, -1, 0], abs=1e-12)
+    assert q[-1] == pytest.approx([-1, 0, 0], abs=1e-12)
+    out = run("--start", "-1e-1,0,0", "--goal", "-.5,0,-2", "--start-velocity", "-0.1,0,0", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["path_q"][0] == pytest.approx([-0.1, 0, 0], abs=1e-12)
+    assert data["path_q"][-1] == pytest.approx([-0.5, 0, -2], abs=1e-12)
+    # A negative horizon in exponent form reaches the core's check (argparse alone took
+    # "-1e3" for an option).
+    assert_one_line_error(run("--start", "0,0,0", "--goal", "1,0,0", "--horizon", "-1e3"),
+                          "horizon: must be a positive finite number, got -1000.0")
+
+
+def test_options_are_not_abbreviated():
+    # --bound is not --boundary, and --tol is not --tolerance.
+    for args in (["--bound", "centred"], ["--tol", "1e-6"]):
+        out = run("--start", "0,0,0", "--goal", "1,0,0", *args)
+        assert_one_line_error(out, f"unrecognized arguments: {args[0]}")
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--start", "0,0,0", "--goal"], "argument --goal: expected one argument"),
+        (["--start", "0,0,0", "--goal", "1,a,0"], "expected comma-separated numbers, got '1,a,0'"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--steps", "ten"], "argument --steps: invalid int value"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--param", "m"], "expected NAME=VALUE, got 'm'"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--method", "magic"], "argument --method: invalid choice"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--tolerance", "nan"], "options.tolerance: must be a positive"),
+        (["--goal", "1,0,0"], "the following arguments are required: --start"),
+    ],
+)
+def test_argument_errors_are_one_line(args, words):
+    assert_one_line_error(run(*args), words)
+
+
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("plan.txt", "has suffix '.txt'; give a file name ending in one of"),
+        ("plan", "has no suffix"),
+        ("missing/plan.png", "the directory"),
+        ("a_file/plan.png", "is not a directory"),
+        ("a_dir.png", "is a directory"),
+    ],
+)
+def test_unwritable_plot_is_refused_before_solving(tmp_path, name, words):
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "a_dir.png").mkdir()
+    # --max-iterations 0 would be refused by the planner: the plot path is checked first.
+    out = run("--start", "0,0,0", "--goal", "1,0,0", "--max-iterations", "0", "--plot", str(tmp_path / name))
+    assert_one_line_error(out, "--plot: ")
+    assert words in out.stderr
+    assert "max_iterations" not in out.stderr
+
+
+def test_plot_that_fails_while_writing_keeps_the_result(tmp_path):
+    # The check passes (an existing writable file), the write itself fails (ENOSPC).
+    png = tmp_path / "plan.png"
+    png.symlink_to("/dev/full")
+    out = run("--start", "0,0,0", "--goal", "1,0,0", "--steps", "20", "--json", "--plot", str(png))
+    assert out.returncode == 2
+    assert json.loads(out.stdout)["success"] is True  # the plan is printed all the same
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+    assert f"--plot: cannot write {png}" in out.stderr

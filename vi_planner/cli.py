@@ -5,6 +5,7 @@ import argparse
 import json
 import sys
 
+from .arguments import ArgumentParser
 from .core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
 
 
@@ -26,7 +27,7 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="vi-planner", description=__doc__)
+    parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON")
     plan.add_argument("--system", default="particle", help=f"one of {', '.join(list_systems())}")
@@ -47,13 +48,23 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
     plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
     plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    plan.add_argument("--plot", metavar="FILE.png", default=None, help="write path and controls")
+    plan.add_argument("--plot", metavar="FILE.png", default=None,
+                      help="write path and controls to a figure; the suffix names the format (.png, .pdf, "
+                           ".svg, ...); checked before the plan is solved")
     rep = sub.add_parser("replay", help="re-solve a logged request and compare (see README)")
     rep.add_argument("args", nargs=argparse.REMAINDER)
     return parser
 
 
 def run_plan(args) -> int:
+    if args.plot:
+        from .plotting import PlotPathError, check_plot_path
+
+        try:
+            check_plot_path(args.plot)
+        except PlotPathError as exc:
+            print(f"vi-planner plan: --plot: {exc}", file=sys.stderr)
+            return 2
     try:
         system = get_system(args.system, **dict(args.param))
         if args.normalization:
@@ -75,10 +86,6 @@ def run_plan(args) -> int:
     except PlanningError as exc:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
         return 2
-    if args.plot:
-        from .plotting import plot_plan
-
-        plot_plan(result, args.plot)
     if args.json:
         print(json.dumps(result.to_dict()))
     else:
@@ -87,6 +94,14 @@ def run_plan(args) -> int:
             f"({result.method}); {result.solve_time * 1e3:.1f} ms; constraint residual "
             f"{result.constraint_residual:.2e}; stationarity residual {result.stationarity_residual:.2e}"
         )
+    if args.plot:
+        from .plotting import plot_plan
+
+        try:
+            plot_plan(result, args.plot)
+        except OSError as exc:  # e.g. the disk filled up after the check
+            print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1

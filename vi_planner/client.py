@@ -15,7 +15,6 @@ calls the service and pairs the response with the latched ``~/status``, ``~/path
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -38,6 +37,7 @@ from vi_planner.conversions import (
     status_level,
     status_values,
 )
+from vi_planner.arguments import ArgumentParser
 from vi_planner.qos import LATCHED, SERVICE_QOS
 
 
@@ -176,7 +176,7 @@ def summary(reply: Reply) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m vi_planner.client", description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="python -m vi_planner.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))
     ap.add_argument("--goal", nargs=4, type=float, default=[1.0, 0.5, 0.8, 0.8], metavar=("X", "Y", "Z", "YAW"))

@@ -1,12 +1,48 @@
 """Figures of a plan (matplotlib, headless).  Used by the CLI and the validation study."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
 
 from .core.result import PlanResult  # noqa: E402
+
+
+class PlotPathError(ValueError):
+    """A figure cannot be written to this path; the message says why and what to change."""
+
+
+def plot_formats() -> list[str]:
+    """File suffixes (without the dot) that :func:`plot_plan` can write."""
+    return sorted(FigureCanvasBase.get_supported_filetypes())
+
+
+def check_plot_path(path: str | os.PathLike) -> None:
+    """Raise :class:`PlotPathError` unless a figure can be written to ``path``: a suffix
+    matplotlib writes, an existing writable directory, and no directory at ``path``
+    itself.  Meant to run before the work whose result is drawn."""
+    path = Path(path)
+    suffix = path.suffix.lower().lstrip(".")
+    formats = plot_formats()
+    if suffix not in formats:
+        got = f"suffix {path.suffix!r}" if path.suffix else "no suffix"
+        raise PlotPathError(f"{path} has {got}; give a file name ending in one of "
+                            f"{', '.join('.' + f for f in formats)} (e.g. plan.png)")
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise PlotPathError(f"{path} is a directory; give a file name such as {path / 'plan.png'}")
+    if not parent.is_dir():
+        what = "is not a directory" if parent.exists() else "does not exist"
+        raise PlotPathError(f"cannot write {path}: the directory {parent} {what}")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise PlotPathError(f"cannot write {path}: permission denied")
+    if not path.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise PlotPathError(f"cannot write {path}: permission denied in {parent}")
 
 
 def plot_plan(result: PlanResult, path: str) -> None:

@@ -1,0 +1,91 @@
+"""Command-line parsing shared by ``vi-planner plan``, ``vi-planner replay`` and the client.
+
+:class:`ArgumentParser` is argparse's, with three rules of the project's tools:
+
+- no abbreviations (``allow_abbrev=False``): ``--bound`` is never taken for ``--boundary``;
+- an error is one line on stderr and exit code 2 (argparse's usage block is left to
+  ``--help``);
+- an option that takes one value accepts a value that starts with ``-`` and a digit,
+  ``.``, ``inf`` or ``nan`` (``--goal -1,0,0``, ``--horizon -1e3``): argparse alone takes
+  such a word for an option unless it is a plain negative number.  No option of these
+  tools starts with ``-`` and a digit, so the word can only be the value.
+
+Only argparse's public interface is used: the value is joined to its option as
+``--goal=-1,0,0`` before parsing, the form argparse documents for such values.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+
+#: A word that is a value even though it starts with "-": a number, or a list of numbers.
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse.ArgumentParser without abbreviations, with one-line errors and
+    negative option values (see the module docstring)."""
+
+    def __init__(self, *args, **kwargs):
+        self._one_value_options: set[str] = set()  # (before argparse adds --help)
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        action = super().add_argument(*args, **kwargs)
+        if action.option_strings and action.nargs is None and kwargs.get("action", "store") in ("store", "append"):
+            self._one_value_options.update(action.option_strings)
+        return action
+
+    def parse_known_args(self, args=None, namespace=None):
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(self._join_negative_values(args), namespace)
+
+    def _join_negative_values(self, args: list[str]) -> list[str]:
+        out: list[str] = []
+        i = 0
+        while i < len(args):
+            word = args[i]
+            if word == "--":
+                out += args[i:]
+                break
+            if (word in self._one_value_options and i + 1 < len(args)
+                    and _NEGATIVE_VALUE.match(args[i + 1])):
+                out.append(f"{word}={args[i + 1]}")
+                i += 2
+                continue
+            out.append(word)
+            i += 1
+        return out
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
