@@ -409,3 +409,69 @@ def test_stale_part_files_are_removed(tmp_path):
     os.utime(old, (0, 0))
     assert mcap_log.remove_stale_parts(tmp_path, older_than=60) == [old]
     assert fresh.exists() and not old.exists()
+
+
+# ------------------------------------------------------------------ schemas read back
+
+
+def test_schema_check_ignores_comments_and_spacing():
+    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    plain = "\n".join(" ".join(line.split("#", 1)[0].split()) for line in text.splitlines())
+    assert plain != text
+    assert mcap_log.schema_problem("nav_msgs/msg/Path", plain.encode()) is None
+    assert mcap_log.schema_problem("nav_msgs/msg/Path", text.encode()) is None
+
+
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("float64 x", "float32 x", "geometry_msgs/Point has 'float32 x', installed 'float64 x'"),
+        ("float64 w 1", "float64 ww 1", "geometry_msgs/Quaternion has 'float64 ww 1', installed 'float64 w 1'"),
+        ("float64 z\n", "float64 z\nfloat64 t\n", "geometry_msgs/Point has the extra line 'float64 t'"),
+        ("MSG: geometry_msgs/Point", "MSG: geometry_msgs/Pointy", "it does not define geometry_msgs/Point"),
+    ],
+)
+def test_schema_check_names_the_difference(old, new, words):
+    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    assert old in text
+    assert words in mcap_log.schema_problem("nav_msgs/msg/Path", text.replace(old, new, 1).encode())
+
+
+def test_reader_refuses_a_schema_that_differs_before_decoding(tmp_path):
+    # A file written by the plain mcap writer with Point's fields as float32: the
+    # messages decode (to other numbers), so only the schema check can tell.
+    from mcap.writer import Writer
+
+    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    msgs = sample_messages()
+    good = mcap_log.encode(msgs["/vi_planner/path"])
+    out = tmp_path / "f32.mcap"
+    with open(out, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("nav_msgs/msg/Path", "ros2msg", text.replace("float64 x", "float32 x").encode())
+        cid = w.register_channel("/vi_planner/path", "cdr", sid, {})
+        w.add_message(cid, T0, good, T0)
+        w.finish()
+    with pytest.raises(mcap_log.LogError, match=r"channel /vi_planner/path \(nav_msgs/msg/Path\): the schema "
+                                                r"differs from the installed definition: geometry_msgs/Point"):
+        mcap_log.read_run_log(out)
+    # The same bytes under the installed schema read back as written.
+    with open(out, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("nav_msgs/msg/Path", "ros2msg", text.encode())
+        cid = w.register_channel("/vi_planner/path", "cdr", sid, {})
+        w.add_message(cid, T0, good, T0)
+        w.finish()
+    (m,) = mcap_log.read_run_log(out).messages
+    assert m.message.poses[1].pose.position.x == pytest.approx(0.1, abs=0)
+
+
+def test_parameters_that_are_not_json_name_the_parameter(tmp_path):
+    out = tmp_path / "p.mcap"
+    with mcap_log.RunLogWriter(out) as w:
+        w.add_metadata(mcap_log.PARAMETERS_RECORD, {"steps": "100", "system": "unicycle"})  # not JSON: unquoted
+    log = mcap_log.read_run_log(out)
+    with pytest.raises(mcap_log.LogError, match="parameter 'system' in the vi_planner/parameters record is not JSON"):
+        log.parameters

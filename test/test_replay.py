@@ -4,6 +4,7 @@ The logs were written by vi_planner_node itself (scripts/make_test_logs.py).  If
 change alters the numerics on purpose, these tests fail until the logs are regenerated:
     .venv/bin/python scripts/make_test_logs.py
 """
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -49,24 +50,173 @@ def test_odometry_log_holds_the_odometry_used():
     assert log.topic_ending("/request/start").message.header.frame_id == ""
 
 
-def rewrite(src: Path, dst: Path, **params):
-    """Copy a run log record by record, changing some logged parameters."""
+def rewrite(src: Path, dst: Path, *, schema=None, channel=None, message=None, metadata=None, truncate=None,
+            **params):
+    """Copy a run log record by record with the mcap writer, changing some logged
+    parameters (``params``) or, through the hooks, any record:
+
+    - ``schema(name, data) -> data``; ``channel(topic, metadata) -> metadata`` (None drops
+      the channel and its messages);
+    - ``message(topic, data) -> list of data`` (empty: the message is dropped);
+    - ``metadata(name, values) -> values`` (None drops the record).
+
+    The rosbag2 record's message counts are brought up to date before the metadata hook
+    sees it, so a changed message count is not already caught by that record.
+    ``truncate``: keep only this fraction of the file's bytes.
+    """
     with open(src, "rb") as f, open(dst, "wb") as g:
         reader = make_reader(f)
         summary = reader.get_summary()
         w = McapWriter(g)
         w.start(profile="ros2", library="test")
-        schemas = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
-        channels = {cid: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], dict(c.metadata))
-                    for cid, c in summary.channels.items()}
-        for _, channel, message in reader.iter_messages(log_time_order=False):
-            w.add_message(channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence)
+        schemas = {sid: w.register_schema(s.name, s.encoding, schema(s.name, s.data) if schema else s.data)
+                   for sid, s in summary.schemas.items()}
+        channels, counts = {}, {}
+        for cid, c in summary.channels.items():
+            meta = channel(c.topic, dict(c.metadata)) if channel else dict(c.metadata)
+            if meta is not None:
+                channels[cid] = w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], meta)
+        for _, ch, msg in reader.iter_messages(log_time_order=False):
+            if ch.id not in channels:
+                continue
+            for i, data in enumerate(message(ch.topic, msg.data) if message else [msg.data]):
+                w.add_message(channels[ch.id], msg.log_time, data, msg.publish_time, msg.sequence + i)
+                counts[ch.topic] = counts.get(ch.topic, 0) + 1
         for record in reader.iter_metadata():
             values = dict(record.metadata)
+            if record.name == mcap_log.ROSBAG2_RECORD:
+                info = json.loads(values["serialized_metadata"])
+                info["topics_with_message_count"] = [
+                    t for t in info["topics_with_message_count"] if t["topic_metadata"]["name"] in counts]
+                for t in info["topics_with_message_count"]:
+                    t["message_count"] = counts[t["topic_metadata"]["name"]]
+                values["serialized_metadata"] = json.dumps(info)
             if record.name == mcap_log.PARAMETERS_RECORD:
                 values.update(mcap_log.encode_parameters(params))
-            w.add_metadata(record.name, values)
+            if metadata:
+                values = metadata(record.name, values)
+            if values is not None:
+                w.add_metadata(record.name, values)
         w.finish()
+    if truncate is not None:
+        dst.write_bytes(dst.read_bytes()[: int(truncate * dst.stat().st_size)])
+
+
+def _set(record, **changes):
+    """A metadata hook: set ``changes`` in the record ``record``."""
+    return lambda name, values: {**values, **changes} if name == record else values
+
+
+def _in_section(section, old, new):
+    """A schema hook: replace ``old`` by ``new`` in the ``MSG: section`` part of every
+    definition that holds it."""
+    def hook(name, data):
+        text = data.decode()
+        head, sep, rest = text.partition(f"MSG: {section}\n")
+        if not sep:
+            return data
+        body, sep2, tail = rest.partition("\n" + "=" * 80)
+        return (head + sep + body.replace(old, new) + sep2 + tail).encode()
+    return hook
+
+
+def _on_topic(suffix, fn):
+    return lambda topic, data: fn(data) if topic.endswith(suffix) else [data]
+
+
+def _bad_utf8(data: bytes) -> list[bytes]:
+    # The logged status message is "solved"; the same bytes with an invalid UTF-8 byte.
+    i = data.index(b"solved")
+    return [data[:i] + b"\xff" + data[i + 1:]]
+
+
+CORRUPTIONS = {
+    # name: (source log, rewrite hooks, words of the one-line error)
+    "parameters_not_json": ("unicycle.mcap", {"metadata": _set(mcap_log.PARAMETERS_RECORD, steps="{100")},
+                            "parameter 'steps' in the vi_planner/parameters record is not JSON"),
+    "parameter_of_wrong_type": ("unicycle.mcap", {"steps": "many"}, "steps"),
+    "parameters_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == mcap_log.PARAMETERS_RECORD else v},
+                           "no vi_planner/parameters metadata"),
+    "request_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == mcap_log.REQUEST_RECORD else v},
+                        "no vi_planner/request metadata"),
+    "now_ns_not_a_number": ("unicycle.mcap", {"metadata": _set(mcap_log.REQUEST_RECORD, now_ns="abc")},
+                            "now_ns in the vi_planner/request record: expected an integer number of nanoseconds, got 'abc'"),
+    "odometry_received_ns_not_integer": (
+        "unicycle_odometry.mcap", {"metadata": _set(mcap_log.REQUEST_RECORD, odometry_received_ns="1.5")},
+        "odometry_received_ns in the vi_planner/request record: expected an integer number of nanoseconds, got '1.5'"),
+    "empty_schema": ("unicycle.mcap", {"schema": lambda n, d: b"" if n == "nav_msgs/msg/Path" else d},
+                     "channel /unicycle/vi_planner/path (nav_msgs/msg/Path): the schema is empty"),
+    "point_as_float32": ("unicycle.mcap", {"schema": _in_section("geometry_msgs/Point", "float64", "float32")},
+                         "channel /unicycle/vi_planner/request/start (geometry_msgs/msg/PoseStamped): the schema "
+                         "differs from the installed definition: geometry_msgs/Point has 'float32 x', installed "
+                         "'float64 x'"),
+    "field_renamed": ("particle.mcap", {"schema": _in_section("diagnostic_msgs/KeyValue", "string value", "string val")},
+                      "channel /particle/vi_planner/status (diagnostic_msgs/msg/DiagnosticStatus): the schema differs "
+                      "from the installed definition: diagnostic_msgs/KeyValue has 'string val', installed 'string value'"),
+    "unknown_type": ("particle.mcap", {"schema": lambda n, d: d.replace(b"uint32 nanosec", b"Nanosec nanosec")},
+                     "the schema differs from the installed definition"),
+    "type_hash_altered": ("bicycle.mcap", {"channel": lambda t, m: {**m, "topic_type_hash": "RIHS01_" + "0" * 64}
+                                           if t.endswith("/controls") else m},
+                          "channel /bicycle/vi_planner/controls (trajectory_msgs/msg/JointTrajectory): topic_type_hash "
+                          "RIHS01_000"),
+    "channel_missing": ("unicycle.mcap", {"channel": lambda t, m: None if t.endswith("/controls") else m},
+                        "no trajectory_msgs/msg/JointTrajectory on a topic ending in '/controls'"),
+    "status_twice": ("unicycle.mcap", {"message": _on_topic("/status", lambda d: [d, d])},
+                     "2 messages on /unicycle/vi_planner/status, expected 1"),
+    "path_missing_its_message": ("unicycle.mcap", {"message": _on_topic("/path", lambda d: [])},
+                                 "no nav_msgs/msg/Path on a topic ending in '/path'"),
+    "goal_twice": ("unicycle.mcap", {"message": _on_topic("/goal", lambda d: [d, d])},
+                   "2 messages on /unicycle/vi_planner/request/goal, expected 1"),
+    "bag_count_wrong": ("unicycle.mcap", {"metadata": lambda n, v: {
+        **v, "serialized_metadata": v["serialized_metadata"].replace('"message_count": 1', '"message_count": 2', 1)}
+        if n == mcap_log.ROSBAG2_RECORD else v},
+        "the rosbag2 record's serialized_metadata says 2 message(s) on /unicycle/vi_planner/request/start; "
+        "the file holds 1"),
+    "status_text_not_utf8": ("unicycle.mcap", {"message": _on_topic("/status", _bad_utf8)},
+                             "channel /unicycle/vi_planner/status (diagnostic_msgs/msg/DiagnosticStatus): message 0 "
+                             "does not decode: UnicodeDecodeError"),
+    "schema_not_utf8": ("unicycle.mcap", {"schema": lambda n, d: d + b"\xff" if n == "nav_msgs/msg/Path" else d},
+                        "channel /unicycle/vi_planner/path (nav_msgs/msg/Path): the schema is not UTF-8 text"),
+    "message_truncated": ("unicycle.mcap", {"message": _on_topic("/path", lambda d: [d[: len(d) // 2]])},
+                          "channel /unicycle/vi_planner/path (nav_msgs/msg/Path): message 0 does not decode"),
+    "file_truncated": ("unicycle.mcap", {"truncate": 0.6}, "is not a readable MCAP run log"),
+    "rosbag2_record_not_yaml": ("unicycle.mcap", {"metadata": _set(mcap_log.ROSBAG2_RECORD, serialized_metadata="{:")},
+                                "the rosbag2 record's serialized_metadata is not YAML"),
+}
+
+
+@pytest.mark.parametrize("case", list(CORRUPTIONS))
+def test_corrupt_log_is_one_line_and_exit_2(case, tmp_path):
+    src, hooks, words = CORRUPTIONS[case]
+    bad = tmp_path / f"{case}.mcap"
+    rewrite(DATA / src, bad, **hooks)
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.replay", str(bad)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith(f"vi-planner replay: {bad}"), proc.stderr
+    assert words in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+
+
+def test_unchanged_rewrite_still_replays(tmp_path):
+    # The corruptions above start from this copy: it alone must replay.
+    for name in ("unicycle.mcap", "unicycle_odometry.mcap", "particle.mcap", "bicycle.mcap"):
+        rewrite(DATA / name, tmp_path / name)
+        assert replay.main([str(tmp_path / name)]) == 0
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "-1", "0", "1e-6x"])
+def test_tolerance_must_be_a_positive_number(value):
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.replay", str(DATA / "particle.mcap"),
+                           "--tolerance", value], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "argument --tolerance: expected a" in proc.stderr
+    assert proc.stdout == ""
+    if value != "1e-6x":
+        with pytest.raises(ValueError, match="tolerance"):
+            replay.replay(DATA / "particle.mcap", float(value))
 
 
 def test_a_different_configuration_is_reported(tmp_path, capsys):

@@ -766,33 +766,153 @@ class RunLog:
 
     @property
     def parameters(self) -> dict[str, Any]:
-        """The node parameters, decoded back to their types."""
-        return {k: json.loads(v) for k, v in self.metadata.get(PARAMETERS_RECORD, {}).items()}
+        """The node parameters, decoded back to their types; LogError names a value
+        that is not JSON."""
+        out = {}
+        for k, v in self.metadata.get(PARAMETERS_RECORD, {}).items():
+            try:
+                out[k] = json.loads(v)
+            except ValueError as exc:
+                raise LogError(f"{self.path}: parameter {k!r} in the {PARAMETERS_RECORD} record is not JSON "
+                               f"({exc}): {v[:40]!r}") from None
+        return out
 
     @property
     def request(self) -> dict[str, str]:
         return dict(self.metadata.get(REQUEST_RECORD, {}))
 
 
+def _definition_sections(text: str, type_name: str) -> dict[str, list[str]]:
+    """A concatenated .msg definition as {"pkg/Type": its field and constant lines}, with
+    comments, blank lines and spacing removed: what decoding depends on."""
+    pkg, _, name = _split_type(type_name)
+    sections: dict[str, list[str]] = {}
+    current = sections.setdefault(f"{pkg}/{name}", [])
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line or set(line) == {"="}:
+            continue
+        if line.startswith("MSG:"):
+            parts = line[4:].strip().split("/")
+            current = sections.setdefault(f"{parts[0]}/{parts[-1]}", [])
+            continue
+        current.append(" ".join(line.split()))
+    return sections
+
+
+def schema_problem(type_name: str, data: bytes) -> str | None:
+    """Why a logged ros2msg schema cannot be trusted for decoding ``type_name`` (the
+    definition differs from the installed one, in a field's type or name, ...); None if
+    it is the installed definition up to comments and spacing."""
+    if not data:
+        return "the schema is empty"
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return f"the schema is not UTF-8 text ({exc.reason} at byte {exc.start})"
+    try:
+        installed = _definition_sections(message_definition(type_name), type_name)
+    except LogError as exc:
+        return f"no installed definition to check the schema against: {exc}"
+    logged = _definition_sections(text, type_name)
+    for section, want in installed.items():
+        have = logged.get(section)
+        if have is None:
+            return f"the schema differs from the installed definition: it does not define {section}"
+        for a, b in zip(have, want):
+            if a != b:
+                return f"the schema differs from the installed definition: {section} has {a!r}, installed {b!r}"
+        if len(have) != len(want):
+            extra = have[len(want)] if len(have) > len(want) else want[len(have)]
+            which = "has the extra line" if len(have) > len(want) else "lacks the line"
+            return f"the schema differs from the installed definition: {section} {which} {extra!r}"
+    extra = sorted(set(logged) - set(installed))
+    if extra:
+        return f"the schema differs from the installed definition: it also defines {', '.join(extra)}"
+    return None
+
+
+def _channel_problem(channel, schema) -> str | None:
+    if schema is None:
+        return "the channel has no schema"
+    if channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
+        return (f"message encoding {channel.message_encoding!r} with schema encoding {schema.encoding!r}; "
+                "a run log holds 'cdr' with 'ros2msg'")
+    problem = schema_problem(schema.name, schema.data)
+    if problem:
+        return problem
+    logged_hash = channel.metadata.get("topic_type_hash", "")
+    installed_hash = type_hash(schema.name)
+    if logged_hash and installed_hash and logged_hash != installed_hash:
+        return f"topic_type_hash {logged_hash} differs from the installed type's {installed_hash}"
+    return None
+
+
+def _check_bag_counts(path: Path, log: RunLog) -> None:
+    """The rosbag2 record's message counts against the messages in the file."""
+    record = log.metadata.get(ROSBAG2_RECORD)
+    if record is None:
+        return
+    where = f"{path}: the {ROSBAG2_RECORD} record's serialized_metadata"
+    try:
+        info = yaml.load(record.get("serialized_metadata", ""), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError as exc:
+        raise LogError(f"{where} is not YAML: {' '.join(str(exc).split())}") from None
+    try:
+        counts = {t["topic_metadata"]["name"]: int(t["message_count"]) for t in info["topics_with_message_count"]}
+    except (KeyError, TypeError, ValueError):
+        raise LogError(f"{where} has no valid topics_with_message_count list") from None
+    actual: dict[str, int] = {}
+    for m in log.messages:
+        actual[m.topic] = actual.get(m.topic, 0) + 1
+    for topic in sorted(set(counts) | set(actual)):
+        if counts.get(topic, 0) != actual.get(topic, 0):
+            raise LogError(f"{where} says {counts.get(topic, 0)} message(s) on {topic}; "
+                           f"the file holds {actual.get(topic, 0)}")
+
+
 def read_run_log(path: str | os.PathLike) -> RunLog:
-    """Read a run log with CRC validation; LogError says what is wrong with the file."""
+    """Read a run log with CRC validation; LogError says what is wrong with the file.
+
+    Each channel's schema is checked against the installed message definition (and its
+    ``topic_type_hash`` against the installed type hash) before a message is decoded,
+    so an altered definition is reported instead of decoding to garbage; the rosbag2
+    record's message counts must match the messages in the file.
+    """
     path = Path(path)
+    factory = DecoderFactory()
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
+            reader = make_reader(f, validate_crcs=True)
             log = RunLog(path=path, profile=reader.get_header().profile)
             summary = reader.get_summary()
             if summary is not None:
                 for ch in summary.channels.values():
                     log.channel_metadata[ch.topic] = dict(ch.metadata)
-            for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            decoders: dict[int, Callable[[bytes], Any]] = {}
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                decoder = decoders.get(channel.id)
+                if decoder is None:
+                    problem = _channel_problem(channel, schema)
+                    if problem:
+                        name = schema.name if schema is not None else "no schema"
+                        raise LogError(f"{path}: channel {channel.topic} ({name}): {problem}")
+                    decoder = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+                try:
+                    decoded = decoder(message.data)
+                except Exception as exc:  # noqa: BLE001 - the CDR decoder's errors are of many types
+                    raise LogError(f"{path}: channel {channel.topic} ({schema.name}): message {message.sequence} "
+                                   f"does not decode: {type(exc).__name__}: {exc}") from None
                 log.messages.append(LoggedMessage(channel.topic, schema.name, message.log_time, decoded))
             for record in reader.iter_metadata():
                 log.metadata[record.name] = dict(record.metadata)
+    except LogError:
+        raise
     except OSError as exc:
         raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
     except Exception as exc:  # mcap raises its own error types for corrupt files
         raise LogError(f"{path} is not a readable MCAP run log: {type(exc).__name__}: {exc}") from None
+    _check_bag_counts(path, log)
     return log
 
 

@@ -18,7 +18,7 @@ vi_planner log, parameters this version does not accept).
 """
 from __future__ import annotations
 
-import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -26,6 +26,8 @@ import numpy as np
 
 from vi_planner import conversions as cv
 from vi_planner import mcap_log
+from vi_planner.arguments import ArgumentParser, positive_float
+from vi_planner.core.errors import PlanningError
 from vi_planner.params import ParameterError, PlannerConfig, check_all
 
 DEFAULT_TOLERANCE = 1e-6
@@ -36,46 +38,78 @@ class ReplayError(Exception):
     """The log cannot be replayed; the message says why (exit code 2)."""
 
 
-def _logged(log: mcap_log.RunLog, suffix: str, type_name: str):
+def _logged(log: mcap_log.RunLog, suffix: str, type_name: str, optional: bool = False):
+    """The one message of ``type_name`` on the topic ending in ``suffix`` (None if
+    ``optional`` and there is none); a run log holds each at most once."""
     found = [m for m in log.messages if m.topic.endswith(suffix) and m.type_name == type_name]
+    if len(found) > 1:
+        raise ReplayError(f"{log.path}: {len(found)} messages on {found[0].topic}, expected 1; "
+                          "a run log holds one request")
     if not found:
+        if optional:
+            return None
         raise ReplayError(f"{log.path}: no {type_name} on a topic ending in {suffix!r}; not a vi_planner run log?")
-    return found[-1].message
+    return found[0].message
 
 
-def _int_or_none(text: str | None):
-    return int(text) if text not in (None, "") else None
+def _request_ns(log: mcap_log.RunLog, key: str) -> int | None:
+    """An integer nanosecond field of the request record ('' or absent: None)."""
+    text = log.request.get(key, "")
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ReplayError(f"{log.path}: {key} in the {mcap_log.REQUEST_RECORD} record: expected an integer "
+                          f"number of nanoseconds, got {text[:40]!r}") from None
+
+
+def check_tolerance(tolerance: float) -> float:
+    """``tolerance`` as a float if it is finite and > 0; ValueError otherwise."""
+    value = float(tolerance)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"tolerance: expected a finite number > 0, got {tolerance!r}")
+    return value
 
 
 def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool, list[str]]:
-    """(agree, report lines) for one run log; ReplayError if it cannot be replayed."""
+    """(agree, report lines) for one run log; ReplayError if it cannot be replayed,
+    ValueError for a tolerance that is not a finite number > 0."""
+    tolerance = check_tolerance(tolerance)
     try:
         log = mcap_log.read_run_log(path)
+        parameters = log.parameters
     except mcap_log.LogError as exc:
         raise ReplayError(str(exc)) from None
-    if mcap_log.PARAMETERS_RECORD not in log.metadata:
-        raise ReplayError(f"{path}: no {mcap_log.PARAMETERS_RECORD} metadata; not a vi_planner run log?")
+    for record in (mcap_log.PARAMETERS_RECORD, mcap_log.REQUEST_RECORD):
+        if record not in log.metadata:
+            raise ReplayError(f"{path}: no {record} metadata; not a vi_planner run log?")
     try:
-        values = check_all(log.parameters)
+        values = check_all(parameters)
     except ParameterError as exc:
         raise ReplayError(f"{path}: logged parameters are not accepted by this version: {exc}") from None
     req = log.request
+    now_ns = _request_ns(log, "now_ns")
+    odometry_received_ns = _request_ns(log, "odometry_received_ns")
     start = _logged(log, "/request/start", "geometry_msgs/msg/PoseStamped")
     goal = _logged(log, "/request/goal", "geometry_msgs/msg/PoseStamped")
-    odoms = log.by_type("nav_msgs/msg/Odometry")
+    odometry = _logged(log, "", "nav_msgs/msg/Odometry", optional=True)  # (on the node's odom_topic)
     logged_path = _logged(log, "/path", "nav_msgs/msg/Path")
     logged_controls = _logged(log, "/controls", "trajectory_msgs/msg/JointTrajectory")
     logged_status = _logged(log, "/status", "diagnostic_msgs/msg/DiagnosticStatus")
     logged = cv.status_values(logged_status)
     logged_ok = cv.status_level(logged_status) == 0
 
-    system, planner = PlannerConfig.from_values(values).build()
+    try:
+        system, planner = PlannerConfig.from_values(values).build()
+    except (PlanningError, ValueError) as exc:
+        raise ReplayError(f"{path}: the logged configuration does not build a planner: {exc}") from None
     outcome = cv.respond(
         planner, system, start, goal,
         frame_id=values["frame_id"], horizon=values["horizon"],
-        now_ns=_int_or_none(req.get("now_ns")) or 0,
-        odometry=odoms[-1].message if odoms else None,
-        odometry_received_ns=_int_or_none(req.get("odometry_received_ns")),
+        now_ns=now_ns or 0,
+        odometry=odometry,
+        odometry_received_ns=odometry_received_ns,
         odom_max_age=values["odom_max_age"], odom_topic=req.get("odom_topic", values["odom_topic"]),
         warm_start=False,
     )
@@ -157,12 +191,12 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
+    ap = ArgumentParser(
         prog="vi-planner replay",
         description="Re-solve MCAP run logs of vi_planner_node and compare with the logged plans.",
     )
     ap.add_argument("files", nargs="+", metavar="FILE.mcap", help="run log(s) written by the node")
-    ap.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
+    ap.add_argument("--tolerance", type=positive_float, default=DEFAULT_TOLERANCE,
                     help=f"largest accepted difference in positions [m], headings [rad], times [s], "
                          f"and efforts relative to max(1, max |u|) (default {DEFAULT_TOLERANCE:g})")
     args = ap.parse_args(argv)
@@ -171,7 +205,12 @@ def main(argv=None) -> int:
         try:
             agree, lines = replay(f, args.tolerance)
         except ReplayError as exc:
-            print(f"vi-planner replay: {exc}", file=sys.stderr)
+            print(f"vi-planner replay: {' '.join(str(exc).split())}", file=sys.stderr)
+            worst = max(worst, 2)
+            continue
+        except Exception as exc:  # noqa: BLE001 - a file this version cannot handle: one line, not a traceback
+            print(f"vi-planner replay: {f}: cannot be replayed: {type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())}", file=sys.stderr)
             worst = max(worst, 2)
             continue
         print("\n".join(lines))
