@@ -270,3 +270,94 @@ def test_committed_failure_log_names_the_solvers_status():
     assert (values["status"], values["solver_status"]) == ("max iterations", "Maximum_Iterations_Exceeded"), REGENERATE
     assert log.parameters["method"] == "auto"
     assert log.request["unwritten_logs"] == '{"count": 0, "last": []}'
+
+
+# ------------------------------------------------------------------ what a machine or a warm start changes
+
+
+def test_seconds_are_left_out_of_messages_and_nothing_else():
+    a = ("max iterations: no convergence within 2 iterations; residuals reached: stationarity 0.0904, "
+         "constraints 3.83e-06; the IPOPT fallback was not started (about 0.2 s needed, 0.17 s of the time "
+         "limit of 0.2 s left)")
+    assert replay.without_seconds(a) == replay.without_seconds(a.replace("0.17 s", "0.1 s").replace("0.2 s", "2e-1 s"))
+    assert replay.without_seconds("took 12ms, then 1.5s") == "took …ms, then …s"
+    for other in ("within 3 iterations", "stationarity 0.0905", "constraints 3.84e-06", "not started (about"):
+        changed = a.replace(other.replace("3 it", "2 it").replace("0905", "0904").replace("84e", "83e")
+                            .replace("not started (about", "started (about"), other)
+        assert changed != a and replay.without_seconds(changed) != replay.without_seconds(a)
+    assert replay.without_seconds("100 steps, 5 solves") == "100 steps, 5 solves"
+
+
+def test_time_limited_failure_replays_without_its_seconds(capsys):
+    log = mcap_log.read_run_log(DATA / "time_limited_failure.mcap")
+    message = log.topic_ending("/status").message.message
+    assert "the IPOPT fallback was not started" in message and " s left" in message, REGENERATE
+    assert replay.main([str(DATA / "time_limited_failure.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "agree within tolerance" in out
+
+
+def _status_text(old: bytes, new: bytes):
+    assert len(old) == len(new)  # the CDR string keeps its length
+    return {"message": _on_topic("/status", lambda d: [d.replace(old, new)])}
+
+
+def test_time_limited_failure_with_another_message_is_reported(tmp_path, capsys):
+    changed = tmp_path / "three_iterations.mcap"
+    rewrite(DATA / "time_limited_failure.mcap", changed, **_status_text(b"within 2 iterations", b"within 3 iterations"))
+    assert replay.main([str(changed)]) == 1
+    assert "DIFFERENT: message differs (numbers of seconds left out)" in capsys.readouterr().out
+
+
+def test_other_failures_compare_their_numbers(tmp_path, capsys):
+    # An invalid request's message is not the solver's: every character counts.
+    changed = tmp_path / "frame.mcap"
+    rewrite(DATA / "refused_wrong_frame.mcap", changed, **_status_text(b"TF lookup", b"TF search"))
+    assert replay.main([str(changed)]) == 1
+    assert "DIFFERENT: message differs:" in capsys.readouterr().out
+
+
+def test_warm_started_plan_agrees_within_the_warm_allowance(tmp_path, capsys):
+    log = DATA / "unicycle_warm_3600.mcap"
+    assert "warm" in mcap_log.read_run_log(log).request["solver_method"], REGENERATE
+    assert replay.main([str(log)]) == 0
+    out = capsys.readouterr().out
+    assert "note: the node solved from a warm start" in out
+    agree, lines = replay.replay(log)
+    (path_line,) = [line for line in lines if "max |Δposition|" in line]
+    dx = float(path_line.split("max |Δposition| ")[1].split(" m")[0])
+    assert dx > replay.DEFAULT_TOLERANCE * 10  # the allowance is needed: cold and warm differ
+    # The same log marked as a cold solve is held to the plain tolerance.
+    cold = tmp_path / "marked_cold.mcap"
+    rewrite(DATA / "unicycle_warm_3600.mcap", cold,
+            metadata=_set(mcap_log.REQUEST_RECORD, solver_method="newton"))
+    assert replay.main([str(cold)]) == 1
+    assert "DIFFERENT: path positions differ by up to" in capsys.readouterr().out
+
+
+def _path(points, duration):
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+
+    msg = PathMsg()
+    for i, (x, y) in enumerate(points):
+        p = PoseStamped()
+        ns = int(duration * 1e9 * i / (len(points) - 1))
+        p.header.stamp.sec, p.header.stamp.nanosec = divmod(ns, 10**9)
+        p.pose.position.x, p.pose.position.y = float(x), float(y)
+        p.pose.orientation.w = 1.0
+        msg.poses.append(p)
+    return msg
+
+
+def test_tolerances_scale_with_the_plan():
+    small = replay.tolerances(1e-6, _path([(0, 0), (0.5, 0.2)], 2.0), 1e-8, warm=False)
+    assert (small.position, small.heading, small.time, small.effort) == (1e-6, 1e-6, 1e-6, 1e-6)
+    # 30 m from the start: positions relative to that extent.
+    far = replay.tolerances(1e-6, _path([(10, 0), (10, 30), (-10, 0)], 2.0), 1e-8, warm=False)
+    assert far.position == pytest.approx(30e-6) and far.heading == 1e-6
+    # A warm start adds WARM_ALLOWANCE x solver tolerance x duration (x extent for positions).
+    warm = replay.tolerances(1e-6, _path([(0, 0), (2, 0)], 3600.0), 1e-8, warm=True)
+    assert warm.heading == pytest.approx(1e-6 + replay.WARM_ALLOWANCE * 1e-8 * 3600)
+    assert warm.position == pytest.approx(2 * warm.heading)
+    assert warm.time == 1e-6  # the grid's times do not come from the solver

@@ -6,20 +6,27 @@ planner from the logged parameters, sends the logged request through the same ru
 the node (:func:`vi_planner.conversions.respond`), and compares:
 
 - success: status, path (times, positions, headings) and controls (names, times,
-  efforts) within ``--tolerance`` (absolute, and relative to the largest effort);
-- failure: the same status and the same message.  A ``time limit`` failure depends on
-  the machine's speed, so only its status is compared.
+  efforts), within tolerances relative to the plan's scale (:func:`tolerances`);
+- failure: the same status and the same message, with every number of seconds in the
+  message (``0.17 s left``, ``0.2 s needed``) left out for a failure of the solver: the
+  time a solve took or had left depends on the machine.  A ``time limit`` failure
+  depends on the machine's speed altogether, so only its status is compared.
 
-Replay always solves cold (no warm start); a run logged with ``warm_start`` can differ by
-solver tolerance, which is why the comparison has a tolerance at all.
+Replay always solves cold (no warm start).  A plan the node solved from a warm start
+is another solution within the solver's tolerance, which :func:`tolerances` allows for;
+a warm start may also have found another local minimum, which is reported as a
+difference.
 
-Exit code: 0 agree, 1 differ, 2 the file cannot be replayed (unreadable, not a
-vi_planner log, parameters this version does not accept).
+Exit code: 0 agree, 1 differ, 2 the file cannot be replayed (unreadable, altered
+schemas, metadata that does not parse, not a vi_planner log, parameters this version
+does not accept) or a bad argument; each such error is one line on stderr.
 """
 from __future__ import annotations
 
 import math
+import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +38,16 @@ from vi_planner.core.errors import PlanningError
 from vi_planner.params import ParameterError, PlannerConfig, check_all
 
 DEFAULT_TOLERANCE = 1e-6
+#: The allowance for a warm-started plan, in multiples of (solver tolerance x duration):
+#: the solver accepts constraint residuals up to its tolerance in velocity units, so two
+#: accepted plans of the same minimum drift apart by about that times the duration.
+#: Warm against cold re-plans (three systems, N = 100 and 300, T = 2 to 3600 s) differed
+#: by at most 13 of these units.
+WARM_ALLOWANCE = 30.0
 _MACHINE_DEPENDENT = {"time limit"}
+#: Statuses whose message is the solver's own (and may say how long it took or had left).
+_SOLVER_STATUSES = {"max iterations", "solver failed", "time limit"}
+_SECONDS = re.compile(r"(?<![\w.])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?= ?m?s\b)")
 
 
 class ReplayError(Exception):
@@ -120,7 +136,8 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
         f"  logged:    {'OK' if logged_ok else 'ERROR'}  {logged_status.message}",
         f"  re-solved: {'OK' if outcome.ok else 'ERROR'}  {outcome.message}",
     ]
-    if "warm" in req.get("solver_method", ""):
+    warm = "warm" in req.get("solver_method", "")
+    if warm:
         lines.append("  note: the node solved from a warm start; replay solves cold")
     problems = []
     if outcome.ok != logged_ok or outcome.status != logged.get("status", ""):
@@ -128,13 +145,21 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     elif not logged_ok:
         if outcome.status in _MACHINE_DEPENDENT:
             lines.append(f"  {outcome.status!r} depends on the machine: message not compared")
+        elif outcome.status in _SOLVER_STATUSES:
+            if without_seconds(outcome.message) != without_seconds(logged_status.message):
+                problems.append(f"message differs (numbers of seconds left out):\n    logged:    "
+                                f"{logged_status.message}\n    re-solved: {outcome.message}")
+            elif outcome.message != logged_status.message:
+                lines.append("  message agrees but for its numbers of seconds (they depend on the machine)")
         elif outcome.message != logged_status.message:
             problems.append(f"message differs:\n    logged:    {logged_status.message}\n"
                             f"    re-solved: {outcome.message}")
         if logged_path.poses or logged_controls.points:
             problems.append("the logged failure has a non-empty path or controls")
     else:
-        problems += _compare_plans(logged_path, logged_controls, outcome, tolerance, lines)
+        tol = tolerances(tolerance, logged_path, values["tolerance"], warm)
+        lines.append(f"  tolerances: {tol.describe()}")
+        problems += _compare_plans(logged_path, logged_controls, outcome, tol, lines)
         try:
             lines.append(f"  cost: logged {float(logged['cost']):.12g}, re-solved {float(outcome.values['cost']):.12g}")
         except (KeyError, ValueError):
@@ -144,6 +169,49 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     else:
         lines.append(f"  agree within tolerance {tolerance:g}")
     return not problems, lines
+
+
+def without_seconds(message: str) -> str:
+    """``message`` with each number of seconds (a number followed by ``s`` or ``ms``)
+    replaced by ``…``: "0.17 s left" and "0.2 s left" compare equal."""
+    return _SECONDS.sub("…", message)
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """The largest accepted differences between a logged and a re-solved plan."""
+
+    position: float  # m
+    heading: float  # rad
+    time: float  # s
+    effort: float  # relative to max(1, max |u| of the logged plan)
+
+    def describe(self) -> str:
+        return (f"position {self.position:.3g} m, heading {self.heading:.3g} rad, time {self.time:.3g} s, "
+                f"effort {self.effort:.3g} x max(1, max |u|)")
+
+
+def tolerances(tolerance: float, logged_path, solver_tolerance: float, warm: bool) -> Tolerances:
+    """The comparison's tolerances, relative to the plan's scale.
+
+    With ``L`` = max(1 m, largest distance of a logged pose from the first one):
+    positions within ``tolerance * L``; headings within ``tolerance``; times (from the
+    grid, not the solver) within max(``tolerance``, 2 ns); efforts within ``tolerance *
+    max(1, max |u|)``.  A plan the node solved from a warm start is another solution the
+    solver accepted, so positions also get ``WARM_ALLOWANCE * solver_tolerance * T * L``
+    and headings ``WARM_ALLOWANCE * solver_tolerance * T`` (``T`` the plan's duration; see
+    :data:`WARM_ALLOWANCE`).
+    """
+    t, xyz, _ = cv.path_arrays(logged_path)
+    extent = max(1.0, float(np.max(np.linalg.norm(xyz - xyz[:1], axis=1), initial=0.0)))
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    allowance = WARM_ALLOWANCE * float(solver_tolerance) * float(duration) if warm else 0.0
+    return Tolerances(
+        position=(tolerance + allowance) * extent,
+        heading=tolerance + allowance,
+        time=max(tolerance, 2e-9),  # stamps are integer nanoseconds: 1 ns of rounding is not a difference
+        effort=tolerance,
+    )
 
 
 def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[str]:
@@ -160,14 +228,13 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
         dyaw = np.max(np.abs(np.angle(np.exp(1j * (yaw0 - yaw1)))), initial=0.0)
         lines.append(f"  path:     {len(t0)} poses; max |Δt| {dt:.2g} s, max |Δposition| {dx:.2g} m, "
                      f"max |Δyaw| {dyaw:.2g} rad")
-        # Stamps are integer nanoseconds: 1 ns of rounding is not a difference.
-        if dt > max(tol, 2e-9):
+        if dt > tol.time:
             problems.append(f"path times differ by up to {dt:.3g} s")
-        if dx > tol:
+        if dx > tol.position:
             k = int(np.argmax(np.linalg.norm(xyz0 - xyz1, axis=1)))
             problems.append(f"path positions differ by up to {dx:.3g} m (pose {k}: logged {xyz0[k].tolist()}, "
                             f"re-solved {xyz1[k].tolist()})")
-        if dyaw > tol:
+        if dyaw > tol.heading:
             problems.append(f"path headings differ by up to {dyaw:.3g} rad")
     names0, ct0, u0 = cv.controls_arrays(logged_controls)
     names1, ct1, u1 = cv.controls_arrays(outcome.controls)
@@ -181,9 +248,9 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
         dct = float(np.max(np.abs(ct0 - ct1), initial=0.0))
         lines.append(f"  controls: {u0.shape[0]} points of {', '.join(names0)}; max |Δu| {du:.2g} "
                      f"(scale {scale:.3g}), max |Δt| {dct:.2g} s")
-        if dct > max(tol, 2e-9):
+        if dct > tol.time:
             problems.append(f"control times differ by up to {dct:.3g} s")
-        if du > tol * scale:
+        if du > tol.effort * scale:
             k = np.unravel_index(int(np.argmax(np.abs(u0 - u1))), u0.shape)
             problems.append(f"efforts differ by up to {du:.3g} (point {k[0]}, {names0[k[1]]}: "
                             f"logged {u0[k]:.9g}, re-solved {u1[k]:.9g})")
@@ -197,8 +264,10 @@ def main(argv=None) -> int:
     )
     ap.add_argument("files", nargs="+", metavar="FILE.mcap", help="run log(s) written by the node")
     ap.add_argument("--tolerance", type=positive_float, default=DEFAULT_TOLERANCE,
-                    help=f"largest accepted difference in positions [m], headings [rad], times [s], "
-                         f"and efforts relative to max(1, max |u|) (default {DEFAULT_TOLERANCE:g})")
+                    help=f"relative tolerance of the comparison (default {DEFAULT_TOLERANCE:g}): positions within "
+                         f"TOL x max(1 m, extent of the plan), headings TOL [rad], times TOL [s], efforts TOL x "
+                         f"max(1, max |u|); a warm-started plan also gets {WARM_ALLOWANCE:g} x the logged solver "
+                         f"tolerance x its duration (x the extent for positions)")
     args = ap.parse_args(argv)
     worst = 0
     for f in args.files:
