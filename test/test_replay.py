@@ -361,3 +361,26 @@ def test_tolerances_scale_with_the_plan():
     assert warm.heading == pytest.approx(1e-6 + replay.WARM_ALLOWANCE * 1e-8 * 3600)
     assert warm.position == pytest.approx(2 * warm.heading)
     assert warm.time == 1e-6  # the grid's times do not come from the solver
+
+
+def _nan_at(topic_suffix, value):
+    """A message hook: the float64 ``value`` in the message's CDR bytes becomes NaN."""
+    import struct
+
+    def hook(data):
+        old = struct.pack("<d", value)
+        assert data.count(old) == 1
+        return [data.replace(old, struct.pack("<d", float("nan")))]
+    return {"message": _on_topic(topic_suffix, hook)}
+
+
+def test_nan_in_a_logged_plan_is_a_difference(tmp_path, capsys):
+    log = mcap_log.read_run_log(DATA / "unicycle.mcap")
+    x = log.topic_ending("/path").message.poses[40].pose.position.x
+    u = log.topic_ending("/controls").message.points[40].effort[0]
+    for name, hooks, words in (("path", _nan_at("/path", x), "path positions differ by up to nan m (pose 40"),
+                               ("controls", _nan_at("/controls", u), "efforts differ by up to nan (point 40")):
+        bad = tmp_path / f"nan_{name}.mcap"
+        rewrite(DATA / "unicycle.mcap", bad, **hooks)
+        assert replay.main([str(bad)]) == 1
+        assert f"DIFFERENT: {words}" in capsys.readouterr().out

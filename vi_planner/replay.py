@@ -228,13 +228,13 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
         dyaw = np.max(np.abs(np.angle(np.exp(1j * (yaw0 - yaw1)))), initial=0.0)
         lines.append(f"  path:     {len(t0)} poses; max |Δt| {dt:.2g} s, max |Δposition| {dx:.2g} m, "
                      f"max |Δyaw| {dyaw:.2g} rad")
-        if dt > tol.time:
+        if not dt <= tol.time:  # (NaN is a difference)
             problems.append(f"path times differ by up to {dt:.3g} s")
-        if dx > tol.position:
+        if not dx <= tol.position:
             k = int(np.argmax(np.linalg.norm(xyz0 - xyz1, axis=1)))
             problems.append(f"path positions differ by up to {dx:.3g} m (pose {k}: logged {xyz0[k].tolist()}, "
                             f"re-solved {xyz1[k].tolist()})")
-        if dyaw > tol.heading:
+        if not dyaw <= tol.heading:
             problems.append(f"path headings differ by up to {dyaw:.3g} rad")
     names0, ct0, u0 = cv.controls_arrays(logged_controls)
     names1, ct1, u1 = cv.controls_arrays(outcome.controls)
@@ -248,9 +248,9 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
         dct = float(np.max(np.abs(ct0 - ct1), initial=0.0))
         lines.append(f"  controls: {u0.shape[0]} points of {', '.join(names0)}; max |Δu| {du:.2g} "
                      f"(scale {scale:.3g}), max |Δt| {dct:.2g} s")
-        if dct > tol.time:
+        if not dct <= tol.time:
             problems.append(f"control times differ by up to {dct:.3g} s")
-        if du > tol.effort * scale:
+        if not du <= tol.effort * scale:
             k = np.unravel_index(int(np.argmax(np.abs(u0 - u1))), u0.shape)
             problems.append(f"efforts differ by up to {du:.3g} (point {k[0]}, {names0[k[1]]}: "
                             f"logged {u0[k]:.9g}, re-solved {u1[k]:.9g})")
