@@ -138,3 +138,10 @@ def test_plot_that_fails_while_writing_keeps_the_result(tmp_path):
     assert json.loads(out.stdout)["success"] is True  # the plan is printed all the same
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
     assert f"--plot: cannot write {png}" in out.stderr
+
+
+def test_client_options_are_not_abbreviated():
+    # The client's parser refuses before rclpy starts: no node is needed.
+    out = subprocess.run([sys.executable, "-m", "vi_planner.client", "--hor", "5"],
+                         capture_output=True, text=True, timeout=120)
+    assert_one_line_error(out, "unrecognized arguments: --hor 5")
