@@ -384,3 +384,25 @@ def test_nan_in_a_logged_plan_is_a_difference(tmp_path, capsys):
         rewrite(DATA / "unicycle.mcap", bad, **hooks)
         assert replay.main([str(bad)]) == 1
         assert f"DIFFERENT: {words}" in capsys.readouterr().out
+
+
+def _status_bytes(src: Path, ok: bool, message: str, **values) -> bytes:
+    """The logged status of ``src`` with another level, message and key/values, as CDR."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    logged = mcap_log.read_run_log(src).topic_ending("/status").message
+    status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.ERROR, name=logged.name,
+                              hardware_id=logged.hardware_id, message=message)
+    status.values = [KeyValue(key=kv.key, value=values.get(kv.key, kv.value)) for kv in logged.values]
+    return mcap_log.encode(status)
+
+
+def test_a_time_limit_reached_on_one_side_only_says_why(tmp_path, capsys):
+    # The log says the node ran out of time; this machine solves within the limit.
+    data = _status_bytes(DATA / "unicycle.mcap", False, "time limit: time limit of 5 s reached", status="time limit")
+    changed = tmp_path / "claimed_time_limit.mcap"
+    rewrite(DATA / "unicycle.mcap", changed, message=_on_topic("/status", lambda d: [data]))
+    assert replay.main([str(changed)]) == 1
+    out = capsys.readouterr().out
+    assert ("status differs: logged 'time limit', re-solved 'solved' (whether the time limit of 5 s is reached "
+            "depends on the machine's speed and load)") in out

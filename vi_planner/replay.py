@@ -35,6 +35,7 @@ from vi_planner import conversions as cv
 from vi_planner import mcap_log
 from vi_planner.arguments import ArgumentParser, positive_float
 from vi_planner.core.errors import PlanningError
+from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 from vi_planner.params import ParameterError, PlannerConfig, check_all
 
 DEFAULT_TOLERANCE = 1e-6
@@ -44,9 +45,9 @@ DEFAULT_TOLERANCE = 1e-6
 #: Warm against cold re-plans (three systems, N = 100 and 300, T = 2 to 3600 s) differed
 #: by at most 13 of these units.
 WARM_ALLOWANCE = 30.0
-_MACHINE_DEPENDENT = {"time limit"}
-#: Statuses whose message is the solver's own (and may say how long it took or had left).
-_SOLVER_STATUSES = {"max iterations", "solver failed", "time limit"}
+_MACHINE_DEPENDENT = {TIME_LIMIT}
+#: Failures whose message is the solver's own (and may say how long it took or had left).
+_SOLVER_FAILURES = {MAX_ITERATIONS, SOLVER_FAILED}
 _SECONDS = re.compile(r"(?<![\w.])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?= ?m?s\b)")
 
 
@@ -141,11 +142,15 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
         lines.append("  note: the node solved from a warm start; replay solves cold")
     problems = []
     if outcome.ok != logged_ok or outcome.status != logged.get("status", ""):
-        problems.append(f"status differs: logged {logged.get('status')!r}, re-solved {outcome.status!r}")
+        why = ""
+        if TIME_LIMIT in (outcome.status, logged.get("status")):
+            why = (f" (whether the time limit of {values['time_limit']:g} s is reached depends on the "
+                   "machine's speed and load)")
+        problems.append(f"status differs: logged {logged.get('status')!r}, re-solved {outcome.status!r}{why}")
     elif not logged_ok:
         if outcome.status in _MACHINE_DEPENDENT:
             lines.append(f"  {outcome.status!r} depends on the machine: message not compared")
-        elif outcome.status in _SOLVER_STATUSES:
+        elif outcome.status in _SOLVER_FAILURES:
             if without_seconds(outcome.message) != without_seconds(logged_status.message):
                 problems.append(f"message differs (numbers of seconds left out):\n    logged:    "
                                 f"{logged_status.message}\n    re-solved: {outcome.message}")
