@@ -406,3 +406,25 @@ def test_a_time_limit_reached_on_one_side_only_says_why(tmp_path, capsys):
     out = capsys.readouterr().out
     assert ("status differs: logged 'time limit', re-solved 'solved' (whether the time limit of 5 s is reached "
             "depends on the machine's speed and load)") in out
+
+
+def test_rosbag2_record_written_as_yaml_is_read(tmp_path):
+    # rosbag2 itself writes the record in YAML block style; its counts are checked too.
+    import yaml
+
+    def as_yaml(name, values, count=None):
+        if name != mcap_log.ROSBAG2_RECORD:
+            return values
+        info = json.loads(values["serialized_metadata"])
+        if count is not None:
+            info["topics_with_message_count"][0]["message_count"] = count
+        return {**values, "serialized_metadata": yaml.safe_dump(info, default_flow_style=False)}
+
+    good, bad = tmp_path / "yaml.mcap", tmp_path / "yaml_bad_count.mcap"
+    rewrite(DATA / "particle.mcap", good, metadata=as_yaml)
+    assert not mcap_log.read_run_log(good).metadata[mcap_log.ROSBAG2_RECORD]["serialized_metadata"].startswith("{")
+    assert replay.main([str(good)]) == 0
+    rewrite(DATA / "particle.mcap", bad, metadata=lambda n, v: as_yaml(n, v, count=3))
+    with pytest.raises(mcap_log.LogError, match=r"says 3 message\(s\) on /particle/vi_planner/request/start; "
+                                                r"the file holds 1"):
+        mcap_log.read_run_log(bad)

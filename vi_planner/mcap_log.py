@@ -800,6 +800,12 @@ def _definition_sections(text: str, type_name: str) -> dict[str, list[str]]:
     return sections
 
 
+@functools.lru_cache(maxsize=None)
+def _installed_sections(type_name: str) -> dict[str, list[str]]:
+    return _definition_sections(message_definition(type_name), type_name)
+
+
+@functools.lru_cache(maxsize=256)  # run logs of one node share their schemas
 def schema_problem(type_name: str, data: bytes) -> str | None:
     """Why a logged ros2msg schema cannot be trusted for decoding ``type_name`` (the
     definition differs from the installed one, in a field's type or name, ...); None if
@@ -811,7 +817,7 @@ def schema_problem(type_name: str, data: bytes) -> str | None:
     except UnicodeDecodeError as exc:
         return f"the schema is not UTF-8 text ({exc.reason} at byte {exc.start})"
     try:
-        installed = _definition_sections(message_definition(type_name), type_name)
+        installed = _installed_sections(type_name)
     except LogError as exc:
         return f"no installed definition to check the schema against: {exc}"
     logged = _definition_sections(text, type_name)
@@ -854,8 +860,14 @@ def _check_bag_counts(path: Path, log: RunLog) -> None:
     if record is None:
         return
     where = f"{path}: the {ROSBAG2_RECORD} record's serialized_metadata"
+    text = record.get("serialized_metadata", "")
     try:
-        info = yaml.load(record.get("serialized_metadata", ""), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        info = json.loads(text)  # what RunLogWriter writes (JSON is YAML), 20x faster to read
+    except ValueError:
+        info = None
+    try:
+        if info is None:
+            info = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise LogError(f"{where} is not YAML: {' '.join(str(exc).split())}") from None
     try:
