@@ -145,3 +145,24 @@ def test_client_options_are_not_abbreviated():
     out = subprocess.run([sys.executable, "-m", "vi_planner.client", "--hor", "5"],
                          capture_output=True, text=True, timeout=120)
     assert_one_line_error(out, "unrecognized arguments: --hor 5")
+
+
+def test_parser_joins_only_values_that_look_numeric():
+    import math
+
+    from vi_planner.arguments import ArgumentParser
+
+    ap = ArgumentParser(prog="t")
+    ap.add_argument("--x", type=float)
+    ap.add_argument("--name")
+    ap.add_argument("--flag", action="store_true")
+    ap.add_argument("rest", nargs="*")
+    assert ap.parse_args(["--x", "-1e3"]).x == -1000.0
+    assert ap.parse_args(["--x", "-.5"]).x == -0.5
+    assert math.isinf(ap.parse_args(["--x", "-inf"]).x)
+    assert ap.parse_args(["--name", "-1,2"]).name == "-1,2"
+    # After "--" everything is positional, as argparse has it.
+    assert ap.parse_args(["--", "--x", "-1e3"]).rest == ["--x", "-1e3"]
+    # A word that is not numeric stays an option word: "--name --flag" lacks the name.
+    with pytest.raises(SystemExit):
+        ap.parse_args(["--name", "--flag"])
