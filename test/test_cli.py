@@ -166,3 +166,14 @@ def test_parser_joins_only_values_that_look_numeric():
     # A word that is not numeric stays an option word: "--name --flag" lacks the name.
     with pytest.raises(SystemExit):
         ap.parse_args(["--name", "--flag"])
+
+
+def test_plot_format_whose_tools_are_missing_is_one_line(tmp_path):
+    import shutil
+
+    if shutil.which("xelatex"):
+        pytest.skip("xelatex is installed: .pgf can be written")
+    out = run("--start", "0,0,0", "--goal", "1,0,0", "--steps", "20", "--plot", str(tmp_path / "plan.pgf"))
+    assert out.returncode == 2 and out.stdout.startswith("particle: solved")
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+    assert "--plot: cannot write" in out.stderr and "xelatex" in out.stderr

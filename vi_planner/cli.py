@@ -102,6 +102,10 @@ def run_plan(args) -> int:
         except OSError as exc:  # e.g. the disk filled up after the check
             print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
             return 2
+        except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
+            print(f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1
