@@ -23,6 +23,11 @@ same bytes as mcap_ros2's encoder, ~10x faster, which is also the serialized for
 rmw publishes), definitions and hashes are cached per type, and :class:`LogQueue`
 lets a node finish its logs in a background thread.
 
+Reading (:func:`read_run_log`) validates the CRCs, checks each channel's schema and
+``topic_type_hash`` against the installed type before decoding, and checks the rosbag2
+record's message counts; every problem is a :class:`LogError` naming the file and the
+channel or record.
+
 No ROS node code here: the writer takes message objects and plain dicts.
 """
 from __future__ import annotations
