@@ -59,7 +59,7 @@ from vi_planner.core import Planner, get_system  # noqa: E402
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--quick", action="store_true", help="small smoke run (< 60 s); writes to a temp dir by default")
     ap.add_argument("--out", type=Path, help="output directory (default: benchmarks/results; --quick: a temp dir)")
     ap.add_argument("--no-node", action="store_true", help="skip section 5 (the ROS node)")

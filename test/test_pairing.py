@@ -371,7 +371,7 @@ def test_odometry_from_the_future_is_refused_end_to_end(ros, node):
     (["--horizon", "inf"], "--horizon: must be a number of seconds in [0.001, 3600] (the node's horizon range), got inf"),
     (["--timeout", "-1"], "--timeout: must be a positive number of seconds, got -1.0"),
     (["--goal", "1", "nan", "0", "0"], "--goal: Y must be a finite number, got nan"),
-    (["--horizon", "abc"], "argument --horizon: invalid float value: 'abc'"),
+    (["--horizon", "abc"], "argument --horizon: invalid float value: 'abc' (see python -m vi_planner.ros.client --help)"),
 ])
 def test_client_refuses_bad_arguments_in_one_line(args, message):
     proc = subprocess.run([sys.executable, "-m", "vi_planner.ros.client", "--planner", "/nobody", *args],

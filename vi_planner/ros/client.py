@@ -20,7 +20,6 @@ exit code 2.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -48,6 +47,7 @@ from vi_planner.ros.conversions import (
 )
 from vi_planner.ros.pairing import AmbiguousReply, PairingError
 from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
+from vi_planner.tools.arguments import ArgumentParser
 
 
 @dataclass
@@ -243,13 +243,6 @@ def summary(reply: Reply) -> str:
     return "\n".join(lines)
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse, with its errors as one line on stderr (exit code 2)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def check_arguments(args) -> str | None:
     """The first thing wrong with the parsed arguments, as one line; None if fine."""
     lo, hi = HORIZON_RANGE
@@ -265,7 +258,7 @@ def check_arguments(args) -> str | None:
 
 
 def main(argv=None) -> int:
-    ap = _Parser(prog="python -m vi_planner.ros.client", description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="python -m vi_planner.ros.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))
     ap.add_argument("--goal", nargs=4, type=float, default=[1.0, 0.5, 0.8, 0.8], metavar=("X", "Y", "Z", "YAW"))

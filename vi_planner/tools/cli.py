@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from vi_planner.tools.arguments import ArgumentParser
 from vi_planner.core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
 
 
@@ -27,7 +28,7 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="vi-planner", description=__doc__)
+    parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON")
     plan.add_argument("--system", default="particle", help=f"one of {', '.join(list_systems())}")
@@ -52,7 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "goals that mean whole turns (start 0, goal 6.2832 is one full turn); by "
                            "default a goal angle is taken modulo 2 pi, the representative nearest the start")
     plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    plan.add_argument("--plot", metavar="FILE.png", default=None, help="write path and controls")
+    plan.add_argument("--plot", metavar="FILE.png", default=None,
+                      help="write path and controls to a figure; the suffix names the format (.png, .pdf, "
+                           ".svg, ...); checked before the plan is solved")
     rep = sub.add_parser("replay", help="re-solve a logged request and compare (docs/runlogs.md)")
     rep.add_argument("args", nargs=argparse.REMAINDER)
     _add_params_command(sub)
@@ -72,6 +75,14 @@ def run_params(argv: list[str]) -> int:
 
 
 def run_plan(args) -> int:
+    if args.plot:
+        from .plotting import PlotPathError, check_plot_path
+
+        try:
+            check_plot_path(args.plot)
+        except PlotPathError as exc:
+            print(f"vi-planner plan: --plot: {exc}", file=sys.stderr)
+            return 2
     try:
         system = get_system(args.system, **dict(args.param))
         if args.normalization:
@@ -94,10 +105,6 @@ def run_plan(args) -> int:
     except PlanningError as exc:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
         return 2
-    if args.plot:
-        from .plotting import plot_plan
-
-        plot_plan(result, args.plot)
     if args.json:
         print(json.dumps(result.to_dict()))
     else:
@@ -108,6 +115,18 @@ def run_plan(args) -> int:
             + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
                       for name, s in result.stats.get("goal_wrapped", {}).items())
         )
+    if args.plot:
+        from .plotting import plot_plan
+
+        try:
+            plot_plan(result, args.plot)
+        except OSError as exc:  # e.g. the disk filled up after the check
+            print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
+            print(f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1
