@@ -58,6 +58,9 @@ class MechanicalSystem:
     #: is valid (e.g. a steering angle short of the tan(phi) singularity), and its text.
     domain: ca.Function | None = None
     domain_description: str = ""
+    #: Names of the velocities w along the control directions (qdot = Y(q) w), one per
+    #: column of Y: what a speed limit is written in (e.g. the unicycle's ``speed``).
+    velocity_names: tuple[str, ...] = ()
 
     def domain_margin(self, q) -> float:
         """min_i domain(q)_i over the rows of ``q`` (+inf without a domain)."""
@@ -116,6 +119,7 @@ def make_system(
     translation_symmetries: Sequence[int] = (),
     domain: Callable[[ca.SX], ca.SX] | None = None,
     domain_description: str = "",
+    velocity_names: Sequence[str] | None = None,
 ) -> MechanicalSystem:
     """Build a :class:`MechanicalSystem` from Python callables of CasADi symbols.
 
@@ -123,6 +127,8 @@ def make_system(
     ``potential(q)`` take the n x 1 ``SX`` configuration; ``cost(q, qdot, u, w)`` defaults
     to 1/2 sum_a w_a u_a^2; ``control_weights`` are the default w (all ones).  The description
     is checked for dimensions, symmetry of M, and mu Y = 0 at a few sample points.
+    ``velocity_names`` name the velocities w of qdot = Y(q) w (default ``w_<control>``);
+    coordinate, control and velocity names must all differ, since bounds refer to them.
     """
     _check_normalization(normalization)
     coordinate_names = tuple(coordinate_names)
@@ -134,6 +140,18 @@ def make_system(
         )
     if len(set(coordinate_names)) != n or len(set(control_names)) != k:
         raise InvalidSystem(f"{name}: coordinate and control names must be unique")
+    velocity_names = (tuple(f"w_{c}" for c in control_names) if velocity_names is None
+                      else tuple(velocity_names))
+    if len(velocity_names) != k:
+        raise InvalidSystem(
+            f"{name}: need one velocity name per control direction ({k}), got {len(velocity_names)}"
+        )
+    every_name = coordinate_names + control_names + velocity_names
+    if len(set(every_name)) != len(every_name):
+        repeated = sorted({x for x in every_name if every_name.count(x) > 1})
+        raise InvalidSystem(
+            f"{name}: coordinate, control and velocity names must all differ, repeated: {', '.join(repeated)}"
+        )
     m = n - k
     q = ca.SX.sym("q", n)
     qd = ca.SX.sym("qd", n)
@@ -174,6 +192,7 @@ def make_system(
         control_weights=tuple(float(x) for x in w),
         domain=ca.Function(f"{name}_domain", [q], [ca.vec(ca.SX(domain(q)))]) if domain else None,
         domain_description=domain_description,
+        velocity_names=velocity_names,
         normalization=normalization,
         params=dict(params or {}),
         pose_coordinates=dict(pose_coordinates or {}),

@@ -27,6 +27,8 @@ def particle(normalization: str = "identity") -> MechanicalSystem:
         pose_coordinates={"x": 0, "y": 1, "z": 2},
         description="nonholonomic particle in R^3 (paper sec. 3.2)",
         translation_symmetries=(0, 2),
+        # Y = (dx + y dz, dy): the velocities along them are xdot and ydot themselves.
+        velocity_names=("xdot", "ydot"),
     )
 
 
@@ -52,6 +54,7 @@ def unicycle(m: float = 1.0, J: float = 0.1, normalization: str = "identity") ->
         pose_coordinates={"x": 0, "y": 1, "yaw": 2},
         description="knife edge / differential-drive robot",
         translation_symmetries=(0, 1),
+        velocity_names=("speed", "yaw_rate"),
     )
 
 
@@ -105,6 +108,8 @@ def bicycle(
         # Y_1 carries tan(phi): the description breaks down at |phi| = pi/2.
         domain=lambda q: ca.cos(q[3]),
         domain_description="the steering angle phi must stay within (-pi/2, pi/2), where tan(phi) is finite",
+        # Y_1 moves the rear axle at unit speed, Y_2 turns the steering at unit rate.
+        velocity_names=("speed", "steering_rate"),
     )
 
 
