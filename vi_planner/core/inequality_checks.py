@@ -1,0 +1,165 @@
+"""Checks of inequalities on boundary states and on plans, independent of any solver.
+
+- :func:`check_boundary_state`: a start or goal that breaks a bound or whose footprint
+  overlaps an obstacle is an :class:`InvalidRequest` naming the field, the constraint and
+  the violation.
+- :func:`inequality_report`: for the nodes of a plan, the largest violation of any
+  imposed inequality (its rows at every stage, and along the path: coordinate bounds and
+  the footprint's exact clearance sampled densely on the piecewise-linear path through the
+  nodes over [0, T], which passes through every published sample ``path_q``), the
+  smallest clearance (m) and the active set.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InvalidRequest
+from .inequalities import ValidInequalities
+from .obstacles import circle_distance, polygon_distance
+from .stage_inequalities import StageInequalities
+
+#: A row counts as active when it is within this distance of its bound (its own units).
+ACTIVE_TOLERANCE = 1e-6
+#: Samples per step of the dense checks along the path.
+SAMPLES_PER_STEP = 8
+
+
+@dataclass(frozen=True)
+class ActiveConstraint:
+    """One active inequality: its row label and at how many stages it is active."""
+
+    label: str
+    count: int
+
+
+@dataclass(frozen=True)
+class InequalityReport:
+    """What the checks found on one plan (all violations in the constraint's own units)."""
+
+    #: largest violation of any imposed inequality, 0 when all hold
+    residual: float
+    #: smallest exact clearance (m) between footprint and obstacles along the path
+    #: (+inf without obstacles)
+    min_clearance: float
+    active: tuple[ActiveConstraint, ...]
+    #: (S, rows) values of every stage row (h <= 0 holds), and which rows are imposed
+    values: np.ndarray
+    mask: np.ndarray
+
+
+def clearance(valid: ValidInequalities, pose_coordinates, Q: np.ndarray,
+              distance_field=None) -> np.ndarray:
+    """Exact clearance (m) of the footprint at each configuration (rows of Q): the
+    smallest signed distance from a footprint circle to an obstacle, minus its radius."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    out = np.full(len(Q), math.inf)
+    if not valid.has_obstacles:
+        return out
+    ix, iy = pose_coordinates["x"], pose_coordinates["y"]
+    iyaw = pose_coordinates.get("yaw")
+    yaw = Q[:, iyaw] if iyaw is not None else np.zeros(len(Q))
+    c, s = np.cos(yaw), np.sin(yaw)
+    for bx, by, r in valid.footprint:
+        P = np.stack([Q[:, ix] + c * bx - s * by, Q[:, iy] + s * bx + c * by], axis=1)
+        for circle in valid.circles:
+            out = np.minimum(out, circle_distance(P, circle) - r)
+        for poly in valid.polygons:
+            out = np.minimum(out, polygon_distance(P, poly) - r)
+        if valid.distance_field_values is not None and distance_field is not None:
+            out = np.minimum(out, _field(distance_field, P, valid.distance_field_values) - r)
+    return out
+
+
+def _field(function, P, values) -> np.ndarray:
+    vec_point = function.numel_in(0) == 2
+    fm = function.map(len(P))
+    args = [P.T] if vec_point else [P[:, 0][None, :], P[:, 1][None, :]]
+    if function.n_in() == len(args) + 1:
+        args.append(np.asarray(values, float))
+    return np.asarray(fm(*args), float).ravel()
+
+
+def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v, field: str) -> None:
+    """Raise InvalidRequest when the state (q, v) breaks a coordinate or velocity bound or
+    its footprint overlaps an obstacle (controls at the boundary are not given, so their
+    bounds are not checked here)."""
+    s = ineq.system
+    q = np.asarray(q, float)
+    for names, table, values, fld, what in (
+        (s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate"),
+        (s.velocity_names, valid.velocity_bounds,
+         np.asarray(ineq.velocity(q, np.asarray(v, float)), float).ravel(), f"{field}.v", "velocity"),
+    ):
+        for name, (lo, hi), x in zip(names, table, values):
+            if x < lo or x > hi:
+                side, by = (f">= {lo:g}", lo - x) if x < lo else (f"<= {hi:g}", x - hi)
+                raise InvalidRequest(
+                    fld, f"{what} {name} = {x:.6g} breaks the bound {name} {side} by {by:.3g}; "
+                    f"move the {field} inside the bounds or widen bounds.{name}",
+                )
+    if valid.has_obstacles:
+        pc = s.pose_coordinates
+        cl = float(clearance(valid, pc, q[None, :], ineq.structure.distance_field)[0])
+        if cl < 0:
+            which = _nearest_obstacle(valid, pc, q)
+            raise InvalidRequest(
+                f"{field}.q", f"the footprint at the {field} overlaps {which} by {-cl:.3g} m; "
+                f"move the {field} or the obstacle",
+            )
+
+
+def _nearest_obstacle(valid, pc, q) -> str:
+    best, name = math.inf, "an obstacle"
+    for i, circle in enumerate(valid.circles):
+        one = ValidInequalities(valid.coordinate_bounds, valid.control_bounds, valid.velocity_bounds,
+                                circle[None, :], (), None, valid.footprint, False)
+        d = float(clearance(one, pc, q[None, :])[0])
+        if d < best:
+            best, name = d, f"circle {i} (centre {circle[0]:g}, {circle[1]:g}, radius {circle[2]:g})"
+    for i, poly in enumerate(valid.polygons):
+        one = ValidInequalities(valid.coordinate_bounds, valid.control_bounds, valid.velocity_bounds,
+                                np.zeros((0, 3)), (poly,), None, valid.footprint, False)
+        d = float(clearance(one, pc, q[None, :])[0])
+        if d < best:
+            best, name = d, f"polygon {i}"
+    if valid.distance_field_values is not None and best >= 0:
+        name = "the distance field's obstacles"
+    return name
+
+
+def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_step: int = SAMPLES_PER_STEP):
+    """Configurations on the piecewise-linear path through the nodes, sampled densely on
+    [0, T] (the node times inside it included)."""
+    N = len(Q) - 1
+    t = np.linspace(0.0, horizon, samples_per_step * N + 1)
+    t = np.union1d(t, t_nodes[(t_nodes >= 0) & (t_nodes <= horizon)])
+    return np.stack([np.interp(t, t_nodes, Q[:, i]) for i in range(Q.shape[1])], axis=1)
+
+
+def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.ndarray, h: float,
+                      t_nodes: np.ndarray, horizon: float,
+                      samples_per_step: int = SAMPLES_PER_STEP) -> InequalityReport:
+    """Residual, clearance and active set of the nodes Q (N+1, n) of a plan."""
+    N = len(Q) - 1
+    S = N - 1
+    p = ineq.parameters(valid)
+    mask = ineq.row_mask(valid, N)
+    if ineq.n_rows:
+        fmap = ineq.function.map(S)
+        H = np.asarray(fmap(Q[:-2].T, Q[1:-1].T, Q[2:].T, h, ineq.where(N).T, p), float).T
+    else:
+        H = np.zeros((S, 0))
+    residual = float(np.max(H[mask], initial=0.0))
+    path = dense_path(Q, t_nodes, horizon, samples_per_step)
+    lo, hi = valid.coordinate_bounds[:, 0], valid.coordinate_bounds[:, 1]
+    residual = max(residual, float(np.max(np.maximum(lo - path, path - hi), initial=0.0)))
+    min_cl = float(np.min(clearance(valid, ineq.system.pose_coordinates, path, ineq.structure.distance_field)))
+    if min_cl < 0:
+        residual = max(residual, -min_cl)
+    near = mask & (H >= -ACTIVE_TOLERANCE)
+    counts = near.sum(axis=0)
+    active = tuple(ActiveConstraint(ineq.rows[i].label, int(counts[i])) for i in np.flatnonzero(counts))
+    return InequalityReport(residual=max(residual, 0.0), min_clearance=min_cl, active=active, values=H, mask=mask)
