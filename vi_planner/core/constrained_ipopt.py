@@ -31,7 +31,13 @@ import numpy as np
 from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
-from .inequality_checks import ActiveConstraint, check_boundary_state, inequality_report
+from .inequality_checks import (
+    SLIP_TOLERANCE,
+    ActiveConstraint,
+    check_boundary_state,
+    inequality_report,
+    interval_slip,
+)
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, BoundaryState, PlanResult
 from .solver import Planner
 from .stage_inequalities import StageInequalities
@@ -48,10 +54,12 @@ class ConstrainedResult(PlanResult):
     clearance (m) of the footprint along the path, +inf without obstacles;
     ``inequality_multipliers``: row label -> (N-1,) multipliers z_k >= 0 of stage k
     (zero where the row is not imposed); ``active_constraints``: the active rows and at
-    how many stages each is active.
+    how many stages each is active; ``interval_slip``: max |mu(q_k+1/2)(q_k+1 - q_k)/h|,
+    how far the path between the nodes is from the distribution D (velocity units).
     """
 
     inequality_residual: float = math.nan
+    interval_slip: float = math.nan
     min_clearance: float = math.inf
     inequality_multipliers: dict = field(default_factory=dict)
     active_constraints: tuple[ActiveConstraint, ...] = ()
@@ -61,6 +69,7 @@ class ConstrainedResult(PlanResult):
         out["inequality_residual"] = (float(self.inequality_residual)
                                       if math.isfinite(self.inequality_residual) else None)
         out["min_clearance"] = float(self.min_clearance) if math.isfinite(self.min_clearance) else None
+        out["interval_slip"] = float(self.interval_slip) if math.isfinite(self.interval_slip) else None
         out["active_constraints"] = [{"constraint": a.label, "stages": a.count} for a in self.active_constraints]
         return out
 
@@ -76,10 +85,19 @@ def _constraint_function(system, form: str) -> ca.Function:
 
 
 class ConstrainedIPOPT:
-    """IPOPT on the planner's discrete problem plus inequalities; build once, solve often."""
+    """IPOPT on the planner's discrete problem plus inequalities; build once, solve often.
+
+    ``structure``: what the problem has room for (:class:`InequalityStructure`);
+    ``max_iterations``: IPOPT's limit (a reference solver gets more than the planner);
+    ``constraint_form``: the planner's (default), ``"centred"``, ``"forward"`` or
+    ``"midpoint"``; ``time_limit``: seconds per solve, ``"planner"`` (default) for the
+    planner's, None for none.  Building expands the problem into one SX graph: about a
+    second at N = 100 without obstacles, several with many obstacle slots.
+    """
 
     def __init__(self, planner: Planner, structure: InequalityStructure | None = None,
-                 max_iterations: int = 1000, constraint_form: str | None = None):
+                 max_iterations: int = 1000, constraint_form: str | None = None,
+                 time_limit: float | str | None = "planner"):
         if not isinstance(planner, Planner):
             raise InvalidRequest("planner", f"must be a Planner, got {type(planner).__name__}")
         self.planner = planner
@@ -140,6 +158,9 @@ class ConstrainedIPOPT:
             # One SX graph: derivatives through the mapped stage functions are ~10x faster.
             "expand": True,
         }
+        limit = opts.time_limit if time_limit == "planner" else time_limit
+        if limit is not None:
+            solver_opts["ipopt.max_wall_time"] = float(limit)
         self._solver = ca.nlpsol("vi_planner_constrained_ipopt", "ipopt", {"x": X, "p": P, "f": f, "g": g}, solver_opts)
 
     # ------------------------------------------------------------------ guess
@@ -228,18 +249,28 @@ class ConstrainedIPOPT:
         path_t[-1] = T
         tol = opts.tolerance
         feasible = cres <= tol and report.residual <= tol
-        if ret in IPOPT_SUCCESS and feasible and s.domain_margin(Q) > 0:
+        slip, slip_scale = interval_slip(s, Q, h)
+        sawtooth = slip > SLIP_TOLERANCE * slip_scale
+        if ret in IPOPT_SUCCESS and feasible and not sawtooth and s.domain_margin(Q) > 0:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
-        elif ret == "Maximum_Iterations_Exceeded":
-            status = MAX_ITERATIONS
-            msg = f"IPOPT stopped after {its} iterations; inequality residual {report.residual:.3g}"
-        elif ret in ("Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
-            status, msg = TIME_LIMIT, "IPOPT reached its time limit"
+        elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
+            status = MAX_ITERATIONS if ret == "Maximum_Iterations_Exceeded" else TIME_LIMIT
+            stop = f"{its} iterations" if status == MAX_ITERATIONS else "its time limit"
+            msg = (f"IPOPT stopped at {stop}, with inequality residual {report.residual:.3g} and constraint "
+                   f"residual {cres:.3g}; the bounds may leave no feasible plan for this horizon: relax "
+                   "them or lengthen the horizon, or start from a feasible plan (initial=...)")
         else:
             status = SOLVER_FAILED
-            why = (f"IPOPT reported {ret}" if ret not in IPOPT_SUCCESS else
-                   f"the plan breaks an inequality by {report.residual:.3g} or the constraints by {cres:.3g}"
-                   if not feasible else f"the plan leaves the {s.name} model's domain ({s.domain_description})")
+            if ret not in IPOPT_SUCCESS:
+                why = f"IPOPT reported {ret}"
+            elif not feasible:
+                why = f"the plan breaks an inequality by {report.residual:.3g} or the constraints by {cres:.3g}"
+            elif sawtooth:
+                why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {slip_scale:.3g}): the "
+                       f"{self.constraint_form} discrete constraints hold at the nodes while the odd and even "
+                       "nodes part ways; use constraint_form='midpoint'")
+            else:
+                why = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
             msg = f"solver failed: {why}"
         multipliers = {r.label: z[:, i].copy() for i, r in enumerate(ineq.rows) if mask[:, i].any()}
         return ConstrainedResult(
@@ -249,5 +280,5 @@ class ConstrainedIPOPT:
             constraint_residual=cres, stationarity_residual=stat, coordinate_names=s.coordinate_names,
             control_names=s.control_names, start=BoundaryState(p0, v0), goal=BoundaryState(pT, vT),
             stats={"ipopt_status": ret}, inequality_residual=report.residual, min_clearance=report.min_clearance,
-            inequality_multipliers=multipliers, active_constraints=report.active,
+            inequality_multipliers=multipliers, active_constraints=report.active, interval_slip=slip,
         )

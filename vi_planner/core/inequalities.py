@@ -99,7 +99,7 @@ class InequalityStructure:
     max_circles: int = 8
     max_polygons: int = 2
     max_polygon_vertices: int = 8
-    max_footprint_circles: int = 4
+    max_footprint_circles: int = 2
     distance_field: ca.Function | None = None
     path_constraint: PathConstraint | None = None
     #: Smoothing length s (m) of the polygons' log-sum-exp distance: the obstacle is seen

@@ -25,6 +25,12 @@ from .stage_inequalities import StageInequalities
 ACTIVE_TOLERANCE = 1e-6
 #: Samples per step of the dense checks along the path.
 SAMPLES_PER_STEP = 8
+#: A plan slips between nodes when max |mu(q_k+1/2)(q_k+1 - q_k)/h| exceeds this fraction
+#: of max sum_i |mu_i v_i| (the size of the terms that must cancel).  Measured: smooth
+#: plans of the built-in systems 0.16 at N = 10, 0.003 at N = 50 (second order in h);
+#: sawtooths of the odd and even nodes 0.35 to 1.  Coarser grids than N = 10 may have
+#: smooth plans refused (a failure, never a wrong plan).
+SLIP_TOLERANCE = 0.25
 
 
 @dataclass(frozen=True)
@@ -128,6 +134,21 @@ def _nearest_obstacle(valid, pc, q) -> str:
     if valid.distance_field_values is not None and best >= 0:
         name = "the distance field's obstacles"
     return name
+
+
+def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
+    """(max |mu(q_k+1/2) v_k|, max sum_i |mu_i(q_k+1/2) v_k,i|) over the intervals and
+    constraints, v_k = (q_k+1 - q_k)/h: how far the path between the nodes is from the
+    distribution D, and the size of the terms that cancel when it is in D.  The discrete constraints hold
+    at the nodes; the velocity and obstacle rows read the path at the midpoints, which a
+    plan can exploit by a sawtooth of the odd and even nodes (e.g. a heading that flips by
+    pi every step)."""
+    if not system.m:
+        return 0.0, 0.0
+    mid, vel = 0.5 * (Q[1:] + Q[:-1]), (Q[1:] - Q[:-1]) / h
+    mu = np.asarray(system.constraints.map(len(mid))(mid.T), float).reshape(system.m, system.n, len(mid), order="F")
+    terms = mu * vel.T[None, :, :]  # (m, n, intervals)
+    return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
 
 
 def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_step: int = SAMPLES_PER_STEP):
