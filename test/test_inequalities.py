@@ -5,6 +5,7 @@ every check recomputes what it asserts from the nodes with formulas written here
 speeds, distances, the discrete constraints, the Lagrangian), not with the code's
 inequality rows.
 """
+import json
 import math
 
 import casadi as ca
@@ -276,6 +277,9 @@ def test_circle_between_start_and_goal_is_avoided(obstacle_solver):
     assert res.min_clearance >= 0 and res.min_clearance == pytest.approx(np.min(dense), abs=2e-3)
     assert res.cost > free.cost
     assert any(a.label.startswith("obstacle circle 0") for a in res.active_constraints)
+    out = json.loads(json.dumps(res.to_dict()))
+    assert out["min_clearance"] == pytest.approx(res.min_clearance) and out["inequality_residual"] == 0
+    assert any(a["constraint"] == "obstacle circle 0 footprint 0" for a in out["active_constraints"])
 
 
 def test_moved_obstacle_and_new_footprint_reuse_the_built_problem(obstacle_solver):
@@ -465,3 +469,20 @@ def test_distance_field_obstacle():
     assert res.success, res.message
     assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= 0
 
+
+
+def test_bspline_distance_field_from_a_grid():
+    """A distance field sampled on a grid and interpolated by a B-spline (how a map gives
+    one): the plan keeps the footprint clear of the disc it samples."""
+    gx, gy = np.linspace(-1, 3, 41), np.linspace(-2, 2, 41)
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    sdf = ca.interpolant("sdf", "bspline", [gx, gy], (np.hypot(X - 1.0, Y - 0.05) - 0.3).ravel(order="F"))
+    planner = Planner(get_system("unicycle"), 60)
+    solver = ConstrainedIPOPT(planner, InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1,
+                                                           distance_field=sdf))
+    res = solver.solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0,
+                       Inequalities(obstacles=[DistanceField(sdf)], footprint=Footprint.disc(0.1)), perturbation=0.3)
+    assert res.success, res.message
+    # the exact disc, not the spline: the grid spacing (0.1 m) makes the spline a close fit
+    assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= -1e-3
+    assert res.min_clearance >= 0

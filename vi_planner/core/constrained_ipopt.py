@@ -255,13 +255,20 @@ class ConstrainedIPOPT:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
         elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
             status = MAX_ITERATIONS if ret == "Maximum_Iterations_Exceeded" else TIME_LIMIT
-            stop = f"{its} iterations" if status == MAX_ITERATIONS else "its time limit"
-            msg = (f"IPOPT stopped at {stop}, with inequality residual {report.residual:.3g} and constraint "
-                   f"residual {cres:.3g}; the bounds may leave no feasible plan for this horizon: relax "
-                   "them or lengthen the horizon, or start from a feasible plan (initial=...)")
+            reached = (f"inequality residual {report.residual:.3g} and constraint residual {cres:.3g}")
+            if status == MAX_ITERATIONS:
+                msg = (f"IPOPT stopped after {its} iterations, with {reached}; the bounds may leave no "
+                       "feasible plan for this horizon: relax them or lengthen the horizon, or start from a "
+                       "feasible plan (initial=...)")
+            else:
+                msg = (f"IPOPT reached the time limit after {its} iterations, with {reached}; raise "
+                       "time_limit, or start from a feasible plan (initial=...)")
         else:
             status = SOLVER_FAILED
-            if ret not in IPOPT_SUCCESS:
+            if ret == "Infeasible_Problem_Detected":
+                why = (f"IPOPT reported {ret}: the inequalities may leave no feasible plan for this "
+                       "horizon; relax them, lengthen the horizon, or move the obstacles")
+            elif ret not in IPOPT_SUCCESS:
                 why = f"IPOPT reported {ret}"
             elif not feasible:
                 why = f"the plan breaks an inequality by {report.residual:.3g} or the constraints by {cres:.3g}"
