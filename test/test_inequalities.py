@@ -486,3 +486,40 @@ def test_bspline_distance_field_from_a_grid():
     # the exact disc, not the spline: the grid spacing (0.1 m) makes the spline a close fit
     assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= -1e-3
     assert res.min_clearance >= 0
+
+
+def test_stage_derivatives_match_finite_differences():
+    """The rows' Jacobian and the Hessian of mult . h (for a Newton-type solver) against
+    central differences of the rows themselves, with bounds, a circle and a polygon on."""
+    planner = Planner(get_system("bicycle"), 10)
+    ineq = StageInequalities(planner.model, InequalityStructure(max_circles=1, max_polygons=1, max_footprint_circles=2))
+    valid = ineq.validated(Inequalities(
+        bounds={"phi": (-0.6, 0.6), "speed": (None, 1.0), "drive_force": (-2, 2)},
+        obstacles=[Circle(0.6, 0.3, 0.2), Polygon([(-1, -1), (-0.5, -1), (-0.7, -0.4)])],
+        footprint=Footprint(((0.2, 0.0, 0.1), (-0.1, 0.05, 0.1)))))
+    p = ineq.parameters(valid)
+    rng = np.random.default_rng(3)
+    z = rng.uniform(-0.5, 0.5, 12)
+    h, where = 0.1, np.ones(3)
+    mult = rng.uniform(0, 1, ineq.n_rows)
+
+    def rows(zz):
+        return np.asarray(ineq.function(zz[:4], zz[4:8], zz[8:], h, where, p), float).ravel()
+
+    H, J, W = (np.asarray(x, float) for x in ineq.derivatives(z, h, where, p, mult))
+    assert np.allclose(H.ravel(), rows(z))
+    eps = 1e-6
+    J_fd = np.stack([(rows(z + eps * e) - rows(z - eps * e)) / (2 * eps) for e in np.eye(12)], axis=1)
+    assert np.max(np.abs(J - J_fd)) <= 1e-6 * max(1.0, np.max(np.abs(J)))
+
+    def grad(zz):
+        return np.asarray(ineq.derivatives(zz, h, where, p, mult)[1], float).T @ mult
+
+    W_fd = np.stack([(grad(z + eps * e) - grad(z - eps * e)) / (2 * eps) for e in np.eye(12)], axis=1)
+    assert np.max(np.abs(W - W_fd)) <= 1e-5 * max(1.0, np.max(np.abs(W)))
+    # the rows that are on (2 phi, 2 force, 1 speed, 2 x 2 obstacle rows) depend on z, the others
+    # are the constant -1
+    on = ineq.row_mask(valid, 10)[4]
+    assert on.sum() == 9
+    assert np.array_equal(np.abs(J).sum(axis=1) > 0, on)
+    assert np.all(H.ravel()[~on] == -1.0)

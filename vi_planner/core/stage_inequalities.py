@@ -82,7 +82,15 @@ class Row:
 
 
 class StageInequalities:
-    """The inequality rows of one system's stages; built once per (model, structure)."""
+    """The inequality rows of one system's stages; built once per (model, structure).
+
+    ``function(qm, q, qp, h, where, p) -> h`` (rows,): the rows of one stage, <= 0 when
+    they hold; ``derivatives(z, h, where, p, mult) -> (h, dh/dz, Hessian of mult . h)``
+    with z = [qm; q; qp], for a Newton-type solver (an interior point adds
+    J^T diag(mult / slack) J to the stage's Hessian block, inside the band); ``rows``
+    labels the rows; ``where(N)`` and ``parameters(valid)`` give the two inputs that
+    place the stages and carry the request's numbers.
+    """
 
     def __init__(self, model: DiscreteModel, structure: InequalityStructure | None = None):
         system = model.system
@@ -196,6 +204,16 @@ class StageInequalities:
         H = ca.vertcat(*exprs) if exprs else ca.SX(0, 1)
         self.function = ca.Function(
             "inequality_stage", [a, b, c, h, where, p], [H], ["qm", "q", "qp", "h", "where", "p"], ["ineq"]
+        )
+        # For a Newton-type solver: the rows, their Jacobian in z = [q_k-1; q_k; q_k+1] and
+        # the Hessian of mult . h (mult >= 0 the rows' multipliers), all dense.
+        zs = ca.vertcat(a, b, c)
+        mult = ca.SX.sym("mult", self.n_rows)
+        hess, _ = ca.hessian(ca.dot(mult, H), zs) if self.n_rows else (ca.SX(3 * n, 3 * n), None)
+        self.derivatives = ca.Function(
+            "inequality_stage_derivatives", [zs, h, where, p, mult],
+            [ca.densify(H), ca.densify(ca.jacobian(H, zs)), ca.densify(hess)],
+            ["z", "h", "where", "p", "mult"], ["ineq", "jac", "hess"],
         )
         qs, vs = ca.SX.sym("q", n), ca.SX.sym("qdot", n)
         self.velocity = ca.Function("w", [qs, vs], [self.velocity_expression(qs, vs)], ["q", "qdot"], ["w"])
