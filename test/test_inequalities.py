@@ -34,6 +34,8 @@ from vi_planner.core.inequality_checks import inequality_report
 from vi_planner.core.obstacles import polygon_distance, polygon_edges, smooth_polygon_distance
 from vi_planner.core.stage_inequalities import StageInequalities
 
+from constrained_cases import CASES  # (test/ is on sys.path)
+
 #: Bounds only: no room for obstacles (a smaller problem to build).
 BOUNDS_ONLY = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
 PARK_START, PARK_GOAL, PARK_T = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0
@@ -523,3 +525,23 @@ def test_stage_derivatives_match_finite_differences():
     assert on.sum() == 9
     assert np.array_equal(np.abs(J).sum(axis=1) > 0, on)
     assert np.all(H.ravel()[~on] == -1.0)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_constrained_case_is_solved_with_an_active_inequality(case):
+    """Every shared case is a real constrained problem: IPOPT solves it, some inequality is
+    active, all hold (rows and dense checks), and it costs no less than the free plan."""
+    planner = Planner(get_system(case.system), case.steps)
+    start, goal = case.boundary()
+    solver = ConstrainedIPOPT(planner, case.structure, constraint_form=case.constraint_form)
+    kw = {"initial": planner.solve(start, goal, case.horizon)} if case.start_from == "free" else {
+        "perturbation": case.start_from}
+    res = solver.solve(start, goal, case.horizon, case.inequalities, **kw)
+    assert res.success, res.message
+    assert res.active_constraints
+    assert res.inequality_residual == 0 and res.min_clearance >= 0
+    if case.has_free_minimum:
+        free = ConstrainedIPOPT(planner, BOUNDS_ONLY, constraint_form=case.constraint_form).solve(
+            start, goal, case.horizon, perturbation=0.3)
+        assert free.success, free.message
+        assert res.cost >= free.cost * (1 - 1e-9)
