@@ -27,6 +27,8 @@ def particle(normalization: str = "identity") -> MechanicalSystem:
         pose_coordinates={"x": 0, "y": 1, "z": 2},
         description="nonholonomic particle in R^3 (paper sec. 3.2)",
         translation_symmetries=(0, 2),
+        # Y = (dx + y dz, dy): the velocities along them are xdot and ydot themselves.
+        velocity_names=("xdot", "ydot"),
     )
 
 
@@ -53,6 +55,7 @@ def unicycle(m: float = 1.0, J: float = 0.1, normalization: str = "identity") ->
         description="knife edge / differential-drive robot",
         translation_symmetries=(0, 1),
         angle_coordinates=("theta",),
+        velocity_names=("speed", "yaw_rate"),
     )
 
 
@@ -108,6 +111,8 @@ def bicycle(
         domain_description="the steering angle phi must stay within (-pi/2, pi/2), where tan(phi) is finite",
         # The heading is on the circle; phi is not (its domain is an interval).
         angle_coordinates=("theta",),
+        # Y_1 moves the rear axle at unit speed, Y_2 turns the steering at unit rate.
+        velocity_names=("speed", "steering_rate"),
     )
 
 
