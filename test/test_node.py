@@ -390,6 +390,47 @@ def test_parameters_are_described_and_validated_at_run_time(planners, ros):
     assert set_params(ros, name, horizon=DEFAULTS["horizon"]) == [(True, "")]
 
 
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError(f"no VmRSS for process {pid}")
+
+
+def test_limits_change_at_run_time_without_a_rebuild(planners, ros):
+    """time_limit, tolerance and max_iterations are numbers the planner reads at each
+    solve: changing them keeps the planner (the status value planner_builds counts the
+    planners the node built) and the node's memory."""
+    proc, _, _ = planners["unicycle"]
+    reply = call(planners, "unicycle", make_pose(), make_pose(1.0, 0.5, 0.0, 0.8))
+    assert reply.ok, reply.status.message
+    builds = reply.values["planner_builds"]
+    before = rss_mb(proc.proc.pid)
+    try:
+        for i in range(100):
+            assert set_params(ros, proc.name, time_limit=1.0 + 0.01 * i) == [(True, "")]
+        assert set_params(ros, proc.name, tolerance=1e-7, max_iterations=50) == [(True, "")] * 2
+        grown = rss_mb(proc.proc.pid) - before
+        reply = call(planners, "unicycle", make_pose(), make_pose(1.0, 0.5, 0.0, 0.6))
+    finally:
+        set_params(ros, proc.name, time_limit=DEFAULTS["time_limit"], tolerance=DEFAULTS["tolerance"],
+                   max_iterations=DEFAULTS["max_iterations"])
+    assert reply.ok, reply.status.message
+    assert reply.values["planner_builds"] == builds
+    assert proc.output().count("planner kept, limits now") >= 101
+    # (One rebuild of this planner costs about 0.4 MB that a rebuild frees only at the
+    # interpreter's next full collection; 100 of them grew the node by ~40 MB.)
+    assert grown < 15.0, f"the node grew by {grown:.1f} MB over 100 changes of time_limit"
+    # The limits took effect: max_iterations=1 is what the next request meets.
+    assert set_params(ros, proc.name, max_iterations=1, warm_start=False) == [(True, "")] * 2
+    try:
+        reply = call(planners, "unicycle", make_pose(), make_pose(0.0, 0.5, 0.0, 0.0))
+    finally:
+        set_params(ros, proc.name, max_iterations=DEFAULTS["max_iterations"], warm_start=True)
+    assert not reply.ok and reply.values["status"] == "max iterations", reply.status.message
+    assert reply.values["planner_builds"] == builds
+
+
 def test_unwritable_log_dir_does_not_stop_planning(planners, ros, tmp_path):
     name = planners["particle"][0].name
     blocker = tmp_path / "a_file"

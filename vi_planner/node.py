@@ -111,6 +111,7 @@ class PlannerNode(Node):
         self._values_lock = threading.Lock()
         self._planner_lock = threading.Lock()
         self._pending_planner = None
+        self._builds = 1  # planners built (a status value: limits change without a rebuild)
         self._config = PlannerConfig.from_values(self._values)
         try:
             # Built now, not at the first request: that request should not pay for it,
@@ -220,7 +221,9 @@ class PlannerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         config = PlannerConfig.from_values(merged)
         self._pending_planner = None
-        if config != self._config:
+        if config != self._config and not config.needs_rebuild(self._config):
+            self._pending_planner = (config, None, None)  # new limits for the same planner
+        elif config != self._config:
             try:
                 self._pending_planner = (config, *config.build())
             except Exception as exc:  # noqa: BLE001 - InvalidRequest, or out of memory
@@ -231,11 +234,23 @@ class PlannerNode(Node):
         with self._values_lock:
             self._values.update({p.name: p.value for p in params if p.name in SPECS})
         pending, self._pending_planner = self._pending_planner, None
-        if pending is not None:
+        if pending is not None and pending[2] is None:
+            with self._planner_lock:  # waits for a solve in progress
+                self._set_limits(pending[0])
+        elif pending is not None:
             config, system, planner = pending
             with self._planner_lock:  # waits for a solve in progress
                 self._config, self._system, self._planner = config, system, planner
+            self._builds += 1
             self.get_logger().info(f"parameters changed; planner rebuilt ({config})")
+
+    def _set_limits(self, config: PlannerConfig) -> None:
+        """The planner takes ``config``'s limits in place (planner lock held); only an
+        IPOPT fallback whose tolerance or iteration limit changed is built again."""
+        self._planner.set_limits(**config.limits())
+        self._config = config
+        self._planner.warm_up()
+        self.get_logger().info(f"parameters changed; planner kept, limits now {config.limits()}")
 
     def _log_dir(self, values: dict | None = None) -> Path:
         return Path(os.path.abspath(os.path.expanduser((values or self._values)["log_dir"])))
@@ -243,10 +258,13 @@ class PlannerNode(Node):
     def _current_planner(self, values: dict):
         """(system, planner) for ``values``; rebuilt only when its configuration changed."""
         config = PlannerConfig.from_values(values)
-        if config != self._config:
+        if config != self._config and not config.needs_rebuild(self._config):
+            self._set_limits(config)
+        elif config != self._config:
             self.get_logger().info(f"parameters changed; rebuilding the planner ({config})")
             self._system, self._planner = config.build()
             self._config = config
+            self._builds += 1
         return self._system, self._planner
 
     # ------------------------------------------------------------------ callbacks
@@ -286,7 +304,7 @@ class PlannerNode(Node):
             odom_during_plan = self._odom_count - odom_count
         outcome.values.update(
             request_id=request_id, mcap_file=str(log_path), log_error="",
-            odometry_during_plan=odom_during_plan,
+            odometry_during_plan=odom_during_plan, planner_builds=self._builds,
         )
         callback_ms = (time.time_ns() - received_ns) * 1e-6
         sent = threading.Event()

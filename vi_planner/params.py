@@ -20,7 +20,7 @@ from typing import Any, Iterable, Mapping
 
 from vi_planner.conversions import HORIZON_RANGE
 from vi_planner.core import get_system, list_systems
-from vi_planner.core.solver import METHODS, MIN_STEPS
+from vi_planner.core.solver import LIMITS, METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
 
 NODE_NAME = "vi_planner"
@@ -264,6 +264,17 @@ class PlannerConfig:
                 "method": str(values.get("method", "auto")),
             },
         )
+
+    def limits(self) -> dict:
+        """The options a built planner takes without a rebuild (``Planner.set_limits``)."""
+        return {k: v for k, v in self.options.items() if k in LIMITS}
+
+    def needs_rebuild(self, other: "PlannerConfig") -> bool:
+        """True if a planner built for ``other`` cannot serve this configuration by
+        :meth:`limits` alone (system, its parameters, steps or another option differ)."""
+        def fixed(c):
+            return (c.system, c.system_params, c.steps, {k: v for k, v in c.options.items() if k not in LIMITS})
+        return fixed(self) != fixed(other)
 
     def build(self):
         """(system, planner) for this configuration; the expensive step, done once."""

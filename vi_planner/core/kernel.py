@@ -524,7 +524,9 @@ class NewtonKernel:
         S, n, m, B = p._S, p._n, p._m, p._copies
         Sc = p._chain_stages
         n3 = 3 * n
-        self.lib, self.planner = lib, p
+        # (No reference back to the planner, which holds this kernel: without a cycle a
+        # planner is freed as soon as it is dropped, not at the next full collection.)
+        self.lib = lib
         keep = []  # every array the C side points at
 
         def arr(a, dtype=np.float64):
@@ -605,7 +607,7 @@ class NewtonKernel:
     def run(self, ctx, X, nu, max_iter, local, lu):
         """Newton from (X, nu) for ``ctx``: (code, X, nu, it, iterations, simplified,
         LU factors of the last unmodified KKT matrix or None, (stat, cres))."""
-        p = self.planner
+        p = ctx.p
         p._stage_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
@@ -639,7 +641,7 @@ class NewtonKernel:
     def project(self, ctx, X, max_iter, tol, reg):
         """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of
         the last factorisation or None)."""
-        p = self.planner
+        p = ctx.p
         p._stage1_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)
         if X.shape != (self._nx,):

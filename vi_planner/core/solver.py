@@ -129,7 +129,8 @@ def _amax(a) -> float:
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """Solver options; fixed when a :class:`Planner` is built.
+    """Solver options; fixed when a :class:`Planner` is built, except the ``LIMITS``
+    (see :meth:`Planner.set_limits`).
 
     ``tolerance``: both the relative stationarity residual and the constraint residual
     (velocity units) must fall below it.  ``time_limit`` is wall-clock seconds per solve
@@ -174,6 +175,20 @@ class PlannerOptions:
         return self
 
 
+#: The options :meth:`Planner.set_limits` changes without a rebuild.
+LIMITS = ("tolerance", "max_iterations", "time_limit")
+
+
+def _coarse_options(options: PlannerOptions) -> PlannerOptions:
+    """The coarse planner's options: Newton alone, no limit of its own, converged only
+    as far as a start needs."""
+    return replace(options, method="newton", time_limit=None, tolerance=max(options.tolerance, COARSE_TOLERANCE))
+
+
+def _sequence_options(options: PlannerOptions) -> PlannerOptions:
+    return replace(options, method="newton")
+
+
 def _finite_positive(field: str, value) -> float:
     try:
         x = float(value)
@@ -193,7 +208,7 @@ def _positive_int(field: str, value) -> int:
 class _Deadline(ca.Callback):
     """IPOPT iteration callback that requests a stop once a wall-clock deadline passed.
 
-    IPOPT's own max_wall_time is fixed when the solver is built; this one is set per call.
+    IPOPT's own max_wall_time would be fixed when the solver is built; this one is set per call.
     """
 
     def __init__(self, nx: int, ng: int, np_: int):
@@ -455,6 +470,7 @@ class Planner:
         bump = np.sin(np.pi * tt) ** 2
         self._bumps = np.stack([bump, bump * np.cos(np.pi * tt)], axis=1)[:, np.arange(n) % 2]
         self._ipopt = None
+        self._ipopt_key = None  # (tolerance, max_iterations) the IPOPT solver was built with
         self._kernel = None  # the compiled Newton loop, False when there is none
         self._batch_planner = None
         self._coarse = None
@@ -478,24 +494,38 @@ class Planner:
             self._kernel = _kernel.NewtonKernel(self, lib) if lib is not None and lib.newton else False
         return self._kernel or None
 
+    def set_limits(self, **limits) -> None:
+        """Change options that are only numbers read at each solve (see ``LIMITS``:
+        tolerance, max_iterations, time_limit) without a rebuild.  The planners a solve
+        uses inside (coarse start, grid sequencing, batched multistart) follow; the IPOPT
+        fallback, whose tolerance and iteration limit are fixed when it is built, is
+        rebuilt at its next use (or :meth:`warm_up`) when one of those changed."""
+        unknown = sorted(set(limits) - set(LIMITS))
+        if unknown:
+            raise InvalidRequest(unknown[0], f"not a limit that can change without a rebuild; those are {LIMITS}")
+        self._set_options(replace(self.options, **limits).validated())
+
+    def _set_options(self, options: PlannerOptions) -> None:
+        self.options = options
+        for sub, derive in ((self._coarse, _coarse_options), (self._sequence, _sequence_options),
+                            (self._batch_planner, lambda o: o)):
+            if sub is not None:
+                sub._set_options(derive(options))
+
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
         planner of the coarse-to-fine start, the compiled Newton loop (compiling it when
         the cache has none, ~0.5 s) and (``ipopt=True``) the IPOPT fallback."""
         self._newton_kernel()
         if self.steps > 2 * COARSE_STEPS and self._coarse is None:
-            self._coarse = Planner(
-                self.system, COARSE_STEPS,
-                replace(self.options, method="newton", time_limit=None,
-                        tolerance=max(self.options.tolerance, COARSE_TOLERANCE)),
-            )
+            self._coarse = Planner(self.system, COARSE_STEPS, _coarse_options(self.options))
         if self.options.method in ("auto", "newton"):
             batch = (self._coarse if self._coarse is not None else self)._batch()
             batch._newton_kernel()
             if self._coarse is not None:
                 self._coarse._newton_kernel()
         if self.steps >= 4 * SEQUENCE_STEPS and self._sequence is None:
-            self._sequence = Planner(self.system, SEQUENCE_STEPS, replace(self.options, method="newton"))
+            self._sequence = Planner(self.system, SEQUENCE_STEPS, _sequence_options(self.options))
             self._sequence.warm_up(ipopt=False)
         if ipopt and self.options.method in ("auto", "ipopt"):
             self._ipopt_solver()
@@ -933,8 +963,11 @@ class Planner:
 
     # ------------------------------------------------------------------ IPOPT
     def _ipopt_solver(self):
-        if self._ipopt is not None:
+        key = (self.options.tolerance, self.options.max_iterations)
+        if self._ipopt is not None and self._ipopt_key == key:
             return self._ipopt
+        self._ipopt = self._deadline_cb = None  # (the old solver is freed before the new one is built)
+        self._ipopt_key = key
         s, N, S = self.system, self.steps, self._S
         n, k = s.n, s.n_controls
         X = ca.MX.sym("X", n * (N - 3))
@@ -962,8 +995,8 @@ class Planner:
             "iteration_callback": self._deadline_cb,
             "error_on_fail": False,
         }
-        if self.options.time_limit is not None:
-            opts["ipopt.max_wall_time"] = float(self.options.time_limit)
+        # (No ipopt.max_wall_time: it would fix the time limit at build; the deadline
+        # callback stops IPOPT at each call's own deadline instead.)
         self._ipopt = ca.nlpsol("vi_planner_ipopt", "ipopt", nlp, opts)
         return self._ipopt
 

@@ -1,0 +1,100 @@
+"""The planner's limits and what it can and cannot reach: limits changed without a
+rebuild, a dropped planner freed at once, the round-off floor of large grids, the
+supported size of a manoeuvre, and the words of the messages about them."""
+import gc
+import weakref
+
+import numpy as np
+import pytest
+
+from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
+
+
+def bs(*q):
+    return BoundaryState(np.array(q, float))
+
+
+PARKING = (bs(0.0, 0.0, 0.0), bs(0.0, 0.5, 0.0), 3.0)  # unicycle: the multistart's coarse start
+
+
+# ------------------------------------------------------------------ limits without a rebuild
+
+
+def test_a_dropped_planner_is_freed_without_the_garbage_collector():
+    """Nothing keeps a planner alive in a reference cycle (its compiled loop, sub-planners,
+    IPOPT solver and callback): dropping the last reference frees it, and with it the
+    CasADi functions and buffers the collector does not see (a node that rebuilds its
+    planner would otherwise grow until the next full collection)."""
+    gc.collect()
+    gc.disable()
+    try:
+        planner = Planner(get_system("unicycle"), 500)
+        planner.warm_up()
+        assert planner.solve(*PARKING).success
+        assert planner.solve(bs(0, 0, 0), bs(1.0, 0.5, 0.3), 3.0).success
+        assert planner._kernel is not None and planner._ipopt is not None and planner._sequence is not None
+        ref = weakref.ref(planner)
+        del planner
+        assert ref() is None, [type(r).__name__ for r in gc.get_referrers(ref())]
+    finally:
+        gc.enable()
+
+
+def same_result(a, b):
+    assert (a.status, a.method, a.iterations, a.message) == (b.status, b.method, b.iterations, b.message)
+    if b.q is not None:
+        np.testing.assert_array_equal(a.q, b.q)
+
+
+@pytest.mark.parametrize("limits, request_", [
+    ({"max_iterations": 1}, PARKING),
+    ({"max_iterations": 3, "tolerance": 1e-4}, PARKING),
+    ({"tolerance": 1e-5}, (bs(0, 0, 0), bs(1.0, 0.5, 0.3), 3.0)),
+    ({"time_limit": 1e-9}, PARKING),
+])
+def test_new_limits_act_as_a_planner_built_with_them(limits, request_):
+    """set_limits changes the planner (and the coarse planner and batch it uses inside) in
+    place: it then answers as a planner built with those options does."""
+    system = get_system("unicycle")
+    kept = Planner(system, 100)
+    kept.warm_up()
+    kernel, coarse = kept._kernel, kept._coarse
+    kept.set_limits(**limits)
+    fresh = Planner(system, 100, PlannerOptions(**limits))
+    same_result(kept.solve(*request_, warm_start=False), fresh.solve(*request_, warm_start=False))
+    assert kept._kernel is kernel and kept._coarse is coarse  # nothing was rebuilt
+    assert kept._coarse.options.time_limit is None
+    if "tolerance" in limits:
+        assert kept._coarse.options.tolerance == max(limits["tolerance"], 1e-6)
+
+
+def test_the_ipopt_fallback_follows_the_limits():
+    """IPOPT's tolerance and iteration limit are fixed when it is built: a change of
+    either builds it again (the old one freed), a change of the time limit does not
+    (the deadline callback stops it at each call's own deadline)."""
+    planner = Planner(get_system("unicycle"), 50, PlannerOptions(method="ipopt"))
+    first = planner._ipopt_solver()
+    planner.set_limits(time_limit=0.5)
+    assert planner._ipopt_solver() is first
+    old = weakref.ref(first)
+    del first
+    planner.set_limits(max_iterations=2)
+    solver = planner._ipopt_solver()
+    assert old() is None
+    res = planner.solve(*PARKING)
+    assert res.status == "max iterations" and res.stats["ipopt_status"] == "Maximum_Iterations_Exceeded", res.message
+    planner.set_limits(max_iterations=100, tolerance=1e-6)
+    res = planner.solve(*PARKING)
+    assert res.success, res.message
+    assert max(res.stationarity_residual, res.constraint_residual) <= 1e-6
+
+
+def test_set_limits_refuses_other_options_and_bad_values():
+    planner = Planner(get_system("particle"), 20)
+    with pytest.raises(InvalidRequest) as err:
+        planner.set_limits(steps=30)
+    assert err.value.field == "steps"
+    with pytest.raises(InvalidRequest) as err:
+        planner.set_limits(tolerance=-1.0)
+    assert err.value.field == "options.tolerance"
+    assert planner.options.tolerance == 1e-8  # unchanged
