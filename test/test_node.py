@@ -527,6 +527,9 @@ def start_and_wait_for_exit(tmp_path, name, params):
     ({"horizn": 2.0}, "parameter 'horizn': unknown parameter; did you mean 'horizon'?"),
     ({"frame_id": 3}, "parameter 'frame_id': must be a string, got int 3"),
     ({"unicycle.m": 0.0}, "parameter 'unicycle.m': must be in [1e-06, 1e+06], got 0.0"),
+    ({"odom_topic": "1bad"}, "parameter 'odom_topic': Invalid topic name: topic name token must not start "
+                             "with a number ('1bad')"),
+    ({"use_sim_time": "maybe"}, "parameter 'use_sim_time': must be of type bool, got string 'maybe'"),
 ])
 def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason):
     code, out, lines = start_and_wait_for_exit(tmp_path, "/bad", params)

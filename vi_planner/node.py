@@ -27,6 +27,7 @@ import datetime as dt
 import functools
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -43,7 +44,11 @@ from nav_msgs.msg import Path as PathMsg
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    NameValidationException,
+)
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -100,9 +105,23 @@ class StartupError(Exception):
     """Bad start-up configuration; ``str()`` is the one-line reason."""
 
 
+def _rclpy_refusal(exc: Exception) -> str:
+    """One line for a parameter value rclpy itself refused (its own parameters, such as
+    use_sim_time, are declared by the Node constructor)."""
+    text = " ".join(str(exc).split())
+    typed = re.fullmatch(r"Trying to set parameter '(.+?)' to '(.*)' of type '(\w+)', expecting type '(\w+)': .*", text)
+    if typed:
+        name, value, got, expected = typed.groups()
+        return f"parameter '{name}': must be of type {expected.lower()}, got {got.lower()} {value!r}"
+    return text
+
+
 class PlannerNode(Node):
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        try:
+            super().__init__(NODE_NAME, **kwargs)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise StartupError(_rclpy_refusal(exc)) from None
         self._values = self._declare_parameters()
         self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -132,10 +151,16 @@ class PlannerNode(Node):
         self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", LATCHED)
         # Best effort matches both reliable and best-effort odometry publishers, and only
         # the latest message matters.
-        self._odom_sub = self.create_subscription(
-            Odometry, self._values["odom_topic"], self._on_odometry, qos_profile_sensor_data,
-            callback_group=MutuallyExclusiveCallbackGroup(),
-        )
+        try:
+            self._odom_sub = self.create_subscription(
+                Odometry, self._values["odom_topic"], self._on_odometry, qos_profile_sensor_data,
+                callback_group=MutuallyExclusiveCallbackGroup(),
+            )
+        except NameValidationException as exc:
+            reason = str(exc).splitlines()[0].rstrip(":")
+            raise StartupError(
+                f"parameter 'odom_topic': {reason} ({self._values['odom_topic']!r}); give a ROS topic "
+                "name such as 'odom' or '/robot/odom'") from None
         self._service = self.create_service(
             GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup(),
             qos_profile=SERVICE_QOS,
