@@ -79,8 +79,7 @@ def test_the_ipopt_fallback_follows_the_limits():
     old = weakref.ref(first)
     del first
     planner.set_limits(max_iterations=2)
-    solver = planner._ipopt_solver()
-    assert old() is None
+    assert planner._ipopt_solver() is not None and old() is None
     res = planner.solve(*PARKING)
     assert res.status == "max iterations" and res.stats["ipopt_status"] == "Maximum_Iterations_Exceeded", res.message
     planner.set_limits(max_iterations=100, tolerance=1e-6)
@@ -98,3 +97,35 @@ def test_set_limits_refuses_other_options_and_bad_values():
         planner.set_limits(tolerance=-1.0)
     assert err.value.field == "options.tolerance"
     assert planner.options.tolerance == 1e-8  # unchanged
+
+
+# ------------------------------------------------------------------ the round-off floor
+
+
+@pytest.mark.parametrize("steps, tolerance", [(7000, 1e-8), (1000, 1e-12)])
+def test_a_tolerance_below_the_round_off_floor_converges_to_the_floor(steps, tolerance):
+    """The stationarity residual cannot fall below the rounding error of its own terms,
+    which grows like N^2 (~1.3e-8 reached at 7000 steps): a tolerance below it is met as
+    far as double precision allows, at once, and the message says so; with both loops.
+    The plan is the one a reachable tolerance gives."""
+    from test_kernel import both_loops
+
+    system = get_system("particle")
+    request = (bs(0, 0, 0), bs(1.0, 0.5, 0.8), 2.0)
+
+    def run():
+        planner = Planner(system, steps, PlannerOptions(tolerance=tolerance, max_steps=10000, time_limit=120.0))
+        return planner.solve(*request)
+
+    compiled, numpy_loop = both_loops(run)
+    reachable = Planner(system, steps, PlannerOptions(tolerance=1e-6, max_steps=10000)).solve(*request)
+    assert reachable.success and "round-off" not in reachable.message, reachable.message
+    for res in (compiled, numpy_loop):
+        assert res.success, res.message
+        assert res.iterations <= 15, res.message
+        assert "converged to the round-off floor, not to tolerance" in res.message
+        floor = res.stats["roundoff_floor"]
+        assert tolerance < res.stationarity_residual <= floor["stationarity"]
+        np.testing.assert_allclose(res.q, reachable.q, atol=1e-6)
+    assert compiled.message == numpy_loop.message
+    np.testing.assert_allclose(compiled.q, numpy_loop.q, rtol=0, atol=1e-12)

@@ -69,7 +69,7 @@ typedef struct {
     dgbtrs_t dgbtrs;
     dpbtrf_t dpbtrf;
     dgbtrf_t dgbtrf;
-    double *F, *Ft, *G0, *cvec, *d, *qbase, *qwork, *Xt, *nut;
+    double *F, *Ft, *G0, *cvec, *d, *qbase, *qwork, *Xt, *nut, *ferr;
 } Problem;
 
 /* One projection (see _Solve.project). */
@@ -93,6 +93,7 @@ typedef struct {
     /* outputs */
     int64_t status, it, iterations, simplified, last_lu;
     double stat, cres;
+    double floor_stat, floor_cres; /* NAN unless the convergence was accepted at the floor */
 } Call;
 
 enum { SOLVED = 0, SADDLE = 1, STALLED = 2, MAX_ITERATIONS = 3, TIME_LIMIT = 4,
@@ -178,6 +179,54 @@ static void measures(const Problem *p, const double *F, const double *G0, double
     } else {
         *cres = 0.0;
     }
+}
+
+/* _Solve.roundoff_floor: the residuals that rounding alone can leave at the last
+   evaluation (relative error eps in each stage input z: eps |H| |z| in the gradient,
+   eps |J| |z| in the constraints). */
+static void roundoff_floor(const Problem *p, const double *F, const double *G0, double h,
+                           double *fs, double *fc) {
+    const double eps = 2.220446049250313e-16;
+    int64_t n3 = p->n3, m = p->m;
+    memset(p->ferr, 0, sizeof(double) * p->nvar);
+    for (int64_t i = 0; i < p->ng; i++) {
+        int64_t sa = p->g_src[i], s = sa / n3, a = sa % n3;
+        const double *H = p->H + (s * n3 + a) * n3, *z = p->z + s * n3;
+        double e = 0.0;
+        for (int64_t b = 0; b < n3; b++) e += fabs(H[b]) * fabs(z[b]);
+        p->ferr[p->g_dst[i]] += e;
+    }
+    double a0 = amax(G0, p->nq), a1 = 0.0, ae = 0.0;
+    for (int64_t k = 0; k < p->nq; k++) {
+        double v = fabs(F[p->free_q[k]] - G0[k]), w = fabs(p->ferr[p->free_q[k]]);
+        if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
+        if (isnan(w) || isnan(ae)) ae = NAN; else if (w > ae) ae = w;
+    }
+    *fs = eps * ae / pymax(pymax(a0, a1), h * h);
+    double ce = 0.0;
+    for (int64_t j = 0; j < p->nc; j++) {
+        int64_t sr = p->c_src[j], s = sr / m, r = sr % m;
+        const double *z = p->z + s * n3;
+        double e = 0.0;
+        for (int64_t b = 0; b < n3; b++) e += fabs(p->J[(s * n3 + b) * m + r]) * fabs(z[b]);
+        if (isnan(e) || isnan(ce)) ce = NAN; else if (e > ce) ce = e;
+    }
+    *fc = m ? eps * ce / h : 0.0;
+}
+
+/* _Solve.converged: below the tolerance, or below the round-off floor where that is
+   higher (then floor_stat, floor_cres say so). */
+static int converged(const Problem *p, Call *call, const double *F, double stat, double cres) {
+    double tol = call->tol, fs, fc;
+    call->floor_stat = call->floor_cres = NAN;
+    if (stat <= tol && cres <= tol) return 1;
+    roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
+    if (stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
+        call->floor_stat = fs;
+        call->floor_cres = fc;
+        return 1;
+    }
+    return 0;
 }
 
 /* The shift delta of the inertia test (see _Solve.convexified_hessian); -1 for none. */
@@ -317,7 +366,7 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
         call->stat = stat;
         call->cres = cres;
         call->it = it;
-        if (stat <= tol && cres <= tol) {
+        if (converged(p, call, F, stat, cres)) {
             if (convexified_hessian(p, 0.0, 1) == 0.0) {
                 call->last_lu = last_lu;
                 return call->status = SOLVED;
@@ -419,7 +468,7 @@ _PROBLEM_FIELDS = (
     + [("nA", _I64)] + [(k, _PTR) for k in ("A_src", "A_lin1", "A_lin2", "diag_nu")]
     + [("nHq", _I64)] + [(k, _PTR) for k in ("Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band")]
     + [(k, _PTR) for k in ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")]
-    + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut")]
+    + [(k, _PTR) for k in ("F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut", "ferr")]
 )
 
 
@@ -432,7 +481,7 @@ class _Call(ctypes.Structure):
         ("h", _F64), ("tol", _F64), ("deadline", _F64), ("max_iter", _I64), ("local", _I64),
         ("lu_in", _PTR), ("piv_in", _PTR), ("lu", _PTR * 2), ("piv", _PTR * 2),
         ("status", _I64), ("it", _I64), ("iterations", _I64), ("simplified", _I64), ("last_lu", _I64),
-        ("stat", _F64), ("cres", _F64),
+        ("stat", _F64), ("cres", _F64), ("floor_stat", _F64), ("floor_cres", _F64),
     ]
 
 
@@ -562,7 +611,7 @@ class NewtonKernel:
         self.G0, self.d = arr(np.zeros(p._nq)), arr(np.zeros(p._nvar))
         work = {k: arr(np.zeros(sz)) for k, sz in (
             ("cvec", max(nnu, 1)), ("qbase", rows_q * p._nq), ("qwork", rows_q * p._nq),
-            ("Xt", nx), ("nut", max(nnu, 1)))}
+            ("Xt", nx), ("nut", max(nnu, 1)), ("ferr", p._nvar))}
         shared = dict(
             nx=nx, nnu=nnu, nvar=p._nvar, nq=p._nq, bw=p._bw, ab_rows=p._ab_rows, bwq=p._bwq, n3=n3, m=m,
             zx0=_ptr(zx0), zx1=_ptr(zx1), zx2=_ptr(zx2), nu_dst=_ptr(nu_dst) if nu_dst is not None else None,
@@ -606,7 +655,8 @@ class NewtonKernel:
 
     def run(self, ctx, X, nu, max_iter, local, lu):
         """Newton from (X, nu) for ``ctx``: (code, X, nu, it, iterations, simplified,
-        LU factors of the last unmodified KKT matrix or None, (stat, cres))."""
+        LU factors of the last unmodified KKT matrix or None, (stat, cres), the round-off
+        floors a convergence was accepted at or None)."""
         p = ctx.p
         p._stage_eval.prepare(ctx)
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
@@ -636,7 +686,9 @@ class NewtonKernel:
             band, piv = lus[call.last_lu]
             factors = (band, piv - 1)  # (scipy's 0-based pivots)
         simplified = None if call.simplified < 0 else bool(call.simplified)
-        return call.status, X, nu, call.it, call.iterations, simplified, factors, (call.stat, call.cres)
+        floor = None if np.isnan(call.floor_stat) else (call.floor_stat, call.floor_cres)
+        return (call.status, X, nu, call.it, call.iterations, simplified, factors, (call.stat, call.cres),
+                floor if call.status == SOLVED else None)
 
     def project(self, ctx, X, max_iter, tol, reg):
         """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of

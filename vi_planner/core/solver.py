@@ -942,6 +942,8 @@ class Planner:
             if ok
             else _failure_message(status, self.options, stats, stat, cres)
         )
+        if ok and ctx.floor is not None:
+            msg += _floor_note(ctx.floor, stat, cres, self.options.tolerance, self.steps, stats)
         return PlanResult(
             success=ok,
             status=status,
@@ -999,6 +1001,22 @@ class Planner:
         # callback stops IPOPT at each call's own deadline instead.)
         self._ipopt = ca.nlpsol("vi_planner_ipopt", "ipopt", nlp, opts)
         return self._ipopt
+
+
+def _floor_note(floor, stat, cres, tol, steps, stats) -> str:
+    """What a plan converged to its round-off floor instead of the tolerance says."""
+    stats["roundoff_floor"] = {"stationarity": floor[0], "constraints": floor[1]}
+    return (f"; converged to the round-off floor, not to tolerance {tol:g}: residuals stationarity "
+            f"{stat:.3g}, constraints {cres:.3g}, where rounding alone leaves up to {floor[0]:.2g} and "
+            f"{floor[1]:.2g} with {steps} steps (from tolerance {_above(max(floor), tol)} on, the tolerance applies as it is)")
+
+
+def _above(x: float, ref: float) -> str:
+    """x rounded up to one significant digit (a tolerance to suggest)."""
+    if not x > 0 or not math.isfinite(x):
+        return f"{x:g}"
+    e = math.floor(math.log10(x))
+    return f"{math.ceil(x / 10**e) * 10**e:.0e}".replace("e-0", "e-").replace("e+0", "e+")
 
 
 def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str:
@@ -1059,6 +1077,7 @@ class _Solve:
         self.final_ev = None  # (X, evaluation, its measures) of a converged Newton solve
         self.final_lu = None  # LU factors of its last (unmodified) KKT matrix
         self.simplified_first_step = False  # Newton's first step reused given factors
+        self.floor = None  # (stationarity, constraints) floors a convergence was accepted at
         self.degenerate = False  # the plain interpolation could not be projected
 
     def expired(self) -> bool:
@@ -1116,6 +1135,41 @@ class _Solve:
         stat = _amax(fq) / scale
         cres = _amax(self.constraints(ev)) / self.h if p._m else 0.0
         return stat, cres
+
+    def roundoff_floor(self, ev, F=None, G0=None):
+        """(stationarity, constraint) residuals that rounding alone can leave at the
+        evaluation ``ev`` (the last one made): each stage's inputs z carry a relative
+        error eps, which moves the stage gradient by up to eps |H| |z| and the constraints
+        by eps |J| |z|; summed into the residual like the terms themselves and measured
+        like :meth:`measures`.  The floor grows like N^2 (stationarity) and with the size
+        of the coordinates: at 100 steps ~1e-11, at 7000 steps ~6e-8 for the particle (the
+        residuals reached are 5-8x below the estimate)."""
+        p = self.p
+        eps = np.finfo(float).eps
+        F = self.residual(ev) if F is None else F
+        g0 = self.objective_gradient(ev) if G0 is None else G0
+        z = np.abs(p._stage_eval.z)
+        g_err = np.einsum("sab,sb->sa", np.abs(ev["H"]), z)
+        F_err = np.bincount(p._gz_m, weights=g_err[p._mg], minlength=p._nvar)
+        scale = max(_amax(g0), _amax(F[p._free_q] - g0), self.h * self.h)
+        stat = float(eps * _amax(F_err[p._free_q]) / scale)
+        if not p._m:
+            return stat, 0.0
+        c_err = np.einsum("srb,sb->sr", np.abs(ev["J"]), z)
+        return stat, float(eps * _amax(c_err if p._all_active else c_err[p._mc]) / self.h)
+
+    def converged(self, ev, stat, cres, F=None, G0=None) -> bool:
+        """Both residuals below the tolerance, or, where rounding leaves more than the
+        tolerance, below that round-off floor (``self.floor`` then says which)."""
+        tol = self.p.options.tolerance
+        self.floor = None
+        if stat <= tol and cres <= tol:
+            return True
+        fs, fc = self.roundoff_floor(ev, F, G0)
+        if stat <= max(tol, fs) and cres <= max(tol, fc):
+            self.floor = (fs, fc)
+            return True
+        return False
 
     def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
         """Banded KKT matrix of H + delta_q S (S the smoothing metric); ``hessian=False``
@@ -1332,7 +1386,7 @@ class _Solve:
         for it in range(max_iter + 1):
             G0 = self.objective_gradient(ev)
             stat, cres = self.measures(ev, F, G0)
-            if stat <= tol and cres <= tol:
+            if self.converged(ev, stat, cres, F, G0):
                 # Second-order check: a KKT point whose reduced Hessian is not positive
                 # definite is a saddle of the action, not an optimal plan.
                 if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
@@ -1407,7 +1461,7 @@ class _Solve:
     def _newton_compiled(self, kernel, X, nu, max_iter, local, lu):
         """:meth:`newton` by the compiled loop (:mod:`.kernel`): the same steps, results
         and side effects (iterations, notes, final evaluation and factors)."""
-        code, X, nu, it, iterations, simplified, factors, (stat, cres) = kernel.run(
+        code, X, nu, it, iterations, simplified, factors, (stat, cres), self.floor = kernel.run(
             self, X, nu, max_iter, local, lu)
         self.iterations += iterations
         if simplified is not None:  # (a first step was taken with the given factors or not)
@@ -1446,15 +1500,16 @@ class _Solve:
         ret = st.get("return_status", "unknown")
         ev = self.evaluate(X, nu)
         stat, cres = self.measures(ev)
-        tol = p.options.tolerance
-        if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not (stat <= tol and cres <= tol):
+        done = self.converged(ev, stat, cres)
+        if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not done:
             # IPOPT's tolerance applies to its own scaling of the problem; a few Newton
             # steps from its point bring our residuals below ours (quadratic convergence).
             pst, Xn, nun, _ = self.newton(X, nu, 5)
             if pst == SOLVED:
                 X, nu = Xn, nun
                 _, ev, (stat, cres) = self.final_ev
-        if stat <= tol and cres <= tol:
+                done = True
+        if done:
             status = SOLVED
         elif ret in ("User_Requested_Stop", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
             status = TIME_LIMIT
