@@ -129,3 +129,48 @@ def test_a_tolerance_below_the_round_off_floor_converges_to_the_floor(steps, tol
         np.testing.assert_allclose(res.q, reachable.q, atol=1e-6)
     assert compiled.message == numpy_loop.message
     np.testing.assert_allclose(compiled.q, numpy_loop.q, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ the size of a manoeuvre
+
+
+@pytest.mark.parametrize("goal, field", [
+    ((0.0, 1e-6, 0.0), "goal.q"),  # sideways: failed, or stalled with half of it as residual
+    ((0.0, 1e-5, 0.0), "goal.q"),  # sideways: failed "Infeasible_Problem_Detected"
+    ((1e-8, 0.0, 0.0), "goal.q"),  # ahead: the initial guess was accepted as the plan
+    ((0.0, 0.0, 1e-6), "goal.q"),  # a turn in place, the same
+])
+def test_a_manoeuvre_below_the_supported_size_is_refused(goal, field):
+    planner = Planner(get_system("unicycle"), 100)
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(bs(0, 0, 0), bs(*goal), 2.0)
+    assert err.value.field == field
+    assert "below the supported 0.001 (m or rad)" in str(err.value)
+
+
+def test_a_tiny_start_velocity_is_refused_naming_it():
+    planner = Planner(get_system("unicycle"), 100)
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(BoundaryState(np.zeros(3), np.array([1e-5, 0.0, 0.0])), bs(0, 0, 0), 2.0)
+    assert err.value.field == "start.v"
+
+
+@pytest.mark.parametrize("system", ["unicycle", "bicycle", "particle"])
+def test_the_smallest_supported_sideways_manoeuvre_is_planned(system):
+    s = get_system(system)
+    goal = np.zeros(s.n)
+    goal[1 if system != "particle" else 2] = 1e-3  # the direction the constraints forbid
+    res = Planner(s, 100).solve(BoundaryState(np.zeros(s.n)), BoundaryState(goal), 2.0)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.path_q[-1], goal, rtol=0, atol=1e-12)
+
+
+def test_a_distant_goal_ahead_is_the_near_plan_scaled():
+    """Straight ahead from rest to rest the unicycle's problem is linear-quadratic in x:
+    the plan to 1e4 m is the plan to 1 m times 1e4, its cost 1e8 times."""
+    planner = Planner(get_system("unicycle"), 100)
+    near = planner.solve(bs(0, 0, 0), bs(1.0, 0, 0), 2.0, warm_start=False)
+    far = planner.solve(bs(0, 0, 0), bs(1e4, 0, 0), 2.0, warm_start=False)
+    assert near.success and far.success, far.message
+    np.testing.assert_allclose(far.q, 1e4 * near.q, rtol=0, atol=1e-12 * 1e4 * 10)
+    assert far.cost == pytest.approx(1e8 * near.cost, rel=1e-9)

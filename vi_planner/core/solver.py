@@ -54,6 +54,11 @@ from .system import MechanicalSystem
 BOUNDARY_FORMS = ("centred", "forward")
 METHODS = ("auto", "newton", "ipopt")
 MIN_STEPS = 5
+#: The smallest manoeuvre planned (coordinate units, m or rad): below it the residuals'
+#: absolute parts (the constraint residual in velocity units, the stationarity scale's
+#: floor h^2) no longer resolve the plan: moves of 1e-5 sideways failed, and a 1e-8 m
+#: move was accepted as its initial guess.  Size 0 (stay put) is planned.
+MIN_MANOEUVRE = 1e-3
 #: Steps of the coarse problem that seeds hard cold starts, and the Newton iterations a
 #: direct cold start gets before the coarse-to-fine start takes over.
 COARSE_STEPS = 16
@@ -187,6 +192,20 @@ def _coarse_options(options: PlannerOptions) -> PlannerOptions:
 
 def _sequence_options(options: PlannerOptions) -> PlannerOptions:
     return replace(options, method="newton")
+
+
+def _check_manoeuvre(states, T) -> None:
+    """InvalidRequest unless the manoeuvre's size (the largest coordinate change, or
+    velocity x horizon) is 0 or at least MIN_MANOEUVRE."""
+    p0, v0, pT, vT = states
+    sizes = {"goal.q": _amax(pT - p0), "start.v": T * _amax(v0), "goal.v": T * _amax(vT)}
+    field, size = max(sizes.items(), key=lambda kv: kv[1])
+    if 0 < size < MIN_MANOEUVRE:
+        raise InvalidRequest(
+            field,
+            f"the manoeuvre is {size:.3g} (largest coordinate change, or velocity x horizon), below the "
+            f"supported {MIN_MANOEUVRE:g} (m or rad); give a goal at least {MIN_MANOEUVRE:g} away, or "
+            "the start itself to stay put")
 
 
 def _finite_positive(field: str, value) -> float:
@@ -560,6 +579,7 @@ class Planner:
             w = self._vector("weights", weights, size=s.n_controls, what="control weights")
             if np.any(w <= 0):
                 raise InvalidRequest("weights", f"control weights must be positive, got {w.tolist()}")
+        _check_manoeuvre(out, T)
         return out[0], out[1], out[2], out[3], T, w
 
     def _constraint_violation(self, q, v) -> float:
