@@ -396,3 +396,17 @@ def test_respond_turns_invalid_requests_into_failures(systems):
     out = cv.respond(planner, s, pose(frame="odom"), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert out.values["field"] == "start.header.frame_id" and len(planner.calls) == 1
     assert out.path.header.frame_id == "map" and cv.stamp_to_ns(out.path.header.stamp) == 5 * SEC
+
+
+def test_a_failure_message_names_its_status_once(systems):
+    """The core's "solver failed: ..." messages already begin with the status: the
+    node's message does not repeat it."""
+    from vi_planner.core import Planner, PlannerOptions
+
+    s = systems["bicycle"]
+    planner = Planner(s, 60, PlannerOptions(method="newton", max_iterations=1000, time_limit=600.0))
+    goal = pose(-0.3133, 0.8819, 0.0, -0.3586)  # needs the steering angle near pi/2
+    out = cv.respond(planner, s, pose(), goal, frame_id="map", horizon=3.0, now_ns=5 * SEC)
+    assert out.status == "solver failed"
+    assert out.message.startswith("solver failed: Newton converged neither"), out.message
+    assert out.message.count("solver failed") == 1, out.message

@@ -444,6 +444,15 @@ def test_unwritable_log_dir_does_not_stop_planning(planners, ros, tmp_path):
     assert reply.values["mcap_file"] == ""
     assert "cannot write run log" in reply.values["log_error"]
     assert "cannot write run log" in reply.status.message
+    # (Not just "File exists": which part of the path is a file.)
+    assert f"{blocker} is a file, not a directory; set log_dir to a directory" in reply.values["log_error"]
+
+
+def test_an_unknown_parameter_at_run_time_is_named_with_the_nearest_known_one(planners, ros):
+    name = planners["particle"][0].name
+    (ok, reason), = set_params(ros, name, horizn=3.0)
+    assert not ok
+    assert reason.startswith("parameter 'horizn': unknown parameter; did you mean 'horizon'? known: system, ")
 
 
 def test_run_log_read_back_with_mcap_and_rosbags(planners, ros):

@@ -615,7 +615,8 @@ def test_log_directory_that_cannot_be_written(ros, nodes, tmp_path):
     finally:
         assert set_params(ros, run.name, log_dir=str(run.log_dir)) == [(True, "")]
     assert reply.ok and len(reply.plan.poses) == 100  # planning went on
-    reason = rf"cannot write run log {re.escape(str(blocker))}/logs/{LOG_NAME}: Not a directory"
+    reason = (rf"cannot write run log {re.escape(str(blocker))}/logs/{LOG_NAME}: {re.escape(str(blocker))} is a "
+              r"file, not a directory; set log_dir to a directory")
     assert re.fullmatch(rf"solved in \d+ iterations \(.+\); cost \S+ \[{reason}\]", reply.status.message), \
         reply.status.message
     assert reply.values["mcap_file"] == "" and re.fullmatch(reason, reply.values["log_error"])
@@ -674,7 +675,8 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
                 # Newton's own failure (with the residuals, or why no start converged), then
                 # why the fallback did not run.
                 assert values["status"] == "solver failed", status.message
-                assert status.message.startswith("solver failed: solver failed"), status.message
+                assert status.message.startswith("solver failed: "), status.message
+                assert status.message.count("solver failed") == 1, status.message  # (the status once)
                 assert re.search(skipped, status.message), status.message
             log = mcap_log.read_run_log(values["mcap_file"])
             assert log.topic_ending("/path").message.poses == [] and log.topic_ending("/status").message.message == status.message
@@ -1006,7 +1008,8 @@ def test_solver_failure_reports_the_solvers_status_and_residuals(ros, failing, k
     result = planner.solve(request.start, request.goal, request.horizon, warm_start=False)
     v = reply.values
     assert not reply.ok and cv.status_level(reply.status) == 2
-    assert reply.status.message == f"{result.status}: {result.message}"
+    assert reply.status.message in (f"{result.status}: {result.message}", result.message)  # (the status once)
+    assert reply.status.message.startswith(f"{result.status}: ")
     if kind == "non-convergence":
         assert v["status"] == "max iterations" and "no convergence within 1 iterations" in reply.status.message
     else:

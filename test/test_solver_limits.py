@@ -131,6 +131,18 @@ def test_a_tolerance_below_the_round_off_floor_converges_to_the_floor(steps, tol
     np.testing.assert_allclose(compiled.q, numpy_loop.q, rtol=0, atol=1e-12)
 
 
+def test_a_floor_too_high_to_tell_a_minimum_is_not_accepted():
+    """A particle sent 2e4 m in 0.1 s: rounding leaves ~3.6e-5 of relative stationarity,
+    and IPOPT and Newton end at points 950 m apart whose residuals are both below it.
+    Such a floor (above 1e-6) is no convergence: the answer is a failure with IPOPT's
+    status and the residuals, not a plan."""
+    planner = Planner(get_system("particle"), 100, PlannerOptions(method="ipopt", tolerance=1e-12,
+                                                                  max_iterations=1000, time_limit=None))
+    res = planner.solve(bs(0, 0, 0), bs(6636.575710174066, 19724.738539297916, 2091.674723362768), 0.1)
+    assert not res.success and res.status == "solver failed", res.message
+    assert "round-off floor" not in res.message and "residuals reached" in res.message
+
+
 # ------------------------------------------------------------------ the size of a manoeuvre
 
 
@@ -174,3 +186,47 @@ def test_a_distant_goal_ahead_is_the_near_plan_scaled():
     assert near.success and far.success, far.message
     np.testing.assert_allclose(far.q, 1e4 * near.q, rtol=0, atol=1e-12 * 1e4 * 10)
     assert far.cost == pytest.approx(1e8 * near.cost, rel=1e-9)
+
+
+# ------------------------------------------------------------------ messages
+
+
+def test_the_iteration_limit_message_says_what_it_counts():
+    """max_iterations bounds each attempt; the iterations value counts them all (the
+    projection of the guess, the multistart's starts): the message says both."""
+    res = Planner(get_system("unicycle"), 100, PlannerOptions(max_iterations=1, method="newton")).solve(*PARKING)
+    assert res.status == "max iterations"
+    assert res.iterations > 1
+    assert (f"no convergence within 1 iterations per attempt (max_iterations bounds each Newton solve and "
+            f"IPOPT's; the {res.iterations} iterations reported also count") in res.message, res.message
+
+
+def test_a_magnitude_just_above_the_limit_prints_enough_digits():
+    with pytest.raises(InvalidRequest) as err:
+        Planner(get_system("particle"), 20).solve(bs(0, 0, 0), bs(1000001.0, 0, 0), 2.0)
+    assert str(err.value) == "goal.q: magnitude 1000001 exceeds the supported 1000000"
+
+
+def test_time_needed_and_left_are_told_apart():
+    from vi_planner.core.result import SOLVER_FAILED
+    from vi_planner.core.solver import _failure_message
+
+    msg = _failure_message(SOLVER_FAILED, PlannerOptions(time_limit=0.25),
+                           {"note": "x", "ipopt_skipped": {"needs_s": 0.2, "left_s": 0.1949}})
+    assert "about 0.2 s needed, 0.19 s of the time limit of 0.25 s left" in msg, msg
+    msg = _failure_message(SOLVER_FAILED, PlannerOptions(time_limit=0.25),
+                           {"note": "x", "ipopt_skipped": {"needs_s": 0.2, "left_s": 0.1999}})
+    assert "about 0.2 s needed, 0.1999 s of the time limit" in msg, msg
+
+
+def test_the_smallest_tolerance_gives_plans_at_the_floor_that_say_so():
+    """tolerance 1e-14 (the parameter's lower end) is below what 100 steps can reach:
+    every request then converges to the round-off floor (it failed before) and the plan
+    is the one a reachable tolerance gives."""
+    system = get_system("unicycle")
+    request = (bs(0, 0, 0), bs(1.0, 0.5, 0.8), 3.0)
+    tight = Planner(system, 100, PlannerOptions(tolerance=1e-14)).solve(*request)
+    loose = Planner(system, 100, PlannerOptions(tolerance=1e-10)).solve(*request)
+    assert tight.success and "converged to the round-off floor, not to tolerance 1e-14" in tight.message
+    assert loose.success and "round-off" not in loose.message
+    np.testing.assert_allclose(tight.q, loose.q, atol=1e-9)

@@ -555,8 +555,10 @@ def respond(
             controls=controls_message(system, result, frame_id, request.start_ns),
             request=request, result=result,
         )
+    # (The status once: the core's own "solver failed: ..." messages already begin with it.)
+    message = result.message if result.message.startswith(f"{result.status}:") else f"{result.status}: {result.message}"
     return Outcome(
-        ok=False, status=result.status, message=f"{result.status}: {result.message}", values=values,
+        ok=False, status=result.status, message=message, values=values,
         path=empty_path(frame_id, request.start_ns),
         controls=controls_message(system, None, frame_id, request.start_ns),
         request=request, result=result,

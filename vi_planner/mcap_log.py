@@ -434,6 +434,16 @@ class _Channel:
     sequence: int = 0
 
 
+def _why_not_writable(folder: Path, exc: OSError) -> str:
+    """The reason a run log cannot be created in ``folder``: for "File exists" and
+    "Not a directory", which part of the path is a file."""
+    if isinstance(exc, (FileExistsError, NotADirectoryError)):
+        for part in (folder, *folder.parents):
+            if part.exists() and not part.is_dir():
+                return f"{part} is a file, not a directory; set log_dir to a directory"
+    return exc.strerror or str(exc)
+
+
 class RunLogWriter:
     """One run log: messages, metadata records, then :meth:`close` makes it final.
 
@@ -449,7 +459,7 @@ class RunLogWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.part, "wb")
         except OSError as exc:
-            raise LogError(f"cannot write run log {self.path}: {exc.strerror or exc}") from None
+            raise LogError(f"cannot write run log {self.path}: {_why_not_writable(self.path.parent, exc)}") from None
         self._writer = McapWriter(self._file, compression=CompressionType.ZSTD)
         from vi_planner import __version__
 

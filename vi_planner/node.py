@@ -66,6 +66,7 @@ from vi_planner.params import (
     PlannerConfig,
     check_all,
     descriptor,
+    unknown_parameter,
 )
 from vi_planner.qos import LATCHED, SERVICE_QOS
 
@@ -221,6 +222,14 @@ class PlannerNode(Node):
             raise StartupError(str(exc)) from None
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise StartupError(" ".join(str(exc).split())) from None
+
+    def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
+        """rclpy's, with an unknown name refused by name and with the nearest known one
+        (rclpy's own refusal lists no name: "undeclared parameter(s): []")."""
+        for p in parameter_list:
+            if not self.has_parameter(p.name):
+                return SetParametersResult(successful=False, reason=str(unknown_parameter(p.name)))
+        return super().set_parameters_atomically(parameter_list)
 
     def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
         # `ros2 param set /vi_planner horizon 3` sends an integer; accept it for doubles.

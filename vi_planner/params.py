@@ -120,12 +120,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "tolerance", float, 1e-8,
         "solver convergence tolerance: the relative stationarity residual and the constraint "
-        "residual must both fall below it",
+        "residual must both fall below it, or below their round-off floor where that is higher "
+        "(about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000); such a plan's message says so",
         min=1e-14, max=1.0,
     ),
     ParamSpec(
         "max_iterations", int, 100,
-        "solver iteration limit; a request that needs more fails with status 'max iterations'",
+        "iteration limit of each solve attempt (each Newton solve, and IPOPT's); a request that needs "
+        "more fails with status 'max iterations' (its iterations value counts every attempt)",
         min=1, max=100000,
     ),
     ParamSpec(
@@ -207,6 +209,13 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
+def unknown_parameter(name: str) -> ParameterError:
+    """The error for a name the table does not have, with the nearest known name."""
+    close = difflib.get_close_matches(name, SPECS, n=1)
+    hint = f"did you mean '{close[0]}'? " if close else ""
+    return ParameterError(name, f"unknown parameter; {hint}known: {', '.join(SPECS)}")
+
+
 def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
     """The complete, converted parameter set, after single-value and cross-field rules.
 
@@ -215,9 +224,7 @@ def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
     """
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
-        close = difflib.get_close_matches(unknown[0], SPECS, n=1)
-        hint = f"did you mean '{close[0]}'? " if close else ""
-        raise ParameterError(unknown[0], f"unknown parameter; {hint}known: {', '.join(SPECS)}")
+        raise unknown_parameter(unknown[0])
     out = dict(DEFAULTS)
     for name, value in values.items():
         out[name] = check_value(SPECS[name], value)

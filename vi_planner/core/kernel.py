@@ -84,7 +84,7 @@ typedef struct {
 
 /* One call: inputs, and what Newton reports. */
 typedef struct {
-    double h, tol, deadline;
+    double h, tol, deadline, max_floor;
     int64_t max_iter, local;
     const double *lu_in;
     const int *piv_in;
@@ -215,13 +215,13 @@ static void roundoff_floor(const Problem *p, const double *F, const double *G0, 
 }
 
 /* _Solve.converged: below the tolerance, or below the round-off floor where that is
-   higher (then floor_stat, floor_cres say so). */
+   higher and at most max_floor (then floor_stat, floor_cres say so). */
 static int converged(const Problem *p, Call *call, const double *F, double stat, double cres) {
     double tol = call->tol, fs, fc;
     call->floor_stat = call->floor_cres = NAN;
     if (stat <= tol && cres <= tol) return 1;
     roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
-    if (stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
+    if (fs <= call->max_floor && fc <= call->max_floor && stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
         call->floor_stat = fs;
         call->floor_cres = fc;
         return 1;
@@ -478,7 +478,7 @@ class _Problem(ctypes.Structure):
 
 class _Call(ctypes.Structure):
     _fields_ = [
-        ("h", _F64), ("tol", _F64), ("deadline", _F64), ("max_iter", _I64), ("local", _I64),
+        ("h", _F64), ("tol", _F64), ("deadline", _F64), ("max_floor", _F64), ("max_iter", _I64), ("local", _I64),
         ("lu_in", _PTR), ("piv_in", _PTR), ("lu", _PTR * 2), ("piv", _PTR * 2),
         ("status", _I64), ("it", _I64), ("iterations", _I64), ("simplified", _I64), ("last_lu", _I64),
         ("stat", _F64), ("cres", _F64), ("floor_stat", _F64), ("floor_cres", _F64),
@@ -653,7 +653,7 @@ class NewtonKernel:
         self._prob = prob
         self._nx, self._nnu = nx, nnu
 
-    def run(self, ctx, X, nu, max_iter, local, lu):
+    def run(self, ctx, X, nu, max_iter, local, lu, max_floor):
         """Newton from (X, nu) for ``ctx``: (code, X, nu, it, iterations, simplified,
         LU factors of the last unmodified KKT matrix or None, (stat, cres), the round-off
         floors a convergence was accepted at or None)."""
@@ -671,8 +671,8 @@ class NewtonKernel:
         held = [f[0] for f in (kept, lu) if f is not None]
         lus = [b for b in self._bands if not any(b[0] is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
-        call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline, max_iter=max_iter,
-                     local=int(bool(local)))
+        call = _Call(h=ctx.h, tol=p.options.tolerance, deadline=ctx.deadline, max_floor=max_floor,
+                     max_iter=max_iter, local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
             # (Both kept in locals: the C side only has their addresses.)

@@ -85,6 +85,10 @@ IPOPT_SECONDS_PER_STEP = 2e-4
 #: cubic in time) to its own grid and starts Newton there; it then needs about as many
 #: iterations as a warm re-plan (2-3) instead of a full cold start.
 SEQUENCE_STEPS = 100
+#: The highest round-off floor a plan is accepted at (see _Solve.converged): above it the
+#: arithmetic cannot tell a minimum from its neighbourhood (a particle sent 2e4 m in 0.1 s,
+#: floor 3.6e-5, was "converged" at two points 950 m and 7 % of the cost apart).
+MAX_ROUNDOFF_FLOOR = 1e-6
 #: Why Newton's KKT point is refused (the test at convergence).
 SADDLE_NOTE = (
     "converged to a stationary point that is not a minimum (the reduced Hessian is "
@@ -604,7 +608,7 @@ class Planner:
             raise InvalidRequest(field, f"must be finite, got {a.tolist()}")
         if magnitude > self.options.max_magnitude:
             raise InvalidRequest(
-                field, f"magnitude {magnitude:.3g} exceeds the supported {self.options.max_magnitude:g}"
+                field, "magnitude {} exceeds the supported {}".format(*_distinct(magnitude, self.options.max_magnitude, 3))
             )
         return a
 
@@ -926,7 +930,7 @@ class Planner:
             stats=stats,
         )
         if X is None:
-            msg = _failure_message(status, self.options, stats)
+            msg = _failure_message(status, self.options, stats, iterations=its)
             return PlanResult(success=False, status=status, message=msg, **base)
         Q = ctx.nodes(X)
         if ctx.final_ev is not None and ctx.final_ev[0] is X:  # Newton's last evaluation
@@ -960,7 +964,7 @@ class Planner:
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"
             if ok
-            else _failure_message(status, self.options, stats, stat, cres)
+            else _failure_message(status, self.options, stats, stat, cres, its)
         )
         if ok and ctx.floor is not None:
             msg += _floor_note(ctx.floor, stat, cres, self.options.tolerance, self.steps, stats)
@@ -1039,7 +1043,17 @@ def _above(x: float, ref: float) -> str:
     return f"{math.ceil(x / 10**e) * 10**e:.0e}".replace("e-0", "e-").replace("e+0", "e+")
 
 
-def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str:
+def _distinct(a: float, b: float, digits: int = 2) -> tuple[str, str]:
+    """a and b with ``digits`` significant digits, or as many more as it takes to tell
+    them apart ("0.2 s needed, 0.19 s left", not "0.2 s needed, 0.2 s left")."""
+    for d in range(digits, 18):
+        sa, sb = f"{a:.{d}g}", f"{b:.{d}g}"
+        if sa != sb:
+            return sa, sb
+    return f"{a:.{digits}g}", f"{b:.{digits}g}"
+
+
+def _failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterations=None) -> str:
     reached = ""
     if math.isfinite(stat) or math.isfinite(cres):
         reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
@@ -1047,7 +1061,7 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
     solver = f" (solver status: {solver})" if solver else ""
     skipped = stats.get("ipopt_skipped")
     if skipped:  # Newton found no plan and the fallback could not finish in the time left
-        needs, left = f"{skipped['needs_s']:.2g}", f"{skipped['left_s']:.2g}"
+        needs, left = _distinct(skipped["needs_s"], skipped["left_s"])
         if status == TIME_LIMIT:
             return (
                 f"Newton found no plan and the time limit of {options.time_limit:g} s leaves too little "
@@ -1071,8 +1085,11 @@ def _failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> st
             "raise time_limit, lower steps, or give a nearer goal"
         )
     if status == MAX_ITERATIONS:
+        counted = "" if iterations is None else (
+            f" (max_iterations bounds each Newton solve and IPOPT's; the {iterations} iterations "
+            "reported also count the initial guess's projection and every start tried)")
         return (
-            f"no convergence within {options.max_iterations} iterations{solver}{reached}; "
+            f"no convergence within {options.max_iterations} iterations per attempt{counted}{solver}{reached}; "
             "raise max_iterations or relax tolerance"
         )
     return (
@@ -1180,13 +1197,14 @@ class _Solve:
 
     def converged(self, ev, stat, cres, F=None, G0=None) -> bool:
         """Both residuals below the tolerance, or, where rounding leaves more than the
-        tolerance, below that round-off floor (``self.floor`` then says which)."""
+        tolerance, below that round-off floor if it is at most MAX_ROUNDOFF_FLOOR
+        (``self.floor`` then says which)."""
         tol = self.p.options.tolerance
         self.floor = None
         if stat <= tol and cres <= tol:
             return True
         fs, fc = self.roundoff_floor(ev, F, G0)
-        if stat <= max(tol, fs) and cres <= max(tol, fc):
+        if fs <= MAX_ROUNDOFF_FLOOR and fc <= MAX_ROUNDOFF_FLOOR and stat <= max(tol, fs) and cres <= max(tol, fc):
             self.floor = (fs, fc)
             return True
         return False
@@ -1482,7 +1500,7 @@ class _Solve:
         """:meth:`newton` by the compiled loop (:mod:`.kernel`): the same steps, results
         and side effects (iterations, notes, final evaluation and factors)."""
         code, X, nu, it, iterations, simplified, factors, (stat, cres), self.floor = kernel.run(
-            self, X, nu, max_iter, local, lu)
+            self, X, nu, max_iter, local, lu, MAX_ROUNDOFF_FLOOR)
         self.iterations += iterations
         if simplified is not None:  # (a first step was taken with the given factors or not)
             self.simplified_first_step = simplified
