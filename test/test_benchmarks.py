@@ -118,3 +118,25 @@ def test_general_solvers_study_runs_and_reaches_the_planners_optimum(tmp_path):
             assert s["solved"], (row["system"], label, s)
             assert s["median_ms"] > 0 and s["ratio_to_vi"] > 0
     assert "| particle | 25 |" in res["table"]
+
+
+@pytest.mark.ros
+def test_the_answer_time_benchmark_writes_its_medians(tmp_path):
+    """benchmarks/answer_time.py (what the time limit covers) runs against a real node and
+    writes, per steps value, the medians it prints; no timing is asserted, only that
+    they are there and ordered as they must be (the solve is part of the callback)."""
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "answer_time.py"), "--steps", "50", "--repeats", "1",
+         "--out", str(tmp_path)],
+        cwd=str(tmp_path), env=dict(os.environ), capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "| 50 | 4/4 |" in proc.stdout, proc.stdout
+    (run,) = json.loads((tmp_path / "answer_time.json").read_text())["runs"]
+    s = run["summary"]
+    assert s["requests"] == 4 and s["bound_s"] == pytest.approx(1.2 * 0.05 + 0.05)
+    for key in ("median_answer_s", "median_callback_s", "median_solve_s", "median_serialise_s",
+                "median_deserialise_s"):
+        assert math.isfinite(s[key]) and s[key] > 0, key
+    assert s["median_solve_s"] <= s["median_callback_s"] + 1e-3  # (the log line has whole ms)
+    assert all(r["poses"] == 50 for r in run["rows"])
