@@ -607,9 +607,8 @@ class Planner:
         if not math.isfinite(magnitude):
             raise InvalidRequest(field, f"must be finite, got {a.tolist()}")
         if magnitude > self.options.max_magnitude:
-            raise InvalidRequest(
-                field, "magnitude {} exceeds the supported {}".format(*_distinct(magnitude, self.options.max_magnitude, 3))
-            )
+            shown, limit = _distinct(magnitude, self.options.max_magnitude, 3)
+            raise InvalidRequest(field, f"magnitude {shown} exceeds the supported {limit}")
         return a
 
     # ------------------------------------------------------------------ grid
@@ -1032,10 +1031,11 @@ def _floor_note(floor, stat, cres, tol, steps, stats) -> str:
     stats["roundoff_floor"] = {"stationarity": floor[0], "constraints": floor[1]}
     return (f"; converged to the round-off floor, not to tolerance {tol:g}: residuals stationarity "
             f"{stat:.3g}, constraints {cres:.3g}, where rounding alone leaves up to {floor[0]:.2g} and "
-            f"{floor[1]:.2g} with {steps} steps (from tolerance {_above(max(floor), tol)} on, the tolerance applies as it is)")
+            f"{floor[1]:.2g} with {steps} steps (from tolerance {_above(max(floor))} on, the tolerance "
+            "applies as it is)")
 
 
-def _above(x: float, ref: float) -> str:
+def _above(x: float) -> str:
     """x rounded up to one significant digit (a tolerance to suggest)."""
     if not x > 0 or not math.isfinite(x):
         return f"{x:g}"
