@@ -448,6 +448,15 @@ def test_unwritable_log_dir_does_not_stop_planning(planners, ros, tmp_path):
     assert f"{blocker} is a file, not a directory; set log_dir to a directory" in reply.values["log_error"]
 
 
+def test_a_manoeuvre_below_the_supported_size_is_an_invalid_request(planners, ros):
+    reply = call(planners, "unicycle", make_pose(), make_pose(0.0, 1e-5, 0.0, 0.0))
+    assert not reply.ok and reply.plan.poses == []
+    assert (reply.values["status"], reply.values["field"]) == ("invalid request", "goal.q")
+    assert "below the supported 0.001 (m or rad)" in reply.status.message
+    reply = call(planners, "unicycle", make_pose(), make_pose(1e4, 0.0, 0.0, 0.0))  # far ahead: planned
+    assert reply.ok, reply.status.message
+
+
 def test_an_unknown_parameter_at_run_time_is_named_with_the_nearest_known_one(planners, ros):
     name = planners["particle"][0].name
     (ok, reason), = set_params(ros, name, horizn=3.0)
