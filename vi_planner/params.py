@@ -121,7 +121,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "tolerance", float, 1e-8,
         "solver convergence tolerance: the relative stationarity residual and the constraint "
         "residual must both fall below it, or below their round-off floor where that is higher "
-        "(about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000); such a plan's message says so",
+        "(about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no "
+        "convergence); such a plan's message says so",
         min=1e-14, max=1.0,
     ),
     ParamSpec(
