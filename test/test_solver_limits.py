@@ -143,6 +143,20 @@ def test_a_floor_too_high_to_tell_a_minimum_is_not_accepted():
     assert "round-off floor" not in res.message and "residuals reached" in res.message
 
 
+def test_newton_at_a_floor_too_high_says_so_with_both_loops():
+    """1e6 m straight ahead in 2 s: rounding leaves ~9e-6 of relative stationarity, above
+    the 1e-6 at which a plan is accepted: the answer says why, the same with both loops."""
+    from test_kernel import both_loops
+
+    def run():
+        return Planner(get_system("unicycle"), 100).solve(bs(0, 0, 0), bs(1e6, 0, 0), 2.0)
+
+    compiled, numpy_loop = both_loops(run)
+    assert compiled.status == "solver failed" and not compiled.success
+    assert "double precision cannot resolve the plan" in compiled.message, compiled.message
+    assert compiled.message == numpy_loop.message and compiled.iterations == numpy_loop.iterations
+
+
 # ------------------------------------------------------------------ the size of a manoeuvre
 
 

@@ -97,7 +97,7 @@ typedef struct {
 } Call;
 
 enum { SOLVED = 0, SADDLE = 1, STALLED = 2, MAX_ITERATIONS = 3, TIME_LIMIT = 4,
-       NO_SHIFT = 5, SINGULAR = 6, NO_DESCENT = 7 };
+       NO_SHIFT = 5, SINGULAR = 6, NO_DESCENT = 7, FLOOR = 8 };
 
 static double now(void) {
     struct timespec ts;
@@ -214,17 +214,18 @@ static void roundoff_floor(const Problem *p, const double *F, const double *G0, 
     *fc = m ? eps * ce / h : 0.0;
 }
 
-/* _Solve.converged: below the tolerance, or below the round-off floor where that is
-   higher and at most max_floor (then floor_stat, floor_cres say so). */
+/* _Solve.converged: 1 below the tolerance, or below the round-off floor where that is
+   higher (then floor_stat, floor_cres say so); -1 below a floor above max_floor; 0
+   otherwise. */
 static int converged(const Problem *p, Call *call, const double *F, double stat, double cres) {
     double tol = call->tol, fs, fc;
     call->floor_stat = call->floor_cres = NAN;
     if (stat <= tol && cres <= tol) return 1;
     roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
-    if (fs <= call->max_floor && fc <= call->max_floor && stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
+    if (stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
         call->floor_stat = fs;
         call->floor_cres = fc;
-        return 1;
+        return fs <= call->max_floor && fc <= call->max_floor ? 1 : -1;
     }
     return 0;
 }
@@ -366,7 +367,9 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
         call->stat = stat;
         call->cres = cres;
         call->it = it;
-        if (converged(p, call, F, stat, cres)) {
+        int state = converged(p, call, F, stat, cres);
+        if (state < 0) return call->status = FLOOR;
+        if (state > 0) {
             if (convexified_hessian(p, 0.0, 1) == 0.0) {
                 call->last_lu = last_lu;
                 return call->status = SOLVED;
@@ -454,7 +457,7 @@ CFLAGS = ("-ffp-contract=off",)
 ENABLED = True
 
 # Status codes of vi_newton.
-SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT = range(8)
+SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT, FLOOR = range(9)
 
 _I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 
@@ -688,7 +691,7 @@ class NewtonKernel:
         simplified = None if call.simplified < 0 else bool(call.simplified)
         floor = None if np.isnan(call.floor_stat) else (call.floor_stat, call.floor_cres)
         return (call.status, X, nu, call.it, call.iterations, simplified, factors, (call.stat, call.cres),
-                floor if call.status == SOLVED else None)
+                floor if call.status in (SOLVED, FLOOR) else None)
 
     def project(self, ctx, X, max_iter, tol, reg):
         """:meth:`_Solve.project` from X for ``ctx``: (X, converged, steps, LU factors of

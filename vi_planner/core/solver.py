@@ -749,6 +749,8 @@ class Planner:
         status, X, nu, its, used = result_state
         if status != SOLVED and ctx.expired():
             status = TIME_LIMIT
+        if status != SOLVED and ctx.floor_note:  # (the reason no later attempt could change)
+            status, ctx.note = SOLVER_FAILED, ctx.floor_note
         if ctx.note:
             stats["note"] = ctx.note
         res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
@@ -1115,6 +1117,7 @@ class _Solve:
         self.final_lu = None  # LU factors of its last (unmodified) KKT matrix
         self.simplified_first_step = False  # Newton's first step reused given factors
         self.floor = None  # (stationarity, constraints) floors a convergence was accepted at
+        self.floor_note = ""  # a Newton solve ended at a round-off floor above MAX_ROUNDOFF_FLOOR
         self.degenerate = False  # the plain interpolation could not be projected
 
     def expired(self) -> bool:
@@ -1195,19 +1198,20 @@ class _Solve:
         c_err = np.einsum("srb,sb->sr", np.abs(ev["J"]), z)
         return stat, float(eps * _amax(c_err if p._all_active else c_err[p._mc]) / self.h)
 
-    def converged(self, ev, stat, cres, F=None, G0=None) -> bool:
-        """Both residuals below the tolerance, or, where rounding leaves more than the
-        tolerance, below that round-off floor if it is at most MAX_ROUNDOFF_FLOOR
-        (``self.floor`` then says which)."""
+    def converged(self, ev, stat, cres, F=None, G0=None) -> int:
+        """1 when both residuals are below the tolerance, or, where rounding leaves more
+        than the tolerance, below that round-off floor (``self.floor`` then says which);
+        -1 when they are below a floor above MAX_ROUNDOFF_FLOOR (no step can improve
+        them, and they do not make a plan); 0 otherwise."""
         tol = self.p.options.tolerance
         self.floor = None
         if stat <= tol and cres <= tol:
-            return True
+            return 1
         fs, fc = self.roundoff_floor(ev, F, G0)
-        if fs <= MAX_ROUNDOFF_FLOOR and fc <= MAX_ROUNDOFF_FLOOR and stat <= max(tol, fs) and cres <= max(tol, fc):
+        if stat <= max(tol, fs) and cres <= max(tol, fc):
             self.floor = (fs, fc)
-            return True
-        return False
+            return 1 if fs <= MAX_ROUNDOFF_FLOOR and fc <= MAX_ROUNDOFF_FLOOR else -1
+        return 0
 
     def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
         """Banded KKT matrix of H + delta_q S (S the smoothing metric); ``hessian=False``
@@ -1424,7 +1428,11 @@ class _Solve:
         for it in range(max_iter + 1):
             G0 = self.objective_gradient(ev)
             stat, cres = self.measures(ev, F, G0)
-            if self.converged(ev, stat, cres, F, G0):
+            state = self.converged(ev, stat, cres, F, G0)
+            if state < 0:
+                self._floor_too_high(stat, cres)
+                return SOLVER_FAILED, X, nu, it
+            if state > 0:
                 # Second-order check: a KKT point whose reduced Hessian is not positive
                 # definite is a saddle of the action, not an optimal plan.
                 if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
@@ -1513,8 +1521,20 @@ class _Solve:
             self.note = SADDLE_NOTE
         elif code == _kernel.STALLED:
             self._stalled(stat, cres)
+        elif code == _kernel.FLOOR:
+            self._floor_too_high(stat, cres)
         status = {_kernel.MAX_ITERATIONS: MAX_ITERATIONS, _kernel.TIME_LIMIT: TIME_LIMIT}.get(code, SOLVER_FAILED)
         return status, X, nu, it
+
+    def _floor_too_high(self, stat, cres):
+        fs, fc = self.floor
+        self.floor = None
+        self.note = self.floor_note = (
+            f"the residuals (stationarity {stat:.2g}, constraints {cres:.2g}) are down to what rounding "
+            f"alone leaves in this problem ({fs:.2g}, {fc:.2g}), above the {MAX_ROUNDOFF_FLOOR:g} at which a "
+            f"plan is still told from its neighbours: with {self.p.steps} steps and a manoeuvre this large "
+            "double precision cannot resolve the plan; try a nearer goal, a longer horizon or fewer steps"
+        )
 
     def _stalled(self, stat, cres):
         self.note = (
@@ -1538,7 +1558,7 @@ class _Solve:
         ret = st.get("return_status", "unknown")
         ev = self.evaluate(X, nu)
         stat, cres = self.measures(ev)
-        done = self.converged(ev, stat, cres)
+        done = self.converged(ev, stat, cres) > 0
         if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not done:
             # IPOPT's tolerance applies to its own scaling of the problem; a few Newton
             # steps from its point bring our residuals below ours (quadratic convergence).
