@@ -27,7 +27,8 @@ IPOPT_SECONDS_PER_STEP = 2e-4
 class Deadline(ca.Callback):
     """IPOPT iteration callback that requests a stop once a wall-clock deadline passed.
 
-    IPOPT's own max_wall_time is fixed when the solver is built; this one is set per call.
+    IPOPT's own max_wall_time would be fixed when the solver is built; this one is set per
+    call, so that a change of the time limit needs no rebuild.
     """
 
     def __init__(self, nx: int, ng: int, np_: int):
@@ -75,13 +76,15 @@ class IpoptOutcome(NamedTuple):
 
 
 class IpoptFallback:
-    """The NLP of one planner for IPOPT, built once (on first use, ~0.1 s)."""
+    """The NLP of one planner for IPOPT, built on first use (~0.1 s) and again when its
+    tolerance or iteration limit changes (``limits`` says which it was built with)."""
 
     def __init__(self, model, system, steps: int, stages: int, active: np.ndarray, options):
         s, N, S = system, steps, stages
         n, k = s.n, s.n_controls
         self.m = s.m
-        self.tolerance = options.tolerance
+        #: (tolerance, max_iterations): fixed in the IPOPT solver when it is built
+        self.limits = (options.tolerance, options.max_iterations)
         X = ca.MX.sym("X", n * (N - 3))
         P = ca.MX.sym("P", 4 * n + 1 + k)
         q0, q1, qa, qb = (P[i * n : (i + 1) * n] for i in range(4))
@@ -107,8 +110,8 @@ class IpoptFallback:
             "iteration_callback": self.deadline,
             "error_on_fail": False,
         }
-        if options.time_limit is not None:
-            opts["ipopt.max_wall_time"] = float(options.time_limit)
+        # (No ipopt.max_wall_time: it would fix the time limit at build; the deadline
+        # callback stops IPOPT at each call's own deadline instead.)
         self.solver = ca.nlpsol("vi_planner_ipopt", "ipopt", nlp, opts)
 
     def solve(self, ctx, X) -> IpoptOutcome:
@@ -125,15 +128,15 @@ class IpoptFallback:
         ret = st.get("return_status", "unknown")
         ev = ctx.evaluate(X, nu)
         stat, cres = ctx.measures(ev)
-        tol = self.tolerance
-        if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not (stat <= tol and cres <= tol):
+        done = ctx.converged(ev, stat, cres) > 0
+        if ret in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not done:
             # IPOPT's tolerance applies to its own scaling of the problem; a few Newton
             # steps from its point bring our residuals below ours (quadratic convergence).
             out = ctx.newton(X, nu, 5)
             if out.status == SOLVED:
                 X, nu = out.X, out.nu
-                stat, cres = ctx.final_ev.stationarity, ctx.final_ev.constraint_residual
-        if stat <= tol and cres <= tol:
+                done = True
+        if done:
             status = SOLVED
         elif ret in ("User_Requested_Stop", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
             status = TIME_LIMIT

@@ -66,8 +66,8 @@ REQUIRE_ENV = "VI_PLANNER_REQUIRE_KERNEL"
 #: False: every planner runs the numpy loop (the reference the tests compare with).
 ENABLED = True
 
-# Status codes of vi_newton (the VI_SOLVED .. VI_NO_DESCENT of newton.h).
-SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT = range(8)
+# Status codes of vi_newton (the VI_SOLVED .. VI_FLOOR of newton.h).
+SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT, FLOOR = range(9)
 
 _I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 #: ctypes types of the field kinds of newton.h (VI_KIND_I64 .. VI_KIND_PTR2)
@@ -81,10 +81,10 @@ _STRUCTS = {
         "ng", "g_src", "g_dst", "gq_dst", "nc", "c_src", "c_dst", "free_q", "nu_pos",
         "nH", "H_src", "H_lin", "smooth_vals", "nA", "A_src", "A_lin1", "A_lin2", "diag_nu",
         "nHq", "Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band", "dgbsv", "dgbtrs", "dpbtrf", "dgbtrf",
-        "F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut"}),
+        "F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut", "ferr"}),
     "Call": (1, {
-        "h", "tol", "deadline", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
-        "status", "it", "iterations", "simplified", "last_lu", "stat", "cres"}),
+        "h", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
+        "status", "it", "iterations", "simplified", "last_lu", "stat", "cres", "floor_stat", "floor_cres"}),
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
 }
 
@@ -229,7 +229,7 @@ def _ptr(a: np.ndarray) -> int:
 
 class KernelNewton(NamedTuple):
     """What one run of the compiled Newton loop reports."""
-    code: int  #: one of the status codes SOLVED .. NO_DESCENT
+    code: int  #: one of the status codes SOLVED .. FLOOR
     X: np.ndarray
     nu: np.ndarray
     iteration: int  #: the loop index it stopped at (as the numpy loop returns it)
@@ -238,6 +238,9 @@ class KernelNewton(NamedTuple):
     factors: BandLU | None  #: of the last unmodified KKT matrix, when SOLVED
     stationarity: float
     constraint_residual: float
+    #: (stationarity, constraints) round-off floors a convergence was accepted at (SOLVED)
+    #: or stopped at (FLOOR), else None (see :meth:`Solve.converged`)
+    floor: tuple[float, float] | None
 
 
 class KernelProjection(NamedTuple):
@@ -295,7 +298,7 @@ class NewtonKernel:
         self.G0, self.d = arr(np.zeros(nq)), arr(np.zeros(nvar))
         work = {k: arr(np.zeros(sz)) for k, sz in (
             ("cvec", max(nnu, 1)), ("qbase", rows_q * nq), ("qwork", rows_q * nq),
-            ("Xt", nx), ("nut", max(nnu, 1)))}
+            ("Xt", nx), ("nut", max(nnu, 1)), ("ferr", nvar))}
         shared = dict(
             nx=nx, nnu=nnu, nvar=nvar, nq=nq, bw=L.bandwidth, ab_rows=L.band_rows, bwq=L.reduced_bandwidth,
             n3=n3, m=m,
@@ -355,10 +358,11 @@ class NewtonKernel:
         self._nx, self._nnu = nx, nnu
 
     def newton(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, local: bool,
-               lu: BandLU | None, keep: BandLU | None) -> KernelNewton:
+               lu: BandLU | None, keep: BandLU | None, max_floor: float) -> KernelNewton:
         """Newton from (X, nu) (:meth:`Solve.newton`), on the stage buffers as prepared
         for this solve.  ``lu``: factors for a simplified first step; ``keep``: factors
-        held elsewhere (the planner's, for its next warm re-plan) that must survive."""
+        held elsewhere (the planner's, for its next warm re-plan) that must survive;
+        ``max_floor``: the highest round-off floor a convergence is accepted at."""
         X = np.array(X, dtype=np.float64)  # updated in place by the kernel
         nu = np.array(nu, dtype=np.float64)
         if X.shape != (self._nx,) or nu.shape != (self._nnu,):  # (C would run out of bounds)
@@ -370,7 +374,8 @@ class NewtonKernel:
         held = [f.band for f in (keep, lu) if f is not None]
         lus = [b for b in self._bands if not any(b.band is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
-        call = self.lib.Call(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, local=int(bool(local)))
+        call = self.lib.Call(h=h, tol=tolerance, deadline=deadline, max_floor=max_floor, max_iter=max_iter,
+                             local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.
             # (Both kept in locals: the C side only has their addresses.)
@@ -385,7 +390,11 @@ class NewtonKernel:
             kept = lus[call.last_lu]
             factors = BandLU(kept.band, kept.pivots - 1)  # (scipy's 0-based pivots)
         simplified = None if call.simplified < 0 else bool(call.simplified)
-        return KernelNewton(call.status, X, nu, call.it, call.iterations, simplified, factors, call.stat, call.cres)
+        floor = None
+        if call.status in (SOLVED, FLOOR) and not np.isnan(call.floor_stat):
+            floor = (call.floor_stat, call.floor_cres)
+        return KernelNewton(call.status, X, nu, call.it, call.iterations, simplified, factors, call.stat, call.cres,
+                            floor)
 
     def project(self, X, *, h: float, deadline: float, max_iter: int, tolerance: float,
                 regularisation: float) -> KernelProjection:

@@ -42,9 +42,49 @@ def no_start_note(grid_steps: int, direct_iterations: int | None) -> str:
     )
 
 
-def failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str:
+def floor_too_high_note(stat: float, cres: float, floor, max_floor: float, steps: int) -> str:
+    """Newton's residuals are down to a round-off ``floor`` (stationarity, constraints)
+    above ``max_floor``, where a plan can no longer be told from its neighbours."""
+    return (
+        f"the residuals (stationarity {stat:.2g}, constraints {cres:.2g}) are down to what rounding "
+        f"alone leaves in this problem ({floor[0]:.2g}, {floor[1]:.2g}), above the {max_floor:g} at which a "
+        f"plan is still told from its neighbours: with {steps} steps and a manoeuvre this large "
+        "double precision cannot resolve the plan; try a nearer goal, a longer horizon or fewer steps"
+    )
+
+
+def floor_note(floor, stat: float, cres: float, tolerance: float, steps: int, stats: dict) -> str:
+    """What a plan that converged to its round-off ``floor`` (stationarity, constraints)
+    instead of the tolerance adds to its message; records the floor in ``stats``."""
+    stats["roundoff_floor"] = {"stationarity": floor[0], "constraints": floor[1]}
+    return (f"; converged to the round-off floor, not to tolerance {tolerance:g}: residuals stationarity "
+            f"{stat:.3g}, constraints {cres:.3g}, where rounding alone leaves up to {floor[0]:.2g} and "
+            f"{floor[1]:.2g} with {steps} steps (from tolerance {above(max(floor))} on, the tolerance "
+            "applies as it is)")
+
+
+def above(x: float) -> str:
+    """x rounded up to one significant digit (a tolerance to suggest)."""
+    if not x > 0 or not math.isfinite(x):
+        return f"{x:g}"
+    e = math.floor(math.log10(x))
+    return f"{math.ceil(x / 10**e) * 10**e:.0e}".replace("e-0", "e-").replace("e+0", "e+")
+
+
+def distinct(a: float, b: float, digits: int = 2) -> tuple[str, str]:
+    """a and b with ``digits`` significant digits, or as many more as it takes to tell
+    them apart ("0.2 s needed, 0.19 s left", not "0.2 s needed, 0.2 s left")."""
+    for d in range(digits, 18):
+        sa, sb = f"{a:.{d}g}", f"{b:.{d}g}"
+        if sa != sb:
+            return sa, sb
+    return f"{a:.{digits}g}", f"{b:.{digits}g}"
+
+
+def failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterations=None) -> str:
     """The message of a result that is not a plan: ``status``, the solver statuses and
-    notes in ``stats``, and the residuals (stat, cres) reached, if any."""
+    notes in ``stats``, the residuals (stat, cres) reached, if any, and the
+    ``iterations`` the whole solve counted, if known."""
     reached = ""
     if math.isfinite(stat) or math.isfinite(cres):
         reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
@@ -52,7 +92,7 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str
     solver = f" (solver status: {solver})" if solver else ""
     skipped = stats.get("ipopt_skipped")
     if skipped:  # Newton found no plan and the fallback could not finish in the time left
-        needs, left = f"{skipped['needs_s']:.2g}", f"{skipped['left_s']:.2g}"
+        needs, left = distinct(skipped["needs_s"], skipped["left_s"])
         if status == TIME_LIMIT:
             return (
                 f"Newton found no plan and the time limit of {options.time_limit:g} s leaves too little "
@@ -76,8 +116,11 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan) -> str
             "raise time_limit, lower steps, or give a nearer goal"
         )
     if status == MAX_ITERATIONS:
+        counted = "" if iterations is None else (
+            f" (max_iterations bounds each Newton solve and IPOPT's; the {iterations} iterations "
+            "reported also count the initial guess's projection and every start tried)")
         return (
-            f"no convergence within {options.max_iterations} iterations{solver}{reached}; "
+            f"no convergence within {options.max_iterations} iterations per attempt{counted}{solver}{reached}; "
             "raise max_iterations or relax tolerance"
         )
     return (

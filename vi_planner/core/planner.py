@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import NamedTuple
 
 import casadi as ca
@@ -29,9 +30,9 @@ from .errors import InvalidRequest
 from .evaluation import StageBuffers
 from .ipopt import IPOPT_SECONDS_PER_STEP, IpoptFallback
 from .layout import BandedKKTLayout, BandLU
-from .messages import failure_message, no_start_note
+from .messages import distinct, failure_message, floor_note, no_start_note
 from .newton import Solve, amax
-from .options import MIN_STEPS, PlannerOptions, finite_positive
+from .options import LIMITS, MIN_STEPS, PlannerOptions, finite_positive
 from .result import (
     SOLVED,
     SOLVER_FAILED,
@@ -49,6 +50,26 @@ from .starts import (
     cold_guess,
 )
 from .system import MechanicalSystem
+
+#: The smallest manoeuvre planned (coordinate units, m or rad): below it the residuals'
+#: absolute parts (the constraint residual in velocity units, the stationarity scale's
+#: floor h^2) no longer resolve the plan: moves of 1e-5 sideways failed, and a 1e-8 m
+#: move was accepted as its initial guess.  Size 0 (stay put) is planned.
+MIN_MANOEUVRE = 1e-3
+
+
+def check_manoeuvre(states, T) -> None:
+    """InvalidRequest unless the manoeuvre's size (the largest coordinate change, or
+    velocity x horizon) is 0 or at least MIN_MANOEUVRE."""
+    p0, v0, pT, vT = states
+    sizes = {"goal.q": amax(pT - p0), "start.v": T * amax(v0), "goal.v": T * amax(vT)}
+    field, size = max(sizes.items(), key=lambda kv: kv[1])
+    if 0 < size < MIN_MANOEUVRE:
+        raise InvalidRequest(
+            field,
+            f"the manoeuvre is {size:.3g} (largest coordinate change, or velocity x horizon), below the "
+            f"supported {MIN_MANOEUVRE:g} (m or rad); give a goal at least {MIN_MANOEUVRE:g} away, or "
+            "the start itself to stay put")
 
 
 class Attempt(NamedTuple):
@@ -179,6 +200,22 @@ class Planner:
             return f"numpy Newton loop (kernel unavailable: {lib.note})"
         return f"compiled Newton loop ({lib.note})"
 
+    def set_limits(self, **limits) -> None:
+        """Change options that are only numbers read at each solve (see ``LIMITS``:
+        tolerance, max_iterations, time_limit) without a rebuild.  The planners a solve
+        uses inside (coarse start, grid sequencing, batched multistart) follow; the IPOPT
+        fallback, whose tolerance and iteration limit are fixed when it is built, is
+        rebuilt at its next use (or :meth:`warm_up`) when one of those changed."""
+        unknown = sorted(set(limits) - set(LIMITS))
+        if unknown:
+            raise InvalidRequest(unknown[0], f"not a limit that can change without a rebuild; those are {LIMITS}")
+        self._set_options(replace(self.options, **limits).validated())
+
+    def _set_options(self, options: PlannerOptions) -> None:
+        self.options = options
+        for sub, derive in self.starts.planners():
+            sub._set_options(derive(options))
+
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
         planner of the coarse-to-fine start, the compiled Newton loop (compiling it when
@@ -189,7 +226,10 @@ class Planner:
             self.ipopt_fallback()
 
     def ipopt_fallback(self) -> IpoptFallback:
-        """The IPOPT fallback of this planner (built on first use)."""
+        """The IPOPT fallback of this planner (built on first use, and again after
+        :meth:`set_limits` changed its tolerance or iteration limit)."""
+        if self._ipopt is not None and self._ipopt.limits != (self.options.tolerance, self.options.max_iterations):
+            self._ipopt = None  # (the old solver is freed before the new one is built)
         if self._ipopt is None:
             self._ipopt = IpoptFallback(self.model, self.system, self.steps, self.layout.stages,
                                         self._active, self.options)
@@ -229,6 +269,7 @@ class Planner:
             w = self._vector("weights", weights, size=s.n_controls, what="control weights")
             if np.any(w <= 0):
                 raise InvalidRequest("weights", f"control weights must be positive, got {w.tolist()}")
+        check_manoeuvre(out, T)
         return out[0], out[1], out[2], out[3], T, w
 
     def _constraint_violation(self, q, v) -> float:
@@ -252,9 +293,8 @@ class Planner:
         if not math.isfinite(magnitude):
             raise InvalidRequest(field, f"must be finite, got {a.tolist()}")
         if magnitude > self.options.max_magnitude:
-            raise InvalidRequest(
-                field, f"magnitude {magnitude:.3g} exceeds the supported {self.options.max_magnitude:g}"
-            )
+            shown, limit = distinct(magnitude, self.options.max_magnitude, 3)
+            raise InvalidRequest(field, f"magnitude {shown} exceeds the supported {limit}")
         return a
 
     # ------------------------------------------------------------------ grid
@@ -398,6 +438,8 @@ class Planner:
         status, X, nu, its, used = attempt
         if status != SOLVED and ctx.expired():
             status = TIME_LIMIT
+        if status != SOLVED and ctx.floor_note:  # (the reason no later attempt could change)
+            status, ctx.note = SOLVER_FAILED, ctx.floor_note
         if ctx.note:
             stats["note"] = ctx.note
         res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
@@ -424,7 +466,7 @@ class Planner:
             stats=stats,
         )
         if X is None:
-            msg = failure_message(status, self.options, stats)
+            msg = failure_message(status, self.options, stats, iterations=its)
             return PlanResult(success=False, status=status, message=msg, **base)
         Q = ctx.nodes(X)
         if ctx.final_ev is not None and ctx.final_ev.X is X:  # Newton's last evaluation
@@ -458,8 +500,10 @@ class Planner:
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"
             if ok
-            else failure_message(status, self.options, stats, stat, cres)
+            else failure_message(status, self.options, stats, stat, cres, its)
         )
+        if ok and ctx.floor is not None:
+            msg += floor_note(ctx.floor, stat, cres, self.options.tolerance, self.steps, stats)
         return PlanResult(
             success=ok,
             status=status,

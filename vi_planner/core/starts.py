@@ -26,6 +26,7 @@ eq. (8) (see :meth:`Planner._result`): the paper's are comparable across grids.
 from __future__ import annotations
 
 import functools
+import weakref
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -57,6 +58,17 @@ SEQUENCE_STEPS = 100
 #: plain interpolation (perturbed only if its constraint map is degenerate).
 #: (None is skipped when the fine interpolation was already found degenerate.)
 MULTISTART = (None, (0.3, 0), (1.0, 0), (0.5, 2), (0.5, 3), (1.0, 4))
+
+
+def coarse_options(options):
+    """The coarse planner's options: Newton alone, no limit of its own, converged only
+    as far as a start needs."""
+    return replace(options, method="newton", time_limit=None, tolerance=max(options.tolerance, COARSE_TOLERANCE))
+
+
+def sequence_options(options):
+    """The sequencing planner's options: Newton alone."""
+    return replace(options, method="newton")
 
 
 class KeptFactors(NamedTuple):
@@ -165,7 +177,9 @@ class Starts:
     built on first use or by :meth:`build`."""
 
     def __init__(self, planner):
-        self.p = planner
+        # (A weak reference: the planner holds this object, and a cycle would keep a
+        # dropped planner, its CasADi functions and buffers, until a full collection.)
+        self._planner = weakref.ref(planner)
         N, n = planner.steps, planner.system.n
         # Cubic Hermite basis (h00, h10, h01, h11) at the free nodes' relative times (the
         # same for every horizon), and the multistart's perturbation shapes: smooth bumps
@@ -180,23 +194,31 @@ class Starts:
         self.sequence_planner = None
         self._batch = None
 
+    @property
+    def p(self):
+        """The planner these starts belong to."""
+        return self._planner()
+
+    def planners(self):
+        """(planner, options of it from this planner's) of each smaller planner built so
+        far, for :meth:`Planner.set_limits`."""
+        return [(sub, derive) for sub, derive in ((self.coarse_planner, coarse_options),
+                                                   (self.sequence_planner, sequence_options),
+                                                   (self._batch, lambda o: o)) if sub is not None]
+
     def build(self):
         """Build the coarse and sequencing planners this planner's size calls for."""
         p = self.p
         planner_type = type(p)
         if p.steps > 2 * COARSE_STEPS and self.coarse_planner is None:
-            self.coarse_planner = planner_type(
-                p.system, COARSE_STEPS,
-                replace(p.options, method="newton", time_limit=None,
-                        tolerance=max(p.options.tolerance, COARSE_TOLERANCE)),
-            )
+            self.coarse_planner = planner_type(p.system, COARSE_STEPS, coarse_options(p.options))
         if p.options.method in ("auto", "newton"):
             coarse = self.coarse_planner if self.coarse_planner is not None else p
             coarse.starts.batch().newton_kernel()
             if self.coarse_planner is not None:
                 self.coarse_planner.newton_kernel()
         if p.steps >= 4 * SEQUENCE_STEPS and self.sequence_planner is None:
-            self.sequence_planner = planner_type(p.system, SEQUENCE_STEPS, replace(p.options, method="newton"))
+            self.sequence_planner = planner_type(p.system, SEQUENCE_STEPS, sequence_options(p.options))
             self.sequence_planner.warm_up(ipopt=False)
 
     def batch(self):

@@ -43,7 +43,7 @@ typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, 
     PTR(const int64_t *, Hq_ja) PTR(const int64_t *, Hq_jb) PTR(const double *, smooth_band) \
     PTR(vi_dgbsv_t, dgbsv) PTR(vi_dgbtrs_t, dgbtrs) PTR(vi_dpbtrf_t, dpbtrf) PTR(vi_dgbtrf_t, dgbtrf) \
     PTR(double *, F) PTR(double *, Ft) PTR(double *, G0) PTR(double *, cvec) PTR(double *, d) \
-    PTR(double *, qbase) PTR(double *, qwork) PTR(double *, Xt) PTR(double *, nut)
+    PTR(double *, qbase) PTR(double *, qwork) PTR(double *, Xt) PTR(double *, nut) PTR(double *, ferr)
 
 /* One projection (see Solve.project): inputs, then outputs (ok, steps, has_lu). */
 #define VI_PROJCALL_FIELDS(I64, F64, PTR, PTR2) \
@@ -51,12 +51,14 @@ typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, 
     PTR(double *, lu) PTR(int *, piv) \
     I64(ok) I64(steps) I64(has_lu)
 
-/* One Newton call: inputs, then what Newton reports (status .. cres). */
+/* One Newton call: inputs, then what Newton reports (status .. floor_cres; floor_stat and
+   floor_cres are NAN unless the residuals were accepted at, or stopped at, the round-off
+   floor, see Solve.converged). */
 #define VI_CALL_FIELDS(I64, F64, PTR, PTR2) \
-    F64(h) F64(tol) F64(deadline) I64(max_iter) I64(local) \
+    F64(h) F64(tol) F64(deadline) F64(max_floor) I64(max_iter) I64(local) \
     PTR(const double *, lu_in) PTR(const int *, piv_in) PTR2(double *, lu) PTR2(int *, piv) \
     I64(status) I64(it) I64(iterations) I64(simplified) I64(last_lu) \
-    F64(stat) F64(cres)
+    F64(stat) F64(cres) F64(floor_stat) F64(floor_cres)
 
 #define VI_DECLARE_I64(name) int64_t name;
 #define VI_DECLARE_F64(name) double name;
@@ -87,9 +89,10 @@ typedef struct {
 /* Which struct vi_struct_fields describes. */
 enum { VI_STRUCT_PROBLEM = 0, VI_STRUCT_CALL = 1, VI_STRUCT_PROJCALL = 2 };
 
-/* Status codes of vi_newton. */
+/* Status codes of vi_newton (VI_FLOOR: the residuals are down to a round-off floor above
+   max_floor). */
 enum { VI_SOLVED = 0, VI_SADDLE = 1, VI_STALLED = 2, VI_MAX_ITERATIONS = 3, VI_TIME_LIMIT = 4,
-       VI_NO_SHIFT = 5, VI_SINGULAR = 6, VI_NO_DESCENT = 7 };
+       VI_NO_SHIFT = 5, VI_SINGULAR = 6, VI_NO_DESCENT = 7, VI_FLOOR = 8 };
 
 /* The fields of struct `which` (*count of them) and its size; NULL for an unknown one. */
 const vi_field *vi_struct_fields(int64_t which, int64_t *count, int64_t *size);
