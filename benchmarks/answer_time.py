@@ -5,7 +5,8 @@
     .venv/bin/python benchmarks/answer_time.py --repeats 5     # shorter
     .venv/bin/python benchmarks/answer_time.py --out DIR       # default benchmarks/results
 
-Starts one vi_planner_node (unicycle, cold solves) per number of steps, sends the same
+Starts one vi_planner node (unicycle, cold solves) per number of steps, as the tests do
+(``test/harness.py``'s ``NodeProcess``), sends the same
 requests to each through ``PlanClient`` and reports, per steps value, the medians of
 
 - ``answer``: call to response in this process (what a caller waits for);
@@ -17,7 +18,8 @@ and the bound ``1.2 x time_limit + 50 ms``.  The difference answer - callback is
 response's way through rclpy and DDS (serialisation in the node, deserialisation here),
 which grows with the number of poses; the script also times, in its own process, the
 serialisation and deserialisation of a response that size.  Writes
-``<out>/answer_time.json``.
+``<out>/answer_time.json``.  A separate script, not a section of ``run.py``: it measures
+the node's answer path, not the solver.
 """
 from __future__ import annotations
 
@@ -26,17 +28,18 @@ import json
 import os
 import re
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-if not (os.environ.get("ROS_DOMAIN_ID", "").isdigit() and 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 100):
-    os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 100 + 1)
-
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import common  # noqa: E402,F401  (sets the environment first, puts test/ on the path)
+import harness  # noqa: E402  (test/harness.py: the tests' node processes)
+
 GOALS = [(1.0, 0.5, 0.0, 0.3), (1.2, 0.4, 0.0, 0.2), (0.8, 0.6, 0.0, 0.5), (1.1, -0.3, 0.0, -0.2)]
 LINE = re.compile(r"request (\S+): .* \((\d+) poses, (\d+) ms\)")
 
@@ -48,21 +51,18 @@ def median(xs):
 def run_node(steps: int, time_limit: float, repeats: int, tmp: Path) -> dict:
     import rclpy
 
-    from vi_planner.client import PlanClient, make_pose
+    from vi_planner.ros.client import PlanClient, make_pose
 
-    ns = f"/answer_{steps}"
-    out = tmp / f"node_{steps}.log"
-    args = [sys.executable, "-m", "vi_planner.node", "--ros-args", "-r", f"__ns:={ns}",
-            "-p", "system:=unicycle", "-p", f"steps:={steps}", "-p", f"max_steps:={max(steps, 1000)}",
-            "-p", f"time_limit:={time_limit!r}", "-p", "warm_start:=false", "-p", f"log_dir:={tmp / 'logs'}"]
-    with open(out, "wb") as fh:
-        proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+    params = {"system": "unicycle", "steps": steps, "max_steps": max(steps, 1000), "time_limit": float(time_limit),
+              "warm_start": False, "log_dir": str(tmp / "logs")}
+    proc = harness.NodeProcess(tmp, f"/answer_{steps}", params, params_file=None, cwd=ROOT,
+                               out=tmp / f"node_{steps}.log")
     node = rclpy.create_node(f"answer_time_{steps}")
-    client = PlanClient(node, f"{ns}/vi_planner")
+    client = PlanClient(node, proc.name)
     rows = []
     try:
         if not client.wait_for_service(60.0):
-            raise RuntimeError(f"{ns}/vi_planner/plan did not come up:\n{out.read_text()}")
+            raise RuntimeError(f"{proc.name}/plan did not come up:\n{proc.output()}")
         client.plan(make_pose(), make_pose(*GOALS[0]), timeout=30)  # (first request: untimed)
         for i in range(repeats * len(GOALS)):
             reply = client.plan(make_pose(), make_pose(*GOALS[i % len(GOALS)]), timeout=30)
@@ -73,9 +73,8 @@ def run_node(steps: int, time_limit: float, repeats: int, tmp: Path) -> dict:
     finally:
         client.destroy()
         node.destroy_node()
-        proc.send_signal(2)
-        proc.wait(30)
-    callbacks = {m.group(1): int(m.group(3)) * 1e-3 for m in LINE.finditer(out.read_text(errors="replace"))}
+        proc.stop(30)
+    callbacks = {m.group(1): int(m.group(3)) * 1e-3 for m in LINE.finditer(proc.output())}
     for r in rows:
         r["callback_s"] = callbacks.get(r["request_id"], float("nan"))
     bound = 1.2 * time_limit + 0.05
@@ -102,7 +101,7 @@ def serialisation(poses: int, repeats: int = 5) -> dict:
     from nav_msgs.srv import GetPlan
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from vi_planner import conversions as cv
+    from vi_planner.ros import conversions as cv
 
     response = GetPlan.Response(plan=cv.empty_path("map", 10**18))
     response.plan.poses = [cv.pose_stamped("map", 1, 2, 0.5, -1.5, 0.0, 0.0, 0.0, 0.6, 0.8) for _ in range(poses)]
