@@ -26,7 +26,7 @@ from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
 from . import kernel as _kernel
 from .layout import BandedKKTLayout, BandLU
-from .messages import SADDLE_NOTE, stalled_note
+from .messages import SADDLE_NOTE, floor_too_high_note, stalled_note
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 
 #: Initial guesses are projected onto the discrete constraints this far (velocity units):
@@ -35,6 +35,10 @@ from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 PROJECTION_TOLERANCE = 1e-4
 #: The multipliers' diagonal in the projection's KKT matrix (A may lose rank).
 PROJECTION_REGULARISATION = 1e-14
+#: The highest round-off floor a plan is accepted at (see :meth:`Solve.converged`): above
+#: it the arithmetic cannot tell a minimum from its neighbourhood (a particle sent 2e4 m in
+#: 0.1 s, floor 3.6e-5, was "converged" at two points 950 m and 7 % of the cost apart).
+MAX_ROUNDOFF_FLOOR = 1e-6
 
 
 class NewtonOutcome(NamedTuple):
@@ -81,6 +85,8 @@ class Solve:
         self.final_ev: FinalEvaluation | None = None  # of a converged Newton solve
         self.final_lu = None  # LU factors of its last (unmodified) KKT matrix
         self.simplified_first_step = False  # Newton's first step reused given factors
+        self.floor = None  # (stationarity, constraints) floors a convergence was accepted at
+        self.floor_note = ""  # a Newton solve ended at a round-off floor above MAX_ROUNDOFF_FLOOR
         self.degenerate = False  # the plain interpolation could not be projected
 
     def expired(self) -> bool:
@@ -138,6 +144,49 @@ class Solve:
         stat = amax(fq) / scale
         cres = amax(self.constraints(ev)) / self.h if L.m else 0.0
         return stat, cres
+
+    def roundoff_floor(self, ev, F=None, G0=None):
+        """(stationarity, constraint) residuals that rounding alone can leave at the
+        evaluation ``ev`` (the last one made): each stage's inputs z carry a relative
+        error eps, which moves the stage gradient by up to eps |H| |z| and the constraints
+        by eps |J| |z|; summed into the residual like the terms themselves and measured
+        like :meth:`measures`.  The floor grows like N^2 (stationarity) and with the size
+        of the coordinates: at 100 steps ~1e-11, at 7000 steps ~6e-8 for the particle (the
+        residuals reached are 5-8x below the estimate)."""
+        L = self.layout
+        eps = np.finfo(float).eps
+        F = self.residual(ev) if F is None else F
+        g0 = self.objective_gradient(ev) if G0 is None else G0
+        z = np.abs(self.p.stage_eval.z)
+        g_err = np.einsum("sab,sb->sa", np.abs(ev["H"]), z)
+        F_err = np.bincount(L.gradient_rows, weights=g_err[L.free_coordinate], minlength=L.n_unknowns)
+        scale = max(amax(g0), amax(F[L.free_q] - g0), self.h * self.h)
+        stat = float(eps * amax(F_err[L.free_q]) / scale)
+        if not L.m:
+            return stat, 0.0
+        c_err = np.einsum("srb,sb->sr", np.abs(ev["J"]), z)
+        return stat, float(eps * amax(c_err if L.every_stage_imposed else c_err[L.imposed]) / self.h)
+
+    def converged(self, ev, stat, cres, F=None, G0=None) -> int:
+        """1 when both residuals are below the tolerance, or, where rounding leaves more
+        than the tolerance, below that round-off floor (``self.floor`` then says which);
+        -1 when they are below a floor above MAX_ROUNDOFF_FLOOR (no step can improve
+        them, and they do not make a plan); 0 otherwise."""
+        tol = self.p.options.tolerance
+        self.floor = None
+        if stat <= tol and cres <= tol:
+            return 1
+        fs, fc = self.roundoff_floor(ev, F, G0)
+        if stat <= max(tol, fs) and cres <= max(tol, fc):
+            self.floor = (fs, fc)
+            return 1 if fs <= MAX_ROUNDOFF_FLOOR and fc <= MAX_ROUNDOFF_FLOOR else -1
+        return 0
+
+    def floor_too_high(self, stat, cres):
+        """Newton ended at a round-off floor above MAX_ROUNDOFF_FLOOR: the note says so,
+        and ``floor_note`` keeps it for the solve's answer."""
+        floor, self.floor = self.floor, None
+        self.note = self.floor_note = floor_too_high_note(stat, cres, floor, MAX_ROUNDOFF_FLOOR, self.p.steps)
 
     def kkt(self, ev, hessian=True, delta_q=0.0, delta_nu=0.0):
         """Banded KKT matrix of H + delta_q S (S the smoothing metric); ``hessian=False``
@@ -318,7 +367,11 @@ class Solve:
         for it in range(max_iter + 1):
             G0 = self.objective_gradient(ev)
             stat, cres = self.measures(ev, F, G0)
-            if stat <= tol and cres <= tol:
+            state = self.converged(ev, stat, cres, F, G0)
+            if state < 0:
+                self.floor_too_high(stat, cres)
+                return NewtonOutcome(SOLVER_FAILED, X, nu, it)
+            if state > 0:
                 # Second-order check: a KKT point whose reduced Hessian is not positive
                 # definite is a saddle of the action, not an optimal plan.
                 if self.convexified_hessian(ev, 0.0, only_zero=True) == 0.0:
@@ -396,7 +449,9 @@ class Solve:
         p = self.p
         p.stage_eval.prepare(self.fixed, self.h, self.w)
         out = kernel.newton(X, nu, h=self.h, tolerance=p.options.tolerance, deadline=self.deadline,
-                            max_iter=max_iter, local=local, lu=lu, keep=p.kept_factors)
+                            max_iter=max_iter, local=local, lu=lu, keep=p.kept_factors,
+                            max_floor=MAX_ROUNDOFF_FLOOR)
+        self.floor = out.floor
         self.iterations += out.steps
         if out.simplified is not None:  # (a first step was taken with the given factors or not)
             self.simplified_first_step = out.simplified
@@ -410,5 +465,7 @@ class Solve:
             self.note = SADDLE_NOTE
         elif out.code == _kernel.STALLED:
             self.note = stalled_note(out.stationarity, out.constraint_residual, p.options.tolerance, p.steps)
+        elif out.code == _kernel.FLOOR:
+            self.floor_too_high(out.stationarity, out.constraint_residual)
         status = {_kernel.MAX_ITERATIONS: MAX_ITERATIONS, _kernel.TIME_LIMIT: TIME_LIMIT}.get(out.code, SOLVER_FAILED)
         return NewtonOutcome(status, out.X, out.nu, out.iteration)

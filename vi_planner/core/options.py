@@ -2,6 +2,8 @@
 
 :class:`PlannerOptions` is fixed when a :class:`~vi_planner.core.planner.Planner` is
 built; ``validated()`` turns a bad value into :class:`InvalidRequest` naming the field.
+The ``LIMITS`` (tolerance, iteration and time limit) are only numbers read at each
+solve and change without a rebuild (:meth:`~vi_planner.core.planner.Planner.set_limits`).
 The boundary forms are the two ways of fixing q_0, q_1 and q_N-1, q_N from the boundary
 states of the discrete problem (paper eq. 7); docs/solver.md says why "centred" is the
 default (second-order convergence of the cost).
@@ -19,11 +21,14 @@ from .errors import InvalidRequest
 BOUNDARY_FORMS = ("centred", "forward")
 METHODS = ("auto", "newton", "ipopt")
 MIN_STEPS = 5
+#: The options :meth:`Planner.set_limits` changes without a rebuild.
+LIMITS = ("tolerance", "max_iterations", "time_limit")
 
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """Solver options; fixed when a :class:`Planner` is built.
+    """Solver options; fixed when a :class:`Planner` is built, except the ``LIMITS``
+    (see :meth:`Planner.set_limits`).
 
     ``tolerance``: both the relative stationarity residual and the constraint residual
     (velocity units) must fall below it.  ``time_limit`` is wall-clock seconds per solve

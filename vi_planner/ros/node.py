@@ -28,6 +28,7 @@ import datetime as dt
 import functools
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -44,7 +45,11 @@ from nav_msgs.msg import Path as PathMsg
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    NameValidationException,
+)
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -65,6 +70,7 @@ from vi_planner.ros.params import (
     PlannerConfig,
     check_all,
     descriptor,
+    unknown_parameter,
 )
 from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 
@@ -104,9 +110,23 @@ class StartupError(Exception):
     """Bad start-up configuration; ``str()`` is the one-line reason."""
 
 
+def _rclpy_refusal(exc: Exception) -> str:
+    """One line for a parameter value rclpy itself refused (its own parameters, such as
+    use_sim_time, are declared by the Node constructor)."""
+    text = " ".join(str(exc).split())
+    typed = re.fullmatch(r"Trying to set parameter '(.+?)' to '(.*)' of type '(\w+)', expecting type '(\w+)': .*", text)
+    if typed:
+        name, value, got, expected = typed.groups()
+        return f"parameter '{name}': must be of type {expected.lower()}, got {got.lower()} {value!r}"
+    return text
+
+
 class PlannerNode(Node):
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+        try:
+            super().__init__(NODE_NAME, **kwargs)
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise StartupError(_rclpy_refusal(exc)) from None
         self._values = self._declare_parameters()
         self.add_pre_set_parameters_callback(self._coerce_parameters)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -115,6 +135,7 @@ class PlannerNode(Node):
         self._values_lock = threading.Lock()
         self._planner_lock = threading.Lock()
         self._pending_planner = None
+        self._builds = 1  # planners built (a status value: limits change without a rebuild)
         self._config = PlannerConfig.from_values(self._values)
         try:
             # Built now, not at the first request: that request should not pay for it,
@@ -135,10 +156,16 @@ class PlannerNode(Node):
         self._status_pub = self.create_publisher(DiagnosticStatus, "~/status", STATUS_HISTORY)
         # Best effort matches both reliable and best-effort odometry publishers, and only
         # the latest message matters.
-        self._odom_sub = self.create_subscription(
-            Odometry, self._values["odom_topic"], self._on_odometry, qos_profile_sensor_data,
-            callback_group=MutuallyExclusiveCallbackGroup(),
-        )
+        try:
+            self._odom_sub = self.create_subscription(
+                Odometry, self._values["odom_topic"], self._on_odometry, qos_profile_sensor_data,
+                callback_group=MutuallyExclusiveCallbackGroup(),
+            )
+        except NameValidationException as exc:
+            reason = str(exc).splitlines()[0].rstrip(":")
+            raise StartupError(
+                f"parameter 'odom_topic': {reason} ({self._values['odom_topic']!r}); give a ROS topic "
+                "name such as 'odom' or '/robot/odom'") from None
         self._service = self.create_service(
             GetPlan, "~/plan", self._on_plan, callback_group=MutuallyExclusiveCallbackGroup(),
             qos_profile=SERVICE_QOS,
@@ -201,6 +228,14 @@ class PlannerNode(Node):
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise StartupError(" ".join(str(exc).split())) from None
 
+    def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
+        """rclpy's, with an unknown name refused by name and with the nearest known one
+        (rclpy's own refusal lists no name: "undeclared parameter(s): []")."""
+        for p in parameter_list:
+            if not self.has_parameter(p.name):
+                return SetParametersResult(successful=False, reason=str(unknown_parameter(p.name)))
+        return super().set_parameters_atomically(parameter_list)
+
     def _coerce_parameters(self, params: list[Parameter]) -> list[Parameter]:
         # `ros2 param set /vi_planner horizon 3` sends an integer; accept it for doubles.
         out = []
@@ -225,7 +260,9 @@ class PlannerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         config = PlannerConfig.from_values(merged)
         self._pending_planner = None
-        if config != self._config:
+        if config != self._config and not config.needs_rebuild(self._config):
+            self._pending_planner = (config, None, None)  # new limits for the same planner
+        elif config != self._config:
             try:
                 self._pending_planner = (config, *config.build())
             except Exception as exc:  # noqa: BLE001 - InvalidRequest, or out of memory
@@ -236,11 +273,23 @@ class PlannerNode(Node):
         with self._values_lock:
             self._values.update({p.name: p.value for p in params if p.name in SPECS})
         pending, self._pending_planner = self._pending_planner, None
-        if pending is not None:
+        if pending is not None and pending[2] is None:
+            with self._planner_lock:  # waits for a solve in progress
+                self._set_limits(pending[0])
+        elif pending is not None:
             config, system, planner = pending
             with self._planner_lock:  # waits for a solve in progress
                 self._config, self._system, self._planner = config, system, planner
+            self._builds += 1
             self.get_logger().info(f"parameters changed; planner rebuilt ({config}); Newton loop: {planner.loop_note}")
+
+    def _set_limits(self, config: PlannerConfig) -> None:
+        """The planner takes ``config``'s limits in place (planner lock held); only an
+        IPOPT fallback whose tolerance or iteration limit changed is built again."""
+        self._planner.set_limits(**config.limits())
+        self._config = config
+        self._planner.warm_up()
+        self.get_logger().info(f"parameters changed; planner kept, limits now {config.limits()}")
 
     def _log_dir(self, values: dict | None = None) -> Path:
         return Path(os.path.abspath(os.path.expanduser((values or self._values)["log_dir"])))
@@ -248,11 +297,14 @@ class PlannerNode(Node):
     def _current_planner(self, values: dict):
         """(system, planner) for ``values``; rebuilt only when its configuration changed."""
         config = PlannerConfig.from_values(values)
-        if config != self._config:
+        if config != self._config and not config.needs_rebuild(self._config):
+            self._set_limits(config)
+        elif config != self._config:
             self.get_logger().info(f"parameters changed; rebuilding the planner ({config})")
             self._system, self._planner = config.build()
             self.get_logger().info(f"Newton loop: {self._planner.loop_note}")
             self._config = config
+            self._builds += 1
         return self._system, self._planner
 
     # ------------------------------------------------------------------ callbacks
@@ -293,7 +345,7 @@ class PlannerNode(Node):
             odom_during_plan = self._odom_count - odom_count
         outcome.values.update(
             request_id=request_id, mcap_file=str(log_path), log_error="",
-            odometry_during_plan=odom_during_plan,
+            odometry_during_plan=odom_during_plan, planner_builds=self._builds,
             # The pairing key (vi_planner.ros.pairing): the sequence number is filled in by
             # _send_response, from the request header; the digests by _after_response.
             **{key: "" for key in pairing.KEYS},

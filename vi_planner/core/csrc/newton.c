@@ -135,6 +135,55 @@ static void measures(const Problem *p, const double *F, const double *G0, double
     }
 }
 
+/* Solve.roundoff_floor: the residuals that rounding alone can leave at the last
+   evaluation (relative error eps in each stage input z: eps |H| |z| in the gradient,
+   eps |J| |z| in the constraints). */
+static void roundoff_floor(const Problem *p, const double *F, const double *G0, double h,
+                           double *fs, double *fc) {
+    const double eps = 2.220446049250313e-16;
+    int64_t n3 = p->n3, m = p->m;
+    memset(p->ferr, 0, sizeof(double) * p->nvar);
+    for (int64_t i = 0; i < p->ng; i++) {
+        int64_t sa = p->g_src[i], s = sa / n3, a = sa % n3;
+        const double *H = p->H + (s * n3 + a) * n3, *z = p->z + s * n3;
+        double e = 0.0;
+        for (int64_t b = 0; b < n3; b++) e += fabs(H[b]) * fabs(z[b]);
+        p->ferr[p->g_dst[i]] += e;
+    }
+    double a0 = amax(G0, p->nq), a1 = 0.0, ae = 0.0;
+    for (int64_t k = 0; k < p->nq; k++) {
+        double v = fabs(F[p->free_q[k]] - G0[k]), w = fabs(p->ferr[p->free_q[k]]);
+        if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
+        if (isnan(w) || isnan(ae)) ae = NAN; else if (w > ae) ae = w;
+    }
+    *fs = eps * ae / pymax(pymax(a0, a1), h * h);
+    double ce = 0.0;
+    for (int64_t j = 0; j < p->nc; j++) {
+        int64_t sr = p->c_src[j], s = sr / m, r = sr % m;
+        const double *z = p->z + s * n3;
+        double e = 0.0;
+        for (int64_t b = 0; b < n3; b++) e += fabs(p->J[(s * n3 + b) * m + r]) * fabs(z[b]);
+        if (isnan(e) || isnan(ce)) ce = NAN; else if (e > ce) ce = e;
+    }
+    *fc = m ? eps * ce / h : 0.0;
+}
+
+/* Solve.converged: 1 below the tolerance, or below the round-off floor where that is
+   higher (then floor_stat, floor_cres say so); -1 below a floor above max_floor; 0
+   otherwise. */
+static int converged(const Problem *p, Call *call, const double *F, double stat, double cres) {
+    double tol = call->tol, fs, fc;
+    call->floor_stat = call->floor_cres = NAN;
+    if (stat <= tol && cres <= tol) return 1;
+    roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
+    if (stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
+        call->floor_stat = fs;
+        call->floor_cres = fc;
+        return fs <= call->max_floor && fc <= call->max_floor ? 1 : -1;
+    }
+    return 0;
+}
+
 /* The shift delta of the inertia test (see Solve.convexified_hessian); -1 for none. */
 static double convexified_hessian(const Problem *p, double delta_last, int only_zero) {
     int64_t m = p->m, rows = p->bwq + 1, len = rows * p->nq;
@@ -265,7 +314,9 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
         call->stat = stat;
         call->cres = cres;
         call->it = it;
-        if (stat <= tol && cres <= tol) {
+        int state = converged(p, call, F, stat, cres);
+        if (state < 0) return call->status = VI_FLOOR;
+        if (state > 0) {
             if (convexified_hessian(p, 0.0, 1) == 0.0) {
                 call->last_lu = last_lu;
                 return call->status = VI_SOLVED;
