@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.run import environment, summary  # noqa: E402
+from benchmarks.common import environment, summary  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
 from vi_planner.maps import DistanceField, NoPath, OccupancyGrid, SeedSearch, load_map  # noqa: E402
