@@ -39,7 +39,7 @@ from .inequality_checks import (
     interval_slip,
 )
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, BoundaryState, PlanResult
-from .solver import Planner
+from .planner import Planner
 from .stage_inequalities import StageInequalities
 
 IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
