@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from harness import NodeProcess, make_client
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import PlanClient, make_pose
 
 
@@ -74,7 +74,7 @@ def assert_failure_logged(reply, start, goal):
     """The run's MCAP file (CRCs checked) holds the request and the failure as published."""
     path = reply.values["mcap_file"]
     assert path, reply.status.message
-    log = mcap_log.read_run_log(path)
+    log = runlog.read_run_log(path)
     status = log.topic_ending("/status").message
     assert cv.status_level(status) == 2 and status.message == reply.status.message
     assert cv.status_values(status)["status"] == reply.values["status"]
@@ -98,7 +98,7 @@ def assert_valid_plan(run: Running, k: int, expect_params: dict | None = None):
     np.testing.assert_allclose(xyz[-1, :n], goal[:n], atol=1e-9)
     if run.params["system"] != "particle":
         np.testing.assert_allclose(yaws[[0, -1]], [start[3], goal[3]], atol=1e-9)
-    log = mcap_log.read_run_log(reply.values["mcap_file"])
+    log = runlog.read_run_log(reply.values["mcap_file"])
     if expect_params:
         for key, value in expect_params.items():
             assert log.parameters[key] == value, key

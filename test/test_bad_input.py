@@ -29,7 +29,7 @@ from reliability import (
     HINT, INF, LOG_NAME, NAN, NO_TF, SEC, T0, assert_failure_logged, assert_valid_plan, start_node,
 )
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
 from vi_planner.ros.params import DEFAULTS, ParameterError, PlannerConfig, check_all
@@ -431,7 +431,7 @@ def test_log_directory_that_disappears_is_recreated(ros, nodes):
     shutil.rmtree(run.log_dir)
     reply = assert_valid_plan(run, 200)
     assert reply.values["log_error"] == "" and Path(reply.values["mcap_file"]).parent == run.log_dir
-    assert mcap_log.read_run_log(reply.values["mcap_file"]).request["request_id"] == reply.values["request_id"]
+    assert runlog.read_run_log(reply.values["mcap_file"]).request["request_id"] == reply.values["request_id"]
 
 
 def test_log_directory_that_cannot_be_written(ros, nodes, tmp_path):
@@ -452,6 +452,6 @@ def test_log_directory_that_cannot_be_written(ros, nodes, tmp_path):
         reply.status.message
     assert reply.values["mcap_file"] == "" and re.fullmatch(reason, reply.values["log_error"])
     nxt = assert_valid_plan(run, 201)
-    unwritten = json.loads(mcap_log.read_run_log(nxt.values["mcap_file"]).request["unwritten_logs"])
+    unwritten = json.loads(runlog.read_run_log(nxt.values["mcap_file"]).request["unwritten_logs"])
     assert unwritten["count"] == 1 and unwritten["last"][0]["request_id"] == reply.values["request_id"]
     assert unwritten["last"][0]["reason"] == reply.values["log_error"]

@@ -21,7 +21,7 @@ from reliability import (
     LOG_NAME, SEC, T0, assert_failure_logged, assert_valid_plan, len_before_restart, log_files, start_node,
 )
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.params import DEFAULTS, PlannerConfig, check_all
 
@@ -51,7 +51,7 @@ def test_sigkill_mid_solve_leaves_every_earlier_log_valid_and_a_restart_serves(r
     files = log_files(run.log_dir)
     assert [f.name for f in files] == sorted(Path(r.values["mcap_file"]).name for r in replies)
     for f, reply in zip(files, sorted(replies, key=lambda r: Path(r.values["mcap_file"]).name)):
-        log = mcap_log.read_run_log(f)  # CRCs validated
+        log = runlog.read_run_log(f)  # CRCs validated
         assert log.topic_ending("/status").message.message == reply.status.message
     assert list(run.log_dir.glob("*.part")) == []  # the killed request's log was never begun
     # Restart, same name and log directory: it serves again, the old logs untouched.
@@ -75,7 +75,7 @@ def test_sigkill_mid_solve_leaves_every_earlier_log_valid_and_a_restart_serves(r
         assert reply.ok, reply.status.message
         assert len(log_files(run.log_dir)) == len(files) + 1
         for f in files:
-            mcap_log.read_run_log(f)
+            runlog.read_run_log(f)
     finally:
         assert again.proc.stop() == 0
 
@@ -102,7 +102,7 @@ def test_sigkill_while_logs_are_queued_leaves_only_whole_files(ros, tmp_path):
     files = log_files(run.log_dir)
     assert answered >= 5 and 0 < len(files) <= 10
     for f in files:
-        mcap_log.read_run_log(f)
+        runlog.read_run_log(f)
     assert len(list(run.log_dir.glob("*.part"))) <= 1
 
 
@@ -127,7 +127,7 @@ def test_sigint_writes_every_queued_log_before_exit(ros, tmp_path):
     assert len(answered) >= 3 and len(served) >= len(answered)
     assert sorted(Path(p).name for p in served) == [f.name for f in files]
     for f in files:
-        mcap_log.read_run_log(f)
+        runlog.read_run_log(f)
     assert list(run.log_dir.glob("*.part")) == []
 
 
@@ -281,12 +281,12 @@ def test_log_directory_that_fills_up(ros, tmp_path):
         assert failed.status.message.endswith(f" [{failed.values['log_error']}]")
         assert failed.values["mcap_file"] == "" and not list(inside.glob("*.part"))
         for f in sorted(inside.glob("*.mcap")):
-            mcap_log.read_run_log(f)  # the earlier logs are whole
+            runlog.read_run_log(f)  # the earlier logs are whole
         for f in sorted(inside.glob("*.mcap"))[:2]:  # free some space
             f.unlink()
         reply = run.plan(make_pose(), make_pose(0.9, 0.3, 0.2))
         assert reply.ok and reply.values["log_error"] == "", reply.status.message
-        log = mcap_log.read_run_log(inside / Path(reply.values["mcap_file"]).name)
+        log = runlog.read_run_log(inside / Path(reply.values["mcap_file"]).name)
         unwritten = json.loads(log.request["unwritten_logs"])
         assert unwritten["count"] >= 1 and unwritten["last"][0]["reason"] == failed.values["log_error"]
         # Rotation by size: the directory no longer fills up.

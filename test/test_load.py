@@ -20,7 +20,7 @@ from reliability import (
     Running, log_files, start_node, wait_for_status,
 )
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import SERVICE_QOS
 
@@ -64,7 +64,7 @@ def test_four_clients_at_once_get_their_own_answers(ros, tmp_path):
         assert len(files) == 200
         logged = []
         for f in files:
-            log = mcap_log.read_run_log(f)  # CRCs validated
+            log = runlog.read_run_log(f)  # CRCs validated
             start = log.topic_ending("/request/start").message.pose.position
             goal = log.topic_ending("/request/goal").message.pose.position
             _, xyz, _ = cv.path_arrays(log.topic_ending("/path").message)
@@ -180,6 +180,6 @@ def test_soak_of_1000_requests(ros, tmp_path):
         seqs = [int(f.name.rsplit("-", 1)[1].split(".")[0]) for f in files]
         assert seqs == list(range(seqs[-1] - len(seqs) + 1, seqs[-1] + 1)) and seqs[-1] >= 1000
         for f in files[-3:]:
-            mcap_log.read_run_log(f)
+            runlog.read_run_log(f)
     finally:
         assert run.proc.stop() == 0

@@ -33,7 +33,7 @@ from rosbags.highlevel import AnyReader
 
 from harness import CONFIG, ROOT, NodeProcess, make_client, node_service, now_ns, set_params, start_and_wait_for_exit
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import LATCHED, PLAN_DEPTH
 from vi_planner.ros.params import DEFAULTS, PARAMETERS
@@ -238,7 +238,7 @@ def test_wrong_frame_is_refused(planners, ros):
     assert reply.values["field"] == "start.header.frame_id"
     assert "is 'odom', expected 'map'" in reply.status.message
     assert reply.controls.points == []
-    log = mcap_log.read_run_log(reply.values["mcap_file"])  # refused requests are logged too
+    log = runlog.read_run_log(reply.values["mcap_file"])  # refused requests are logged too
     assert log.topic_ending("/status").message.message == reply.status.message
 
 
@@ -252,7 +252,7 @@ def test_failed_solve_gives_empty_plan_error_and_log(planners, ros):
     assert reply.plan.poses == [] and reply.controls.points == []
     assert not reply.ok and reply.values["status"] == "max iterations"
     assert "raise max_iterations" in reply.status.message
-    log = mcap_log.read_run_log(reply.values["mcap_file"])
+    log = runlog.read_run_log(reply.values["mcap_file"])
     logged = log.topic_ending("/status").message
     assert cv.status_level(logged) == 2 and logged.message == reply.status.message
     assert log.parameters["max_iterations"] == 1
@@ -382,9 +382,9 @@ def test_run_log_read_back_with_mcap_and_rosbags(planners, ros):
     for topic, original in expected.items():
         assert_same(decoded[topic], original, topic)
     assert_same(decoded["/particle/vi_planner/path"], reply.plan, "response plan")
-    params = {k: json.loads(v) for k, v in meta[mcap_log.PARAMETERS_RECORD].items()}
+    params = {k: json.loads(v) for k, v in meta[runlog.PARAMETERS_RECORD].items()}
     assert params == {**DEFAULTS, "system": "particle", "log_dir": str(planners["particle"][2])}
-    assert meta[mcap_log.REQUEST_RECORD]["request_id"] == reply.values["request_id"]
+    assert meta[runlog.REQUEST_RECORD]["request_id"] == reply.values["request_id"]
     bag = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
     assert bag["message_count"] == 5 and bag["relative_file_paths"] == [path.name]
 
@@ -484,7 +484,7 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
     # The killed request's run log was never started (logs are written after the
     # response); a kill while the log thread writes leaves at most a .part file.
     assert len(sigkill_logs) == 2 and len(list((logs / "SIGKILL").glob("*.mcap.part"))) <= 1
-    levels = [cv.status_level(mcap_log.read_run_log(f).topic_ending("/status").message)  # CRCs checked
+    levels = [cv.status_level(runlog.read_run_log(f).topic_ending("/status").message)  # CRCs checked
               for f in sigint_logs + sigkill_logs]
     # The request in flight at SIGINT was logged, with the outcome its response had.
     assert levels == [2, 2, 0 if in_flight_ok else 2, 2, 2]

@@ -30,7 +30,7 @@ from nav_msgs.msg import Odometry
 from harness import NodeProcess, make_client
 
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import PlanClient, make_pose
 
 pytestmark = pytest.mark.ros
@@ -113,7 +113,7 @@ def test_concurrent_callers_with_the_same_start_stamp_get_their_own_answers(node
                 continue
             v = reply.values
             request_ids.add(v["request_id"])
-            logged = mcap_log.read_run_log(v["mcap_file"]).topic_ending("/request/goal").message.pose.position
+            logged = runlog.read_run_log(v["mcap_file"]).topic_ending("/request/goal").message.pose.position
             logged = (logged.x, logged.y, logged.z)
             if caller == 0:
                 ok = (v["status"] == "invalid request" and v["field"] == "goal.pose.position.x"

@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.tools import replay
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -25,7 +25,7 @@ def test_committed_logs_cover_each_system_and_a_failure():
     assert {p.name for p in LOGS} >= {"particle.mcap", "unicycle.mcap", "bicycle.mcap",
                                       "unicycle_odometry.mcap", "failed_max_iterations.mcap",
                                       "refused_wrong_frame.mcap"}
-    systems = {mcap_log.read_run_log(p).parameters["system"] for p in LOGS}
+    systems = {runlog.read_run_log(p).parameters["system"] for p in LOGS}
     assert systems == {"particle", "unicycle", "bicycle"}
 
 
@@ -44,7 +44,7 @@ def test_failed_request_replays_to_the_same_failure(capsys):
 
 
 def test_odometry_log_holds_the_odometry_used():
-    log = mcap_log.read_run_log(DATA / "unicycle_odometry.mcap")
+    log = runlog.read_run_log(DATA / "unicycle_odometry.mcap")
     (odom,) = log.by_type("nav_msgs/msg/Odometry")
     assert odom.topic == "/unicycle_odometry/odom"
     assert odom.message.twist.twist.linear.x == 0.4
@@ -85,15 +85,15 @@ def rewrite(src: Path, dst: Path, *, schema=None, channel=None, message=None, me
                 counts[ch.topic] = counts.get(ch.topic, 0) + 1
         for record in reader.iter_metadata():
             values = dict(record.metadata)
-            if record.name == mcap_log.ROSBAG2_RECORD:
+            if record.name == runlog.ROSBAG2_RECORD:
                 info = json.loads(values["serialized_metadata"])
                 info["topics_with_message_count"] = [
                     t for t in info["topics_with_message_count"] if t["topic_metadata"]["name"] in counts]
                 for t in info["topics_with_message_count"]:
                     t["message_count"] = counts[t["topic_metadata"]["name"]]
                 values["serialized_metadata"] = json.dumps(info)
-            if record.name == mcap_log.PARAMETERS_RECORD:
-                values.update(mcap_log.encode_parameters(params))
+            if record.name == runlog.PARAMETERS_RECORD:
+                values.update(runlog.encode_parameters(params))
             if metadata:
                 values = metadata(record.name, values)
             if values is not None:
@@ -133,17 +133,17 @@ def _bad_utf8(data: bytes) -> list[bytes]:
 
 CORRUPTIONS = {
     # name: (source log, rewrite hooks, words of the one-line error)
-    "parameters_not_json": ("unicycle.mcap", {"metadata": _set(mcap_log.PARAMETERS_RECORD, steps="{100")},
+    "parameters_not_json": ("unicycle.mcap", {"metadata": _set(runlog.PARAMETERS_RECORD, steps="{100")},
                             "parameter 'steps' in the vi_planner/parameters record is not JSON"),
     "parameter_of_wrong_type": ("unicycle.mcap", {"steps": "many"}, "steps"),
-    "parameters_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == mcap_log.PARAMETERS_RECORD else v},
+    "parameters_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == runlog.PARAMETERS_RECORD else v},
                            "no vi_planner/parameters metadata"),
-    "request_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == mcap_log.REQUEST_RECORD else v},
+    "request_missing": ("unicycle.mcap", {"metadata": lambda n, v: None if n == runlog.REQUEST_RECORD else v},
                         "no vi_planner/request metadata"),
-    "now_ns_not_a_number": ("unicycle.mcap", {"metadata": _set(mcap_log.REQUEST_RECORD, now_ns="abc")},
+    "now_ns_not_a_number": ("unicycle.mcap", {"metadata": _set(runlog.REQUEST_RECORD, now_ns="abc")},
                             "now_ns in the vi_planner/request record: expected an integer number of nanoseconds, got 'abc'"),
     "odometry_received_ns_not_integer": (
-        "unicycle_odometry.mcap", {"metadata": _set(mcap_log.REQUEST_RECORD, odometry_received_ns="1.5")},
+        "unicycle_odometry.mcap", {"metadata": _set(runlog.REQUEST_RECORD, odometry_received_ns="1.5")},
         "odometry_received_ns in the vi_planner/request record: expected an integer number of nanoseconds, got '1.5'"),
     "empty_schema": ("unicycle.mcap", {"schema": lambda n, d: b"" if n == "nav_msgs/msg/Path" else d},
                      "channel /unicycle/vi_planner/path (nav_msgs/msg/Path): the schema is empty"),
@@ -170,7 +170,7 @@ CORRUPTIONS = {
                    "2 messages on /unicycle/vi_planner/request/goal, expected 1"),
     "bag_count_wrong": ("unicycle.mcap", {"metadata": lambda n, v: {
         **v, "serialized_metadata": v["serialized_metadata"].replace('"message_count": 1', '"message_count": 2', 1)}
-        if n == mcap_log.ROSBAG2_RECORD else v},
+        if n == runlog.ROSBAG2_RECORD else v},
         "the rosbag2 record's serialized_metadata says 2 message(s) on /unicycle/vi_planner/request/start; "
         "the file holds 1"),
     "status_text_not_utf8": ("unicycle.mcap", {"message": _on_topic("/status", _bad_utf8)},
@@ -181,7 +181,7 @@ CORRUPTIONS = {
     "message_truncated": ("unicycle.mcap", {"message": _on_topic("/path", lambda d: [d[: len(d) // 2]])},
                           "channel /unicycle/vi_planner/path (nav_msgs/msg/Path): message 0 does not decode"),
     "file_truncated": ("unicycle.mcap", {"truncate": 0.6}, "is not a readable MCAP run log"),
-    "rosbag2_record_not_yaml": ("unicycle.mcap", {"metadata": _set(mcap_log.ROSBAG2_RECORD, serialized_metadata="{:")},
+    "rosbag2_record_not_yaml": ("unicycle.mcap", {"metadata": _set(runlog.ROSBAG2_RECORD, serialized_metadata="{:")},
                                 "the rosbag2 record's serialized_metadata is not YAML"),
 }
 
@@ -266,7 +266,7 @@ def test_cli_dispatches_replay():
 
 
 def test_committed_failure_log_names_the_solvers_status():
-    log = mcap_log.read_run_log(DATA / "failed_max_iterations.mcap")
+    log = runlog.read_run_log(DATA / "failed_max_iterations.mcap")
     values = {kv.key: kv.value for kv in log.topic_ending("/status").message.values}
     assert (values["status"], values["solver_status"]) == ("max iterations", "Maximum_Iterations_Exceeded"), REGENERATE
     assert log.parameters["method"] == "auto"
@@ -290,7 +290,7 @@ def test_seconds_are_left_out_of_messages_and_nothing_else():
 
 
 def test_time_limited_failure_replays_without_its_seconds(capsys):
-    log = mcap_log.read_run_log(DATA / "time_limited_failure.mcap")
+    log = runlog.read_run_log(DATA / "time_limited_failure.mcap")
     message = log.topic_ending("/status").message.message
     assert "the IPOPT fallback was not started" in message and " s left" in message, REGENERATE
     assert replay.main([str(DATA / "time_limited_failure.mcap")]) == 0
@@ -320,7 +320,7 @@ def test_other_failures_compare_their_numbers(tmp_path, capsys):
 
 def test_warm_started_plan_agrees_within_the_warm_allowance(tmp_path, capsys):
     log = DATA / "unicycle_warm_3600.mcap"
-    assert "warm" in mcap_log.read_run_log(log).request["solver_method"], REGENERATE
+    assert "warm" in runlog.read_run_log(log).request["solver_method"], REGENERATE
     assert replay.main([str(log)]) == 0
     out = capsys.readouterr().out
     assert "note: the node solved from a warm start" in out
@@ -331,7 +331,7 @@ def test_warm_started_plan_agrees_within_the_warm_allowance(tmp_path, capsys):
     # The same log marked as a cold solve is held to the plain tolerance.
     cold = tmp_path / "marked_cold.mcap"
     rewrite(DATA / "unicycle_warm_3600.mcap", cold,
-            metadata=_set(mcap_log.REQUEST_RECORD, solver_method="newton"))
+            metadata=_set(runlog.REQUEST_RECORD, solver_method="newton"))
     assert replay.main([str(cold)]) == 1
     assert "DIFFERENT: path positions differ by up to" in capsys.readouterr().out
 
@@ -376,7 +376,7 @@ def _nan_at(topic_suffix, value):
 
 
 def test_nan_in_a_logged_plan_is_a_difference(tmp_path, capsys):
-    log = mcap_log.read_run_log(DATA / "unicycle.mcap")
+    log = runlog.read_run_log(DATA / "unicycle.mcap")
     x = log.topic_ending("/path").message.poses[40].pose.position.x
     u = log.topic_ending("/controls").message.points[40].effort[0]
     for name, hooks, words in (("path", _nan_at("/path", x), "path positions differ by up to nan m (pose 40"),
@@ -391,11 +391,11 @@ def _status_bytes(src: Path, ok: bool, message: str, **values) -> bytes:
     """The logged status of ``src`` with another level, message and key/values, as CDR."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-    logged = mcap_log.read_run_log(src).topic_ending("/status").message
+    logged = runlog.read_run_log(src).topic_ending("/status").message
     status = DiagnosticStatus(level=DiagnosticStatus.OK if ok else DiagnosticStatus.ERROR, name=logged.name,
                               hardware_id=logged.hardware_id, message=message)
     status.values = [KeyValue(key=kv.key, value=values.get(kv.key, kv.value)) for kv in logged.values]
-    return mcap_log.encode(status)
+    return runlog.encode(status)
 
 
 def test_a_time_limit_reached_on_one_side_only_says_why(tmp_path, capsys):
@@ -414,7 +414,7 @@ def test_rosbag2_record_written_as_yaml_is_read(tmp_path):
     import yaml
 
     def as_yaml(name, values, count=None):
-        if name != mcap_log.ROSBAG2_RECORD:
+        if name != runlog.ROSBAG2_RECORD:
             return values
         info = json.loads(values["serialized_metadata"])
         if count is not None:
@@ -423,9 +423,9 @@ def test_rosbag2_record_written_as_yaml_is_read(tmp_path):
 
     good, bad = tmp_path / "yaml.mcap", tmp_path / "yaml_bad_count.mcap"
     rewrite(DATA / "particle.mcap", good, metadata=as_yaml)
-    assert not mcap_log.read_run_log(good).metadata[mcap_log.ROSBAG2_RECORD]["serialized_metadata"].startswith("{")
+    assert not runlog.read_run_log(good).metadata[runlog.ROSBAG2_RECORD]["serialized_metadata"].startswith("{")
     assert replay.main([str(good)]) == 0
     rewrite(DATA / "particle.mcap", bad, metadata=lambda n, v: as_yaml(n, v, count=3))
-    with pytest.raises(mcap_log.LogError, match=r"says 3 message\(s\) on /particle/vi_planner/request/start; "
+    with pytest.raises(runlog.LogError, match=r"says 3 message\(s\) on /particle/vi_planner/request/start; "
                                                 r"the file holds 1"):
-        mcap_log.read_run_log(bad)
+        runlog.read_run_log(bad)

@@ -14,7 +14,7 @@ from reliability import (
     start_node, wait_for_status,
 )
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 
 pytestmark = pytest.mark.ros
@@ -81,7 +81,7 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
                 assert status.message.startswith("solver failed: "), status.message
                 assert status.message.count("solver failed") == 1, status.message  # (the status once)
                 assert re.search(skipped, status.message), status.message
-            log = mcap_log.read_run_log(values["mcap_file"])
+            log = runlog.read_run_log(values["mcap_file"])
             assert log.topic_ending("/path").message.poses == [] and log.topic_ending("/status").message.message == status.message
         reply = run.plan(make_pose(), make_pose(0.5, 0.2, 0.0, 0.1))  # and it serves on
         assert reply.ok, reply.status.message

@@ -2,7 +2,7 @@
 
 Thin glue only: parameters (table in :mod:`vi_planner.ros.params`), the ``~/plan`` service,
 latched ``~/path``, ``~/controls`` and ``~/status`` publishers, the odometry
-subscription, and one MCAP run log per request (:mod:`vi_planner.runlog.mcap_log`).  Message
+subscription, and one MCAP run log per request (:mod:`vi_planner.runlog`).  Message
 rules and numerics live in :mod:`vi_planner.ros.conversions` and :mod:`vi_planner.core`.
 
 Concurrency: a MultiThreadedExecutor runs the service and the odometry subscription in
@@ -12,7 +12,7 @@ is additionally guarded by a lock, because it is not thread-safe and parameter c
 may rebuild it.
 
 After the response: the service callback only plans and builds the response.  Once
-the response is sent, one background thread (:class:`vi_planner.runlog.mcap_log.LogQueue`)
+the response is sent, one background thread (:class:`vi_planner.runlog.runlog.LogQueue`)
 writes the request's run log, then publishes ``~/path``, ``~/controls`` and ``~/status``
 (so a status names a file that is already complete, or says why there is none) and
 logs one line.  Each status carries the key that lets a caller pick its own status,
@@ -58,7 +58,7 @@ from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner.ros import conversions
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros import pairing
 from vi_planner.ros import rclpy_compat
 from vi_planner.core import InvalidRequest
@@ -86,7 +86,7 @@ _RCLPY_OWN = ("use_sim_time", "start_type_description_service")
 
 
 def _raw_publishing_works() -> bool:
-    """True if bytes from mcap_log.encode deserialize to the same messages in this rmw.
+    """True if bytes from runlog.encode deserialize to the same messages in this rmw.
 
     Then the node publishes those bytes (one encoding serves topic and run log)
     instead of handing rclpy the message object to convert again."""
@@ -101,7 +101,7 @@ def _raw_publishing_works() -> bool:
     status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/x", message="é",
                               values=[KeyValue(key="k", value="v")])
     try:
-        return all(deserialize_message(mcap_log.encode(m), type(m)) == m for m in (path, controls, status))
+        return all(deserialize_message(runlog.encode(m), type(m)) == m for m in (path, controls, status))
     except Exception:  # noqa: BLE001 - then publish message objects
         return False
 
@@ -173,7 +173,7 @@ class PlannerNode(Node):
         # Run logs are written by a background thread once the response is sent: the
         # executor calls srv.send_response(response, header) right after _on_plan
         # returns, and this wrapper then opens the gate of that request's log job.
-        self._logs = mcap_log.LogQueue(
+        self._logs = runlog.LogQueue(
             self._values["log_queue_size"],
             on_error=lambda reason: self.get_logger().error(f"after a response: {reason}"),
         )
@@ -185,7 +185,7 @@ class PlannerNode(Node):
         self._service.send_response = self._send_response
         self._publish_raw = _raw_publishing_works()
         # .part files a killed node left behind (a live writer finishes within a second).
-        mcap_log.remove_stale_parts(self._log_dir(), older_than=60.0)
+        runlog.remove_stale_parts(self._log_dir(), older_than=60.0)
         self._names = {
             "node": self.get_fully_qualified_name(),
             "service": self.resolve_service_name("~/plan"),
@@ -325,7 +325,7 @@ class PlannerNode(Node):
             odom, odom_received_ns, odom_count = self._odom, self._odom_received_ns, self._odom_count
         odom_requested = request.start.header.frame_id == ""
 
-        log_path = self._log_dir(values) / mcap_log.log_file_name(dt.datetime.now(dt.timezone.utc), request_id)
+        log_path = self._log_dir(values) / runlog.log_file_name(dt.datetime.now(dt.timezone.utc), request_id)
 
         with self._planner_lock:
             try:
@@ -376,23 +376,23 @@ class PlannerNode(Node):
         (SIGINT) while queued requests are finished."""
         done_ns = time.time_ns()
         names = self._names
-        # Each message is CDR-encoded once (mcap_log's encoder writes the layout the rmw
+        # Each message is CDR-encoded once (the run log's encoder writes the layout the rmw
         # expects) and the same bytes are logged, published and digested for the status.
-        encoded = {key: mcap_log.encode(msg) for key, msg in
+        encoded = {key: runlog.encode(msg) for key, msg in
                    (("path", outcome.path), ("controls", outcome.controls))}
         outcome.values[pairing.PATH_DIGEST] = pairing.message_digest(outcome.path, encoded["path"])
         outcome.values[pairing.CONTROLS_DIGEST] = pairing.message_digest(outcome.controls, encoded["controls"])
         status = outcome.status_msg(name=names["node"])
-        encoded["status"] = mcap_log.encode(status)
+        encoded["status"] = runlog.encode(status)
         writer = None
         try:
-            writer = mcap_log.RunLogWriter(log_path)
+            writer = runlog.RunLogWriter(log_path)
             self._write_log(writer, request, odom, received_ns, outcome, status, encoded,
                             done_ns, values, request_id, now_ns, odom_received_ns)
         except Exception as exc:  # noqa: BLE001 - the request is answered; report, go on
             if writer is not None:
                 writer.abort()
-            reason = str(exc) if isinstance(exc, mcap_log.LogError) else \
+            reason = str(exc) if isinstance(exc, runlog.LogError) else \
                 f"cannot write run log {log_path}: {type(exc).__name__}: {exc}"
             # The next log that is written says which ones are missing, and why.
             self._unwritten.append({"request_id": request_id, "file": str(log_path), "reason": reason})
@@ -401,9 +401,9 @@ class PlannerNode(Node):
             outcome.values.update(mcap_file="", log_error=reason)
             status = outcome.status_msg(name=names["node"])
             status.message += f" [{reason}]"
-            encoded["status"] = mcap_log.encode(status)
+            encoded["status"] = runlog.encode(status)
         finally:  # also after a failure: rotation may make room for the next one
-            mcap_log.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
+            runlog.prune(log_path.parent, values["log_max_files"], values["log_max_bytes"])
         line = (f"request {request_id}: {outcome.message} ({len(outcome.path.poses)} poses, "
                 f"{callback_ms:.0f} ms) -> {outcome.values['mcap_file'] or 'no log'}")
         try:
@@ -423,8 +423,8 @@ class PlannerNode(Node):
     def _write_log(self, writer, request, odom, received_ns, outcome, status, encoded, done_ns,
                    values, request_id, now_ns, odom_received_ns) -> None:
         names = self._names
-        writer.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters(values))
-        writer.add_metadata(mcap_log.REQUEST_RECORD, {
+        writer.add_metadata(runlog.PARAMETERS_RECORD, runlog.encode_parameters(values))
+        writer.add_metadata(runlog.REQUEST_RECORD, {
             "request_id": request_id,
             "node": names["node"],
             "now_ns": str(now_ns),

@@ -27,7 +27,7 @@ only ``request_id``, ``mcap_file`` and timings may differ.  A caller that sees m
 than one matching status does not guess: :class:`AmbiguousReply`.
 
 A digest is the first 128 bits of SHA-256 over the message's CDR bytes as
-:func:`vi_planner.runlog.mcap_log.encode` writes them (the bytes the node publishes), in hex.
+:func:`vi_planner.runlog.runlog.encode` writes them (the bytes the node publishes), in hex.
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ import hashlib
 from collections.abc import Iterable
 from typing import Any
 
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.ros.conversions import status_values
 
 REQUEST_SEQUENCE = "request_sequence"
@@ -55,7 +55,7 @@ class AmbiguousReply(PairingError):
 
 
 def _cdr(msg: Any) -> bytes:
-    data = mcap_log.encode(msg)
+    data = runlog.encode(msg)
     if data is None:  # a type the fast encoder does not know
         from rclpy.serialization import serialize_message
 
@@ -64,7 +64,7 @@ def _cdr(msg: Any) -> bytes:
 
 
 def message_digest(msg: Any, data: bytes | None = None) -> str:
-    """Digest of one message (``data``: its CDR bytes by mcap_log.encode, if at hand)."""
+    """Digest of one message (``data``: its CDR bytes by runlog.encode, if at hand)."""
     return hashlib.sha256(_cdr(msg) if data is None else data).hexdigest()[:32]
 
 

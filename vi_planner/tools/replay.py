@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from vi_planner.ros import conversions as cv
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 from vi_planner.tools.arguments import ArgumentParser, positive_float
 from vi_planner.core.errors import PlanningError
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
@@ -55,7 +55,7 @@ class ReplayError(Exception):
     """The log cannot be replayed; the message says why (exit code 2)."""
 
 
-def _logged(log: mcap_log.RunLog, suffix: str, type_name: str, optional: bool = False):
+def _logged(log: runlog.RunLog, suffix: str, type_name: str, optional: bool = False):
     """The one message of ``type_name`` on the topic ending in ``suffix`` (None if
     ``optional`` and there is none); a run log holds each at most once."""
     found = [m for m in log.messages if m.topic.endswith(suffix) and m.type_name == type_name]
@@ -69,7 +69,7 @@ def _logged(log: mcap_log.RunLog, suffix: str, type_name: str, optional: bool = 
     return found[0].message
 
 
-def _request_ns(log: mcap_log.RunLog, key: str) -> int | None:
+def _request_ns(log: runlog.RunLog, key: str) -> int | None:
     """An integer nanosecond field of the request record ('' or absent: None)."""
     text = log.request.get(key, "")
     if text == "":
@@ -77,7 +77,7 @@ def _request_ns(log: mcap_log.RunLog, key: str) -> int | None:
     try:
         return int(text)
     except ValueError:
-        raise ReplayError(f"{log.path}: {key} in the {mcap_log.REQUEST_RECORD} record: expected an integer "
+        raise ReplayError(f"{log.path}: {key} in the {runlog.REQUEST_RECORD} record: expected an integer "
                           f"number of nanoseconds, got {text[:40]!r}") from None
 
 
@@ -94,11 +94,11 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     ValueError for a tolerance that is not a finite number > 0."""
     tolerance = check_tolerance(tolerance)
     try:
-        log = mcap_log.read_run_log(path)
+        log = runlog.read_run_log(path)
         parameters = log.parameters
-    except mcap_log.LogError as exc:
+    except runlog.LogError as exc:
         raise ReplayError(str(exc)) from None
-    for record in (mcap_log.PARAMETERS_RECORD, mcap_log.REQUEST_RECORD):
+    for record in (runlog.PARAMETERS_RECORD, runlog.REQUEST_RECORD):
         if record not in log.metadata:
             raise ReplayError(f"{path}: no {record} metadata; not a vi_planner run log?")
     try:

@@ -26,7 +26,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from vi_planner.runlog import mcap_log
+from vi_planner import runlog
 
 T0 = 1_700_000_000_000_000_000
 
@@ -62,10 +62,10 @@ def sample_messages():
 
 def write_sample(path):
     msgs = sample_messages()
-    with mcap_log.RunLogWriter(path) as w:
+    with runlog.RunLogWriter(path) as w:
         for i, (topic, msg) in enumerate(msgs.items()):
             w.write(topic, msg, T0 + i * 1000)
-        w.add_metadata(mcap_log.PARAMETERS_RECORD, mcap_log.encode_parameters({"steps": 100, "horizon": 2.0, "system": "unicycle"}))
+        w.add_metadata(runlog.PARAMETERS_RECORD, runlog.encode_parameters({"steps": 100, "horizon": 2.0, "system": "unicycle"}))
     return msgs
 
 
@@ -75,7 +75,7 @@ def write_sample(path):
 
 
 def test_full_definition_is_rosbag2_style():
-    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    text = runlog.message_definition("nav_msgs/msg/Path")
     share = Path(os.environ["AMENT_PREFIX_PATH"].split(os.pathsep)[0]) / "share"
     root = (share / "nav_msgs/msg/Path.msg").read_text()
     assert text.startswith(root)
@@ -87,28 +87,28 @@ def test_full_definition_is_rosbag2_style():
 
 
 def test_type_hash_comes_from_the_installed_description():
-    h = mcap_log.type_hash("nav_msgs/msg/Path")
+    h = runlog.type_hash("nav_msgs/msg/Path")
     assert h.startswith("RIHS01_") and len(h) == len("RIHS01_") + 64
-    assert mcap_log.type_hash("nav_msgs/msg/NoSuchType") == ""
+    assert runlog.type_hash("nav_msgs/msg/NoSuchType") == ""
 
 
 def test_definition_falls_back_to_sys_prefix(monkeypatch):
     monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)
-    mcap_log.message_definition.cache_clear()  # definitions are cached per type
+    runlog.message_definition.cache_clear()  # definitions are cached per type
     try:
-        assert "MSG: std_msgs/Header" in mcap_log.message_definition("nav_msgs/msg/Odometry")
+        assert "MSG: std_msgs/Header" in runlog.message_definition("nav_msgs/msg/Odometry")
     finally:
-        mcap_log.message_definition.cache_clear()
+        runlog.message_definition.cache_clear()
 
 
 def test_unknown_type_says_where_it_looked():
-    with pytest.raises(mcap_log.LogError) as err:
-        mcap_log.message_definition("no_such_pkg/msg/Thing")
+    with pytest.raises(runlog.LogError) as err:
+        runlog.message_definition("no_such_pkg/msg/Thing")
     assert "share/no_such_pkg/msg/Thing.msg" in str(err.value)
 
 
 def test_byte_fields_become_ints():
-    plain = mcap_log.to_plain(DiagnosticStatus(level=DiagnosticStatus.WARN))
+    plain = runlog.to_plain(DiagnosticStatus(level=DiagnosticStatus.WARN))
     assert plain["level"] == 1
 
 
@@ -130,8 +130,8 @@ def test_mcap_reader_with_crc_validation(tmp_path):
         for ch in summary.channels.values():
             assert ch.message_encoding == "cdr"
             qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
-            assert set(qos[0]) == set(mcap_log.LATCHED_QOS)
-            assert ch.metadata["topic_type_hash"] == mcap_log.type_hash(summary.schemas[ch.schema_id].name)
+            assert set(qos[0]) == set(runlog.LATCHED_QOS)
+            assert ch.metadata["topic_type_hash"] == runlog.type_hash(summary.schemas[ch.schema_id].name)
         seen = {}
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             seen[channel.topic] = decoded
@@ -144,7 +144,7 @@ def test_mcap_reader_with_crc_validation(tmp_path):
     assert {t["topic_metadata"]["name"]: t["message_count"] for t in bag["topics_with_message_count"]} == \
         {topic: 1 for topic in msgs}
     assert bag["relative_file_paths"] == ["run.mcap"]
-    assert meta[mcap_log.PARAMETERS_RECORD] == {"horizon": "2.0", "steps": "100", "system": '"unicycle"'}
+    assert meta[runlog.PARAMETERS_RECORD] == {"horizon": "2.0", "steps": "100", "system": '"unicycle"'}
 
 
 def test_rosbags_reads_the_file_and_checks_type_hashes(tmp_path):
@@ -167,7 +167,7 @@ def test_rosbags_reads_the_file_and_checks_type_hashes(tmp_path):
 def test_run_log_reader(tmp_path):
     out = tmp_path / "run.mcap"
     msgs = write_sample(out)
-    log = mcap_log.read_run_log(out)
+    log = runlog.read_run_log(out)
     assert log.profile == "ros2"
     assert log.parameters == {"steps": 100, "horizon": 2.0, "system": "unicycle"}
     assert isinstance(log.parameters["horizon"], float)
@@ -182,8 +182,8 @@ def test_corrupt_file_is_reported(tmp_path):
     data = bytearray(out.read_bytes())
     data[len(data) // 2] ^= 0xFF
     out.write_bytes(bytes(data))
-    with pytest.raises(mcap_log.LogError) as err:
-        mcap_log.read_run_log(out)
+    with pytest.raises(runlog.LogError) as err:
+        runlog.read_run_log(out)
     assert str(out) in str(err.value)
 
 
@@ -192,19 +192,19 @@ def test_corrupt_file_is_reported(tmp_path):
 
 def test_file_name_is_utc_time_and_request_id():
     when = dt.datetime(2025, 3, 4, 5, 6, 7, 890123, tzinfo=dt.timezone(dt.timedelta(hours=2)))
-    assert mcap_log.log_file_name(when, "ab12-0003") == "20250304T030607.890123Z_ab12-0003.mcap"
+    assert runlog.log_file_name(when, "ab12-0003") == "20250304T030607.890123Z_ab12-0003.mcap"
 
 
 def test_unwritable_directory_is_a_log_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    with pytest.raises(mcap_log.LogError) as err:
-        mcap_log.RunLogWriter(blocker / "sub" / "run.mcap")
+    with pytest.raises(runlog.LogError) as err:
+        runlog.RunLogWriter(blocker / "sub" / "run.mcap")
     assert "cannot write run log" in str(err.value) and str(blocker) in str(err.value)
 
 
 def test_abort_leaves_nothing(tmp_path):
-    w = mcap_log.RunLogWriter(tmp_path / "run.mcap")
+    w = runlog.RunLogWriter(tmp_path / "run.mcap")
     w.write("/vi_planner/status", DiagnosticStatus(), T0)
     w.abort()
     assert list(tmp_path.iterdir()) == []
@@ -215,17 +215,17 @@ def test_killed_writer_leaves_earlier_files_intact(tmp_path):
     script = textwrap.dedent(f"""
         import os
         from diagnostic_msgs.msg import DiagnosticStatus
-        from vi_planner.runlog import mcap_log
-        with mcap_log.RunLogWriter({str(tmp_path / 'first.mcap')!r}) as w:
+        from vi_planner import runlog
+        with runlog.RunLogWriter({str(tmp_path / 'first.mcap')!r}) as w:
             w.write("/s", DiagnosticStatus(message="first"), 1)
-        w = mcap_log.RunLogWriter({str(tmp_path / 'second.mcap')!r})
+        w = runlog.RunLogWriter({str(tmp_path / 'second.mcap')!r})
         w.write("/s", DiagnosticStatus(message="second"), 2)
         os.kill(os.getpid(), 9)
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
     assert proc.returncode == -9, proc.stderr.decode()
     assert sorted(p.name for p in tmp_path.glob("*.mcap")) == ["first.mcap"]
-    log = mcap_log.read_run_log(tmp_path / "first.mcap")
+    log = runlog.read_run_log(tmp_path / "first.mcap")
     assert log.messages[0].message.message == "first"
 
 
@@ -234,10 +234,10 @@ def test_prune_keeps_the_newest(tmp_path):
     for n in names:
         (tmp_path / n).write_bytes(b"")
     (tmp_path / "other.mcap").write_bytes(b"")  # not a run log name: left alone
-    removed = mcap_log.prune(tmp_path, keep=2)
+    removed = runlog.prune(tmp_path, keep=2)
     assert [p.name for p in removed] == names[:3]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[3:] + ["other.mcap"])
-    assert mcap_log.prune(tmp_path, keep=0) == []
+    assert runlog.prune(tmp_path, keep=0) == []
 
 
 # ------------------------------------------------------------------ the fast encoder
@@ -305,17 +305,17 @@ def test_fast_encoder_writes_mcap_ros2s_bytes():
     rng = np.random.default_rng(11)
     checked = 0
     for type_name, cls in all_message_types():
-        fast = mcap_log._fast_encoder(type_name)
+        fast = runlog.cdr._fast_encoder(type_name)
         if fast is None:  # wstring / char: mcap_ros2's encoder is used for these
             continue
-        slow = mcap_log._encoder(type_name)
+        slow = runlog.typesupport._encoder(type_name)
         for _ in range(4):
             try:
                 msg = random_message(cls, rng)
             except KeyError:
                 break
             try:
-                expected = slow(mcap_log.to_plain(msg))
+                expected = slow(runlog.to_plain(msg))
             except (TypeError, ValueError):
                 continue  # e.g. byte[] as a list of bytes: mcap_ros2 cannot encode it at all
             assert fast(msg) == expected, type_name
@@ -331,7 +331,7 @@ def test_encoded_bytes_are_the_rmw_serialization():
     for cls in (PathMsg, JointTrajectory, DiagnosticStatus, Odometry, PoseStamped):
         for _ in range(5):
             msg = random_message(cls, rng)
-            assert deserialize_message(mcap_log.encode(msg), cls) == msg, cls.__name__
+            assert deserialize_message(runlog.encode(msg), cls) == msg, cls.__name__
 
 
 def test_writer_logs_given_bytes_and_falls_back_for_odd_values(tmp_path):
@@ -339,11 +339,11 @@ def test_writer_logs_given_bytes_and_falls_back_for_odd_values(tmp_path):
     out = tmp_path / "run.mcap"
     odd = DiagnosticStatus(message="a number for a string")
     odd._name = 5  # the fast encoder fails on it; mcap_ros2's converts (str(5))
-    assert mcap_log.encode(odd) is None
-    with mcap_log.RunLogWriter(out) as w:
-        w.write("/p", msgs["/vi_planner/path"], T0, data=mcap_log.encode(msgs["/vi_planner/path"]))
+    assert runlog.encode(odd) is None
+    with runlog.RunLogWriter(out) as w:
+        w.write("/p", msgs["/vi_planner/path"], T0, data=runlog.encode(msgs["/vi_planner/path"]))
         w.write("/s", odd, T0)
-    log = mcap_log.read_run_log(out)
+    log = runlog.read_run_log(out)
     assert_same(log.by_topic("/p")[0].message, msgs["/vi_planner/path"])
     assert log.by_topic("/s")[0].message.name == "5"
 
@@ -355,7 +355,7 @@ def test_log_queue_runs_jobs_in_order_after_their_gate():
     import threading
 
     done = []
-    q = mcap_log.LogQueue(maxsize=4)
+    q = runlog.LogQueue(maxsize=4)
     gate = threading.Event()
     q.submit(lambda: done.append(1), gate=gate)
     q.submit(lambda: done.append(2))
@@ -370,11 +370,11 @@ def test_log_queue_applies_back_pressure_and_survives_failures():
 
     release = threading.Event()
     errors = []
-    q = mcap_log.LogQueue(maxsize=2, on_error=errors.append)
+    q = runlog.LogQueue(maxsize=2, on_error=errors.append)
     q.submit(release.wait)  # taken by the thread: blocks it
 
     def fail():
-        raise mcap_log.LogError("disk full")
+        raise runlog.LogError("disk full")
 
     q.submit(fail)
     q.submit(lambda: None)  # the queue (2) is now full
@@ -395,11 +395,11 @@ def test_prune_by_total_size_removes_the_oldest(tmp_path):
     for n in names:
         (tmp_path / n).write_bytes(b"x" * 100)
     (tmp_path / "notes.mcap").write_bytes(b"x" * 10_000)  # not a run log name: not counted
-    removed = mcap_log.prune(tmp_path, max_bytes=350)
+    removed = runlog.prune(tmp_path, max_bytes=350)
     assert [p.name for p in removed] == names[:3]
-    assert mcap_log.prune(tmp_path, keep=1, max_bytes=10_000) == [tmp_path / names[3], tmp_path / names[4]]
+    assert runlog.prune(tmp_path, keep=1, max_bytes=10_000) == [tmp_path / names[3], tmp_path / names[4]]
     # The newest log stays even if it alone is over the limit.
-    assert mcap_log.prune(tmp_path, max_bytes=10) == [] and (tmp_path / names[5]).exists()
+    assert runlog.prune(tmp_path, max_bytes=10) == [] and (tmp_path / names[5]).exists()
 
 
 def test_stale_part_files_are_removed(tmp_path):
@@ -407,7 +407,7 @@ def test_stale_part_files_are_removed(tmp_path):
     old.write_bytes(b"")
     fresh.write_bytes(b"")
     os.utime(old, (0, 0))
-    assert mcap_log.remove_stale_parts(tmp_path, older_than=60) == [old]
+    assert runlog.remove_stale_parts(tmp_path, older_than=60) == [old]
     assert fresh.exists() and not old.exists()
 
 
@@ -415,11 +415,11 @@ def test_stale_part_files_are_removed(tmp_path):
 
 
 def test_schema_check_ignores_comments_and_spacing():
-    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    text = runlog.message_definition("nav_msgs/msg/Path")
     plain = "\n".join(" ".join(line.split("#", 1)[0].split()) for line in text.splitlines())
     assert plain != text
-    assert mcap_log.schema_problem("nav_msgs/msg/Path", plain.encode()) is None
-    assert mcap_log.schema_problem("nav_msgs/msg/Path", text.encode()) is None
+    assert runlog.schema_problem("nav_msgs/msg/Path", plain.encode()) is None
+    assert runlog.schema_problem("nav_msgs/msg/Path", text.encode()) is None
 
 
 @pytest.mark.parametrize(
@@ -432,9 +432,9 @@ def test_schema_check_ignores_comments_and_spacing():
     ],
 )
 def test_schema_check_names_the_difference(old, new, words):
-    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    text = runlog.message_definition("nav_msgs/msg/Path")
     assert old in text
-    assert words in mcap_log.schema_problem("nav_msgs/msg/Path", text.replace(old, new, 1).encode())
+    assert words in runlog.schema_problem("nav_msgs/msg/Path", text.replace(old, new, 1).encode())
 
 
 def test_reader_refuses_a_schema_that_differs_before_decoding(tmp_path):
@@ -442,9 +442,9 @@ def test_reader_refuses_a_schema_that_differs_before_decoding(tmp_path):
     # messages decode (to other numbers), so only the schema check can tell.
     from mcap.writer import Writer
 
-    text = mcap_log.message_definition("nav_msgs/msg/Path")
+    text = runlog.message_definition("nav_msgs/msg/Path")
     msgs = sample_messages()
-    good = mcap_log.encode(msgs["/vi_planner/path"])
+    good = runlog.encode(msgs["/vi_planner/path"])
     out = tmp_path / "f32.mcap"
     with open(out, "wb") as f:
         w = Writer(f)
@@ -453,9 +453,9 @@ def test_reader_refuses_a_schema_that_differs_before_decoding(tmp_path):
         cid = w.register_channel("/vi_planner/path", "cdr", sid, {})
         w.add_message(cid, T0, good, T0)
         w.finish()
-    with pytest.raises(mcap_log.LogError, match=r"channel /vi_planner/path \(nav_msgs/msg/Path\): the schema "
+    with pytest.raises(runlog.LogError, match=r"channel /vi_planner/path \(nav_msgs/msg/Path\): the schema "
                                                 r"differs from the installed definition: geometry_msgs/Point"):
-        mcap_log.read_run_log(out)
+        runlog.read_run_log(out)
     # The same bytes under the installed schema read back as written.
     with open(out, "wb") as f:
         w = Writer(f)
@@ -464,14 +464,14 @@ def test_reader_refuses_a_schema_that_differs_before_decoding(tmp_path):
         cid = w.register_channel("/vi_planner/path", "cdr", sid, {})
         w.add_message(cid, T0, good, T0)
         w.finish()
-    (m,) = mcap_log.read_run_log(out).messages
+    (m,) = runlog.read_run_log(out).messages
     assert m.message.poses[1].pose.position.x == pytest.approx(0.1, abs=0)
 
 
 def test_parameters_that_are_not_json_name_the_parameter(tmp_path):
     out = tmp_path / "p.mcap"
-    with mcap_log.RunLogWriter(out) as w:
-        w.add_metadata(mcap_log.PARAMETERS_RECORD, {"steps": "100", "system": "unicycle"})  # not JSON: unquoted
-    log = mcap_log.read_run_log(out)
-    with pytest.raises(mcap_log.LogError, match="parameter 'system' in the vi_planner/parameters record is not JSON"):
+    with runlog.RunLogWriter(out) as w:
+        w.add_metadata(runlog.PARAMETERS_RECORD, {"steps": "100", "system": "unicycle"})  # not JSON: unquoted
+    log = runlog.read_run_log(out)
+    with pytest.raises(runlog.LogError, match="parameter 'system' in the vi_planner/parameters record is not JSON"):
         log.parameters  # noqa: B018  (the property's read is what raises)
