@@ -101,10 +101,10 @@ def serialisation(poses: int, repeats: int = 5) -> dict:
     from nav_msgs.srv import GetPlan
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from vi_planner.ros import conversions as cv
+    from vi_planner.ros import messages
 
-    response = GetPlan.Response(plan=cv.empty_path("map", 10**18))
-    response.plan.poses = [cv.pose_stamped("map", 1, 2, 0.5, -1.5, 0.0, 0.0, 0.0, 0.6, 0.8) for _ in range(poses)]
+    response = GetPlan.Response(plan=messages.empty_path("map", 10**18))
+    response.plan.poses = [messages.pose_stamped("map", 1, 2, 0.5, -1.5, 0.0, 0.0, 0.0, 0.6, 0.8) for _ in range(poses)]
     ser, de = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()

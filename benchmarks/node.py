@@ -78,7 +78,7 @@ class RosBench:
         from rclpy.executors import SingleThreadedExecutor
 
         from vi_planner.ros.client import make_pose
-        from vi_planner.ros.conversions import stamp_to_ns, status_values
+        from vi_planner.ros.messages import stamp_to_ns, status_values
         from vi_planner.ros.qos import LATCHED, SERVICE_QOS
 
         self.rclpy, self.GetPlan, self.make_pose = rclpy, GetPlan, make_pose

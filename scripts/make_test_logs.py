@@ -36,7 +36,7 @@ import rclpy  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 
 from vi_planner.ros.client import PlanClient, make_pose  # noqa: E402
-from vi_planner.ros.conversions import ns_to_stamp  # noqa: E402
+from vi_planner.ros.messages import ns_to_stamp  # noqa: E402
 
 #: file name -> (system, extra parameters, start kwargs or "odometry", goal pose (x, y, z, yaw)
 #: or a list of goal poses, sent in turn: the log of the last one is kept)

@@ -30,7 +30,7 @@ def load_client(argv: list[str]) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     from vi_planner.ros.client import make_pose
-    from vi_planner.ros.conversions import path_arrays
+    from vi_planner.ros.messages import path_arrays
     from vi_planner.ros.qos import SERVICE_QOS
 
     rclpy.init()

@@ -13,7 +13,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from harness import NodeProcess, make_client
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
 from vi_planner import runlog
 from vi_planner.ros.client import PlanClient, make_pose
 
@@ -62,7 +62,7 @@ def same(a, b) -> bool:
 
 def assert_logged_pose(decoded, original, where):
     assert decoded.header.frame_id == original.header.frame_id, where
-    assert cv.stamp_to_ns(decoded.header.stamp) == cv.stamp_to_ns(original.header.stamp), where
+    assert messages.stamp_to_ns(decoded.header.stamp) == messages.stamp_to_ns(original.header.stamp), where
     for part, names in (("position", "xyz"), ("orientation", "xyzw")):
         for n in names:
             a = getattr(getattr(decoded.pose, part), n)
@@ -76,8 +76,8 @@ def assert_failure_logged(reply, start, goal):
     assert path, reply.status.message
     log = runlog.read_run_log(path)
     status = log.topic_ending("/status").message
-    assert cv.status_level(status) == 2 and status.message == reply.status.message
-    assert cv.status_values(status)["status"] == reply.values["status"]
+    assert messages.status_level(status) == 2 and status.message == reply.status.message
+    assert messages.status_values(status)["status"] == reply.values["status"]
     assert log.topic_ending("/path").message.poses == [] and log.topic_ending("/controls").message.points == []
     assert_logged_pose(log.topic_ending("/request/start").message, start, "start")
     assert_logged_pose(log.topic_ending("/request/goal").message, goal, "goal")
@@ -92,7 +92,7 @@ def assert_valid_plan(run: Running, k: int, expect_params: dict | None = None):
     reply = run.plan(make_pose(*start), make_pose(*goal))
     assert reply.ok, reply.status.message
     assert reply.values["status"] == "solved" and len(reply.plan.poses) == run.params.get("steps", 100)
-    _, xyz, yaws = cv.path_arrays(reply.plan)
+    _, xyz, yaws = messages.path_arrays(reply.plan)
     n = 3 if run.params["system"] == "particle" else 2
     np.testing.assert_allclose(xyz[0, :n], start[:n], atol=1e-9)
     np.testing.assert_allclose(xyz[-1, :n], goal[:n], atol=1e-9)
@@ -106,11 +106,11 @@ def assert_valid_plan(run: Running, k: int, expect_params: dict | None = None):
 
 
 def wait_for_status(run: Running, plan, timeout: float = 10.0) -> DiagnosticStatus:
-    stamp = str(cv.stamp_to_ns(plan.header.stamp))
+    stamp = str(messages.stamp_to_ns(plan.header.stamp))
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for s in reversed(run.client._status):
-            if cv.status_values(s).get("plan_start_ns") == stamp:
+            if messages.status_values(s).get("plan_start_ns") == stamp:
                 return s
         run.client.executor.spin_once(timeout_sec=0.05)
     raise AssertionError(f"no status for plan {stamp}\n{run.proc.output()[-2000:]}")

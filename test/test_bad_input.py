@@ -4,7 +4,7 @@ keeps serving, and logs the run.
 Each bad request (>= 20 cases) goes end to end through ``~/plan`` (the exact
 DiagnosticStatus message the caller sees, the node still alive and answering the next
 valid request correctly, the run's MCAP file recording the failure) and one layer down,
-to ``vi_planner.core`` (or ``vi_planner.ros.conversions`` for the node's message rules:
+to ``vi_planner.core`` (or ``vi_planner.ros.requests`` for the node's message rules:
 frames, stamps, odometry), asserting ``InvalidRequest.field`` and its message.
 Parameters set to bad values at run time (refused with the reason, old value kept) and at
 start-up (exit code 1).  A log directory that disappears or is blocked.
@@ -28,7 +28,8 @@ from harness import node_service, set_params, start_and_wait_for_exit
 from reliability import (
     HINT, INF, LOG_NAME, NAN, NO_TF, SEC, T0, assert_failure_logged, assert_valid_plan, start_node,
 )
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
+from vi_planner.ros import requests
 from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
@@ -82,7 +83,7 @@ class Case:
     message: str | re.Pattern | None  # the exact status message; a pattern if it holds a time
     field: str = ""
     odometry: Any = None  # published on the node's odom topic before the request
-    lower: Callable | None = None  # the same input against the core / conversions API
+    lower: Callable | None = None  # the same input against the core / request-rules API
     ok: bool = False  # not an error (start equal to goal)
 
 
@@ -100,17 +101,17 @@ def solve(core, name, q0, qT, T=2.0, v0=None):
 
 
 def rules(core, name, start, goal, now_ns=None, odometry=None, **kw):
-    """The node's request rules (conversions.plan_request), with the node's settings."""
+    """The node's request rules (requests.plan_request), with the node's settings."""
     system, _ = core[name]
     kw.setdefault("odom_max_age", ODOM_MAX_AGE)
-    return cv.plan_request(system, start, goal, frame_id="map", horizon=DEFAULTS["horizon"],
+    return requests.plan_request(system, start, goal, frame_id="map", horizon=DEFAULTS["horizon"],
                            now_ns=now_ns or time.time_ns(), odometry=odometry, **kw)
 
 
 def odom(frame="map", age=0.0, x=0.2, y=0.1, yaw=0.3, vx=0.2, vy=0.0, wz=0.0, q=None):
     o = Odometry()
     o.header.frame_id, o.child_frame_id = frame, "base_link"
-    o.header.stamp = cv.ns_to_stamp(time.time_ns() - int(age * SEC))
+    o.header.stamp = messages.ns_to_stamp(time.time_ns() - int(age * SEC))
     o.pose.pose = make_pose(x, y, 0.0, yaw).pose
     if q is not None:
         o.pose.pose.orientation.x, o.pose.pose.orientation.y, o.pose.pose.orientation.z, o.pose.pose.orientation.w = q
@@ -263,7 +264,7 @@ CASES = [
 
 def odom_at(stamp_ns, **kw):
     o = odom(**kw)
-    o.header.stamp = cv.ns_to_stamp(stamp_ns)
+    o.header.stamp = messages.ns_to_stamp(stamp_ns)
     return o
 
 
@@ -290,7 +291,7 @@ def test_there_are_at_least_20_distinct_bad_inputs():
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_bad_input_through_the_core_api(core, case):
-    """The same input one layer down: the core (or conversions, for message rules)."""
+    """The same input one layer down: the core (or the request rules, for message rules)."""
     out = case.lower(core)
     if case.ok:
         assert out.success and out.cost < 1e-12, out.message
@@ -309,7 +310,7 @@ def test_bad_input_end_to_end(ros, nodes, core, case):
     if case.ok:
         assert reply.ok, reply.status.message
         assert float(reply.values["cost"]) < 1e-12
-        _, xyz, _ = cv.path_arrays(reply.plan)
+        _, xyz, _ = messages.path_arrays(reply.plan)
         assert len(xyz) == 100 and np.ptp(xyz, axis=0).max() < 1e-12  # a plan that stays put
     else:
         expected = case.message

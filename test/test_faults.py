@@ -20,7 +20,8 @@ from harness import set_params
 from reliability import (
     LOG_NAME, SEC, T0, assert_failure_logged, assert_valid_plan, len_before_restart, log_files, start_node,
 )
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
+from vi_planner.ros import requests
 from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.params import DEFAULTS, PlannerConfig, check_all
@@ -164,10 +165,10 @@ def test_solver_failure_reports_the_solvers_status_and_residuals(ros, failing, k
         assert set_params(ros, run.name, **old) == [(True, "")] * len(old)
     # The same request in process: the node's text is the core's, word for word.
     system, planner = PlannerConfig.from_values(check_all({"system": "particle", **params})).build()
-    request = cv.plan_request(system, start, goal, frame_id="map", horizon=2.0, now_ns=T0)
+    request = requests.plan_request(system, start, goal, frame_id="map", horizon=2.0, now_ns=T0)
     result = planner.solve(request.start, request.goal, request.horizon, warm_start=False)
     v = reply.values
-    assert not reply.ok and cv.status_level(reply.status) == 2
+    assert not reply.ok and messages.status_level(reply.status) == 2
     assert reply.status.message in (f"{result.status}: {result.message}", result.message)  # (the status once)
     assert reply.status.message.startswith(f"{result.status}: ")
     if kind == "non-convergence":
@@ -191,7 +192,7 @@ ODOM_PUBLISHER = """
 import sys, time, rclpy
 from nav_msgs.msg import Odometry
 from vi_planner.ros.client import make_pose
-from vi_planner.ros.conversions import ns_to_stamp
+from vi_planner.ros.messages import ns_to_stamp
 rclpy.init()
 node = rclpy.create_node("reliability_odometry")
 pub = node.create_publisher(Odometry, sys.argv[1], 10)

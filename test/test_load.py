@@ -19,7 +19,7 @@ from nav_msgs.srv import GetPlan
 from reliability import (
     Running, log_files, start_node, wait_for_status,
 )
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
 from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import SERVICE_QOS
@@ -67,9 +67,9 @@ def test_four_clients_at_once_get_their_own_answers(ros, tmp_path):
             log = runlog.read_run_log(f)  # CRCs validated
             start = log.topic_ending("/request/start").message.pose.position
             goal = log.topic_ending("/request/goal").message.pose.position
-            _, xyz, _ = cv.path_arrays(log.topic_ending("/path").message)
+            _, xyz, _ = messages.path_arrays(log.topic_ending("/path").message)
             np.testing.assert_allclose(xyz[[0, -1]], [[start.x, start.y, start.z], [goal.x, goal.y, goal.z]], atol=1e-9)
-            assert cv.status_level(log.topic_ending("/status").message) == 0
+            assert messages.status_level(log.topic_ending("/status").message) == 0
             logged.append(((start.x, start.y, start.z), (goal.x, goal.y, goal.z)))
         assert sorted(logged) == sorted(sent)
         assert run.proc.proc.poll() is None
@@ -105,7 +105,7 @@ def test_a_burst_of_30_callers_at_once_is_answered(ros, tmp_path):
             run.client.executor.spin_once(timeout_sec=0.05)
         assert sum(f.done() for f in futures) == 30, run.proc.output()
         for k, f in enumerate(futures):
-            _, xyz, _ = cv.path_arrays(f.result().plan)
+            _, xyz, _ = messages.path_arrays(f.result().plan)
             np.testing.assert_allclose(xyz[-1], [0.3 + 0.01 * k, 0.2, 0.1], atol=1e-9)
     finally:
         assert run.proc.stop() == 0

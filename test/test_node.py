@@ -32,7 +32,7 @@ from rcl_interfaces.srv import DescribeParameters, GetParameters
 from rosbags.highlevel import AnyReader
 
 from harness import CONFIG, ROOT, NodeProcess, make_client, node_service, now_ns, set_params, start_and_wait_for_exit
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
 from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import LATCHED, PLAN_DEPTH
@@ -99,7 +99,7 @@ def test_each_system_end_to_end(planners, ros, system):
 
     plan = reply.plan
     assert plan.header.frame_id == "map" and len(plan.poses) == DEFAULTS["steps"]
-    t, xyz, yaw = cv.path_arrays(plan)
+    t, xyz, yaw = messages.path_arrays(plan)
     assert t[0] == 0.0 and t[-1] == pytest.approx(DEFAULTS["horizon"], abs=1e-9)
     assert np.all(np.diff(t) > 0)
     if system == "particle":
@@ -111,7 +111,7 @@ def test_each_system_end_to_end(planners, ros, system):
     # The latched topic carries the same plan as the response.
     assert_same(reply.path, plan, "path")
 
-    names, ct, u = cv.controls_arrays(reply.controls)
+    names, ct, u = messages.controls_arrays(reply.controls)
     assert names == CONTROL_NAMES[system]
     assert len(ct) == len(u) > 0 and 0 < ct[0] and ct[-1] < DEFAULTS["horizon"]
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) > 0
@@ -130,7 +130,7 @@ def test_odometry_start_begins_moving(planners, ros):
         for _ in range(5):  # best effort on the node's side: send a few
             odom = Odometry()
             odom.header.frame_id, odom.child_frame_id = "map", "base_link"
-            odom.header.stamp = cv.ns_to_stamp(now_ns(ros))
+            odom.header.stamp = messages.ns_to_stamp(now_ns(ros))
             odom.pose.pose = make_pose(x0, y0, 0.0, th).pose
             odom.twist.twist.linear.x = speed
             pub.publish(odom)
@@ -140,7 +140,7 @@ def test_odometry_start_begins_moving(planners, ros):
         node.destroy_publisher(pub)
     assert reply.ok, reply.status.message
     assert reply.values["start_source"] == "odometry"
-    t, xyz, yaw = cv.path_arrays(reply.plan)
+    t, xyz, yaw = messages.path_arrays(reply.plan)
     assert_allclose([xyz[0, 0], xyz[0, 1], yaw[0]], [x0, y0, th], atol=1e-6)
     # The plan starts moving: the first step is speed * h along the heading (a rest start
     # would move ~ a h^2 / 2, two orders of magnitude less).
@@ -157,7 +157,7 @@ def test_goal_heading_is_taken_modulo_two_pi_and_a_replan_across_pi_stays_warm(p
 
     reply = call(planners, "unicycle", make_pose(yaw=3.0), make_pose(-1.0, 0.0, 0.0, -3.0))
     assert reply.ok, reply.status.message
-    _, xyz, yaw = cv.path_arrays(reply.plan)
+    _, xyz, yaw = messages.path_arrays(reply.plan)
     assert_allclose(xyz[-1, :2], [-1.0, 0.0], atol=1e-6)
     turned = np.unwrap(yaw)
     assert turned[-1] - turned[0] == pytest.approx(2 * math.pi - 6.0, abs=1e-6)  # not -6 rad
@@ -169,7 +169,7 @@ def test_goal_heading_is_taken_modulo_two_pi_and_a_replan_across_pi_stays_warm(p
     again = call(planners, "unicycle", make_pose(-0.01, 0.0, 0.0, 3.2), make_pose(-1.0, 0.0, 0.0, -3.0))
     assert again.ok, again.status.message
     assert "(newton (warm))" in again.status.message
-    _, _, yaw = cv.path_arrays(again.plan)
+    _, _, yaw = messages.path_arrays(again.plan)
     assert abs(np.unwrap(yaw)[-1] - np.unwrap(yaw)[0]) < 0.2
 
 
@@ -186,7 +186,7 @@ def test_odometry_start_refused_without_or_with_stale_odometry(planners, ros):
             time.sleep(0.05)
         odom = Odometry()
         odom.header.frame_id = "map"
-        odom.header.stamp = cv.ns_to_stamp(now_ns(ros) - 5_000_000_000)
+        odom.header.stamp = messages.ns_to_stamp(now_ns(ros) - 5_000_000_000)
         odom.pose.pose.orientation.w = 1.0
         for _ in range(5):
             pub.publish(odom)
@@ -225,15 +225,15 @@ def test_stamps_give_the_horizon(planners, ros):
     assert reply.ok, reply.status.message
     assert reply.values["horizon_source"] == "stamps"
     assert float(reply.values["horizon"]) == 3.5
-    assert cv.stamp_to_ns(reply.plan.header.stamp) == t0
-    assert cv.stamp_to_ns(reply.plan.poses[0].header.stamp) == t0
-    assert cv.stamp_to_ns(reply.plan.poses[-1].header.stamp) == t0 + 3_500_000_000
+    assert messages.stamp_to_ns(reply.plan.header.stamp) == t0
+    assert messages.stamp_to_ns(reply.plan.poses[0].header.stamp) == t0
+    assert messages.stamp_to_ns(reply.plan.poses[-1].header.stamp) == t0 + 3_500_000_000
 
 
 def test_wrong_frame_is_refused(planners, ros):
     reply = call(planners, "particle", make_pose(frame_id="odom"), make_pose(1.0))
     assert reply.plan.poses == [] and reply.plan.header.frame_id == "map"
-    assert not reply.ok and cv.status_level(reply.status) == 2
+    assert not reply.ok and messages.status_level(reply.status) == 2
     assert reply.values["status"] == "invalid request"
     assert reply.values["field"] == "start.header.frame_id"
     assert "is 'odom', expected 'map'" in reply.status.message
@@ -254,7 +254,7 @@ def test_failed_solve_gives_empty_plan_error_and_log(planners, ros):
     assert "raise max_iterations" in reply.status.message
     log = runlog.read_run_log(reply.values["mcap_file"])
     logged = log.topic_ending("/status").message
-    assert cv.status_level(logged) == 2 and logged.message == reply.status.message
+    assert messages.status_level(logged) == 2 and logged.message == reply.status.message
     assert log.parameters["max_iterations"] == 1
     assert log.topic_ending("/path").message.poses == []
 
@@ -484,7 +484,7 @@ def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros
     # The killed request's run log was never started (logs are written after the
     # response); a kill while the log thread writes leaves at most a .part file.
     assert len(sigkill_logs) == 2 and len(list((logs / "SIGKILL").glob("*.mcap.part"))) <= 1
-    levels = [cv.status_level(runlog.read_run_log(f).topic_ending("/status").message)  # CRCs checked
+    levels = [messages.status_level(runlog.read_run_log(f).topic_ending("/status").message)  # CRCs checked
               for f in sigint_logs + sigkill_logs]
     # The request in flight at SIGINT was logged, with the outcome its response had.
     assert levels == [2, 2, 0 if in_flight_ok else 2, 2, 2]

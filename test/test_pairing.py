@@ -29,7 +29,7 @@ import rclpy
 from nav_msgs.msg import Odometry
 from harness import NodeProcess, make_client
 
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
 from vi_planner import runlog
 from vi_planner.ros.client import PlanClient, make_pose
 
@@ -119,11 +119,11 @@ def test_concurrent_callers_with_the_same_start_stamp_get_their_own_answers(node
                 ok = (v["status"] == "invalid request" and v["field"] == "goal.pose.position.x"
                       and reply.path.poses == [] and math.isnan(logged[0]))
             else:
-                _, xyz, _ = cv.path_arrays(reply.path)
+                _, xyz, _ = messages.path_arrays(reply.path)
                 ok = (v["status"] == "solved" and reply.ok and len(xyz) == 100
                       and max(abs(a - b) for a, b in zip(xyz[-1], goal)) < 1e-9
                       and logged == goal and reply.path == reply.plan and len(reply.controls.points) == 99)
-            if cv.stamp_to_ns(reply.plan.header.stamp) != T0:
+            if messages.stamp_to_ns(reply.plan.header.stamp) != T0:
                 ok = False
             if not ok:
                 wrong.append(f"caller {caller} goal {goal}: got status {v['status']!r} ({v['request_id']}), "
@@ -244,8 +244,8 @@ def test_a_digest_survives_the_wire_and_tells_messages_apart():
 
     from vi_planner.ros import pairing
 
-    path = cv.empty_path("map", T0)
-    path.poses = [cv.pose_stamped("map", 1, 2, 0.5, -1.5, 2.5, 0.0, 0.0, 0.6, 0.8)]
+    path = messages.empty_path("map", T0)
+    path.poses = [messages.pose_stamped("map", 1, 2, 0.5, -1.5, 2.5, 0.0, 0.0, 0.6, 0.8)]
     received = deserialize_message(serialize_message(path), type(path))
     assert pairing.message_digest(received) == pairing.message_digest(path)
     path.poses[0].pose.position.x = 0.5000000000000001
@@ -280,7 +280,7 @@ def test_use_sim_time_without_clock_refuses_until_a_clock_arrives(ros, tmp_path)
 
         def tick():
             while not stop.is_set():
-                pub.publish(Clock(clock=cv.ns_to_stamp(sim0 + round((time.monotonic() - t_wall) * SEC))))
+                pub.publish(Clock(clock=messages.ns_to_stamp(sim0 + round((time.monotonic() - t_wall) * SEC))))
                 time.sleep(0.01)
 
         thread = threading.Thread(target=tick)
@@ -296,7 +296,7 @@ def test_use_sim_time_without_clock_refuses_until_a_clock_arrives(ros, tmp_path)
             stop.set()
             thread.join()
         assert reply.ok, reply.status.message
-        start_ns = cv.stamp_to_ns(reply.plan.header.stamp)
+        start_ns = messages.stamp_to_ns(reply.plan.header.stamp)
         assert sim0 <= start_ns < sim0 + 60 * SEC  # stamped with the simulated time
         assert int(reply.values["plan_start_ns"]) == start_ns
     finally:
@@ -333,7 +333,7 @@ def publish_odometry(ros, topic: str, stamp_ns: int) -> None:
             time.sleep(0.02)
         msg = Odometry()
         msg.header.frame_id = "map"
-        msg.header.stamp = cv.ns_to_stamp(stamp_ns)
+        msg.header.stamp = messages.ns_to_stamp(stamp_ns)
         msg.pose.pose.orientation.w = 1.0
         msg.pose.pose.position.x = 0.25
         for _ in range(5):  # the node subscribes best effort: send a few

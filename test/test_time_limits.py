@@ -13,7 +13,7 @@ from nav_msgs.srv import GetPlan
 from reliability import (
     start_node, wait_for_status,
 )
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
 from vi_planner import runlog
 from vi_planner.ros.client import make_pose
 
@@ -57,7 +57,7 @@ def test_a_slow_request_returns_within_its_time_limit(ros, tmp_path, limit):
             assert future.done(), run.proc.output()
             assert future.result().plan.poses == []
             status = wait_for_status(run, future.result().plan)
-            values = cv.status_values(status)
+            values = messages.status_values(status)
             statuses.append(values["status"])
             # (The node's own solve time in the message says whether a late answer was
             # the solve or the way to and from the node.)

@@ -36,15 +36,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from vi_planner.ros import pairing
 from vi_planner.ros import rclpy_compat
-from vi_planner.ros.conversions import (
-    HORIZON_RANGE,
-    controls_arrays,
-    ns_to_stamp,
-    path_arrays,
-    quaternion_from_yaw,
-    status_level,
-    status_values,
-)
+from vi_planner.ros.messages import controls_arrays, ns_to_stamp, path_arrays, quaternion_from_yaw, status_level, status_values
+from vi_planner.ros.requests import HORIZON_RANGE
 from vi_planner.ros.pairing import AmbiguousReply, PairingError
 from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
 from vi_planner.tools.arguments import ArgumentParser

@@ -3,7 +3,7 @@
 Thin glue only: parameters (table in :mod:`vi_planner.ros.params`), the ``~/plan`` service,
 latched ``~/path``, ``~/controls`` and ``~/status`` publishers, the odometry
 subscription, and one MCAP run log per request (:mod:`vi_planner.runlog`).  Message
-rules and numerics live in :mod:`vi_planner.ros.conversions` and :mod:`vi_planner.core`.
+rules and numerics live in :mod:`vi_planner.ros.requests`, :mod:`vi_planner.ros.messages` and :mod:`vi_planner.core`.
 
 Concurrency: a MultiThreadedExecutor runs the service and the odometry subscription in
 separate callback groups, so odometry keeps arriving while a plan is computed.  The
@@ -57,7 +57,8 @@ from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
 
-from vi_planner.ros import conversions
+from vi_planner.ros import messages
+from vi_planner.ros import requests
 from vi_planner import runlog
 from vi_planner.ros import pairing
 from vi_planner.ros import rclpy_compat
@@ -93,11 +94,11 @@ def _raw_publishing_works() -> bool:
     from diagnostic_msgs.msg import KeyValue
     from rclpy.serialization import deserialize_message
 
-    path = conversions.empty_path("map", 1_700_000_000_123_456_789)
-    path.poses = [conversions.pose_stamped("odom", 1, 2, 0.5, -1.5, 2.5, 0.0, 0.0, 0.6, 0.8)]
-    controls = conversions.controls_message(None, None, "map", 5)
+    path = messages.empty_path("map", 1_700_000_000_123_456_789)
+    path.poses = [messages.pose_stamped("odom", 1, 2, 0.5, -1.5, 2.5, 0.0, 0.0, 0.6, 0.8)]
+    controls = messages.controls_message(None, None, "map", 5)
     controls.joint_names = ["a", "bc"]
-    controls.points = [conversions.trajectory_point([1.5, -2.0], 0, 7)]
+    controls.points = [messages.trajectory_point([1.5, -2.0], 0, 7)]
     status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="/x", message="é",
                               values=[KeyValue(key="k", value="v")])
     try:
@@ -330,7 +331,7 @@ class PlannerNode(Node):
         with self._planner_lock:
             try:
                 system, planner = self._current_planner(values)
-                outcome = conversions.respond(
+                outcome = requests.respond(
                     planner, system, request.start, request.goal,
                     frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
                     odometry=odom, odometry_received_ns=odom_received_ns,
@@ -495,16 +496,16 @@ class PlannerNode(Node):
         if self._last_response is not None:
             time.sleep(max(0.0, self._last_response + seconds - time.monotonic()))
 
-    def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> conversions.Outcome:
+    def _internal_error(self, exc: Exception, now_ns: int, values: dict) -> requests.Outcome:
         frame_id = values["frame_id"]
-        outcome_values = {k: "" for k in conversions.STATUS_KEYS}
+        outcome_values = {k: "" for k in requests.STATUS_KEYS}
         outcome_values.update(system=values["system"], status="internal error", plan_start_ns=now_ns)
-        return conversions.Outcome(
+        return requests.Outcome(
             ok=False, status="internal error",
             message=f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
             values=outcome_values,
-            path=conversions.empty_path(frame_id, now_ns),
-            controls=conversions.controls_message(None, None, frame_id, now_ns),
+            path=messages.empty_path(frame_id, now_ns),
+            controls=messages.controls_message(None, None, frame_id, now_ns),
         )
 
 

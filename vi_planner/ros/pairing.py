@@ -36,7 +36,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from vi_planner import runlog
-from vi_planner.ros.conversions import status_values
+from vi_planner.ros.messages import status_values
 
 REQUEST_SEQUENCE = "request_sequence"
 REQUEST_DIGEST = "request_digest"

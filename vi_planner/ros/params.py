@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
-from vi_planner.ros.conversions import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
+from vi_planner.ros.requests import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
 from vi_planner.core.options import LIMITS, METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS

@@ -3,7 +3,7 @@
 The run log holds the node's parameters, the request (start and goal poses, the
 odometry used) and the published path, controls and status.  Replay rebuilds the
 planner from the logged parameters, sends the logged request through the same rules as
-the node (:func:`vi_planner.ros.conversions.respond`), and compares:
+the node (:func:`vi_planner.ros.requests.respond`), and compares:
 
 - success: status, path (times, positions, headings) and controls (names, times,
   efforts), within tolerances relative to the plan's scale (:func:`tolerances`);
@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
+from vi_planner.ros import requests
 from vi_planner import runlog
 from vi_planner.tools.arguments import ArgumentParser, positive_float
 from vi_planner.core.errors import PlanningError
@@ -114,14 +115,14 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     logged_path = _logged(log, "/path", "nav_msgs/msg/Path")
     logged_controls = _logged(log, "/controls", "trajectory_msgs/msg/JointTrajectory")
     logged_status = _logged(log, "/status", "diagnostic_msgs/msg/DiagnosticStatus")
-    logged = cv.status_values(logged_status)
-    logged_ok = cv.status_level(logged_status) == 0
+    logged = messages.status_values(logged_status)
+    logged_ok = messages.status_level(logged_status) == 0
 
     try:
         system, planner = PlannerConfig.from_values(values).build()
     except (PlanningError, ValueError) as exc:
         raise ReplayError(f"{path}: the logged configuration does not build a planner: {exc}") from None
-    outcome = cv.respond(
+    outcome = requests.respond(
         planner, system, start, goal,
         frame_id=values["frame_id"], horizon=values["horizon"],
         now_ns=now_ns or 0,
@@ -208,7 +209,7 @@ def tolerances(tolerance: float, logged_path, solver_tolerance: float, warm: boo
     and headings ``WARM_ALLOWANCE * solver_tolerance * T`` (``T`` the plan's duration; see
     :data:`WARM_ALLOWANCE`).
     """
-    t, xyz, _ = cv.path_arrays(logged_path)
+    t, xyz, _ = messages.path_arrays(logged_path)
     extent = max(1.0, float(np.max(np.linalg.norm(xyz - xyz[:1], axis=1), initial=0.0)))
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     allowance = WARM_ALLOWANCE * float(solver_tolerance) * float(duration) if warm else 0.0
@@ -222,8 +223,8 @@ def tolerances(tolerance: float, logged_path, solver_tolerance: float, warm: boo
 
 def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[str]:
     problems = []
-    t0, xyz0, yaw0 = cv.path_arrays(logged_path)
-    t1, xyz1, yaw1 = cv.path_arrays(outcome.path)
+    t0, xyz0, yaw0 = messages.path_arrays(logged_path)
+    t1, xyz1, yaw1 = messages.path_arrays(outcome.path)
     if logged_path.header.frame_id != outcome.path.header.frame_id:
         problems.append(f"path frame: logged {logged_path.header.frame_id!r}, re-solved {outcome.path.header.frame_id!r}")
     if len(t0) != len(t1):
@@ -242,8 +243,8 @@ def _compare_plans(logged_path, logged_controls, outcome, tol, lines) -> list[st
                             f"re-solved {xyz1[k].tolist()})")
         if not dyaw <= tol.heading:
             problems.append(f"path headings differ by up to {dyaw:.3g} rad")
-    names0, ct0, u0 = cv.controls_arrays(logged_controls)
-    names1, ct1, u1 = cv.controls_arrays(outcome.controls)
+    names0, ct0, u0 = messages.controls_arrays(logged_controls)
+    names1, ct1, u1 = messages.controls_arrays(outcome.controls)
     if names0 != names1:
         problems.append(f"control names: logged {names0}, re-solved {names1}")
     elif u0.shape != u1.shape:

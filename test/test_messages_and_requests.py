@@ -14,7 +14,8 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry
 from numpy.testing import assert_allclose
 
-from vi_planner.ros import conversions as cv
+from vi_planner.ros import messages
+from vi_planner.ros import requests
 from vi_planner.core import InvalidRequest, get_system
 
 SEC = 1_000_000_000
@@ -23,16 +24,16 @@ SEC = 1_000_000_000
 def pose(x=0.0, y=0.0, z=0.0, yaw=0.0, frame="map", stamp_ns=0):
     p = PoseStamped()
     p.header.frame_id = frame
-    p.header.stamp = cv.ns_to_stamp(stamp_ns)
+    p.header.stamp = messages.ns_to_stamp(stamp_ns)
     p.pose.position.x, p.pose.position.y, p.pose.position.z = float(x), float(y), float(z)
-    p.pose.orientation = cv.quaternion_from_yaw(yaw)
+    p.pose.orientation = messages.quaternion_from_yaw(yaw)
     return p
 
 
 def odometry(x=0.0, y=0.0, yaw=0.0, vx=0.0, vy=0.0, vz=0.0, wz=0.0, frame="map", stamp_ns=0):
     o = Odometry()
     o.header.frame_id = frame
-    o.header.stamp = cv.ns_to_stamp(stamp_ns)
+    o.header.stamp = messages.ns_to_stamp(stamp_ns)
     o.child_frame_id = "base_link"
     o.pose.pose = pose(x, y, 0.0, yaw).pose
     o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z = vx, vy, vz
@@ -44,7 +45,7 @@ def request(system, start, goal, **kw):
     kw.setdefault("frame_id", "map")
     kw.setdefault("horizon", 2.0)
     kw.setdefault("now_ns", 100 * SEC)
-    return cv.plan_request(system, start, goal, **kw)
+    return requests.plan_request(system, start, goal, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -57,14 +58,14 @@ def systems():
 
 @pytest.mark.parametrize("yaw", [0.0, 0.3, -1.2, 3.0, -3.1])
 def test_yaw_quaternion_round_trip(yaw):
-    assert cv.yaw_from_quaternion(cv.quaternion_from_yaw(yaw), "f") == pytest.approx(yaw, abs=1e-12)
+    assert messages.yaw_from_quaternion(messages.quaternion_from_yaw(yaw), "f") == pytest.approx(yaw, abs=1e-12)
 
 
 def test_non_unit_quaternion_is_refused():
     """A forgotten normalisation is bad input, not silently rescaled."""
-    q = cv.quaternion_from_yaw(0.8)
+    q = messages.quaternion_from_yaw(0.8)
     with pytest.raises(InvalidRequest) as err:
-        cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w), "goal.pose.orientation")
+        messages.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=3 * q.z, w=3 * q.w), "goal.pose.orientation")
     assert err.value.field == "goal.pose.orientation"
     assert str(err.value) == (
         f"goal.pose.orientation: orientation (0.0, 0.0, {3 * q.z}, {3 * q.w}) is not a unit quaternion "
@@ -73,47 +74,47 @@ def test_non_unit_quaternion_is_refused():
 
 def test_nearly_unit_quaternion_typed_by_hand_is_accepted():
     # 0.389, 0.921: heading 0.8 rad to three digits (the README's example)
-    assert cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.389, w=0.921), "f") == pytest.approx(0.8, abs=2e-3)
+    assert messages.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.389, w=0.921), "f") == pytest.approx(0.8, abs=2e-3)
 
 
 def test_zero_quaternion_is_refused_with_a_hint():
     with pytest.raises(InvalidRequest) as err:
-        cv.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0), "goal.pose.orientation")
+        messages.yaw_from_quaternion(Quaternion(x=0.0, y=0.0, z=0.0, w=0.0), "goal.pose.orientation")
     assert err.value.field == "goal.pose.orientation"
     assert "sin(θ/2)" in str(err.value)
 
 
 def test_pose_fills_each_systems_coordinates(systems):
     p = pose(1.0, 2.0, 3.0, yaw=0.5).pose
-    assert_allclose(cv.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
-    assert_allclose(cv.configuration_from_pose(systems["unicycle"], p, "g"), [1, 2, 0.5])
+    assert_allclose(messages.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
+    assert_allclose(messages.configuration_from_pose(systems["unicycle"], p, "g"), [1, 2, 0.5])
     # The bicycle's steering angle is not part of a pose: 0 at the boundary.
-    assert_allclose(cv.configuration_from_pose(systems["bicycle"], p, "g"), [1, 2, 0.5, 0])
+    assert_allclose(messages.configuration_from_pose(systems["bicycle"], p, "g"), [1, 2, 0.5, 0])
 
 
 def test_particle_ignores_orientation_even_if_invalid(systems):
     p = pose(1.0, 2.0, 3.0).pose
     p.orientation = Quaternion(x=0.0, y=0.0, z=0.0, w=0.0)
-    assert_allclose(cv.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
+    assert_allclose(messages.configuration_from_pose(systems["particle"], p, "g"), [1, 2, 3])
 
 
 def test_non_finite_position_is_refused(systems):
     p = pose(float("nan"), 0.0).pose
     with pytest.raises(InvalidRequest) as err:
-        cv.configuration_from_pose(systems["unicycle"], p, "goal.pose")
+        messages.configuration_from_pose(systems["unicycle"], p, "goal.pose")
     assert err.value.field == "goal.pose.position.x"
 
 
 def test_odometry_twist_is_rotated_from_the_body_frame(systems):
     yaw = 0.7
-    q, v = cv.state_from_odometry(systems["unicycle"], odometry(1.0, 2.0, yaw, vx=0.5, wz=0.2))
+    q, v = messages.state_from_odometry(systems["unicycle"], odometry(1.0, 2.0, yaw, vx=0.5, wz=0.2))
     assert_allclose(q, [1, 2, yaw])
     assert_allclose(v, [0.5 * math.cos(yaw), 0.5 * math.sin(yaw), 0.2], atol=1e-12)
     assert systems["unicycle"].constraint_violation(q, v) < 1e-12
 
 
 def test_odometry_of_the_particle_is_its_world_velocity(systems):
-    q, v = cv.state_from_odometry(systems["particle"], odometry(1.0, 0.5, vx=1.0, vy=2.0, vz=0.5))
+    q, v = messages.state_from_odometry(systems["particle"], odometry(1.0, 0.5, vx=1.0, vy=2.0, vz=0.5))
     assert_allclose(v, [1.0, 2.0, 0.5])
 
 
@@ -288,7 +289,7 @@ def test_odometry_slightly_ahead_within_the_tolerance_is_used(systems, ahead, to
 def test_the_default_future_tolerance_is_the_parameters_default(systems):
     from vi_planner.ros.params import DEFAULTS
 
-    assert DEFAULTS["odom_future_tolerance"] == cv.ODOM_FUTURE_TOLERANCE == 0.1
+    assert DEFAULTS["odom_future_tolerance"] == requests.ODOM_FUTURE_TOLERANCE == 0.1
     with pytest.raises(InvalidRequest):  # default of plan_request: the same 0.1 s
         request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odometry(stamp_ns=100 * SEC + SEC // 5))
 
@@ -322,22 +323,22 @@ def test_path_is_stamped_from_plan_start_with_heading(systems):
     s = systems["unicycle"]
     res = fake_result(s)
     start_ns = 1_700_000_000 * SEC + 123
-    path = cv.path_message(s, res, "map", start_ns)
-    assert path.header.frame_id == "map" and cv.stamp_to_ns(path.header.stamp) == start_ns
+    path = messages.path_message(s, res, "map", start_ns)
+    assert path.header.frame_id == "map" and messages.stamp_to_ns(path.header.stamp) == start_ns
     assert len(path.poses) == 5
     assert all(p.header.frame_id == "map" for p in path.poses)
-    t, xyz, yaw = cv.path_arrays(path)
+    t, xyz, yaw = messages.path_arrays(path)
     assert_allclose(t, res.path_t, atol=1e-9)
     assert_allclose(xyz[:, :2], res.path_q[:, :2])
     assert_allclose(xyz[:, 2], 0.0)
     assert_allclose(yaw, res.path_q[:, 2], atol=1e-12)
-    assert cv.stamp_to_ns(path.poses[-1].header.stamp) == start_ns + 2 * SEC
+    assert messages.stamp_to_ns(path.poses[-1].header.stamp) == start_ns + 2 * SEC
 
 
 def test_particle_path_keeps_z_and_identity_orientation(systems):
     s = systems["particle"]
-    path = cv.path_message(s, fake_result(s), "map", 0)
-    _, xyz, _ = cv.path_arrays(path)
+    path = messages.path_message(s, fake_result(s), "map", 0)
+    _, xyz, _ = messages.path_arrays(path)
     assert_allclose(xyz[-1], [1, 2, 3])
     assert path.poses[-1].pose.orientation.w == 1.0
 
@@ -345,13 +346,13 @@ def test_particle_path_keeps_z_and_identity_orientation(systems):
 def test_controls_are_effort_at_time_from_start(systems):
     s = systems["bicycle"]
     res = fake_result(s)
-    traj = cv.controls_message(s, res, "map", 7 * SEC)
+    traj = messages.controls_message(s, res, "map", 7 * SEC)
     assert list(traj.joint_names) == ["drive_force", "steering_torque"]
-    names, t, u = cv.controls_arrays(traj)
+    names, t, u = messages.controls_arrays(traj)
     assert_allclose(t, res.u_t, atol=1e-9)
     assert_allclose(u, res.u)
-    assert cv.stamp_to_ns(traj.header.stamp) == 7 * SEC
-    assert cv.controls_message(s, None, "map", 0).points == []
+    assert messages.stamp_to_ns(traj.header.stamp) == 7 * SEC
+    assert messages.controls_message(s, None, "map", 0).points == []
 
 
 # The builders fill message slots directly (for speed); the result must be exactly what
@@ -361,17 +362,17 @@ def reference_path(system, result, frame_id, start_ns):
 
     path = Path()
     path.header.frame_id = frame_id
-    path.header.stamp = cv.ns_to_stamp(start_ns)
+    path.header.stamp = messages.ns_to_stamp(start_ns)
     coords = system.pose_coordinates
     for t, q in zip(np.asarray(result.path_t, float), np.asarray(result.path_q, float)):
         p = PoseStamped()
         p.header.frame_id = frame_id
-        p.header.stamp = cv.ns_to_stamp(start_ns + int(round(t * 1e9)))
+        p.header.stamp = messages.ns_to_stamp(start_ns + int(round(t * 1e9)))
         for axis in "xyz":
             if axis in coords:
                 setattr(p.pose.position, axis, float(q[coords[axis]]))
         if "yaw" in coords:
-            p.pose.orientation = cv.quaternion_from_yaw(float(q[coords["yaw"]]))
+            p.pose.orientation = messages.quaternion_from_yaw(float(q[coords["yaw"]]))
         path.poses.append(p)
     return path
 
@@ -381,12 +382,12 @@ def reference_controls(system, result, frame_id, start_ns):
 
     traj = JointTrajectory()
     traj.header.frame_id = frame_id
-    traj.header.stamp = cv.ns_to_stamp(start_ns)
+    traj.header.stamp = messages.ns_to_stamp(start_ns)
     traj.joint_names = list(system.control_names)
     for t, u in zip(np.asarray(result.u_t, float), np.asarray(result.u, float)):
         point = JointTrajectoryPoint()
         point.effort = [float(x) for x in np.atleast_1d(u)]
-        point.time_from_start = cv.seconds_to_duration(t)
+        point.time_from_start = messages.seconds_to_duration(t)
         traj.points.append(point)
     return traj
 
@@ -402,29 +403,29 @@ def test_fast_builders_give_the_constructors_messages(systems, name):
     res.path_t = np.linspace(0.0, 2.0, 7) + np.array([0, 0.5e-9, 1.5e-9, 2.5e-9, 1e-3, 0.3333333, 0])
     res.path_q = np.random.default_rng(3).normal(size=(7, s.n)) * 10
     for start_ns in (0, 1_700_000_000 * SEC + 999_999_999):
-        path = cv.path_message(s, res, "map", start_ns)
+        path = messages.path_message(s, res, "map", start_ns)
         assert path == reference_path(s, res, "map", start_ns)
         assert deserialize_message(serialize_message(path), Path) == path  # rclpy's C side reads it
-        controls = cv.controls_message(s, res, "odom", start_ns)
+        controls = messages.controls_message(s, res, "odom", start_ns)
         assert controls == reference_controls(s, res, "odom", start_ns)
         assert deserialize_message(serialize_message(controls), JointTrajectory) == controls
-    assert cv._slots_match(PoseStamped)  # else the fast path is silently not used
+    assert messages._slots_match(PoseStamped)  # else the fast path is silently not used
 
 
 def test_status_levels_and_values():
-    ok = cv.status_message(True, "fine", {"system": "unicycle", "cost": 0.1 + 0.2, "iterations": 3})
-    assert ok.level == DiagnosticStatus.OK and cv.status_level(ok) == 0
-    assert cv.status_values(ok) == {"system": "unicycle", "cost": repr(0.1 + 0.2), "iterations": "3"}
-    assert float(cv.status_values(ok)["cost"]) == 0.1 + 0.2  # full precision
-    bad = cv.status_message(False, "why", {})
-    assert bad.level == DiagnosticStatus.ERROR and cv.status_level(bad) == 2
-    assert cv.status_level(SimpleNamespace(level=2)) == 2  # as MCAP readers decode it
+    ok = messages.status_message(True, "fine", {"system": "unicycle", "cost": 0.1 + 0.2, "iterations": 3})
+    assert ok.level == DiagnosticStatus.OK and messages.status_level(ok) == 0
+    assert messages.status_values(ok) == {"system": "unicycle", "cost": repr(0.1 + 0.2), "iterations": "3"}
+    assert float(messages.status_values(ok)["cost"]) == 0.1 + 0.2  # full precision
+    bad = messages.status_message(False, "why", {})
+    assert bad.level == DiagnosticStatus.ERROR and messages.status_level(bad) == 2
+    assert messages.status_level(SimpleNamespace(level=2)) == 2  # as MCAP readers decode it
 
 
 def test_time_helpers():
-    assert cv.stamp_to_ns(Time(sec=3, nanosec=5)) == 3 * SEC + 5
-    assert cv.stamp_to_ns(cv.ns_to_stamp(12 * SEC + 7)) == 12 * SEC + 7
-    d = cv.seconds_to_duration(1.25)
+    assert messages.stamp_to_ns(Time(sec=3, nanosec=5)) == 3 * SEC + 5
+    assert messages.stamp_to_ns(messages.ns_to_stamp(12 * SEC + 7)) == 12 * SEC + 7
+    d = messages.seconds_to_duration(1.25)
     assert (d.sec, d.nanosec) == (1, 250_000_000)
 
 
@@ -447,17 +448,17 @@ class FakePlanner:
 def test_respond_success(systems):
     s = systems["unicycle"]
     planner = FakePlanner(s, fake_result(s))
-    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    out = requests.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert out.ok and len(out.path.poses) == 5 and len(out.controls.points) == 3
     assert out.values["status"] == "solved" and out.values["plan_start_ns"] == 5 * SEC
-    assert tuple(out.values)[: len(cv.STATUS_KEYS)] == cv.STATUS_KEYS
-    assert cv.status_level(out.status_msg()) == 0
+    assert tuple(out.values)[: len(requests.STATUS_KEYS)] == requests.STATUS_KEYS
+    assert messages.status_level(out.status_msg()) == 0
 
 
 def test_respond_solver_failure_gives_empty_plan_and_reason(systems):
     s = systems["unicycle"]
     planner = FakePlanner(s, fake_result(s, success=False))
-    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    out = requests.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert not out.ok and out.path.poses == [] and out.controls.points == []
     assert out.message == "max iterations: no convergence within 1 iterations"
     assert out.values["iterations"] == 3
@@ -466,13 +467,13 @@ def test_respond_solver_failure_gives_empty_plan_and_reason(systems):
 def test_respond_turns_invalid_requests_into_failures(systems):
     s = systems["unicycle"]
     planner = FakePlanner(s, error=InvalidRequest("start.v", "violates the constraints"))
-    out = cv.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    out = requests.respond(planner, s, pose(), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert (out.ok, out.status, out.values["field"]) == (False, "invalid request", "start.v")
     assert out.message == "invalid request: start.v: violates the constraints"
     # A refused frame never reaches the planner.
-    out = cv.respond(planner, s, pose(frame="odom"), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
+    out = requests.respond(planner, s, pose(frame="odom"), pose(1.0), frame_id="map", horizon=2.0, now_ns=5 * SEC)
     assert out.values["field"] == "start.header.frame_id" and len(planner.calls) == 1
-    assert out.path.header.frame_id == "map" and cv.stamp_to_ns(out.path.header.stamp) == 5 * SEC
+    assert out.path.header.frame_id == "map" and messages.stamp_to_ns(out.path.header.stamp) == 5 * SEC
 
 
 def test_respond_plans_a_goal_heading_the_short_way_round(systems):
@@ -481,12 +482,12 @@ def test_respond_plans_a_goal_heading_the_short_way_round(systems):
 
     s = systems["unicycle"]
     planner = Planner(s, 50)
-    out = cv.respond(planner, s, pose(yaw=3.0), pose(-1.0, yaw=-3.0), frame_id="map", horizon=2.0,
+    out = requests.respond(planner, s, pose(yaw=3.0), pose(-1.0, yaw=-3.0), frame_id="map", horizon=2.0,
                      now_ns=5 * SEC, warm_start=False)
     assert out.ok, out.message
     ref = Planner(s, 50).solve(BoundaryState([0, 0, 3.0]), BoundaryState([-1, 0, 2 * math.pi - 3.0]), 2.0)
     assert out.values["cost"] == pytest.approx(ref.cost, rel=1e-9)
-    _, xyz, yaw = cv.path_arrays(out.path)
+    _, xyz, yaw = messages.path_arrays(out.path)
     assert_allclose(yaw, np.angle(np.exp(1j * ref.path_q[:, 2])), atol=1e-9)
     assert_allclose(xyz[:, :2], ref.path_q[:, :2], atol=1e-9)
     assert "planned as" in out.message
@@ -500,7 +501,7 @@ def test_a_failure_message_names_its_status_once(systems):
     s = systems["bicycle"]
     planner = Planner(s, 60, PlannerOptions(method="newton", max_iterations=1000, time_limit=600.0))
     goal = pose(-0.3133, 0.8819, 0.0, -0.3586)  # needs the steering angle near pi/2
-    out = cv.respond(planner, s, pose(), goal, frame_id="map", horizon=3.0, now_ns=5 * SEC)
+    out = requests.respond(planner, s, pose(), goal, frame_id="map", horizon=3.0, now_ns=5 * SEC)
     assert out.status == "solver failed"
     assert out.message.startswith("solver failed: Newton converged neither"), out.message
     assert out.message.count("solver failed") == 1, out.message
