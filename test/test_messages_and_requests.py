@@ -14,7 +14,7 @@ from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry
 from numpy.testing import assert_allclose
 
-from vi_planner.ros import messages
+from vi_planner.ros import messages, rclpy_compat
 from vi_planner.ros import requests
 from vi_planner.core import InvalidRequest, get_system
 
@@ -409,7 +409,7 @@ def test_fast_builders_give_the_constructors_messages(systems, name):
         controls = messages.controls_message(s, res, "odom", start_ns)
         assert controls == reference_controls(s, res, "odom", start_ns)
         assert deserialize_message(serialize_message(controls), JointTrajectory) == controls
-    assert messages._slots_match(PoseStamped)  # else the fast path is silently not used
+    assert rclpy_compat._slots_match(PoseStamped)  # else the fast path is silently not used
 
 
 def test_status_levels_and_values():

@@ -13,13 +13,13 @@ request (frames, stamps, odometry, horizon) are in :mod:`vi_planner.ros.requests
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from vi_planner.core import InvalidRequest
+from vi_planner.ros import rclpy_compat
 
 # --------------------------------------------------------------------------- time
 
@@ -178,7 +178,7 @@ def path_message(system: Any, result: Any, frame_id: str, start_ns: int):
         quats = [(0.0, 0.0, math.sin(0.5 * h), math.cos(0.5 * h)) for h in q[:, coords["yaw"]].tolist()]
     else:
         quats = [(0.0, 0.0, 0.0, 1.0)] * len(t)  # identity (the Quaternion default)
-    build = _builders()[0]
+    build = rclpy_compat.message_builders()[0]
     path.poses = [
         build(frame_id, sec, nsec, *xyz, *quat)
         for sec, nsec, *xyz, quat in zip(secs.tolist(), nsecs.tolist(), x, y, z, quats)
@@ -211,7 +211,7 @@ def controls_message(system: Any, result: Any | None, frame_id: str, start_ns: i
         t = np.asarray(result.u_t, float)
         u = np.asarray(result.u, float).reshape(len(t), -1)
         secs, nsecs = np.divmod(np.rint(t * 1e9).astype(np.int64), 1_000_000_000)
-        build = _builders()[1]
+        build = rclpy_compat.message_builders()[1]
         traj.points = [build(row, sec, nsec)
                        for row, sec, nsec in zip(u.tolist(), secs.tolist(), nsecs.tolist())]
     return traj
@@ -220,7 +220,8 @@ def controls_message(system: Any, result: Any | None, frame_id: str, start_ns: i
 # Building messages fast.  rclpy's generated constructors build a default value for
 # every sub-message (and the caller then replaces most of them), and every assignment
 # goes through a property: a 100-pose Path cost 0.8 ms that way, most of a warm solve.
-# The builders below fill the slots that rosidl_generator_py gives every message
+# The builders (:func:`vi_planner.ros.rclpy_compat.message_builders`) fill the slots
+# that rosidl_generator_py gives every message
 # (``_<field>`` for each field, plus ``_check_fields``) directly, 10x faster, with the
 # same resulting objects (test_messages_and_requests compares them with constructor-built ones).
 # If an rclpy version lays its messages out differently, the constructors are used.
@@ -229,70 +230,12 @@ def controls_message(system: Any, result: Any | None, frame_id: str, start_ns: i
 def pose_stamped(frame_id: str, sec: int, nanosec: int, x: float, y: float, z: float,
                  qx: float, qy: float, qz: float, qw: float):
     """geometry_msgs/PoseStamped, built fast (see above)."""
-    return _builders()[0](frame_id, sec, nanosec, x, y, z, qx, qy, qz, qw)
+    return rclpy_compat.message_builders()[0](frame_id, sec, nanosec, x, y, z, qx, qy, qz, qw)
 
 
 def trajectory_point(effort: Sequence[float], sec: int, nanosec: int):
     """trajectory_msgs/JointTrajectoryPoint with ``effort`` and ``time_from_start``, built fast."""
-    return _builders()[1](effort, sec, nanosec)
-
-
-def _slots_match(cls) -> bool:
-    slots = set(getattr(cls, "__slots__", ()))
-    return "_check_fields" in slots and all("_" + f in slots for f in cls.get_fields_and_field_types())
-
-
-@functools.lru_cache(maxsize=None)
-def _builders():
-    """(pose_stamped, trajectory_point) builders; imports the rclpy types on first use."""
-    import array
-
-    from builtin_interfaces.msg import Duration, Time
-    from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
-    from std_msgs.msg import Header
-    from trajectory_msgs.msg import JointTrajectoryPoint
-
-    classes = (Time, Duration, Header, Point, Quaternion, Pose, PoseStamped, JointTrajectoryPoint)
-    if not all(_slots_match(c) for c in classes):
-        def pose_stamped(frame_id, sec, nsec, x, y, z, qx, qy, qz, qw):
-            return PoseStamped(
-                header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=frame_id),
-                pose=Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
-            )
-
-        def trajectory_point(effort, sec, nsec):
-            return JointTrajectoryPoint(effort=effort, time_from_start=Duration(sec=sec, nanosec=nsec))
-
-        return pose_stamped, trajectory_point
-
-    new = object.__new__
-
-    def pose_stamped(frame_id, sec, nsec, x, y, z, qx, qy, qz, qw):
-        stamp = new(Time)
-        stamp._sec, stamp._nanosec, stamp._check_fields = sec, nsec, False
-        header = new(Header)
-        header._stamp, header._frame_id, header._check_fields = stamp, frame_id, False
-        position = new(Point)
-        position._x, position._y, position._z, position._check_fields = x, y, z, False
-        orientation = new(Quaternion)
-        orientation._x, orientation._y, orientation._z, orientation._w = qx, qy, qz, qw
-        orientation._check_fields = False
-        pose = new(Pose)
-        pose._position, pose._orientation, pose._check_fields = position, orientation, False
-        msg = new(PoseStamped)
-        msg._header, msg._pose, msg._check_fields = header, pose, False
-        return msg
-
-    def trajectory_point(effort, sec, nsec):
-        duration = new(Duration)
-        duration._sec, duration._nanosec, duration._check_fields = sec, nsec, False
-        point = new(JointTrajectoryPoint)
-        point._positions, point._velocities = array.array("d"), array.array("d")
-        point._accelerations, point._effort = array.array("d"), array.array("d", effort)
-        point._time_from_start, point._check_fields = duration, False
-        return point
-
-    return pose_stamped, trajectory_point
+    return rclpy_compat.message_builders()[1](effort, sec, nanosec)
 
 
 def status_message(ok: bool, message: str, values: Mapping[str, Any], name: str = "vi_planner"):

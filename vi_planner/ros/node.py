@@ -182,8 +182,7 @@ class PlannerNode(Node):
         self._last_response = None  # time.monotonic() of the last response sent
         self._unwritten: list[dict] = []  # log thread only
         self._unwritten_count = 0
-        self._rclpy_send_response = self._service.send_response
-        self._service.send_response = self._send_response
+        self._rclpy_send_response = rclpy_compat.intercept_send_response(self._service, self._send_response)
         self._publish_raw = _raw_publishing_works()
         # .part files a killed node left behind (a live writer finishes within a second).
         runlog.remove_stale_parts(self._log_dir(), older_than=60.0)
@@ -205,11 +204,10 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ parameters
     def _declare_parameters(self) -> dict:
         """Check the start-up values, then declare every parameter; StartupError if bad."""
-        # rclpy keeps the --ros-args / params-file values for this node in
-        # _parameter_overrides.  Checking them before declaring (instead of letting
-        # declare_parameter pick them up) reports unknown names (typos) and type slips
-        # with a one-line reason, and accepts integers for doubles.
-        overrides = getattr(self, "_parameter_overrides", None)
+        # Checking the --ros-args / params-file values before declaring (instead of
+        # letting declare_parameter pick them up) reports unknown names (typos) and type
+        # slips with a one-line reason, and accepts integers for doubles.
+        overrides = rclpy_compat.parameter_overrides(self)
         try:
             if overrides is not None:
                 values = check_all({
@@ -559,9 +557,8 @@ def main(argv=None) -> int:
             # Executor.shutdown() of rclpy 7 returns without waiting for running callbacks;
             # wait for them (a solve is bounded by time_limit) so that the request in
             # flight is answered and logged before its node goes away.
-            tracker = getattr(executor, "_work_tracker", None)
-            if tracker is not None:
-                tracker.wait(node._values["time_limit"] + 10.0 if node is not None else 10.0)
+            rclpy_compat.wait_for_running_callbacks(
+                executor, node._values["time_limit"] + 10.0 if node is not None else 10.0)
         if node is not None:
             # Run logs still queued are written before the node goes away.
             if not node.finish_logs(60.0):
