@@ -1,6 +1,6 @@
 """Structure preservation and convergence measurements of the discrete variational planner.
 
-Shared by ``benchmarks/study.py`` (full study, figures under ``docs/figures``) and
+Shared by ``study/figures.py`` (full study, figures under ``docs/figures``) and
 ``test/test_structure.py`` (quick versions, asserted).  Everything is measured with
 quantities derived here from the system data by CasADi, independently of how the core
 solves the problem:
@@ -35,6 +35,7 @@ import scipy.linalg
 
 from vi_planner.core import BoundaryState, DiscreteFlow, Planner, PlannerOptions, discrete_momentum, get_system
 from vi_planner.core.discrete import DiscreteModel
+from vi_planner.core.flow import regularity_matrix_function
 from vi_planner.core.system import MechanicalSystem
 
 # ---------------------------------------------------------------------------------------
@@ -938,8 +939,10 @@ def forward_form_regularity(name: str, h_target=0.05):
     singular: Upsilon_d of sec. 2.3 is not defined for this discretisation."""
     res = plan_for_structure(name, h_target, constraint_form="forward")
     h = float(res.t[1] - res.t[0])
-    flow = DiscreteFlow(get_system(name), h, constraint_form="forward")
+    system = get_system(name)
+    mat9 = regularity_matrix_function(DiscreteModel(system, "forward"))
     c = res.steps // 2
-    s = np.linalg.svd(flow.regularity_matrix(res.q[c - 1], res.q[c], res.q[c + 1], res.multipliers[c - 1]),
-                      compute_uv=False)
+    matrix = np.asarray(mat9(res.q[c - 1], res.q[c], res.q[c + 1], res.multipliers[c - 1], h,
+                             np.asarray(system.control_weights, float)))
+    s = np.linalg.svd(matrix, compute_uv=False)
     return {"h": h, "singular_values": s.tolist(), "relative_smallest": float(s[-1] / s[0])}

@@ -1,6 +1,6 @@
 """Structure preservation of the discrete variational integrator (quick forms of the study).
 
-benchmarks/study.py produces the figures of docs/validation.md from study.validation;
+study/figures.py produces the figures of docs/validation.md from study.validation;
 these tests assert the same quantities at small sizes, against facts that do not come
 from the code under test: the theorems of the paper (Upsilon_d preserves Omega_d, the
 momentum maps of symmetries are constant), the conservation of the continuous energy by

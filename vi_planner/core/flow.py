@@ -77,17 +77,7 @@ class DiscreteFlow:
         unknown = ca.vertcat(q[4], nu[2])
         jac = ca.jacobian(res, unknown)
         self._res = ca.Function("upsilon_res", [*q, *nu, hs, ws], [res, jac])
-        # Matrix (9) as printed in the paper (unscaled Lhat at (x, y, z), lambda).
-        x, y, z = (ca.SX.sym(s, n) for s in "xyz")
-        lam = ca.SX.sym("lam", m)
-        lh = self.model.Lbar(x, y, z, hs, ws) + ca.dot(lam, self.model.Phi(x, y, z, hs))
-        d13 = ca.jacobian(ca.gradient(lh, x), z)
-        phi = self.model.Phi(x, y, z, hs)
-        mat9 = ca.vertcat(
-            ca.horzcat(d13, ca.jacobian(phi, z).T),
-            ca.horzcat(ca.jacobian(phi, x), ca.SX.zeros(m, m)),
-        )
-        self._mat9 = ca.Function("regularity_matrix", [x, y, z, lam, hs, ws], [mat9])
+        self._mat9 = regularity_matrix_function(self.model)
 
     @classmethod
     def from_result(cls, result: PlanResult, system: MechanicalSystem, **kwargs) -> "DiscreteFlow":
@@ -172,3 +162,23 @@ def discrete_momentum(
     D1, D2 = (np.asarray(x).T for x in fm(q[:-2].T, q[1:-1].T, q[2:].T, lam.T, h, w))
     J = -(D1[:-1, coordinate] + D2[:-1, coordinate] + D1[1:, coordinate])
     return J
+
+
+def regularity_matrix_function(model: DiscreteModel) -> ca.Function:
+    """Matrix (9) of the paper, as printed (unscaled Lhat at (x, y, z), lambda), for a
+    discrete model of either constraint form: ``f(x, y, z, lam, h, w)``.  The flow needs
+    it regular; with the forward form of eq. (17) it is singular everywhere, which the
+    validation study shows with this function."""
+    n, m = model.system.n, model.system.m
+    hs = ca.SX.sym("h")
+    ws = ca.SX.sym("w", model.system.n_controls)
+    x, y, z = (ca.SX.sym(s, n) for s in "xyz")
+    lam = ca.SX.sym("lam", m)
+    lh = model.Lbar(x, y, z, hs, ws) + ca.dot(lam, model.Phi(x, y, z, hs))
+    d13 = ca.jacobian(ca.gradient(lh, x), z)
+    phi = model.Phi(x, y, z, hs)
+    mat9 = ca.vertcat(
+        ca.horzcat(d13, ca.jacobian(phi, z).T),
+        ca.horzcat(ca.jacobian(phi, x), ca.SX.zeros(m, m)),
+    )
+    return ca.Function("regularity_matrix", [x, y, z, lam, hs, ws], [mat9])

@@ -1,7 +1,7 @@
 """Structure preservation and validation study (docs/validation.md explains every figure).
 
-    .venv/bin/python benchmarks/study.py            # full study -> docs/figures/*.png, study.json
-    .venv/bin/python benchmarks/study.py --quick    # reduced version -> build/study-quick/
+    .venv/bin/python study/figures.py            # full study -> docs/figures/*.png, study.json
+    .venv/bin/python study/figures.py --quick    # reduced version -> build/study-quick/
 
 Parts (the measurements live in study/validation.py, which the tests also call):
 
