@@ -150,7 +150,7 @@ def test_force_bound_is_active_and_held(unicycle_free, unicycle_ipopt):
     assert np.sum(np.abs(force) >= F - 1e-6) >= 3  # active
     assert res.cost >= free.cost
     assert res.inequality_residual <= 1e-8
-    assert {a.label for a in res.active_constraints} >= {"control force upper"}
+    assert set(res.active_constraints) >= {"control force upper"}
 
 
 def test_speed_bound_is_active_and_held(unicycle_free, unicycle_ipopt):
@@ -231,7 +231,7 @@ def test_without_inequalities_ipopt_gives_the_planners_plan(unicycle_free, unicy
     mirror = res.q * np.array([-1.0, 1.0, -1.0])
     assert min(np.max(np.abs(res.q - free.q)), np.max(np.abs(mirror - free.q))) <= 1e-5
     assert res.inequality_residual == 0 and res.min_clearance == math.inf
-    assert res.active_constraints == ()
+    assert res.active_constraints == {}
 
 
 def test_without_inequalities_particle():
@@ -278,10 +278,10 @@ def test_circle_between_start_and_goal_is_avoided(obstacle_solver):
     assert np.min(dense) <= 0.5 * step + 2e-3
     assert res.min_clearance >= 0 and res.min_clearance == pytest.approx(np.min(dense), abs=2e-3)
     assert res.cost > free.cost
-    assert any(a.label.startswith("obstacle circle 0") for a in res.active_constraints)
+    assert any(label.startswith("obstacle circle 0") for label in res.active_constraints)
     out = json.loads(json.dumps(res.to_dict()))
     assert out["min_clearance"] == pytest.approx(res.min_clearance) and out["inequality_residual"] == 0
-    assert any(a["constraint"] == "obstacle circle 0 footprint 0" for a in out["active_constraints"])
+    assert out["active_constraints"].get("obstacle circle 0 footprint 0", 0) >= 1
 
 
 def test_moved_obstacle_and_new_footprint_reuse_the_built_problem(obstacle_solver):

@@ -33,7 +33,6 @@ from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
 from .inequality_checks import (
     SLIP_TOLERANCE,
-    ActiveConstraint,
     check_boundary_state,
     inequality_report,
     interval_slip,
@@ -47,30 +46,15 @@ IPOPT_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 @dataclass
 class ConstrainedResult(PlanResult):
-    """A :class:`PlanResult` with the inequalities' outcome.
+    """A :class:`PlanResult` (with its inequality fields) and ``interval_slip``:
+    max |mu(q_k+1/2)(q_k+1 - q_k)/h|, how far the path between the nodes is from the
+    distribution D (velocity units)."""
 
-    ``inequality_residual``: largest violation of any imposed inequality (0 when all
-    hold), at the stages and densely along the path; ``min_clearance``: smallest exact
-    clearance (m) of the footprint along the path, +inf without obstacles;
-    ``inequality_multipliers``: row label -> (N-1,) multipliers z_k >= 0 of stage k
-    (zero where the row is not imposed); ``active_constraints``: the active rows and at
-    how many stages each is active; ``interval_slip``: max |mu(q_k+1/2)(q_k+1 - q_k)/h|,
-    how far the path between the nodes is from the distribution D (velocity units).
-    """
-
-    inequality_residual: float = math.nan
     interval_slip: float = math.nan
-    min_clearance: float = math.inf
-    inequality_multipliers: dict = field(default_factory=dict)
-    active_constraints: tuple[ActiveConstraint, ...] = ()
 
     def to_dict(self) -> dict:
         out = super().to_dict()
-        out["inequality_residual"] = (float(self.inequality_residual)
-                                      if math.isfinite(self.inequality_residual) else None)
-        out["min_clearance"] = float(self.min_clearance) if math.isfinite(self.min_clearance) else None
         out["interval_slip"] = float(self.interval_slip) if math.isfinite(self.interval_slip) else None
-        out["active_constraints"] = [{"constraint": a.label, "stages": a.count} for a in self.active_constraints]
         return out
 
 
@@ -287,5 +271,6 @@ class ConstrainedIPOPT:
             constraint_residual=cres, stationarity_residual=stat, coordinate_names=s.coordinate_names,
             control_names=s.control_names, start=BoundaryState(p0, v0), goal=BoundaryState(pT, vT),
             stats={"ipopt_status": ret}, inequality_residual=report.residual, min_clearance=report.min_clearance,
-            inequality_multipliers=multipliers, active_constraints=report.active, interval_slip=slip,
+            inequality_multipliers=multipliers, active_constraints={a.label: a.count for a in report.active},
+            interval_slip=slip,
         )

@@ -7,8 +7,11 @@ and nothing hand-derived per system:
 - the discrete controls of eq. (16)
   h u_k = -N(q_k)^-1 Y(q_k)^T (D2 L_d(q_k-1, q_k) + D1 L_d(q_k, q_k+1)),
   with N = C_ab = Y^T M Y (``normalization="metric"``) or N = I (``"identity"``);
-- the discrete constraints, either eq. (17) ``"forward"``: mu(q_k)(q_k+1 - q_k)/h, or the
-  ``"centred"`` form of sec. 3.2: mu(q_k)(q_k+1 - q_k-1)/(2h);
+- the discrete constraints, either eq. (17) ``"forward"``: mu(q_k)(q_k+1 - q_k)/h, the
+  ``"centred"`` form of sec. 3.2: mu(q_k)(q_k+1 - q_k-1)/(2h), or the ``"midpoint"`` form
+  mu(q_k+1/2)(q_k+1 - q_k)/h at the interval midpoints (the pairing of the midpoint L_d;
+  with active inequalities it keeps the odd and even nodes coupled, docs/constraints.md);
+  the last stage's forward or midpoint constraint involves the fixed nodes only;
 - the second-order discrete Lagrangian
   Lbar_d(q_k-1, q_k, q_k+1) = C(q_k, (q_k+1 - q_k-1)/(2h), u_k).
 
@@ -27,7 +30,7 @@ import casadi as ca
 from .errors import InvalidRequest
 from .system import MechanicalSystem
 
-CONSTRAINT_FORMS = ("centred", "forward")
+CONSTRAINT_FORMS = ("centred", "forward", "midpoint")
 
 
 class DiscreteModel:
@@ -80,6 +83,8 @@ class DiscreteModel:
         mu = system.constraints(b)
         if constraint_form == "centred":
             Phi = ca.mtimes(mu, (c - a) / (2 * h))
+        elif constraint_form == "midpoint":
+            Phi = ca.mtimes(system.constraints(0.5 * (b + c)), (c - b) / h)
         else:  # eq. (17)
             Phi = ca.mtimes(mu, (c - b) / h)
         self.Phi = ca.Function("Phi_d", [a, b, c, h], [Phi], ["qm", "q", "qp", "h"], ["Phi"])

@@ -14,6 +14,7 @@ function call (:mod:`.evaluation`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import NamedTuple
@@ -24,6 +25,7 @@ import numpy as np
 from . import angles as _angles
 from . import kernel as _kernel
 from .compiled import compile_function, compiler, stage_code
+from .constrained_solve import InequalityPlanning, guess_nodes
 from .discrete import DiscreteModel
 from .errors import InvalidRequest
 from .evaluation import StageBuffers
@@ -49,6 +51,7 @@ from .starts import (
     cold_guess,
 )
 from .system import MechanicalSystem
+from .inequalities import Inequalities, InequalityStructure
 
 
 class Attempt(NamedTuple):
@@ -64,6 +67,12 @@ class Planner:
     """Optimal trajectories of one system with N steps; build once, call :meth:`solve` often.
 
     The planner is not thread-safe: guard it with a lock when several threads share it.
+
+    ``inequalities``: the room for bounds, obstacles and a footprint (an
+    :class:`InequalityStructure`, fixed at build); each :meth:`solve` then takes its
+    :class:`Inequalities`.  Such a planner uses the ``"midpoint"`` discrete constraints
+    unless ``options.constraint_form`` says otherwise than the default ``"centred"``
+    (docs/constraints.md says why).
     """
 
     def __init__(
@@ -72,6 +81,7 @@ class Planner:
         steps: int,
         options: PlannerOptions | None = None,
         *,
+        inequalities: InequalityStructure | None = None,
         _batch_of: "Planner | None" = None,
         _copies: int = 1,
     ):
@@ -80,6 +90,12 @@ class Planner:
         if not isinstance(system, MechanicalSystem):
             raise InvalidRequest("system", f"must be a MechanicalSystem, got {type(system).__name__}")
         self.options = (options or PlannerOptions()).validated()
+        if inequalities is not None:
+            if not isinstance(inequalities, InequalityStructure):
+                raise InvalidRequest("inequalities",
+                                     f"must be an InequalityStructure, got {type(inequalities).__name__}")
+            if self.options.constraint_form == "centred":
+                self.options = dataclasses.replace(self.options, constraint_form="midpoint")
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)):
             raise InvalidRequest("steps", f"must be an integer, got {steps!r}")
         if steps < MIN_STEPS:
@@ -113,8 +129,8 @@ class Planner:
             self._stage_codes = _batch_of._stage_codes
         self._stage_fn, self._stage1_fn = stage, stage1
         active = np.ones(N - 1)  # stages k = 1 .. N-1, stage k = (q_k-1, q_k, q_k+1)
-        if self.options.constraint_form == "forward":
-            active[-1] = 0.0  # mu(q_N-1)(q_N - q_N-1) involves fixed nodes only
+        if self.options.constraint_form in ("forward", "midpoint"):
+            active[-1] = 0.0  # the constraint on (q_N-1, q_N) involves fixed nodes only
         self._active = active
         self.layout = BandedKKTLayout.build(n, m, N, int(_copies), active)
         S = self.layout.stages
@@ -129,6 +145,8 @@ class Planner:
         mu_buf.set_res(0, memoryview(self._mu_out))
         self._mu_buf = mu_buf  # keeps the buffer (and its views) alive
         self.starts = Starts(self)
+        #: the inequality rows and their solvers (None without an InequalityStructure)
+        self.inequality_planning = InequalityPlanning(self, inequalities) if inequalities is not None else None
         self._ipopt: IpoptFallback | None = None
         self._kernel = None  # the compiled Newton loop, False when there is none
         #: what the last successful solve leaves for the next warm start
@@ -285,6 +303,8 @@ class Planner:
         *,
         deadline: float | None = None,
         angles: str = "nearest",
+        inequalities: Inequalities | None = None,
+        initial_guess=None,
     ) -> PlanResult:
         """Plan from ``start`` to ``goal`` over ``horizon`` seconds.
 
@@ -299,18 +319,35 @@ class Planner:
         the start; ``"literal"`` as given, for goals that mean whole turns.  The result's
         goal and path end at the angle planned; ``stats["goal_wrapped"]`` and the message
         say when it differs from the given one.
+        ``inequalities``: bounds, obstacles and footprint of this request (the planner
+        must be built with an :class:`InequalityStructure`); a start or goal that breaks
+        them is an :class:`InvalidRequest`.  ``initial_guess``: a :class:`PlanResult` of
+        any N or an (M, n) array of configurations uniform in time along [0, T] (a seed
+        path), in place of the cold guess.
         """
         t_begin = time.monotonic()
         p0, v0, pT, vT, T, w = self.validate(start, goal, horizon, weights, angles)
+        planning = self.inequality_planning
+        if inequalities is not None and planning is None:
+            raise InvalidRequest("inequalities", "this planner has no room for inequalities: build it with "
+                                 "Planner(system, steps, inequalities=InequalityStructure(...))")
+        imposed = planning.validated(inequalities, p0, v0, pT, vT) if planning is not None else None
         limit = self.options.time_limit
         deadline = min(t_begin + limit if limit is not None else math.inf, deadline or math.inf)
         h, t_nodes = self.grid(T)
+        guess = guess_nodes(self, initial_guess, t_nodes, T) if initial_guess is not None else None
         fixed = self.boundary_nodes(p0, v0, pT, vT, h)
         ctx = Solve(self, h, w, fixed, deadline)
         stats: dict = {}
         shifts = _angles.goal_shifts(self.system.coordinate_names, self.system.angle_indices, goal.q, pT)
         if shifts:
             stats["goal_wrapped"] = shifts
+        if imposed is not None:
+            res = planning.solve(ctx, *imposed, guess, warm_start, (p0, v0, pT, vT, T, w), t_nodes, stats)
+            res.solve_time = time.monotonic() - t_begin
+            if shifts:
+                res.message = f"{res.message}; {_angles.shift_note(shifts)}"
+            return res
 
         attempt = None
         method = self.options.method
@@ -345,7 +382,7 @@ class Planner:
             coarse_ok = newton_ok and self.steps > 2 * COARSE_STEPS
             # A degenerate interpolation is not perturbed here: the multistart below
             # replaces it (and perturbs on the coarse grid, or on this one when N is small).
-            X_best = X = cold_guess(ctx, p0, v0, pT, vT, T, perturb=not newton_ok)
+            X_best = X = (guess if guess is not None else cold_guess(ctx, p0, v0, pT, vT, T, perturb=not newton_ok))
             stats["guess_time_s"] = time.monotonic() - t_begin
             if newton_ok:
                 # A direct attempt; hard manoeuvres (parking) are handed on to the

@@ -44,6 +44,15 @@ class PlanResult:
     Diagnosis: ``constraint_residual`` = max |Phi_d| (velocity units);
     ``stationarity_residual`` = max-norm of the gradient of the augmented action over the
     free nodes, relative to the larger of its two parts (cost and constraint forces).
+
+    Inequalities (docs/constraints.md): ``inequality_residual`` = the largest violation of
+    any imposed inequality, at the stages and densely along the path (0.0 when all hold
+    or there are none); ``inequality_multipliers``: row label (``"control force upper"``)
+    -> (N-1,) multipliers z_k >= 0 of stage k, as extremals of
+    sum Lbar_d + lambda . Phi_d + z . h ({} without inequalities); ``active_constraints``:
+    row label -> number of stages where the row is within 1e-6 of its bound;
+    ``min_clearance`` (m): smallest exact clearance of the footprint from the obstacles
+    along the path (inf without obstacles).
     """
 
     success: bool
@@ -71,6 +80,10 @@ class PlanResult:
     control_names: tuple[str, ...] = ()
     start: BoundaryState | None = None
     goal: BoundaryState | None = None
+    inequality_residual: float = 0.0
+    inequality_multipliers: dict = field(default_factory=dict)
+    active_constraints: dict = field(default_factory=dict)
+    min_clearance: float = math.inf
     #: Free-form counters and per-phase timings (initial guess, Newton, fallback).
     stats: dict = field(default_factory=dict)
 
@@ -121,6 +134,10 @@ class PlanResult:
             "path_v": arr(self.path_v),
             "constraint_residual": num(self.constraint_residual),
             "stationarity_residual": num(self.stationarity_residual),
+            "inequality_residual": num(self.inequality_residual),
+            "min_clearance": num(self.min_clearance),
+            "active_constraints": {str(k): int(v) for k, v in self.active_constraints.items()},
+            "inequality_multipliers": {str(k): arr(v) for k, v in self.inequality_multipliers.items()},
             "start": bs(self.start),
             "goal": bs(self.goal),
             "stats": {k: (num(v) if isinstance(v, float) else v) for k, v in self.stats.items()},

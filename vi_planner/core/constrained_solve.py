@@ -1,0 +1,190 @@
+"""The planner's inequality side: validation, initial guesses, the interior point and its
+IPOPT fallback, and the checks a constrained plan must pass before it is reported solved.
+
+A :class:`~vi_planner.core.planner.Planner` built with an
+:class:`~vi_planner.core.inequalities.InequalityStructure` holds one
+:class:`InequalityPlanning`.  Per solve, the request's :class:`Inequalities` are
+validated (bad values and boundary states that break them are an
+:class:`InvalidRequest`), and a request with any imposed row is solved by the primal-dual
+interior point of :mod:`.interior_point` on the planner's banded KKT system (the numpy
+loop), with :class:`~vi_planner.core.constrained_ipopt.ConstrainedIPOPT` (built on first
+use) as the fallback.  Whatever solved it, the plan is checked densely
+(:func:`~vi_planner.core.inequality_checks.inequality_report`) and for slip between the
+nodes (:func:`~vi_planner.core.inequality_checks.interval_slip`): a plan that breaks an
+inequality is never reported solved.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InvalidRequest
+from .inequalities import Inequalities, InequalityStructure, ValidInequalities
+from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
+from .result import SOLVED, SOLVER_FAILED, PlanResult
+from .stage_inequalities import StageInequalities
+
+#: Relative amplitude of the bump added to the interpolated guess of a constrained cold
+#: start (a straight rest-to-rest line is degenerate for the constraints).
+COLD_PERTURBATION = 0.1
+
+
+def guess_nodes(planner, initial_guess, t_nodes: np.ndarray, horizon: float) -> np.ndarray:
+    """Free nodes q_2 .. q_N-2 (flattened) from ``initial_guess``: a :class:`PlanResult`
+    of any N (its nodes are interpolated in time, scaled to this horizon) or an (M, n)
+    array of configurations uniform in time along [0, T] (e.g. a map search's path)."""
+    N, n = planner.steps, planner.system.n
+    tt = np.clip(t_nodes[2 : N - 1], 0.0, horizon)
+    if isinstance(initial_guess, PlanResult):
+        Q = np.asarray(initial_guess.q, float)
+        ts = np.asarray(initial_guess.t, float)
+        if (Q.ndim != 2 or Q.shape[1] != n or len(Q) < 2 or len(ts) != len(Q)
+                or not np.all(np.isfinite(Q)) or not initial_guess.horizon > 0):
+            raise InvalidRequest("initial_guess", f"must be a plan of this system ({n} coordinates) with finite nodes")
+        ts = ts * (horizon / initial_guess.horizon)
+    else:
+        try:
+            Q = np.asarray(initial_guess, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidRequest("initial_guess", "must be a PlanResult or an (M, n) array of configurations") from None
+        if Q.ndim != 2 or Q.shape[1] != n or len(Q) < 2:
+            raise InvalidRequest("initial_guess",
+                                 f"must be an (M, {n}) array of configurations with M >= 2, got shape {Q.shape}")
+        if not np.all(np.isfinite(Q)):
+            raise InvalidRequest("initial_guess", "must be finite (NaN or inf found)")
+        ts = np.linspace(0.0, horizon, len(Q))
+    return np.stack([np.interp(tt, ts, Q[:, i]) for i in range(n)], axis=1).ravel()
+
+
+class InequalityPlanning:
+    """The inequality rows of one planner and the solvers on them; built with the planner."""
+
+    def __init__(self, planner, structure: InequalityStructure):
+        self.planner = planner
+        self.structure = structure
+        self.rows = StageInequalities(planner.model, structure)
+        self.where = self.rows.where(planner.steps)
+        self._ipopt = None
+        self._derivatives = None
+
+    def ipopt(self):
+        """IPOPT on the constrained discrete problem (built on first use, once)."""
+        if self._ipopt is None:
+            from .constrained_ipopt import ConstrainedIPOPT  # (it imports the planner)
+            self._ipopt = ConstrainedIPOPT(self.planner, self.structure)
+        return self._ipopt
+
+    def validated(self, inequalities: Inequalities | None, p0, v0, pT, vT):
+        """(inequalities, valid, mask) of a request, or None when it imposes no row; raises
+        InvalidRequest for bad values and for boundary states that break them."""
+        if inequalities is None:
+            return None
+        if not isinstance(inequalities, Inequalities):
+            raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(inequalities).__name__}")
+        valid = self.rows.validated(inequalities)
+        check_boundary_state(self.rows, valid, p0, v0, "start")
+        check_boundary_state(self.rows, valid, pT, vT, "goal")
+        mask = self.rows.row_mask(valid, self.planner.steps)
+        return (inequalities, valid, mask) if mask.any() else None
+
+    def cold_guess(self, p0, v0, pT, vT, T, t_nodes) -> np.ndarray:
+        """The interpolated guess with a smooth bump (see ConstrainedIPOPT.initial_guess)."""
+        N, n = self.planner.steps, self.planner.system.n
+        tt = np.clip(t_nodes[2 : N - 1] / T, 0.0, 1.0)[:, None]
+        h00, h10 = 2 * tt**3 - 3 * tt**2 + 1, tt**3 - 2 * tt**2 + tt
+        h01, h11 = -2 * tt**3 + 3 * tt**2, tt**3 - tt**2
+        X = h00 * p0 + h10 * T * v0 + h01 * pT + h11 * T * vT
+        signs = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+        return (X + COLD_PERTURBATION * np.sin(np.pi * tt) ** 2 * signs).ravel()
+
+    def checked(self, res: PlanResult, valid: ValidInequalities, h: float) -> PlanResult:
+        """Fill the result's inequality fields from the nodes and refuse a plan that
+        breaks an inequality or slips between its nodes."""
+        if not len(res.q):
+            return res
+        p = self.planner
+        report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon)
+        res.inequality_residual = report.residual
+        res.min_clearance = report.min_clearance
+        res.active_constraints = {a.label: a.count for a in report.active}
+        slip, scale = interval_slip(p.system, res.q, h)
+        res.stats["interval_slip"] = slip
+        if res.success:
+            tol = p.options.tolerance
+            why = None
+            if report.residual > tol:
+                why = f"the plan breaks an inequality by {report.residual:.3g} (tolerance {tol:g})"
+            elif slip > SLIP_TOLERANCE * scale:
+                why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g}); "
+                       "use constraint_form='midpoint'")
+            if why is not None:
+                res.success, res.status, res.message = False, SOLVER_FAILED, f"solver failed: {why}"
+        return res
+
+    # ------------------------------------------------------------------ solve
+    def start(self, ctx, guess, warm_start, request, t_nodes):
+        """Free nodes to start from: the given guess, the last constrained plan (a warm
+        start), the plan without inequalities, or the interpolated guess with a bump."""
+        if guess is not None:
+            return guess, "initial guess"
+        if isinstance(warm_start, PlanResult):
+            return guess_nodes(self.planner, warm_start, t_nodes, request[4]), "given plan"
+        if warm_start and self.warm is not None:
+            return self.warm.X.copy(), "warm"
+        from .result import BoundaryState
+        p0, v0, pT, vT, T, w = request
+        free = self.planner.solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, w, warm_start=False,
+                                  deadline=ctx.deadline, angles="literal")
+        ctx.iterations += free.iterations
+        if free.success:
+            return free.q[2 : self.planner.steps - 1].ravel(), "plan without inequalities"
+        return self.cold_guess(p0, v0, pT, vT, T, t_nodes), "cold"
+
+    warm = None  #: the last solved constrained plan's interior-point state
+
+    def solve(self, ctx, given, valid, mask, guess, warm_start, request, t_nodes, stats) -> PlanResult:
+        """One constrained request: the interior point, then (method "auto"/"ipopt") IPOPT."""
+        from .result import BoundaryState
+        p = self.planner
+        p0, v0, pT, vT, T, w = request
+        X0, how = self.start(ctx, guess, warm_start, request, t_nodes)
+        stats["start"] = how
+        res = None
+        method = p.options.method
+        if method in ("auto", "newton"):
+            res = self.interior_point(ctx, valid, mask, X0, request, t_nodes, stats)
+        if (res is None or not res.success) and method in ("auto", "ipopt") and not ctx.expired():
+            if res is not None:
+                stats["interior_point_status"] = res.status
+                stats["interior_point_message"] = res.message
+            out = self.ipopt().solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, given,
+                                     weights=w, initial=ctx.nodes(X0))
+            out.stats.update(stats)
+            res = out
+        return self.checked(res, valid, ctx.h)
+
+    def interior_point(self, ctx, valid, mask, X0, request, t_nodes, stats):
+        """The interior point from free nodes X0; a PlanResult (checked by the caller)."""
+        from .interior_point import InteriorPoint, IPState
+        p = self.planner
+        p0, v0, pT, vT, T, w = request
+        if self._derivatives is None:
+            self._derivatives = self.rows.derivatives.map(p.steps - 1)
+        ip = InteriorPoint(ctx, self._derivatives, self.where, self.rows.parameters(valid), mask)
+        nu0 = ctx.ls_multipliers(X0)
+        warm = self.warm if self.warm is not None and stats.get("start") == "warm" else None
+        out = ip.solve(X0, nu0, p.options.max_iterations, p.options.tolerance, warm)
+        stats["interior_point_iterations"] = out.iterations
+        stats["complementarity"] = out.complementarity
+        stats["barrier"] = out.mu
+        stats["loop_note"] = "numpy interior-point loop (inequalities; the compiled loop has none)"
+        if out.note:
+            stats["note"] = out.note
+        res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,
+                        p0, v0, pT, vT, stats)
+        res.stationarity_residual = out.stationarity
+        h4 = ctx.h ** 4
+        res.inequality_multipliers = {r.label: np.where(mask[:, i], out.z[:, i] / h4, 0.0)
+                                      for i, r in enumerate(self.rows.rows) if mask[:, i].any()}
+        if res.success:
+            self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu)
+        return res

@@ -1,0 +1,237 @@
+"""A primal-dual interior point on the planner's banded KKT system: O(N) per iteration.
+
+The discrete problem of :mod:`.newton` (scaled objective sum_k h^4 Lbar_d, scaled
+constraints h Phi_d = 0) gets the stagewise inequality rows g_k(q_k-1, q_k, q_k+1) <= 0
+of :class:`~vi_planner.core.stage_inequalities.StageInequalities`, each with a slack
+s > 0 and a multiplier z > 0: g + s = 0, s z = mu.  Newton's step on these conditions,
+with ds and dz eliminated, is the planner's KKT system with
+
+- stage k's Hessian block  H_k + sum_i z_i grad^2 g_i + J_k^T diag(z/s) J_k,
+- stage k's gradient       grad_k + J_k^T (z + (mu + z g)/s),
+
+so the band and its width are those of the problem without inequalities: one banded
+factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)/s.
+
+- Step length: the fraction-to-the-boundary rule (tau = 0.99) on s and z, then
+  backtracking until the full residual or the barrier merit
+  f - mu sum log s + pi (|c|_1 + |g + s|_1) decreases.
+- The reduced Hessian is convexified as in :meth:`Solve.convexified_hessian`.
+- Barrier: monotone (Fiacco-McCormick), mu <- max(mu_min, min(mu / 5, mu^1.5)) once the
+  barrier problem is solved to 10 mu.  mu is in the planner's units of the multipliers
+  (z / h^4, extremals of sum Lbar_d + lambda Phi_d + z g), so that the same mu means the
+  same thing at every N.  A warm start restarts it near the last complementarity.
+- Converged when the relative stationarity (with the inequality forces) and the discrete
+  constraints are below the tolerance, every row holds to the tolerance, and max s z
+  (planner units) is below the tolerance.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .newton import amax
+from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
+
+TAU = 0.99  #: fraction to the boundary
+MU_INITIAL = 1e-1  #: first barrier parameter of a cold start (planner units)
+KAPPA = 10.0  #: a barrier problem is solved when its error is below KAPPA * mu
+SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
+
+
+class IPState(NamedTuple):
+    """What a solved interior point leaves for a warm start."""
+    X: np.ndarray
+    nu: np.ndarray
+    s: np.ndarray  #: (S, rows) slacks
+    z: np.ndarray  #: (S, rows) multipliers, solver scale (planner units times h^4)
+    mu: float  #: last barrier parameter (planner units)
+
+
+class IPOutcome(NamedTuple):
+    status: str
+    X: np.ndarray
+    nu: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    iterations: int
+    stationarity: float
+    constraint_residual: float
+    primal: float  #: max violation of a row (row units)
+    complementarity: float  #: max s z (planner units)
+    mu: float
+    note: str
+
+
+class InteriorPoint:
+    """The interior point for one solve (``ctx``: its :class:`~vi_planner.core.newton.Solve`)."""
+
+    def __init__(self, ctx, derivatives, where, params, mask):
+        self.ctx = ctx
+        self.p = ctx.p
+        self.L = ctx.layout
+        self.deriv = derivatives  # the mapped StageInequalities.derivatives
+        self.where_t = where.T
+        self.params = params
+        self.mask = mask
+        self.maskf = mask.astype(float)
+        self.h4 = ctx.h ** 4
+        N, n = self.p.steps, self.L.n
+        self._node_of = (np.arange(N - 1)[:, None] + np.arange(3)[None, :])  # stage s: nodes s, s+1, s+2
+
+    # -------------------------------------------------------------- pieces
+    def rows(self, z_stage: np.ndarray, mult: np.ndarray):
+        """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)) at the stage inputs."""
+        S, R = self.mask.shape
+        n3 = z_stage.shape[1]
+        g, J, H = self.deriv(z_stage.T, self.ctx.h, self.where_t, self.params, mult.T)
+        g = np.asarray(g, float).T
+        J = np.asarray(J, float).reshape(R, S, n3).transpose(1, 0, 2)
+        H = np.asarray(H, float).reshape(n3, S, n3).transpose(1, 0, 2)
+        return g * self.maskf - (1 - self.maskf), J * self.maskf[:, :, None], H
+
+    def stage_steps(self, dq):
+        """Each stage's step of (q_k-1, q_k, q_k+1) for a step dq of the free nodes."""
+        N, n = self.p.steps, self.L.n
+        dQ = np.zeros((N + 1, n))
+        dQ[2 : N - 1] = dq.reshape(N - 3, n)
+        return dQ[self._node_of].reshape(N - 1, 3 * n)
+
+    def point(self, X, nu, z):
+        ev = self.ctx.evaluate(X, nu)
+        zst = self.p.stage_eval.z.copy()
+        g, J, Hg = self.rows(zst, z)
+        return ev, g, J, Hg
+
+    def measures(self, ev, g, J, s, z, mu):
+        """(residual vector F of the Lagrangian with the inequality forces, stationarity,
+        constraints, primal infeasibility |g + s|, max row violation, complementarity
+        error |s z - mu| and max s z, both in planner units)."""
+        ctx, L = self.ctx, self.L
+        ev_l = {"g": ev["g"] + np.einsum("sri,sr->si", J, z), "c": ev["c"]}
+        F = ctx.residual(ev_l)
+        stat, cres = ctx.measures(ev_l, F, ctx.objective_gradient(ev))
+        m = self.mask
+        rp = amax((g + s)[m])
+        viol = max(float(np.max(g[m], initial=0.0)), 0.0)
+        sz = (s * z)[m] / self.h4
+        return F, stat, cres, rp, viol, amax(sz - mu), amax(sz)
+
+    # -------------------------------------------------------------- loop
+    def solve(self, X, nu, max_iter, tolerance, warm: IPState | None = None) -> IPOutcome:
+        ctx, L, m = self.ctx, self.L, self.mask
+        h4 = self.h4
+        S, R = m.shape
+        mu_min = 1e-2 * tolerance
+        if warm is not None and warm.s.shape == m.shape:
+            mu = max(mu_min, min(MU_INITIAL, warm.mu * 10))
+            s0, z0 = warm.s, warm.z
+        else:
+            mu, s0, z0 = MU_INITIAL, None, None
+        z = np.zeros((S, R))
+        ev, g, J, Hg = self.point(X, nu, z)
+        if s0 is None:
+            s = np.where(m, np.maximum(-g, SLACK_FLOOR), 1.0)
+            z = np.where(m, mu * h4 / s, 0.0)
+        else:
+            # Push the warm slacks and multipliers away from zero, keep them centred.
+            s = np.where(m, np.maximum(np.maximum(-g, s0), 1e-3 * math.sqrt(mu)), 1.0)
+            z = np.where(m, np.maximum(z0, mu * h4 / s), 0.0)
+        ev, g, J, Hg = self.point(X, nu, z)
+        delta = 0.0
+        pi = 0.0
+        its = 0
+        note = ""
+        F, stat, cres, rp, viol, cerr, sz = self.measures(ev, g, J, s, z, mu)
+        for it in range(max_iter + 1):
+            # Converged?
+            if stat <= tolerance and cres <= tolerance and rp <= tolerance and viol <= tolerance and sz <= tolerance:
+                return IPOutcome(SOLVED, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
+            # Barrier problem solved: lower mu (repeatedly, while it stays solved).
+            while mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
+                mu = max(mu_min, min(mu / 5, mu ** 1.5))
+                cerr = amax((s * z)[m] / h4 - mu)
+            if it == max_iter:
+                return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
+            if ctx.expired():
+                return IPOutcome(TIME_LIMIT, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
+            mu_s = mu * h4
+            ratio = np.where(m, z / s, 0.0)
+            w = np.where(m, z + (mu_s + z * g) / s, 0.0)
+            H = ev["H"] + Hg + np.einsum("sri,sr,srj->sij", J, ratio, J)
+            ev_step = {"H": H, "J": ev["J"], "g": ev["g"] + np.einsum("sri,sr->si", J, w), "c": ev["c"]}
+            Fs = ctx.residual(ev_step)
+            delta = ctx.convexified_hessian(ev_step, delta)
+            if delta is None:
+                return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
+                                 "the Hessian could not be convexified")
+            d = None
+            reg = 0.0
+            for _ in range(4):
+                d, _lu = ctx.lin_solve(ctx.kkt(ev_step, delta_q=delta, delta_nu=reg), -Fs)
+                if d is not None:
+                    break
+                reg = 1e-12 if reg == 0 else reg * 1e3
+            if d is None:
+                return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
+                                 "the KKT matrix is singular")
+            dq, dnu = ctx.split(d)
+            dg = np.einsum("sri,si->sr", J, self.stage_steps(dq))
+            ds = np.where(m, -(g + s) - dg, 0.0)
+            dz = np.where(m, (mu_s - s * z - z * ds) / s, 0.0)
+            a_s = _max_step(s, ds, m)
+            a_z = _max_step(z, dz, m)
+            # Merit: barrier objective plus pi (|c|_1 + |g + s|_1).
+            c = ctx.constraints(ev)
+            f0 = float(ev["obj"].sum()) - mu_s * float(np.log(s[m]).sum())
+            pi = max(pi, 2.0 * amax(nu + dnu), 2.0 * amax((z + dz)[m]))
+            infeas = float(np.abs(c).sum()) + float(np.abs((g + s)[m]).sum())
+            phi0 = f0 + pi * infeas
+            G0 = ctx.objective_gradient(ev)
+            dphi = float(G0 @ dq) - mu_s * float((ds[m] / s[m]).sum()) - pi * infeas
+            E0 = _norm2(F, g + s, s * z - mu_s, m)
+            alpha = a_s
+            accepted = False
+            for _ in range(30):
+                Xt, nut, st = X + alpha * dq, nu + alpha * dnu, s + alpha * ds
+                zt = z + min(alpha, a_z) * dz
+                zt = np.where(m, np.maximum(zt, 1e-300), 0.0)
+                evt, gt, Jt, Hgt = self.point(Xt, nut, zt)
+                Ft, statt, crest, rpt, violt, cerrt, szt = self.measures(evt, gt, Jt, st, zt, mu)
+                Et = _norm2(Ft, gt + st, st * zt - mu_s, m)
+                if math.isfinite(Et) and Et <= (1 - 1e-4 * alpha) * E0:
+                    accepted = True
+                    break
+                if math.isfinite(Et):
+                    ct = ctx.constraints(evt)
+                    phit = (float(evt["obj"].sum()) - mu_s * float(np.log(st[m]).sum())
+                            + pi * (float(np.abs(ct).sum()) + float(np.abs((gt + st)[m]).sum())))
+                    if phit <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
+                        accepted = True
+                        break
+                alpha *= 0.5
+            its += 1
+            ctx.iterations += 1
+            if not accepted:
+                return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
+                                 "the line search found no decrease")
+            X, nu, s, z = Xt, nut, st, zt
+            ev, g, J, Hg = evt, gt, Jt, Hgt
+            F, stat, cres, rp, viol, cerr, sz = Ft, statt, crest, rpt, violt, cerrt, szt
+            # Keep the multipliers near the central path (IPOPT's safeguard, kappa_sigma).
+            lo, hi = mu_s / (1e10 * s), 1e10 * mu_s / s
+            z = np.where(m, np.clip(z, lo, hi), 0.0)
+        return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
+
+
+def _max_step(v, dv, mask) -> float:
+    """Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v."""
+    neg = mask & (dv < 0)
+    if not neg.any():
+        return 1.0
+    return float(min(1.0, np.min(-TAU * v[neg] / dv[neg])))
+
+
+def _norm2(F, rp, rc, mask) -> float:
+    return float(F @ F) + float((rp[mask] ** 2).sum()) + float((rc[mask] ** 2).sum())
