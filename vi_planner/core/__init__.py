@@ -24,3 +24,15 @@ __all__ += ["DiscreteModel", "BoundaryState", "PlanResult", "Planner", "PlannerO
 from .flow import DiscreteFlow, discrete_momentum
 
 __all__ += ["DiscreteFlow", "discrete_momentum"]
+from .inequalities import (
+    Circle,
+    DistanceField,
+    Footprint,
+    Inequalities,
+    InequalityStructure,
+    PathConstraint,
+    Polygon,
+)
+
+__all__ += ["Circle", "DistanceField", "Footprint", "Inequalities", "InequalityStructure", "PathConstraint",
+            "Polygon"]

@@ -66,6 +66,15 @@ class InequalityPlanning:
         self._ipopt = None
         self._derivatives = None
 
+    def row_buffers(self):
+        """The rows' derivatives at every stage, compiled when the planner's stage
+        functions are (built on first use)."""
+        if self._derivatives is None:
+            from .interior_point import RowBuffers
+            p = self.planner
+            self._derivatives = RowBuffers(self.rows.derivatives, p.steps, p.system.n, p.options.compile)
+        return self._derivatives
+
     def ipopt(self):
         """IPOPT on the constrained discrete problem (built on first use, once)."""
         if self._ipopt is None:
@@ -167,9 +176,7 @@ class InequalityPlanning:
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
-        if self._derivatives is None:
-            self._derivatives = self.rows.derivatives.map(p.steps - 1)
-        ip = InteriorPoint(ctx, self._derivatives, self.where, self.rows.parameters(valid), mask)
+        ip = InteriorPoint(ctx, self.row_buffers(), self.where, self.rows.parameters(valid), mask)
         nu0 = ctx.ls_multipliers(X0)
         warm = self.warm if self.warm is not None and stats.get("start") == "warm" else None
         out = ip.solve(X0, nu0, p.options.max_iterations, p.options.tolerance, warm)

@@ -34,6 +34,7 @@ import numpy as np
 from .newton import amax
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 
+DEBUG = False
 TAU = 0.99  #: fraction to the boundary
 MU_INITIAL = 1e-1  #: first barrier parameter of a cold start (planner units)
 KAPPA = 10.0  #: a barrier problem is solved when its error is below KAPPA * mu
@@ -64,6 +65,42 @@ class IPOutcome(NamedTuple):
     note: str
 
 
+class RowBuffers:
+    """Zero-copy evaluation of the mapped :attr:`StageInequalities.derivatives` (compiled
+    with the planner's stage functions when they are) into preallocated numpy arrays."""
+
+    def __init__(self, derivatives, steps: int, n: int, compile: bool):
+        fn, self.note = derivatives, "interpreted"
+        if compile:
+            from .compiled import compile_function, compiler, stage_code
+            if compiler() is not None:
+                fn, self.note = compile_function(derivatives, stage_code(derivatives))
+        S, R = steps - 1, derivatives.size1_in(4)
+        self.z = np.zeros((S, 3 * n))
+        self.h = np.zeros(S)
+        self.where = np.zeros((S, 3))
+        self.p = np.zeros((S, derivatives.size1_in(3)))
+        self.mult = np.zeros((S, R))
+        self.g = np.zeros((S, R))
+        self.J = np.zeros((S, 3 * n, R))
+        self.H = np.zeros((S, 3 * n, 3 * n))
+        self._buf, self.run = fn.map(S).buffer()
+        for i, a in enumerate((self.z, self.h, self.where, self.p, self.mult)):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.g, self.J, self.H)):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, z, h, where, params, mult):
+        """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)), fresh arrays."""
+        self.z[...] = z
+        self.h[...] = h
+        self.where[...] = where
+        self.p[...] = params
+        self.mult[...] = mult
+        self.run()
+        return self.g.copy(), self.J.transpose(0, 2, 1).copy(), self.H.copy()
+
+
 class InteriorPoint:
     """The interior point for one solve (``ctx``: its :class:`~vi_planner.core.newton.Solve`)."""
 
@@ -72,7 +109,7 @@ class InteriorPoint:
         self.p = ctx.p
         self.L = ctx.layout
         self.deriv = derivatives  # the mapped StageInequalities.derivatives
-        self.where_t = where.T
+        self.where = where
         self.params = params
         self.mask = mask
         self.maskf = mask.astype(float)
@@ -83,12 +120,7 @@ class InteriorPoint:
     # -------------------------------------------------------------- pieces
     def rows(self, z_stage: np.ndarray, mult: np.ndarray):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)) at the stage inputs."""
-        S, R = self.mask.shape
-        n3 = z_stage.shape[1]
-        g, J, H = self.deriv(z_stage.T, self.ctx.h, self.where_t, self.params, mult.T)
-        g = np.asarray(g, float).T
-        J = np.asarray(J, float).reshape(R, S, n3).transpose(1, 0, 2)
-        H = np.asarray(H, float).reshape(n3, S, n3).transpose(1, 0, 2)
+        g, J, H = self.deriv(z_stage, self.ctx.h, self.where, self.params, mult)
         return g * self.maskf - (1 - self.maskf), J * self.maskf[:, :, None], H
 
     def stage_steps(self, dq):
@@ -118,6 +150,30 @@ class InteriorPoint:
         sz = (s * z)[m] / self.h4
         return F, stat, cres, rp, viol, amax(sz - mu), amax(sz)
 
+    def convexified(self, H, scale, delta_last):
+        """:meth:`Solve.convexified_hessian` for the barrier Hessian H: the shift delta of
+        the smoothing metric S that makes H + rho A^T A + delta S positive definite, with
+        rho from the scale of the Hessian without the barrier term (whose entries z/s grow
+        without bound near the solution, and would swamp the test)."""
+        from scipy.linalg.lapack import dpbtrf
+        L = self.L
+        J = self.ctx_ev_J
+        jmax = amax(J)
+        rho = 1e4 * max(scale, 1e-300) / max(jmax * jmax, 1e-300)
+        HA = H + rho * np.einsum("sra,srb->sab", J, J) if L.m else H
+        base = np.bincount(L.reduced_band_position, weights=HA.take(L.reduced_hessian_entries),
+                           minlength=(L.reduced_bandwidth + 1) * L.n_free_q)
+        base = base.reshape(L.reduced_bandwidth + 1, L.n_free_q)
+        delta_min = 1e-8
+        delta = 0.0 if delta_last <= delta_min else delta_last / 3
+        while delta <= 1e8:
+            ab = base + delta * L.smoothing_band if delta else base
+            _, info = dpbtrf(ab, lower=1, overwrite_ab=1)
+            if info == 0:
+                return delta
+            delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
+        return None
+
     # -------------------------------------------------------------- loop
     def solve(self, X, nu, max_iter, tolerance, warm: IPState | None = None) -> IPOutcome:
         ctx, L, m = self.ctx, self.L, self.mask
@@ -132,8 +188,14 @@ class InteriorPoint:
         z = np.zeros((S, R))
         ev, g, J, Hg = self.point(X, nu, z)
         if s0 is None:
-            s = np.where(m, np.maximum(-g, SLACK_FLOOR), 1.0)
-            z = np.where(m, mu * h4 / s, 0.0)
+            # Slacks at least the violation (a violated row starts as far inside as it is
+            # outside), multipliers whose forces are a tenth of the objective's gradient,
+            # and the barrier parameter of that point.
+            s = np.where(m, np.maximum(np.abs(g), SLACK_FLOOR), 1.0)
+            jmax = max(float(np.max(np.abs(J).sum(axis=2)[m], initial=0.0)), 1e-300)
+            z0 = 0.1 * max(amax(ctx.objective_gradient(ev)), ctx.h * ctx.h) / jmax
+            z = np.where(m, z0, 0.0)
+            mu = min(MU_INITIAL, max(mu_min, float(np.mean((s * z)[m])) / h4))
         else:
             # Push the warm slacks and multipliers away from zero, keep them centred.
             s = np.where(m, np.maximum(np.maximum(-g, s0), 1e-3 * math.sqrt(mu)), 1.0)
@@ -162,7 +224,8 @@ class InteriorPoint:
             H = ev["H"] + Hg + np.einsum("sri,sr,srj->sij", J, ratio, J)
             ev_step = {"H": H, "J": ev["J"], "g": ev["g"] + np.einsum("sri,sr->si", J, w), "c": ev["c"]}
             Fs = ctx.residual(ev_step)
-            delta = ctx.convexified_hessian(ev_step, delta)
+            self.ctx_ev_J = ev["J"]
+            delta = self.convexified(H, np.abs(ev["H"] + Hg).max(), delta)
             if delta is None:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the Hessian could not be convexified")
@@ -211,7 +274,7 @@ class InteriorPoint:
                         accepted = True
                         break
                 alpha *= 0.5
-            its += 1
+            its += 1; print("alpha", alpha, "a_s", a_s, "a_z", a_z, "delta", delta, accepted) if DEBUG else None
             ctx.iterations += 1
             if not accepted:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
