@@ -55,6 +55,23 @@ def guess_nodes(planner, initial_guess, t_nodes: np.ndarray, horizon: float) -> 
     return np.stack([np.interp(tt, ts, Q[:, i]) for i in range(n)], axis=1).ravel()
 
 
+#: A failed solve whose last iterate is this close to the edge of the model's domain (in
+#: the units of the system's ``domain`` function, for the bicycle cos phi) is reported
+#: as having run into the domain's edge.
+DOMAIN_NOTE_MARGIN = 1e-2
+
+
+def domain_note(system) -> str:
+    """Why a solve whose iterates left the model's domain failed, and the bound to add
+    (more iterations do not help: without a bound the optimum may lie at the singularity)."""
+    words = set(system.domain_description.replace(",", " ").replace("(", " ").split())
+    names = [c for c in system.coordinate_names if c in words] or list(system.coordinate_names[-1:])
+    name = names[0]
+    return (f"the iterates left the {system.name} model's domain ({system.domain_description}); "
+            f"more iterations will not help: bound {name} inside the domain, e.g. --bound {name}=-0.6:0.6 "
+            f"(Inequalities(bounds={{'{name}': (-0.6, 0.6)}}) on a planner built with an InequalityStructure)")
+
+
 class InequalityPlanning:
     """The inequality rows of one planner and the solvers on them; built with the planner."""
 
@@ -178,7 +195,8 @@ class InequalityPlanning:
         p0, v0, pT, vT, T, w = request
         ip = InteriorPoint(ctx, self.row_buffers(), self.where, self.rows.parameters(valid), mask)
         nu0 = ctx.ls_multipliers(X0)
-        warm = self.warm if self.warm is not None and stats.get("start") == "warm" else None
+        warm = (self.warm if self.warm is not None and stats.get("start") == "warm"
+                and np.array_equal(self.warm.mask, mask) else None)
         out = ip.solve(X0, nu0, p.options.max_iterations, p.options.tolerance, warm)
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
@@ -190,8 +208,10 @@ class InequalityPlanning:
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
         h4 = ctx.h ** 4
-        res.inequality_multipliers = {r.label: np.where(mask[:, i], out.z[:, i] / h4, 0.0)
+        z = np.zeros(mask.shape)
+        z[:, ip.cols] = out.z
+        res.inequality_multipliers = {r.label: np.where(mask[:, i], z[:, i] / h4, 0.0)
                                       for i, r in enumerate(self.rows.rows) if mask[:, i].any()}
         if res.success:
-            self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu)
+            self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy())
         return res

@@ -34,7 +34,6 @@ import numpy as np
 from .newton import amax
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 
-DEBUG = False
 TAU = 0.99  #: fraction to the boundary
 MU_INITIAL = 1e-1  #: first barrier parameter of a cold start (planner units)
 KAPPA = 10.0  #: a barrier problem is solved when its error is below KAPPA * mu
@@ -48,6 +47,7 @@ class IPState(NamedTuple):
     s: np.ndarray  #: (S, rows) slacks
     z: np.ndarray  #: (S, rows) multipliers, solver scale (planner units times h^4)
     mu: float  #: last barrier parameter (planner units)
+    mask: np.ndarray  #: (S, rows) the imposed rows it was solved with
 
 
 class IPOutcome(NamedTuple):
@@ -111,7 +111,10 @@ class InteriorPoint:
         self.deriv = derivatives  # the mapped StageInequalities.derivatives
         self.where = where
         self.params = params
-        self.mask = mask
+        # Only the rows imposed at some stage take part (the others are padding).
+        self.cols = np.flatnonzero(mask.any(axis=0))
+        self.n_rows = mask.shape[1]
+        self.mask = mask = mask[:, self.cols]
         self.maskf = mask.astype(float)
         self.h4 = ctx.h ** 4
         N, n = self.p.steps, self.L.n
@@ -120,7 +123,10 @@ class InteriorPoint:
     # -------------------------------------------------------------- pieces
     def rows(self, z_stage: np.ndarray, mult: np.ndarray):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)) at the stage inputs."""
-        g, J, H = self.deriv(z_stage, self.ctx.h, self.where, self.params, mult)
+        full = np.zeros((len(mult), self.n_rows))
+        full[:, self.cols] = mult
+        g, J, H = self.deriv(z_stage, self.ctx.h, self.where, self.params, full)
+        g, J = g[:, self.cols], J[:, self.cols]
         return g * self.maskf - (1 - self.maskf), J * self.maskf[:, :, None], H
 
     def stage_steps(self, dq):
@@ -274,7 +280,7 @@ class InteriorPoint:
                         accepted = True
                         break
                 alpha *= 0.5
-            its += 1; print("alpha", alpha, "a_s", a_s, "a_z", a_z, "delta", delta, accepted) if DEBUG else None
+            its += 1
             ctx.iterations += 1
             if not accepted:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,

@@ -25,7 +25,7 @@ import numpy as np
 from . import angles as _angles
 from . import kernel as _kernel
 from .compiled import compile_function, compiler, stage_code
-from .constrained_solve import InequalityPlanning, guess_nodes
+from .constrained_solve import DOMAIN_NOTE_MARGIN, InequalityPlanning, domain_note, guess_nodes
 from .discrete import DiscreteModel
 from .errors import InvalidRequest
 from .evaluation import StageBuffers
@@ -491,6 +491,9 @@ class Planner:
             # A converged plan through a singularity of the model is no plan.
             status = SOLVER_FAILED
             stats["note"] = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
+        elif status != SOLVED and s.domain_margin(Q) <= DOMAIN_NOTE_MARGIN:
+            status = SOLVER_FAILED  # (the message says which bound to add, not "more iterations")
+            stats["note"] = domain_note(s)
         ok = status == SOLVED
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"

@@ -7,7 +7,19 @@ import json
 import sys
 
 from vi_planner.tools.arguments import ArgumentParser
-from vi_planner.core import BoundaryState, Planner, PlannerOptions, PlanningError, get_system, list_systems
+from vi_planner.core import (
+    BoundaryState,
+    Circle,
+    Footprint,
+    Inequalities,
+    InequalityStructure,
+    InvalidRequest,
+    Planner,
+    PlannerOptions,
+    PlanningError,
+    get_system,
+    list_systems,
+)
 
 
 def _floats(text: str) -> list[float]:
@@ -25,6 +37,31 @@ def _param(text: str) -> tuple[str, float]:
         return key.strip(), float(val)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{key}: expected a number, got {val!r}") from None
+
+
+def _bound(text: str) -> tuple[str, tuple[float | None, float | None]]:
+    name, sep, rng = text.partition("=")
+    lo, colon, hi = rng.partition(":")
+    if not sep or not colon or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=LO:HI (either side may be empty, as in speed=:1.5), "
+                                         f"got {text!r}")
+
+    def side(word, which):
+        if word.strip() == "":
+            return None
+        try:
+            return float(word)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name.strip()}: {which} bound must be a number, got {word!r}") from None
+
+    return name.strip(), (side(lo, "lower"), side(hi, "upper"))
+
+
+def _circle(text: str) -> tuple[float, float, float]:
+    values = _floats(text)
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,R (a circle: centre and radius in m), got {text!r}")
+    return tuple(values)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,17 +82,28 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--time-limit", type=float, default=10.0, help="wall-clock seconds")
     plan.add_argument("--normalization", choices=("identity", "metric"), default=None,
                       help="control normalisation of eq. (16); default: the system's own")
-    plan.add_argument("--constraint-form", choices=("centred", "forward"), default="centred")
+    plan.add_argument("--constraint-form", choices=("centred", "forward", "midpoint"), default=None,
+                      help="discrete no-slip constraints: centred (default without inequalities), forward, or "
+                           "midpoint (default with --bound or --obstacle; docs/constraints.md)")
     plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
     plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
     plan.add_argument("--literal-angles", action="store_true",
                       help="plan the goal's angle coordinates (the heading theta) exactly as given, for "
                            "goals that mean whole turns (start 0, goal 6.2832 is one full turn); by "
                            "default a goal angle is taken modulo 2 pi, the representative nearest the start")
-    plan.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    plan.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LO:HI",
+                      help="bound on a coordinate (phi), a control (force) or a velocity along the control "
+                           "directions (speed, yaw_rate); either side may be empty: speed=:1.5 (repeatable)")
+    plan.add_argument("--obstacle", type=_circle, action="append", default=[], metavar="X,Y,R",
+                      help="circle obstacle, centre (X, Y) and radius R > 0 in m, for systems with a planar "
+                           "pose (repeatable); the footprint stays clear at and between the nodes")
+    plan.add_argument("--footprint", type=float, default=0.0, metavar="R",
+                      help="the robot's radius in m around its reference point (default 0, a point)")
+    plan.add_argument("--json", action="store_true",
+                      help="print the result as one JSON object (with inequality_residual and min_clearance)")
     plan.add_argument("--plot", metavar="FILE.png", default=None,
-                      help="write path and controls to a figure; the suffix names the format (.png, .pdf, "
-                           ".svg, ...); checked before the plan is solved")
+                      help="write path and controls (with the bounds and obstacles) to a figure; the suffix "
+                           "names the format (.png, .pdf, .svg, ...); checked before the plan is solved")
     rep = sub.add_parser("replay", help="re-solve a logged request and compare (docs/runlogs.md)")
     rep.add_argument("args", nargs=argparse.REMAINDER)
     _add_params_command(sub)
@@ -87,20 +135,24 @@ def run_plan(args) -> int:
         system = get_system(args.system, **dict(args.param))
         if args.normalization:
             system = system.with_normalization(args.normalization)
+        inequalities = _inequalities(args)
         options = PlannerOptions(
             tolerance=args.tolerance,
             max_iterations=args.max_iterations,
             time_limit=args.time_limit,
-            constraint_form=args.constraint_form,
+            constraint_form=args.constraint_form or ("midpoint" if inequalities is not None else "centred"),
             boundary=args.boundary,
             method=args.method,
         )
-        planner = Planner(system, args.steps, options)
+        structure = (InequalityStructure(max_circles=max(1, len(args.obstacle)), max_polygons=0,
+                                         max_footprint_circles=1) if inequalities is not None else None)
+        planner = Planner(system, args.steps, options, inequalities=structure)
         result = planner.solve(
             BoundaryState(args.start, args.start_velocity),
             BoundaryState(args.goal, args.goal_velocity),
             args.horizon,
             angles="literal" if args.literal_angles else "nearest",
+            inequalities=inequalities,
         )
     except PlanningError as exc:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
@@ -112,6 +164,8 @@ def run_plan(args) -> int:
             f"{result.system}: {result.status}; cost {result.cost:.9g}; {result.iterations} iterations "
             f"({result.method}); {result.solve_time * 1e3:.1f} ms; constraint residual "
             f"{result.constraint_residual:.2e}; stationarity residual {result.stationarity_residual:.2e}"
+            + (f"; inequality residual {result.inequality_residual:.2e}" if args.bound or args.obstacle else "")
+            + (f"; min clearance {result.min_clearance:.4g} m" if args.obstacle else "")
             + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
                       for name, s in result.stats.get("goal_wrapped", {}).items())
         )
@@ -119,7 +173,8 @@ def run_plan(args) -> int:
         from .plotting import plot_plan
 
         try:
-            plot_plan(result, args.plot)
+            plot_plan(result, args.plot, bounds=dict(args.bound), obstacles=args.obstacle,
+                      footprint=args.footprint)
         except OSError as exc:  # e.g. the disk filled up after the check
             print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
             return 2
@@ -131,6 +186,22 @@ def run_plan(args) -> int:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1
     return 0
+
+
+def _inequalities(args) -> Inequalities | None:
+    """The request's inequalities from --bound, --obstacle and --footprint (None without)."""
+    import math
+
+    if not math.isfinite(args.footprint) or args.footprint < 0:
+        raise InvalidRequest("footprint", f"the radius must be a finite number >= 0 m, got {args.footprint!r}")
+    if not args.bound and not args.obstacle:
+        return None
+    names = [name for name, _ in args.bound]
+    for name in set(names):
+        if names.count(name) > 1:
+            raise InvalidRequest(f"bounds.{name}", "given more than once; give one --bound per name")
+    footprint = Footprint.disc(args.footprint) if args.footprint > 0 else Footprint()
+    return Inequalities(bounds=dict(args.bound), obstacles=[Circle(*c) for c in args.obstacle], footprint=footprint)
 
 
 def main(argv=None) -> int:

@@ -45,9 +45,18 @@ def check_plot_path(path: str | os.PathLike) -> None:
         raise PlotPathError(f"cannot write {path}: permission denied in {parent}")
 
 
-def plot_plan(result: PlanResult, path: str) -> None:
-    """Path (x-y, with z as colour for the particle) and controls over time, as a PNG."""
+def plot_plan(result: PlanResult, path: str, bounds=None, obstacles=(), footprint: float = 0.0) -> None:
+    """Path (x-y, with z as colour for the particle) and controls over time, as a PNG.
+
+    ``bounds`` (name -> (lo, hi)): control bounds are drawn as dashed lines on the controls,
+    bounds of the two path coordinates as a dashed box; ``obstacles``: circles (x, y, r),
+    filled, with the footprint radius ``footprint`` drawn around the path's start."""
     fig, (ax_path, ax_u) = plt.subplots(1, 2, figsize=(11, 4.5))
+    bounds = dict(bounds or {})
+    for x, y, r in obstacles:
+        ax_path.add_patch(plt.Circle((x, y), r, color="0.5", alpha=0.5))
+        if footprint > 0:
+            ax_path.add_patch(plt.Circle((x, y), r + footprint, fill=False, ls=":", color="0.4"))
     q = result.path_q
     names = result.coordinate_names
     if q.size and q.shape[1] >= 2:
@@ -58,6 +67,10 @@ def plot_plan(result: PlanResult, path: str) -> None:
             ax_path.plot(q[:, 0], q[:, 1], "-", lw=1.5)
         ax_path.plot(q[0, 0], q[0, 1], "go", label="start")
         ax_path.plot(q[-1, 0], q[-1, 1], "rs", label="goal")
+        for axis, name in enumerate(names[:2]):
+            for value in bounds.get(name, (None, None)):
+                if value is not None:
+                    (ax_path.axvline if axis == 0 else ax_path.axhline)(value, ls="--", color="k", lw=0.8)
         ax_path.set_xlabel(names[0])
         ax_path.set_ylabel(names[1])
         ax_path.set_aspect("equal", adjustable="datalim")
@@ -65,7 +78,10 @@ def plot_plan(result: PlanResult, path: str) -> None:
     ax_path.set_title(f"{result.system}: path ({result.status})")
     for j, name in enumerate(result.control_names):
         if result.u.size:
-            ax_u.plot(result.u_t, result.u[:, j], label=name)
+            line, = ax_u.plot(result.u_t, result.u[:, j], label=name)
+            for value in bounds.get(name, (None, None)):
+                if value is not None:
+                    ax_u.axhline(value, ls="--", color=line.get_color(), lw=0.8)
     ax_u.set_xlabel("t [s]")
     ax_u.set_title(f"controls, cost {result.cost:.6g}")
     ax_u.legend(loc="best")
