@@ -134,8 +134,8 @@ def test_negative_values_are_values():
 
 
 def test_options_are_not_abbreviated():
-    # --bound is not --boundary, and --tol is not --tolerance.
-    for args in (["--bound", "centred"], ["--tol", "1e-6"]):
+    # --bounda is not --boundary, and --tol is not --tolerance (--bound is an option of its own).
+    for args in (["--bounda", "centred"], ["--tol", "1e-6"]):
         out = run("--start", "0,0,0", "--goal", "1,0,0", *args)
         assert_one_line_error(out, f"unrecognized arguments: {args[0]}")
 

@@ -1,0 +1,457 @@
+"""Inequality constraints solved by the planner: the interior point on the banded KKT
+system, its IPOPT fallback, the checks, the API and the CLI flags.
+
+The independent answers are IPOPT on the same constrained discrete problem
+(:class:`ConstrainedIPOPT`, from the same start), formulas written out here from the
+nodes (forces, speeds, no slip, distances to circles), and a Lagrangian built here with
+CasADi gradients of the action sum.
+"""
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from vi_planner.core import (
+    BoundaryState,
+    Circle,
+    Footprint,
+    Inequalities,
+    InequalityStructure,
+    InvalidRequest,
+    Planner,
+    PlannerOptions,
+    get_system,
+)
+from vi_planner.core import constrained_solve, interior_point, stage_inequalities
+from vi_planner.core.constrained_ipopt import ConstrainedIPOPT
+from vi_planner.core.result import PlanResult
+
+from constrained_cases import CASES  # (test/ is on sys.path)
+
+BOUNDS_ONLY = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+PARK_START, PARK_GOAL, PARK_T = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0
+NEWTON = PlannerOptions(method="newton")  # the interior point alone, no IPOPT fallback
+
+
+def unicycle_force(q, h):
+    """eq. (16) for the unicycle written out (m = 1): the force along the heading."""
+    acc = (q[2:, :2] - 2 * q[1:-1, :2] + q[:-2, :2]) / h**2
+    th = q[1:-1, 2]
+    return np.cos(th) * acc[:, 0] + np.sin(th) * acc[:, 1]
+
+
+def unicycle_speed(q, h):
+    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+    return np.cos(mid[:, 2]) * d[:, 0] + np.sin(mid[:, 2]) * d[:, 1]
+
+
+def unicycle_slip(q, h):
+    """The midpoint no-slip constraint, written out: sin(theta) xdot - cos(theta) ydot."""
+    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+    return np.sin(mid[:, 2]) * d[:, 0] - np.cos(mid[:, 2]) * d[:, 1]
+
+
+def step(res):
+    return res.t[2] - res.t[1]
+
+
+@pytest.fixture(scope="module")
+def parking():
+    """A planner with room for bounds and its free plan (no inequalities)."""
+    planner = Planner(get_system("unicycle"), 100, NEWTON, inequalities=BOUNDS_ONLY)
+    free = planner.solve(PARK_START, PARK_GOAL, PARK_T)
+    assert free.success, free.message
+    return planner, free
+
+
+# ---------------------------------------------------------------------- the unicycle
+def test_force_bound_is_active_held_and_costs_more(parking):
+    planner, free = parking
+    h = step(free)
+    F = 0.7 * np.max(np.abs(unicycle_force(free.q, h)))
+    res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-F, F)}))
+    assert res.success, res.message
+    assert res.method == "interior point"
+    force = unicycle_force(res.q, h)
+    assert np.max(np.abs(force)) <= F + 1e-8
+    assert np.sum(np.abs(force) >= F - 1e-6) >= 3
+    assert res.cost >= free.cost
+    assert np.max(np.abs(unicycle_slip(res.q, h))) <= 1e-8
+    assert res.inequality_residual <= 1e-8 and res.min_clearance == math.inf
+    assert res.active_constraints["control force upper"] >= 1
+    assert "interior-point" in res.stats["loop_note"]
+
+
+def test_speed_bound_is_active_held_and_costs_more(parking):
+    planner, free = parking
+    h = step(free)
+    cap = 0.7 * np.max(np.abs(unicycle_speed(free.q, h)))
+    res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"speed": (-cap, cap)}))
+    assert res.success, res.message
+    speed = unicycle_speed(res.q, h)
+    assert np.max(np.abs(speed)) <= cap + 1e-8
+    assert np.sum(np.abs(speed) >= cap - 1e-6) >= 3
+    assert res.cost >= free.cost
+
+
+def test_kkt_conditions_checked_here(parking):
+    """Stationarity of sum Lbar_d + lambda . Phi_d + z . h, from CasADi gradients of the
+    action sum written here (midpoint no-slip constraints), complementarity, z >= 0."""
+    planner, free = parking
+    N, h = planner.steps, step(free)
+    F = 0.7 * np.max(np.abs(free.u[:, 0]))
+    res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-F, F)}))
+    assert res.success, res.message
+    z_up = res.inequality_multipliers["control force upper"]
+    z_lo = res.inequality_multipliers["control force lower"]
+    Q = ca.SX.sym("Q", N + 1, 3)
+    action, cons, ineq, rows = 0, 0, 0, []
+    for k in range(1, N):
+        a, b, c = Q[k - 1, :].T, Q[k, :].T, Q[k + 1, :].T
+        acc = (c - 2 * b + a) / h**2
+        force = ca.cos(b[2]) * acc[0] + ca.sin(b[2]) * acc[1]
+        torque = 0.1 * acc[2]
+        action += 0.5 * (force**2 + torque**2)
+        if k <= N - 2:  # midpoint no-slip on the interval (q_k, q_k+1); the last one is fixed
+            mid, v = 0.5 * (b + c), (c - b) / h
+            cons += res.multipliers[k - 1, 0] * (ca.sin(mid[2]) * v[0] - ca.cos(mid[2]) * v[1])
+        ineq += z_up[k - 1] * (force - F) + z_lo[k - 1] * (-F - force)
+        rows.append(ca.vertcat(force - F, -F - force))
+    grads = ca.Function("g", [Q], [ca.gradient(action, Q), ca.gradient(cons, Q), ca.gradient(ineq, Q),
+                                   ca.horzcat(*rows)])
+    g_act, g_con, g_ineq, hv = (np.asarray(x) for x in grads(res.q))
+    free_nodes = slice(2, N - 1)
+    total = g_act[free_nodes] + g_con[free_nodes] + g_ineq[free_nodes]
+    scale = max(np.max(np.abs(g_act[free_nodes])), np.max(np.abs(g_con[free_nodes])),
+                np.max(np.abs(g_ineq[free_nodes])))
+    assert np.max(np.abs(g_ineq[free_nodes])) > 1e-3 * scale  # the bound's forces matter
+    assert np.max(np.abs(total)) / scale <= 1e-7
+    assert np.min(z_up) >= 0 and np.min(z_lo) >= 0
+    assert np.max(hv) <= 1e-8
+    assert np.max(np.abs(np.stack([z_up, z_lo]) * hv)) <= 1e-8
+
+
+# ---------------------------------------------------------------------- the bicycle
+def test_bicycle_sideways_shift_with_steering_bound():
+    """|phi| <= 0.6 at N = 100, 200, 400 (each N from the previous plan): the bound holds
+    to 1e-8, no slip to 1e-8 (both wheels written out), the costs converge."""
+    system = get_system("bicycle")
+    start, goal = BoundaryState([0, 0, 0, 0]), BoundaryState([0, 1, 0, 0])
+    ineq = Inequalities(bounds={"phi": (-0.6, 0.6)})
+    costs, previous = {}, None
+    for N in (100, 200, 400):
+        planner = Planner(system, N, PlannerOptions(time_limit=60.0), inequalities=BOUNDS_ONLY)
+        res = planner.solve(start, goal, 8.0, inequalities=ineq, initial_guess=previous)
+        assert res.success, res.message
+        q, h = res.q, step(res)
+        assert np.max(np.abs(q[:, 3])) <= 0.6 + 1e-8
+        mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+        th, ph = mid[:, 2], mid[:, 3]
+        rear = np.sin(th) * d[:, 0] - np.cos(th) * d[:, 1]
+        front = np.sin(th + ph) * d[:, 0] - np.cos(th + ph) * d[:, 1] - 0.5 * np.cos(ph) * d[:, 2]
+        assert max(np.max(np.abs(rear)), np.max(np.abs(front))) <= 1e-8
+        assert np.sum(np.abs(np.abs(q[:, 3]) - 0.6) <= 1e-6) >= N / 5  # rides the bound
+        costs[N] = res.cost
+        previous = res
+    e1, e2 = abs(costs[100] - costs[200]), abs(costs[200] - costs[400])
+    assert e2 <= e1 / 2, costs
+
+
+def test_bicycle_without_bound_names_the_domain_and_the_bound():
+    res = Planner(get_system("bicycle"), 50).solve(BoundaryState([0, 0, 0, 0]), BoundaryState([0, 1, 0, 0]), 8.0)
+    assert not res.success
+    assert "domain" in res.message and "--bound phi=" in res.message
+    assert "raise max_iterations" not in res.message
+
+
+# ---------------------------------------------------------------------- agreement with IPOPT
+def _case_start(case, planner):
+    """The case's start as nodes (N+1, n): the free plan or the perturbed interpolation."""
+    system = planner.system
+    start, goal = case.boundary()
+    if case.start_from == "free":
+        return Planner(system, case.steps).solve(start, goal, case.horizon).q
+    ref = ConstrainedIPOPT(planner, case.structure)
+    z = np.zeros(system.n)
+    h, t = planner.grid(case.horizon)
+    X = ref.initial_guess(np.array(case.start, float), z, np.array(case.goal, float), z, case.horizon, t,
+                          case.start_from).reshape(-1, system.n)
+    return np.vstack([[case.start] * 2, X, [case.goal] * 2])
+
+
+#: The cases the interior point solves alone; the others are the IPOPT fallback's.
+INTERIOR_POINT_CASES = [c for c in CASES if c.name not in
+                        ("polygon in the way", "two-circle footprint", "bicycle steering bound")]
+
+
+@pytest.mark.parametrize("case", INTERIOR_POINT_CASES, ids=lambda c: c.name)
+def test_interior_point_agrees_with_ipopt(case):
+    system = get_system(case.system)
+    planner = Planner(system, case.steps, NEWTON, inequalities=case.structure)
+    start, goal = case.boundary()
+    Q0 = _case_start(case, planner)
+    _, t = planner.grid(case.horizon)
+    seed = PlanResult(True, "solved", "", case.system, case.steps, case.horizon, t=t, q=Q0)
+    res = planner.solve(start, goal, case.horizon, inequalities=case.inequalities, initial_guess=seed)
+    assert res.success, res.message
+    assert res.method == "interior point"
+    ref = ConstrainedIPOPT(planner, case.structure).solve(start, goal, case.horizon, case.inequalities,
+                                                          initial=Q0)
+    assert ref.success, ref.message
+    assert abs(res.cost - ref.cost) <= 1e-6 * abs(ref.cost)
+    assert res.active_constraints == ref.active_constraints and res.active_constraints
+    assert res.inequality_residual <= 1e-8
+
+
+def test_enough_cases_agree():
+    assert len(INTERIOR_POINT_CASES) >= 10
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c not in INTERIOR_POINT_CASES], ids=lambda c: c.name)
+def test_ipopt_fallback_solves_the_others(case):
+    planner = Planner(get_system(case.system), case.steps, PlannerOptions(time_limit=60.0),
+                      inequalities=case.structure)
+    start, goal = case.boundary()
+    Q0 = _case_start(case, planner)
+    res = planner.solve(start, goal, case.horizon, inequalities=case.inequalities, initial_guess=Q0[1:-1])
+    assert res.success, res.message
+    assert res.inequality_residual <= 1e-8 and res.active_constraints
+
+
+# ---------------------------------------------------------------------- obstacles
+def _dense_clearance(q, circles, radius, samples=16):
+    """Exact clearance of a disc footprint along the piecewise-linear path through the nodes."""
+    s = np.linspace(0, 1, samples, endpoint=False)
+    pts = (q[:-1, None, :2] * (1 - s)[None, :, None] + q[1:, None, :2] * s[None, :, None]).reshape(-1, 2)
+    pts = np.vstack([pts, q[-1:, :2]])
+    return min(float(np.min(np.hypot(pts[:, 0] - x, pts[:, 1] - y) - r - radius)) for x, y, r in circles), pts
+
+
+def test_circles_between_start_and_goal_stay_clear():
+    circles = [(0.7, 0.05, 0.2), (1.4, -0.05, 0.2)]
+    planner = Planner(get_system("unicycle"), 60, NEWTON, inequalities=InequalityStructure(max_circles=4))
+    res = planner.solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0,
+                        inequalities=Inequalities(obstacles=[Circle(*c) for c in circles],
+                                                  footprint=Footprint.disc(0.05)))
+    assert res.success, res.message
+    at_nodes = min(float(np.min(np.hypot(res.q[:, 0] - x, res.q[:, 1] - y) - r - 0.05)) for x, y, r in circles)
+    dense, _ = _dense_clearance(res.q, circles, 0.05)
+    assert at_nodes >= 0 and dense >= 0
+    assert res.min_clearance == pytest.approx(dense, abs=2e-3)
+    assert any(label.startswith("obstacle") for label in res.active_constraints)
+    free = Planner(get_system("unicycle"), 60).solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0)
+    assert res.cost > free.cost
+    assert _dense_clearance(free.q, circles, 0.05)[0] < 0  # the free plan runs through them
+
+
+def test_a_seed_path_chooses_the_side_of_the_obstacle():
+    """initial_guess as an (M, n) array of configurations (a map search's path): a seed
+    above the circle gives the plan above it, a seed below the plan below."""
+    planner = Planner(get_system("unicycle"), 60, NEWTON, inequalities=InequalityStructure(max_circles=2))
+    ineq = Inequalities(obstacles=[Circle(1.0, 0.0, 0.3)], footprint=Footprint.disc(0.05))
+    sides = {}
+    for sign in (1.0, -1.0):
+        seed = np.array([[0, 0, 0], [0.5, 0.3 * sign, 0.5 * sign], [1.0, 0.45 * sign, 0],
+                         [1.5, 0.3 * sign, -0.5 * sign], [2, 0, 0]], float)
+        res = planner.solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0, inequalities=ineq,
+                            initial_guess=seed, warm_start=False)
+        assert res.success, res.message
+        sides[sign] = res
+        assert np.sign(res.q[len(res.q) // 2, 1]) == sign
+    assert sides[1.0].cost == pytest.approx(sides[-1.0].cost, rel=1e-6)  # mirror images
+
+
+# ---------------------------------------------------------------------- nothing changes
+def test_without_inequalities_nothing_changes():
+    """A planner built with a structure but solving without inequalities plans like a
+    planner built with the midpoint form and no structure; a planner without a structure
+    keeps the centred form."""
+    system = get_system("unicycle")
+    start, goal = BoundaryState([0, 0, 0]), BoundaryState([1, 0.5, 0.3])
+    with_structure = Planner(system, 80, inequalities=BOUNDS_ONLY)
+    plain = Planner(system, 80, PlannerOptions(constraint_form="midpoint"))
+    assert Planner(system, 80).options.constraint_form == "centred"
+    for ineq in (None, Inequalities(), Inequalities(bounds={"speed": (None, math.inf)})):
+        a = with_structure.solve(start, goal, 2.0, inequalities=ineq, warm_start=False)
+        b = plain.solve(start, goal, 2.0, warm_start=False)
+        assert a.success and b.success
+        assert a.cost == b.cost and a.iterations == b.iterations and np.array_equal(a.q, b.q)
+        assert a.inequality_residual == 0.0 and a.inequality_multipliers == {} and a.active_constraints == {}
+
+
+REFERENCE = """
+import json, sys
+from vi_planner.core import BoundaryState, Planner, get_system
+out = []
+for name, start, goal, T in (("unicycle", [0, 0, 0], [1, 0.5, 0.3], 2.0), ("unicycle", [0, 0, 0], [0, 0.5, 0], 3.0),
+                             ("particle", [0, 0, 0], [1, 0.5, 0.8], 2.0)):
+    r = Planner(get_system(name), 80).solve(BoundaryState(start), BoundaryState(goal), T)
+    out.append([r.success, r.cost, r.iterations, r.q.tolist()])
+print(json.dumps(out))
+"""
+
+
+def test_plans_without_structure_are_the_base_commits(tmp_path):
+    """The same plans, costs and iteration counts as the code this change started from."""
+    root = Path(__file__).resolve().parents[1]
+    base = subprocess.run(["git", "-C", str(root), "merge-base", "HEAD", "f4646eb"], capture_output=True, text=True)
+    if base.returncode != 0:
+        pytest.skip("no git history to compare with")
+    old = tmp_path / "old"
+    old.mkdir()
+    archive = subprocess.run(["git", "-C", str(root), "archive", base.stdout.strip(), "vi_planner"],
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+
+    def run(path):
+        env = {**__import__("os").environ, "PYTHONPATH": str(path)}
+        out = subprocess.run([sys.executable, "-c", REFERENCE], capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout)
+
+    for (s0, c0, i0, q0), (s1, c1, i1, q1) in zip(run(old), run(root)):
+        assert s0 and s1 and c0 == c1 and i0 == i1 and q0 == q1
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("ineq, field", [
+    (Inequalities(bounds={"speed": (2.0, 1.0)}), "bounds.speed"),
+    (Inequalities(bounds={"sped": (None, 1.0)}), "bounds.sped"),
+    (Inequalities(bounds={"force": (math.nan, 1.0)}), "bounds.force"),
+    (Inequalities(obstacles=[Circle(1.0, 0.0, 0.0)]), "obstacles[0].radius"),
+    (Inequalities(obstacles=[Circle(1.0, 0.0, -0.5)]), "obstacles[0].radius"),
+    (Inequalities(bounds={"x": (0.1, 1.0)}), "start.q"),
+    (Inequalities(bounds={"y": (None, 0.4)}), "goal.q"),
+    (Inequalities(obstacles=[Circle(0.0, 0.0, 0.2)]), "start.q"),
+    (Inequalities(obstacles=[Circle(0.0, 0.6, 0.05)], footprint=Footprint.disc(0.1)), "goal.q"),
+])
+def test_bad_input_names_the_field(parking, ineq, field):
+    planner = Planner(get_system("unicycle"), 40, inequalities=InequalityStructure(max_circles=2))
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=ineq)
+    assert err.value.field == field
+
+
+def test_inequalities_need_a_structure_and_guesses_are_checked(parking):
+    planner, _ = parking
+    with pytest.raises(InvalidRequest) as err:
+        Planner(get_system("unicycle"), 40).solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities())
+    assert err.value.field == "inequalities" and "InequalityStructure" in str(err.value)
+    for bad in (np.zeros((4, 2)), np.full((5, 3), np.nan), "path"):
+        with pytest.raises(InvalidRequest) as err:
+            planner.solve(PARK_START, PARK_GOAL, PARK_T, initial_guess=bad)
+        assert err.value.field == "initial_guess"
+    with pytest.raises(InvalidRequest) as err:
+        Planner(get_system("unicycle"), 40, inequalities={"max_circles": 2})
+    assert err.value.field == "inequalities"
+
+
+# ---------------------------------------------------------------------- no rebuilds
+def test_new_obstacles_and_bounds_do_not_rebuild(monkeypatch):
+    planner = Planner(get_system("unicycle"), 60, NEWTON, inequalities=InequalityStructure(max_circles=2))
+    start, goal = BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0])
+    first = planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[Circle(1.0, 0.05, 0.3)]))
+    assert first.success, first.message
+    builds = []
+    for module, name in ((stage_inequalities, "StageInequalities"), (interior_point, "RowBuffers"),
+                         (constrained_solve, "InequalityPlanning")):
+        cls = getattr(module, name)
+        original = cls.__init__
+        monkeypatch.setattr(cls, "__init__", lambda self, *a, _o=original, _n=name, **k: (builds.append(_n), _o(self, *a, **k))[1])
+    real_function = ca.Function
+    monkeypatch.setattr(ca, "Function", lambda *a, **k: (builds.append("casadi.Function"), real_function(*a, **k))[1])
+    planning = planner.inequality_planning
+    for ineq in (Inequalities(obstacles=[Circle(1.0, -0.05, 0.3)]),
+                 Inequalities(obstacles=[Circle(1.0, 0.1, 0.25), Circle(1.6, -0.2, 0.1)], footprint=Footprint.disc(0.05)),
+                 Inequalities(bounds={"speed": (None, 1.2)}, obstacles=[Circle(1.0, 0.1, 0.3)])):
+        res = planner.solve(start, goal, 3.0, inequalities=ineq)
+        assert res.success, res.message
+        assert res.min_clearance >= 0
+    assert builds == [] and planner.inequality_planning is planning
+
+
+def test_warm_restart_after_a_moved_obstacle(parking):
+    planner = Planner(get_system("unicycle"), 60, NEWTON, inequalities=InequalityStructure(max_circles=2))
+    start, goal = BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0])
+    cold = planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[Circle(1.0, 0.05, 0.3)]))
+    assert cold.success, cold.message
+    moved = Inequalities(obstacles=[Circle(1.0, 0.07, 0.3)])
+    warm = planner.solve(start, goal, 3.0, inequalities=moved)
+    again = planner.solve(start, goal, 3.0, inequalities=moved, warm_start=cold)  # a given plan
+    assert warm.success and again.success
+    assert warm.stats["start"] == "warm"
+    assert warm.cost == pytest.approx(again.cost, rel=1e-7)
+
+
+def test_result_json_has_the_inequality_fields(parking):
+    planner, free = parking
+    out = json.loads(json.dumps(free.to_dict()))
+    assert out["inequality_residual"] == 0.0 and out["min_clearance"] is None
+    assert out["active_constraints"] == {} and out["inequality_multipliers"] == {}
+    F = 0.7 * np.max(np.abs(free.u[:, 0]))
+    res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-F, F)}))
+    out = json.loads(json.dumps(res.to_dict()))
+    assert out["active_constraints"]["control force upper"] >= 1
+    assert len(out["inequality_multipliers"]["control force upper"]) == planner.steps - 1
+
+
+# ---------------------------------------------------------------------- CLI
+CMD = [sys.executable, "-m", "vi_planner.tools.cli", "plan"]
+
+
+def cli(*args):
+    return subprocess.run(CMD + list(args), capture_output=True, text=True, timeout=300)
+
+
+def test_cli_bounds_obstacles_and_plot(tmp_path):
+    png = tmp_path / "plan.png"
+    out = cli("--system", "unicycle", "--start", "0,0,0", "--goal", "2,0,0", "--horizon", "3", "--steps", "60",
+              "--obstacle", "1,0.05,0.3", "--footprint", "0.1", "--bound", "speed=:0.9", "--json", "--plot", str(png))
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["success"] and data["inequality_residual"] == 0.0 and data["min_clearance"] >= 0
+    q = np.array(data["q"])
+    assert _dense_clearance(q, [(1.0, 0.05, 0.3)], 0.1)[0] >= 0
+    assert np.max(np.abs(unicycle_speed(q, data["t"][2] - data["t"][1]))) <= 0.9 + 1e-8
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_bicycle_with_steering_bound():
+    out = cli("--system", "bicycle", "--start", "0,0,0,0", "--goal", "0,1,0,0", "--horizon", "8", "--steps", "100",
+              "--bound", "phi=-0.6:0.6", "--json", "--time-limit", "60")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["success"] and np.max(np.abs(np.array(data["q"])[:, 3])) <= 0.6 + 1e-8
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--bound", "speed=2:1"], "bounds.speed"),
+    (["--bound", "sped=:1"], "did you mean 'speed'"),
+    (["--bound", "speed=nan:1"], "bounds.speed"),
+    (["--bound", "speed"], "NAME=LO:HI"),
+    (["--bound", "speed=a:1"], "lower bound must be a number"),
+    (["--bound", "x=0.1:1"], "start.q"),
+    (["--obstacle", "1,0,-1"], "obstacles[0].radius"),
+    (["--obstacle", "1,2"], "X,Y,R"),
+    (["--obstacle", "0,0,0.5"], "overlaps circle 0"),
+    (["--footprint", "-1"], "footprint"),
+    (["--bound", "speed=:1", "--bound", "speed=:2"], "more than once"),
+])
+def test_cli_bad_values_are_one_line(args, words):
+    out = cli("--system", "unicycle", "--start", "0,0,0", "--goal", "2,0,0", "--horizon", "3", *args)
+    assert out.returncode == 2
+    assert words in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert out.stdout == ""
+
+
+def test_cli_help_documents_the_flags():
+    out = cli("--help")
+    text = " ".join(out.stdout.split())
+    for words in ("--bound NAME=LO:HI", "speed=:1.5", "--obstacle X,Y,R", "--footprint R", "inequality_residual",
+                  "min_clearance", "bounds and obstacles"):
+        assert words in text, words
