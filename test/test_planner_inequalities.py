@@ -455,3 +455,60 @@ def test_cli_help_documents_the_flags():
     for words in ("--bound NAME=LO:HI", "speed=:1.5", "--obstacle X,Y,R", "--footprint R", "inequality_residual",
                   "min_clearance", "bounds and obstacles"):
         assert words in text, words
+
+
+# ---------------------------------------------------------------------- a map's distance field
+def _map_field(centre=(1.0, 0.05), radius=0.3, resolution=0.02):
+    from vi_planner.maps import DistanceField, OccupancyGrid
+
+    xs = np.arange(-0.5, 2.5, resolution) + resolution / 2
+    ys = np.arange(-1.0, 1.0, resolution) + resolution / 2
+    X, Y = np.meshgrid(xs, ys)
+    data = np.where(np.hypot(X - centre[0], Y - centre[1]) <= radius, 100, 0).astype(np.int8)
+    return DistanceField.build(OccupancyGrid(data=data, resolution=resolution, origin=(-0.5, -1.0)),
+                               unknown_is_obstacle=False)
+
+
+def test_field_rows_match_finite_differences():
+    from vi_planner.core.field_rows import FieldRows
+
+    rows = FieldRows(get_system("unicycle"), [_map_field()], np.array([[0.1, 0.05, 0.1]]), 1e-3)
+    z = np.array([[0.5, 0.2, 0.3, 0.6, 0.25, 0.4, 0.7, 0.3, 0.5]])
+    mult = np.array([[1.3]])
+    g, J, H = rows(z, mult)
+    eps = 1e-6
+    E = np.eye(9)
+    Jn = np.array([(rows(z + eps * E[i], mult)[0] - rows(z - eps * E[i], mult)[0])[0, 0] / (2 * eps) for i in range(9)])
+    Hn = np.array([mult[0, 0] * (rows(z + eps * E[i], mult)[1] - rows(z - eps * E[i], mult)[1])[0, 0] / (2 * eps)
+                   for i in range(9)])
+    assert np.max(np.abs(Jn - J[0, 0])) <= 1e-7
+    assert np.max(np.abs(Hn - H[0])) <= 1e-6 * max(1.0, np.max(np.abs(H)))
+
+
+def test_a_maps_distance_field_is_an_obstacle_without_a_rebuild():
+    """A vi_planner.maps.DistanceField in Inequalities.obstacles, evaluated numerically:
+    the footprint stays clear of the map's cells (exact cell distances, densely along the
+    path), and another map is a new object, not a new planner."""
+    planner = Planner(get_system("unicycle"), 60, inequalities=InequalityStructure(max_circles=1))
+    start, goal = BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0])
+    for centre in ((1.0, 0.05), (1.1, -0.05)):
+        field = _map_field(centre)
+        res = planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[field], footprint=Footprint.disc(0.1)),
+                            warm_start=False)
+        assert res.success, res.message
+        assert res.method == "interior point"
+        s = np.linspace(0, 1, 16, endpoint=False)
+        pts = (res.q[:-1, None, :2] * (1 - s)[None, :, None] + res.q[1:, None, :2] * s[None, :, None]).reshape(-1, 2)
+        exact = field.point_clearance(pts) - 0.1
+        assert np.min(exact) >= -0.02  # the B-spline is within a cell of the exact distance
+        assert res.min_clearance >= 0 and "obstacle field 0 footprint 0" in res.active_constraints
+        # the same circle as a Circle obstacle: nearly the same plan
+        ref = planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[Circle(*centre, 0.3)],
+                                                                        footprint=Footprint.disc(0.1)))
+        assert ref.success and abs(res.cost - ref.cost) <= 0.02 * ref.cost
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(BoundaryState([1.0, 0.05, 0]), goal, 3.0, inequalities=Inequalities(obstacles=[field]))
+    assert err.value.field == "start.q" and "distance field" in str(err.value)
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[field, Circle(1, 1, -1)]))
+    assert err.value.field == "obstacles[1].radius"

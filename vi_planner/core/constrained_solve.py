@@ -15,10 +15,15 @@ inequality is never reported solved.
 """
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import numpy as np
 
 from .errors import InvalidRequest
-from .inequalities import Inequalities, InequalityStructure, ValidInequalities
+from .field_rows import FieldRows, field_clearance, is_numeric_field
+from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
+from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
 from .result import SOLVED, SOLVER_FAILED, PlanResult
 from .stage_inequalities import StageInequalities
@@ -100,17 +105,40 @@ class InequalityPlanning:
         return self._ipopt
 
     def validated(self, inequalities: Inequalities | None, p0, v0, pT, vT):
-        """(inequalities, valid, mask) of a request, or None when it imposes no row; raises
-        InvalidRequest for bad values and for boundary states that break them."""
+        """(inequalities, valid, mask, fields) of a request, or None when it imposes no
+        row; raises InvalidRequest for bad values and for boundary states that break them.
+        ``fields``: the obstacles evaluated numerically (a map's distance field, see
+        :mod:`.field_rows`); ``inequalities`` without them (for IPOPT)."""
         if inequalities is None:
             return None
         if not isinstance(inequalities, Inequalities):
             raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(inequalities).__name__}")
-        valid = self.rows.validated(inequalities)
+        obstacles = tuple(inequalities.obstacles)
+        fields = [o for o in obstacles if is_numeric_field(o)]
+        index = [j for j, o in enumerate(obstacles) if not is_numeric_field(o)]
+        if fields:
+            if not has_planar_pose(self.planner.system):
+                raise InvalidRequest("obstacles", f"the {self.planner.system.name} model has no planar pose "
+                                     "(x, y) for a distance field")
+            inequalities = dataclasses.replace(inequalities, obstacles=tuple(obstacles[j] for j in index))
+        try:
+            valid = self.rows.validated(inequalities)
+        except InvalidRequest as exc:  # name the obstacle by its index in the request
+            m = re.match(r"obstacles\[(\d+)\](.*)", exc.field)
+            if not (fields and m):
+                raise
+            raise InvalidRequest(f"obstacles[{index[int(m.group(1))]}]{m.group(2)}",
+                                 str(exc).split(": ", 1)[1]) from None
         check_boundary_state(self.rows, valid, p0, v0, "start")
         check_boundary_state(self.rows, valid, pT, vT, "goal")
+        pose = self.planner.system.pose_coordinates
+        for name, q in (("start", p0), ("goal", pT)):
+            cl = float(field_clearance(fields, valid.footprint, pose, q)[0]) if fields else np.inf
+            if cl < 0:
+                raise InvalidRequest(f"{name}.q", f"the footprint at the {name} overlaps the distance field's "
+                                     f"obstacles by {-cl:.3g} m; move the {name} or check the map")
         mask = self.rows.row_mask(valid, self.planner.steps)
-        return (inequalities, valid, mask) if mask.any() else None
+        return (inequalities, valid, mask, fields) if mask.any() or fields else None
 
     def cold_guess(self, p0, v0, pT, vT, T, t_nodes) -> np.ndarray:
         """The interpolated guess with a smooth bump (see ConstrainedIPOPT.initial_guess)."""
@@ -122,7 +150,7 @@ class InequalityPlanning:
         signs = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
         return (X + COLD_PERTURBATION * np.sin(np.pi * tt) ** 2 * signs).ravel()
 
-    def checked(self, res: PlanResult, valid: ValidInequalities, h: float) -> PlanResult:
+    def checked(self, res: PlanResult, valid: ValidInequalities, h: float, fields=()) -> PlanResult:
         """Fill the result's inequality fields from the nodes and refuse a plan that
         breaks an inequality or slips between its nodes."""
         if not len(res.q):
@@ -132,13 +160,25 @@ class InequalityPlanning:
         res.inequality_residual = report.residual
         res.min_clearance = report.min_clearance
         res.active_constraints = {a.label: a.count for a in report.active}
+        if fields:
+            rows = FieldRows(p.system, fields, valid.footprint, self.rows.structure.clearance_smoothing)
+            zst = np.concatenate([res.q[:-2], res.q[1:-1], res.q[2:]], axis=1)
+            g = rows(zst, np.zeros((len(zst), rows.count)))[0][self.where[:, 1] > 0]
+            pose = p.system.pose_coordinates
+            cl = float(np.min(field_clearance(fields, valid.footprint, pose, dense_path(res.q, res.t, res.horizon))))
+            res.min_clearance = min(res.min_clearance, cl)
+            res.inequality_residual = max(res.inequality_residual, float(np.max(g, initial=0.0)), -min(cl, 0.0))
+            for label, count in zip(rows.labels, (g >= -ACTIVE_TOLERANCE).sum(axis=0)):
+                if count:
+                    res.active_constraints[label] = int(count)
+        report_residual = res.inequality_residual
         slip, scale = interval_slip(p.system, res.q, h)
         res.stats["interval_slip"] = slip
         if res.success:
             tol = p.options.tolerance
             why = None
-            if report.residual > tol:
-                why = f"the plan breaks an inequality by {report.residual:.3g} (tolerance {tol:g})"
+            if report_residual > tol:
+                why = f"the plan breaks an inequality by {report_residual:.3g} (tolerance {tol:g})"
             elif slip > SLIP_TOLERANCE * scale:
                 why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g}); "
                        "use constraint_form='midpoint'")
@@ -167,7 +207,7 @@ class InequalityPlanning:
 
     warm = None  #: the last solved constrained plan's interior-point state
 
-    def solve(self, ctx, given, valid, mask, guess, warm_start, request, t_nodes, stats) -> PlanResult:
+    def solve(self, ctx, given, valid, mask, fields, guess, warm_start, request, t_nodes, stats) -> PlanResult:
         """One constrained request: the interior point, then (method "auto"/"ipopt") IPOPT."""
         from .result import BoundaryState
         p = self.planner
@@ -177,8 +217,13 @@ class InequalityPlanning:
         res = None
         method = p.options.method
         if method in ("auto", "newton"):
-            res = self.interior_point(ctx, valid, mask, X0, request, t_nodes, stats)
-        if (res is None or not res.success) and method in ("auto", "ipopt") and not ctx.expired():
+            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats)
+        if fields and (res is None or not res.success):
+            stats["note"] = "IPOPT has no numerically evaluated distance field: no fallback"
+            if res is None:
+                raise InvalidRequest("options.method", "a numerically evaluated distance field needs the "
+                                     "interior point: use method 'auto' or 'newton'")
+        elif (res is None or not res.success) and method in ("auto", "ipopt") and not ctx.expired():
             if res is not None:
                 stats["interior_point_status"] = res.status
                 stats["interior_point_message"] = res.message
@@ -186,14 +231,16 @@ class InequalityPlanning:
                                      weights=w, initial=ctx.nodes(X0))
             out.stats.update(stats)
             res = out
-        return self.checked(res, valid, ctx.h)
+        return self.checked(res, valid, ctx.h, fields)
 
-    def interior_point(self, ctx, valid, mask, X0, request, t_nodes, stats):
+    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats):
         """The interior point from free nodes X0; a PlanResult (checked by the caller)."""
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
-        ip = InteriorPoint(ctx, self.row_buffers(), self.where, self.rows.parameters(valid), mask)
+        extra = (FieldRows(p.system, fields, valid.footprint, self.rows.structure.clearance_smoothing)
+                 if fields else None)
+        ip = InteriorPoint(ctx, self.row_buffers(), self.where, self.rows.parameters(valid), mask, extra)
         nu0 = ctx.ls_multipliers(X0)
         warm = (self.warm if self.warm is not None and stats.get("start") == "warm"
                 and np.array_equal(self.warm.mask, mask) else None)
@@ -208,10 +255,14 @@ class InequalityPlanning:
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
         h4 = ctx.h ** 4
+        nc = len(ip.cols)
         z = np.zeros(mask.shape)
-        z[:, ip.cols] = out.z
+        z[:, ip.cols] = out.z[:, :nc]
         res.inequality_multipliers = {r.label: np.where(mask[:, i], z[:, i] / h4, 0.0)
                                       for i, r in enumerate(self.rows.rows) if mask[:, i].any()}
+        if extra is not None:
+            for i, label in enumerate(extra.labels):
+                res.inequality_multipliers[label] = out.z[:, nc + i] / h4
         if res.success:
             self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy())
         return res

@@ -104,7 +104,7 @@ class RowBuffers:
 class InteriorPoint:
     """The interior point for one solve (``ctx``: its :class:`~vi_planner.core.newton.Solve`)."""
 
-    def __init__(self, ctx, derivatives, where, params, mask):
+    def __init__(self, ctx, derivatives, where, params, mask, extra=None):
         self.ctx = ctx
         self.p = ctx.p
         self.L = ctx.layout
@@ -114,7 +114,13 @@ class InteriorPoint:
         # Only the rows imposed at some stage take part (the others are padding).
         self.cols = np.flatnonzero(mask.any(axis=0))
         self.n_rows = mask.shape[1]
-        self.mask = mask = mask[:, self.cols]
+        mask = mask[:, self.cols]
+        #: rows assembled in numpy (:class:`~.field_rows.FieldRows`), on the free intervals
+        self.extra = extra if extra is not None and extra.count else None
+        if self.extra is not None:
+            on = where[:, 1:2] > 0
+            mask = np.hstack([mask, np.repeat(on, self.extra.count, axis=1)])
+        self.mask = mask
         self.maskf = mask.astype(float)
         self.h4 = ctx.h ** 4
         N, n = self.p.steps, self.L.n
@@ -124,9 +130,13 @@ class InteriorPoint:
     def rows(self, z_stage: np.ndarray, mult: np.ndarray):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)) at the stage inputs."""
         full = np.zeros((len(mult), self.n_rows))
-        full[:, self.cols] = mult
+        nc = len(self.cols)
+        full[:, self.cols] = mult[:, :nc]
         g, J, H = self.deriv(z_stage, self.ctx.h, self.where, self.params, full)
         g, J = g[:, self.cols], J[:, self.cols]
+        if self.extra is not None:
+            ge, Je, He = self.extra(z_stage, mult[:, nc:])
+            g, J, H = np.hstack([g, ge]), np.concatenate([J, Je], axis=1), H + He
         return g * self.maskf - (1 - self.maskf), J * self.maskf[:, :, None], H
 
     def stage_steps(self, dq):
