@@ -276,6 +276,7 @@ def test_without_inequalities_nothing_changes():
     with_structure = Planner(system, 80, inequalities=BOUNDS_ONLY)
     plain = Planner(system, 80, PlannerOptions(constraint_form="midpoint"))
     assert Planner(system, 80).options.constraint_form == "centred"
+    assert "interior-point" in with_structure.loop_note and "interior-point" not in plain.loop_note
     for ineq in (None, Inequalities(), Inequalities(bounds={"speed": (None, math.inf)})):
         a = with_structure.solve(start, goal, 2.0, inequalities=ineq, warm_start=False)
         b = plain.solve(start, goal, 2.0, warm_start=False)

@@ -37,6 +37,7 @@ from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 TAU = 0.99  #: fraction to the boundary
 MU_INITIAL = 1e-1  #: first barrier parameter of a cold start (planner units)
 KAPPA = 10.0  #: a barrier problem is solved when its error is below KAPPA * mu
+MU_FACTOR, MU_POWER = 0.2, 1.5  #: the barrier update mu <- min(MU_FACTOR mu, mu^MU_POWER)
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
 
 
@@ -228,7 +229,7 @@ class InteriorPoint:
                 return IPOutcome(SOLVED, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
             # Barrier problem solved: lower mu (repeatedly, while it stays solved).
             while mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
-                mu = max(mu_min, min(mu / 5, mu ** 1.5))
+                mu = max(mu_min, min(MU_FACTOR * mu, mu ** MU_POWER))
                 cerr = amax((s * z)[m] / h4 - mu)
             if it == max_iter:
                 return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)

@@ -185,7 +185,14 @@ class Planner:
     @property
     def loop_note(self) -> str:
         """Which Newton loop this planner runs and why, in one line (for a log); builds
-        the compiled loop if it is not built yet."""
+        the compiled loop if it is not built yet.  Requests with inequalities run the
+        numpy interior-point loop (their results' ``stats["loop_note"]`` says so)."""
+        note = self._newton_loop_note()
+        if self.inequality_planning is not None:
+            note += "; with inequalities: numpy interior-point loop"
+        return note
+
+    def _newton_loop_note(self) -> str:
         if not self.options.compile:
             return "numpy Newton loop (options.compile is off)"
         if not _kernel.ENABLED:
