@@ -213,6 +213,11 @@ class InequalityPlanning:
         p = self.planner
         p0, v0, pT, vT, T, w = request
         X0, how = self.start(ctx, guess, warm_start, request, t_nodes)
+        if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
+            from .obstacle_seed import seeded_start
+            X0, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
+            if blocked is not None:
+                return blocked
         stats["start"] = how
         res = None
         method = p.options.method
