@@ -37,6 +37,7 @@ from .inequality_checks import (
     inequality_report,
     interval_slip,
 )
+from .messages import start_advice
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, BoundaryState, PlanResult
 from .planner import Planner
 from .stage_inequalities import StageInequalities
@@ -241,17 +242,16 @@ class ConstrainedIPOPT:
             status = MAX_ITERATIONS if ret == "Maximum_Iterations_Exceeded" else TIME_LIMIT
             reached = (f"inequality residual {report.residual:.3g} and constraint residual {cres:.3g}")
             if status == MAX_ITERATIONS:
-                msg = (f"IPOPT stopped after {its} iterations, with {reached}; the bounds may leave no "
-                       "feasible plan for this horizon: relax them or lengthen the horizon, or start from a "
-                       "feasible plan (initial=...)")
+                msg = (f"IPOPT stopped after {its} iterations, with {reached}; the inequalities may leave no "
+                       f"feasible plan for this horizon: {start_advice(valid.has_obstacles)}")
             else:
                 msg = (f"IPOPT reached the time limit after {its} iterations, with {reached}; raise "
-                       "time_limit, or start from a feasible plan (initial=...)")
+                       f"time_limit, or {start_advice(valid.has_obstacles)}")
         else:
             status = SOLVER_FAILED
             if ret == "Infeasible_Problem_Detected":
                 why = (f"IPOPT reported {ret}: the inequalities may leave no feasible plan for this "
-                       "horizon; relax them, lengthen the horizon, or move the obstacles")
+                       f"horizon: {start_advice(valid.has_obstacles)}")
             elif ret not in IPOPT_SUCCESS:
                 why = f"IPOPT reported {ret}"
             elif not feasible:

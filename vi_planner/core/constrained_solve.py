@@ -25,6 +25,7 @@ from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
+from .messages import with_start_advice
 from .result import SOLVER_FAILED, PlanResult
 from .stage_inequalities import StageInequalities
 
@@ -236,7 +237,10 @@ class InequalityPlanning:
                                      weights=w, initial=ctx.nodes(X0))
             out.stats.update(stats)
             res = out
-        return self.checked(res, valid, ctx.h, fields)
+        res = self.checked(res, valid, ctx.h, fields)
+        if not res.success:
+            res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
+        return res
 
     def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats):
         """The interior point from free nodes X0; a PlanResult (checked by the caller)."""

@@ -18,6 +18,21 @@ SADDLE_NOTE = (
 )
 
 
+def start_advice(obstacles: bool) -> str:
+    """What the caller of a constrained solve that found no feasible plan can change
+    (``obstacles``: whether the request has any)."""
+    if obstacles:
+        return ("start from a collision-free plan (Planner.solve(..., initial_guess=...): a PlanResult or "
+                "an (M, n) path such as a vi_planner.maps seed path), change the horizon, or remove obstacles")
+    return ("start from a plan that keeps the bounds (Planner.solve(..., initial_guess=...)), lengthen the "
+            "horizon, or relax the bounds")
+
+
+def with_start_advice(message: str, obstacles: bool) -> str:
+    """``message`` followed by :func:`start_advice`, unless it already names initial_guess."""
+    return message if "initial_guess" in message else f"{message}; {start_advice(obstacles)}"
+
+
 def stalled_note(stat: float, cres: float, tolerance: float, steps: int) -> str:
     """Newton stopped improving at the round-off level, above the tolerance."""
     return (
