@@ -143,7 +143,10 @@ def test_an_enclosed_goal_is_no_path(planner):
     res = solve(planner, ring)
     assert not res.success and res.status == "no path"
     assert "goal (2, 0) is enclosed" in res.message and "start" not in res.message.split("enclosed")[0]
-    assert "obstacles[0]" in res.message and "initial_guess" in res.message
+    for c in ring:  # every circle of the ring is named
+        x, y = (f"{v:.3g}" for v in np.round([c.x, c.y], 9) + 0.0)
+        assert f"the circle at ({x}, {y}) of radius 0.2" in res.message, res.message
+    assert "initial_guess" in res.message
 
 
 def test_the_seed_is_not_used_when_the_straight_plan_is_clear(planner, monkeypatch):

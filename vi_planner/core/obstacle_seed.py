@@ -117,10 +117,10 @@ def obstacle_seed(system, valid, fields, p0, pT, samples: int = 400):
     jj, ii = np.meshgrid(np.arange(occupied.shape[1]), np.arange(occupied.shape[0]))
     centres = np.stack([x0 + (jj + 0.5) * res, y0 + (ii + 0.5) * res], axis=-1)
     half = res / math.sqrt(2.0)  # a cell's square can touch the obstacle only this near its centre
-    cells = [(f"obstacles[{k}] (circle at ({c[0]:g}, {c[1]:g}), radius {c[2]:g})",
-              circle_distance(centres, c) <= half) for k, c in enumerate(valid.circles)]
-    cells += [(f"obstacles[{len(valid.circles) + k}] (polygon)", polygon_distance(centres, V) <= half)
-              for k, V in enumerate(valid.polygons)]
+    cells = [(f"the circle at ({_num(c[0])}, {_num(c[1])}) of radius {_num(c[2])}", circle_distance(centres, c) <= half)
+             for c in valid.circles]
+    cells += [("the polygon with corners " + ", ".join(f"({_num(x)}, {_num(y)})" for x, y in V),
+               polygon_distance(centres, V) <= half) for V in valid.polygons]
     for _, occ in cells:
         occupied |= occ
     grid = OccupancyGrid(np.where(occupied, 100, 0).astype(np.int8), res, (x0, y0))
@@ -137,6 +137,11 @@ def obstacle_seed(system, valid, fields, p0, pT, samples: int = 400):
     except InvalidRequest:
         return None
     return path_configurations(system, path.points, p0, pT, samples)
+
+
+def _num(x: float) -> str:
+    """A coordinate for a message: 3 significant digits, round-off (1e-17) shown as 0."""
+    return f"{round(float(x), 9) + 0.0:.3g}"
 
 
 def _raster_frame(a, b, valid, reach):
@@ -167,7 +172,7 @@ def _blocked_message(search, origin, res, a, b, cells, reach) -> str:
     labels, _ = ndimage.label(search.traversable, structure=np.ones((3, 3), bool))
     border = set(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]).tolist()) - {0}
     k = int(math.ceil(search.radius / res)) + 2
-    enclosed, around = [], set()
+    enclosed, around = [], []
     for name, p in (("start", a), ("goal", b)):
         i = min(int((p[1] - origin[1]) // res), labels.shape[0] - 1)
         j = min(int((p[0] - origin[0]) // res), labels.shape[1] - 1)
@@ -177,10 +182,10 @@ def _blocked_message(search, origin, res, a, b, cells, reach) -> str:
         enclosed.append(f"the {name} ({p[0]:.3g}, {p[1]:.3g})")
         mine = np.isin(labels, list(regions))
         mine[i, j] = True
-        near = ndimage.binary_dilation(mine, iterations=k)
-        around |= {label for label, occ in cells if (occ & near).any()}
+        near = ndimage.binary_dilation(mine, structure=np.ones((3, 3), bool), iterations=k)
+        around += [label for label, occ in cells if (occ & near).any() and label not in around]
     who = " and ".join(enclosed) if enclosed else "the start and the goal"
-    by = f" by {', '.join(sorted(around))}" if around else ""
+    by = f" by {', '.join(around)}" if around else ""
     verb = "are" if len(enclosed) != 1 else "is"
     return (f"no path: {who} {verb} enclosed{by}: no collision-free way for a footprint reaching "
             f"{reach:.3g} m (searched on a {res:.3g} m grid); move the start or goal, move or remove an "
