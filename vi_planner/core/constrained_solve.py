@@ -25,6 +25,7 @@ from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
+from .messages import with_start_advice
 from .result import SOLVER_FAILED, PlanResult
 from .stage_inequalities import StageInequalities
 
@@ -213,6 +214,11 @@ class InequalityPlanning:
         p = self.planner
         p0, v0, pT, vT, T, w = request
         X0, how = self.start(ctx, guess, warm_start, request, t_nodes)
+        if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
+            from .obstacle_seed import seeded_start
+            X0, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
+            if blocked is not None:
+                return blocked
         stats["start"] = how
         res = None
         method = p.options.method
@@ -231,7 +237,10 @@ class InequalityPlanning:
                                      weights=w, initial=ctx.nodes(X0))
             out.stats.update(stats)
             res = out
-        return self.checked(res, valid, ctx.h, fields)
+        res = self.checked(res, valid, ctx.h, fields)
+        if not res.success:
+            res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
+        return res
 
     def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats):
         """The interior point from free nodes X0; a PlanResult (checked by the caller)."""
