@@ -25,8 +25,13 @@ from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
-from .result import SOLVER_FAILED, PlanResult
+from .result import MAX_ITERATIONS, SOLVER_FAILED, PlanResult
 from .stage_inequalities import StageInequalities
+
+#: The interior point's iteration budget in units of max_iterations (it takes more,
+#: shorter steps than Newton's method without inequalities: the fraction to the boundary
+#: and the barrier's sequence of problems; the time limit still applies).
+INTERIOR_POINT_BUDGET = 3
 
 #: Relative amplitude of the bump added to the interpolated guess of a constrained cold
 #: start (a straight rest-to-rest line is degenerate for the constraints).
@@ -244,7 +249,8 @@ class InequalityPlanning:
         nu0 = ctx.ls_multipliers(X0)
         warm = (self.warm if self.warm is not None and stats.get("start") == "warm"
                 and np.array_equal(self.warm.mask, mask) else None)
-        out = ip.solve(X0, nu0, p.options.max_iterations, p.options.tolerance, warm)
+        budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
+        out = ip.solve(X0, nu0, budget, p.options.tolerance, warm)
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
@@ -254,6 +260,9 @@ class InequalityPlanning:
         res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
+        if out.status == MAX_ITERATIONS:
+            res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
+                           "max_iterations); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
         nc = len(ip.cols)
         z = np.zeros(mask.shape)

@@ -38,6 +38,10 @@ TAU = 0.99  #: fraction to the boundary
 MU_INITIAL = 1e-1  #: first barrier parameter of a cold start (planner units)
 KAPPA = 10.0  #: a barrier problem is solved when its error is below KAPPA * mu
 MU_FACTOR, MU_POWER = 0.2, 1.5  #: the barrier update mu <- min(MU_FACTOR mu, mu^MU_POWER)
+SOC_STEPS, SOC_KAPPA = 4, 0.99  #: second-order corrections per step, and the decrease each must give
+FILTER_GAMMA = 1e-5  #: the filter's margins in infeasibility and barrier objective
+FILTER_THETA_MAX, FILTER_THETA_MIN = 1e4, 1e-4  #: largest infeasibility taken (times the first), switching
+CENTRING = 10.0  #: a cold start's multipliers are within this factor of mu / s
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
 
 
@@ -191,6 +195,35 @@ class InteriorPoint:
             delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
         return None
 
+    def second_order_correction(self, lu, ev, g, J, s, z, mu_s, alpha, point, theta, trial):
+        """Second-order corrections of a rejected full step whose infeasibility grew (the
+        Maratos effect of curved rows): the same factorisation with the constraint
+        residuals of the trial point added, c_soc <- alpha c_soc + c(trial), up to
+        SOC_STEPS times while the infeasibility falls by SOC_KAPPA.  (accepted, point)."""
+        ctx, m = self.ctx, self.mask
+        c_soc, r_soc = alpha * ev["c"], alpha * (g + s)
+        for _ in range(SOC_STEPS):
+            evt, gt, st = point[4], point[5], point[2]
+            c_soc = c_soc + evt["c"]
+            r_soc = np.where(m, r_soc + gt + st, 0.0)
+            w = np.where(m, (mu_s + z * r_soc) / s, 0.0)
+            rhs = -ctx.residual({"g": ev["g"] + np.einsum("sri,sr->si", J, w), "c": c_soc})
+            d = ctx.back_solve(lu, rhs)
+            if d is None:
+                return False, point
+            dq, dnu = ctx.split(d)
+            ds = np.where(m, -r_soc - np.einsum("sri,si->sr", J, self.stage_steps(dq)), 0.0)
+            dz = np.where(m, (mu_s - s * z - z * ds) / s, 0.0)
+            a = _max_step(s, ds, m)
+            ok, theta_new, point = trial(a, dq, dnu, ds, dz, _max_step(z, dz, m))
+            if ok:
+                return True, point
+            if not theta_new <= SOC_KAPPA * theta:
+                return False, point
+            theta, alpha = theta_new, a
+            c_soc, r_soc = alpha * c_soc, alpha * r_soc
+        return False, point
+
     # -------------------------------------------------------------- loop
     def solve(self, X, nu, max_iter, tolerance, warm: IPState | None = None) -> IPOutcome:
         ctx, m = self.ctx, self.mask
@@ -213,6 +246,9 @@ class InteriorPoint:
             z0 = 0.1 * max(amax(ctx.objective_gradient(ev)), ctx.h * ctx.h) / jmax
             z = np.where(m, z0, 0.0)
             mu = min(MU_INITIAL, max(mu_min, float(np.mean((s * z)[m])) / h4))
+            # ... then within CENTRING of the central path z = mu / s (multipliers far
+            # above it take many blocked steps to come down).
+            z = np.where(m, np.clip(z, mu * h4 / (CENTRING * s), CENTRING * mu * h4 / s), 0.0)
         else:
             # Push the warm slacks and multipliers away from zero, keep them centred.
             s = np.where(m, np.maximum(np.maximum(-g, s0), 1e-3 * math.sqrt(mu)), 1.0)
@@ -221,6 +257,7 @@ class InteriorPoint:
         delta = 0.0
         pi = 0.0
         its = 0
+        filt, filt_mu, theta_max = [], None, None
         note = ""
         F, stat, cres, rp, viol, cerr, sz = self.measures(ev, g, J, s, z, mu)
         for it in range(max_iter + 1):
@@ -231,6 +268,8 @@ class InteriorPoint:
             while mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
                 mu = max(mu_min, min(MU_FACTOR * mu, mu ** MU_POWER))
                 cerr = amax((s * z)[m] / h4 - mu)
+            if filt_mu != mu:  # a new barrier problem: a new filter
+                filt, filt_mu = [], mu
             if it == max_iter:
                 return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
             if ctx.expired():
@@ -246,10 +285,10 @@ class InteriorPoint:
             if delta is None:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the Hessian could not be convexified")
-            d = None
+            d = lu = None
             reg = 0.0
             for _ in range(4):
-                d, _lu = ctx.lin_solve(ctx.kkt(ev_step, delta_q=delta, delta_nu=reg), -Fs)
+                d, lu = ctx.lin_solve(ctx.kkt(ev_step, delta_q=delta, delta_nu=reg), -Fs)
                 if d is not None:
                     break
                 reg = 1e-12 if reg == 0 else reg * 1e3
@@ -264,33 +303,61 @@ class InteriorPoint:
             a_z = _max_step(z, dz, m)
             # Merit: barrier objective plus pi (|c|_1 + |g + s|_1).
             c = ctx.constraints(ev)
-            f0 = float(ev["obj"].sum()) - mu_s * float(np.log(s[m]).sum())
             pi = max(pi, 2.0 * amax(nu + dnu), 2.0 * amax((z + dz)[m]))
             infeas = float(np.abs(c).sum()) + float(np.abs((g + s)[m]).sum())
+            f0 = float(ev["obj"].sum()) - mu_s * float(np.log(s[m]).sum())
             phi0 = f0 + pi * infeas
             G0 = ctx.objective_gradient(ev)
             dphi = float(G0 @ dq) - mu_s * float((ds[m] / s[m]).sum()) - pi * infeas
             E0 = _norm2(F, g + s, s * z - mu_s, m)
+            dbar = dphi + pi * infeas  # the barrier objective's slope
+            if theta_max is None:
+                theta_max = FILTER_THETA_MAX * max(1.0, infeas)
+            # The switching condition: a step that is mostly a descent step for the
+            # barrier objective at a nearly feasible point must decrease it (Armijo).
+            f_type = infeas <= FILTER_THETA_MIN * theta_max and dbar < 0
+
+            def trial(a, dq, dnu, ds, dz, a_z):
+                """The point a along the step, its evaluation, and whether it is accepted:
+                the full residual decreases enough, the l1 merit decreases enough, or the
+                filter (Waechter and Biegler) takes the point."""
+                Xt, nut, st = X + a * dq, nu + a * dnu, s + a * ds
+                zt = np.where(m, np.maximum(z + min(a, a_z) * dz, 1e-300), 0.0)
+                evt, gt, Jt, Hgt = self.point(Xt, nut, zt)
+                meas = self.measures(evt, gt, Jt, st, zt, mu)
+                Et = _norm2(meas[0], gt + st, st * zt - mu_s, m)
+                theta = math.inf
+                ok = False
+                if math.isfinite(Et):
+                    theta = float(np.abs(ctx.constraints(evt)).sum()) + float(np.abs((gt + st)[m]).sum())
+                    ok = Et <= (1 - 1e-4 * alpha) * E0
+                    bar = float(evt["obj"].sum()) - mu_s * float(np.log(st[m]).sum())
+                    if not ok:
+                        ok = bar + pi * theta <= phi0 + 1e-4 * alpha * min(dphi, 0.0)
+                    if not ok and theta <= theta_max and all(theta < ft or bar < fb for ft, fb in filt):
+                        if f_type:
+                            ok = bar <= f0 + 1e-4 * alpha * dbar
+                        else:
+                            ok = theta <= (1 - FILTER_GAMMA) * infeas or bar <= f0 - FILTER_GAMMA * infeas
+                return ok, theta, (Xt, nut, st, zt, evt, gt, Jt, Hgt, meas)
+
             alpha = a_s
             accepted = False
-            for _ in range(30):
-                Xt, nut, st = X + alpha * dq, nu + alpha * dnu, s + alpha * ds
-                zt = z + min(alpha, a_z) * dz
-                zt = np.where(m, np.maximum(zt, 1e-300), 0.0)
-                evt, gt, Jt, Hgt = self.point(Xt, nut, zt)
-                Ft, statt, crest, rpt, violt, cerrt, szt = self.measures(evt, gt, Jt, st, zt, mu)
-                Et = _norm2(Ft, gt + st, st * zt - mu_s, m)
-                if math.isfinite(Et) and Et <= (1 - 1e-4 * alpha) * E0:
-                    accepted = True
+            for ls in range(30):
+                accepted, theta, point = trial(alpha, dq, dnu, ds, dz, a_z)
+                if accepted:
                     break
-                if math.isfinite(Et):
-                    ct = ctx.constraints(evt)
-                    phit = (float(evt["obj"].sum()) - mu_s * float(np.log(st[m]).sum())
-                            + pi * (float(np.abs(ct).sum()) + float(np.abs((gt + st)[m]).sum())))
-                    if phit <= phi0 + 1e-4 * alpha * min(dphi, 0.0):
-                        accepted = True
+                if ls == 0 and math.isfinite(theta) and theta >= infeas and lu is not None:
+                    accepted, point = self.second_order_correction(
+                        lu, ev, g, J, s, z, mu_s, alpha, point, theta, trial)
+                    if accepted:
                         break
                 alpha *= 0.5
+            if accepted:
+                if not f_type:
+                    filt.append(((1 - FILTER_GAMMA) * infeas, f0 - FILTER_GAMMA * infeas))
+                Xt, nut, st, zt, evt, gt, Jt, Hgt = point[:8]
+                Ft, statt, crest, rpt, violt, cerrt, szt = point[8]
             its += 1
             ctx.iterations += 1
             if not accepted:
