@@ -565,3 +565,21 @@ def test_a_maps_distance_field_is_an_obstacle_without_a_rebuild():
     with pytest.raises(InvalidRequest) as err:
         planner.solve(start, goal, 3.0, inequalities=Inequalities(obstacles=[field, Circle(1, 1, -1)]))
     assert err.value.field == "obstacles[1].radius"
+
+
+def test_a_bicycle_with_a_steering_bound_plans_in_a_map():
+    """A distance field has no IPOPT fallback: the interior point alone plans the bicycle
+    past the map's obstacle with |phi| <= 0.6, the footprint clear of the cells densely."""
+    planner = Planner(get_system("bicycle"), 80, PlannerOptions(time_limit=60.0),
+                      inequalities=InequalityStructure(max_circles=1))
+    field = _map_field((1.0, 0.05), 0.25)
+    res = planner.solve(BoundaryState([0, 0, 0, 0]), BoundaryState([2.0, 0, 0, 0]), 6.0,
+                        inequalities=Inequalities(bounds={"phi": (-0.6, 0.6)}, obstacles=[field],
+                                                  footprint=Footprint.disc(0.1)), warm_start=False)
+    assert res.success, res.message
+    assert res.method == "interior point"
+    assert np.max(np.abs(res.q[:, 3])) <= 0.6 + 1e-8
+    s = np.linspace(0, 1, 16, endpoint=False)
+    pts = (res.q[:-1, None, :2] * (1 - s)[None, :, None] + res.q[1:, None, :2] * s[None, :, None]).reshape(-1, 2)
+    assert np.min(field.point_clearance(pts) - 0.1) >= -0.02  # within a cell of the exact distance
+    assert res.min_clearance >= 0 and "obstacle field 0 footprint 0" in res.active_constraints
