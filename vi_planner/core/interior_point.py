@@ -127,6 +127,7 @@ class InteriorPoint:
             mask = np.hstack([mask, np.repeat(on, self.extra.count, axis=1)])
         self.mask = mask
         self.maskf = mask.astype(float)
+        self.off = 1.0 - self.maskf
         self.h4 = ctx.h ** 4
         N = self.p.steps
         self._node_of = (np.arange(N - 1)[:, None] + np.arange(3)[None, :])  # stage s: nodes s, s+1, s+2
@@ -162,12 +163,12 @@ class InteriorPoint:
         constraints, primal infeasibility |g + s|, max row violation, complementarity
         error |s z - mu| and max s z, both in planner units)."""
         ctx = self.ctx
-        ev_l = {"g": ev["g"] + np.einsum("sri,sr->si", J, z), "c": ev["c"]}
+        ev_l = {"g": ev["g"] + _JTv(J, z), "c": ev["c"]}
         F = ctx.residual(ev_l)
         stat, cres = ctx.measures(ev_l, F, ctx.objective_gradient(ev))
         m = self.mask
-        rp = amax((g + s)[m])
-        viol = max(float(np.max(g[m], initial=0.0)), 0.0)
+        rp = amax(g + s)  # (0 on the rows not imposed: g = -1, s = 1 there)
+        viol = max(float(np.max(g, initial=0.0)), 0.0)
         sz = (s * z)[m] / self.h4
         return F, stat, cres, rp, viol, amax(sz - mu), amax(sz)
 
@@ -181,7 +182,7 @@ class InteriorPoint:
         J = self.ctx_ev_J
         jmax = amax(J)
         rho = 1e4 * max(scale, 1e-300) / max(jmax * jmax, 1e-300)
-        HA = H + rho * np.einsum("sra,srb->sab", J, J) if L.m else H
+        HA = H + rho * np.matmul(J.transpose(0, 2, 1), J) if L.m else H
         base = np.bincount(L.reduced_band_position, weights=HA.take(L.reduced_hessian_entries),
                            minlength=(L.reduced_bandwidth + 1) * L.n_free_q)
         base = base.reshape(L.reduced_bandwidth + 1, L.n_free_q)
@@ -207,15 +208,15 @@ class InteriorPoint:
             c_soc = c_soc + evt["c"]
             r_soc = np.where(m, r_soc + gt + st, 0.0)
             w = np.where(m, (mu_s + z * r_soc) / s, 0.0)
-            rhs = -ctx.residual({"g": ev["g"] + np.einsum("sri,sr->si", J, w), "c": c_soc})
+            rhs = -ctx.residual({"g": ev["g"] + _JTv(J, w), "c": c_soc})
             d = ctx.back_solve(lu, rhs)
             if d is None:
                 return False, point
             dq, dnu = ctx.split(d)
-            ds = np.where(m, -r_soc - np.einsum("sri,si->sr", J, self.stage_steps(dq)), 0.0)
+            ds = np.where(m, -r_soc - _Jv(J, self.stage_steps(dq)), 0.0)
             dz = np.where(m, (mu_s - s * z - z * ds) / s, 0.0)
-            a = _max_step(s, ds, m)
-            ok, theta_new, point = trial(a, dq, dnu, ds, dz, _max_step(z, dz, m))
+            a = _max_step(s, ds, self.off)
+            ok, theta_new, point = trial(a, dq, dnu, ds, dz, _max_step(z, dz, self.off))
             if ok:
                 return True, point
             if not theta_new <= SOC_KAPPA * theta:
@@ -277,8 +278,8 @@ class InteriorPoint:
             mu_s = mu * h4
             ratio = np.where(m, z / s, 0.0)
             w = np.where(m, z + (mu_s + z * g) / s, 0.0)
-            H = ev["H"] + Hg + np.einsum("sri,sr,srj->sij", J, ratio, J)
-            ev_step = {"H": H, "J": ev["J"], "g": ev["g"] + np.einsum("sri,sr->si", J, w), "c": ev["c"]}
+            H = ev["H"] + Hg + np.matmul(J.transpose(0, 2, 1) * ratio[:, None, :], J)
+            ev_step = {"H": H, "J": ev["J"], "g": ev["g"] + _JTv(J, w), "c": ev["c"]}
             Fs = ctx.residual(ev_step)
             self.ctx_ev_J = ev["J"]
             delta = self.convexified(H, np.abs(ev["H"] + Hg).max(), delta)
@@ -296,19 +297,19 @@ class InteriorPoint:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the KKT matrix is singular")
             dq, dnu = ctx.split(d)
-            dg = np.einsum("sri,si->sr", J, self.stage_steps(dq))
+            dg = _Jv(J, self.stage_steps(dq))
             ds = np.where(m, -(g + s) - dg, 0.0)
             dz = np.where(m, (mu_s - s * z - z * ds) / s, 0.0)
-            a_s = _max_step(s, ds, m)
-            a_z = _max_step(z, dz, m)
+            a_s = _max_step(s, ds, self.off)
+            a_z = _max_step(z, dz, self.off)
             # Merit: barrier objective plus pi (|c|_1 + |g + s|_1).
             c = ctx.constraints(ev)
-            pi = max(pi, 2.0 * amax(nu + dnu), 2.0 * amax((z + dz)[m]))
-            infeas = float(np.abs(c).sum()) + float(np.abs((g + s)[m]).sum())
-            f0 = float(ev["obj"].sum()) - mu_s * float(np.log(s[m]).sum())
+            pi = max(pi, 2.0 * amax(nu + dnu), 2.0 * amax(z + dz))
+            infeas = float(np.abs(c).sum()) + float(np.abs(g + s).sum())
+            f0 = float(ev["obj"].sum()) - mu_s * float(np.log(s).sum())
             phi0 = f0 + pi * infeas
             G0 = ctx.objective_gradient(ev)
-            dphi = float(G0 @ dq) - mu_s * float((ds[m] / s[m]).sum()) - pi * infeas
+            dphi = float(G0 @ dq) - mu_s * float((ds / s).sum()) - pi * infeas
             E0 = _norm2(F, g + s, s * z - mu_s, m)
             dbar = dphi + pi * infeas  # the barrier objective's slope
             if theta_max is None:
@@ -329,9 +330,9 @@ class InteriorPoint:
                 theta = math.inf
                 ok = False
                 if math.isfinite(Et):
-                    theta = float(np.abs(ctx.constraints(evt)).sum()) + float(np.abs((gt + st)[m]).sum())
+                    theta = float(np.abs(ctx.constraints(evt)).sum()) + float(np.abs(gt + st).sum())
                     ok = Et <= (1 - 1e-4 * alpha) * E0
-                    bar = float(evt["obj"].sum()) - mu_s * float(np.log(st[m]).sum())
+                    bar = float(evt["obj"].sum()) - mu_s * float(np.log(st).sum())
                     if not ok:
                         ok = bar + pi * theta <= phi0 + 1e-4 * alpha * min(dphi, 0.0)
                     if not ok and theta <= theta_max and all(theta < ft or bar < fb for ft, fb in filt):
@@ -372,13 +373,23 @@ class InteriorPoint:
         return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
 
 
-def _max_step(v, dv, mask) -> float:
-    """Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v."""
-    neg = mask & (dv < 0)
-    if not neg.any():
-        return 1.0
-    return float(min(1.0, np.min(-TAU * v[neg] / dv[neg])))
+def _max_step(v, dv, off) -> float:
+    """Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v on the imposed rows (``off``:
+    1 on the others, where dv is 0 and v may be)."""
+    lo = float(np.min(dv / (v + off)))
+    return 1.0 if lo >= -TAU else -TAU / lo
 
 
 def _norm2(F, rp, rc, mask) -> float:
-    return float(F @ F) + float((rp[mask] ** 2).sum()) + float((rc[mask] ** 2).sum())
+    rc = rc[mask]
+    return float(F @ F) + float(np.vdot(rp, rp)) + float(rc @ rc)
+
+
+def _JTv(J, v):
+    """sum_r J[s, r, :] v[s, r] for every stage s."""
+    return np.matmul(v[:, None, :], J)[:, 0, :]
+
+
+def _Jv(J, d):
+    """J[s] @ d[s] for every stage s."""
+    return np.matmul(J, d[:, :, None])[:, :, 0]
