@@ -14,8 +14,12 @@ factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)
 
 - Step length: the fraction-to-the-boundary rule (tau = 0.99) on s and z, then
   backtracking until the full residual or the barrier merit
-  f - mu sum log s + pi (|c|_1 + |g + s|_1) decreases.
+  f - mu sum log s + pi (|c|_1 + |g + s|_1) decreases, or a filter (Waechter and
+  Biegler, one per barrier problem) takes the point.  A rejected first trial whose
+  infeasibility grew gets second-order corrections (the same LU, the trial point's
+  residuals added).
 - The reduced Hessian is convexified as in :meth:`Solve.convexified_hessian`.
+- Cold start: multipliers within CENTRING of the central path mu / s.
 - Barrier: monotone (Fiacco-McCormick), mu <- max(mu_min, min(mu / 5, mu^1.5)) once the
   barrier problem is solved to 10 mu.  mu is in the planner's units of the multipliers
   (z / h^4, extremals of sum Lbar_d + lambda Phi_d + z g), so that the same mu means the
