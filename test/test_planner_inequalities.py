@@ -583,3 +583,15 @@ def test_a_bicycle_with_a_steering_bound_plans_in_a_map():
     pts = (res.q[:-1, None, :2] * (1 - s)[None, :, None] + res.q[1:, None, :2] * s[None, :, None]).reshape(-1, 2)
     assert np.min(field.point_clearance(pts) - 0.1) >= -0.02  # within a cell of the exact distance
     assert res.min_clearance >= 0 and "obstacle field 0 footprint 0" in res.active_constraints
+
+
+def test_the_interior_points_budget_is_named_when_it_runs_out(parking):
+    planner, free = parking
+    short = Planner(get_system("unicycle"), 100, PlannerOptions(method="newton", max_iterations=2),
+                    inequalities=BOUNDS_ONLY)
+    F = 0.7 * np.max(np.abs(free.u[:, 0]))
+    res = short.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-F, F)}),
+                      initial_guess=free)
+    assert not res.success and res.status == "max iterations"
+    assert res.stats["interior_point_iterations"] == 6
+    assert "within 6 interior-point iterations (3 x max_iterations)" in res.message
