@@ -1,0 +1,365 @@
+"""Plan in a map: seed search, horizon, initial guess, constrained solve, dense check.
+
+ROS-free.  :class:`PreparedMap` holds everything computed once per map (the distance
+field, the solver's smooth distance function, the seed searches per radius, a content
+digest); :class:`MapPlanner` holds a solver built for one prepared map and plans one
+request at a time:
+
+1. the footprint at the start and at the goal is checked against the exact clearances
+   (refused naming ``start`` or ``goal`` with its clearance);
+2. :class:`~vi_planner.maps.search.SeedSearch` finds a collision-free seed path for the
+   disc that encloses the footprint (``no path`` when there is none);
+3. the horizon: the given one, or, with ``horizon_mode="path"`` and none given, the seed
+   path's length over ``cruise_speed``.  A horizon shorter than the seed path's length over
+   the speed bound is refused with that shortest horizon;
+4. the initial guess: the seed path with a rest-to-rest time law, headings along it;
+5. the constrained solve (obstacles = the map's distance field, the footprint circles
+   inflated by ``clearance`` and a spline margin);
+6. the dense check: every footprint circle's centre path, resampled at 1 cm or finer
+   between the plan's nodes, keeps its radius from every obstacle cell, measured exactly
+   (:meth:`DistanceField.polyline_clearance`).  Only then is the plan reported solved.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from vi_planner.core import BoundaryState, InvalidRequest, Planner
+from vi_planner.core.inequalities import DistanceField as FieldObstacle
+from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
+
+from .distance import DistanceField
+from .errors import NoPath
+from .grid import OccupancyGrid
+from .search import SeedPath, SeedSearch
+
+HORIZON_MODES = ("fixed", "path")
+#: Status of a plan whose dense check found the footprint in collision.
+IN_COLLISION = "in collision"
+#: Solver margin on the spline distance, in cells: the cubic spline may over-state the
+#: clearance by up to about a quarter cell near convex corners (docs/maps.md).
+SPLINE_MARGIN_CELLS = 0.35
+#: Lattice corners deeper inside obstacles than this (m) are left out of the solver's
+#: distance function (the function is clamped to the rest): no iterate goes there, and
+#: the B-spline fit's cost grows with the number of corners.
+DEPTH_KEPT = 0.5
+#: Resampling step of the dense check (m).
+CHECK_STEP = 0.01
+
+
+@dataclass(frozen=True)
+class MapSettings:
+    """The per-request settings of planning in a map (node parameters).
+
+    ``footprint``: circles (x_b, y_b, r) in the body frame; ``clearance``: the extra
+    distance (m) the solver keeps from obstacles (the collision check itself needs 0);
+    ``bounds``: name -> (lo, hi) as in :class:`Inequalities`; ``horizon_mode``: "fixed"
+    (the given horizon) or "path" (seed length / cruise_speed when none is given)."""
+
+    footprint: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.2),)
+    clearance: float = 0.05
+    bounds: Mapping[str, Sequence[float]] = field(default_factory=dict)
+    horizon_mode: str = "fixed"
+    cruise_speed: float = 0.5
+
+    def __post_init__(self):
+        circles = tuple(tuple(float(v) for v in c) for c in self.footprint)
+        if not circles or any(len(c) != 3 or not all(math.isfinite(v) for v in c) or c[2] < 0 for c in circles):
+            raise InvalidRequest("footprint", f"must be circles (x, y, r) with finite numbers and r >= 0, got {self.footprint!r}")
+        object.__setattr__(self, "footprint", circles)
+        if not (math.isfinite(self.clearance) and self.clearance >= 0):
+            raise InvalidRequest("clearance", f"must be a finite number >= 0, got {self.clearance!r}")
+        if self.horizon_mode not in HORIZON_MODES:
+            raise InvalidRequest("horizon_mode", f"must be one of {', '.join(HORIZON_MODES)}, got {self.horizon_mode!r}")
+        if not (math.isfinite(self.cruise_speed) and self.cruise_speed > 0):
+            raise InvalidRequest("cruise_speed", f"must be a finite number > 0, got {self.cruise_speed!r}")
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Body-frame centre of the disc that encloses the footprint (its circles' mean centre)."""
+        return np.mean(np.array(self.footprint)[:, :2], axis=0)
+
+    @property
+    def enclosing_radius(self) -> float:
+        c = np.array(self.footprint)
+        return float(np.max(np.hypot(c[:, 0] - self.centre[0], c[:, 1] - self.centre[1]) + c[:, 2]))
+
+
+def grid_digest(grid: OccupancyGrid) -> str:
+    """SHA-256 (hex, first 128 bits) of a grid's content: cells, size, resolution, origin, frame."""
+    h = hashlib.sha256()
+    h.update(f"{grid.width}x{grid.height}|{grid.resolution!r}|{tuple(map(float, grid.origin))!r}|{grid.frame_id}|".encode())
+    h.update(np.ascontiguousarray(grid.data, dtype=np.int8).tobytes())
+    return h.hexdigest()[:32]
+
+
+class PreparedMap:
+    """One map, ready to plan in: built once per map message, off the request path."""
+
+    def __init__(self, grid: OccupancyGrid, *, unknown_is_obstacle: bool = True,
+                 occupied_threshold: int = 65, stamp_ns: int = 0, source: str = ""):
+        t0 = time.perf_counter()
+        self.grid = grid
+        self.stamp_ns = int(stamp_ns)
+        self.source = source
+        self.unknown_is_obstacle = bool(unknown_is_obstacle)
+        self.digest = grid_digest(grid)
+        self.field = DistanceField.build(grid, unknown_is_obstacle=unknown_is_obstacle,
+                                         occupied_threshold=occupied_threshold)
+        self._searches: dict[float, SeedSearch] = {}
+        self._sdf = None
+        self.timings = {"field": time.perf_counter() - t0}
+
+    @property
+    def size(self) -> str:
+        g = self.grid
+        return f"{g.width}x{g.height}@{g.resolution:g}"
+
+    def search(self, radius: float) -> SeedSearch:
+        key = round(float(radius), 9)
+        if key not in self._searches:
+            t0 = time.perf_counter()
+            self._searches[key] = SeedSearch(self.field, key)
+            self.timings[f"search_{key:g}"] = time.perf_counter() - t0
+        return self._searches[key]
+
+    def sdf(self):
+        """The solver's distance d(x, y): a CasADi B-spline interpolant of the exact corner
+        values (callable on SX, so the solver's graph expands), clamped to the corners kept
+        (those less than DEPTH_KEPT inside an obstacle, plus a rim)."""
+        if self._sdf is None:
+            import casadi as ca
+
+            t0 = time.perf_counter()
+            values = self.field.values
+            keep = values > -DEPTH_KEPT
+            rows, cols = np.flatnonzero(keep.any(axis=1)), np.flatnonzero(keep.any(axis=0))
+            if len(rows) == 0:  # no free space at all
+                rows = cols = np.arange(2)
+            pad = 3
+            r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad, values.shape[0] - 1)
+            c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad, values.shape[1] - 1)
+            r1, c1 = max(r1, r0 + 3), max(c1, c0 + 3)
+            sub = values[r0:r1 + 1, c0:c1 + 1]
+            x0, y0 = self.field.lattice_origin
+            res = self.field.resolution
+            gx = x0 + np.arange(c0, c1 + 1) * res
+            gy = y0 + np.arange(r0, r1 + 1) * res
+            interp = ca.interpolant("sdf_grid", "bspline", [gx.tolist(), gy.tolist()],
+                                    np.ascontiguousarray(sub).ravel(order="C").tolist())
+            x, y = ca.SX.sym("x"), ca.SX.sym("y")
+            xy = ca.vertcat(ca.fmin(ca.fmax(x, gx[0]), gx[-1]), ca.fmin(ca.fmax(y, gy[0]), gy[-1]))
+            self._sdf = ca.Function("sdf", [x, y], [interp(xy)], ["x", "y"], ["sdf"])
+            self.timings["sdf"] = time.perf_counter() - t0
+            self.timings["sdf_corners"] = int(sub.size)
+        return self._sdf
+
+
+@dataclass
+class MapPlan:
+    """The outcome of one plan in a map."""
+
+    success: bool
+    status: str
+    message: str
+    result: Any = None             # the solver's PlanResult (None when refused before the solve)
+    seed: SeedPath | None = None
+    horizon: float = math.nan
+    horizon_source: str = ""
+    min_clearance: float = math.nan   # the dense check's smallest gap (m) between footprint and obstacles
+    timings: dict = field(default_factory=dict)
+    goal: BoundaryState | None = None  # the goal as planned (heading unwrapped)
+
+
+def _uses_planner_inequalities() -> bool:
+    """True when the core Planner takes inequalities itself (its own constrained solver)."""
+    return "inequalities" in inspect.signature(Planner.__init__).parameters
+
+
+class MapPlanner:
+    """A constrained solver built for one prepared map (build once per map and
+    configuration, plan many).  ``planner`` gives the system, steps and options."""
+
+    def __init__(self, planner: Planner, prepared: PreparedMap):
+        self.planner = planner
+        self.system = planner.system
+        self.prepared = prepared
+        if not {"x", "y"} <= set(self.system.pose_coordinates):
+            raise InvalidRequest("system", f"{self.system.name} has no planar pose (x, y): it cannot plan in a map")
+        t0 = time.perf_counter()
+        sdf = prepared.sdf()
+        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4,
+                                             distance_field=sdf)
+        self._obstacle = FieldObstacle(sdf)
+        if _uses_planner_inequalities():
+            self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
+            self._native = True
+        else:
+            from vi_planner.core.constrained_ipopt import ConstrainedIPOPT
+
+            self._solver = ConstrainedIPOPT(planner, self.structure, max_iterations=planner.options.max_iterations,
+                                            constraint_form="midpoint")
+            self._native = False
+        self.build_time = time.perf_counter() - t0 + prepared.timings.get("sdf", 0.0)
+
+    # ------------------------------------------------------------------ helpers
+    def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
+        pc = self.system.pose_coordinates
+        q = np.atleast_2d(q)
+        x, y = q[:, pc["x"]], q[:, pc["y"]]
+        yaw = q[:, pc["yaw"]] if "yaw" in pc else np.zeros(len(q))
+        c, s = np.cos(yaw), np.sin(yaw)
+        return [np.column_stack([x + c * bx - s * by, y + s * bx + c * by]) for bx, by, _ in footprint]
+
+    def check_pose(self, q, settings: MapSettings, name: str) -> None:
+        """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
+        clearance the solver keeps (in collision when the clearance is negative)."""
+        field_ = self.prepared.field
+        margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
+        worst = math.inf
+        for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(np.asarray(q, float), settings.footprint)):
+            exact = float(field_.point_clearance(centre)[0]) - r
+            spline = float(field_.evaluate(centre)[0]) - r
+            worst = min(worst, exact, spline)
+        if worst < margin:
+            what = "is in collision" if worst < 0 else "is too close to an obstacle"
+            x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
+            raise InvalidRequest(
+                name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m, the planner needs "
+                f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
+
+    def dense_clearance(self, q: np.ndarray, footprint) -> float:
+        """Smallest exact gap (m) between the footprint and the obstacles along the path
+        through the nodes q (linear in q between them), resampled at CHECK_STEP or finer.
+        The centre path of an offset circle between samples is an arc; its distance from
+        the chord (the sagitta, |b| dyaw^2 / 8) is subtracted."""
+        q = np.asarray(q, float)
+        pc = self.system.pose_coordinates
+        dq = np.diff(q, axis=0)
+        reach = max((math.hypot(bx, by) for bx, by, _ in footprint), default=0.0)
+        step = np.hypot(dq[:, pc["x"]], dq[:, pc["y"]])
+        dyaw = np.abs(dq[:, pc["yaw"]]) if "yaw" in pc else np.zeros(len(dq))
+        sub = np.maximum(1, np.ceil((step + reach * dyaw) / CHECK_STEP)).astype(int)
+        tt = np.concatenate([k + np.arange(n) / n for k, n in enumerate(sub)] + [[len(dq)]])
+        k = np.minimum(tt.astype(int), len(dq) - 1)
+        dense = q[k] + (tt - k)[:, None] * dq[k]
+        sagitta = reach * float(np.max(dyaw / sub, initial=0.0)) ** 2 / 8
+        gaps = [self.prepared.field.polyline_clearance(c) - r
+                for (bx, by, r), c in zip(footprint, self._circle_centres(dense, footprint))]
+        return float(min(gaps)) - sagitta
+
+    def shortest_horizon(self, seed: SeedPath, bounds: Mapping[str, Sequence[float]]) -> float:
+        """The seed path's length over the speed bound (0 without one)."""
+        if "speed" not in bounds:
+            return 0.0
+        lo, hi = (math.inf if v is None else abs(float(v)) for v in bounds["speed"])
+        vmax = max(lo, hi)
+        return seed.length / vmax if math.isfinite(vmax) and vmax > 0 else 0.0
+
+    def initial_guess(self, seed: SeedPath, q0: np.ndarray, qT: np.ndarray, settings: MapSettings) -> np.ndarray:
+        """(N+1, n) nodes uniform in time: the seed path (of the footprint's centre, moved
+        back to the reference point) with the rest-to-rest law s = L (3 tau^2 - 2 tau^3),
+        headings along the path, blended into the boundary headings over the first and
+        last fifth; other coordinates interpolated linearly."""
+        N, s = self.planner.steps, self.system
+        pc = s.pose_coordinates
+        tau = np.linspace(0.0, 1.0, N + 1)
+        pts = seed.points
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        arc = cum[-1] * (3 * tau**2 - 2 * tau**3)
+        xy = np.column_stack([np.interp(arc, cum, pts[:, 0]), np.interp(arc, cum, pts[:, 1])])
+        Q = q0[None, :] + tau[:, None] * (qT - q0)[None, :]
+        if "yaw" in pc and len(seg) and cum[-1] > 0:
+            i = pc["yaw"]
+            heading = np.unwrap(np.arctan2(*np.diff(pts, axis=0).T[::-1]))
+            idx = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(seg) - 1)
+            yaw = heading[idx]
+            yaw0 = yaw[0] + (q0[i] - yaw[0] + math.pi) % (2 * math.pi) - math.pi
+            yaw += np.interp(tau, [0.0, 0.2], [yaw0 - yaw[0], 0.0]) * (tau <= 0.2)
+            yaw += np.interp(tau, [0.8, 1.0], [0.0, qT[i] - yaw[-1]]) * (tau >= 0.8)
+            yaw[0], yaw[-1] = q0[i], qT[i]
+            Q[:, i] = yaw
+            c = settings.centre
+            cos, sin = np.cos(yaw), np.sin(yaw)
+            xy = xy - np.column_stack([cos * c[0] - sin * c[1], sin * c[0] + cos * c[1]])
+        Q[:, pc["x"]], Q[:, pc["y"]] = xy[:, 0], xy[:, 1]
+        Q[0], Q[-1] = q0, qT
+        return Q
+
+    # ------------------------------------------------------------------ plan
+    def plan(self, start: BoundaryState, goal: BoundaryState, horizon: float | None,
+             settings: MapSettings, previous: Any = None) -> MapPlan:
+        """Plan from start to goal in this map.  ``horizon`` None: from the seed path
+        (horizon_mode "path"); ``previous``: a PlanResult to start the solve from (a warm
+        re-plan) instead of the seed.  Raises InvalidRequest for refused input; returns a
+        failed MapPlan for ``no path``, solver failures and plans that fail the check."""
+        t0 = time.perf_counter()
+        s = self.system
+        pc = s.pose_coordinates
+        q0 = np.asarray(start.q, float)
+        qT = np.asarray(goal.q, float)
+        if "yaw" in pc:  # the goal heading nearest to the start's, as the planner takes it
+            i = pc["yaw"]
+            qT = qT.copy()
+            qT[i] = q0[i] + (qT[i] - q0[i] + math.pi) % (2 * math.pi) - math.pi
+        goal = replace(goal, q=qT.tolist())
+        self.check_pose(q0, settings, "start")
+        self.check_pose(qT, settings, "goal")
+        radius = settings.enclosing_radius + settings.clearance
+
+        def centre(q):
+            c = settings.centre
+            yaw = q[pc["yaw"]] if "yaw" in pc else 0.0
+            return (float(q[pc["x"]] + math.cos(yaw) * c[0] - math.sin(yaw) * c[1]),
+                    float(q[pc["y"]] + math.sin(yaw) * c[0] + math.cos(yaw) * c[1]))
+
+        t_search = time.perf_counter()
+        try:
+            seed = self.prepared.search(radius).find(centre(q0), centre(qT))
+        except NoPath as exc:
+            return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
+                           timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
+        t_search = time.perf_counter() - t_search
+        shortest = self.shortest_horizon(seed, settings.bounds)
+        if horizon is None:
+            if settings.horizon_mode == "path":
+                T, source = max(seed.length / settings.cruise_speed, 1.5 * shortest, 0.5), "path"
+            else:
+                raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
+        else:
+            T, source = float(horizon), "given"
+        if T < shortest:
+            raise InvalidRequest(
+                "horizon", f"{T:.3g} s is too short for the speed bound: the collision-free path is "
+                f"{seed.length:.3f} m long, so the shortest feasible horizon is {shortest:.3f} s; give a "
+                "longer horizon (stamps or the horizon parameter), horizon_mode 'path', or a wider bounds.speed")
+        ineq = Inequalities(
+            bounds=dict(settings.bounds), obstacles=[self._obstacle],
+            footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.prepared.field.resolution)
+                                      for bx, by, r in settings.footprint)),
+        )
+        initial = previous if previous is not None else self.initial_guess(seed, q0, qT, settings)
+        t_solve = time.perf_counter()
+        if self._native:
+            result = self._solver.solve(start, goal, T, inequalities=ineq, initial_guess=initial)
+        else:
+            result = self._solver.solve(start, goal, T, ineq, initial=initial)
+        t_solve = time.perf_counter() - t_solve
+        t_check = time.perf_counter()
+        gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
+        t_check = time.perf_counter() - t_check
+        timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
+        plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
+                       horizon_source=source, min_clearance=gap, timings=timings, goal=goal)
+        if result.success and not gap >= 0.0:
+            plan.success, plan.status = False, IN_COLLISION
+            plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "
+                            f"{-gap:.4f} m into an obstacle (dense exact check); it is not reported as solved")
+        return plan
