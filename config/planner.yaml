@@ -47,5 +47,55 @@
     odom_topic: "odom"
     # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]
     odom_max_age: 1.0
+    # nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server and Nav2 costmaps publish); '' for none. A map in a frame other than frame_id is refused (read-only)
+    map_topic: "map"
+    # map_server YAML file loaded at start-up ('' for none); a map on map_topic replaces it (read-only)
+    map_yaml: ""
+    # a request before any map has arrived (map_topic set, no map_yaml): 'plan_free' plans without obstacles and says so in the status message, 'refuse' refuses it with the reason; one of plan_free, refuse
+    before_map: "plan_free"
+    # unknown map cells (-1, and the map's outside) are obstacles (read-only)
+    unknown_is_obstacle: true
+    # cells with occupancy >= this are obstacles (map_server's 0.65); for a Nav2 costmap topic (costs scaled to 0..100) the lethal-cost threshold: 100 lethal, 99 inscribed; in [1, 100] (read-only)
+    occupied_threshold: 65
+    # the robot in the map: [r] (a disc of radius r [m] around the pose) or circles [x1, y1, r1, x2, y2, r2, ...] in the body frame (x forward; the bicycle's pose is its rear axle), at most 4 circles; 1 or 3k numbers, r >= 0, k <= 4
+    footprint: [0.2]
+    # extra distance [m] the plan keeps from obstacles beyond the footprint (the seed search and the solver); a start or goal closer than this is refused; in [0, 10]
+    clearance: 0.05
+    # in a map, when the stamps give no horizon: 'path' takes T = seed path length / cruise_speed, 'fixed' the horizon parameter; one of fixed, path
+    horizon_mode: "path"
+    # mean speed [m/s] of horizon_mode 'path' (rest to rest, the peak is about 1.5 times it: keep it below 2/3 of a speed bound); in [0.001, 100]
+    cruise_speed: 0.3
+    # bound [lo, hi] on x while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.x: [-.inf, .inf]
+    # bound [lo, hi] on y while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.y: [-.inf, .inf]
+    # bound [lo, hi] on theta while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.theta: [-.inf, .inf]
+    # bound [lo, hi] on phi while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.phi: [-.inf, .inf]
+    # bound [lo, hi] on drive_force while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.drive_force: [-.inf, .inf]
+    # bound [lo, hi] on steering_torque while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.steering_torque: [-.inf, .inf]
+    # bound [lo, hi] on speed while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.speed: [-.inf, .inf]
+    # bound [lo, hi] on steering_rate while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.steering_rate: [-.inf, .inf]
+    # bound [lo, hi] on z while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.z: [-.inf, .inf]
+    # bound [lo, hi] on u1 while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.u1: [-.inf, .inf]
+    # bound [lo, hi] on u2 while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.u2: [-.inf, .inf]
+    # bound [lo, hi] on xdot while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.xdot: [-.inf, .inf]
+    # bound [lo, hi] on ydot while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.ydot: [-.inf, .inf]
+    # bound [lo, hi] on force while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.force: [-.inf, .inf]
+    # bound [lo, hi] on torque while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.torque: [-.inf, .inf]
+    # bound [lo, hi] on yaw_rate while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    bounds.yaw_rate: [-.inf, .inf]
     # how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped further ahead is refused (clocks that disagree, or use_sim_time set on one side only); in [0, 60]
     odom_future_tolerance: 0.1

@@ -51,8 +51,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from vi_planner.ros import conversions
+from vi_planner.ros import maps as ros_maps
 from vi_planner.runlog import mcap_log
 from vi_planner.ros import pairing
 from vi_planner.ros import rclpy_compat
@@ -122,6 +124,12 @@ class PlannerNode(Node):
             self._system, self._planner = self._config.build()
         except InvalidRequest as exc:
             raise StartupError(f"cannot build the planner: {exc}") from None
+
+        try:  # the map file now; topic maps are prepared by a worker thread as they come
+            self._map = ros_maps.MapSource(self, self._values, lambda: self._planner)
+        except InvalidRequest as exc:
+            raise StartupError(f"map_yaml: {exc}") from None
+        self._footprints_pub = self.create_publisher(MarkerArray, "~/footprints", PLAN_HISTORY)
 
         self._run_id = uuid.uuid4().hex[:6]
         self._seq = 0
@@ -208,6 +216,8 @@ class PlannerNode(Node):
             spec = SPECS.get(p.name)
             if spec is not None and spec.type is float and p.type_ == Parameter.Type.INTEGER:
                 p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            elif spec is not None and spec.type is list and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
             out.append(p)
         return out
 
@@ -278,13 +288,11 @@ class PlannerNode(Node):
         with self._planner_lock:
             try:
                 system, planner = self._current_planner(values)
-                outcome = conversions.respond(
-                    planner, system, request.start, request.goal,
-                    frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
-                    odometry=odom, odometry_received_ns=odom_received_ns,
-                    odom_max_age=values["odom_max_age"], odom_topic=self._names["odom"],
-                    odom_future_tolerance=values["odom_future_tolerance"],
-                    warm_start=values["warm_start"],
+                outcome = ros_maps.respond(
+                    self._map.current(), planner, system, request.start, request.goal, values=values,
+                    now_ns=now_ns, odometry=odom, odometry_received_ns=odom_received_ns,
+                    odom_topic=self._names["odom"], warm_start=values["warm_start"],
+                    map_topic=self._map.topic, map_error=self._map.error,
                 )
             except Exception as exc:  # a bug must cost one request, not the node
                 self.get_logger().error(traceback.format_exc())
@@ -359,6 +367,8 @@ class PlannerNode(Node):
                                   ("controls", self._controls_pub, outcome.controls),
                                   ("status", self._status_pub, status)):
                 pub.publish(encoded[key] if self._publish_raw and encoded[key] is not None else msg)
+            if getattr(outcome, "map_msg", None) is not None:
+                self._footprints_pub.publish(ros_maps.footprint_markers(self._system, outcome.path, values))
             # Two call sites: an rclpy logger call site must keep one severity.
             if outcome.ok and not outcome.values["log_error"]:
                 self.get_logger().info(line)
@@ -378,6 +388,7 @@ class PlannerNode(Node):
             "now_ns": str(now_ns),
             "odometry_received_ns": "" if odom_received_ns is None else str(odom_received_ns),
             "odom_topic": names["odom"],
+            "map_topic": self._map.topic,
             "service": names["service"],
             "solver_method": str(getattr(outcome.result, "method", "")),
             "solver_stats": json.dumps(getattr(outcome.result, "stats", {}) or {}, default=str),
@@ -388,6 +399,8 @@ class PlannerNode(Node):
         writer.write(f"{names['node']}/request/goal", request.goal, received_ns)
         if odom is not None:
             writer.write(names["odom"], odom, received_ns)
+        if getattr(outcome, "map_msg", None) is not None:  # the map it planned in, for replay
+            writer.write(f"{names['node']}/{ros_maps.LOG_TOPIC}", outcome.map_msg, received_ns)
         writer.write(names["path"], outcome.path, done_ns, data=encoded["path"])
         writer.write(names["controls"], outcome.controls, done_ns, data=encoded["controls"])
         writer.write(names["status"], status, done_ns, data=encoded["status"])

@@ -23,6 +23,7 @@ from vi_planner.ros.conversions import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
 from vi_planner.core.options import METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
+from vi_planner.ros import map_params
 
 NODE_NAME = "vi_planner"
 
@@ -38,7 +39,7 @@ class ParameterError(ValueError):
 @dataclass(frozen=True)
 class ParamSpec:
     name: str
-    type: type  # str, float, int or bool
+    type: type  # str, float, int, bool, or list (a double array)
     default: Any
     description: str
     min: float | None = None
@@ -47,6 +48,8 @@ class ParamSpec:
     read_only: bool = False
     #: Free-text rule shown to users (ParameterDescriptor.additional_constraints).
     constraints: str = ""
+    #: For double arrays (type list): whether +-inf entries are accepted.
+    allow_infinite: bool = False
 
     def rule(self) -> str:
         if self.choices is not None:
@@ -177,6 +180,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "oldest odometry accepted as a start state [s] (age = now - header.stamp)",
         min=0.0, max=3600.0,
     ),
+    *map_params.specs(ParamSpec),
     ParamSpec(
         "odom_future_tolerance", float, ODOM_FUTURE_TOLERANCE,
         "how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped "
@@ -187,7 +191,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 DEFAULTS: dict[str, Any] = {p.name: p.default for p in PARAMETERS}
-_TYPE_NAMES = {str: "a string", float: "a number", int: "an integer", bool: "a boolean"}
+_TYPE_NAMES = {str: "a string", float: "a number", int: "an integer", bool: "a boolean",
+               list: "an array of numbers"}
 
 
 def check_value(spec: ParamSpec, value: Any) -> Any:
@@ -198,6 +203,13 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
     """
     if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
+    if spec.type is list and not isinstance(value, (str, bytes)) and hasattr(value, "__iter__"):
+        value = list(value)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ParameterError(spec.name, f"must be {_TYPE_NAMES[list]}, got {list(value)!r}")
+        value = [float(v) for v in value]
+        if any(math.isnan(v) or (math.isinf(v) and not spec.allow_infinite) for v in value):
+            raise ParameterError(spec.name, f"entries must be {'numbers, not NaN' if spec.allow_infinite else 'finite'}, got {value!r}")
     if spec.type is int and isinstance(value, bool) or not isinstance(value, spec.type):
         raise ParameterError(
             spec.name,
@@ -228,6 +240,7 @@ def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(DEFAULTS)
     for name, value in values.items():
         out[name] = check_value(SPECS[name], value)
+    map_params.check(out, ParameterError)
     if out["steps"] > out["max_steps"]:
         raise ParameterError(
             "steps", f"{out['steps']} exceeds max_steps={out['max_steps']}; raise max_steps or lower steps"
@@ -303,6 +316,7 @@ def descriptor(spec: ParamSpec):
         float: ParameterType.PARAMETER_DOUBLE,
         int: ParameterType.PARAMETER_INTEGER,
         bool: ParameterType.PARAMETER_BOOL,
+        list: ParameterType.PARAMETER_DOUBLE_ARRAY,
     }
     d = ParameterDescriptor(
         name=spec.name,
@@ -322,10 +336,10 @@ def descriptor(spec: ParamSpec):
 
 def markdown_table(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
     """The parameter table of docs/parameters.md (``vi-planner params --markdown``)."""
-    ros_types = {str: "string", float: "double", int: "integer", bool: "bool"}
+    ros_types = {str: "string", float: "double", int: "integer", bool: "bool", list: "double array"}
     rows = ["| name | type | default | range | read-only | description |", "|---|---|---|---|---|---|"]
     for s in specs:
-        default = json.dumps(s.default)  # YAML spelling: true, "map", 2.0
+        default = map_params.flow(s.default) if s.type is list else json.dumps(s.default)  # YAML spelling: true, "map", 2.0
         rows.append(
             f"| `{s.name}` | {ros_types[s.type]} | `{default}` | {s.rule() or '-'} | "
             f"{'yes' if s.read_only else 'no'} | {s.description} |"
@@ -351,6 +365,9 @@ def config_yaml(specs: Iterable[ParamSpec] = PARAMETERS) -> str:
     for s in specs:
         rule = s.rule()
         comment = s.description + (f"; {rule}" if rule else "") + (" (read-only)" if s.read_only else "")
-        value = json.dumps(s.default) if s.type in (str, bool) else yaml.safe_dump(s.default).split("\n")[0]
+        if s.type is list:
+            value = yaml.safe_dump(s.default, default_flow_style=True).split("\n")[0]
+        else:
+            value = json.dumps(s.default) if s.type in (str, bool) else yaml.safe_dump(s.default).split("\n")[0]
         lines += [f"    # {comment}", f"    {s.name}: {value}"]
     return "\n".join(lines) + "\n"

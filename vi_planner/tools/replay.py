@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from vi_planner.ros import conversions as cv
+from vi_planner.ros import maps as ros_maps
 from vi_planner.runlog import mcap_log
 from vi_planner.tools.arguments import ArgumentParser, positive_float
 from vi_planner.core.errors import PlanningError
@@ -121,15 +122,20 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
         system, planner = PlannerConfig.from_values(values).build()
     except (PlanningError, ValueError) as exc:
         raise ReplayError(f"{path}: the logged configuration does not build a planner: {exc}") from None
-    outcome = cv.respond(
-        planner, system, start, goal,
-        frame_id=values["frame_id"], horizon=values["horizon"],
-        now_ns=now_ns or 0,
-        odometry=odometry,
-        odometry_received_ns=odometry_received_ns,
-        odom_max_age=values["odom_max_age"], odom_topic=req.get("odom_topic", values["odom_topic"]),
-        odom_future_tolerance=values["odom_future_tolerance"],
-        warm_start=False,
+    logged_map = _logged(log, f"/{ros_maps.LOG_TOPIC}", "nav_msgs/msg/OccupancyGrid", optional=True)
+    current = None
+    if logged_map is not None:  # planned in this map: prepare it as the node did
+        try:
+            current = ros_maps.CurrentMap(ros_maps.prepare(logged_map, values, "run log"), logged_map, {})
+        except (ros_maps.MapRefused, PlanningError, ValueError) as exc:
+            raise ReplayError(f"{path}: the logged map cannot be used: {exc}") from None
+    # The map source as the node had it (logs from before maps have no map_topic: none).
+    values = {**values, "map_topic": req.get("map_topic", "")}
+    outcome = ros_maps.respond(
+        current, planner, system, start, goal, values=values, now_ns=now_ns or 0,
+        odometry=odometry, odometry_received_ns=odometry_received_ns,
+        odom_topic=req.get("odom_topic", values["odom_topic"]), warm_start=False,
+        map_topic=req.get("map_topic", ""), map_error=_map_error(logged_status),
     )
 
     lines = [
@@ -175,6 +181,12 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     else:
         lines.append(f"  agree within tolerance {tolerance:g}")
     return not problems, lines
+
+
+def _map_error(status) -> str:
+    """The refusal of the node's latest map message, as its status recorded it ("" if none)."""
+    text = cv.status_values(status).get("map", "")
+    return text[len("none ("):-1] if text.startswith("none (") else ""
 
 
 def without_seconds(message: str) -> str:

@@ -1,0 +1,347 @@
+"""The node's map: where it comes from, and one request planned in it.
+
+- :func:`grid_from_message`: a ``nav_msgs/OccupancyGrid`` (from the topic or a run log)
+  as a :class:`vi_planner.maps.OccupancyGrid`; a map in a frame other than ``frame_id``
+  is refused with the reason.
+- :func:`message_from_grid`: the other way (a map file, logged as the message).
+- :class:`MapSource` (node side): loads ``map_yaml`` at start-up and subscribes to
+  ``map_topic`` (reliable, transient-local, as map_server publishes).  Each map message is
+  prepared (distance field, solver distance function, solver) by a worker thread, off the
+  request path, and swapped in between requests: a request takes the current map when it
+  starts and keeps it to the end, so a new map never stalls it.
+- :func:`respond_in_map`: one GetPlan request in a map, with the node's request rules
+  (:func:`vi_planner.ros.conversions.plan_request`), used by the node and by
+  ``vi-planner replay``.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from vi_planner.core import InvalidRequest
+from vi_planner.core.result import INVALID_REQUEST
+from vi_planner.maps import MapError, OccupancyGrid, load_map
+from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+from vi_planner.ros import conversions, map_params
+
+#: Status key/values of a request planned in a map ("" when not applicable).
+MAP_STATUS_KEYS = (
+    "map", "map_stamp_ns", "map_size", "map_digest", "min_clearance", "inequality_residual",
+    "seed_length", "search_time",
+)
+#: Topic (under the node's name) of the map in a run log.
+LOG_TOPIC = "map"
+
+
+class MapRefused(ValueError):
+    """A map message the node does not use; ``str()`` is the reason."""
+
+
+def grid_from_message(msg: Any, frame_id: str) -> OccupancyGrid:
+    """nav_msgs/OccupancyGrid (rclpy or decoded from a log) -> OccupancyGrid, or MapRefused."""
+    frame = str(msg.header.frame_id)
+    if frame.lstrip("/") != frame_id.lstrip("/"):
+        raise MapRefused(f"map in frame {frame[:64]!r} refused: the node plans in frame_id {frame_id!r} and "
+                         "does no TF lookup; publish the map in that frame or set frame_id")
+    info = msg.info
+    o = info.origin
+    try:
+        return OccupancyGrid.from_msg_fields(
+            np.asarray(msg.data, dtype=np.int8), int(info.width), int(info.height), float(info.resolution),
+            (o.position.x, o.position.y, o.position.z),
+            (o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w), frame,
+        )
+    except MapError as exc:
+        raise MapRefused(f"map refused: {exc}") from None
+
+
+def message_from_grid(grid: OccupancyGrid, stamp_ns: int = 0):
+    """OccupancyGrid -> nav_msgs/OccupancyGrid (for a map file: logged like a topic's map)."""
+    from nav_msgs.msg import OccupancyGrid as GridMsg
+
+    msg = GridMsg()
+    msg.header.frame_id = grid.frame_id
+    msg.header.stamp = conversions.ns_to_stamp(stamp_ns)
+    msg.info.resolution = float(grid.resolution)
+    msg.info.width, msg.info.height = int(grid.width), int(grid.height)
+    msg.info.origin.position.x, msg.info.origin.position.y = (float(v) for v in grid.origin[:2])
+    msg.info.origin.orientation.w = 1.0
+    msg.data = np.asarray(grid.data, np.int8).ravel().tolist()
+    return msg
+
+
+def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
+    return MapSettings(
+        footprint=map_params.footprint_circles(values), clearance=float(values["clearance"]),
+        bounds=map_params.bounds(values), horizon_mode=str(values["horizon_mode"]),
+        cruise_speed=float(values["cruise_speed"]),
+    )
+
+
+def prepare(msg: Any, values: Mapping[str, Any], source: str) -> PreparedMap:
+    grid = grid_from_message(msg, values["frame_id"])
+    return PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
+                       occupied_threshold=int(values["occupied_threshold"]),
+                       stamp_ns=conversions.stamp_to_ns(msg.header.stamp), source=source)
+
+
+@dataclass
+class CurrentMap:
+    """A prepared map with its message (logged with each request) and its solvers."""
+
+    prepared: PreparedMap
+    msg: Any
+    solvers: dict  # id(planner) -> MapPlanner
+    previous: Any = None  # the last solved (start q, goal q, PlanResult), for a warm start
+
+    def solver(self, planner) -> MapPlanner:
+        mp = self.solvers.get(id(planner))
+        if mp is None or mp.planner is not planner:
+            self.solvers.clear()  # solvers of an older planner are not needed again
+            self.previous = None
+            mp = self.solvers[id(planner)] = MapPlanner(planner, self.prepared)
+        return mp
+
+
+class MapSource:
+    """The node's map (module docstring).  ``planner`` returns the node's current planner,
+    for which the worker builds the map's solver ahead of the first request."""
+
+    def __init__(self, node, values: Mapping[str, Any], planner: Callable[[], Any]):
+        from nav_msgs.msg import OccupancyGrid as GridMsg
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+
+        from vi_planner.ros.qos import LATCHED
+
+        self._node, self._values, self._planner = node, dict(values), planner
+        self._lock = threading.Lock()
+        self._current: CurrentMap | None = None
+        self.error = ""  # why the latest map message was refused ("" when none was)
+        self._pending = None
+        self._wake = threading.Condition()
+        self._closed = False
+        self.topic = ""
+        if values["map_yaml"]:
+            grid = load_map(values["map_yaml"], frame_id=values["frame_id"])  # MapError: StartupError upstream
+            msg = message_from_grid(grid)
+            self._install(msg, f"file {values['map_yaml']}")
+        self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
+        self._worker.start()
+        self._sub = None
+        if values["map_topic"]:
+            self._sub = node.create_subscription(GridMsg, values["map_topic"], self._on_map, LATCHED,
+                                                 callback_group=MutuallyExclusiveCallbackGroup())
+            self.topic = self._sub.topic_name
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self._values["map_topic"] or self._values["map_yaml"])
+
+    def current(self) -> CurrentMap | None:
+        with self._lock:
+            return self._current
+
+    def _on_map(self, msg) -> None:
+        with self._wake:  # only the newest waiting map matters
+            self._pending = msg
+            self._wake.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None and not self._closed:
+                    self._wake.wait()
+                if self._closed:
+                    return
+                msg, self._pending = self._pending, None
+            try:
+                self._install(msg, f"topic {self.topic}")
+            except Exception as exc:  # noqa: BLE001 - keep the old map, say why
+                self.error = str(exc)
+                self._node.get_logger().warning(f"map on {self.topic}: {exc}")
+
+    def _install(self, msg, source: str) -> None:
+        t0 = time.perf_counter()
+        prepared = prepare(msg, self._values, source)
+        current = CurrentMap(prepared, msg, {})
+        current.solver(self._planner())  # built here, not in the first request
+        with self._lock:
+            self._current = current
+        self.error = ""
+        self._node.get_logger().info(
+            f"map from {source}: {prepared.size}, digest {prepared.digest}, ready in "
+            f"{time.perf_counter() - t0:.2f} s")
+
+    def close(self) -> None:
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+
+
+def map_values(current: CurrentMap | None, source_error: str = "") -> dict[str, Any]:
+    values = {k: "" for k in MAP_STATUS_KEYS}
+    if current is None:
+        values["map"] = "none" + (f" ({source_error})" if source_error else "")
+        return values
+    p = current.prepared
+    values.update(map=f"{p.source} {p.digest}", map_stamp_ns=p.stamp_ns, map_size=p.size, map_digest=p.digest)
+    return values
+
+
+def _moved_little(previous, q0, qT) -> bool:
+    """The warm-start rule of the planner: start and goal each moved by less than half the
+    start-goal distance."""
+    if previous is None:
+        return False
+    p0, pT, _ = previous
+    d = max(float(np.linalg.norm(qT[:2] - q0[:2])), 1e-9)
+    return float(np.linalg.norm(p0[:2] - q0[:2])) < 0.5 * d and float(np.linalg.norm(pT[:2] - qT[:2])) < 0.5 * d
+
+
+def respond_in_map(
+    current: CurrentMap, planner: Any, system: Any, start: Any, goal: Any, *, values: Mapping[str, Any],
+    now_ns: int, odometry: Any = None, odometry_received_ns: int | None = None, odom_topic: str = "odom",
+    warm_start: bool = True,
+) -> conversions.Outcome:
+    """One GetPlan request planned in ``current`` (the node's rules, then
+    :meth:`MapPlanner.plan`).  Never raises for bad input (an InvalidRequest becomes a
+    refused outcome naming the field); the caller holds the planner's lock."""
+    frame_id = values["frame_id"]
+    out: dict[str, Any] = {k: "" for k in conversions.STATUS_KEYS}
+    out.update(system=system.name, steps=getattr(planner, "steps", ""))
+    out.update(map_values(current))
+    try:
+        t_start = conversions.check_stamp(start.header.stamp, "start.header.stamp")
+    except InvalidRequest:
+        t_start = 0
+    fallback_ns = t_start if t_start > 0 else int(now_ns)
+    request = None
+
+    def refused(status: str, message: str, field: str, start_ns: int, result=None):
+        out.update(status=status, field=field, plan_start_ns=start_ns)
+        return conversions.Outcome(
+            ok=False, status=status, message=message, values=out,
+            path=conversions.empty_path(frame_id, start_ns),
+            controls=conversions.controls_message(system, None, frame_id, start_ns), request=request, result=result)
+
+    try:
+        request = conversions.plan_request(
+            system, start, goal, frame_id=frame_id, horizon=values["horizon"], now_ns=now_ns,
+            odometry=odometry, odometry_received_ns=odometry_received_ns,
+            odom_max_age=values["odom_max_age"], odom_topic=odom_topic,
+            odom_future_tolerance=values["odom_future_tolerance"],
+        )
+        settings = settings_from_values(values)
+        solver = current.solver(planner)
+        from_path = request.horizon_source == "parameter" and settings.horizon_mode == "path"
+        q0, qT = np.asarray(request.start.q, float), np.asarray(request.goal.q, float)
+        previous = None
+        if warm_start and current.previous is not None and _moved_little(current.previous, q0, qT):
+            previous = current.previous[2]
+        plan = solver.plan(request.start, request.goal, None if from_path else request.horizon, settings,
+                           previous=previous)
+    except InvalidRequest as exc:
+        return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}", exc.field,
+                       request.start_ns if request is not None else fallback_ns)
+    out.update(start_source=request.start_source, horizon_source="path" if from_path else request.horizon_source,
+               search_time=float(plan.timings.get("search", math.nan)))
+    if plan.seed is not None:
+        out["seed_length"] = float(plan.seed.length)
+    if math.isfinite(plan.horizon):
+        out["horizon"] = float(plan.horizon)
+    if plan.result is None:  # no path
+        current.previous = None
+        return refused(plan.status, plan.message, "", request.start_ns)
+    result = plan.result
+    out.update(conversions.result_values(result), plan_start_ns=request.start_ns,
+               min_clearance=float(plan.min_clearance),
+               inequality_residual=float(getattr(result, "inequality_residual", math.nan)))
+    out["status"] = plan.status
+    if plan.success:
+        current.previous = (q0, qT, result)
+        return conversions.Outcome(
+            ok=True, status=plan.status, message=plan.message, values=out,
+            path=conversions.path_message(system, result, frame_id, request.start_ns),
+            controls=conversions.controls_message(system, result, frame_id, request.start_ns),
+            request=request, result=result)
+    current.previous = None
+    return refused(plan.status, f"{plan.status}: {plan.message}", "", request.start_ns, result=result)
+
+
+def footprint_markers(system: Any, path: Any, values: Mapping[str, Any], every: int = 5):
+    """visualization_msgs/MarkerArray: the footprint circles (flat cylinders) at every
+    ``every``-th pose of a plan, plus a DELETEALL first so an old plan's markers go."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    arr = MarkerArray()
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    arr.markers.append(clear)
+    poses = list(path.poses)
+    if not poses:
+        return arr
+    idx = sorted(set(list(range(0, len(poses), max(1, every))) + [len(poses) - 1]))
+    circles = map_params.footprint_circles(values)
+    mid = 0
+    for k in idx:
+        p = poses[k].pose
+        yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
+        for bx, by, r in circles:
+            m = Marker()
+            m.header = path.header
+            m.ns, m.id, m.type, m.action = "footprint", mid, Marker.CYLINDER, Marker.ADD
+            m.pose.position.x = p.position.x + math.cos(yaw) * bx - math.sin(yaw) * by
+            m.pose.position.y = p.position.y + math.sin(yaw) * bx + math.cos(yaw) * by
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = max(2.0 * r, 1e-3)
+            m.scale.z = 0.01
+            m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.6, 1.0, 0.35
+            arr.markers.append(m)
+            mid += 1
+    return arr
+
+
+def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, goal: Any, *,
+            values: Mapping[str, Any], now_ns: int, odometry: Any = None,
+            odometry_received_ns: int | None = None, odom_topic: str = "odom", warm_start: bool = True,
+            map_topic: str = "", map_error: str = "") -> conversions.Outcome:
+    """The node's answer to one request (node and replay): in the current map if there is
+    one; before the first map, as ``before_map`` says (refused, or planned without
+    obstacles with the status message saying so); without a map source, the free plan.
+    The outcome's ``map_msg`` attribute is the map message it planned in (None)."""
+    enabled = bool(values["map_topic"] or values["map_yaml"])
+    if current is not None:
+        outcome = respond_in_map(current, planner, system, start, goal, values=values, now_ns=now_ns,
+                                 odometry=odometry, odometry_received_ns=odometry_received_ns,
+                                 odom_topic=odom_topic, warm_start=warm_start)
+        outcome.map_msg = current.msg
+        return outcome
+    waiting = (f"no map has arrived on {map_topic or values['map_topic']}"
+               + (f" (the latest was refused: {map_error})" if map_error else ""))
+    if enabled and values["before_map"] == "refuse":
+        frame_id = values["frame_id"]
+        out = {k: "" for k in conversions.STATUS_KEYS}
+        out.update(map_values(None, map_error), system=system.name, steps=getattr(planner, "steps", ""),
+                   status=INVALID_REQUEST, field="map", plan_start_ns=int(now_ns))
+        outcome = conversions.Outcome(
+            ok=False, status=INVALID_REQUEST,
+            message=f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
+                    "before_map:=plan_free to plan without obstacles until then",
+            values=out, path=conversions.empty_path(frame_id, int(now_ns)),
+            controls=conversions.controls_message(system, None, frame_id, int(now_ns)))
+    else:
+        outcome = conversions.respond(
+            planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
+            odometry=odometry, odometry_received_ns=odometry_received_ns, odom_max_age=values["odom_max_age"],
+            odom_topic=odom_topic, odom_future_tolerance=values["odom_future_tolerance"], warm_start=warm_start)
+        if enabled:
+            outcome.values.update(map_values(None, map_error))
+            if outcome.ok:
+                outcome.message += f" [planned without obstacles: {waiting} (before_map is plan_free)]"
+    outcome.map_msg = None
+    return outcome
