@@ -27,6 +27,14 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"{key}: expected a number, got {val!r}") from None
 
 
+def _bound(text: str) -> tuple[str, tuple[float, float]]:
+    key, sep, val = text.partition("=")
+    values = _floats(val) if sep else []
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"expected NAME=LO,HI, got {text!r}")
+    return key.strip(), (values[0], values[1])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -38,7 +46,17 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--goal", type=_floats, required=True, help="goal configuration, comma-separated")
     plan.add_argument("--start-velocity", type=_floats, default=None)
     plan.add_argument("--goal-velocity", type=_floats, default=None)
-    plan.add_argument("--horizon", type=float, default=2.0, help="T in seconds (default 2)")
+    plan.add_argument("--horizon", type=float, default=None,
+                      help="T in seconds (default 2; with --map, the seed path's length / --cruise-speed)")
+    plan.add_argument("--map", metavar="FILE.yaml", default=None,
+                      help="plan in this map_server map (YAML + image; frame 'map'): obstacles, a seed search, "
+                           "the constrained solve and the dense clearance check (docs/maps.md)")
+    plan.add_argument("--footprint", type=_floats, default=[0.2],
+                      help="with --map: r, or circles x1,y1,r1,x2,y2,r2,... in the body frame (default 0.2)")
+    plan.add_argument("--clearance", type=float, default=0.05, help="with --map: extra distance kept [m]")
+    plan.add_argument("--cruise-speed", type=float, default=0.3, help="with --map: mean speed for the horizon [m/s]")
+    plan.add_argument("--bound", type=_bound, action="append", default=[], metavar="NAME=LO,HI",
+                      help="with --map: a bound, e.g. speed=-0.5,0.5 or phi=-0.6,0.6 (inf for none; repeatable)")
     plan.add_argument("--steps", type=int, default=100, help="N (default 100)")
     plan.add_argument("--tolerance", type=float, default=1e-8)
     plan.add_argument("--max-iterations", type=int, default=100)
@@ -96,10 +114,12 @@ def run_plan(args) -> int:
             method=args.method,
         )
         planner = Planner(system, args.steps, options)
+        if args.map:
+            return run_map_plan(args, planner)
         result = planner.solve(
             BoundaryState(args.start, args.start_velocity),
             BoundaryState(args.goal, args.goal_velocity),
-            args.horizon,
+            2.0 if args.horizon is None else args.horizon,
             angles="literal" if args.literal_angles else "nearest",
         )
     except PlanningError as exc:
@@ -129,6 +149,40 @@ def run_plan(args) -> int:
             return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_map_plan(args, planner) -> int:
+    """``plan --map``: the plan-in-a-map pipeline of :mod:`vi_planner.maps.planning`."""
+    from vi_planner.maps import load_map
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    fp = list(args.footprint)
+    if len(fp) != 1 and len(fp) % 3:
+        print(f"vi-planner: invalid request: footprint: needs r or x,y,r,... (3 numbers a circle), got {len(fp)}",
+              file=sys.stderr)
+        return 2
+    circles = ((0.0, 0.0, fp[0]),) if len(fp) == 1 else tuple(tuple(fp[i:i + 3]) for i in range(0, len(fp), 3))
+    settings = MapSettings(footprint=circles, clearance=args.clearance, bounds=dict(args.bound),
+                           horizon_mode="path", cruise_speed=args.cruise_speed)
+    mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
+    plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
+                   args.horizon, settings)
+    if args.json:
+        out = plan.result.to_dict() if plan.result is not None else {}
+        out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
+                   horizon_source=plan.horizon_source, min_clearance=plan.min_clearance,
+                   seed_length=plan.seed.length if plan.seed else None, timings=plan.timings)
+        print(json.dumps(out))
+    else:
+        print(f"{planner.system.name} in {args.map}: {plan.status}; horizon {plan.horizon:.3f} s "
+              f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
+              f"min clearance {plan.min_clearance:.4f} m; "
+              + (f"cost {plan.result.cost:.9g}; {plan.result.iterations} iterations; " if plan.result else "")
+              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms")
+    if not plan.success:
+        print(f"vi-planner: {plan.message}", file=sys.stderr)
         return 1
     return 0
 

@@ -1,0 +1,173 @@
+"""Random manoeuvres in the two real test maps, through real node processes that load the
+map with ``map_yaml``, and ``vi-planner plan --map``.
+
+Per map and system, 20 start/goal pairs in free space with a fixed seed, at least half of
+them with the straight segment between start and goal through an obstacle.  At least
+95 % must be solved; every failure must say why; no solved plan may be in collision,
+checked independently of vi_planner: the test's own scipy EDT of the grid's obstacle
+cells (rasterised at 1 cm) and the path resampled at 1 cm, for every footprint circle."""
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from harness import ROOT, NodeProcess, make_client
+from vi_planner.maps import load_map
+from vi_planner.ros import conversions as cv
+from vi_planner.ros.client import make_pose
+
+pytestmark = pytest.mark.ros
+
+MAPS = {name: ROOT / "test" / "data" / "maps" / f"{name}.yaml" for name in ("tb3_sandbox", "depot")}
+CLEARANCE = 0.03
+FOOTPRINTS = {  # body-frame circles (x, y, r); the bicycle's pose is its rear axle
+    "unicycle": [(0.0, 0.0, 0.2)],
+    "bicycle": [(0.0, 0.0, 0.12), (0.15, 0.0, 0.12), (0.3, 0.0, 0.12)],
+}
+PAIRS = 20
+SUB = 5  # 1 cm sub-cells of the 5 cm maps
+
+
+class Raster:
+    """The test's own distance to the obstacle cells (occupancy >= 65 or unknown, and the
+    outside), by scipy's EDT on a 1 cm raster: exact to within one sub-cell."""
+
+    def __init__(self, grid):
+        self.grid = grid
+        obstacle = (grid.data >= 65) | (grid.data < 0)
+        fine = np.pad(np.kron(obstacle, np.ones((SUB, SUB), bool)), SUB, constant_values=True)
+        self.step = grid.resolution / SUB
+        self.dist = ndimage.distance_transform_edt(~fine) * self.step
+        self.coarse = ndimage.distance_transform_edt(~obstacle) * grid.resolution
+
+    def clearance(self, xy):
+        xy = np.atleast_2d(xy)
+        i = np.floor((xy[:, 1] - self.grid.origin[1]) / self.step).astype(int) + SUB
+        j = np.floor((xy[:, 0] - self.grid.origin[0]) / self.step).astype(int) + SUB
+        ok = (i >= 0) & (j >= 0) & (i < self.dist.shape[0]) & (j < self.dist.shape[1])
+        out = np.zeros(len(xy))
+        out[ok] = self.dist[i[ok], j[ok]] - self.step  # the sub-cell's worst point
+        return out
+
+
+def centres(x, y, yaw, footprint):
+    return [np.column_stack([x + np.cos(yaw) * bx - np.sin(yaw) * by, y + np.sin(yaw) * bx + np.cos(yaw) * by])
+            for bx, by, _ in footprint]
+
+
+def resample(t, xyz, yaw, step=0.01):
+    """Poses along the path, linear between samples, at most ``step`` apart (and heading
+    steps small enough that offset circles move at most ``step``)."""
+    out = []
+    for k in range(len(t) - 1):
+        d = max(np.hypot(*(xyz[k + 1, :2] - xyz[k, :2])), 0.3 * abs(yaw[k + 1] - yaw[k]))
+        n = max(1, int(math.ceil(d / step)))
+        s = np.arange(n) / n
+        out.append(np.column_stack([xyz[k, 0] + s * (xyz[k + 1, 0] - xyz[k, 0]),
+                                    xyz[k, 1] + s * (xyz[k + 1, 1] - xyz[k, 1]),
+                                    yaw[k] + s * (yaw[k + 1] - yaw[k])]))
+    out.append([[xyz[-1, 0], xyz[-1, 1], yaw[-1]]])
+    return np.vstack(out)
+
+
+def draw_pairs(raster, footprint, rng):
+    """PAIRS start/goal poses in one connected free region, at least half with the straight
+    segment blocked; the footprint keeps clearance + 5 cm at both."""
+    g = raster.grid
+    c = np.mean(np.array(footprint)[:, :2], axis=0)
+    reach = max(math.hypot(bx - c[0], by - c[1]) + r for bx, by, r in footprint) + CLEARANCE
+    free = raster.coarse >= reach + g.resolution * 1.5
+    labels, n = ndimage.label(free, structure=np.ones((3, 3)))
+    biggest = 1 + int(np.argmax(ndimage.sum(free, labels, range(1, n + 1))))
+    cells = np.argwhere(labels == biggest)
+
+    def pose():
+        i, j = cells[rng.integers(len(cells))]
+        yaw = rng.uniform(-math.pi, math.pi)
+        cx, cy = g.origin[0] + (j + 0.5) * g.resolution, g.origin[1] + (i + 0.5) * g.resolution
+        return cx - math.cos(yaw) * c[0] + math.sin(yaw) * c[1], cy - math.sin(yaw) * c[0] - math.cos(yaw) * c[1], yaw
+
+    def clear(p):
+        return all(raster.clearance(ctr)[0] >= r + CLEARANCE + 0.05
+                   for (_, _, r), ctr in zip(footprint, centres(p[0], p[1], p[2], footprint)))
+
+    def blocked(a, b):
+        s = np.linspace(0, 1, int(np.hypot(b[0] - a[0], b[1] - a[1]) / 0.01) + 2)
+        xy = np.column_stack([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1])])
+        return raster.clearance(xy).min() < max(r for *_, r in footprint)
+
+    pairs, n_blocked = [], 0
+    while len(pairs) < PAIRS:
+        a, b = pose(), pose()
+        if not (clear(a) and clear(b)) or np.hypot(b[0] - a[0], b[1] - a[1]) < 0.5:
+            continue
+        is_blocked = blocked(a, b)
+        if not is_blocked and len(pairs) - n_blocked >= PAIRS // 2:
+            continue  # keep at least half blocked
+        pairs.append((a, b, is_blocked))
+        n_blocked += is_blocked
+    return pairs
+
+
+@pytest.mark.parametrize("system", ["unicycle", "bicycle"])
+@pytest.mark.parametrize("map_name", list(MAPS))
+def test_random_manoeuvres_in_real_maps(ros, tmp_path, map_name, system):
+    footprint = FOOTPRINTS[system]
+    raster = Raster(load_map(MAPS[map_name]))
+    rng = np.random.default_rng(11 + len(map_name) + len(system))
+    pairs = draw_pairs(raster, footprint, rng)
+    assert sum(b for *_, b in pairs) >= PAIRS / 2
+    params = {"system": system, "map_yaml": str(MAPS[map_name]), "map_topic": "''",
+              "footprint": "[" + ", ".join(str(v) for c in footprint for v in c) + "]",
+              "clearance": CLEARANCE, "max_iterations": 1000, "time_limit": 60.0, "warm_start": False,
+              "log_dir": str(tmp_path / "logs")}
+    if system == "bicycle":
+        params.update({"bicycle.wheelbase": 0.3, "bounds.phi": "[-0.6, 0.6]"})
+    proc = NodeProcess(tmp_path, f"/{system}_{map_name}", params)
+    solved, failures, report = 0, [], []
+    try:
+        client = make_client(ros, proc.name)
+        assert client.wait_for_service(120.0), proc.output()
+        for k, (a, b, is_blocked) in enumerate(pairs):
+            z = 0.0
+            try:
+                reply = client.plan(make_pose(a[0], a[1], z, a[2]), make_pose(b[0], b[1], z, b[2]), timeout=180.0)
+            except TimeoutError as exc:
+                raise AssertionError(f"{exc}\n{proc.output()[-3000:]}") from None
+            v = reply.values
+            report.append(f"{k}: blocked={is_blocked} {v['status']} T={v['horizon']} "
+                          f"clear={v['min_clearance']} it={v['iterations']}")
+            if not reply.ok:
+                assert reply.status.message and v["status"], "a failure must say why"
+                failures.append(f"{k}: {reply.status.message}")
+                continue
+            solved += 1
+            t, xyz, yaw = cv.path_arrays(reply.plan)
+            yaw = np.unwrap(yaw)
+            # The path through its samples, and the first and last poses as requested.
+            np.testing.assert_allclose(xyz[[0, -1], :2], [a[:2], b[:2]], atol=1e-6)
+            dense = resample(t, xyz, yaw)
+            for (_, _, r), ctr in zip(footprint, centres(dense[:, 0], dense[:, 1], dense[:, 2], footprint)):
+                gap = raster.clearance(ctr).min() - r
+                assert gap >= -0.011, f"pair {k}: solved plan in collision by {-gap:.3f} m (test's EDT)"
+            assert float(v["min_clearance"]) >= 0
+    finally:
+        assert proc.stop() == 0, proc.output()[-3000:]
+    print(f"\n{map_name} {system}: solved {solved}/{len(pairs)}\n" + "\n".join(report + failures))
+    assert solved >= 0.95 * len(pairs), f"solved {solved}/{len(pairs)}:\n" + "\n".join(failures)
+
+
+def test_cli_plans_in_a_map_file():
+    cmd = [sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
+           "--map", str(MAPS["tb3_sandbox"])]
+    ok = subprocess.run(cmd + ["--start=-1.5,-0.5,0", "--goal", "1.5,0.5,0"], capture_output=True, text=True,
+                        timeout=300)
+    assert ok.returncode == 0, ok.stderr
+    assert "solved" in ok.stdout and "(path)" in ok.stdout
+    bad = subprocess.run(cmd + ["--start=0,-1,0", "--goal", "1.5,0.5,0"], capture_output=True, text=True,
+                         timeout=300)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "start: (0.000, -1.000) is in collision" in bad.stderr
