@@ -162,7 +162,7 @@ def test_random_manoeuvres_in_real_maps(ros, tmp_path, map_name, system):
 
 def test_cli_plans_in_a_map_file():
     cmd = [sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
-           "--map", str(MAPS["tb3_sandbox"])]
+           "--map", str(MAPS["tb3_sandbox"]), "--footprint", "0.2"]
     ok = subprocess.run(cmd + ["--start=-1.5,-0.5,0", "--goal", "1.5,0.5,0"], capture_output=True, text=True,
                         timeout=300)
     assert ok.returncode == 0, ok.stderr

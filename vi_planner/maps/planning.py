@@ -348,7 +348,7 @@ class MapPlanner:
         initial = previous if previous is not None else self.initial_guess(seed, q0, qT, settings)
         t_solve = time.perf_counter()
         if self._native:
-            result = self._solver.solve(start, goal, T, inequalities=ineq, initial_guess=initial)
+            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=initial)
         else:
             result = self._solver.solve(start, goal, T, ineq, initial=initial)
         t_solve = time.perf_counter() - t_solve
