@@ -1,0 +1,122 @@
+"""vi_planner.maps.planning without ROS: the solver's distance function, the dense check,
+the refusals and the horizon rules."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vi_planner.core import BoundaryState, InvalidRequest, Planner, get_system
+from vi_planner.maps import OccupancyGrid, load_map
+from vi_planner.maps.planning import IN_COLLISION, MapPlanner, MapSettings, PreparedMap
+
+ROOT = Path(__file__).resolve().parents[1]
+TB3 = ROOT / "test" / "data" / "maps" / "tb3_sandbox.yaml"
+
+
+def wall_grid():
+    """4 m x 4 m at 5 cm, a border and a wall along x = 0 with a gap on top."""
+    g = np.zeros((80, 80), np.int8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 100
+    g[:, 39:41] = 100
+    g[56:76, 39:41] = 0
+    return OccupancyGrid(g, 0.05, (-2.0, -2.0))
+
+
+@pytest.fixture(scope="module")
+def wall():
+    prepared = PreparedMap(wall_grid())
+    return MapPlanner(Planner(get_system("unicycle"), 40), prepared)
+
+
+def test_solver_distance_interpolates_the_exact_corner_values():
+    prepared = PreparedMap(load_map(TB3))
+    sdf = prepared.sdf()
+    field = prepared.field
+    rng = np.random.default_rng(3)
+    x0, y0 = field.lattice_origin
+    kept = np.argwhere(field.values > -0.3)  # deeper corners are left out of the solver's function
+    for i, j in kept[rng.choice(len(kept), 300, replace=False)]:
+        d = float(sdf(x0 + j * field.resolution, y0 + i * field.resolution))
+        assert d == pytest.approx(field.values[i, j], abs=1e-6)
+    # Between the corners it stays within half a cell of the exact distance in free space.
+    pts = rng.uniform([-2, -2], [2, 2], (300, 2))
+    exact = field.point_clearance(pts)
+    free = exact > 0.05
+    spline = np.array([float(sdf(*p)) for p in pts[free]])
+    assert np.max(np.abs(spline - exact[free])) < 0.5 * field.resolution
+
+
+def test_dense_check_sees_a_wall_crossed_between_two_nodes(wall):
+    # Two nodes 0.6 m apart on either side of the wall, both clear of it by 0.2 m.
+    q = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert wall.prepared.field.point_clearance(q[:, :2]).min() > 0.2
+    assert wall.dense_clearance(q, ((0.0, 0.0, 0.1),)) < 0
+    q_clear = np.array([[-0.3, -1.0, 0.0], [-0.3, 1.0, 0.0]])
+    gap = wall.dense_clearance(q_clear, ((0.0, 0.0, 0.1),))
+    assert gap == pytest.approx(0.3 - 0.05 - 0.1, abs=1e-9)  # 0.3 m to the wall's face at x = -0.05
+    # An offset circle swinging round: its arc, not the chord, is what must clear.
+    q_turn = np.array([[-0.5, 0.0, 0.0], [-0.5, 0.0, math.pi]])
+    assert wall.dense_clearance(q_turn, ((0.4, 0.0, 0.05),)) < 0.0 < wall.dense_clearance(q_turn, ((0.0, 0.0, 0.05),))
+
+
+def test_a_plan_in_collision_between_nodes_is_never_reported_solved(wall):
+    """The solver's answer goes through the dense check: a 'solved' result whose path
+    crosses the wall between nodes is reported as in collision."""
+    class Crossing:
+        def solve(self, start, goal, T, **kw):
+            q = np.linspace(start.q, goal.q, 41)
+            q[20], q[21] = [-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]
+            return type("R", (), dict(success=True, status="solved", message="solved", q=q,
+                                      inequality_residual=0.0))()
+
+    original, wall._solver = wall._solver, Crossing()
+    try:
+        plan = wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0,
+                         MapSettings(footprint=((0.0, 0.0, 0.1),), clearance=0.02))
+    finally:
+        wall._solver = original
+    assert not plan.success and plan.status == IN_COLLISION and plan.min_clearance < 0
+    assert "in collision between its nodes" in plan.message
+
+
+def test_refusals_name_the_field_and_say_why(wall):
+    s = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, bounds={"speed": (-0.5, 0.5)})
+    with pytest.raises(InvalidRequest) as e:
+        wall.plan(BoundaryState([0.0, -1.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 10.0, s)
+    assert e.value.field == "start" and "in collision: footprint clearance -0.250 m" in str(e.value)
+    with pytest.raises(InvalidRequest) as e:
+        wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([0.5, 1.70, 0.0]), 10.0, s)
+    assert e.value.field == "goal" and "too close to an obstacle" in str(e.value)
+    # Too short a horizon for the speed bound: the message gives the shortest one.
+    with pytest.raises(InvalidRequest) as e:
+        wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 2.0, s)
+    seed = wall.prepared.search(0.25).find((-1.0, 0.0), (1.0, 0.0))
+    assert e.value.field == "horizon"
+    assert f"the shortest feasible horizon is {seed.length / 0.5:.3f} s" in str(e.value)
+    assert seed.length > 2.0 + 1.0  # around the wall, not through it
+
+
+def test_no_path_and_the_horizon_from_the_path(wall):
+    closed = wall_grid().data.copy()
+    closed[:, 39:41] = 100
+    mp = MapPlanner(wall.planner, PreparedMap(OccupancyGrid(closed, 0.05, (-2.0, -2.0))))
+    plan = mp.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), None,
+                   MapSettings(horizon_mode="path"))
+    assert not plan.success and plan.status == "no path" and "different free regions" in plan.message
+    with pytest.raises(InvalidRequest) as e:
+        wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), None, MapSettings(horizon_mode="fixed"))
+    assert e.value.field == "horizon"
+
+
+def test_initial_guess_follows_the_seed_at_rest_at_both_ends(wall):
+    s = MapSettings(footprint=((0.0, 0.0, 0.2),))
+    seed = wall.prepared.search(0.25).find((-1.0, 0.0), (1.0, 0.0))
+    q0, qT = np.array([-1.0, 0.0, 0.5]), np.array([1.0, 0.0, -0.5])
+    Q = wall.initial_guess(seed, q0, qT, s)
+    assert Q.shape == (41, 3)
+    np.testing.assert_allclose(Q[[0, -1]], [q0, qT])
+    # every node lies on the seed polyline (collision-free), with rest-to-rest spacing
+    assert wall.prepared.field.point_clearance(Q[:, :2]).min() >= 0.25 - 1e-9
+    steps = np.hypot(*np.diff(Q[:, :2], axis=0).T)
+    assert steps[0] < steps[20] / 5 and steps[-1] < steps[20] / 5
