@@ -110,13 +110,17 @@ def bench(name: str, count: int, steps: int) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 pairs per system, written to a temp dir")
-    ap.add_argument("--pairs", type=int, default=None)
+    ap.add_argument("--pairs", type=int, default=None, help="pairs for the unicycle (default 20)")
+    ap.add_argument("--bicycle-pairs", type=int, default=None,
+                    help="pairs for the bicycle (default 8: its solves take seconds)")
     ap.add_argument("--out", help="output folder (default benchmarks/results)")
     args = ap.parse_args(argv)
     count = args.pairs or (3 if args.quick else 20)
     out = Path(args.out) if args.out else (Path(tempfile.mkdtemp(prefix="map-planning-"))
                                            if args.quick else ROOT / "benchmarks" / "results")
-    res = {"environment": environment(), "map": MAP.name, "results": [bench(n, count, 100) for n in CASES]}
+    counts = {"unicycle": count, "bicycle": args.bicycle_pairs or min(count, 8)}
+    res = {"environment": environment(), "map": MAP.name,
+           "results": [bench(n, counts[n], 100) for n in CASES]}
     res["environment"]["loadavg_at_end"] = list(os.getloadavg())
     for r in res["results"]:
         print(f"{r['system']} on tb3_sandbox, N={r['steps']}, {r['pairs']} pairs, solver {r['solver']} "

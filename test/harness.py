@@ -161,6 +161,8 @@ def set_params(ros, planner_name, **values):
             pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
         elif isinstance(value, float):
             pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+        elif isinstance(value, (list, tuple)):
+            pv.type, pv.double_array_value = ParameterType.PARAMETER_DOUBLE_ARRAY, [float(v) for v in value]
         else:
             pv.type, pv.string_value = ParameterType.PARAMETER_STRING, value
         req.parameters.append(ParameterMsg(name=name, value=pv))

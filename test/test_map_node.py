@@ -3,6 +3,7 @@ processes, real GetPlan calls.  Every plan is checked against the test's own dis
 transform of the grid it published (scipy EDT on a 1 cm raster of the obstacle cells),
 with the path resampled at 1 cm."""
 import math
+import re
 import time
 
 import numpy as np
@@ -13,7 +14,7 @@ import rclpy
 from nav_msgs.msg import OccupancyGrid as GridMsg
 from visualization_msgs.msg import MarkerArray
 
-from harness import NodeProcess, make_client
+from harness import NodeProcess, make_client, set_params
 from vi_planner.ros import conversions as cv
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import LATCHED
@@ -169,6 +170,27 @@ def test_map_node_end_to_end(mapnode, ros):
     assert reply.ok, reply.status.message
     xyz = assert_clear(reply, bottom)
     assert xyz[:, 1].min() < -0.8, "the path must go through the gap at the bottom"
+
+    # Bounds change at run time (no rebuild): a speed bound the horizon from the stamps
+    # cannot meet is refused with the shortest feasible horizon.
+    assert set_params(ros, proc.name, **{"bounds.speed": [-0.2, 0.2]}) == [(True, "")]
+    assert set_params(ros, proc.name, **{"bounds.phi": [-0.6, 0.6]})[0][0] is False  # not a unicycle name
+    t0 = 1_000_000_000_000
+    try:
+        reply = client.plan(make_pose(-1.0, 0.0, 0.0, 0.0, stamp_ns=t0), make_pose(1.0, 0.0, 0.0, 0.0, stamp_ns=t0 + 4 * 10**9),
+                            timeout=120.0)
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\n{proc.output()[-3000:]}") from None
+    assert not reply.ok and reply.values["field"] == "horizon", reply.status.message
+    m = re.search(r"the collision-free path is ([0-9.]+) m long, so the shortest feasible horizon is ([0-9.]+) s",
+                  reply.status.message)
+    assert m, reply.status.message
+    length, shortest = float(m[1]), float(m[2])
+    assert length > 2.5 and shortest == pytest.approx(length / 0.2, abs=0.01)
+    reply = plan(mapnode, (-1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))  # horizon from the path: feasible
+    assert reply.ok, reply.status.message
+    assert float(reply.values["horizon"]) >= 2.0 * shortest - 1e-9
+    assert set_params(ros, proc.name, **{"bounds.speed": [-math.inf, math.inf]}) == [(True, "")]
 
     # No connection: a wall without a gap.
     closed = top.copy()

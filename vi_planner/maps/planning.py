@@ -330,7 +330,7 @@ class MapPlanner:
         shortest = self.shortest_horizon(seed, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T, source = max(seed.length / settings.cruise_speed, 1.5 * shortest, 0.5), "path"
+                T, source = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5), "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
         else:
