@@ -75,7 +75,15 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--goal", type=_floats, required=True, help="goal configuration, comma-separated")
     plan.add_argument("--start-velocity", type=_floats, default=None)
     plan.add_argument("--goal-velocity", type=_floats, default=None)
-    plan.add_argument("--horizon", type=float, default=2.0, help="T in seconds (default 2)")
+    plan.add_argument("--horizon", type=float, default=None,
+                      help="T in seconds (default 2; with --map, the seed path's length / --cruise-speed)")
+    plan.add_argument("--map", metavar="FILE.yaml", default=None,
+                      help="plan in this map_server map (YAML + image; frame 'map'): obstacles, a seed search, "
+                           "the constrained solve and the dense clearance check (docs/maps.md)")
+    plan.add_argument("--footprint-circles", type=_floats, default=None, metavar="X1,Y1,R1,...",
+                      help="with --map: the footprint as circles in the body frame, in place of --footprint R")
+    plan.add_argument("--clearance", type=float, default=0.05, help="with --map: extra distance kept [m]")
+    plan.add_argument("--cruise-speed", type=float, default=0.3, help="with --map: mean speed for the horizon [m/s]")
     plan.add_argument("--steps", type=int, default=100, help="N (default 100)")
     plan.add_argument("--tolerance", type=float, default=1e-8)
     plan.add_argument("--max-iterations", type=int, default=100)
@@ -146,11 +154,13 @@ def run_plan(args) -> int:
         )
         structure = (InequalityStructure(max_circles=max(1, len(args.obstacle)), max_polygons=0,
                                          max_footprint_circles=1) if inequalities is not None else None)
+        if args.map:
+            return run_map_plan(args, Planner(system, args.steps, options))
         planner = Planner(system, args.steps, options, inequalities=structure)
         result = planner.solve(
             BoundaryState(args.start, args.start_velocity),
             BoundaryState(args.goal, args.goal_velocity),
-            args.horizon,
+            2.0 if args.horizon is None else args.horizon,
             angles="literal" if args.literal_angles else "nearest",
             inequalities=inequalities,
         )
@@ -202,6 +212,40 @@ def _inequalities(args) -> Inequalities | None:
             raise InvalidRequest(f"bounds.{name}", "given more than once; give one --bound per name")
     footprint = Footprint.disc(args.footprint) if args.footprint > 0 else Footprint()
     return Inequalities(bounds=dict(args.bound), obstacles=[Circle(*c) for c in args.obstacle], footprint=footprint)
+
+
+def run_map_plan(args, planner) -> int:
+    """``plan --map``: the plan-in-a-map pipeline of :mod:`vi_planner.maps.planning`."""
+    from vi_planner.maps import load_map
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    fp = args.footprint_circles
+    if fp is not None and (not fp or len(fp) % 3):
+        print(f"vi-planner: invalid request: footprint-circles: needs x,y,r,... (3 numbers a circle), got {len(fp)}",
+              file=sys.stderr)
+        return 2
+    circles = ((0.0, 0.0, args.footprint),) if fp is None else tuple(tuple(fp[i:i + 3]) for i in range(0, len(fp), 3))
+    settings = MapSettings(footprint=circles, clearance=args.clearance, bounds=dict(args.bound),
+                           horizon_mode="path", cruise_speed=args.cruise_speed)
+    mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
+    plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
+                   args.horizon, settings)
+    if args.json:
+        out = plan.result.to_dict() if plan.result is not None else {}
+        out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
+                   horizon_source=plan.horizon_source, min_clearance=plan.min_clearance,
+                   seed_length=plan.seed.length if plan.seed else None, timings=plan.timings)
+        print(json.dumps(out))
+    else:
+        print(f"{planner.system.name} in {args.map}: {plan.status}; horizon {plan.horizon:.3f} s "
+              f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
+              f"min clearance {plan.min_clearance:.4f} m; "
+              + (f"cost {plan.result.cost:.9g}; {plan.result.iterations} iterations; " if plan.result else "")
+              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms")
+    if not plan.success:
+        print(f"vi-planner: {plan.message}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv=None) -> int:
