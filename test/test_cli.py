@@ -150,6 +150,9 @@ def test_options_are_not_abbreviated():
         (["--start", "0,0,0", "--goal", "1,0,0", "--method", "magic"], "argument --method: invalid choice"),
         (["--start", "0,0,0", "--goal", "1,0,0", "--tolerance", "nan"], "options.tolerance: must be a positive"),
         (["--goal", "1,0,0"], "the following arguments are required: --start"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--horizon", "1e-300"],
+         "horizon: 1e-300 s is below the supported 1e-6 s"),
+        (["--start", "0,0,0", "--goal", "1,0,0", "--plot", ""], "--plot: the file name is empty"),
     ],
 )
 def test_argument_errors_are_one_line(args, words):

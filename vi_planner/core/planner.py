@@ -270,6 +270,8 @@ class Planner:
         T = finite_positive("horizon", horizon)
         if T > 1e6:
             raise InvalidRequest("horizon", f"{T:g} s is beyond the supported 1e6 s")
+        if T < 1e-6:  # cost and multipliers divide by h^3, which underflows to 0
+            raise InvalidRequest("horizon", f"{T:g} s is below the supported 1e-6 s")
         out = []
         for name, bsv in (("start", start), ("goal", goal)):
             if not isinstance(bsv, BoundaryState):

@@ -123,7 +123,7 @@ def run_params(argv: list[str]) -> int:
 
 
 def run_plan(args) -> int:
-    if args.plot:
+    if args.plot is not None:
         from .plotting import PlotPathError, check_plot_path
 
         try:
@@ -169,7 +169,7 @@ def run_plan(args) -> int:
             + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
                       for name, s in result.stats.get("goal_wrapped", {}).items())
         )
-    if args.plot:
+    if args.plot is not None:
         from .plotting import plot_plan
 
         try:

@@ -26,6 +26,8 @@ def check_plot_path(path: str | os.PathLike) -> None:
     """Raise :class:`PlotPathError` unless a figure can be written to ``path``: a suffix
     matplotlib writes, an existing writable directory, and no directory at ``path``
     itself.  Meant to run before the work whose result is drawn."""
+    if not str(path).strip():
+        raise PlotPathError("the file name is empty; give one such as plan.png")
     path = Path(path)
     suffix = path.suffix.lower().lstrip(".")
     formats = plot_formats()
