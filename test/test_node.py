@@ -444,6 +444,23 @@ def test_bad_startup_parameters_exit_1_with_the_reason(tmp_path, params, reason)
     assert reason in lines[0]
 
 
+@pytest.mark.parametrize("ros_args, reason", [
+    (["-p", "foo"], "Couldn't parse parameter override rule: '-p foo'"),
+    (["-p", "odom_topic:="], "Couldn't parse parameter override rule: '-p odom_topic:='"),
+    (["--params-file", "/nonexistent/planner.yaml"],
+     "Couldn't parse params file: '--params-file /nonexistent/planner.yaml'. Error: Error opening YAML file"),
+    (["-r", "__ns:=1bad"], "Couldn't parse remap rule: '-r __ns:=1bad'"),
+])
+def test_malformed_ros_arguments_exit_1_with_one_line(ros_args, reason):
+    # rcl refuses these inside rclpy.init, before any parameter is declared.
+    proc = subprocess.run([sys.executable, "-m", "vi_planner.ros.node", "--ros-args", *ros_args],
+                          capture_output=True, text=True, timeout=60)
+    lines = [line for line in (proc.stdout + proc.stderr).splitlines() if line.strip()]
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert len(lines) == 1 and lines[0].startswith("vi_planner: bad command line: "), lines
+    assert reason in lines[0] and " at /" not in lines[0]
+
+
 def test_sigint_completes_the_run_log_and_sigkill_leaves_earlier_logs_intact(ros, tmp_path):
     """SIGINT during a solve: that request is still answered and logged, exit code 0.
     SIGKILL during a solve: the earlier logs are intact, the killed one has no .mcap."""

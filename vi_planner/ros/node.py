@@ -518,6 +518,29 @@ def _spin(executor, stop: threading.Event, errors: list) -> None:
         stop.set()
 
 
+def _init_rclpy(args) -> str | None:
+    """Start rclpy with ``args``; None, or the one-line reason rcl refused them (a
+    malformed ``--ros-args`` rule, a params file that cannot be read)."""
+    # rcl logs its own "Failed to parse global arguments" line before it raises: that
+    # line is kept back so that the reason is the only line.
+    rcl_logger = rclpy.logging.get_logger("rcl")
+    rcl_logger.set_level(rclpy.logging.LoggingSeverity.FATAL)
+    try:
+        # rclpy's own signal handler shuts the context down from a thread of its own
+        # while main() destroys the node, which now and then crashes (SIGSEGV in
+        # destroy_node). A Python handler that only sets an event keeps the shutdown in
+        # one thread and order.
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rclpy's RCLError
+        text = re.sub(r", at \S+:\d+", "", str(exc)).removeprefix("failed to initialize rcl: ")
+        text = text.replace(". Error: error not set", "")
+        return (f"{' '.join(text.split())}; see the --ros-args syntax "
+                "(-p NAME:=VALUE, -r FROM:=TO, --params-file FILE)")
+    finally:
+        rcl_logger.set_level(rclpy.logging.LoggingSeverity.UNSET)
+    return None
+
+
 def main(argv=None) -> int:
     """Console script ``vi_planner_node``; exit code 1 with a one-line reason on bad config.
 
@@ -525,10 +548,10 @@ def main(argv=None) -> int:
     work, a request being solved is finished and logged, then the node and the context
     are shut down, in that order.
     """
-    # rclpy's own signal handler shuts the context down from a thread of its own while
-    # main() destroys the node, which now and then crashes (SIGSEGV in destroy_node).
-    # A Python handler that only sets an event keeps the shutdown in one thread and order.
-    rclpy.init(args=argv if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    reason = _init_rclpy(argv if argv is not None else sys.argv)
+    if reason is not None:
+        print(f"vi_planner: bad command line: {reason}", file=sys.stderr)
+        return 1
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
