@@ -142,6 +142,19 @@ CORRUPTIONS = {
                         "no vi_planner/request metadata"),
     "now_ns_not_a_number": ("unicycle.mcap", {"metadata": _set(runlog.REQUEST_RECORD, now_ns="abc")},
                             "now_ns in the vi_planner/request record: expected an integer number of nanoseconds, got 'abc'"),
+    "now_ns_negative": ("unicycle.mcap", {"metadata": _set(runlog.REQUEST_RECORD, now_ns="-1")},
+                        "now_ns in the vi_planner/request record: -1 is outside [0, 2^63) nanoseconds"),
+    "now_ns_beyond_int64": ("unicycle.mcap", {"metadata": _set(runlog.REQUEST_RECORD, now_ns="9" * 30)},
+                            "now_ns in the vi_planner/request record: " + "9" * 30 + " is outside [0, 2^63)"),
+    "now_ns_missing": ("unicycle.mcap", {"metadata": lambda n, v: (
+        {k: x for k, x in v.items() if k != "now_ns"} if n == runlog.REQUEST_RECORD else v)},
+        "now_ns in the vi_planner/request record is missing"),
+    "system_missing": ("unicycle.mcap", {"metadata": lambda n, v: (
+        {k: x for k, x in v.items() if k != "system"} if n == runlog.PARAMETERS_RECORD else v)},
+        "the vi_planner/parameters record lacks system;"),
+    "steps_missing": ("bicycle.mcap", {"metadata": lambda n, v: (
+        {k: x for k, x in v.items() if k != "steps"} if n == runlog.PARAMETERS_RECORD else v)},
+        "the vi_planner/parameters record lacks steps;"),
     "odometry_received_ns_not_integer": (
         "unicycle_odometry.mcap", {"metadata": _set(runlog.REQUEST_RECORD, odometry_received_ns="1.5")},
         "odometry_received_ns in the vi_planner/request record: expected an integer number of nanoseconds, got '1.5'"),

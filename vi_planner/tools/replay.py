@@ -37,7 +37,7 @@ from vi_planner import runlog
 from vi_planner.tools.arguments import ArgumentParser, positive_float
 from vi_planner.core.errors import PlanningError
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
-from vi_planner.ros.params import ParameterError, PlannerConfig, check_all
+from vi_planner.ros.params import SPECS, ParameterError, PlannerConfig, check_all
 
 DEFAULT_TOLERANCE = 1e-6
 #: The allowance for a warm-started plan, in multiples of (solver tolerance x duration):
@@ -70,16 +70,28 @@ def _logged(log: runlog.RunLog, suffix: str, type_name: str, optional: bool = Fa
     return found[0].message
 
 
-def _request_ns(log: runlog.RunLog, key: str) -> int | None:
-    """An integer nanosecond field of the request record ('' or absent: None)."""
+#: Parameters that logs written before they existed lack; replay gives them their
+#: defaults.  Every other parameter the node logs must be in the log: a default standing
+#: in for a missing ``system`` or ``steps`` would re-solve another problem.
+ADDED_LATER = frozenset({"odom_future_tolerance"})
+
+
+def _request_ns(log: runlog.RunLog, key: str, required: bool = False) -> int | None:
+    """An integer nanosecond field of the request record, in [0, 2^63) ('' or absent:
+    None, or ReplayError if ``required``)."""
     text = log.request.get(key, "")
+    where = f"{log.path}: {key} in the {runlog.REQUEST_RECORD} record"
     if text == "":
+        if required:
+            raise ReplayError(f"{where} is missing; the node logs the time of each request")
         return None
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise ReplayError(f"{log.path}: {key} in the {runlog.REQUEST_RECORD} record: expected an integer "
-                          f"number of nanoseconds, got {text[:40]!r}") from None
+        raise ReplayError(f"{where}: expected an integer number of nanoseconds, got {text[:40]!r}") from None
+    if not 0 <= value < 2**63:
+        raise ReplayError(f"{where}: {text[:40]} is outside [0, 2^63) nanoseconds")
+    return value
 
 
 def check_tolerance(tolerance: float) -> float:
@@ -102,12 +114,16 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     for record in (runlog.PARAMETERS_RECORD, runlog.REQUEST_RECORD):
         if record not in log.metadata:
             raise ReplayError(f"{path}: no {record} metadata; not a vi_planner run log?")
+    missing = sorted(set(SPECS) - set(parameters) - ADDED_LATER)
+    if missing:
+        raise ReplayError(f"{path}: the {runlog.PARAMETERS_RECORD} record lacks {', '.join(missing)}; "
+                          "the node logs every parameter, so this log is incomplete")
     try:
         values = check_all(parameters)
     except ParameterError as exc:
         raise ReplayError(f"{path}: logged parameters are not accepted by this version: {exc}") from None
     req = log.request
-    now_ns = _request_ns(log, "now_ns")
+    now_ns = _request_ns(log, "now_ns", required=True)
     odometry_received_ns = _request_ns(log, "odometry_received_ns")
     start = _logged(log, "/request/start", "geometry_msgs/msg/PoseStamped")
     goal = _logged(log, "/request/goal", "geometry_msgs/msg/PoseStamped")
@@ -125,7 +141,7 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     outcome = requests.respond(
         planner, system, start, goal,
         frame_id=values["frame_id"], horizon=values["horizon"],
-        now_ns=now_ns or 0,
+        now_ns=now_ns,
         odometry=odometry,
         odometry_received_ns=odometry_received_ns,
         odom_max_age=values["odom_max_age"], odom_topic=req.get("odom_topic", values["odom_topic"]),
