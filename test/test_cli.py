@@ -197,6 +197,19 @@ def test_client_options_are_not_abbreviated():
     assert_one_line_error(out, "unrecognized arguments: --hor 5")
 
 
+@pytest.mark.parametrize("planner, words", [
+    ("1bad", "--planner: Invalid service name: topic name token must not start with a number;"),
+    ("bad//name", "--planner: Invalid service name: topic name must not contain repeated '/';"),
+    ("{x}/y", "--planner: topic name '{x}/y/plan' is invalid: unknown substitution: {x};"),
+    ("", "--planner: must name the planner's node, such as /vi_planner, got ''"),
+])
+def test_client_refuses_a_planner_name_that_is_no_ros_name(planner, words):
+    out = subprocess.run([sys.executable, "-m", "vi_planner.ros.client", "--planner", planner, "--timeout", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert_one_line_error(out, words)
+    assert " at /" not in out.stderr
+
+
 def test_parser_joins_only_values_that_look_numeric():
     import math
 

@@ -21,6 +21,7 @@ exit code 2.
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections import deque
@@ -31,6 +32,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
+from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
 from trajectory_msgs.msg import JointTrajectory
 
@@ -241,6 +243,8 @@ def check_arguments(args) -> str | None:
     lo, hi = HORIZON_RANGE
     if args.horizon is not None and not (math.isfinite(args.horizon) and lo <= args.horizon <= hi):
         return f"--horizon: must be a number of seconds in [{lo:g}, {hi:g}] (the node's horizon range), got {args.horizon!r}"
+    if not args.planner.strip("/"):
+        return f"--planner: must name the planner's node, such as /vi_planner, got {args.planner!r}"
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         return f"--timeout: must be a positive number of seconds, got {args.timeout!r}"
     for flag, values in (("--start", args.start), ("--goal", args.goal)):
@@ -272,7 +276,13 @@ def main(argv=None) -> int:
     client = None
     try:
         node = rclpy.create_node("vi_planner_client")
-        client = PlanClient(node, args.planner)
+        try:
+            client = PlanClient(node, args.planner)
+        except (NameValidationException, ValueError) as exc:  # (ValueError: rcl's name expansion)
+            reason = re.sub(r", at \S+:\d+", "", " ".join(str(exc).split("\n")[0].rstrip(":").split()))
+            print(f"{ap.prog}: error: --planner: {reason}; give the planner's node name, such as "
+                  "/vi_planner or /robot1/vi_planner", file=sys.stderr)
+            return 2
         if not client.wait_for_service(args.timeout):
             print(f"vi_planner client: {args.planner}/plan not available after {args.timeout:g} s "
                   "(is the node running, with the same ROS_DOMAIN_ID?)", file=sys.stderr)
