@@ -120,6 +120,23 @@ def test_whole_turns_are_planned_with_literal_angles_only(unicycle_planner):
     assert stay.path_q[-1, 2] == 0.0 and stay.cost <= 1e-12
 
 
+def test_a_goal_just_short_of_a_whole_turn_is_refused_saying_it_was_wrapped(unicycle_planner):
+    # 6.2832 is 1.5e-5 rad from the start modulo 2 pi: a tiny manoeuvre, refused, and the
+    # message says why a goal more than 6 rad away counts as tiny.
+    start, goal = BoundaryState([0, 0, 0.0]), BoundaryState([0, 0, 6.2832])
+    with pytest.raises(InvalidRequest) as err:
+        unicycle_planner.solve(start, goal, 3.0, warm_start=False)
+    assert err.value.field == "goal.q"
+    assert "the manoeuvre is 1.47e-05" in str(err.value)
+    assert "the goal's theta 6.2832 is taken modulo 2 pi, as 1.47e-05 (angles='literal'" in str(err.value)
+    turn = unicycle_planner.solve(start, goal, 3.0, angles="literal", warm_start=False)
+    assert turn.success and turn.path_q[-1, 2] == 6.2832
+    # A goal that was not wrapped has no such note.
+    with pytest.raises(InvalidRequest) as err:
+        unicycle_planner.solve(start, BoundaryState([0, 0, 1e-4]), 3.0, warm_start=False)
+    assert "modulo" not in str(err.value)
+
+
 @pytest.mark.parametrize("angles", ["wrapped", "", None, 1])
 def test_an_unknown_angles_mode_is_refused_naming_the_field(unicycle_planner, angles):
     with pytest.raises(InvalidRequest) as err:

@@ -61,9 +61,9 @@ from .inequalities import Inequalities, InequalityStructure
 MIN_MANOEUVRE = 1e-3
 
 
-def check_manoeuvre(states, T) -> None:
+def check_manoeuvre(states, T, note: str = "") -> None:
     """InvalidRequest unless the manoeuvre's size (the largest coordinate change, or
-    velocity x horizon) is 0 or at least MIN_MANOEUVRE."""
+    velocity x horizon) is 0 or at least MIN_MANOEUVRE; ``note`` is added to its message."""
     p0, v0, pT, vT = states
     sizes = {"goal.q": amax(pT - p0), "start.v": T * amax(v0), "goal.v": T * amax(vT)}
     field, size = max(sizes.items(), key=lambda kv: kv[1])
@@ -72,7 +72,7 @@ def check_manoeuvre(states, T) -> None:
             field,
             f"the manoeuvre is {size:.3g} (largest coordinate change, or velocity x horizon), below the "
             f"supported {MIN_MANOEUVRE:g} (m or rad); give a goal at least {MIN_MANOEUVRE:g} away, or "
-            "the start itself to stay put")
+            "the start itself to stay put" + note)
 
 
 class Attempt(NamedTuple):
@@ -289,6 +289,7 @@ class Planner:
             if s.domain_margin(q) <= 0:
                 raise InvalidRequest(f"{name}.q", f"outside the {s.name} model's domain: {s.domain_description}")
             out += [q, v]
+        given_goal = out[2]
         out[2] = _angles.nearest_goal(s.angle_indices, out[0], out[2], angles)
         if weights is None:
             w = np.asarray(s.control_weights, float)
@@ -296,7 +297,12 @@ class Planner:
             w = self._vector("weights", weights, size=s.n_controls, what="control weights")
             if np.any(w <= 0):
                 raise InvalidRequest("weights", f"control weights must be positive, got {w.tolist()}")
-        check_manoeuvre(out, T)
+        # A goal heading just short of whole turns is a tiny manoeuvre modulo 2 pi: say so.
+        note = "".join(
+            f"; the goal's {name} {shift['given']:.6g} is taken modulo 2 pi, as {shift['planned']:.3g} "
+            "(angles='literal' plans it as given, as whole turns)"
+            for name, shift in _angles.goal_shifts(s.coordinate_names, s.angle_indices, given_goal, out[2]).items())
+        check_manoeuvre(out, T, note)
         return out[0], out[1], out[2], out[3], T, w
 
     def _constraint_violation(self, q, v) -> float:
