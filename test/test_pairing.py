@@ -188,6 +188,16 @@ def test_identical_requests_of_two_fresh_clients_are_told_apart_or_refused(ros, 
         assert proc.stop() == 0, proc.output()[-2000:]
 
 
+def test_a_frame_name_with_nul_is_refused_by_the_client_before_sending(node):
+    # The wire cuts the string at NUL: without the check the node answered 'map\xe9'
+    # and the client timed out with "no matching status".
+    _, client = node
+    with pytest.raises(ValueError, match=r"start\.header\.frame_id: contains a NUL character"):
+        client.plan(make_pose(frame_id="map\x00x"), make_pose(0.5, 0.2, 0.1), timeout=3.0)
+    reply = client.plan(make_pose(), make_pose(0.5, 0.2, 0.1), timeout=30.0)
+    assert reply.ok and reply.plan.poses[-1].pose.position.x == 0.5
+
+
 def test_both_sides_see_the_same_request_sequence_number(ros):
     """rclpy_compat against the installed rclpy: the number the client learns from
     call_async is the one the service finds in the request header."""

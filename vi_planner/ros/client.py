@@ -124,7 +124,14 @@ class PlanClient:
 
         Raises TimeoutError naming what did not arrive, :class:`AmbiguousReply` when
         more than one status matches the request's key, :class:`PairingError` when the
-        pairing cannot be made (see :mod:`vi_planner.ros.pairing`)."""
+        pairing cannot be made (see :mod:`vi_planner.ros.pairing`), ValueError for a
+        frame name that cannot go over the wire as it is."""
+        for name, pose in (("start", start), ("goal", goal)):
+            if "\x00" in pose.header.frame_id:
+                # The middleware cuts a string at NUL: the node would answer another
+                # request than the one digested here, and the answer could not be paired.
+                raise ValueError(f"{name}.header.frame_id: contains a NUL character, which a ROS string "
+                                 f"cannot carry; remove it (got {pose.header.frame_id[:64]!r})")
         request = GetPlan.Request(start=start, goal=goal)
         req_digest = pairing.request_digest(request)
         # Only messages that arrive after the request is sent can belong to it.
