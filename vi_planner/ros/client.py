@@ -21,6 +21,7 @@ exit code 2.
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections import deque
@@ -31,6 +32,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
+from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
 from trajectory_msgs.msg import JointTrajectory
 
@@ -122,7 +124,14 @@ class PlanClient:
 
         Raises TimeoutError naming what did not arrive, :class:`AmbiguousReply` when
         more than one status matches the request's key, :class:`PairingError` when the
-        pairing cannot be made (see :mod:`vi_planner.ros.pairing`)."""
+        pairing cannot be made (see :mod:`vi_planner.ros.pairing`), ValueError for a
+        frame name that cannot go over the wire as it is."""
+        for name, pose in (("start", start), ("goal", goal)):
+            if "\x00" in pose.header.frame_id:
+                # The middleware cuts a string at NUL: the node would answer another
+                # request than the one digested here, and the answer could not be paired.
+                raise ValueError(f"{name}.header.frame_id: contains a NUL character, which a ROS string "
+                                 f"cannot carry; remove it (got {pose.header.frame_id[:64]!r})")
         request = GetPlan.Request(start=start, goal=goal)
         req_digest = pairing.request_digest(request)
         # Only messages that arrive after the request is sent can belong to it.
@@ -241,6 +250,8 @@ def check_arguments(args) -> str | None:
     lo, hi = HORIZON_RANGE
     if args.horizon is not None and not (math.isfinite(args.horizon) and lo <= args.horizon <= hi):
         return f"--horizon: must be a number of seconds in [{lo:g}, {hi:g}] (the node's horizon range), got {args.horizon!r}"
+    if not args.planner.strip("/"):
+        return f"--planner: must name the planner's node, such as /vi_planner, got {args.planner!r}"
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         return f"--timeout: must be a positive number of seconds, got {args.timeout!r}"
     for flag, values in (("--start", args.start), ("--goal", args.goal)):
@@ -272,7 +283,13 @@ def main(argv=None) -> int:
     client = None
     try:
         node = rclpy.create_node("vi_planner_client")
-        client = PlanClient(node, args.planner)
+        try:
+            client = PlanClient(node, args.planner)
+        except (NameValidationException, ValueError) as exc:  # (ValueError: rcl's name expansion)
+            reason = re.sub(r", at \S+:\d+", "", " ".join(str(exc).split("\n")[0].rstrip(":").split()))
+            print(f"{ap.prog}: error: --planner: {reason}; give the planner's node name, such as "
+                  "/vi_planner or /robot1/vi_planner", file=sys.stderr)
+            return 2
         if not client.wait_for_service(args.timeout):
             print(f"vi_planner client: {args.planner}/plan not available after {args.timeout:g} s "
                   "(is the node running, with the same ROS_DOMAIN_ID?)", file=sys.stderr)
