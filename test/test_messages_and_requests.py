@@ -232,12 +232,12 @@ def stamped(sec, nanosec, **kw):
 
 
 @pytest.mark.parametrize("which, sec, nanosec, field, message", [
-    # start -5 s, goal +5 s: used to fall back on the horizon parameter and solve.
+    # start -5 s, goal +5 s: refused, not a fall back on the horizon parameter.
     ("start", -5, 0, "start.header.stamp.sec",
      "is -5; a stamp is a time since the epoch and cannot be negative (0 means unset)"),
     ("goal", -1, 999_999_999, "goal.header.stamp.sec",
      "is -1; a stamp is a time since the epoch and cannot be negative (0 means unset)"),
-    # nanosec 1.5e9 with sec 0 used to give T = 1.5 s from the stamps.
+    # nanosec 1.5e9 with sec 0: refused, not read as T = 1.5 s from the stamps.
     ("goal", 0, 1_500_000_000, "goal.header.stamp.nanosec",
      "is 1500000000, must be below 1000000000; carry whole seconds into goal.header.stamp.sec"),
     ("start", 50, 1_000_000_000, "start.header.stamp.nanosec",
@@ -266,7 +266,7 @@ def test_odometry_stamp_out_of_range_is_refused(systems):
 
 @pytest.mark.parametrize("ahead", [3600.0, 5.0, 0.11])
 def test_odometry_from_the_future_is_refused_with_the_reason(systems, ahead):
-    """An hour ahead used to be accepted (negative age is never too old)."""
+    """An hour ahead is refused: a negative age would never be too old."""
     odom = odometry(stamp_ns=100 * SEC + round(ahead * SEC))
     with pytest.raises(InvalidRequest) as err:
         request(systems["unicycle"], pose(frame=""), pose(1.0), odometry=odom, odom_max_age=1.0,

@@ -315,7 +315,7 @@ def test_use_sim_time_without_clock_refuses_until_a_clock_arrives(ros, tmp_path)
 
 
 @pytest.mark.parametrize("start_ns, goal_ns, field", [
-    (-5 * SEC, 5 * SEC, "start.header.stamp.sec"),  # used to be solved with the horizon parameter
+    (-5 * SEC, 5 * SEC, "start.header.stamp.sec"),  # not a fallback to the horizon parameter
 ])
 def test_negative_stamp_is_refused_end_to_end(node, start_ns, goal_ns, field):
     _, client = node
@@ -325,7 +325,7 @@ def test_negative_stamp_is_refused_end_to_end(node, start_ns, goal_ns, field):
 
 
 def test_nanosec_beyond_a_second_is_refused_end_to_end(node):
-    """sec 0, nanosec 1.5e9 on the goal used to give T = 1.5 s."""
+    """sec 0, nanosec 1.5e9 on the goal is refused, not read as T = 1.5 s."""
     _, client = node
     goal = make_pose(1.0, 0.5, 0.8)
     start_pose = make_pose(stamp_ns=1)
@@ -355,8 +355,8 @@ def publish_odometry(ros, topic: str, stamp_ns: int) -> None:
 
 
 def test_odometry_from_the_future_is_refused_end_to_end(ros, node):
-    """Stamped an hour ahead: refused with the reason (it used to be taken, and stayed
-    'fresh' after its publisher stopped); a stamp just ahead, within the tolerance, is used."""
+    """Stamped an hour ahead: refused with the reason (a negative age would count as fresh
+    long after its publisher stopped); a stamp just ahead, within the tolerance, is used."""
     _, client = node
     utility, _ = ros
     now = utility.get_clock().now().nanoseconds

@@ -56,8 +56,8 @@ from .inequalities import Inequalities, InequalityStructure
 
 #: The smallest manoeuvre planned (coordinate units, m or rad): below it the residuals'
 #: absolute parts (the constraint residual in velocity units, the stationarity scale's
-#: floor h^2) no longer resolve the plan: moves of 1e-5 sideways failed, and a 1e-8 m
-#: move was accepted as its initial guess.  Size 0 (stay put) is planned.
+#: floor h^2) do not resolve the plan: a 1e-5 m sideways move fails, and a 1e-8 m move
+#: would pass as its own initial guess.  Size 0 (stay put) is planned.
 MIN_MANOEUVRE = 1e-3
 
 
