@@ -53,7 +53,10 @@ NODES = {
 @pytest.fixture(scope="module")
 def nodes(ros, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("reliability")
-    started = {name: start_node(ros, tmp, ns, params, wait=False) for name, (ns, params) in NODES.items()}
+    # No map topic: these nodes plan without obstacles, and their messages carry no note
+    # that a map has not arrived ("''" is an empty string on the command line).
+    started = {name: start_node(ros, tmp, ns, {**params, "map_topic": "''"}, wait=False)
+               for name, (ns, params) in NODES.items()}
     try:
         for run in started.values():
             assert run.client.wait_for_service(60.0), run.proc.output()
