@@ -1,12 +1,18 @@
 """Constrained planning cases with an active inequality each, solved by the reference
 IPOPT in test_inequalities.py: the common ground for comparing another solver with IPOPT
-on the same discrete problem from the same start."""
+on the same discrete problem from the same start; and the unicycle's speed, force and
+slip written out from the nodes, which both constrained test files check plans with."""
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from vi_planner.core import BoundaryState
 from vi_planner.core.inequalities import Circle, Footprint, Inequalities, InequalityStructure, Polygon
 
 PARK = ((0.0, 0.0, 0.0), (0.0, 0.5, 0.0), 3.0)
+PARK_START, PARK_GOAL, PARK_T = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0
+#: Bounds only: no room for obstacles (a smaller problem to build).
+BOUNDS_ONLY = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
 PASS = ((0.0, 0.0, 0.0), (2.0, 0.0, 0.0), 3.0)
 
 
@@ -61,3 +67,24 @@ CASES = (
     Case("particle, speed bound", "particle", 40, (0.0, 0.0, 0.0), (1.0, 0.5, 0.8), 2.0,
          Inequalities(bounds={"xdot": (None, 0.9)})),
 )
+
+
+def unicycle_speed(q, h):
+    """Speed along the heading at each interval midpoint, from the nodes (unicycle)."""
+    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+    return np.cos(mid[:, 2]) * d[:, 0] + np.sin(mid[:, 2]) * d[:, 1]
+
+
+def unicycle_force(q, h, m=1.0):
+    """Force along the heading at interior nodes, eq. (16) for the unicycle written out:
+    h u_k = -Y(q_k)^T (D2 L_d(q_k-1, q_k) + D1 L_d(q_k, q_k+1)), L_d = h/2 m |dq/h|^2 in x, y
+    (the metric is constant, so only the translational part enters the force)."""
+    acc = (q[2:, :2] - 2 * q[1:-1, :2] + q[:-2, :2]) / h**2
+    th = q[1:-1, 2]
+    return m * (np.cos(th) * acc[:, 0] + np.sin(th) * acc[:, 1])
+
+
+def unicycle_slip(q, h):
+    """The midpoint no-slip constraint, written out: sin(theta) xdot - cos(theta) ydot."""
+    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+    return np.sin(mid[:, 2]) * d[:, 0] - np.cos(mid[:, 2]) * d[:, 1]

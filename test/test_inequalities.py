@@ -34,28 +34,9 @@ from vi_planner.core.inequality_checks import inequality_report
 from vi_planner.core.obstacles import polygon_distance, polygon_edges, smooth_polygon_distance
 from vi_planner.core.stage_inequalities import StageInequalities
 
-from constrained_cases import CASES  # (test/ is on sys.path)
-
-#: Bounds only: no room for obstacles (a smaller problem to build).
-BOUNDS_ONLY = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
-PARK_START, PARK_GOAL, PARK_T = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0
-
-
-def unicycle_speed(q, h):
-    """Speed along the heading at each interval midpoint, from the nodes (unicycle)."""
-    mid = 0.5 * (q[1:] + q[:-1])
-    d = (q[1:] - q[:-1]) / h
-    return np.cos(mid[:, 2]) * d[:, 0] + np.sin(mid[:, 2]) * d[:, 1]
-
-
-def unicycle_force(q, h, m=1.0):
-    """Force along the heading at interior nodes, eq. (16) for the unicycle written out:
-    h u_k = -Y(q_k)^T (D2 L_d(q_k-1, q_k) + D1 L_d(q_k, q_k+1)), L_d = h/2 m |dq/h|^2 in x, y
-    (the metric is constant, so only the translational part enters the force)."""
-    acc = (q[2:, :2] - 2 * q[1:-1, :2] + q[:-2, :2]) / h**2
-    th = q[1:-1, 2]
-    return m * (np.cos(th) * acc[:, 0] + np.sin(th) * acc[:, 1])
-
+from constrained_cases import (  # (test/ is on sys.path)
+    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, unicycle_force, unicycle_speed,
+)
 
 @pytest.fixture(scope="module")
 def unicycle_free():

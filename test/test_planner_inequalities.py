@@ -31,29 +31,11 @@ from vi_planner.core import constrained_solve, interior_point, stage_inequalitie
 from vi_planner.core.constrained_ipopt import ConstrainedIPOPT
 from vi_planner.core.result import PlanResult
 
-from constrained_cases import CASES  # (test/ is on sys.path)
+from constrained_cases import (  # (test/ is on sys.path)
+    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, unicycle_force, unicycle_slip, unicycle_speed,
+)
 
-BOUNDS_ONLY = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
-PARK_START, PARK_GOAL, PARK_T = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0
 NEWTON = PlannerOptions(method="newton")  # the interior point alone, no IPOPT fallback
-
-
-def unicycle_force(q, h):
-    """eq. (16) for the unicycle written out (m = 1): the force along the heading."""
-    acc = (q[2:, :2] - 2 * q[1:-1, :2] + q[:-2, :2]) / h**2
-    th = q[1:-1, 2]
-    return np.cos(th) * acc[:, 0] + np.sin(th) * acc[:, 1]
-
-
-def unicycle_speed(q, h):
-    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
-    return np.cos(mid[:, 2]) * d[:, 0] + np.sin(mid[:, 2]) * d[:, 1]
-
-
-def unicycle_slip(q, h):
-    """The midpoint no-slip constraint, written out: sin(theta) xdot - cos(theta) ydot."""
-    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
-    return np.sin(mid[:, 2]) * d[:, 0] - np.cos(mid[:, 2]) * d[:, 1]
 
 
 def step(res):
