@@ -93,6 +93,8 @@ class InequalityPlanning:
         self.where = self.rows.where(planner.steps)
         self._ipopt = None
         self._derivatives = None
+        self._row_code = False  # not generated yet (None: not compiled)
+        self._kernel = False  # not built yet (None: none here)
 
     def row_buffers(self):
         """The rows' derivatives at every stage, compiled when the planner's stage
@@ -100,8 +102,25 @@ class InequalityPlanning:
         if self._derivatives is None:
             from .interior_point import RowBuffers
             p = self.planner
-            self._derivatives = RowBuffers(self.rows.derivatives, p.steps, p.system.n, p.options.compile)
+            self._derivatives = RowBuffers(self.rows.derivatives, p.steps, p.system.n, self.row_code())
         return self._derivatives
+
+    def row_code(self):
+        """The generated C of the rows' derivatives, when the planner compiles (once)."""
+        if self._row_code is False:
+            from .compiled import compiler, stage_code
+            compiled = self.planner.options.compile and compiler() is not None
+            self._row_code = stage_code(self.rows.derivatives) if compiled else None
+        return self._row_code
+
+    def kernel(self):
+        """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built
+        on first use)."""
+        if self._kernel is False:
+            from .ip_kernel import interior_point_kernel
+            self._kernel = interior_point_kernel(self.planner, self.row_code(), self.rows.n_rows,
+                                                 self.rows.n_parameters)
+        return self._kernel
 
     def ipopt(self):
         """IPOPT on the constrained discrete problem (built on first use, once)."""
@@ -254,16 +273,30 @@ class InequalityPlanning:
         p0, v0, pT, vT, T, w = request
         extra = (FieldRows(p.system, fields, valid.footprint, self.rows.structure.clearance_smoothing)
                  if fields else None)
-        ip = InteriorPoint(ctx, self.row_buffers(), self.where, self.rows.parameters(valid), mask, extra)
         nu0 = ctx.ls_multipliers(X0)
         warm = (self.warm if self.warm is not None and stats.get("start") == "warm"
                 and np.array_equal(self.warm.mask, mask) else None)
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
-        out = ip.solve(X0, nu0, budget, p.options.tolerance, warm)
+        params = self.rows.parameters(valid)
+        kernel = self.kernel() if extra is None else None
+        if kernel is not None:
+            p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
+            S = len(mask)
+            out = kernel.solve(X0, nu0, h=ctx.h, tolerance=p.options.tolerance, deadline=ctx.deadline,
+                               max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
+                               mask=mask, warm=warm)
+            ctx.iterations += out.iterations
+            cols = np.arange(mask.shape[1])
+            stats["loop_note"] = "compiled interior-point loop"
+        else:
+            ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
+            out = ip.solve(X0, nu0, budget, p.options.tolerance, warm)
+            cols = ip.cols
+            stats["loop_note"] = ("numpy interior-point loop" + (" (numerically evaluated distance field)"
+                                                                 if extra is not None else ""))
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
-        stats["loop_note"] = "numpy interior-point loop (inequalities; the compiled loop has none)"
         if out.note:
             stats["note"] = out.note
         res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,
@@ -273,9 +306,9 @@ class InequalityPlanning:
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
                            "max_iterations); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
-        nc = len(ip.cols)
+        nc = len(cols)
         z = np.zeros(mask.shape)
-        z[:, ip.cols] = out.z[:, :nc]
+        z[:, cols] = out.z[:, :nc]
         res.inequality_multipliers = {r.label: np.where(mask[:, i], z[:, i] / h4, 0.0)
                                       for i, r in enumerate(self.rows.rows) if mask[:, i].any()}
         if extra is not None:

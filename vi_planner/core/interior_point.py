@@ -78,12 +78,13 @@ class RowBuffers:
     """Zero-copy evaluation of the mapped :attr:`StageInequalities.derivatives` (compiled
     with the planner's stage functions when they are) into preallocated numpy arrays."""
 
-    def __init__(self, derivatives, steps: int, n: int, compile: bool):
+    def __init__(self, derivatives, steps: int, n: int, code=None):
+        """``code``: the rows' generated C (:func:`~.compiled.stage_code`), to compile;
+        None: interpreted."""
         fn, self.note = derivatives, "interpreted"
-        if compile:
-            from .compiled import compile_function, compiler, stage_code
-            if compiler() is not None:
-                fn, self.note = compile_function(derivatives, stage_code(derivatives))
+        if code is not None:
+            from .compiled import compile_function
+            fn, self.note = compile_function(derivatives, code)
         S, R = steps - 1, derivatives.size1_in(4)
         self.z = np.zeros((S, 3 * n))
         self.h = np.zeros(S)

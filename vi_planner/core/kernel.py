@@ -52,8 +52,8 @@ from .layout import BandedKKTLayout, BandLU
 
 #: The C sources, shipped with the package (``csrc/``).
 SOURCE_DIR = Path(__file__).parent / "csrc"
-SOURCES = ("newton.c",)
-HEADERS = ("newton.h",)
+SOURCES = ("newton.c", "interior_point.c")
+HEADERS = ("newton.h", "kernel_internal.h")
 
 #: No fused multiply-adds (gcc's default on aarch64): the loop's arithmetic stays that
 #: of numpy, which never fuses.  Warnings on; with VI_PLANNER_REQUIRE_KERNEL=1 (CI) they
@@ -67,7 +67,7 @@ REQUIRE_ENV = "VI_PLANNER_REQUIRE_KERNEL"
 ENABLED = True
 
 # Status codes of vi_newton (the VI_SOLVED .. VI_FLOOR of newton.h).
-SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT, FLOOR = range(9)
+SOLVED, SADDLE, STALLED, MAX_ITERATIONS, TIME_LIMIT, NO_SHIFT, SINGULAR, NO_DESCENT, FLOOR, NO_MEMORY = range(10)
 
 _I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 #: ctypes types of the field kinds of newton.h (VI_KIND_I64 .. VI_KIND_PTR2)
@@ -86,6 +86,10 @@ _STRUCTS = {
         "h", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
         "status", "it", "iterations", "simplified", "last_lu", "stat", "cres", "floor_stat", "floor_cres"}),
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
+    "IPProblem": (3, {"R", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
+                      "field_rows", "field"}),
+    "IPCall": (4, {"h", "tol", "deadline", "max_iter", "warm", "mu_warm", "s", "z", "status", "iterations", "evaluations",
+                   "stat", "cres", "viol", "sz", "mu"}),
 }
 
 
@@ -159,7 +163,7 @@ class _Library:
     there is none)."""
 
     def __init__(self, codes=()):
-        self.newton = self.project = None
+        self.newton = self.project = self.interior_point = None
         self.note = ""
         self.path = None
         self.stages: dict[str, StageEntry] = {}
@@ -182,13 +186,17 @@ class _Library:
             proj = lib.vi_project
             proj.restype = _I64
             proj.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.ProjCall), _PTR, _PTR]
+            ipm = lib.vi_interior_point
+            ipm.restype = _I64
+            ipm.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.IPProblem),
+                            ctypes.POINTER(self.IPCall), _PTR, _PTR]
             routines = lapack.find()
             self.lapack = routines.addresses
             self.stages = {code.name: _stage_entry(lib, code.name) for code in codes}
-            self.newton, self.project = fn, proj
+            self.newton, self.project, self.interior_point = fn, proj, ipm
             self.note = f"{note}; LAPACK from {routines.path}"
         except (OSError, AttributeError, ValueError) as exc:
-            self.newton = self.project = None
+            self.newton = self.project = self.interior_point = None
             self.note = f"loading the kernel failed: {exc}"
 
 

@@ -206,11 +206,14 @@ class Planner:
     @property
     def loop_note(self) -> str:
         """Which Newton loop this planner runs and why, in one line (for a log); builds
-        the compiled loop if it is not built yet.  Requests with inequalities run the
-        numpy interior-point loop (their results' ``stats["loop_note"]`` says so)."""
+        the compiled loops if they are not built yet.  Requests with inequalities run the
+        interior point named after "with inequalities" (each result's
+        ``stats["loop_note"]`` says which loop solved it)."""
         note = self._newton_loop_note()
-        if self.inequality_planning is not None:
-            note += "; with inequalities: numpy interior-point loop"
+        planning = self.inequality_planning
+        if planning is not None:
+            note += "; with inequalities: " + ("compiled interior-point loop" if planning.kernel() is not None
+                                               else "numpy interior-point loop")
         return note
 
     def _newton_loop_note(self) -> str:

@@ -7,7 +7,7 @@
    sides are assembled in numpy's order, bit for bit; see kernel.py for what may add
    in another order. */
 #define _POSIX_C_SOURCE 200809L /* clock_gettime */
-#include "newton.h"
+#include "kernel_internal.h"
 
 #include <math.h>
 #include <stddef.h>
@@ -28,6 +28,12 @@ static const vi_field call_fields[] = {VI_CALL_FIELDS(VI_ROW_I64, VI_ROW_F64, VI
 #define VI_STRUCT ProjCall
 static const vi_field projcall_fields[] = {VI_PROJCALL_FIELDS(VI_ROW_I64, VI_ROW_F64, VI_ROW_PTR, VI_ROW_PTR2)};
 #undef VI_STRUCT
+#define VI_STRUCT IPProblem
+static const vi_field ipproblem_fields[] = {VI_IPPROBLEM_FIELDS(VI_ROW_I64, VI_ROW_F64, VI_ROW_PTR, VI_ROW_PTR2)};
+#undef VI_STRUCT
+#define VI_STRUCT IPCall
+static const vi_field ipcall_fields[] = {VI_IPCALL_FIELDS(VI_ROW_I64, VI_ROW_F64, VI_ROW_PTR, VI_ROW_PTR2)};
+#undef VI_STRUCT
 
 const vi_field *vi_struct_fields(int64_t which, int64_t *count, int64_t *size) {
     switch (which) {
@@ -43,24 +49,32 @@ const vi_field *vi_struct_fields(int64_t which, int64_t *count, int64_t *size) {
         *count = (int64_t)(sizeof projcall_fields / sizeof projcall_fields[0]);
         *size = (int64_t)sizeof(ProjCall);
         return projcall_fields;
+    case VI_STRUCT_IPPROBLEM:
+        *count = (int64_t)(sizeof ipproblem_fields / sizeof ipproblem_fields[0]);
+        *size = (int64_t)sizeof(IPProblem);
+        return ipproblem_fields;
+    case VI_STRUCT_IPCALL:
+        *count = (int64_t)(sizeof ipcall_fields / sizeof ipcall_fields[0]);
+        *size = (int64_t)sizeof(IPCall);
+        return ipcall_fields;
     default:
         *count = *size = 0;
         return NULL;
     }
 }
 
-static double now(void) {
+double vi_now(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
 /* Python's max(a, b) and min(a, b), NaN cases included. */
-static double pymax(double a, double b) { return b > a ? b : a; }
-static double pymin(double a, double b) { return b < a ? b : a; }
+double vi_pymax(double a, double b) { return b > a ? b : a; }
+double vi_pymin(double a, double b) { return b < a ? b : a; }
 
 /* max |a| as numpy computes it: NaN when any entry is NaN, 0 for none. */
-static double amax(const double *a, int64_t n) {
+double vi_amax(const double *a, int64_t n) {
     double r = 0.0;
     for (int64_t i = 0; i < n; i++) {
         double v = fabs(a[i]);
@@ -70,7 +84,7 @@ static double amax(const double *a, int64_t n) {
     return r;
 }
 
-static void evaluate(const Problem *p, const double *X, const double *nu) {
+void vi_evaluate(const Problem *p, const double *X, const double *nu) {
     for (int64_t i = 0; i < p->nx; i++) {
         double v = X[i];
         p->z[p->zx0[i]] = v;
@@ -88,40 +102,40 @@ static void evaluate(const Problem *p, const double *X, const double *nu) {
     }
 }
 
-static void residual(const Problem *p, double *F) {
+void vi_residual(const Problem *p, double *F) {
     memset(F, 0, sizeof(double) * p->nvar);
     for (int64_t i = 0; i < p->ng; i++) F[p->g_dst[i]] += p->g[p->g_src[i]];
     for (int64_t j = 0; j < p->nc; j++) F[p->c_dst[j]] += p->c[p->c_src[j]];
 }
 
-static void objective_gradient(const Problem *p, double *G0) {
+void vi_objective_gradient(const Problem *p, double *G0) {
     memset(G0, 0, sizeof(double) * p->nq);
     for (int64_t i = 0; i < p->ng; i++) G0[p->gq_dst[i]] += p->gobj[p->g_src[i]];
 }
 
 /* sum |c| over the imposed constraints, and sum of the stage objectives */
-static double abs_constraints(const Problem *p) {
+double vi_abs_constraints(const Problem *p) {
     double s = 0.0;
     for (int64_t j = 0; j < p->nc; j++) s += fabs(p->c[p->c_src[j]]);
     return s;
 }
 
-static double objective(const Problem *p) {
+double vi_objective(const Problem *p) {
     double s = 0.0;
     for (int64_t i = 0; i < p->nobj; i++) s += p->obj[i];
     return s;
 }
 
-static void measures(const Problem *p, const double *F, const double *G0, double h,
+void vi_measures(const Problem *p, const double *F, const double *G0, double h,
                      double *stat, double *cres) {
-    double a0 = amax(G0, p->nq), a1 = 0.0, af = 0.0;
+    double a0 = vi_amax(G0, p->nq), a1 = 0.0, af = 0.0;
     for (int64_t k = 0; k < p->nq; k++) {
         double fq = F[p->free_q[k]];
         double v = fabs(fq - G0[k]), w = fabs(fq);
         if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
         if (isnan(w) || isnan(af)) af = NAN; else if (w > af) af = w;
     }
-    double scale = pymax(pymax(a0, a1), h * h);
+    double scale = vi_pymax(vi_pymax(a0, a1), h * h);
     *stat = af / scale;
     if (p->m) {
         double cm = 0.0;
@@ -150,13 +164,13 @@ static void roundoff_floor(const Problem *p, const double *F, const double *G0, 
         for (int64_t b = 0; b < n3; b++) e += fabs(H[b]) * fabs(z[b]);
         p->ferr[p->g_dst[i]] += e;
     }
-    double a0 = amax(G0, p->nq), a1 = 0.0, ae = 0.0;
+    double a0 = vi_amax(G0, p->nq), a1 = 0.0, ae = 0.0;
     for (int64_t k = 0; k < p->nq; k++) {
         double v = fabs(F[p->free_q[k]] - G0[k]), w = fabs(p->ferr[p->free_q[k]]);
         if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
         if (isnan(w) || isnan(ae)) ae = NAN; else if (w > ae) ae = w;
     }
-    *fs = eps * ae / pymax(pymax(a0, a1), h * h);
+    *fs = eps * ae / vi_pymax(vi_pymax(a0, a1), h * h);
     double ce = 0.0;
     for (int64_t j = 0; j < p->nc; j++) {
         int64_t sr = p->c_src[j], s = sr / m, r = sr % m;
@@ -176,7 +190,7 @@ static int converged(const Problem *p, Call *call, const double *F, double stat,
     call->floor_stat = call->floor_cres = NAN;
     if (stat <= tol && cres <= tol) return 1;
     roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
-    if (stat <= pymax(tol, fs) && cres <= pymax(tol, fc)) {
+    if (stat <= vi_pymax(tol, fs) && cres <= vi_pymax(tol, fc)) {
         call->floor_stat = fs;
         call->floor_cres = fc;
         return fs <= call->max_floor && fc <= call->max_floor ? 1 : -1;
@@ -184,12 +198,13 @@ static int converged(const Problem *p, Call *call, const double *F, double stat,
     return 0;
 }
 
-/* The shift delta of the inertia test (see Solve.convexified_hessian); -1 for none. */
-static double convexified_hessian(const Problem *p, double delta_last, int only_zero) {
+/* The shift delta of the inertia test (see Solve.convexified_hessian) of p->H, rho from
+   the Hessian scale ``scale`` (amax of H for Newton), shifts up to delta_max; -1 for none. */
+double vi_convexified_hessian(const Problem *p, double scale, double delta_last, int only_zero, double delta_max) {
     int64_t m = p->m, rows = p->bwq + 1, len = rows * p->nq;
-    double scale = pymax(amax(p->H, p->nH_all), 1e-300);
-    double jm = amax(p->J, p->nJ_all);
-    double rho = 1e4 * scale / pymax(jm * jm, 1e-300);
+    scale = vi_pymax(scale, 1e-300);
+    double jm = vi_amax(p->J, p->nJ_all);
+    double rho = 1e4 * scale / vi_pymax(jm * jm, 1e-300);
     memset(p->qbase, 0, sizeof(double) * len);
     for (int64_t k = 0; k < p->nHq; k++) {
         double v = p->H[p->Hq_src[k]];
@@ -205,7 +220,7 @@ static double convexified_hessian(const Problem *p, double delta_last, int only_
     double delta = delta_last <= delta_min ? 0.0 : delta_last / 3;
     char uplo = 'L';
     int nq = (int)p->nq, kd = (int)p->bwq, ldab = (int)rows, info = 0;
-    while (delta <= 1e6) {
+    while (delta <= delta_max) {
         if (delta != 0.0)
             for (int64_t i = 0; i < len; i++) p->qwork[i] = p->qbase[i] + delta * p->smooth_band[i];
         else
@@ -213,13 +228,13 @@ static double convexified_hessian(const Problem *p, double delta_last, int only_
         p->dpbtrf(&uplo, &nq, &kd, p->qwork, &ldab, &info);
         if (info == 0) return delta;
         if (only_zero) return -1.0;
-        delta = (delta_last <= delta_min && delta == 0.0) ? 1e-4 : pymax(delta, delta_min) * 8;
+        delta = (delta_last <= delta_min && delta == 0.0) ? 1e-4 : vi_pymax(delta, delta_min) * 8;
     }
     return -1.0;
 }
 
 /* The banded KKT matrix; hessian = 0 puts the smoothing metric in place of H. */
-static void kkt(const Problem *p, double *ab, int hessian, double delta_q, double delta_nu) {
+void vi_kkt(const Problem *p, double *ab, int hessian, double delta_q, double delta_nu) {
     memset(ab, 0, sizeof(double) * p->ab_rows * p->nvar);
     if (!hessian)
         for (int64_t i = 0; i < p->nH; i++) ab[p->H_lin[i]] += p->smooth_vals[i];
@@ -233,26 +248,26 @@ static void kkt(const Problem *p, double *ab, int hessian, double delta_q, doubl
         for (int64_t j = 0; j < p->nnu; j++) ab[p->diag_nu[j]] -= delta_nu;
 }
 
-static int all_finite(const double *a, int64_t n) {
+int vi_all_finite(const double *a, int64_t n) {
     for (int64_t i = 0; i < n; i++)
         if (!isfinite(a[i])) return 0;
     return 1;
 }
 
 /* d = solution of ab d = -F, factorising ab in place; 0 when singular or not finite. */
-static int lin_solve(const Problem *p, double *ab, int *piv, const double *F) {
+int vi_lin_solve(const Problem *p, double *ab, int *piv, const double *F) {
     int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
     for (int64_t i = 0; i < p->nvar; i++) p->d[i] = -F[i];
     p->dgbsv(&n, &kl, &kl, &nrhs, ab, &ldab, piv, p->d, &n, &info);
-    return info == 0 && all_finite(p->d, p->nvar);
+    return info == 0 && vi_all_finite(p->d, p->nvar);
 }
 
-static int back_solve(const Problem *p, const double *lu, const int *piv, const double *F) {
+int vi_back_solve(const Problem *p, const double *lu, const int *piv, const double *F) {
     char trans = 'N';
     int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
     for (int64_t i = 0; i < p->nvar; i++) p->d[i] = -F[i];
     p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, (double *)lu, &ldab, (int *)piv, p->d, &n, &info);
-    return info == 0 && all_finite(p->d, p->nvar);
+    return info == 0 && vi_all_finite(p->d, p->nvar);
 }
 
 /* Solve.project, step for step: Gauss-Newton onto the constraints, chord variant. */
@@ -263,10 +278,10 @@ int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu
     int n = (int)p->nvar, kl = (int)p->bw, nrhs = 1, ldab = (int)p->ab_rows, info = 0;
     char trans = 'N';
     for (int64_t k = 0; k < call->max_iter; k++) {
-        if (now() > call->deadline) break;
-        evaluate(p, X, nu0);
+        if (vi_now() > call->deadline) break;
+        vi_evaluate(p, X, nu0);
         for (int64_t j = 0; j < p->nc; j++) p->cvec[j] = p->c[p->c_src[j]];
-        double camax = amax(p->cvec, p->nc), cmax = camax / call->h;
+        double camax = vi_amax(p->cvec, p->nc), cmax = camax / call->h;
         if (cmax <= call->tol) { call->ok = 1; break; }
         hist[0] = hist[1]; hist[1] = hist[2]; hist[2] = cmax;
         count++;
@@ -274,7 +289,7 @@ int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu
         if (!isfinite(cmax) || (count > 2 && cmax > 0.5 * hist[0])) break;
         int fresh = !call->has_lu || (count > 1 && cmax > 0.25 * hist[1]);
         if (fresh) {
-            kkt(p, call->lu, 0, 0.0, call->reg);
+            vi_kkt(p, call->lu, 0, 0.0, call->reg);
             p->dgbtrf(&n, &n, &kl, &kl, call->lu, &ldab, call->piv, &info);
             if (info != 0) { call->has_lu = 0; break; }
             call->has_lu = 1;
@@ -282,7 +297,7 @@ int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu
         memset(p->d, 0, sizeof(double) * p->nvar);
         for (int64_t j = 0; j < p->nc; j++) p->d[p->c_dst[j]] = -p->cvec[j];
         p->dgbtrs(&trans, &n, &kl, &kl, &nrhs, call->lu, &ldab, call->piv, p->d, &n, &info);
-        if (info != 0 || !all_finite(p->d, p->nvar)) break;
+        if (info != 0 || !vi_all_finite(p->d, p->nvar)) break;
         /* eps |dnu| is what the linearisation leaves of the violation (see project). */
         double dnu = 0.0;
         for (int64_t j = 0; j < p->nnu; j++) {
@@ -306,48 +321,48 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
     double pi = 0.0, delta = 0.0, stat = NAN, cres = NAN;
     call->iterations = 0;
     call->simplified = -1; /* no first step taken */
-    evaluate(p, X, nu);
-    residual(p, F);
+    vi_evaluate(p, X, nu);
+    vi_residual(p, F);
     for (it = 0; it <= call->max_iter; it++) {
-        objective_gradient(p, p->G0);
-        measures(p, F, p->G0, h, &stat, &cres);
+        vi_objective_gradient(p, p->G0);
+        vi_measures(p, F, p->G0, h, &stat, &cres);
         call->stat = stat;
         call->cres = cres;
         call->it = it;
         int state = converged(p, call, F, stat, cres);
         if (state < 0) return call->status = VI_FLOOR;
         if (state > 0) {
-            if (convexified_hessian(p, 0.0, 1) == 0.0) {
+            if (vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), 0.0, 1, 1e6) == 0.0) {
                 call->last_lu = last_lu;
                 return call->status = VI_SOLVED;
             }
             return call->status = VI_SADDLE;
         }
-        double e = pymax(stat, cres);
+        double e = vi_pymax(stat, cres);
         if (nhist == 6) { memmove(hist, hist + 1, 5 * sizeof(double)); nhist = 5; }
         hist[nhist++] = e;
         if (nhist == 6) {
             double lo = hist[1];
-            for (int k = 2; k < 6; k++) lo = pymin(lo, hist[k]);
+            for (int k = 2; k < 6; k++) lo = vi_pymin(lo, hist[k]);
             if (lo > 0.5 * hist[0] && hist[5] <= 1e3 * tol) return call->status = VI_STALLED;
         }
         if (it == call->max_iter) return call->status = VI_MAX_ITERATIONS;
-        if (now() > call->deadline) return call->status = VI_TIME_LIMIT;
+        if (vi_now() > call->deadline) return call->status = VI_TIME_LIMIT;
         if (!local) {
-            delta = convexified_hessian(p, delta, 0);
+            delta = vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), delta, 0, 1e6);
             if (delta < 0) return call->status = VI_NO_SHIFT;
         }
         int ok = 0;
         if (call->lu_in && it == 0) {
-            ok = back_solve(p, call->lu_in, call->piv_in, F);
+            ok = vi_back_solve(p, call->lu_in, call->piv_in, F);
             call->simplified = ok;
         }
         if (!ok) {
             double dnu_reg = 0.0;
             if (next == last_lu) next = 1 - next;
             for (int k = 0; k < 4; k++) {
-                kkt(p, call->lu[next], 1, delta, dnu_reg);
-                ok = lin_solve(p, call->lu[next], call->piv[next], F);
+                vi_kkt(p, call->lu[next], 1, delta, dnu_reg);
+                ok = vi_lin_solve(p, call->lu[next], call->piv[next], F);
                 if (ok) break;
                 dnu_reg = dnu_reg == 0.0 ? 1e-12 : dnu_reg * 1e3;
             }
@@ -356,13 +371,13 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
             last_lu = (delta == 0.0 && dnu_reg == 0.0) ? next : -1;
         }
         const double *d = p->d;
-        double f0 = objective(p), c1 = abs_constraints(p);
+        double f0 = vi_objective(p), c1 = vi_abs_constraints(p);
         double nmax = 0.0;
         for (int64_t j = 0; j < p->nnu; j++) {
             double v = fabs(nu[j] + d[p->nu_pos[j]]);
             if (isnan(v) || isnan(nmax)) nmax = NAN; else if (v > nmax) nmax = v;
         }
-        pi = pymax(pi, 2.0 * nmax);
+        pi = vi_pymax(pi, 2.0 * nmax);
         double phi0 = f0 + pi * c1, gd = 0.0, F2 = 0.0, Ft2 = 0.0;
         for (int64_t k = 0; k < p->nq; k++) gd += p->G0[k] * d[p->free_q[k]];
         double dphi = gd - pi * c1;
@@ -372,14 +387,14 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
         for (int k = 0; k < 40; k++) {
             for (int64_t i = 0; i < p->nx; i++) p->Xt[i] = X[i] + alpha * d[p->free_q[i]];
             for (int64_t j = 0; j < p->nnu; j++) p->nut[j] = nu[j] + alpha * d[p->nu_pos[j]];
-            evaluate(p, p->Xt, p->nut);
-            residual(p, Ft);
+            vi_evaluate(p, p->Xt, p->nut);
+            vi_residual(p, Ft);
             Ft2 = 0.0;
             for (int64_t i = 0; i < p->nvar; i++) Ft2 += Ft[i] * Ft[i];
             if (!isfinite(Ft2)) { alpha *= 0.5; continue; }
             if (Ft2 <= (1 - 1e-4 * alpha) * F2) { accepted = 1; break; }
-            double phit = objective(p) + pi * abs_constraints(p);
-            if (phit <= phi0 + 1e-4 * alpha * pymin(dphi, 0.0)) { accepted = 1; break; }
+            double phit = vi_objective(p) + pi * vi_abs_constraints(p);
+            if (phit <= phi0 + 1e-4 * alpha * vi_pymin(dphi, 0.0)) { accepted = 1; break; }
             alpha *= 0.5;
         }
         call->iterations++;

@@ -60,6 +60,31 @@ typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, 
     I64(status) I64(it) I64(iterations) I64(simplified) I64(last_lu) \
     F64(stat) F64(cres) F64(floor_stat) F64(floor_cres)
 
+/* The distance-field rows of a map (csrc/field_rows.c): for stages 0 .. S-1 with inputs
+   z (S, 3n) and multipliers mult (S, count), the rows g (S, count), their Jacobians
+   J (S, count, 3n) and the Hessian of mult . g, H (S, 3n, 3n), every entry written. */
+typedef void (*vi_fieldrows_t)(const void *data, int64_t S, const double *z, const double *mult,
+                               double *g, double *J, double *H);
+
+/* The inequality rows of one interior-point solve (see interior_point.py): R rows of the
+   generated stage function `rows` (inputs z, h, where, p, mult; outputs g (R), dg/dz
+   (R x 3n, column-major), Hessian of mult . g (3n x 3n)) with its work sizes, and nf rows
+   of a distance field (field_rows on field; nf = 0 without).  where (S, 3), params
+   (S, np) and mask (S, R + nf: 1 imposed, 0 not) are fixed for the solve. */
+#define VI_IPPROBLEM_FIELDS(I64, F64, PTR, PTR2) \
+    I64(R) I64(nf) I64(np) \
+    PTR(vi_stage_t, rows) I64(rsz_arg) I64(rsz_res) I64(rsz_iw) I64(rsz_w) \
+    PTR(const double *, where) PTR(const double *, params) PTR(const double *, mask) \
+    PTR(vi_fieldrows_t, field_rows) PTR(const void *, field)
+
+/* One interior-point call: inputs (warm: s and z hold the warm slacks and multipliers,
+   mu_warm the last barrier parameter), then what it reports; s and z (S, R + nf) hold
+   the final slacks and multipliers. */
+#define VI_IPCALL_FIELDS(I64, F64, PTR, PTR2) \
+    F64(h) F64(tol) F64(deadline) I64(max_iter) I64(warm) F64(mu_warm) \
+    PTR(double *, s) PTR(double *, z) \
+    I64(status) I64(iterations) I64(evaluations) F64(stat) F64(cres) F64(viol) F64(sz) F64(mu)
+
 #define VI_DECLARE_I64(name) int64_t name;
 #define VI_DECLARE_F64(name) double name;
 #define VI_DECLARE_PTR(type, name) type name;
@@ -77,6 +102,14 @@ typedef struct {
     VI_CALL_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
 } Call;
 
+typedef struct {
+    VI_IPPROBLEM_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
+} IPProblem;
+
+typedef struct {
+    VI_IPCALL_FIELDS(VI_DECLARE_I64, VI_DECLARE_F64, VI_DECLARE_PTR, VI_DECLARE_PTR2)
+} IPCall;
+
 /* The field table: kinds as kernel.py maps them to ctypes. */
 enum { VI_KIND_I64 = 0, VI_KIND_F64 = 1, VI_KIND_PTR = 2, VI_KIND_PTR2 = 3 };
 
@@ -87,12 +120,13 @@ typedef struct {
 } vi_field;
 
 /* Which struct vi_struct_fields describes. */
-enum { VI_STRUCT_PROBLEM = 0, VI_STRUCT_CALL = 1, VI_STRUCT_PROJCALL = 2 };
+enum { VI_STRUCT_PROBLEM = 0, VI_STRUCT_CALL = 1, VI_STRUCT_PROJCALL = 2, VI_STRUCT_IPPROBLEM = 3,
+       VI_STRUCT_IPCALL = 4 };
 
 /* Status codes of vi_newton (VI_FLOOR: the residuals are down to a round-off floor above
    max_floor). */
 enum { VI_SOLVED = 0, VI_SADDLE = 1, VI_STALLED = 2, VI_MAX_ITERATIONS = 3, VI_TIME_LIMIT = 4,
-       VI_NO_SHIFT = 5, VI_SINGULAR = 6, VI_NO_DESCENT = 7, VI_FLOOR = 8 };
+       VI_NO_SHIFT = 5, VI_SINGULAR = 6, VI_NO_DESCENT = 7, VI_FLOOR = 8, VI_NO_MEMORY = 9 };
 
 /* The fields of struct `which` (*count of them) and its size; NULL for an unknown one. */
 const vi_field *vi_struct_fields(int64_t which, int64_t *count, int64_t *size);
@@ -102,5 +136,9 @@ int64_t vi_project(const Problem *p, ProjCall *call, double *X, const double *nu
 
 /* Solve.newton, step for step.  X (nx) and nu (nnu) are updated in place. */
 int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu);
+
+/* InteriorPoint.solve (interior_point.py), step for step, on the stage functions of p and
+   the rows of ip.  X (nx), nu (nnu), call->s and call->z are updated in place. */
+int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, double *X, double *nu);
 
 #endif

@@ -1,0 +1,596 @@
+/* The primal-dual interior point of vi_planner's numpy reference
+   (vi_planner/core/interior_point.py: InteriorPoint.solve), step for step, in C.
+
+   The same barrier KKT system on the planner's band (stage Hessian blocks
+   H + sum z grad^2 g + J^T diag(z/s) J, gradient g + J^T (z + (mu + z g)/s)), inertia
+   test, fraction to the boundary, merit, filter and second-order corrections, and the
+   same barrier updates.  Sums and dot products add in another order than numpy's, so
+   the iterates agree to round-off, not bit for bit (the tests compare the two loops).
+
+   Rows: the R rows of a generated stage function (bounds, circles, polygons, a CasADi
+   distance field, a path constraint) and the nf rows of a numerically evaluated distance
+   field (vi_fieldrows_t).  Rows not imposed (mask 0) carry g = -1, J = 0, s = 1, z = 0,
+   where every sum and step bound below is unchanged by them. */
+#include "kernel_internal.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define TAU 0.99
+#define MU_INITIAL 1e-1
+#define KAPPA 10.0
+#define MU_FACTOR 0.2
+#define MU_POWER 1.5
+#define SOC_STEPS 4
+#define SOC_KAPPA 0.99
+#define FILTER_GAMMA 1e-5
+#define FILTER_THETA_MAX 1e4
+#define FILTER_THETA_MIN 1e-4
+#define CENTRING 10.0
+#define SLACK_FLOOR 1e-2
+#define LINE_SEARCH_STEPS 30
+
+/* Rows at one point: g (S, Rt), J (S, Rt, n3), Hessian of z . g (S, n3, n3). */
+typedef struct {
+    double *g, *J, *H;
+} Rows;
+
+/* The measures of a point (InteriorPoint.measures). */
+typedef struct {
+    double stat, cres, rp, viol, cerr, sz;
+} Measures;
+
+typedef struct {
+    const Problem *p; /* live stage buffers: the last evaluation */
+    Problem cur;      /* the same problem on copies of the current point's stage outputs */
+    const IPProblem *ip;
+    int64_t S, Rt, n3, nx, nnu, nvar, nq;
+    double h, h4, mu, mu_s;
+    const double *mask;
+    /* rows work: the generated function's outputs of one stage, the field's outputs */
+    const double **rarg;
+    double **rres, *rw, *rg, *rJ, *fg, *fJ, *fH, *fmult;
+    long long *riw;
+    Rows rows_cur, rows_try;
+    double *gl;  /* (S, n3) stage gradients with the inequality forces */
+    double *G0;  /* (nq) objective gradient */
+    /* the current point and its step */
+    double *X, *nu, *s, *z, *Fcur;
+    Measures mcur;
+    double *dq, *dnu, *ds, *dz, *dst, *dg, *w;
+    double *sdq, *sdnu, *sds, *sdz; /* the Newton step, kept through the corrections */
+    /* the trial point */
+    double *Xt, *nut, *st, *zt, *Ftry;
+    Measures mtry;
+    /* line search */
+    double E0, phi0, f0, dphi, dbar, infeas, pi, theta_max;
+    int f_type;
+    double *filt_t, *filt_b;
+    int64_t nfilt;
+    int64_t evaluations; /* trial points evaluated */
+    /* second-order corrections */
+    double *csoc, *rsoc, *rhs;
+    double *ab;
+    int *piv;
+} Ctx;
+
+static void rows_eval(Ctx *c, const double *zm, Rows *out) {
+    const Problem *p = c->p;
+    const IPProblem *ip = c->ip;
+    int64_t S = c->S, Rt = c->Rt, R = ip->R, n3 = c->n3, nf = ip->nf;
+    const double *mask = c->mask;
+    for (int64_t s = 0; s < S; s++) {
+        c->rarg[0] = p->z + s * n3;
+        c->rarg[1] = &c->h;
+        c->rarg[2] = ip->where + 3 * s;
+        c->rarg[3] = ip->params + s * ip->np;
+        c->rarg[4] = zm + s * Rt;
+        c->rres[0] = c->rg;
+        c->rres[1] = c->rJ;
+        c->rres[2] = out->H + s * n3 * n3;
+        ip->rows(c->rarg, c->rres, c->riw, c->rw, 0);
+        for (int64_t r = 0; r < R; r++) {
+            double m = mask[s * Rt + r];
+            out->g[s * Rt + r] = c->rg[r] * m - (1.0 - m);
+            double *Jr = out->J + (s * Rt + r) * n3;
+            for (int64_t a = 0; a < n3; a++) Jr[a] = c->rJ[a * R + r] * m;
+        }
+    }
+    if (nf) {
+        for (int64_t s = 0; s < S; s++)
+            for (int64_t j = 0; j < nf; j++) c->fmult[s * nf + j] = zm[s * Rt + R + j];
+        ip->field_rows(ip->field, S, p->z, c->fmult, c->fg, c->fJ, c->fH);
+        for (int64_t s = 0; s < S; s++) {
+            for (int64_t j = 0; j < nf; j++) {
+                double m = mask[s * Rt + R + j];
+                out->g[s * Rt + R + j] = c->fg[s * nf + j] * m - (1.0 - m);
+                double *Jr = out->J + (s * Rt + R + j) * n3;
+                const double *Jf = c->fJ + (s * nf + j) * n3;
+                for (int64_t a = 0; a < n3; a++) Jr[a] = Jf[a] * m;
+            }
+            double *H = out->H + s * n3 * n3;
+            const double *Hf = c->fH + s * n3 * n3;
+            for (int64_t k = 0; k < n3 * n3; k++) H[k] += Hf[k];
+        }
+    }
+}
+
+/* out (S, n3) = base + sum_r v[s, r] J[s, r, :] */
+static void add_JTv(const Ctx *c, const double *base, const double *J, const double *v, double *out) {
+    int64_t S = c->S, Rt = c->Rt, n3 = c->n3;
+    for (int64_t s = 0; s < S; s++) {
+        double *o = out + s * n3;
+        for (int64_t a = 0; a < n3; a++) o[a] = base[s * n3 + a];
+        for (int64_t r = 0; r < Rt; r++) {
+            double vr = v[s * Rt + r];
+            if (vr == 0.0) continue;
+            const double *Jr = J + (s * Rt + r) * n3;
+            for (int64_t a = 0; a < n3; a++) o[a] += vr * Jr[a];
+        }
+    }
+}
+
+/* The stages' steps of (q_k-1, q_k, q_k+1) for the free nodes' step dq, then J of it. */
+static void row_steps(const Ctx *c, const double *J, const double *dq, double *dg) {
+    const Problem *p = c->p;
+    int64_t S = c->S, Rt = c->Rt, n3 = c->n3;
+    double *dst = c->dst;
+    memset(dst, 0, sizeof(double) * S * n3);
+    for (int64_t i = 0; i < c->nx; i++) {
+        dst[p->zx0[i]] = dq[i];
+        dst[p->zx1[i]] = dq[i];
+        dst[p->zx2[i]] = dq[i];
+    }
+    for (int64_t s = 0; s < S; s++)
+        for (int64_t r = 0; r < Rt; r++) {
+            const double *Jr = J + (s * Rt + r) * n3;
+            double v = 0.0;
+            for (int64_t a = 0; a < n3; a++) v += Jr[a] * dst[s * n3 + a];
+            dg[s * Rt + r] = v;
+        }
+}
+
+/* InteriorPoint.measures of the point whose stage evaluation is q and rows rw. */
+static void measures(Ctx *c, const Problem *q, const Rows *rw, const double *s, const double *z, double *F,
+                     Measures *out) {
+    int64_t n = c->S * c->Rt;
+    add_JTv(c, q->g, rw->J, z, c->gl);
+    Problem t = *q;
+    t.g = c->gl;
+    vi_residual(&t, F);
+    vi_objective_gradient(q, c->G0);
+    vi_measures(&t, F, c->G0, c->h, &out->stat, &out->cres);
+    double rp = 0.0, viol = 0.0, cerr = 0.0, sz = 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        double v = fabs(rw->g[i] + s[i]);
+        if (isnan(v) || isnan(rp)) rp = NAN; else if (v > rp) rp = v;
+        double g = rw->g[i];
+        if (isnan(g) || isnan(viol)) viol = NAN; else if (g > viol) viol = g;
+        if (c->mask[i] == 0.0) continue;
+        double q2 = s[i] * z[i] / c->h4;
+        double e = fabs(q2 - c->mu), a = fabs(q2);
+        if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
+        if (isnan(a) || isnan(sz)) sz = NAN; else if (a > sz) sz = a;
+    }
+    out->rp = rp;
+    out->viol = viol;
+    out->cerr = cerr;
+    out->sz = sz;
+}
+
+/* |F|^2 + |g + s|^2 + |s z - mu_s|^2 (imposed rows) */
+static double norm2(const Ctx *c, const double *F, const Rows *rw, const double *s, const double *z) {
+    double a = 0.0, b = 0.0, d = 0.0;
+    for (int64_t i = 0; i < c->nvar; i++) a += F[i] * F[i];
+    for (int64_t i = 0; i < c->S * c->Rt; i++) {
+        double r = rw->g[i] + s[i];
+        b += r * r;
+        if (c->mask[i] != 0.0) {
+            double e = s[i] * z[i] - c->mu_s;
+            d += e * e;
+        }
+    }
+    return a + b + d;
+}
+
+/* Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v on the imposed rows. */
+static double max_step(const Ctx *c, const double *v, const double *dv) {
+    double lo = 0.0;
+    for (int64_t i = 0; i < c->S * c->Rt; i++) {
+        if (c->mask[i] == 0.0) continue;
+        double r = dv[i] / v[i];
+        if (isnan(r)) return NAN;
+        if (r < lo) lo = r;
+    }
+    return lo >= -TAU ? 1.0 : -TAU / lo;
+}
+
+/* The barrier objective sum obj - mu_s sum log s, and sum |c| + sum |g + s|, of q. */
+static double barrier(const Ctx *c, const Problem *q, const double *s) {
+    double l = 0.0;
+    for (int64_t i = 0; i < c->S * c->Rt; i++) l += log(s[i]);
+    return vi_objective(q) - c->mu_s * l;
+}
+
+static double infeasibility(const Ctx *c, const Problem *q, const Rows *rw, const double *s) {
+    double a = 0.0;
+    for (int64_t i = 0; i < c->S * c->Rt; i++) a += fabs(rw->g[i] + s[i]);
+    return vi_abs_constraints(q) + a;
+}
+
+/* The point a along the step (dq, dnu, ds, dz), its evaluation into the live buffers
+   and rows_try, and whether it is accepted (see InteriorPoint.solve's trial); alpha is
+   the line search's step, *theta the point's infeasibility. */
+static int trial(Ctx *c, double a, const double *dq, const double *dnu, const double *ds, const double *dz,
+                 double a_z, double alpha, double *theta) {
+    int64_t n = c->S * c->Rt;
+    for (int64_t i = 0; i < c->nx; i++) c->Xt[i] = c->X[i] + a * dq[i];
+    for (int64_t j = 0; j < c->nnu; j++) c->nut[j] = c->nu[j] + a * dnu[j];
+    double az = vi_pymin(a, a_z);
+    for (int64_t i = 0; i < n; i++) {
+        c->st[i] = c->s[i] + a * ds[i];
+        c->zt[i] = c->mask[i] != 0.0 ? vi_pymax(c->z[i] + az * dz[i], 1e-300) : 0.0;
+    }
+    vi_evaluate(c->p, c->Xt, c->nut);
+    rows_eval(c, c->zt, &c->rows_try);
+    c->evaluations++;
+    measures(c, c->p, &c->rows_try, c->st, c->zt, c->Ftry, &c->mtry);
+    double Et = norm2(c, c->Ftry, &c->rows_try, c->st, c->zt);
+    *theta = INFINITY;
+    if (!isfinite(Et)) return 0;
+    double th = infeasibility(c, c->p, &c->rows_try, c->st);
+    *theta = th;
+    int ok = Et <= (1 - 1e-4 * alpha) * c->E0;
+    double bar = barrier(c, c->p, c->st);
+    if (!ok) ok = bar + c->pi * th <= c->phi0 + 1e-4 * alpha * vi_pymin(c->dphi, 0.0);
+    if (!ok && th <= c->theta_max) {
+        int taken = 1;
+        for (int64_t k = 0; k < c->nfilt; k++)
+            if (!(th < c->filt_t[k] || bar < c->filt_b[k])) { taken = 0; break; }
+        if (taken) {
+            if (c->f_type)
+                ok = bar <= c->f0 + 1e-4 * alpha * c->dbar;
+            else
+                ok = th <= (1 - FILTER_GAMMA) * c->infeas || bar <= c->f0 - FILTER_GAMMA * c->infeas;
+        }
+    }
+    return ok;
+}
+
+/* InteriorPoint.second_order_correction: the rejected first trial (in the live buffers,
+   rows_try, st) at step alpha with infeasibility theta. */
+static int second_order_correction(Ctx *c, double alpha, double theta) {
+    const double alpha_ls = alpha; /* the trials' merit tests use the line search's step */
+    const Problem *p = c->p;
+    const Problem *cur = &c->cur;
+    int64_t n = c->S * c->Rt, ncs = c->S * p->m;
+    const double *s = c->s, *z = c->z, *mask = c->mask, *g = c->rows_cur.g;
+    double *ds = c->ds, *dz = c->dz; /* (the first step's are not needed again) */
+    for (int64_t i = 0; i < ncs; i++) c->csoc[i] = alpha * cur->c[i];
+    for (int64_t i = 0; i < n; i++) c->rsoc[i] = alpha * (g[i] + s[i]);
+    for (int k = 0; k < SOC_STEPS; k++) {
+        for (int64_t i = 0; i < ncs; i++) c->csoc[i] += p->c[i];
+        for (int64_t i = 0; i < n; i++) {
+            c->rsoc[i] = mask[i] != 0.0 ? c->rsoc[i] + c->rows_try.g[i] + c->st[i] : 0.0;
+            c->w[i] = mask[i] != 0.0 ? (c->mu_s + z[i] * c->rsoc[i]) / s[i] : 0.0;
+        }
+        add_JTv(c, cur->g, c->rows_cur.J, c->w, c->gl);
+        Problem t = *cur;
+        t.g = c->gl;
+        t.c = c->csoc;
+        vi_residual(&t, c->rhs);
+        if (!vi_back_solve(p, c->ab, c->piv, c->rhs)) return 0;
+        for (int64_t i = 0; i < c->nx; i++) c->dq[i] = p->d[p->free_q[i]];
+        for (int64_t j = 0; j < c->nnu; j++) c->dnu[j] = p->d[p->nu_pos[j]];
+        row_steps(c, c->rows_cur.J, c->dq, c->dg);
+        for (int64_t i = 0; i < n; i++) {
+            ds[i] = mask[i] != 0.0 ? -c->rsoc[i] - c->dg[i] : 0.0;
+            dz[i] = mask[i] != 0.0 ? (c->mu_s - s[i] * z[i] - z[i] * ds[i]) / s[i] : 0.0;
+        }
+        double a = max_step(c, s, ds), theta_new;
+        if (trial(c, a, c->dq, c->dnu, ds, dz, max_step(c, z, dz), alpha_ls, &theta_new)) return 1;
+        if (!(theta_new <= SOC_KAPPA * theta)) return 0;
+        theta = theta_new;
+        alpha = a;
+        for (int64_t i = 0; i < ncs; i++) c->csoc[i] *= alpha;
+        for (int64_t i = 0; i < n; i++) c->rsoc[i] *= alpha;
+    }
+    return 0;
+}
+
+static void save_current(Ctx *c) {
+    const Problem *p = c->p;
+    int64_t S = c->S, n3 = c->n3;
+    memcpy((double *)c->cur.g, p->g, sizeof(double) * S * n3);
+    memcpy((double *)c->cur.H, p->H, sizeof(double) * p->nH_all);
+    memcpy((double *)c->cur.c, p->c, sizeof(double) * S * p->m);
+    memcpy((double *)c->cur.J, p->J, sizeof(double) * p->nJ_all);
+    memcpy((double *)c->cur.obj, p->obj, sizeof(double) * p->nobj);
+    memcpy((double *)c->cur.gobj, p->gobj, sizeof(double) * S * n3);
+}
+
+/* Carve n doubles from the block. */
+static double *take(double **at, int64_t n) {
+    double *r = *at;
+    *at += n > 0 ? n : 1;
+    return r;
+}
+
+typedef struct {
+    double *block;
+    int *piv;
+    void **ptrs;
+    long long *iw;
+} Memory;
+
+static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, Memory *mem) {
+    call->status = status;
+    call->iterations = its;
+    call->evaluations = c->evaluations;
+    call->stat = c->mcur.stat;
+    call->cres = c->mcur.cres;
+    call->viol = c->mcur.viol;
+    call->sz = c->mcur.sz;
+    call->mu = c->mu;
+    free(mem->block);
+    free(mem->piv);
+    free(mem->ptrs);
+    free(mem->iw);
+    return status;
+}
+
+int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, double *X, double *nu) {
+    Ctx c;
+    memset(&c, 0, sizeof c);
+    c.p = p;
+    c.ip = ip;
+    int64_t S = p->stages, n3 = p->n3, Rt = ip->R + ip->nf, n = S * Rt;
+    c.S = S, c.Rt = Rt, c.n3 = n3, c.nx = p->nx, c.nnu = p->nnu, c.nvar = p->nvar, c.nq = p->nq;
+    c.h = call->h;
+    c.h4 = call->h * call->h * call->h * call->h;
+    c.mask = ip->mask;
+    c.X = X, c.nu = nu, c.s = call->s, c.z = call->z;
+    const double tol = call->tol, h4 = c.h4;
+    int64_t nf = ip->nf > 0 ? ip->nf : 0;
+    int64_t Hsize = p->nH_all > S * n3 * n3 ? p->nH_all : S * n3 * n3;
+    int64_t doubles = 2 * S * n3 + p->nH_all + S * p->m + p->nJ_all + p->nobj /* current point */
+                      + ip->R + n3 * ip->R + ip->rsz_w + nf * S * (2 + n3) + S * n3 * n3 /* rows work */
+                      + 2 * (n + n * n3 + S * n3 * n3) /* rows at two points */
+                      + S * n3 + p->nq + p->nvar + 2 * p->nx + 2 * p->nnu + 4 * n + S * n3 + Hsize /* step */
+                      + p->nx + p->nnu + 2 * n /* kept step */
+                      + p->nvar + 3 * n /* trial, ratio */ + 2 * (call->max_iter + 1) /* filter */
+                      + S * p->m + n + p->nvar + p->ab_rows * p->nvar /* corrections, band */ + 64;
+    double *block = malloc(sizeof(double) * (size_t)doubles);
+    int *piv = malloc(sizeof(int) * (size_t)(p->nvar + 1));
+    void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
+    long long *iw = malloc(sizeof(long long) * (size_t)(ip->rsz_iw + 1));
+    Memory mem = {block, piv, ptrs, iw};
+    if (!block || !piv || !ptrs || !iw) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
+    double *at = block;
+    c.cur = *p;
+    c.cur.g = take(&at, S * n3);
+    c.cur.H = take(&at, p->nH_all);
+    c.cur.c = take(&at, S * p->m);
+    c.cur.J = take(&at, p->nJ_all);
+    c.cur.obj = take(&at, p->nobj);
+    c.cur.gobj = take(&at, S * n3);
+    c.rg = take(&at, ip->R);
+    c.rJ = take(&at, n3 * ip->R);
+    c.rw = take(&at, ip->rsz_w);
+    c.fg = take(&at, nf * S);
+    c.fmult = take(&at, nf * S);
+    c.fJ = take(&at, nf * S * n3);
+    c.fH = take(&at, S * n3 * n3);
+    c.rows_cur.g = take(&at, n), c.rows_cur.J = take(&at, n * n3), c.rows_cur.H = take(&at, S * n3 * n3);
+    c.rows_try.g = take(&at, n), c.rows_try.J = take(&at, n * n3), c.rows_try.H = take(&at, S * n3 * n3);
+    c.gl = take(&at, S * n3);
+    c.G0 = take(&at, p->nq);
+    c.Fcur = take(&at, p->nvar);
+    c.dq = take(&at, p->nx), c.Xt = take(&at, p->nx);
+    c.dnu = take(&at, p->nnu), c.nut = take(&at, p->nnu);
+    c.ds = take(&at, n), c.dz = take(&at, n), c.dg = take(&at, n), c.w = take(&at, n);
+    c.dst = take(&at, S * n3);
+    double *Hb = take(&at, Hsize);
+    c.sdq = take(&at, p->nx), c.sdnu = take(&at, p->nnu), c.sds = take(&at, n), c.sdz = take(&at, n);
+    c.Ftry = take(&at, p->nvar);
+    c.st = take(&at, n), c.zt = take(&at, n);
+    double *ratio = take(&at, n);
+    c.filt_t = take(&at, call->max_iter + 1), c.filt_b = take(&at, call->max_iter + 1);
+    c.csoc = take(&at, S * p->m), c.rsoc = take(&at, n), c.rhs = take(&at, p->nvar);
+    c.ab = take(&at, p->ab_rows * p->nvar);
+    c.piv = piv;
+    c.rarg = (const double **)ptrs;
+    c.rres = (double **)(ptrs + ip->rsz_arg + 5);
+    c.riw = iw;
+
+    double mu_min = 1e-2 * tol, mu;
+    int warm = call->warm != 0;
+    double *s = c.s, *z = c.z;
+    const double *mask = c.mask;
+    mu = warm ? vi_pymax(mu_min, vi_pymin(MU_INITIAL, call->mu_warm * 10)) : MU_INITIAL;
+    /* warm: the given s, z are the warm values s0, z0 (kept in ds, dz meanwhile) */
+    if (warm) {
+        memcpy(c.ds, s, sizeof(double) * n);
+        memcpy(c.dz, z, sizeof(double) * n);
+    }
+    memset(z, 0, sizeof(double) * n);
+    c.mu = mu;
+    vi_evaluate(p, X, nu);
+    rows_eval(&c, z, &c.rows_cur);
+    const double *g = c.rows_cur.g;
+    if (!warm) {
+        double jmax = 0.0;
+        for (int64_t i = 0; i < n; i++) {
+            s[i] = mask[i] != 0.0 ? vi_pymax(fabs(g[i]), SLACK_FLOOR) : 1.0;
+            if (mask[i] == 0.0) continue;
+            const double *Jr = c.rows_cur.J + i * n3;
+            double a = 0.0;
+            for (int64_t k = 0; k < n3; k++) a += fabs(Jr[k]);
+            jmax = vi_pymax(jmax, a);
+        }
+        jmax = vi_pymax(jmax, 1e-300);
+        vi_objective_gradient(p, c.G0);
+        double z0 = 0.1 * vi_pymax(vi_amax(c.G0, p->nq), c.h * c.h) / jmax, sum = 0.0;
+        int64_t count = 0;
+        for (int64_t i = 0; i < n; i++) {
+            z[i] = mask[i] != 0.0 ? z0 : 0.0;
+            if (mask[i] != 0.0) { sum += s[i] * z[i]; count++; }
+        }
+        mu = vi_pymin(MU_INITIAL, vi_pymax(mu_min, (count ? sum / (double)count : NAN) / h4));
+        for (int64_t i = 0; i < n; i++)
+            z[i] = mask[i] != 0.0 ? vi_pymin(vi_pymax(z[i], mu * h4 / (CENTRING * s[i])), CENTRING * mu * h4 / s[i])
+                                  : 0.0;
+    } else {
+        double floor_s = 1e-3 * sqrt(mu);
+        for (int64_t i = 0; i < n; i++) {
+            s[i] = mask[i] != 0.0 ? vi_pymax(vi_pymax(-g[i], c.ds[i]), floor_s) : 1.0;
+            z[i] = mask[i] != 0.0 ? vi_pymax(c.dz[i], mu * h4 / s[i]) : 0.0;
+        }
+    }
+    c.mu = mu;
+    vi_evaluate(p, X, nu);
+    rows_eval(&c, z, &c.rows_cur);
+    double delta = 0.0;
+    c.pi = 0.0;
+    int64_t its = 0;
+    double filt_mu = NAN;
+    int have_theta_max = 0;
+    measures(&c, p, &c.rows_cur, s, z, c.Fcur, &c.mcur);
+    for (int64_t it = 0; it <= call->max_iter; it++) {
+        Measures *m = &c.mcur;
+        if (m->stat <= tol && m->cres <= tol && m->rp <= tol && m->viol <= tol && m->sz <= tol)
+            return finish(call, &c, VI_SOLVED, its, &mem);
+        while (mu > mu_min && vi_pymax(vi_pymax(m->stat, m->cres), vi_pymax(m->rp, m->cerr)) <= KAPPA * mu) {
+            mu = vi_pymax(mu_min, vi_pymin(MU_FACTOR * mu, pow(mu, MU_POWER)));
+            double cerr = 0.0;
+            for (int64_t i = 0; i < n; i++) {
+                if (mask[i] == 0.0) continue;
+                double e = fabs(s[i] * z[i] / h4 - mu);
+                if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
+            }
+            m->cerr = cerr;
+        }
+        c.mu = mu;
+        if (!(filt_mu == mu)) {
+            c.nfilt = 0;
+            filt_mu = mu;
+        }
+        if (it == call->max_iter) return finish(call, &c, VI_MAX_ITERATIONS, its, &mem);
+        if (vi_now() > call->deadline) return finish(call, &c, VI_TIME_LIMIT, its, &mem);
+        double mu_s = c.mu_s = mu * h4;
+        save_current(&c);
+        const Problem *cur = &c.cur;
+        const Rows *rc = &c.rows_cur;
+        g = rc->g;
+        /* barrier Hessian blocks, and the gradient with the barrier forces */
+        for (int64_t i = 0; i < n; i++) {
+            ratio[i] = mask[i] != 0.0 ? z[i] / s[i] : 0.0;
+            c.w[i] = mask[i] != 0.0 ? z[i] + (mu_s + z[i] * g[i]) / s[i] : 0.0;
+        }
+        double scale = 0.0;
+        for (int64_t sg = 0; sg < S; sg++) {
+            double *Hs = Hb + sg * n3 * n3;
+            const double *H0 = cur->H + sg * n3 * n3, *Hg = rc->H + sg * n3 * n3;
+            for (int64_t k = 0; k < n3 * n3; k++) {
+                Hs[k] = H0[k] + Hg[k];
+                double v = fabs(Hs[k]);
+                if (isnan(v) || isnan(scale)) scale = NAN; else if (v > scale) scale = v;
+            }
+            for (int64_t r = 0; r < Rt; r++) {
+                double q = ratio[sg * Rt + r];
+                if (q == 0.0) continue;
+                const double *Jr = rc->J + (sg * Rt + r) * n3;
+                for (int64_t a = 0; a < n3; a++) {
+                    double qa = q * Jr[a];
+                    for (int64_t b = 0; b < n3; b++) Hs[a * n3 + b] += qa * Jr[b];
+                }
+            }
+        }
+        Problem step = *cur;
+        step.H = Hb;
+        add_JTv(&c, cur->g, rc->J, c.w, c.gl);
+        step.g = c.gl;
+        vi_residual(&step, p->Ft); /* Fs */
+        delta = vi_convexified_hessian(&step, scale, delta, 0, 1e8);
+        if (delta < 0) return finish(call, &c, VI_NO_SHIFT, its, &mem);
+        int ok = 0;
+        double reg = 0.0;
+        for (int k = 0; k < 4; k++) {
+            vi_kkt(&step, c.ab, 1, delta, reg);
+            ok = vi_lin_solve(p, c.ab, c.piv, p->Ft);
+            if (ok) break;
+            reg = reg == 0.0 ? 1e-12 : reg * 1e3;
+        }
+        if (!ok) return finish(call, &c, VI_SINGULAR, its, &mem);
+        for (int64_t i = 0; i < c.nx; i++) c.dq[i] = p->d[p->free_q[i]];
+        for (int64_t j = 0; j < c.nnu; j++) c.dnu[j] = p->d[p->nu_pos[j]];
+        row_steps(&c, rc->J, c.dq, c.dg);
+        double *ds = c.ds, *dz = c.dz;
+        for (int64_t i = 0; i < n; i++) {
+            ds[i] = mask[i] != 0.0 ? -(g[i] + s[i]) - c.dg[i] : 0.0;
+            dz[i] = mask[i] != 0.0 ? (mu_s - s[i] * z[i] - z[i] * ds[i]) / s[i] : 0.0;
+        }
+        double a_s = max_step(&c, s, ds), a_z = max_step(&c, z, dz);
+        double nmax = 0.0, zmax = 0.0;
+        for (int64_t j = 0; j < c.nnu; j++) nmax = vi_pymax(nmax, fabs(nu[j] + c.dnu[j]));
+        for (int64_t i = 0; i < n; i++) zmax = vi_pymax(zmax, fabs(z[i] + dz[i]));
+        c.pi = vi_pymax(vi_pymax(c.pi, 2.0 * nmax), 2.0 * zmax);
+        c.infeas = infeasibility(&c, cur, rc, s);
+        c.f0 = barrier(&c, cur, s);
+        c.phi0 = c.f0 + c.pi * c.infeas;
+        vi_objective_gradient(cur, c.G0);
+        double gd = 0.0, dss = 0.0;
+        for (int64_t k = 0; k < p->nq; k++) gd += c.G0[k] * c.dq[k];
+        for (int64_t i = 0; i < n; i++) dss += ds[i] / s[i];
+        c.dphi = gd - mu_s * dss - c.pi * c.infeas;
+        c.E0 = norm2(&c, c.Fcur, rc, s, z);
+        c.dbar = c.dphi + c.pi * c.infeas;
+        if (!have_theta_max) {
+            c.theta_max = FILTER_THETA_MAX * vi_pymax(1.0, c.infeas);
+            have_theta_max = 1;
+        }
+        c.f_type = c.infeas <= FILTER_THETA_MIN * c.theta_max && c.dbar < 0;
+        double alpha = a_s, theta;
+        int accepted = 0;
+        /* the Newton step's (dq, dnu, ds, dz), kept: corrections overwrite c.dq .. c.dz */
+        double *sdq = c.sdq, *sdnu = c.sdnu, *sds = c.sds, *sdz = c.sdz;
+        memcpy(sdq, c.dq, sizeof(double) * c.nx);
+        memcpy(sdnu, c.dnu, sizeof(double) * c.nnu);
+        memcpy(sds, ds, sizeof(double) * n);
+        memcpy(sdz, dz, sizeof(double) * n);
+        for (int ls = 0; ls < LINE_SEARCH_STEPS; ls++) {
+            accepted = trial(&c, alpha, sdq, sdnu, sds, sdz, a_z, alpha, &theta);
+            if (accepted) break;
+            if (ls == 0 && isfinite(theta) && theta >= c.infeas) {
+                accepted = second_order_correction(&c, alpha, theta);
+                if (accepted) break;
+            }
+            alpha *= 0.5;
+        }
+        its++;
+        if (!accepted) return finish(call, &c, VI_NO_DESCENT, its, &mem);
+        if (!c.f_type) {
+            c.filt_t[c.nfilt] = (1 - FILTER_GAMMA) * c.infeas;
+            c.filt_b[c.nfilt] = c.f0 - FILTER_GAMMA * c.infeas;
+            c.nfilt++;
+        }
+        memcpy(X, c.Xt, sizeof(double) * c.nx);
+        memcpy(nu, c.nut, sizeof(double) * c.nnu);
+        memcpy(s, c.st, sizeof(double) * n);
+        memcpy(z, c.zt, sizeof(double) * n);
+        Rows tmp = c.rows_cur;
+        c.rows_cur = c.rows_try;
+        c.rows_try = tmp;
+        double *tf = c.Fcur;
+        c.Fcur = c.Ftry;
+        c.Ftry = tf;
+        c.mcur = c.mtry;
+        for (int64_t i = 0; i < n; i++) {
+            if (mask[i] == 0.0) { z[i] = 0.0; continue; }
+            double lo = mu_s / (1e10 * s[i]), hi = 1e10 * mu_s / s[i];
+            z[i] = vi_pymin(vi_pymax(z[i], lo), hi);
+        }
+    }
+    return finish(call, &c, VI_MAX_ITERATIONS, its, &mem);
+}

@@ -1,0 +1,126 @@
+"""The interior point of :mod:`.interior_point`, compiled (``csrc/interior_point.c``).
+
+At N ~ 100 an interior-point iteration in numpy is ~1.3 ms, almost all of it the
+interpreter around ~100 numpy calls; the arithmetic is ~0.1 ms.  The C loop runs the
+same iteration (barrier KKT system on the planner's band, inertia test, fraction to the
+boundary, filter line search, second-order corrections, barrier updates) on the same
+stage buffers, with the inequality rows' generated code linked into the kernel's
+library next to the stage functions.  Its sums add in another order than numpy's, so
+the two loops agree to round-off, not bit for bit; the numpy loop stays the reference
+(``test/test_ip_kernel.py`` compares them) and the fallback.
+
+Rows evaluated numerically in numpy (:class:`~.field_rows.FieldRows`) have no C
+counterpart; rows of a field with a compiled evaluator (``data`` and ``function``
+attributes, see :mod:`.field_kernel`) do.
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import NamedTuple
+
+import numpy as np
+
+from . import kernel as _kernel
+from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
+
+#: False: every interior point runs in numpy (the reference the tests compare with).
+ENABLED = True
+
+#: The C loop's failures, in the words of the numpy loop's notes.
+FAILURES = {
+    _kernel.NO_SHIFT: "the Hessian could not be convexified",
+    _kernel.SINGULAR: "the KKT matrix is singular",
+    _kernel.NO_DESCENT: "the line search found no decrease",
+    _kernel.NO_MEMORY: "the compiled interior point could not allocate its work memory",
+}
+
+
+class KernelIP(NamedTuple):
+    status: str
+    X: np.ndarray
+    nu: np.ndarray
+    s: np.ndarray  #: (S, rows) slacks
+    z: np.ndarray  #: (S, rows) multipliers (solver scale)
+    iterations: int
+    stationarity: float
+    constraint_residual: float
+    primal: float
+    complementarity: float
+    mu: float
+    note: str
+    evaluations: int  #: trial points evaluated
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class InteriorPointKernel:
+    """The compiled interior point for one planner and its inequality rows (the generated
+    code ``row_code`` of :attr:`StageInequalities.derivatives`, ``rows`` rows of
+    ``n_parameters`` parameters).  Build with :func:`interior_point_kernel`."""
+
+    def __init__(self, planner, lib, row_code, rows: int, n_parameters: int):
+        self.lib = lib
+        self.planner = planner
+        self.newton = _kernel.NewtonKernel(planner.layout, planner.stage_eval, planner.first_order_eval, lib,
+                                           *(code.name for code in planner._stage_codes))
+        self.entry = lib.stages[row_code.name]
+        if (self.entry.n_in, self.entry.n_out) != (5, 3):
+            raise ValueError(f"{row_code.name} has {self.entry.n_in} inputs and {self.entry.n_out} outputs, not 5 and 3")
+        self.rows = rows
+        self.n_parameters = n_parameters
+
+    def solve(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, where, params, mask,
+              field=None, warm=None) -> KernelIP:
+        """The interior point from (X, nu) on the stage buffers as prepared for this solve;
+        ``mask`` (S, rows + field rows) the imposed rows; ``field``: a compiled field
+        evaluator (``count`` rows); ``warm``: an IPState of the same mask."""
+        S = self.planner.layout.stages
+        nf = field.count if field is not None else 0
+        Rt = self.rows + nf
+        where = np.ascontiguousarray(where, dtype=np.float64)
+        params = np.ascontiguousarray(params, dtype=np.float64)
+        maskf = np.ascontiguousarray(mask, dtype=np.float64)
+        if where.shape != (S, 3) or params.shape != (S, self.n_parameters) or maskf.shape != (S, Rt):
+            raise ValueError(f"where {where.shape}, params {params.shape}, mask {maskf.shape}: expected "
+                             f"({S}, 3), ({S}, {self.n_parameters}), ({S}, {Rt})")
+        X = np.array(X, dtype=np.float64)
+        nu = np.array(nu, dtype=np.float64)
+        if X.shape != (self.newton._nx,) or nu.shape != (self.newton._nnu,):
+            raise ValueError(f"nodes {X.shape} and multipliers {nu.shape}: expected "
+                             f"({self.newton._nx},), ({self.newton._nnu},)")
+        if warm is not None:
+            s, z = np.array(warm.s, dtype=np.float64), np.array(warm.z, dtype=np.float64)
+            if s.shape != (S, Rt) or z.shape != (S, Rt):
+                warm, s, z = None, np.zeros((S, Rt)), np.zeros((S, Rt))
+        else:
+            s, z = np.zeros((S, Rt)), np.zeros((S, Rt))
+        e = self.entry
+        ip = self.lib.IPProblem(
+            R=self.rows, nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg, rsz_res=e.sz_res,
+            rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
+            field_rows=field.function if field is not None else None,
+            field=ctypes.addressof(field.data) if field is not None else None)
+        call = self.lib.IPCall(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
+                               mu_warm=warm.mu if warm is not None else 0.0, s=_ptr(s), z=_ptr(z))
+        nu_arg = nu if nu.size else self.newton._nu0
+        self.lib.interior_point(ctypes.byref(self.newton._prob), ctypes.byref(ip), ctypes.byref(call),
+                                _ptr(X), _ptr(nu_arg))
+        code = call.status
+        status = {_kernel.SOLVED: SOLVED, _kernel.MAX_ITERATIONS: MAX_ITERATIONS,
+                  _kernel.TIME_LIMIT: TIME_LIMIT}.get(code, SOLVER_FAILED)
+        return KernelIP(status, X, nu, s, z, int(call.iterations), call.stat, call.cres, call.viol, call.sz,
+                        call.mu, FAILURES.get(code, ""), int(call.evaluations))
+
+
+def interior_point_kernel(planner, row_code, rows: int, n_parameters: int):
+    """The compiled interior point for ``planner`` (None when the planner has no compiled
+    loop, or the library with the rows cannot be built; the reason is then in
+    ``planner.loop_note``)."""
+    if not ENABLED or planner.newton_kernel() is None or row_code is None:
+        return None
+    lib = _kernel.library(tuple(planner._stage_codes) + (row_code,))
+    if lib.interior_point is None:
+        return None
+    return InteriorPointKernel(planner, lib, row_code, rows, n_parameters)
