@@ -4,9 +4,11 @@
 in numpy, ~1 ms per iteration at 99 stages, mostly interpreter overhead.  The C function
 ``vi_field_rows`` (``csrc/field_rows.c``, ``csrc/field_rows.h``) computes the same rows,
 step for step: the field's B-spline with its clamping (``DistanceField.evaluate``), the
-footprint placement, the reach term and the chain rule of ``FieldRows.__call__``.  Only
-the B-spline's sums over the 4 x 4 coefficient patch may add in another order than
-numpy's einsum, so values agree to round-off, not necessarily bit for bit.
+footprint placement, the reach term and the chain rule of ``FieldRows.__call__``, with
+numpy's operations in numpy's order and no fused multiply-adds.  The one order that is
+numpy's choice is einsum's over the 4 x 4 coefficient patch of the B-spline (summed here
+row by row); on the tests' inputs the two agree bit for bit, and they are compared to
+round-off.
 
 The C side reads one :class:`FieldRowsData` struct (``FieldRowsData`` of the header,
 defined by an X-macro field list); the library exports a table of its fields (name, kind,
@@ -124,6 +126,7 @@ class CompiledFieldRows:
             raise OSError(f"the compiled field rows are unavailable: {lib.note}")
         pose = system.pose_coordinates
         self.n = int(system.n)
+        self.fields = [field]
         self.footprint = np.ascontiguousarray(np.asarray(footprint, dtype=np.float64).reshape(-1, 3))
         self.eps = float(eps)
         self.labels = [f"obstacle field 0 footprint {j}" for j in range(len(self.footprint))]
@@ -134,7 +137,8 @@ class CompiledFieldRows:
             raise ValueError(f"field coefficients {self.coefficients.shape}: expected (ny + 2, nx + 2) = "
                              f"({ny + 2}, {nx + 2}) for the lattice {ny} x {nx}")
         x0, y0 = field.lattice_origin
-        iyaw = pose.get("yaw")
+        self.ix, self.iy, self.iyaw = pose["x"], pose["y"], pose.get("yaw")
+        iyaw = self.iyaw
         self._rows = lib.rows
         self.data = lib.FieldRowsData(
             coeffs=self.coefficients.ctypes.data, coeff_rows=ny + 2, coeff_cols=nx + 2, ny=ny, nx=nx,
