@@ -10,6 +10,7 @@ import pytest
 
 from vi_planner.core import Planner, PlannerOptions, get_system, ip_kernel, kernel
 from vi_planner.core.inequalities import Circle, Footprint, Inequalities, InequalityStructure
+from vi_planner.core.inequality_checks import inequality_report
 
 from constrained_cases import CASES, PARK_GOAL, PARK_START, PARK_T
 
@@ -110,3 +111,22 @@ def test_limits_agree():
 
     c, r = both(make_timed, run)
     assert (c.status, r.status) == ("time limit", "time limit")
+
+
+@pytest.mark.parametrize("name", ["circle and speed bound", "two-circle footprint", "parking, strip in x"])
+def test_the_report_of_a_plan_reads_the_rows_function(name):
+    """A plan's inequality residual, active set and clearance (from the compiled rows'
+    values at its stages) are those of the interpreted rows function."""
+    case = next(c for c in CASES if c.name == name)
+    planner = Planner(get_system(case.system), case.steps, PlannerOptions(constraint_form=case.constraint_form),
+                      inequalities=case.structure)
+    start, goal = case.boundary()
+    res = planner.solve(start, goal, case.horizon, inequalities=case.inequalities, warm_start=False)
+    assert res.success, res.message
+    rows = planner.inequality_planning.rows
+    h, _ = planner.grid(res.horizon)
+    ref = inequality_report(rows, rows.validated(case.inequalities), np.asarray(res.q), h, np.asarray(res.t),
+                            res.horizon)
+    assert res.inequality_residual == pytest.approx(ref.residual, abs=1e-12)
+    assert res.min_clearance == pytest.approx(ref.min_clearance, abs=1e-12)
+    assert res.active_constraints == {a.label: a.count for a in ref.active}

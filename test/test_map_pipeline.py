@@ -30,20 +30,18 @@ def wall():
 
 
 def test_solver_distance_interpolates_the_exact_corner_values():
-    prepared = PreparedMap(load_map(TB3))
-    sdf = prepared.sdf()
-    field = prepared.field
+    field = PreparedMap(load_map(TB3)).field  # what the solver's field rows evaluate
     rng = np.random.default_rng(3)
     x0, y0 = field.lattice_origin
-    kept = np.argwhere(field.values > -0.3)  # deeper corners are left out of the solver's function
-    for i, j in kept[rng.choice(len(kept), 300, replace=False)]:
-        d = float(sdf(x0 + j * field.resolution, y0 + i * field.resolution))
-        assert d == pytest.approx(field.values[i, j], abs=1e-6)
+    corners = np.argwhere(np.isfinite(field.values))
+    ij = corners[rng.choice(len(corners), 300, replace=False)]
+    d = field.evaluate(np.column_stack([x0 + ij[:, 1] * field.resolution, y0 + ij[:, 0] * field.resolution]))
+    assert np.max(np.abs(d - field.values[ij[:, 0], ij[:, 1]])) <= 1e-6
     # Between the corners it stays within half a cell of the exact distance in free space.
     pts = rng.uniform([-2, -2], [2, 2], (300, 2))
     exact = field.point_clearance(pts)
     free = exact > 0.05
-    spline = np.array([float(sdf(*p)) for p in pts[free]])
+    spline = field.evaluate(pts[free])
     assert np.max(np.abs(spline - exact[free])) < 0.5 * field.resolution
 
 

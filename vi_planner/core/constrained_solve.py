@@ -21,6 +21,7 @@ import re
 import numpy as np
 
 from .errors import InvalidRequest
+from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
@@ -113,6 +114,14 @@ class InequalityPlanning:
             self._row_code = stage_code(self.rows.derivatives) if compiled else None
         return self._row_code
 
+    def field_rows(self, fields, valid):
+        """The rows of the numerically evaluated fields: compiled when they can be
+        (:mod:`.field_kernel`), else in numpy."""
+        eps = self.rows.structure.clearance_smoothing
+        compiled = (compiled_field_rows(self.planner.system, fields, valid.footprint, eps)
+                    if self.planner.options.compile else None)
+        return compiled or FieldRows(self.planner.system, fields, valid.footprint, eps)
+
     def kernel(self):
         """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built
         on first use)."""
@@ -181,12 +190,19 @@ class InequalityPlanning:
         if not len(res.q):
             return res
         p = self.planner
-        report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon)
+        values = None
+        if self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
+            Q = np.asarray(res.q, float)
+            zst = np.concatenate([Q[:-2], Q[1:-1], Q[2:]], axis=1)
+            S = len(zst)
+            params = np.broadcast_to(self.rows.parameters(valid), (S, self.rows.n_parameters))
+            values = self.row_buffers()(zst, h, self.where, params, np.zeros((S, self.rows.n_rows)))[0]
+        report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon, values=values)
         res.inequality_residual = report.residual
         res.min_clearance = report.min_clearance
         res.active_constraints = {a.label: a.count for a in report.active}
         if fields:
-            rows = FieldRows(p.system, fields, valid.footprint, self.rows.structure.clearance_smoothing)
+            rows = self.field_rows(fields, valid)
             zst = np.concatenate([res.q[:-2], res.q[1:-1], res.q[2:]], axis=1)
             g = rows(zst, np.zeros((len(zst), rows.count)))[0][self.where[:, 1] > 0]
             pose = p.system.pose_coordinates
@@ -231,6 +247,7 @@ class InequalityPlanning:
         return self.cold_guess(p0, v0, pT, vT, T, t_nodes), "cold"
 
     warm = None  #: the last solved constrained plan's interior-point state
+    warm_plan = None  #: the PlanResult of that state (a warm_start given as this plan reuses it)
 
     def solve(self, ctx, given, valid, mask, fields, guess, warm_start, request, t_nodes, stats) -> PlanResult:
         """One constrained request: the interior point, then (method "auto"/"ipopt") IPOPT."""
@@ -247,7 +264,7 @@ class InequalityPlanning:
         res = None
         method = p.options.method
         if method in ("auto", "newton"):
-            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats)
+            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start)
         if fields and (res is None or not res.success):
             stats["note"] = "IPOPT has no numerically evaluated distance field: no fallback"
             if res is None:
@@ -266,25 +283,29 @@ class InequalityPlanning:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
         return res
 
-    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats):
-        """The interior point from free nodes X0; a PlanResult (checked by the caller)."""
+    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False):
+        """The interior point from free nodes X0; a PlanResult (checked by the caller).
+        Its slacks, multipliers and barrier parameter restart from the last constrained
+        plan's when it starts from that plan (``warm_start`` True, or that very
+        PlanResult) and imposes the same rows."""
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
-        extra = (FieldRows(p.system, fields, valid.footprint, self.rows.structure.clearance_smoothing)
-                 if fields else None)
+        extra = self.field_rows(fields, valid) if fields else None
         nu0 = ctx.ls_multipliers(X0)
-        warm = (self.warm if self.warm is not None and stats.get("start") == "warm"
-                and np.array_equal(self.warm.mask, mask) else None)
+        from_last = stats.get("start") == "warm" or (
+            stats.get("start") == "given plan" and warm_start is not None and warm_start is self.warm_plan)
+        warm = self.warm if self.warm is not None and from_last and np.array_equal(self.warm.mask, mask) else None
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
         params = self.rows.parameters(valid)
-        kernel = self.kernel() if extra is None else None
+        kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None
         if kernel is not None:
             p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
             S = len(mask)
+            full = mask if extra is None else np.hstack([mask, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
             out = kernel.solve(X0, nu0, h=ctx.h, tolerance=p.options.tolerance, deadline=ctx.deadline,
                                max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
-                               mask=mask, warm=warm)
+                               mask=full, field=extra, warm=warm)
             ctx.iterations += out.iterations
             cols = np.arange(mask.shape[1])
             stats["loop_note"] = "compiled interior-point loop"
@@ -292,8 +313,7 @@ class InequalityPlanning:
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
             out = ip.solve(X0, nu0, budget, p.options.tolerance, warm)
             cols = ip.cols
-            stats["loop_note"] = ("numpy interior-point loop" + (" (numerically evaluated distance field)"
-                                                                 if extra is not None else ""))
+            stats["loop_note"] = "numpy interior-point loop"
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
@@ -316,4 +336,5 @@ class InequalityPlanning:
                 res.inequality_multipliers[label] = out.z[:, nc + i] / h4
         if res.success:
             self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy())
+            self.warm_plan = res
         return res

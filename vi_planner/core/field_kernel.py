@@ -146,6 +146,12 @@ class CompiledFieldRows:
             n=self.n, ix=pose["x"], iy=pose["y"], iyaw=-1 if iyaw is None else iyaw,
             count=self.count, footprint=self.footprint.ctypes.data, eps=self.eps)
 
+    @property
+    def function(self) -> int:
+        """The address of ``vi_field_rows`` (the ``field_rows`` a C caller calls on
+        :attr:`data`)."""
+        return ctypes.cast(self._rows, _PTR).value
+
     def __call__(self, zst: np.ndarray, mult: np.ndarray):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)) at the stage inputs."""
         zst = np.ascontiguousarray(zst, dtype=np.float64)

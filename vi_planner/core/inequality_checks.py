@@ -162,15 +162,18 @@ def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_s
 
 def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.ndarray, h: float,
                       t_nodes: np.ndarray, horizon: float,
-                      samples_per_step: int = SAMPLES_PER_STEP) -> InequalityReport:
-    """Residual, clearance and active set of the nodes Q (N+1, n) of a plan."""
+                      samples_per_step: int = SAMPLES_PER_STEP, values: np.ndarray | None = None) -> InequalityReport:
+    """Residual, clearance and active set of the nodes Q (N+1, n) of a plan; ``values``:
+    the rows at its stages (S, rows) when already evaluated, by :attr:`ineq.function` or
+    the compiled derivatives of the same rows."""
     N = len(Q) - 1
     S = N - 1
-    p = ineq.parameters(valid)
     mask = ineq.row_mask(valid, N)
-    if ineq.n_rows:
+    if values is not None:
+        H = np.asarray(values, float)
+    elif ineq.n_rows:
         fmap = ineq.function.map(S)
-        H = np.asarray(fmap(Q[:-2].T, Q[1:-1].T, Q[2:].T, h, ineq.where(N).T, p), float).T
+        H = np.asarray(fmap(Q[:-2].T, Q[1:-1].T, Q[2:].T, h, ineq.where(N).T, ineq.parameters(valid)), float).T
     else:
         H = np.zeros((S, 0))
     residual = float(np.max(H[mask], initial=0.0))

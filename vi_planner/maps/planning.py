@@ -1,9 +1,9 @@
 """Plan in a map: seed search, horizon, initial guess, constrained solve, dense check.
 
 ROS-free.  :class:`PreparedMap` holds everything computed once per map (the distance
-field, the solver's smooth distance function, the seed searches per radius, a content
-digest); :class:`MapPlanner` holds a solver built for one prepared map and plans one
-request at a time:
+field, the seed searches per radius, a content digest); :class:`MapPlanner` holds a
+prepared map and a constrained solver, and plans one request at a time (the map enters
+each solve as its distance field, so the solver has nothing map-specific in it):
 
 1. the footprint at the start and at the goal is checked against the exact clearances
    (refused naming ``start`` or ``goal`` with its clearance);
@@ -22,7 +22,6 @@ request at a time:
 from __future__ import annotations
 
 import hashlib
-import inspect
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -31,8 +30,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner
-from vi_planner.core.inequalities import DistanceField as FieldObstacle
+from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
+from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED
 
 from .distance import DistanceField
 from .errors import NoPath
@@ -40,14 +40,20 @@ from .grid import OccupancyGrid
 from .search import SeedPath, SeedSearch
 
 HORIZON_MODES = ("fixed", "path")
+#: A warm re-plan (``previous`` given) whose start and goal moved less than REUSE_CELLS
+#: cells or REUSE_SHARE of the last seed path's length reuses that path with its ends
+#: moved, when the moved legs are clear (:meth:`SeedSearch.reuse`), instead of a search.
+REUSE_CELLS, REUSE_SHARE = 4, 0.05
+#: Statuses of the interior point after which IPOPT tries the same request (:meth:`MapPlanner._fallback`).
+FALLBACK_STATUSES = (SOLVER_FAILED, MAX_ITERATIONS)
 #: Status of a plan whose dense check found the footprint in collision.
 IN_COLLISION = "in collision"
 #: Solver margin on the spline distance, in cells: the cubic spline may over-state the
 #: clearance by up to about a quarter cell near convex corners (docs/maps.md).
 SPLINE_MARGIN_CELLS = 0.35
-#: Lattice corners deeper inside obstacles than this (m) are left out of the solver's
-#: distance function (the function is clamped to the rest): no iterate goes there, and
-#: the B-spline fit's cost grows with the number of corners.
+#: Lattice corners deeper inside obstacles than this (m) are left out of the IPOPT
+#: fallback's distance function (clamped to the rest): no iterate goes there, and the
+#: B-spline fit's cost grows with the number of corners.
 DEPTH_KEPT = 0.5
 #: Resampling step of the dense check (m).
 CHECK_STEP = 0.01
@@ -121,18 +127,11 @@ class PreparedMap:
         g = self.grid
         return f"{g.width}x{g.height}@{g.resolution:g}"
 
-    def search(self, radius: float) -> SeedSearch:
-        key = round(float(radius), 9)
-        if key not in self._searches:
-            t0 = time.perf_counter()
-            self._searches[key] = SeedSearch(self.field, key)
-            self.timings[f"search_{key:g}"] = time.perf_counter() - t0
-        return self._searches[key]
-
     def sdf(self):
-        """The solver's distance d(x, y): a CasADi B-spline interpolant of the exact corner
-        values (callable on SX, so the solver's graph expands), clamped to the corners kept
-        (those less than DEPTH_KEPT inside an obstacle, plus a rim)."""
+        """The distance d(x, y) of the IPOPT fallback (:meth:`MapPlanner.plan`): a CasADi
+        B-spline interpolant of the exact corner values (callable on SX, so IPOPT's graph
+        expands), clamped to the corners kept (those less than DEPTH_KEPT inside an
+        obstacle, plus a rim).  Built on first use."""
         if self._sdf is None:
             import casadi as ca
 
@@ -160,6 +159,14 @@ class PreparedMap:
             self.timings["sdf_corners"] = int(sub.size)
         return self._sdf
 
+    def search(self, radius: float) -> SeedSearch:
+        key = round(float(radius), 9)
+        if key not in self._searches:
+            t0 = time.perf_counter()
+            self._searches[key] = SeedSearch(self.field, key)
+            self.timings[f"search_{key:g}"] = time.perf_counter() - t0
+        return self._searches[key]
+
 
 @dataclass
 class MapPlan:
@@ -177,11 +184,6 @@ class MapPlan:
     goal: BoundaryState | None = None  # the goal as planned (heading unwrapped)
 
 
-def _uses_planner_inequalities() -> bool:
-    """True when the core Planner takes inequalities itself (its own constrained solver)."""
-    return "inequalities" in inspect.signature(Planner.__init__).parameters
-
-
 class MapPlanner:
     """A constrained solver built for one prepared map (build once per map and
     configuration, plan many).  ``planner`` gives the system, steps and options."""
@@ -193,22 +195,35 @@ class MapPlanner:
         if not {"x", "y"} <= set(self.system.pose_coordinates):
             raise InvalidRequest("system", f"{self.system.name} has no planar pose (x, y): it cannot plan in a map")
         t0 = time.perf_counter()
-        sdf = prepared.sdf()
-        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4,
-                                             distance_field=sdf)
-        self._obstacle = FieldObstacle(sdf)
-        if _uses_planner_inequalities():
-            self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
-            self._native = True
-        else:
-            from vi_planner.core.constrained_ipopt import ConstrainedIPOPT
-
-            self._solver = ConstrainedIPOPT(planner, self.structure, max_iterations=planner.options.max_iterations,
-                                            constraint_form="midpoint")
-            self._native = False
-        self.build_time = time.perf_counter() - t0 + prepared.timings.get("sdf", 0.0)
+        # The map enters each request as its distance field, evaluated numerically (the
+        # interior point's field rows, compiled when they can be): nothing map-specific
+        # is built here.
+        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4)
+        self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
+        self._ipopt = None  # the fallback (see _fallback), built on first use
+        self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search
+        self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
+    def _fallback(self, start, goal, T, ineq, guess, failed, deadline):
+        """IPOPT on the same request, from the same start, with the map's CasADi distance
+        function (:meth:`PreparedMap.sdf`; the IPOPT planner is built on first use, once
+        per map): slower, but it gets through the cases where the interior point's
+        multipliers diverge (the car's seed is not drivable at sharp corners)."""
+        if self._ipopt is None:
+            structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4,
+                                            distance_field=self.prepared.sdf())
+            self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
+                                  inequalities=structure)
+        sdf = self._ipopt.inequality_planning.structure.distance_field
+        res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
+                                inequalities=replace(ineq, obstacles=[CasadiField(sdf)]))
+        res.stats["interior_point_status"] = failed.status
+        res.stats["interior_point_message"] = failed.message
+        res.stats["interior_point_iterations"] = failed.iterations
+        res.stats["fallback"] = "IPOPT on the map's CasADi distance function, from the same start"
+        return res
+
     def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
         pc = self.system.pose_coordinates
         q = np.atleast_2d(q)
@@ -321,8 +336,18 @@ class MapPlanner:
                     float(q[pc["y"]] + math.sin(yaw) * c[0] + math.cos(yaw) * c[1]))
 
         t_search = time.perf_counter()
+        search = self.prepared.search(radius)
+        ends = np.array([centre(q0), centre(qT)])
         try:
-            seed = self.prepared.search(radius).find(centre(q0), centre(qT))
+            seed = None
+            last = self._last_seed
+            if previous is not None and last is not None and last[1].radius == search.radius:
+                moved = np.max(np.hypot(*(ends - last[0]).T))
+                if moved <= max(REUSE_CELLS * self.prepared.field.resolution, REUSE_SHARE * last[1].length):
+                    seed = search.reuse(last[1], ends[0], ends[1])
+            if seed is None:
+                seed = search.find(ends[0], ends[1])
+            self._last_seed = (ends, seed)
         except NoPath as exc:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
@@ -341,16 +366,21 @@ class MapPlanner:
                 f"{seed.length:.3f} m long, so the shortest feasible horizon is {shortest:.3f} s; give a "
                 "longer horizon (stamps or the horizon parameter), horizon_mode 'path', or a wider bounds.speed")
         ineq = Inequalities(
-            bounds=dict(settings.bounds), obstacles=[self._obstacle],
+            bounds=dict(settings.bounds), obstacles=[self.prepared.field],
             footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.prepared.field.resolution)
                                       for bx, by, r in settings.footprint)),
         )
-        initial = previous if previous is not None else self.initial_guess(seed, q0, qT, settings)
         t_solve = time.perf_counter()
-        if self._native:
-            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=initial)
+        limit = self.planner.options.time_limit
+        deadline = time.monotonic() + limit if limit is not None else math.inf
+        if previous is not None:  # (the solver's last plan: its multipliers are reused too)
+            guess = previous
+            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq)
         else:
-            result = self._solver.solve(start, goal, T, ineq, initial=initial)
+            guess = self.initial_guess(seed, q0, qT, settings)
+            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess)
+        if not result.success and result.status in FALLBACK_STATUSES and time.monotonic() < deadline:
+            result = self._fallback(start, goal, T, ineq, guess, result, deadline)
         t_solve = time.perf_counter() - t_solve
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan

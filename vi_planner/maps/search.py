@@ -305,6 +305,22 @@ class SeedSearch:
         out.append(nodes[-1])
         return out
 
+    def reuse(self, seed: SeedPath, start, goal) -> SeedPath | None:
+        """``seed`` (a path of this search) with its first and last points moved to
+        ``start`` and ``goal`` (x, y), when both moved legs are collision-free; else None.
+        The seed of a re-plan whose start or goal moved a little, without a new search.
+        Raises InvalidRequest like :meth:`find` for a point outside the map or in collision."""
+        s = self._check_point("start", start)
+        g = self._check_point("goal", goal)
+        if seed.radius != self.radius or len(seed.points) < 2:
+            return None
+        pts = np.array(seed.points, dtype=float)
+        pts[0], pts[-1] = s, g
+        legs = [(pts[0], pts[1])] if len(pts) == 2 else [(pts[0], pts[1]), (pts[-2], pts[-1])]
+        if not all(self._visible(a, b, True) for a, b in legs):
+            return None
+        return SeedPath(pts, float(np.sum(np.hypot(*np.diff(pts, axis=0).T))), self.radius, 0)
+
     def _shortcut(self, pts):
         """Greedy string pulling: from each kept vertex, go as far along as the line of
         sight allows. Consecutive vertices are always connected (grid runs or checked

@@ -73,6 +73,7 @@ typedef struct {
     double *csoc, *rsoc, *rhs;
     double *ab;
     int *piv;
+    int64_t *nzi; /* (3n) nonzero inputs of one row */
 } Ctx;
 
 static void rows_eval(Ctx *c, const double *zm, Rows *out) {
@@ -322,6 +323,7 @@ typedef struct {
     int *piv;
     void **ptrs;
     long long *iw;
+    int64_t *nzi;
 } Memory;
 
 static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, Memory *mem) {
@@ -337,6 +339,7 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     free(mem->piv);
     free(mem->ptrs);
     free(mem->iw);
+    free(mem->nzi);
     return status;
 }
 
@@ -365,8 +368,9 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int *piv = malloc(sizeof(int) * (size_t)(p->nvar + 1));
     void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
     long long *iw = malloc(sizeof(long long) * (size_t)(ip->rsz_iw + 1));
-    Memory mem = {block, piv, ptrs, iw};
-    if (!block || !piv || !ptrs || !iw) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
+    int64_t *nzi = malloc(sizeof(int64_t) * (size_t)n3);
+    Memory mem = {block, piv, ptrs, iw, nzi};
+    if (!block || !piv || !ptrs || !iw || !nzi) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
     double *at = block;
     c.cur = *p;
     c.cur.g = take(&at, S * n3);
@@ -403,6 +407,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.rarg = (const double **)ptrs;
     c.rres = (double **)(ptrs + ip->rsz_arg + 5);
     c.riw = iw;
+    c.nzi = nzi;
 
     double mu_min = 1e-2 * tol, mu;
     int warm = call->warm != 0;
@@ -501,9 +506,13 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
                 double q = ratio[sg * Rt + r];
                 if (q == 0.0) continue;
                 const double *Jr = rc->J + (sg * Rt + r) * n3;
-                for (int64_t a = 0; a < n3; a++) {
+                int64_t nz = 0; /* a row's Jacobian touches a few of the 3n inputs */
+                for (int64_t a = 0; a < n3; a++)
+                    if (Jr[a] != 0.0) c.nzi[nz++] = a;
+                for (int64_t i = 0; i < nz; i++) {
+                    int64_t a = c.nzi[i];
                     double qa = q * Jr[a];
-                    for (int64_t b = 0; b < n3; b++) Hs[a * n3 + b] += qa * Jr[b];
+                    for (int64_t j = 0; j < nz; j++) Hs[a * n3 + c.nzi[j]] += qa * Jr[c.nzi[j]];
                 }
             }
         }
