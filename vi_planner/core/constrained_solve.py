@@ -292,10 +292,12 @@ class InequalityPlanning:
         p = self.planner
         p0, v0, pT, vT, T, w = request
         extra = self.field_rows(fields, valid) if fields else None
-        nu0 = ctx.ls_multipliers(X0)
         from_last = stats.get("start") == "warm" or (
             stats.get("start") == "given plan" and warm_start is not None and warm_start is self.warm_plan)
         warm = self.warm if self.warm is not None and from_last and np.array_equal(self.warm.mask, mask) else None
+        # The last plan's multipliers of the discrete constraints, or least-squares ones.
+        nu0 = warm.nu.copy() if warm is not None and warm.nu.shape == (p.layout.n_multipliers,) else (
+            ctx.ls_multipliers(X0))
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
         params = self.rows.parameters(valid)
         kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None

@@ -23,6 +23,7 @@ turns a library that cannot be built into :class:`.kernel.KernelUnavailable`).
 from __future__ import annotations
 
 import ctypes
+import weakref
 
 import numpy as np
 
@@ -63,7 +64,7 @@ class _Library:
     """The compiled field rows: the struct type and ``vi_field_rows``, or why there are none."""
 
     def __init__(self):
-        self.rows = self.FieldRowsData = self.path = None
+        self.rows = self.values = self.FieldRowsData = self.path = None
         try:
             units, headers = sources()
             path, note = compile_library("vi_field_rows", units, headers)
@@ -75,9 +76,13 @@ class _Library:
             fn = lib.vi_field_rows
             fn.restype = None
             fn.argtypes = [ctypes.POINTER(self.FieldRowsData), _I64, _PTR, _PTR, _PTR, _PTR, _PTR]
+            values = lib.vi_field_values
+            values.restype = None
+            values.argtypes = [ctypes.POINTER(self.FieldRowsData), _I64, _PTR, _PTR]
+            self.values = values
             self.rows, self.path, self.note = fn, path, note
         except (OSError, AttributeError, ValueError) as exc:
-            self.rows = self.FieldRowsData = None
+            self.rows = self.values = self.FieldRowsData = None
             self.note = f"loading the field rows library failed: {exc}"
 
 
@@ -139,12 +144,23 @@ class CompiledFieldRows:
         x0, y0 = field.lattice_origin
         self.ix, self.iy, self.iyaw = pose["x"], pose["y"], pose.get("yaw")
         iyaw = self.iyaw
-        self._rows = lib.rows
+        self._rows, self._values = lib.rows, lib.values
         self.data = lib.FieldRowsData(
             coeffs=self.coefficients.ctypes.data, coeff_rows=ny + 2, coeff_cols=nx + 2, ny=ny, nx=nx,
             x0=float(x0), y0=float(y0), resolution=float(field.resolution),
             n=self.n, ix=pose["x"], iy=pose["y"], iyaw=-1 if iyaw is None else iyaw,
             count=self.count, footprint=self.footprint.ctypes.data, eps=self.eps)
+
+    def evaluate(self, points) -> np.ndarray:
+        """The field's value (m) at points (n, 2), as ``DistanceField.evaluate(points)``."""
+        P = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=np.float64)))
+        if P.ndim != 2 or P.shape[1] != 2:
+            raise ValueError(f"points need shape (n, 2), got {P.shape}")
+        d = np.empty(len(P))
+        self._values(ctypes.byref(self.data), len(P), P.ctypes.data, d.ctypes.data)
+        if np.isnan(d).any():
+            raise ValueError("points must be finite (x, y) in metres")
+        return d
 
     @property
     def function(self) -> int:
@@ -174,3 +190,27 @@ def compiled_field_rows(system, fields, footprint: np.ndarray, eps: float) -> Co
     if why_not_compiled(fields):
         return None
     return CompiledFieldRows(system, list(fields)[0], footprint, eps)
+
+
+_VALUES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def field_values(field):
+    """An object whose ``evaluate(points)`` is ``field.evaluate(points)`` (the value),
+    compiled: one per field object, kept while the field lives; ``field`` itself when
+    it cannot be compiled."""
+    try:
+        found = _VALUES.get(field)
+    except TypeError:  # (not weakly referenceable)
+        return field
+    if found is None:
+        if why_not_compiled([field]):
+            return field
+        found = _VALUES[field] = CompiledFieldRows(_PointSystem, field, np.zeros((0, 3)), 0.0)
+    return found
+
+
+class _PointSystem:
+    """The coordinates of a point in the plane (the field's value needs no system)."""
+    n = 2
+    pose_coordinates = {"x": 0, "y": 1}

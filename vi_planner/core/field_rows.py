@@ -34,11 +34,13 @@ def footprint_centres(q: np.ndarray, footprint: np.ndarray, pose) -> list[np.nda
 
 def field_clearance(fields, footprint: np.ndarray, pose, q: np.ndarray) -> np.ndarray:
     """Clearance (m) of the footprint from every field at configurations q (rows)."""
+    from .field_kernel import field_values  # (compiled when it can be)
     q = np.atleast_2d(q)
     out = np.full(len(q), np.inf)
     for field in fields:
+        values = field_values(field)
         for (_, _, r), P in zip(footprint, footprint_centres(q, footprint, pose)):
-            out = np.minimum(out, np.asarray(field.evaluate(P), float) - r)
+            out = np.minimum(out, np.asarray(values.evaluate(P), float) - r)
     return out
 
 

@@ -136,6 +136,20 @@ def _nearest_obstacle(valid, pc, q) -> str:
     return name
 
 
+_MAPS: dict = {}  #: (function, count) -> the function mapped over count columns
+
+
+def _mapped(function, count: int):
+    """``function.map(count)``, built once per function and count (a map costs ~0.1 ms)."""
+    key = (id(function), count)
+    found = _MAPS.get(key)
+    if found is None or found[0] is not function:
+        if len(_MAPS) > 64:
+            _MAPS.clear()
+        found = _MAPS[key] = (function, function.map(count))
+    return found[1]
+
+
 def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     """(max |mu(q_k+1/2) v_k|, max sum_i |mu_i(q_k+1/2) v_k,i|) over the intervals and
     constraints, v_k = (q_k+1 - q_k)/h: how far the path between the nodes is from the
@@ -146,7 +160,8 @@ def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     if not system.m:
         return 0.0, 0.0
     mid, vel = 0.5 * (Q[1:] + Q[:-1]), (Q[1:] - Q[:-1]) / h
-    mu = np.asarray(system.constraints.map(len(mid))(mid.T), float).reshape(system.m, system.n, len(mid), order="F")
+    mu = np.asarray(_mapped(system.constraints, len(mid))(mid.T), float).reshape(system.m, system.n, len(mid),
+                                                                                order="F")
     terms = mu * vel.T[None, :, :]  # (m, n, intervals)
     return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
 

@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner
+from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED
@@ -236,11 +237,12 @@ class MapPlanner:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
         clearance the solver keeps (in collision when the clearance is negative)."""
         field_ = self.prepared.field
+        spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
         worst = math.inf
         for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(np.asarray(q, float), settings.footprint)):
             exact = float(field_.point_clearance(centre)[0]) - r
-            spline = float(field_.evaluate(centre)[0]) - r
+            spline = float(spline_field.evaluate(centre)[0]) - r
             worst = min(worst, exact, spline)
         if worst < margin:
             what = "is in collision" if worst < 0 else "is too close to an obstacle"
@@ -261,9 +263,10 @@ class MapPlanner:
         step = np.hypot(dq[:, pc["x"]], dq[:, pc["y"]])
         dyaw = np.abs(dq[:, pc["yaw"]]) if "yaw" in pc else np.zeros(len(dq))
         sub = np.maximum(1, np.ceil((step + reach * dyaw) / CHECK_STEP)).astype(int)
-        tt = np.concatenate([k + np.arange(n) / n for k, n in enumerate(sub)] + [[len(dq)]])
-        k = np.minimum(tt.astype(int), len(dq) - 1)
-        dense = q[k] + (tt - k)[:, None] * dq[k]
+        seg = np.repeat(np.arange(len(dq)), sub)  # interval of each sample, then its place in it
+        first = np.concatenate([[0], np.cumsum(sub)[:-1]])
+        frac = (np.arange(len(seg)) - first[seg]) / sub[seg]
+        dense = np.vstack([q[seg] + frac[:, None] * dq[seg], q[-1:]])
         sagitta = reach * float(np.max(dyaw / sub, initial=0.0)) ** 2 / 8
         gaps = [self.prepared.field.polyline_clearance(c) - r
                 for (bx, by, r), c in zip(footprint, self._circle_centres(dense, footprint))]

@@ -92,6 +92,11 @@ static void evaluate(const FieldRowsData *f, double px, double py, double *d, do
     Hd[2] = hyy / r2 * inv;
 }
 
+void vi_field_values(const FieldRowsData *f, int64_t n, const double *P, double *d) {
+    double gd[2], Hd[3];
+    for (int64_t k = 0; k < n; k++) evaluate(f, P[2 * k], P[2 * k + 1], d + k, gd, Hd);
+}
+
 void vi_field_rows(const FieldRowsData *f, int64_t S, const double *z, const double *mult,
                    double *g, double *J, double *H) {
     const int64_t n = f->n, n3 = 3 * n, R = f->count;

@@ -46,4 +46,8 @@ const vi_field *vi_fieldrows_fields(int64_t *count, int64_t *size);
 void vi_field_rows(const FieldRowsData *f, int64_t S, const double *z, const double *mult,
                    double *g, double *J, double *H);
 
+/* DistanceField.evaluate's value at n points P (n, 2): d (n), NaN where a point is not
+   finite (only the field's spline entries of f are read). */
+void vi_field_values(const FieldRowsData *f, int64_t n, const double *P, double *d);
+
 #endif
