@@ -56,6 +56,10 @@ SPLINE_MARGIN_CELLS = 0.35
 #: fallback's distance function (clamped to the rest): no iterate goes there, and the
 #: B-spline fit's cost grows with the number of corners.
 DEPTH_KEPT = 0.5
+#: The seed's headings are averaged over this share of the nodes on each side
+#: (:func:`smoothed_headings`; measured on the tests' 80 manoeuvres: the car's IPOPT
+#: fallbacks fell from 7 to 2 and the interior-point iterations by up to a third).
+HEADING_SMOOTHING = 0.05
 #: Resampling step of the dense check (m).
 CHECK_STEP = 0.01
 
@@ -167,6 +171,16 @@ class PreparedMap:
             self._searches[key] = SeedSearch(self.field, key)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
         return self._searches[key]
+
+
+def smoothed_headings(yaw: np.ndarray, w: int) -> np.ndarray:
+    """The headings averaged over the 2w + 1 nodes around each (the ends held): a seed
+    path turns at its vertices, which no car can follow; turns spread over a stretch of
+    the path start the solver closer to a drivable plan."""
+    padded = np.concatenate([np.full(w, yaw[0]), yaw, np.full(w, yaw[-1])])
+    out = np.convolve(padded, np.full(2 * w + 1, 1.0 / (2 * w + 1)), mode="valid")
+    out[0], out[-1] = yaw[0], yaw[-1]
+    return out
 
 
 @dataclass
@@ -284,7 +298,9 @@ class MapPlanner:
         """(N+1, n) nodes uniform in time: the seed path (of the footprint's centre, moved
         back to the reference point) with the rest-to-rest law s = L (3 tau^2 - 2 tau^3),
         headings along the path, blended into the boundary headings over the first and
-        last fifth; other coordinates interpolated linearly."""
+        last fifth, then averaged over HEADING_SMOOTHING of the nodes on each side (the
+        reference points stay where the path's own headings put them); other
+        coordinates interpolated linearly."""
         N, s = self.planner.steps, self.system
         pc = s.pose_coordinates
         tau = np.linspace(0.0, 1.0, N + 1)
@@ -303,10 +319,10 @@ class MapPlanner:
             yaw += np.interp(tau, [0.0, 0.2], [yaw0 - yaw[0], 0.0]) * (tau <= 0.2)
             yaw += np.interp(tau, [0.8, 1.0], [0.0, qT[i] - yaw[-1]]) * (tau >= 0.8)
             yaw[0], yaw[-1] = q0[i], qT[i]
-            Q[:, i] = yaw
             c = settings.centre
             cos, sin = np.cos(yaw), np.sin(yaw)
             xy = xy - np.column_stack([cos * c[0] - sin * c[1], sin * c[0] + cos * c[1]])
+            Q[:, i] = smoothed_headings(yaw, max(1, int(round(HEADING_SMOOTHING * N))))
         Q[:, pc["x"]], Q[:, pc["y"]] = xy[:, 0], xy[:, 1]
         Q[0], Q[-1] = q0, qT
         return Q
