@@ -96,6 +96,7 @@ class InequalityPlanning:
         self._derivatives = None
         self._row_code = False  # not generated yet (None: not compiled)
         self._kernel = False  # not built yet (None: none here)
+        self._field_rows = None  # (key, rows) of the last numerically evaluated fields
 
     def row_buffers(self):
         """The rows' derivatives at every stage, compiled when the planner's stage
@@ -118,9 +119,15 @@ class InequalityPlanning:
         """The rows of the numerically evaluated fields: compiled when they can be
         (:mod:`.field_kernel`), else in numpy."""
         eps = self.rows.structure.clearance_smoothing
+        key = (tuple(id(f) for f in fields), np.asarray(valid.footprint, float).tobytes())
+        if self._field_rows is not None and self._field_rows[0] == key and all(
+                a is b for a, b in zip(self._field_rows[1].fields, fields)):
+            return self._field_rows[1]
         compiled = (compiled_field_rows(self.planner.system, fields, valid.footprint, eps)
                     if self.planner.options.compile else None)
-        return compiled or FieldRows(self.planner.system, fields, valid.footprint, eps)
+        rows = compiled or FieldRows(self.planner.system, fields, valid.footprint, eps)
+        self._field_rows = (key, rows)  # (the same map and footprint next time: the same rows)
+        return rows
 
     def kernel(self):
         """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built
@@ -184,20 +191,25 @@ class InequalityPlanning:
         signs = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
         return (X + COLD_PERTURBATION * np.sin(np.pi * tt) ** 2 * signs).ravel()
 
-    def checked(self, res: PlanResult, valid: ValidInequalities, h: float, fields=()) -> PlanResult:
+    def checked(self, res: PlanResult, valid: ValidInequalities, h: float, fields=(), mask=None) -> PlanResult:
         """Fill the result's inequality fields from the nodes and refuse a plan that
         breaks an inequality or slips between its nodes."""
         if not len(res.q):
             return res
         p = self.planner
         values = None
-        if self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
+        mask = self.rows.row_mask(valid, p.steps) if mask is None else mask
+        if self.rows.n_rows and not mask.any():
+            values = np.full(mask.shape, -1.0)  # (no row imposed: none to evaluate)
+        elif self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
             Q = np.asarray(res.q, float)
             zst = np.concatenate([Q[:-2], Q[1:-1], Q[2:]], axis=1)
             S = len(zst)
             params = np.broadcast_to(self.rows.parameters(valid), (S, self.rows.n_parameters))
             values = self.row_buffers()(zst, h, self.where, params, np.zeros((S, self.rows.n_rows)))[0]
-        report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon, values=values)
+        path = dense_path(res.q, res.t, res.horizon)
+        report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon, values=values, mask=mask,
+                                   path=path)
         res.inequality_residual = report.residual
         res.min_clearance = report.min_clearance
         res.active_constraints = {a.label: a.count for a in report.active}
@@ -206,7 +218,7 @@ class InequalityPlanning:
             zst = np.concatenate([res.q[:-2], res.q[1:-1], res.q[2:]], axis=1)
             g = rows(zst, np.zeros((len(zst), rows.count)))[0][self.where[:, 1] > 0]
             pose = p.system.pose_coordinates
-            cl = float(np.min(field_clearance(fields, valid.footprint, pose, dense_path(res.q, res.t, res.horizon))))
+            cl = float(np.min(field_clearance(fields, valid.footprint, pose, path)))
             res.min_clearance = min(res.min_clearance, cl)
             res.inequality_residual = max(res.inequality_residual, float(np.max(g, initial=0.0)), -min(cl, 0.0))
             for label, count in zip(rows.labels, (g >= -ACTIVE_TOLERANCE).sum(axis=0)):
@@ -278,7 +290,7 @@ class InequalityPlanning:
                                      weights=w, initial=ctx.nodes(X0))
             out.stats.update(stats)
             res = out
-        res = self.checked(res, valid, ctx.h, fields)
+        res = self.checked(res, valid, ctx.h, fields, mask)
         if not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
         return res
@@ -304,12 +316,15 @@ class InequalityPlanning:
         if kernel is not None:
             p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
             S = len(mask)
-            full = mask if extra is None else np.hstack([mask, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
+            with_rows = extra is None or bool(mask.any())  # (a map with no bounds: the field's rows alone)
+            full = mask if with_rows else mask[:, :0]
+            if extra is not None:
+                full = np.hstack([full, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
             out = kernel.solve(X0, nu0, h=ctx.h, tolerance=p.options.tolerance, deadline=ctx.deadline,
                                max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
-                               mask=full, field=extra, warm=warm)
+                               mask=full, field=extra, warm=warm, with_rows=with_rows)
             ctx.iterations += out.iterations
-            cols = np.arange(mask.shape[1])
+            cols = np.arange(mask.shape[1] if with_rows else 0)
             stats["loop_note"] = "compiled interior-point loop"
         else:
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)

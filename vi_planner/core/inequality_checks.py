@@ -94,11 +94,11 @@ def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v
     bounds are not checked here)."""
     s = ineq.system
     q = np.asarray(q, float)
-    for names, table, values, fld, what in (
-        (s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate"),
-        (s.velocity_names, valid.velocity_bounds,
-         np.asarray(ineq.velocity(q, np.asarray(v, float)), float).ravel(), f"{field}.v", "velocity"),
-    ):
+    checks = [(s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate")]
+    if np.isfinite(valid.velocity_bounds).any():  # (the velocities cost a CasADi call)
+        checks.append((s.velocity_names, valid.velocity_bounds,
+                       np.asarray(ineq.velocity(q, np.asarray(v, float)), float).ravel(), f"{field}.v", "velocity"))
+    for names, table, values, fld, what in checks:
         for name, (lo, hi), x in zip(names, table, values):
             if x < lo or x > hi:
                 side, by = (f">= {lo:g}", lo - x) if x < lo else (f"<= {hi:g}", x - hi)
@@ -177,13 +177,15 @@ def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_s
 
 def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.ndarray, h: float,
                       t_nodes: np.ndarray, horizon: float,
-                      samples_per_step: int = SAMPLES_PER_STEP, values: np.ndarray | None = None) -> InequalityReport:
+                      samples_per_step: int = SAMPLES_PER_STEP, values: np.ndarray | None = None,
+                      mask: np.ndarray | None = None, path: np.ndarray | None = None) -> InequalityReport:
     """Residual, clearance and active set of the nodes Q (N+1, n) of a plan; ``values``:
     the rows at its stages (S, rows) when already evaluated, by :attr:`ineq.function` or
-    the compiled derivatives of the same rows."""
+    the compiled derivatives of the same rows; ``mask``: ``ineq.row_mask(valid, N)`` and
+    ``path``: ``dense_path(Q, t_nodes, horizon, samples_per_step)``, when already computed."""
     N = len(Q) - 1
     S = N - 1
-    mask = ineq.row_mask(valid, N)
+    mask = ineq.row_mask(valid, N) if mask is None else mask
     if values is not None:
         H = np.asarray(values, float)
     elif ineq.n_rows:
@@ -192,7 +194,7 @@ def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.n
     else:
         H = np.zeros((S, 0))
     residual = float(np.max(H[mask], initial=0.0))
-    path = dense_path(Q, t_nodes, horizon, samples_per_step)
+    path = dense_path(Q, t_nodes, horizon, samples_per_step) if path is None else path
     lo, hi = valid.coordinate_bounds[:, 0], valid.coordinate_bounds[:, 1]
     residual = max(residual, float(np.max(np.maximum(lo - path, path - hi), initial=0.0)))
     min_cl = float(np.min(clearance(valid, ineq.system.pose_coordinates, path, ineq.structure.distance_field)))

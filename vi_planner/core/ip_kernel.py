@@ -72,13 +72,16 @@ class InteriorPointKernel:
         self.n_parameters = n_parameters
 
     def solve(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, where, params, mask,
-              field=None, warm=None) -> KernelIP:
+              field=None, warm=None, with_rows: bool = True) -> KernelIP:
         """The interior point from (X, nu) on the stage buffers as prepared for this solve;
         ``mask`` (S, rows + field rows) the imposed rows; ``field``: a compiled field
-        evaluator (``count`` rows); ``warm``: an IPState of the same mask."""
+        evaluator (``count`` rows); ``warm``: an IPState of the same mask.  With
+        ``with_rows=False`` the generated rows are left out (a request that imposes none
+        of them) and ``mask`` has the field's rows alone."""
         S = self.planner.layout.stages
         nf = field.count if field is not None else 0
-        Rt = self.rows + nf
+        R = self.rows if with_rows else 0
+        Rt = R + nf
         where = np.ascontiguousarray(where, dtype=np.float64)
         params = np.ascontiguousarray(params, dtype=np.float64)
         maskf = np.ascontiguousarray(mask, dtype=np.float64)
@@ -98,7 +101,7 @@ class InteriorPointKernel:
             s, z = np.zeros((S, Rt)), np.zeros((S, Rt))
         e = self.entry
         ip = self.lib.IPProblem(
-            R=self.rows, nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg, rsz_res=e.sz_res,
+            R=R, nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg, rsz_res=e.sz_res,
             rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
             field_rows=field.function if field is not None else None,
             field=ctypes.addressof(field.data) if field is not None else None)

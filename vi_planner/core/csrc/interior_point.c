@@ -81,7 +81,8 @@ static void rows_eval(Ctx *c, const double *zm, Rows *out) {
     const IPProblem *ip = c->ip;
     int64_t S = c->S, Rt = c->Rt, R = ip->R, n3 = c->n3, nf = ip->nf;
     const double *mask = c->mask;
-    for (int64_t s = 0; s < S; s++) {
+    if (R == 0) memset(out->H, 0, sizeof(double) * S * n3 * n3); /* (no generated rows) */
+    for (int64_t s = 0; s < S && R > 0; s++) {
         c->rarg[0] = p->z + s * n3;
         c->rarg[1] = &c->h;
         c->rarg[2] = ip->where + 3 * s;

@@ -68,7 +68,8 @@ typedef void (*vi_fieldrows_t)(const void *data, int64_t S, const double *z, con
 
 /* The inequality rows of one interior-point solve (see interior_point.py): R rows of the
    generated stage function `rows` (inputs z, h, where, p, mult; outputs g (R), dg/dz
-   (R x 3n, column-major), Hessian of mult . g (3n x 3n)) with its work sizes, and nf rows
+   (R x 3n, column-major), Hessian of mult . g (3n x 3n); R = 0: not called, when the
+   request imposes none of them) with its work sizes, and nf rows
    of a distance field (field_rows on field; nf = 0 without).  where (S, 3), params
    (S, np) and mask (S, R + nf: 1 imposed, 0 not) are fixed for the solve. */
 #define VI_IPPROBLEM_FIELDS(I64, F64, PTR, PTR2) \
