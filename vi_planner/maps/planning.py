@@ -215,6 +215,10 @@ class MapPlanner:
         # is built here.
         self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4)
         self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
+        # The compiled interior point and the field's compiled rows, built now (the node
+        # builds a MapPlanner off the request path) rather than inside a first request.
+        self._solver.inequality_planning.kernel()
+        field_values(prepared.field)
         self._ipopt = None  # the fallback (see _fallback), built on first use
         self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search
         self.build_time = time.perf_counter() - t0
