@@ -51,11 +51,12 @@ def grid_msg(cells: np.ndarray, stamp_s: int, frame: str = "map") -> GridMsg:
     return msg
 
 
-def independent_clearance(cells: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Distance (m) from points to the obstacle cells (squares), by scipy's EDT of the
-    grid rasterised at 1 cm (to within 1 cm); 0 inside.  The outside counts as obstacle."""
+def independent_clearance(cells: np.ndarray, xy: np.ndarray, threshold: int = 65) -> np.ndarray:
+    """Distance (m) from points to the obstacle cells (squares, value >= ``threshold``), by
+    scipy's EDT of the grid rasterised at 1 cm (to within 1 cm); 0 inside.  The outside
+    counts as obstacle."""
     k = 5  # 1 cm sub-cells
-    fine = np.kron(cells >= 65, np.ones((k, k), bool))
+    fine = np.kron(cells >= threshold, np.ones((k, k), bool))
     fine = np.pad(fine, k, constant_values=True)
     dist = ndimage.distance_transform_edt(~fine) * (RES / k)
     i = np.floor((xy[:, 1] + 2.0) / (RES / k)).astype(int) + k
@@ -111,11 +112,11 @@ def wait_for_map(mapnode, stamp_s: int):
         time.sleep(0.3)
 
 
-def assert_clear(reply, cells):
+def assert_clear(reply, cells, threshold: int = 65):
     _, xyz, _ = messages.path_arrays(reply.plan)
     pts = resampled(xyz)
-    cl = independent_clearance(cells, pts)
-    assert cl.min() >= RADIUS - 0.011, f"path comes within {cl.min():.3f} m of an obstacle"
+    cl = independent_clearance(cells, pts, threshold)
+    assert cl.min() >= RADIUS - 0.011, f"path comes within {cl.min():.3f} m of an obstacle (cells >= {threshold})"
     return xyz
 
 
@@ -200,3 +201,105 @@ def test_map_node_end_to_end(mapnode, ros):
     reply = plan(mapnode, (-1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
     assert not reply.ok and reply.values["status"] == "no path"
     assert "different free regions" in reply.status.message
+
+
+# ------------------------------------------------------------------ a Nav2 costmap topic
+
+COSTMAP_TOPIC = "/costmap_test_costmap"
+INFLATION = 0.6  # [m] the inflation gradient's reach from the lethal cells
+INSCRIBED = 0.075  # [m] the inscribed ring (99) around the lethal cells
+
+
+def costmap_grid() -> np.ndarray:
+    """A grid in the value convention of Nav2's costmap_2d publisher (costs 0..252 scaled
+    to 0..98, 253 inscribed -> 99, 254 lethal -> 100, 255 unknown -> -1): a lethal wall
+    along x = 0 from the bottom edge up to y = 0.8 with a 0.8 m gap at |y| < 0.4, the
+    inscribed ring (99) around the lethal cells, and an inflation gradient 98..50 out to
+    0.6 m from them, across the whole gap.  Above y = 0.8 the map is open; the outside of
+    the map is unknown."""
+    g = np.zeros((SIZE, SIZE), np.int8)
+    g[:56, 39:41] = 100
+    g[32:48, 39:41] = 0
+    d = ndimage.distance_transform_edt(g != 100) * RES  # from the lethal cells' centres
+    band = (d > 0) & (d <= INFLATION)
+    g[band] = np.clip(np.round(98 - 48 * (d[band] - INSCRIBED) / (INFLATION - INSCRIBED)), 50, 98)
+    g[(d > 0) & (d <= INSCRIBED)] = 99
+    return g
+
+
+def cell_values(cells: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The grid's value under each point (row 0 at y = -2, column 0 at x = -2)."""
+    i = np.floor((xy[:, 1] + 2.0) / RES).astype(int)
+    j = np.floor((xy[:, 0] + 2.0) / RES).astype(int)
+    return cells[np.clip(i, 0, SIZE - 1), np.clip(j, 0, SIZE - 1)]
+
+
+@pytest.fixture(scope="module")
+def costmap_nodes(ros, tmp_path_factory):
+    """Two nodes on the same costmap topic: occupied_threshold 100 (lethal only) and the
+    default (65); {threshold: (process, client)}."""
+    tmp = tmp_path_factory.mktemp("costmap")
+    node, _ = ros
+    pub = node.create_publisher(GridMsg, COSTMAP_TOPIC, LATCHED)
+    common = {
+        "system": "unicycle", "map_topic": COSTMAP_TOPIC, "before_map": "refuse", "footprint": "[0.2]",
+        "clearance": 0.03, "log_dir": str(tmp / "logs"), "max_iterations": 500, "time_limit": 60.0,
+        "warm_start": False,
+    }
+    procs = {100: NodeProcess(tmp, "/costmap_lethal", {**common, "occupied_threshold": 100}),
+             65: NodeProcess(tmp, "/costmap_default", common)}  # config/planner.yaml: 65
+    try:
+        nodes = {}
+        for threshold, proc in procs.items():
+            client = make_client(ros, proc.name)
+            assert client.wait_for_service(60.0), proc.output()
+            nodes[threshold] = (proc, client)
+        yield nodes, pub
+    finally:
+        for proc in procs.values():
+            assert proc.stop() == 0, proc.output()[-3000:]
+
+
+def test_costmap_topic_lethal_threshold(costmap_nodes):
+    """The same costmap, the same request, two thresholds: with 100 the inflation band is
+    free and the plan goes straight through the inflated gap (clear of the lethal cells
+    only); with 65 the cells >= 65 are obstacles, the gap is closed for the footprint and
+    the plan goes around the wall's top end."""
+    nodes, pub = costmap_nodes
+    cells = costmap_grid()
+    start, goal = (-1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+    straight = resampled(np.array([start[:3], goal[:3]]))
+    line = cell_values(cells, straight)
+    # The grid as intended: the straight line crosses the inflated gap (costs >= 65, no
+    # lethal or inscribed cell) with room for the footprint among the lethal cells.
+    assert 65 <= line.max() <= 98 and line.min() == 0, np.unique(line)
+    assert independent_clearance(cells, straight, 100).min() >= RADIUS + 0.1
+    pub.publish(grid_msg(cells, 40))
+    for node in nodes.values():
+        wait_for_map(node, 40)
+
+    lethal = plan(nodes[100], start, goal)
+    assert lethal.ok and lethal.values["status"] == "solved", lethal.status.message
+    xyz = assert_clear(lethal, cells, threshold=100)
+    pts = resampled(xyz)
+    assert np.abs(xyz[:, 1]).max() < 0.1, "threshold 100: the plan must go straight through the inflation band"
+    assert 65 <= cell_values(cells, pts).max() <= 98, "the plan crosses the inflated cells"
+    # the same plan is in collision for the cells >= 65 (the other node's obstacles)
+    assert independent_clearance(cells, pts, 65).min() < RADIUS - 0.011
+
+    default = plan(nodes[65], start, goal)
+    assert default.ok and default.values["status"] == "solved", default.status.message
+    xyz65 = assert_clear(default, cells, threshold=65)
+    assert xyz65[:, 1].max() > 1.2, "threshold 65: the plan must go around the top of the wall"
+    assert float(default.values["seed_length"]) > float(lethal.values["seed_length"]) + 1.0
+
+    # A start in the inflation band, clear of the lethal cells: planned with 100, refused
+    # with 65 naming the start.
+    start_band, goal_band = (-0.35, -1.0, 0.0, 0.0), (-1.2, -1.0, 0.0, 0.0)
+    assert 65 <= cell_values(cells, np.array([start_band[:2]]))[0] <= 98
+    reply = plan(nodes[100], start_band, goal_band)
+    assert reply.ok, reply.status.message
+    assert_clear(reply, cells, threshold=100)
+    reply = plan(nodes[65], start_band, goal_band)
+    assert not reply.ok and reply.values["field"] == "start", reply.status.message
+    assert "is in collision: footprint clearance -" in reply.status.message
