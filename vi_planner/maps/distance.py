@@ -58,6 +58,7 @@ class DistanceField:
         self.timings = dict(timings)        # seconds: "transform", "spline", ...
         self._coeffs = None
         self._casadi = None
+        self._recent: dict = {}  # (x, y) -> point_clearance of the last single points asked
         self._cell_clearance = None
         self._occ_padded = None
 
@@ -283,6 +284,17 @@ class DistanceField:
         pts = np.atleast_2d(np.asarray(points, dtype=float))
         if pts.ndim != 2 or pts.shape[-1] != 2 or not np.isfinite(pts).all():
             raise ValueError("points need shape (n, 2) and finite values (m)")
+        if len(pts) == 1:  # (a plan checks its start and goal more than once)
+            key = (float(pts[0, 0]), float(pts[0, 1]))
+            found = self._recent.get(key)
+            if found is None:
+                if len(self._recent) >= 16:
+                    self._recent.clear()
+                found = self._recent[key] = float(self._point_clearances(pts)[0])
+            return np.array([found])
+        return self._point_clearances(pts)
+
+    def _point_clearances(self, pts: np.ndarray) -> np.ndarray:
         out = np.empty(len(pts))
         for k, p in enumerate(pts):
             if self._in_obstacle(p):
