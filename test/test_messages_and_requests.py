@@ -105,6 +105,30 @@ def test_non_finite_position_is_refused(systems):
     assert err.value.field == "goal.pose.position.x"
 
 
+@pytest.mark.parametrize("system, where, field", [
+    ("unicycle", "position.z", "goal.pose.position.z"),  # a coordinate the unicycle does not use
+    ("particle", "orientation.x", "goal.pose.orientation.x"),  # an orientation the particle ignores
+    ("bicycle", "orientation.w", "goal.pose.orientation.w"),
+])
+def test_non_finite_numbers_a_system_does_not_use_are_refused(systems, system, where, field):
+    for bad in (float("nan"), float("inf")):
+        p = pose(1.0, 2.0, 0.0, yaw=0.5).pose
+        part, axis = where.split(".")
+        setattr(getattr(p, part), axis, bad)
+        with pytest.raises(InvalidRequest) as err:
+            messages.configuration_from_pose(systems[system], p, "goal.pose")
+        assert err.value.field == field
+        assert "finite" in str(err.value)
+
+
+def test_non_finite_odometry_twist_components_are_refused(systems):
+    odom = odometry(1.0, 2.0, 0.3, vx=0.5, wz=0.2)
+    odom.twist.twist.angular.x = float("nan")  # not used by any planar system
+    with pytest.raises(InvalidRequest) as err:
+        messages.state_from_odometry(systems["unicycle"], odom)
+    assert err.value.field == "start.twist" and "angular.x" in str(err.value)
+
+
 def test_odometry_twist_is_rotated_from_the_body_frame(systems):
     yaw = 0.7
     q, v = messages.state_from_odometry(systems["unicycle"], odometry(1.0, 2.0, yaw, vx=0.5, wz=0.2))

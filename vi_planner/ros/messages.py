@@ -121,15 +121,24 @@ def _rotate(q: Any, v: Sequence[float]) -> np.ndarray:
 
 
 def configuration_from_pose(system: Any, pose: Any, field: str) -> np.ndarray:
-    """geometry_msgs/Pose -> configuration q of ``system`` (non-pose coordinates 0)."""
+    """geometry_msgs/Pose -> configuration q of ``system`` (non-pose coordinates 0).
+
+    Every number of the pose must be finite, also those the system does not use (a NaN
+    there is a caller's bug, not a value to ignore)."""
     q = np.zeros(system.n)
     coords = system.pose_coordinates
     position = (float(pose.position.x), float(pose.position.y), float(pose.position.z))
     for axis, value in zip("xyz", position):
+        if not math.isfinite(value):
+            unused = "" if axis in coords else f" (the {system.name} does not use it, but it must be a number)"
+            raise InvalidRequest(f"{field}.position.{axis}", f"must be finite, got {value}{unused}")
         if axis in coords:
-            if not math.isfinite(value):
-                raise InvalidRequest(f"{field}.position.{axis}", f"must be finite, got {value}")
             q[coords[axis]] = value
+    o = pose.orientation
+    for axis in "xyzw":
+        value = float(getattr(o, axis))
+        if not math.isfinite(value):
+            raise InvalidRequest(f"{field}.orientation.{axis}", f"must be finite, got {value}")
     if "yaw" in coords:
         q[coords["yaw"]] = yaw_from_quaternion(pose.orientation, f"{field}.orientation")
     return q
@@ -148,8 +157,10 @@ def state_from_odometry(system: Any, odom: Any, field: str = "start") -> tuple[n
     lin = odom.twist.twist.linear
     ang = odom.twist.twist.angular
     body = (float(lin.x), float(lin.y), float(lin.z))
-    if not all(math.isfinite(c) for c in body) or not math.isfinite(float(ang.z)):
-        raise InvalidRequest(f"{field}.twist", "odometry twist must be finite")
+    for name, value in (("linear.x", lin.x), ("linear.y", lin.y), ("linear.z", lin.z),
+                        ("angular.x", ang.x), ("angular.y", ang.y), ("angular.z", ang.z)):
+        if not math.isfinite(float(value)):
+            raise InvalidRequest(f"{field}.twist", f"odometry twist must be finite, got {name} = {float(value)}")
     world = _rotate(odom.pose.pose.orientation, body)
     v = np.zeros(system.n)
     coords = system.pose_coordinates
