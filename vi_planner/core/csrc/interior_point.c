@@ -74,6 +74,7 @@ typedef struct {
     double *ab;
     int *piv;
     int64_t *nzi; /* (3n) nonzero inputs of one row */
+    double *nzv;  /* (3n) and their entries */
 } Ctx;
 
 static void rows_eval(Ctx *c, const double *zm, Rows *out) {
@@ -325,6 +326,7 @@ typedef struct {
     void **ptrs;
     long long *iw;
     int64_t *nzi;
+    double *nzv;
 } Memory;
 
 static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, Memory *mem) {
@@ -341,6 +343,7 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     free(mem->ptrs);
     free(mem->iw);
     free(mem->nzi);
+    free(mem->nzv);
     return status;
 }
 
@@ -370,8 +373,9 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
     long long *iw = malloc(sizeof(long long) * (size_t)(ip->rsz_iw + 1));
     int64_t *nzi = malloc(sizeof(int64_t) * (size_t)n3);
-    Memory mem = {block, piv, ptrs, iw, nzi};
-    if (!block || !piv || !ptrs || !iw || !nzi) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
+    double *nzv = malloc(sizeof(double) * (size_t)n3);
+    Memory mem = {block, piv, ptrs, iw, nzi, nzv};
+    if (!block || !piv || !ptrs || !iw || !nzi || !nzv) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
     double *at = block;
     c.cur = *p;
     c.cur.g = take(&at, S * n3);
@@ -409,6 +413,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.rres = (double **)(ptrs + ip->rsz_arg + 5);
     c.riw = iw;
     c.nzi = nzi;
+    c.nzv = nzv;
 
     double mu_min = 1e-2 * tol, mu;
     int warm = call->warm != 0;
@@ -509,11 +514,14 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
                 const double *Jr = rc->J + (sg * Rt + r) * n3;
                 int64_t nz = 0; /* a row's Jacobian touches a few of the 3n inputs */
                 for (int64_t a = 0; a < n3; a++)
-                    if (Jr[a] != 0.0) c.nzi[nz++] = a;
+                    if (Jr[a] != 0.0) {
+                        c.nzi[nz] = a;
+                        c.nzv[nz++] = Jr[a];
+                    }
                 for (int64_t i = 0; i < nz; i++) {
-                    int64_t a = c.nzi[i];
-                    double qa = q * Jr[a];
-                    for (int64_t j = 0; j < nz; j++) Hs[a * n3 + c.nzi[j]] += qa * Jr[c.nzi[j]];
+                    double qa = q * c.nzv[i];
+                    double *Ha = Hs + c.nzi[i] * n3;
+                    for (int64_t j = 0; j < nz; j++) Ha[c.nzi[j]] += qa * c.nzv[j];
                 }
             }
         }
