@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vi_planner.core import BoundaryState, InvalidRequest, Planner, get_system
+from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
 from vi_planner.maps import OccupancyGrid, load_map
 from vi_planner.maps.planning import IN_COLLISION, MapPlanner, MapSettings, PreparedMap
 
@@ -118,3 +118,25 @@ def test_initial_guess_follows_the_seed_at_rest_at_both_ends(wall):
     assert wall.prepared.field.point_clearance(Q[:, :2]).min() >= 0.25 - 1e-9
     steps = np.hypot(*np.diff(Q[:, :2], axis=0).T)
     assert steps[0] < steps[20] / 5 and steps[-1] < steps[20] / 5
+
+
+@pytest.mark.parametrize("limit, runs", [(60.0, True), (0.5, False)])
+def test_a_failed_interior_point_goes_to_ipopt_when_the_time_limit_leaves_room(limit, runs):
+    """An interior point that runs out of iterations (budget 3 x 1 here) hands the request
+    to IPOPT with the map's CasADi function (its own iteration limit, 1000), when the time
+    limit leaves room to build it, and the dense check still has the last word; otherwise
+    the message says why it did not run."""
+    planner = Planner(get_system("unicycle"), 40, PlannerOptions(max_iterations=1, time_limit=limit))
+    mp = MapPlanner(planner, PreparedMap(wall_grid()))
+    plan = mp.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), None,
+                   MapSettings(footprint=((0.0, 0.0, 0.1),), clearance=0.02, horizon_mode="path"))
+    stats = plan.result.stats
+    if runs:
+        assert stats["fallback"].startswith("IPOPT") and stats["interior_point_status"] == "max iterations"
+        assert plan.result.method.startswith("ipopt")
+        assert plan.success and plan.min_clearance >= 0  # around the wall, through the gap
+        assert float(np.max(np.asarray(plan.result.q)[:, 1])) > 0.7
+    else:
+        assert not plan.success
+        assert "fallback" not in stats and plan.result.method == "interior point"
+        assert "the IPOPT fallback was not started" in plan.message and "raise time_limit" in plan.message

@@ -47,6 +47,10 @@ HORIZON_MODES = ("fixed", "path")
 REUSE_CELLS, REUSE_SHARE = 4, 0.05
 #: Statuses of the interior point after which IPOPT tries the same request (:meth:`MapPlanner._fallback`).
 FALLBACK_STATUSES = (SOLVER_FAILED, MAX_ITERATIONS)
+#: Time (s) the fallback's first use in a map needs to build it (the map's CasADi
+#: function, about 0.2 s on tb3_sandbox, and IPOPT on it, about 1 s); with less of the
+#: time limit left it is not started.
+FALLBACK_BUILD_TIME = 2.0
 #: Status of a plan whose dense check found the footprint in collision.
 IN_COLLISION = "in collision"
 #: Solver margin on the spline distance, in cells: the cubic spline may over-state the
@@ -402,8 +406,14 @@ class MapPlanner:
         else:
             guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess)
-        if not result.success and result.status in FALLBACK_STATUSES and time.monotonic() < deadline:
-            result = self._fallback(start, goal, T, ineq, guess, result, deadline)
+        if not result.success and result.status in FALLBACK_STATUSES:
+            left = deadline - time.monotonic()
+            if left >= (0.0 if self._ipopt is not None else FALLBACK_BUILD_TIME):
+                result = self._fallback(start, goal, T, ineq, guess, result, deadline)
+            else:
+                result.message += (f"; the IPOPT fallback was not started ({left:.2g} s of the time limit left, it "
+                                   f"needs about {FALLBACK_BUILD_TIME:g} s to be built for this map first: raise "
+                                   "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
