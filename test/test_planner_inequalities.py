@@ -577,3 +577,15 @@ def test_the_interior_points_budget_is_named_when_it_runs_out(parking):
     assert not res.success and res.status == "max iterations"
     assert res.stats["interior_point_iterations"] == 6
     assert "within 6 interior-point iterations (3 x max_iterations)" in res.message
+
+
+def test_ipopt_with_its_deadline_already_over_ends_as_a_time_limit():
+    """method="ipopt" with the deadline over before IPOPT starts: a time-limit result (the
+    map planner's IPOPT fallback can start that late), not a crash."""
+    import time
+
+    planner = Planner(get_system("unicycle"), 60, PlannerOptions(method="ipopt"), inequalities=BOUNDS_ONLY)
+    res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-0.3, 0.3)}),
+                        deadline=time.monotonic() - 1.0)
+    assert (res.status, res.success) == ("time limit", False)
+    assert "time limit" in res.message and res.stats["note"].startswith("the time limit was over")

@@ -27,7 +27,7 @@ from .inequalities import Inequalities, InequalityStructure, ValidInequalities, 
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
 from .messages import with_start_advice
-from .result import MAX_ITERATIONS, SOLVER_FAILED, PlanResult
+from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
 
 #: The interior point's iteration budget in units of max_iterations (it takes more,
@@ -290,6 +290,9 @@ class InequalityPlanning:
                                      weights=w, initial=ctx.nodes(X0))
             out.stats.update(stats)
             res = out
+        if res is None:  # method "ipopt" and the time limit over before it could start
+            stats["note"] = "the time limit was over before IPOPT could start"
+            res = p._result(TIME_LIMIT, None, None, ctx.iterations, "ipopt", ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res = self.checked(res, valid, ctx.h, fields, mask)
         if not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))

@@ -47,9 +47,9 @@ HORIZON_MODES = ("fixed", "path")
 REUSE_CELLS, REUSE_SHARE = 4, 0.05
 #: Statuses of the interior point after which IPOPT tries the same request (:meth:`MapPlanner._fallback`).
 FALLBACK_STATUSES = (SOLVER_FAILED, MAX_ITERATIONS)
-#: Time (s) the fallback's first use in a map needs to build it (the map's CasADi
-#: function, about 0.2 s on tb3_sandbox, and IPOPT on it, about 1 s); with less of the
-#: time limit left it is not started.
+#: The least time (s) the fallback's first use in a map is given to build it (the map's
+#: CasADi function and IPOPT on it, about 1.2 s on tb3_sandbox; larger maps take longer,
+#: see PreparedMap.sdf_build_estimate): with less of the time limit left it is not started.
 FALLBACK_BUILD_TIME = 2.0
 #: Status of a plan whose dense check found the footprint in collision.
 IN_COLLISION = "in collision"
@@ -146,14 +146,7 @@ class PreparedMap:
 
             t0 = time.perf_counter()
             values = self.field.values
-            keep = values > -DEPTH_KEPT
-            rows, cols = np.flatnonzero(keep.any(axis=1)), np.flatnonzero(keep.any(axis=0))
-            if len(rows) == 0:  # no free space at all
-                rows = cols = np.arange(2)
-            pad = 3
-            r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad, values.shape[0] - 1)
-            c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad, values.shape[1] - 1)
-            r1, c1 = max(r1, r0 + 3), max(c1, c0 + 3)
+            r0, r1, c0, c1 = self._sdf_window()
             sub = values[r0:r1 + 1, c0:c1 + 1]
             x0, y0 = self.field.lattice_origin
             res = self.field.resolution
@@ -167,6 +160,28 @@ class PreparedMap:
             self.timings["sdf"] = time.perf_counter() - t0
             self.timings["sdf_corners"] = int(sub.size)
         return self._sdf
+
+    def _sdf_window(self) -> tuple[int, int, int, int]:
+        """Rows r0..r1 and columns c0..c1 of the corners :meth:`sdf` fits."""
+        values = self.field.values
+        keep = values > -DEPTH_KEPT
+        rows, cols = np.flatnonzero(keep.any(axis=1)), np.flatnonzero(keep.any(axis=0))
+        if len(rows) == 0:  # no free space at all
+            rows = cols = np.arange(2)
+        pad = 3
+        r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad, values.shape[0] - 1)
+        c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad, values.shape[1] - 1)
+        return r0, max(r1, r0 + 3), c0, max(c1, c0 + 3)
+
+    def sdf_build_estimate(self) -> float:
+        """Seconds that building :meth:`sdf` and IPOPT on it will take (0 once built):
+        the fit grows faster than the corners fitted (measured 0.2 s for 17 k corners,
+        7 s for 190 k, 92 s for 751 k), plus about 1 s for IPOPT."""
+        if self._sdf is not None:
+            return 0.0
+        r0, r1, c0, c1 = self._sdf_window()
+        corners = (r1 - r0 + 1) * (c1 - c0 + 1)
+        return 1.0 + 0.2 * (corners / 17_000) ** 1.6
 
     def search(self, radius: float) -> SeedSearch:
         key = round(float(radius), 9)
@@ -408,11 +423,12 @@ class MapPlanner:
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess)
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
-            if left >= (0.0 if self._ipopt is not None else FALLBACK_BUILD_TIME):
+            needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
+            if left > needs:
                 result = self._fallback(start, goal, T, ineq, guess, result, deadline)
             else:
                 result.message += (f"; the IPOPT fallback was not started ({left:.2g} s of the time limit left, it "
-                                   f"needs about {FALLBACK_BUILD_TIME:g} s to be built for this map first: raise "
+                                   f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
         t_check = time.perf_counter()
