@@ -245,11 +245,11 @@ CASES = [
                                 "(allowed 1e-06); give a velocity in the distribution D spanned by the control "
                                 "directions (force, torque)")),
     Case("odometry_nan_twist", "unicycle", make_pose(frame_id=""), make_pose(1, 0.5),
-         "invalid request: start.twist: odometry twist must be finite", "start.twist",
+         "invalid request: start.twist: odometry twist must be finite, got linear.x = nan", "start.twist",
          odometry=lambda: odom(vx=NAN),
          lower=lambda c: raises(lambda: rules(c, "unicycle", make_pose(frame_id=""), make_pose(1), now_ns=T0,
                                               odometry=odom_at(T0, vx=NAN)),
-                                "start.twist", "start.twist: odometry twist must be finite")),
+                                "start.twist", "start.twist: odometry twist must be finite, got linear.x = nan")),
     Case("odometry_absurd_twist_1e12", "unicycle", make_pose(frame_id=""), make_pose(1, 0.5),
          "invalid request: start.v: magnitude 1e+12 exceeds the supported 1e+06", "start.v",
          odometry=lambda: odom(yaw=0.0, vx=1e12),

@@ -105,12 +105,12 @@ def test_non_finite_position_is_refused(systems):
     assert err.value.field == "goal.pose.position.x"
 
 
-@pytest.mark.parametrize("system, where, field", [
-    ("unicycle", "position.z", "goal.pose.position.z"),  # a coordinate the unicycle does not use
-    ("particle", "orientation.x", "goal.pose.orientation.x"),  # an orientation the particle ignores
-    ("bicycle", "orientation.w", "goal.pose.orientation.w"),
+@pytest.mark.parametrize("system, where, field, says", [
+    ("unicycle", "position.z", "goal.pose.position.z", "must be finite"),  # a coordinate the unicycle does not use
+    ("particle", "orientation.x", "goal.pose.orientation", "must be finite"),  # an orientation the particle ignores
+    ("bicycle", "orientation.w", "goal.pose.orientation", "is not a rotation"),
 ])
-def test_non_finite_numbers_a_system_does_not_use_are_refused(systems, system, where, field):
+def test_non_finite_numbers_a_system_does_not_use_are_refused(systems, system, where, field, says):
     for bad in (float("nan"), float("inf")):
         p = pose(1.0, 2.0, 0.0, yaw=0.5).pose
         part, axis = where.split(".")
@@ -118,7 +118,7 @@ def test_non_finite_numbers_a_system_does_not_use_are_refused(systems, system, w
         with pytest.raises(InvalidRequest) as err:
             messages.configuration_from_pose(systems[system], p, "goal.pose")
         assert err.value.field == field
-        assert "finite" in str(err.value)
+        assert says in str(err.value)
 
 
 def test_non_finite_odometry_twist_components_are_refused(systems):

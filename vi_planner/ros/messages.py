@@ -134,13 +134,14 @@ def configuration_from_pose(system: Any, pose: Any, field: str) -> np.ndarray:
             raise InvalidRequest(f"{field}.position.{axis}", f"must be finite, got {value}{unused}")
         if axis in coords:
             q[coords[axis]] = value
-    o = pose.orientation
-    for axis in "xyzw":
-        value = float(getattr(o, axis))
-        if not math.isfinite(value):
-            raise InvalidRequest(f"{field}.orientation.{axis}", f"must be finite, got {value}")
     if "yaw" in coords:
         q[coords["yaw"]] = yaw_from_quaternion(pose.orientation, f"{field}.orientation")
+    else:
+        o = pose.orientation
+        values = tuple(float(getattr(o, axis)) for axis in "xyzw")
+        if not all(math.isfinite(v) for v in values):
+            raise InvalidRequest(f"{field}.orientation", f"orientation {values} must be finite (the {system.name} "
+                                 "does not use it, but it must be numbers)")
     return q
 
 
