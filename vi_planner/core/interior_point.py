@@ -18,7 +18,8 @@ factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)
   Biegler, one per barrier problem) takes the point.  A rejected first trial whose
   infeasibility grew gets second-order corrections (the same LU, the trial point's
   residuals added).
-- The reduced Hessian is convexified as in :meth:`Solve.convexified_hessian`.
+- The reduced Hessian is convexified by :meth:`Solve.convexified_hessian`, with the
+  scale rho taken without the barrier term and shifts up to CONVEXIFY_MAX.
 - Cold start: multipliers within CENTRING of the central path mu / s.
 - Barrier: monotone (Fiacco-McCormick), mu <- max(mu_min, min(mu / 5, mu^1.5)) once the
   barrier problem is solved to 10 mu.  mu is in the planner's units of the multipliers
@@ -47,6 +48,7 @@ FILTER_GAMMA = 1e-5  #: the filter's margins in infeasibility and barrier object
 FILTER_THETA_MAX, FILTER_THETA_MIN = 1e4, 1e-4  #: largest infeasibility taken (times the first), switching
 CENTRING = 10.0  #: a cold start's multipliers are within this factor of mu / s
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
+CONVEXIFY_MAX = 1e8  #: the largest shift of the inertia test (Newton's is 1e6)
 
 
 class IPState(NamedTuple):
@@ -177,30 +179,6 @@ class InteriorPoint:
         sz = (s * z)[m] / self.h4
         return F, stat, cres, rp, viol, amax(sz - mu), amax(sz)
 
-    def convexified(self, H, scale, delta_last):
-        """:meth:`Solve.convexified_hessian` for the barrier Hessian H: the shift delta of
-        the smoothing metric S that makes H + rho A^T A + delta S positive definite, with
-        rho from the scale of the Hessian without the barrier term (whose entries z/s grow
-        without bound near the solution, and would swamp the test)."""
-        from scipy.linalg.lapack import dpbtrf
-        L = self.L
-        J = self.ctx_ev_J
-        jmax = amax(J)
-        rho = 1e4 * max(scale, 1e-300) / max(jmax * jmax, 1e-300)
-        HA = H + rho * np.matmul(J.transpose(0, 2, 1), J) if L.m else H
-        base = np.bincount(L.reduced_band_position, weights=HA.take(L.reduced_hessian_entries),
-                           minlength=(L.reduced_bandwidth + 1) * L.n_free_q)
-        base = base.reshape(L.reduced_bandwidth + 1, L.n_free_q)
-        delta_min = 1e-8
-        delta = 0.0 if delta_last <= delta_min else delta_last / 3
-        while delta <= 1e8:
-            ab = base + delta * L.smoothing_band if delta else base
-            _, info = dpbtrf(ab, lower=1, overwrite_ab=1)
-            if info == 0:
-                return delta
-            delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
-        return None
-
     def second_order_correction(self, lu, ev, g, J, s, z, mu_s, alpha, point, theta, trial):
         """Second-order corrections of a rejected full step whose infeasibility grew (the
         Maratos effect of curved rows): the same factorisation with the constraint
@@ -286,8 +264,7 @@ class InteriorPoint:
             H = ev["H"] + Hg + np.matmul(J.transpose(0, 2, 1) * ratio[:, None, :], J)
             ev_step = {"H": H, "J": ev["J"], "g": ev["g"] + _JTv(J, w), "c": ev["c"]}
             Fs = ctx.residual(ev_step)
-            self.ctx_ev_J = ev["J"]
-            delta = self.convexified(H, np.abs(ev["H"] + Hg).max(), delta)
+            delta = ctx.convexified_hessian(ev_step, delta, scale=amax(ev["H"] + Hg), delta_max=CONVEXIFY_MAX)
             if delta is None:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the Hessian could not be convexified")

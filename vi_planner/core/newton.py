@@ -306,7 +306,7 @@ class Solve:
             return np.zeros(len(L.multiplier_positions))
         return self.split(d)[1]
 
-    def convexified_hessian(self, ev, delta_last, only_zero=False):
+    def convexified_hessian(self, ev, delta_last, only_zero=False, scale=None, delta_max=1e6):
         """A shift delta such that H + delta S is positive definite on the constraint
         tangent space, tested on H + rho A^T A + delta S by banded Cholesky (Debreu).
 
@@ -315,11 +315,13 @@ class Solve:
         shift large enough to matter would swamp them and make Newton crawl at large N.
         As in IPOPT's inertia correction, the search starts just below the last shift
         that worked (delta_last / 3) and grows by a factor 8.  Returns None when no shift
-        up to 1e6 works."""
+        up to ``delta_max`` works.  ``scale``: the Hessian scale rho is taken from (default
+        max |H|; the interior point gives that of its Hessian without the barrier term,
+        whose entries z/s grow without bound near the solution and would swamp the test)."""
         L = self.layout
         H = ev["H"]
         J = ev["J"]
-        scale = max(amax(H), 1e-300)
+        scale = max(amax(H) if scale is None else scale, 1e-300)
         jmax = amax(J)
         rho = 1e4 * scale / max(jmax * jmax, 1e-300)  # (jmax * jmax as the kernel: no OverflowError)
         HA = H + rho * np.einsum("sra,srb->sab", J, J) if L.m else H  # (faster than matmul here)
@@ -327,7 +329,7 @@ class Solve:
         base = base.reshape(L.reduced_bandwidth + 1, L.n_free_q)
         delta_min = 1e-8
         delta = 0.0 if delta_last <= delta_min else delta_last / 3
-        while delta <= 1e6:
+        while delta <= delta_max:
             ab = base + delta * L.smoothing_band if delta else base
             _, info = _dpbtrf(ab, lower=1, overwrite_ab=1)
             if info == 0:

@@ -30,6 +30,7 @@
 #define CENTRING 10.0
 #define SLACK_FLOOR 1e-2
 #define LINE_SEARCH_STEPS 30
+#define CONVEXIFY_MAX 1e8 /* the largest shift of the inertia test (Newton's is 1e6) */
 
 /* Rows at one point: g (S, Rt), J (S, Rt, n3), Hessian of z . g (S, n3, n3). */
 typedef struct {
@@ -530,7 +531,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
         add_JTv(&c, cur->g, rc->J, c.w, c.gl);
         step.g = c.gl;
         vi_residual(&step, p->Ft); /* Fs */
-        delta = vi_convexified_hessian(&step, scale, delta, 0, 1e8);
+        delta = vi_convexified_hessian(&step, scale, delta, 0, CONVEXIFY_MAX);
         if (delta < 0) return finish(call, &c, VI_NO_SHIFT, its, &mem);
         int ok = 0;
         double reg = 0.0;
