@@ -224,10 +224,7 @@ def respond_in_map(
 
     def refused(status: str, message: str, field: str, start_ns: int, result=None):
         out.update(status=status, field=field, plan_start_ns=start_ns)
-        return requests.Outcome(
-            ok=False, status=status, message=message, values=out,
-            path=messages.empty_path(frame_id, start_ns),
-            controls=messages.controls_message(system, None, frame_id, start_ns), request=request, result=result)
+        return requests.failed_outcome(system, frame_id, start_ns, status, message, out, request, result)
 
     try:
         request = requests.plan_request(
@@ -328,12 +325,10 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
         out = {k: "" for k in requests.STATUS_KEYS}
         out.update(map_values(None, map_error), system=system.name, steps=getattr(planner, "steps", ""),
                    status=INVALID_REQUEST, field="map", plan_start_ns=int(now_ns))
-        outcome = requests.Outcome(
-            ok=False, status=INVALID_REQUEST,
-            message=f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
-                    "before_map:=plan_free to plan without obstacles until then",
-            values=out, path=messages.empty_path(frame_id, int(now_ns)),
-            controls=messages.controls_message(system, None, frame_id, int(now_ns)))
+        outcome = requests.failed_outcome(
+            system, frame_id, int(now_ns), INVALID_REQUEST,
+            f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
+            "before_map:=plan_free to plan without obstacles until then", out)
     else:
         outcome = requests.respond(
             planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,

@@ -511,13 +511,9 @@ class PlannerNode(Node):
         frame_id = values["frame_id"]
         outcome_values = {k: "" for k in requests.STATUS_KEYS}
         outcome_values.update(system=values["system"], status="internal error", plan_start_ns=now_ns)
-        return requests.Outcome(
-            ok=False, status="internal error",
-            message=f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
-            values=outcome_values,
-            path=messages.empty_path(frame_id, now_ns),
-            controls=messages.controls_message(None, None, frame_id, now_ns),
-        )
+        return requests.failed_outcome(None, frame_id, now_ns, "internal error",
+                                       f"internal error: {type(exc).__name__}: {exc} (see the node's log)",
+                                       outcome_values)
 
 
 def _spin(executor, stop: threading.Event, errors: list) -> None:

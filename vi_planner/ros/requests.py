@@ -201,23 +201,19 @@ class Outcome:
         return status_message(self.ok, self.message, self.values, name=name)
 
 
-def respond(
-    planner: Any,
-    system: Any,
-    start: Any,
-    goal: Any,
-    *,
-    frame_id: str,
-    horizon: float,
-    now_ns: int,
-    odometry: Any = None,
-    odometry_received_ns: int | None = None,
-    odom_max_age: float = math.inf,
-    odom_topic: str = "odom",
-    odom_future_tolerance: float = ODOM_FUTURE_TOLERANCE,
-    warm_start: bool = True,
-) -> Outcome:
+def failed_outcome(system: Any, frame_id: str, start_ns: int, status: str, message: str, values: dict,
+                   request: PlanRequest | None = None, result: Any = None) -> Outcome:
+    """A request that produced no plan: an empty path and no controls, stamped
+    ``start_ns`` in ``frame_id`` (``system`` None: not known)."""
+    return Outcome(ok=False, status=status, message=message, values=values, path=empty_path(frame_id, start_ns),
+                   controls=controls_message(system, None, frame_id, start_ns), request=request, result=result)
+
+
+def respond(planner: Any, system: Any, start: Any, goal: Any, *, frame_id: str, now_ns: int,
+            warm_start: bool = True, **rules: Any) -> Outcome:
     """One GetPlan request end to end: messages in, core solve, messages out.
+    ``rules``: the other keyword arguments of :func:`plan_request` (``horizon``, the
+    odometry and its limits).
 
     The node and ``vi-planner replay`` both call this, so a replay applies exactly the
     node's rules.  Never raises for bad input: an :class:`InvalidRequest` becomes a
@@ -234,11 +230,7 @@ def respond(
     fallback_start_ns = t_start if t_start > 0 else int(now_ns)
     request = None
     try:
-        request = plan_request(
-            system, start, goal, frame_id=frame_id, horizon=horizon, now_ns=now_ns,
-            odometry=odometry, odometry_received_ns=odometry_received_ns,
-            odom_max_age=odom_max_age, odom_topic=odom_topic, odom_future_tolerance=odom_future_tolerance,
-        )
+        request = plan_request(system, start, goal, frame_id=frame_id, now_ns=now_ns, **rules)
         values.update(
             start_source=request.start_source, horizon=float(request.horizon),
             horizon_source=request.horizon_source,
@@ -246,12 +238,8 @@ def respond(
         result = planner.solve(request.start, request.goal, horizon=request.horizon, warm_start=warm_start)
     except InvalidRequest as exc:
         values.update(status=INVALID_REQUEST, field=exc.field, plan_start_ns=fallback_start_ns)
-        return Outcome(
-            ok=False, status=INVALID_REQUEST, message=f"{INVALID_REQUEST}: {exc}", values=values,
-            path=empty_path(frame_id, fallback_start_ns),
-            controls=controls_message(system, None, frame_id, fallback_start_ns),
-            request=request,
-        )
+        return failed_outcome(system, frame_id, fallback_start_ns, INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}",
+                              values, request)
     values.update(result_values(result), plan_start_ns=request.start_ns)
     if result.success:
         return Outcome(
@@ -262,9 +250,4 @@ def respond(
         )
     # (The status once: the core's own "solver failed: ..." messages already begin with it.)
     message = result.message if result.message.startswith(f"{result.status}:") else f"{result.status}: {result.message}"
-    return Outcome(
-        ok=False, status=result.status, message=message, values=values,
-        path=empty_path(frame_id, request.start_ns),
-        controls=controls_message(system, None, frame_id, request.start_ns),
-        request=request, result=result,
-    )
+    return failed_outcome(system, frame_id, request.start_ns, result.status, message, values, request, result)
