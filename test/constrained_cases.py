@@ -4,6 +4,7 @@ on the same discrete problem from the same start; and the unicycle's speed, forc
 slip written out from the nodes, which both constrained test files check plans with."""
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from vi_planner.core import BoundaryState
@@ -88,3 +89,48 @@ def unicycle_slip(q, h):
     """The midpoint no-slip constraint, written out: sin(theta) xdot - cos(theta) ydot."""
     mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
     return np.sin(mid[:, 2]) * d[:, 0] - np.cos(mid[:, 2]) * d[:, 1]
+
+
+def bicycle_slip(q, h, wheelbase=0.5):
+    """The bicycle's midpoint no-slip constraints, rear and front wheel, written out."""
+    mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
+    th, ph = mid[:, 2], mid[:, 3]
+    rear = np.sin(th) * d[:, 0] - np.cos(th) * d[:, 1]
+    front = np.sin(th + ph) * d[:, 0] - np.cos(th + ph) * d[:, 1] - wheelbase * np.cos(ph) * d[:, 2]
+    return rear, front
+
+
+def assert_force_bound_kkt(res, steps, h, bound, slip_term):
+    """The KKT conditions of a unicycle plan with |force| <= bound, checked from CasADi
+    gradients of the action sum written here: stationarity of sum Lbar_d + lambda . Phi_d
+    + z . h (the bound's forces mattering), z >= 0, the rows held and complementarity,
+    all <= 1e-8.  ``slip_term(a, b, c, k)``: the k-th no-slip constraint of the plan's
+    constraint form at q_k-1, q_k, q_k+1 (None where there is none)."""
+    N, F = steps, bound
+    z_up = res.inequality_multipliers["control force upper"]
+    z_lo = res.inequality_multipliers["control force lower"]
+    Q = ca.SX.sym("Q", N + 1, 3)
+    action, cons, ineq, rows = 0, 0, 0, []
+    for k in range(1, N):
+        a, b, c = Q[k - 1, :].T, Q[k, :].T, Q[k + 1, :].T
+        acc = (c - 2 * b + a) / h**2
+        force = ca.cos(b[2]) * acc[0] + ca.sin(b[2]) * acc[1]
+        torque = 0.1 * acc[2]
+        action += 0.5 * (force**2 + torque**2)
+        slip = slip_term(a, b, c, k)
+        if slip is not None:
+            cons += res.multipliers[k - 1, 0] * slip
+        ineq += z_up[k - 1] * (force - F) + z_lo[k - 1] * (-F - force)
+        rows.append(ca.vertcat(force - F, -F - force))
+    grads = ca.Function("g", [Q], [ca.gradient(action, Q), ca.gradient(cons, Q), ca.gradient(ineq, Q),
+                                   ca.horzcat(*rows)])
+    g_act, g_con, g_ineq, hv = (np.asarray(x) for x in grads(res.q))
+    free_nodes = slice(2, N - 1)
+    total = g_act[free_nodes] + g_con[free_nodes] + g_ineq[free_nodes]
+    scale = max(np.max(np.abs(g_act[free_nodes])), np.max(np.abs(g_con[free_nodes])),
+                np.max(np.abs(g_ineq[free_nodes])))
+    assert np.max(np.abs(g_ineq[free_nodes])) > 1e-3 * scale  # the bound's forces matter
+    assert np.max(np.abs(total)) / scale <= 1e-7
+    assert np.min(z_up) >= 0 and np.min(z_lo) >= 0
+    assert np.max(hv) <= 1e-8
+    assert np.max(np.abs(np.stack([z_up, z_lo]) * hv)) <= 1e-8

@@ -35,7 +35,8 @@ from vi_planner.core.obstacles import polygon_distance, polygon_edges, smooth_po
 from vi_planner.core.stage_inequalities import StageInequalities
 
 from constrained_cases import (  # (test/ is on sys.path)
-    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, unicycle_force, unicycle_speed,
+    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, assert_force_bound_kkt, bicycle_slip, unicycle_force,
+    unicycle_speed,
 )
 
 @pytest.fixture(scope="module")
@@ -65,11 +66,7 @@ def test_bicycle_sideways_shift_with_steering_bound_converges():
         assert res.success, res.message
         q, h = res.q, 8.0 / (N - 1)
         assert np.max(np.abs(q[:, 3])) <= 0.6 + 1e-8
-        # no slip, written out: rear and front wheel at each interval midpoint
-        mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
-        th, ph = mid[:, 2], mid[:, 3]
-        rear = np.sin(th) * d[:, 0] - np.cos(th) * d[:, 1]
-        front = np.sin(th + ph) * d[:, 0] - np.cos(th + ph) * d[:, 1] - 0.5 * np.cos(ph) * d[:, 2]
+        rear, front = bicycle_slip(q, h)  # no slip, written out, at each interval midpoint
         assert max(np.max(np.abs(rear)), np.max(np.abs(front))) <= 1e-8
         on_bound = np.sum(np.abs(np.abs(q[:, 3]) - 0.6) <= 1e-6)
         assert on_bound >= N / 5  # the minimum rides the bound over arcs
@@ -171,35 +168,12 @@ def test_kkt_conditions_with_force_bound(unicycle_free, unicycle_ipopt):
     res = unicycle_ipopt.solve(PARK_START, PARK_GOAL, PARK_T, Inequalities(bounds={"force": (-F, F)}), initial=free)
     assert res.success, res.message
     h = res.t[1] - res.t[0]
-    Q = ca.SX.sym("Q", N + 1, 3)
-    action, cons, ineq = 0, 0, 0
-    z_up = res.inequality_multipliers["control force upper"]
-    z_lo = res.inequality_multipliers["control force lower"]
-    rows = []
-    for k in range(1, N):
-        a, b, c = Q[k - 1, :].T, Q[k, :].T, Q[k + 1, :].T
-        acc = (c - 2 * b + a) / h**2
-        force = ca.cos(b[2]) * acc[0] + ca.sin(b[2]) * acc[1]
-        torque = 0.1 * acc[2]
-        action += 0.5 * (force**2 + torque**2)
-        # centred no-slip constraint of the unicycle at node k
+
+    def centred_no_slip(a, b, c, k):  # at node k
         v = (c - a) / (2 * h)
-        cons += res.multipliers[k - 1, 0] * (ca.sin(b[2]) * v[0] - ca.cos(b[2]) * v[1])
-        ineq += z_up[k - 1] * (force - F) + z_lo[k - 1] * (-F - force)
-        rows.append(ca.vertcat(force - F, -F - force))
-    grads = ca.Function("g", [Q], [ca.gradient(action, Q), ca.gradient(cons, Q), ca.gradient(ineq, Q),
-                                   ca.horzcat(*rows)])
-    g_act, g_con, g_ineq, hv = (np.asarray(x) for x in grads(res.q))
-    free_nodes = slice(2, N - 1)
-    total = g_act[free_nodes] + g_con[free_nodes] + g_ineq[free_nodes]
-    scale = max(np.max(np.abs(g_act[free_nodes])), np.max(np.abs(g_con[free_nodes])),
-                np.max(np.abs(g_ineq[free_nodes])))
-    assert np.max(np.abs(g_ineq[free_nodes])) > 1e-3 * scale  # the bound's forces matter
-    assert np.max(np.abs(total)) / scale <= 1e-7
-    assert np.min(z_up) >= 0 and np.min(z_lo) >= 0
-    assert np.max(hv) <= 1e-8
-    compl = np.max(np.abs(np.stack([z_up, z_lo]) * hv))
-    assert compl <= 1e-8
+        return ca.sin(b[2]) * v[0] - ca.cos(b[2]) * v[1]
+
+    assert_force_bound_kkt(res, N, h, F, centred_no_slip)
 
 
 def test_without_inequalities_ipopt_gives_the_planners_plan(unicycle_free, unicycle_ipopt):
@@ -439,19 +413,23 @@ def test_obstacles_need_a_planar_pose():
     assert err.value.field == "footprint.circles[0]" and "no heading" in str(err.value)
 
 
-def test_distance_field_obstacle():
-    """A smooth distance field d(x, y) (here the exact distance to a disc) is avoided like the
-    circle it describes."""
-    x, y = ca.SX.sym("x"), ca.SX.sym("y")
-    sdf = ca.Function("sdf", [x, y], [ca.sqrt((x - 1.0) ** 2 + (y - 0.05) ** 2 + 1e-6) - 0.3])
+def _past_a_field(sdf):
+    """IPOPT's plan (0,0,0) -> (2,0,0), T = 3, with the distance field ``sdf`` in the way."""
     planner = Planner(get_system("unicycle"), 60)
     solver = ConstrainedIPOPT(planner, InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1,
                                                            distance_field=sdf))
     res = solver.solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0,
                        Inequalities(obstacles=[DistanceField(sdf)], footprint=Footprint.disc(0.1)), perturbation=0.3)
     assert res.success, res.message
-    assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= 0
+    return res
 
+
+def test_distance_field_obstacle():
+    """A smooth distance field d(x, y) (here the exact distance to a disc) is avoided like the
+    circle it describes."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    res = _past_a_field(ca.Function("sdf", [x, y], [ca.sqrt((x - 1.0) ** 2 + (y - 0.05) ** 2 + 1e-6) - 0.3]))
+    assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= 0
 
 
 def test_bspline_distance_field_from_a_grid():
@@ -459,13 +437,7 @@ def test_bspline_distance_field_from_a_grid():
     one): the plan keeps the footprint clear of the disc it samples."""
     gx, gy = np.linspace(-1, 3, 41), np.linspace(-2, 2, 41)
     X, Y = np.meshgrid(gx, gy, indexing="ij")
-    sdf = ca.interpolant("sdf", "bspline", [gx, gy], (np.hypot(X - 1.0, Y - 0.05) - 0.3).ravel(order="F"))
-    planner = Planner(get_system("unicycle"), 60)
-    solver = ConstrainedIPOPT(planner, InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1,
-                                                           distance_field=sdf))
-    res = solver.solve(BoundaryState([0, 0, 0]), BoundaryState([2, 0, 0]), 3.0,
-                       Inequalities(obstacles=[DistanceField(sdf)], footprint=Footprint.disc(0.1)), perturbation=0.3)
-    assert res.success, res.message
+    res = _past_a_field(ca.interpolant("sdf", "bspline", [gx, gy], (np.hypot(X - 1.0, Y - 0.05) - 0.3).ravel(order="F")))
     # the exact disc, not the spline: the grid spacing (0.1 m) makes the spline a close fit
     assert np.min(segment_clearance(res.q, (1.0, 0.05), 0.3, 0.1)) >= -1e-3
     assert res.min_clearance >= 0

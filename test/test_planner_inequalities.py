@@ -32,7 +32,8 @@ from vi_planner.core.constrained_ipopt import ConstrainedIPOPT
 from vi_planner.core.result import PlanResult
 
 from constrained_cases import (  # (test/ is on sys.path)
-    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, unicycle_force, unicycle_slip, unicycle_speed,
+    BOUNDS_ONLY, CASES, PARK_GOAL, PARK_START, PARK_T, assert_force_bound_kkt, bicycle_slip, unicycle_force,
+    unicycle_slip, unicycle_speed,
 )
 
 NEWTON = PlannerOptions(method="newton")  # the interior point alone, no IPOPT fallback
@@ -89,33 +90,14 @@ def test_kkt_conditions_checked_here(parking):
     F = 0.7 * np.max(np.abs(free.u[:, 0]))
     res = planner.solve(PARK_START, PARK_GOAL, PARK_T, inequalities=Inequalities(bounds={"force": (-F, F)}))
     assert res.success, res.message
-    z_up = res.inequality_multipliers["control force upper"]
-    z_lo = res.inequality_multipliers["control force lower"]
-    Q = ca.SX.sym("Q", N + 1, 3)
-    action, cons, ineq, rows = 0, 0, 0, []
-    for k in range(1, N):
-        a, b, c = Q[k - 1, :].T, Q[k, :].T, Q[k + 1, :].T
-        acc = (c - 2 * b + a) / h**2
-        force = ca.cos(b[2]) * acc[0] + ca.sin(b[2]) * acc[1]
-        torque = 0.1 * acc[2]
-        action += 0.5 * (force**2 + torque**2)
-        if k <= N - 2:  # midpoint no-slip on the interval (q_k, q_k+1); the last one is fixed
-            mid, v = 0.5 * (b + c), (c - b) / h
-            cons += res.multipliers[k - 1, 0] * (ca.sin(mid[2]) * v[0] - ca.cos(mid[2]) * v[1])
-        ineq += z_up[k - 1] * (force - F) + z_lo[k - 1] * (-F - force)
-        rows.append(ca.vertcat(force - F, -F - force))
-    grads = ca.Function("g", [Q], [ca.gradient(action, Q), ca.gradient(cons, Q), ca.gradient(ineq, Q),
-                                   ca.horzcat(*rows)])
-    g_act, g_con, g_ineq, hv = (np.asarray(x) for x in grads(res.q))
-    free_nodes = slice(2, N - 1)
-    total = g_act[free_nodes] + g_con[free_nodes] + g_ineq[free_nodes]
-    scale = max(np.max(np.abs(g_act[free_nodes])), np.max(np.abs(g_con[free_nodes])),
-                np.max(np.abs(g_ineq[free_nodes])))
-    assert np.max(np.abs(g_ineq[free_nodes])) > 1e-3 * scale  # the bound's forces matter
-    assert np.max(np.abs(total)) / scale <= 1e-7
-    assert np.min(z_up) >= 0 and np.min(z_lo) >= 0
-    assert np.max(hv) <= 1e-8
-    assert np.max(np.abs(np.stack([z_up, z_lo]) * hv)) <= 1e-8
+
+    def midpoint_no_slip(a, b, c, k):  # on the interval (q_k, q_k+1); the last one is fixed
+        if k > N - 2:
+            return None
+        mid, v = 0.5 * (b + c), (c - b) / h
+        return ca.sin(mid[2]) * v[0] - ca.cos(mid[2]) * v[1]
+
+    assert_force_bound_kkt(res, N, h, F, midpoint_no_slip)
 
 
 # ---------------------------------------------------------------------- the bicycle
@@ -133,10 +115,7 @@ def test_bicycle_sideways_shift_with_steering_bound():
         assert res.method == "interior point"
         q, h = res.q, step(res)
         assert np.max(np.abs(q[:, 3])) <= 0.6 + 1e-8
-        mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
-        th, ph = mid[:, 2], mid[:, 3]
-        rear = np.sin(th) * d[:, 0] - np.cos(th) * d[:, 1]
-        front = np.sin(th + ph) * d[:, 0] - np.cos(th + ph) * d[:, 1] - 0.5 * np.cos(ph) * d[:, 2]
+        rear, front = bicycle_slip(q, h)
         assert max(np.max(np.abs(rear)), np.max(np.abs(front))) <= 1e-8
         assert np.sum(np.abs(np.abs(q[:, 3]) - 0.6) <= 1e-6) >= N / 5  # rides the bound
         costs[N] = res.cost
@@ -247,10 +226,7 @@ def test_bicycle_random_goals_with_steering_bound():
         assert res.method == "interior point"
         q, h = res.q, step(res)
         assert np.max(np.abs(q[:, 3])) <= 0.6 + 1e-8
-        mid, d = 0.5 * (q[1:] + q[:-1]), (q[1:] - q[:-1]) / h
-        th, ph = mid[:, 2], mid[:, 3]
-        rear = np.sin(th) * d[:, 0] - np.cos(th) * d[:, 1]
-        front = np.sin(th + ph) * d[:, 0] - np.cos(th + ph) * d[:, 1] - 0.5 * np.cos(ph) * d[:, 2]
+        rear, front = bicycle_slip(q, h)
         assert max(np.max(np.abs(rear)), np.max(np.abs(front))) <= 1e-8
         other = ref.solve(BoundaryState([0, 0, 0, 0]), goal, 6.0, ineq, initial=res.q)
         assert other.success, other.message
