@@ -96,7 +96,7 @@ class InequalityPlanning:
         self._derivatives = None
         self._row_code = False  # not generated yet (None: not compiled)
         self._kernel = False  # not built yet (None: none here)
-        self._field_rows = None  # (key, rows) of the last numerically evaluated fields
+        self._field_rows = None  # the rows of the last numerically evaluated fields
 
     def row_buffers(self):
         """The rows' derivatives at every stage, compiled when the planner's stage
@@ -119,15 +119,15 @@ class InequalityPlanning:
         """The rows of the numerically evaluated fields: compiled when they can be
         (:mod:`.field_kernel`), else in numpy."""
         eps = self.rows.structure.clearance_smoothing
-        key = (tuple(id(f) for f in fields), np.asarray(valid.footprint, float).tobytes())
-        if self._field_rows is not None and self._field_rows[0] == key and all(
-                a is b for a, b in zip(self._field_rows[1].fields, fields)):
-            return self._field_rows[1]
-        compiled = (compiled_field_rows(self.planner.system, fields, valid.footprint, eps)
+        footprint = np.asarray(valid.footprint, float)
+        last = self._field_rows  # (the same fields and footprint again: the same rows)
+        if (last is not None and len(last.fields) == len(fields) and all(a is b for a, b in zip(last.fields, fields))
+                and np.array_equal(last.footprint, footprint)):
+            return last
+        compiled = (compiled_field_rows(self.planner.system, fields, footprint, eps)
                     if self.planner.options.compile else None)
-        rows = compiled or FieldRows(self.planner.system, fields, valid.footprint, eps)
-        self._field_rows = (key, rows)  # (the same map and footprint next time: the same rows)
-        return rows
+        self._field_rows = compiled or FieldRows(self.planner.system, fields, footprint, eps)
+        return self._field_rows
 
     def kernel(self):
         """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built
@@ -199,11 +199,11 @@ class InequalityPlanning:
         p = self.planner
         values = None
         mask = self.rows.row_mask(valid, p.steps) if mask is None else mask
+        Q = np.asarray(res.q, float)
+        zst = np.concatenate([Q[:-2], Q[1:-1], Q[2:]], axis=1)  # the stages' inputs
         if self.rows.n_rows and not mask.any():
             values = np.full(mask.shape, -1.0)  # (no row imposed: none to evaluate)
         elif self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
-            Q = np.asarray(res.q, float)
-            zst = np.concatenate([Q[:-2], Q[1:-1], Q[2:]], axis=1)
             S = len(zst)
             params = np.broadcast_to(self.rows.parameters(valid), (S, self.rows.n_parameters))
             values = self.row_buffers()(zst, h, self.where, params, np.zeros((S, self.rows.n_rows)))[0]
@@ -215,7 +215,6 @@ class InequalityPlanning:
         res.active_constraints = {a.label: a.count for a in report.active}
         if fields:
             rows = self.field_rows(fields, valid)
-            zst = np.concatenate([res.q[:-2], res.q[1:-1], res.q[2:]], axis=1)
             g = rows(zst, np.zeros((len(zst), rows.count)))[0][self.where[:, 1] > 0]
             pose = p.system.pose_coordinates
             cl = float(np.min(field_clearance(fields, valid.footprint, pose, path)))
