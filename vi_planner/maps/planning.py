@@ -253,9 +253,8 @@ class MapPlanner:
                                             distance_field=self.prepared.sdf())
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
-        sdf = self._ipopt.inequality_planning.structure.distance_field
         res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
-                                inequalities=replace(ineq, obstacles=[CasadiField(sdf)]))
+                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]))
         res.stats["interior_point_status"] = failed.status
         res.stats["interior_point_message"] = failed.message
         res.stats["interior_point_iterations"] = failed.iterations
@@ -383,7 +382,7 @@ class MapPlanner:
         try:
             seed = None
             last = self._last_seed
-            if previous is not None and last is not None and last[1].radius == search.radius:
+            if previous is not None and last is not None:  # (reuse refuses a path of another radius)
                 moved = np.max(np.hypot(*(ends - last[0]).T))
                 if moved <= max(REUSE_CELLS * self.prepared.field.resolution, REUSE_SHARE * last[1].length):
                     seed = search.reuse(last[1], ends[0], ends[1])
