@@ -81,7 +81,7 @@ def clearance(valid: ValidInequalities, pose_coordinates, Q: np.ndarray,
 
 def _field(function, P, values) -> np.ndarray:
     vec_point = function.numel_in(0) == 2
-    fm = function.map(len(P))
+    fm = _mapped(function, len(P))
     args = [P.T] if vec_point else [P[:, 0][None, :], P[:, 1][None, :]]
     if function.n_in() == len(args) + 1:
         args.append(np.asarray(values, float))
@@ -189,7 +189,7 @@ def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.n
     if values is not None:
         H = np.asarray(values, float)
     elif ineq.n_rows:
-        fmap = ineq.function.map(S)
+        fmap = _mapped(ineq.function, S)
         H = np.asarray(fmap(Q[:-2].T, Q[1:-1].T, Q[2:].T, h, ineq.where(N).T, ineq.parameters(valid)), float).T
     else:
         H = np.zeros((S, 0))
