@@ -77,32 +77,36 @@ class InteriorPointKernel:
         ``mask`` (S, rows + field rows) the imposed rows; ``field``: a compiled field
         evaluator (``count`` rows); ``warm``: an IPState of the same mask.  With
         ``with_rows=False`` the generated rows are left out (a request that imposes none
-        of them) and ``mask`` has the field's rows alone."""
+        of them) and ``mask`` has the field's rows alone.  The loop carries only the rows
+        imposed at some stage; the returned s and z have every row of ``mask`` (the
+        others: s = 1, z = 0)."""
         S = self.planner.layout.stages
         nf = field.count if field is not None else 0
-        R = self.rows if with_rows else 0
-        Rt = R + nf
+        Rg = self.rows if with_rows else 0
         where = np.ascontiguousarray(where, dtype=np.float64)
         params = np.ascontiguousarray(params, dtype=np.float64)
-        maskf = np.ascontiguousarray(mask, dtype=np.float64)
-        if where.shape != (S, 3) or params.shape != (S, self.n_parameters) or maskf.shape != (S, Rt):
-            raise ValueError(f"where {where.shape}, params {params.shape}, mask {maskf.shape}: expected "
-                             f"({S}, 3), ({S}, {self.n_parameters}), ({S}, {Rt})")
+        mask = np.asarray(mask)
+        if where.shape != (S, 3) or params.shape != (S, self.n_parameters) or mask.shape != (S, Rg + nf):
+            raise ValueError(f"where {where.shape}, params {params.shape}, mask {mask.shape}: expected "
+                             f"({S}, 3), ({S}, {self.n_parameters}), ({S}, {Rg + nf})")
+        rcols = np.flatnonzero(mask[:, :Rg].any(axis=0)).astype(np.int64)
+        keep = np.concatenate([rcols, np.arange(Rg, Rg + nf)])  # the columns the loop carries
+        R, Rt = len(rcols), len(keep)
+        maskf = np.ascontiguousarray(mask[:, keep], dtype=np.float64)
         X = np.array(X, dtype=np.float64)
         nu = np.array(nu, dtype=np.float64)
         if X.shape != (self.newton._nx,) or nu.shape != (self.newton._nnu,):
             raise ValueError(f"nodes {X.shape} and multipliers {nu.shape}: expected "
                              f"({self.newton._nx},), ({self.newton._nnu},)")
-        if warm is not None:
-            s, z = np.array(warm.s, dtype=np.float64), np.array(warm.z, dtype=np.float64)
-            if s.shape != (S, Rt) or z.shape != (S, Rt):
-                warm, s, z = None, np.zeros((S, Rt)), np.zeros((S, Rt))
+        if warm is not None and np.shape(warm.s) == mask.shape and np.shape(warm.z) == mask.shape:
+            s = np.ascontiguousarray(np.asarray(warm.s, dtype=np.float64)[:, keep])
+            z = np.ascontiguousarray(np.asarray(warm.z, dtype=np.float64)[:, keep])
         else:
-            s, z = np.zeros((S, Rt)), np.zeros((S, Rt))
+            warm, s, z = None, np.zeros((S, Rt)), np.zeros((S, Rt))
         e = self.entry
         ip = self.lib.IPProblem(
-            R=R, nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg, rsz_res=e.sz_res,
-            rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
+            R=R, Rg=Rg, rcols=_ptr(rcols), nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg,
+            rsz_res=e.sz_res, rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
             field_rows=field.function if field is not None else None,
             field=ctypes.addressof(field.data) if field is not None else None)
         call = self.lib.IPCall(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
@@ -113,7 +117,9 @@ class InteriorPointKernel:
         code = call.status
         status = {_kernel.SOLVED: SOLVED, _kernel.MAX_ITERATIONS: MAX_ITERATIONS,
                   _kernel.TIME_LIMIT: TIME_LIMIT}.get(code, SOLVER_FAILED)
-        return KernelIP(status, X, nu, s, z, int(call.iterations), call.stat, call.cres, call.viol, call.sz,
+        s_all, z_all = np.ones(mask.shape), np.zeros(mask.shape)
+        s_all[:, keep], z_all[:, keep] = s, z
+        return KernelIP(status, X, nu, s_all, z_all, int(call.iterations), call.stat, call.cres, call.viol, call.sz,
                         call.mu, FAILURES.get(code, ""), int(call.evaluations))
 
 

@@ -52,7 +52,7 @@ from .layout import BandedKKTLayout, BandLU
 
 #: The C sources, shipped with the package (``csrc/``).
 SOURCE_DIR = Path(__file__).parent / "csrc"
-SOURCES = ("newton.c", "interior_point.c")
+SOURCES = ("newton.c", "interior_point.c", "band.c")
 HEADERS = ("newton.h", "kernel_internal.h")
 
 #: No fused multiply-adds (gcc's default on aarch64): the loop's arithmetic stays that
@@ -86,7 +86,7 @@ _STRUCTS = {
         "h", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
         "status", "it", "iterations", "simplified", "last_lu", "stat", "cres", "floor_stat", "floor_cres"}),
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
-    "IPProblem": (3, {"R", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
+    "IPProblem": (3, {"R", "Rg", "rcols", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
                       "field_rows", "field"}),
     "IPCall": (4, {"h", "tol", "deadline", "max_iter", "warm", "mu_warm", "s", "z", "status", "iterations", "evaluations",
                    "stat", "cres", "viol", "sz", "mu"}),
@@ -192,6 +192,8 @@ class _Library:
                             ctypes.POINTER(self.IPCall), _PTR, _PTR]
             routines = lapack.find()
             self.lapack = routines.addresses
+            #: band.c's routines with LAPACK's interfaces (the interior point's)
+            self.band = {name: ctypes.cast(getattr(lib, f"vi_{name}"), _PTR).value for name in lapack.ROUTINES}
             self.stages = {code.name: _stage_entry(lib, code.name) for code in codes}
             self.newton, self.project, self.interior_point = fn, proj, ipm
             self.note = f"{note}; LAPACK from {routines.path}"
@@ -321,8 +323,7 @@ class NewtonKernel:
             A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(L.multiplier_diagonal, np.int64)),
             nHq=len(L.reduced_hessian_entries), Hq_src=_ptr(arr(L.reduced_hessian_entries, np.int64)),
             Hq_lin=_ptr(Hq_lin), Hq_ja=_ptr(Hq_ja), Hq_jb=_ptr(Hq_jb), smooth_band=_ptr(smooth_band),
-            dgbsv=lib.lapack["dgbsv"], dgbtrs=lib.lapack["dgbtrs"], dpbtrf=lib.lapack["dpbtrf"],
-            dgbtrf=lib.lapack["dgbtrf"],
+            **{name: lib.lapack[name] for name in lapack.ROUTINES},
             F=_ptr(self.F), Ft=_ptr(self.Ft), G0=_ptr(self.G0), d=_ptr(self.d),
             **{k: _ptr(v) for k, v in work.items()},
         )

@@ -7,10 +7,11 @@
    same barrier updates.  Sums and dot products add in another order than numpy's, so
    the iterates agree to round-off, not bit for bit (the tests compare the two loops).
 
-   Rows: the R rows of a generated stage function (bounds, circles, polygons, a CasADi
-   distance field, a path constraint) and the nf rows of a numerically evaluated distance
-   field (vi_fieldrows_t).  Rows not imposed (mask 0) carry g = -1, J = 0, s = 1, z = 0,
-   where every sum and step bound below is unchanged by them. */
+   Rows: the R rows a request imposes of a generated stage function's Rg (bounds,
+   circles, polygons, a CasADi distance field, a path constraint; the others are left
+   out) and the nf rows of a numerically evaluated distance field (vi_fieldrows_t).  Rows
+   not imposed at a stage (mask 0) carry g = -1, J = 0, s = 1, z = 0, where every sum and
+   step bound below is unchanged by them. */
 #include "kernel_internal.h"
 
 #include <math.h>
@@ -51,7 +52,7 @@ typedef struct {
     const double *mask;
     /* rows work: the generated function's outputs of one stage, the field's outputs */
     const double **rarg;
-    double **rres, *rw, *rg, *rJ, *fg, *fJ, *fH, *fmult;
+    double **rres, *rw, *rg, *rJ, *rz, *fg, *fJ, *fH, *fmult;
     long long *riw;
     Rows rows_cur, rows_try;
     double *gl;  /* (S, n3) stage gradients with the inequality forces */
@@ -81,24 +82,27 @@ typedef struct {
 static void rows_eval(Ctx *c, const double *zm, Rows *out) {
     const Problem *p = c->p;
     const IPProblem *ip = c->ip;
-    int64_t S = c->S, Rt = c->Rt, R = ip->R, n3 = c->n3, nf = ip->nf;
+    int64_t S = c->S, Rt = c->Rt, R = ip->R, Rg = ip->Rg, n3 = c->n3, nf = ip->nf;
     const double *mask = c->mask;
+    const int64_t *cols = ip->rcols;
     if (R == 0) memset(out->H, 0, sizeof(double) * S * n3 * n3); /* (no generated rows) */
+    else memset(c->rz, 0, sizeof(double) * Rg);
     for (int64_t s = 0; s < S && R > 0; s++) {
+        for (int64_t r = 0; r < R; r++) c->rz[cols[r]] = zm[s * Rt + r]; /* (the other rows': 0) */
         c->rarg[0] = p->z + s * n3;
         c->rarg[1] = &c->h;
         c->rarg[2] = ip->where + 3 * s;
         c->rarg[3] = ip->params + s * ip->np;
-        c->rarg[4] = zm + s * Rt;
+        c->rarg[4] = c->rz;
         c->rres[0] = c->rg;
         c->rres[1] = c->rJ;
         c->rres[2] = out->H + s * n3 * n3;
         ip->rows(c->rarg, c->rres, c->riw, c->rw, 0);
         for (int64_t r = 0; r < R; r++) {
             double m = mask[s * Rt + r];
-            out->g[s * Rt + r] = c->rg[r] * m - (1.0 - m);
+            out->g[s * Rt + r] = c->rg[cols[r]] * m - (1.0 - m);
             double *Jr = out->J + (s * Rt + r) * n3;
-            for (int64_t a = 0; a < n3; a++) Jr[a] = c->rJ[a * R + r] * m;
+            for (int64_t a = 0; a < n3; a++) Jr[a] = c->rJ[a * Rg + cols[r]] * m;
         }
     }
     if (nf) {
@@ -348,7 +352,12 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     return status;
 }
 
-int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, double *X, double *nu) {
+int64_t vi_interior_point(const Problem *given, const IPProblem *ip, IPCall *call, double *X, double *nu) {
+    /* The band routines inline (band.c), not LAPACK's: with a BLAS call per column, its
+       factorisations were a third of an iteration. */
+    Problem own = *given;
+    own.dgbsv = vi_dgbsv, own.dgbtrs = vi_dgbtrs, own.dpbtrf = vi_dpbtrf, own.dgbtrf = vi_dgbtrf;
+    const Problem *p = &own;
     Ctx c;
     memset(&c, 0, sizeof c);
     c.p = p;
@@ -363,7 +372,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int64_t nf = ip->nf > 0 ? ip->nf : 0;
     int64_t Hsize = p->nH_all > S * n3 * n3 ? p->nH_all : S * n3 * n3;
     int64_t doubles = 2 * S * n3 + p->nH_all + S * p->m + p->nJ_all + p->nobj /* current point */
-                      + ip->R + n3 * ip->R + ip->rsz_w + nf * S * (2 + n3) + S * n3 * n3 /* rows work */
+                      + 2 * ip->Rg + n3 * ip->Rg + ip->rsz_w + nf * S * (2 + n3) + S * n3 * n3 /* rows work */
                       + 2 * (n + n * n3 + S * n3 * n3) /* rows at two points */
                       + S * n3 + p->nq + p->nvar + 2 * p->nx + 2 * p->nnu + 4 * n + S * n3 + Hsize /* step */
                       + p->nx + p->nnu + 2 * n /* kept step */
@@ -385,8 +394,9 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.cur.J = take(&at, p->nJ_all);
     c.cur.obj = take(&at, p->nobj);
     c.cur.gobj = take(&at, S * n3);
-    c.rg = take(&at, ip->R);
-    c.rJ = take(&at, n3 * ip->R);
+    c.rg = take(&at, ip->Rg);
+    c.rz = take(&at, ip->Rg);
+    c.rJ = take(&at, n3 * ip->Rg);
     c.rw = take(&at, ip->rsz_w);
     c.fg = take(&at, nf * S);
     c.fmult = take(&at, nf * S);

@@ -20,4 +20,14 @@ int vi_all_finite(const double *a, int64_t n);
 int vi_lin_solve(const Problem *p, double *ab, int *piv, const double *F);
 int vi_back_solve(const Problem *p, const double *lu, const int *piv, const double *F);
 
+/* band.c: LAPACK's unblocked banded LU, its solve and the banded Cholesky, inline. */
+int vi_band_lu(int n, int kl, int ku, double *ab, int ldab, int *piv);
+void vi_band_lu_solve(int n, int kl, int ku, const double *ab, int ldab, const int *piv, double *b);
+int vi_band_cholesky(int n, int kd, double *ab, int ldab);
+void vi_dgbtrf(int *m, int *n, int *kl, int *ku, double *ab, int *ldab, int *piv, int *info);
+void vi_dgbtrs(char *trans, int *n, int *kl, int *ku, int *nrhs, double *ab, int *ldab, int *piv, double *b, int *ldb,
+               int *info);
+void vi_dgbsv(int *n, int *kl, int *ku, int *nrhs, double *ab, int *ldab, int *piv, double *b, int *ldb, int *info);
+void vi_dpbtrf(char *uplo, int *n, int *kd, double *ab, int *ldab, int *info);
+
 #endif
