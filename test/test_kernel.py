@@ -330,45 +330,34 @@ def test_the_kernel_calls_casadis_generated_code_linked_into_its_own_library():
     assert not [s for s in undefined if "casadi" in s.lower() or "pyx" in s.lower()], undefined
 
 
-def test_the_kernel_calls_the_lapack_scipy_calls():
-    """The LAPACK routines the kernel is given are those of the library scipy's LAPACK
-    wrappers are linked against and have loaded (the same code, so the same factors as
-    the numpy loop's), not a second copy."""
-    import os
+def test_the_numpy_loop_factors_with_the_compiled_loops_band_routines():
+    """While the kernel library is built, the numpy loop calls its band routines (so the
+    loops agree bit for bit, see the tests above); with compile off it calls scipy's
+    LAPACK, and its plan agrees with the compiled loop's to round-off."""
+    from vi_planner.core import band
 
-    import scipy.linalg.lapack  # noqa: F401  (loads scipy's LAPACK)
-
-    from vi_planner.core import lapack
-
-    routines = lapack.find()
-    assert set(routines.addresses) == set(lapack.ROUTINES)
-    loaded = {}  # file -> its mapped address ranges in this process
-    with open("/proc/self/maps") as maps:
-        for line in maps:
-            fields = line.split()
-            if len(fields) >= 6 and "openblas" in os.path.basename(fields[-1]):
-                lo, hi = (int(x, 16) for x in fields[0].split("-"))
-                loaded.setdefault(os.path.realpath(fields[-1]), []).append((lo, hi))
-    path = os.path.realpath(routines.path)
-    assert path in loaded, (path, list(loaded))
-    for name, address in routines.addresses.items():
-        assert any(lo <= address < hi for lo, hi in loaded[path]), name
-    assert kernel.library().lapack == routines.addresses
-    assert routines.path in kernel.library().note
+    start, goal = BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8]))
+    compiled = Planner(get_system("particle"), 60)
+    assert compiled.band_routines().source == "band.c"
+    interpreted = Planner(get_system("particle"), 60, PlannerOptions(compile=False))
+    assert interpreted.band_routines() is band.SCIPY
+    a, b = compiled.solve(start, goal, 2.0), interpreted.solve(start, goal, 2.0)
+    assert a.success and b.success and a.iterations == b.iterations
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-10)
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)
 
 
-def test_without_lapack_the_numpy_loop_runs_and_says_why(monkeypatch):
-    """No library with the routines: the kernel is refused with the reason, and the
-    planner solves with the numpy loop."""
-    from vi_planner.core import lapack
+def test_without_the_kernel_library_the_numpy_loop_runs_with_scipys_lapack_and_says_why(monkeypatch):
+    """A kernel library that cannot be built: the planner solves with the numpy loop and
+    scipy's LAPACK, and its loop note gives the reason."""
+    from vi_planner.core import band
 
     monkeypatch.delenv(kernel.REQUIRE_ENV, raising=False)  # (the fallback, not the CI's refusal)
-    monkeypatch.setattr(lapack, "_scipy_bundle", lambda: [])
-    monkeypatch.setattr(lapack, "_system", lambda: [("/nonexistent/liblapack.so", "")])
+    monkeypatch.setattr(kernel, "compile_library", lambda *a, **k: (None, "compiling failed: test"))
     monkeypatch.setattr(kernel, "_LIBS", {})
     planner = Planner(get_system("particle"), 30)
     note = planner.loop_note
-    assert note.startswith("numpy Newton loop (kernel unavailable: loading the kernel failed: no LAPACK"), note
-    assert "/nonexistent/liblapack.so" in note
+    assert note == "numpy Newton loop (kernel unavailable: compiling failed: test)", note
     assert planner.newton_kernel() is None
+    assert planner.band_routines() is band.SCIPY
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0).success

@@ -2,7 +2,7 @@
 :meth:`Solve.project` (:mod:`.newton`), compiled.
 
 At the sizes a robot asks for (N ~ 100, and the 16-step problems of the multistart) a
-Newton iteration in numpy is mostly interpreter overhead: ~70 numpy and LAPACK calls of
+Newton iteration in numpy is mostly interpreter overhead: ~70 numpy and band-solver calls of
 a few microseconds each around ~50 us of arithmetic.  This module runs the same
 iterations in C, step for step: the same banded KKT matrix (:mod:`.layout`), inertia
 test, merit function and line search of paper eq. (8)'s KKT conditions.  The matrices
@@ -18,8 +18,9 @@ What the C loop calls:
   ``<name>`` and ``<name>_work``), linked into the kernel's own library and compiled with
   the flags of the stage functions the numpy loop calls: the same machine code, so the
   same stage values.  One library per pair of stage functions (system, constraint form).
-- LAPACK (dgbsv, dgbtrf, dgbtrs, dpbtrf) of the library scipy's LAPACK wrappers use,
-  found by :mod:`.lapack`.
+- the banded LU, its solve and the banded Cholesky of ``csrc/band.c`` (LAPACK's
+  unblocked algorithms, inline; the numpy loop calls the same routines through
+  :mod:`.band` while this library is built).
 
 The compiled loop runs without the interpreter lock (ctypes releases it); the generated
 stage code is plain arithmetic.
@@ -46,13 +47,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import lapack
 from .compiled import Unit, compile_library
 from .layout import BandedKKTLayout, BandLU
 
 #: The C sources, shipped with the package (``csrc/``).
 SOURCE_DIR = Path(__file__).parent / "csrc"
 SOURCES = ("newton.c", "interior_point.c", "band.c")
+#: The band routines of band.c, named after the LAPACK routines whose interfaces they have.
+BAND_ROUTINES = ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")
 HEADERS = ("newton.h", "kernel_internal.h")
 
 #: No fused multiply-adds (gcc's default on aarch64): the loop's arithmetic stays that
@@ -190,13 +192,11 @@ class _Library:
             ipm.restype = _I64
             ipm.argtypes = [ctypes.POINTER(self.Problem), ctypes.POINTER(self.IPProblem),
                             ctypes.POINTER(self.IPCall), _PTR, _PTR]
-            routines = lapack.find()
-            self.lapack = routines.addresses
-            #: band.c's routines with LAPACK's interfaces (the interior point's)
-            self.band = {name: ctypes.cast(getattr(lib, f"vi_{name}"), _PTR).value for name in lapack.ROUTINES}
+            #: band.c's routines with LAPACK's Fortran interfaces (name -> address)
+            self.band = {name: ctypes.cast(getattr(lib, f"vi_{name}"), _PTR).value for name in BAND_ROUTINES}
             self.stages = {code.name: _stage_entry(lib, code.name) for code in codes}
             self.newton, self.project, self.interior_point = fn, proj, ipm
-            self.note = f"{note}; LAPACK from {routines.path}"
+            self.note = note
         except (OSError, AttributeError, ValueError) as exc:
             self.newton = self.project = self.interior_point = None
             self.note = f"loading the kernel failed: {exc}"
@@ -323,7 +323,7 @@ class NewtonKernel:
             A_lin2=_ptr(arr(lin[nH + nA :], np.int64)), diag_nu=_ptr(arr(L.multiplier_diagonal, np.int64)),
             nHq=len(L.reduced_hessian_entries), Hq_src=_ptr(arr(L.reduced_hessian_entries, np.int64)),
             Hq_lin=_ptr(Hq_lin), Hq_ja=_ptr(Hq_ja), Hq_jb=_ptr(Hq_jb), smooth_band=_ptr(smooth_band),
-            **{name: lib.lapack[name] for name in lapack.ROUTINES},
+            **lib.band,
             F=_ptr(self.F), Ft=_ptr(self.Ft), G0=_ptr(self.G0), d=_ptr(self.d),
             **{k: _ptr(v) for k, v in work.items()},
         )

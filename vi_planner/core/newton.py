@@ -19,10 +19,6 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv as _dgbsv
-from scipy.linalg.lapack import dgbtrf as _dgbtrf
-from scipy.linalg.lapack import dgbtrs as _dgbtrs
-from scipy.linalg.lapack import dpbtrf as _dpbtrf
 
 from . import kernel as _kernel
 from .layout import BandedKKTLayout, BandLU
@@ -208,7 +204,7 @@ class Solve:
     def lin_solve(self, ab, rhs):
         """(solution, LU factors) of the banded system; (None, None) when singular."""
         bw = self.layout.bandwidth
-        lu, piv, d, info = _dgbsv(bw, bw, ab, rhs, overwrite_ab=1, overwrite_b=0)
+        lu, piv, d, info = self.p.band_routines().gbsv(bw, bw, ab, rhs)
         if info != 0:
             return None, None  # exactly singular
         return (d, BandLU(lu, piv)) if np.all(np.isfinite(d)) else (None, None)
@@ -277,12 +273,12 @@ class Solve:
 
     def factor(self, ab):
         bw = self.layout.bandwidth
-        lu, piv, info = _dgbtrf(ab, bw, bw, overwrite_ab=1)
+        lu, piv, info = self.p.band_routines().gbtrf(ab, bw, bw)
         return BandLU(lu, piv) if info == 0 else None
 
     def back_solve(self, lu, rhs):
         bw = self.layout.bandwidth
-        d, info = _dgbtrs(lu.band, bw, bw, rhs, lu.pivots)
+        d, info = self.p.band_routines().gbtrs(lu.band, bw, bw, rhs, lu.pivots)
         return d if info == 0 and np.all(np.isfinite(d)) else None
 
     def ls_multipliers(self, X, ev=None):
@@ -331,7 +327,7 @@ class Solve:
         delta = 0.0 if delta_last <= delta_min else delta_last / 3
         while delta <= delta_max:
             ab = base + delta * L.smoothing_band if delta else base
-            _, info = _dpbtrf(ab, lower=1, overwrite_ab=1)
+            _, info = self.p.band_routines().pbtrf(ab)
             if info == 0:
                 return delta
             if only_zero:

@@ -25,6 +25,8 @@ import numpy as np
 
 from . import angles as _angles
 from . import kernel as _kernel
+from .band import BandRoutines
+from .band import routines as band_routines
 from .compiled import compile_function, compiler, stage_code
 from .constrained_solve import DOMAIN_NOTE_MARGIN, InequalityPlanning, domain_note, guess_nodes
 from .discrete import DiscreteModel
@@ -170,6 +172,7 @@ class Planner:
         self.inequality_planning = InequalityPlanning(self, inequalities) if inequalities is not None else None
         self._ipopt: IpoptFallback | None = None
         self._kernel = None  # the compiled Newton loop, False when there is none
+        self._band = None  # the numpy loop's band routines (built on first use)
         #: what the last successful solve leaves for the next warm start
         self.warm_state: WarmState | None = None
 
@@ -190,6 +193,14 @@ class Planner:
                                                  *(code.name for code in self._stage_codes))
                             if lib is not None and lib.newton else False)
         return self._kernel or None
+
+    def band_routines(self) -> BandRoutines:
+        """The banded factorisations of this planner's numpy loop (:mod:`.band`): those the
+        compiled loop runs when its library is built (the loops then agree bit for bit),
+        scipy's LAPACK otherwise."""
+        if self._band is None:
+            self._band = band_routines(self._kernel_library())
+        return self._band
 
     def _kernel_library(self):
         """The kernel library with this planner's stage functions, or None without

@@ -352,12 +352,7 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     return status;
 }
 
-int64_t vi_interior_point(const Problem *given, const IPProblem *ip, IPCall *call, double *X, double *nu) {
-    /* The band routines inline (band.c), not LAPACK's: with a BLAS call per column, its
-       factorisations were a third of an iteration. */
-    Problem own = *given;
-    own.dgbsv = vi_dgbsv, own.dgbtrs = vi_dgbtrs, own.dpbtrf = vi_dpbtrf, own.dgbtrf = vi_dgbtrf;
-    const Problem *p = &own;
+int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, double *X, double *nu) {
     Ctx c;
     memset(&c, 0, sizeof c);
     c.p = p;
