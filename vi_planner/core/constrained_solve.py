@@ -240,22 +240,24 @@ class InequalityPlanning:
 
     # ------------------------------------------------------------------ solve
     def start(self, ctx, guess, warm_start, request, t_nodes):
-        """Free nodes to start from: the given guess, the last constrained plan (a warm
-        start), the plan without inequalities, or the interpolated guess with a bump."""
+        """(free nodes, multipliers or None, how) to start from: the given guess, the last
+        constrained plan (a warm start), the plan without inequalities (with its
+        multipliers, exact at its nodes), or the interpolated guess with a bump."""
         if guess is not None:
-            return guess, "initial guess"
+            return guess, None, "initial guess"
         if isinstance(warm_start, PlanResult):
-            return guess_nodes(self.planner, warm_start, t_nodes, request[4]), "given plan"
+            return guess_nodes(self.planner, warm_start, t_nodes, request[4]), None, "given plan"
         if warm_start and self.warm is not None:
-            return self.warm.X.copy(), "warm"
+            return self.warm.X.copy(), None, "warm"
         from .result import BoundaryState
         p0, v0, pT, vT, T, w = request
         free = self.planner.solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, w, warm_start=False,
                                   deadline=ctx.deadline, angles="literal")
         ctx.iterations += free.iterations
         if free.success:
-            return free.q[2 : self.planner.steps - 1].ravel(), "plan without inequalities"
-        return self.cold_guess(p0, v0, pT, vT, T, t_nodes), "cold"
+            nu = self.planner.starts.scaled_multipliers(np.asarray(free.multipliers, float), ctx.h)
+            return free.q[2 : self.planner.steps - 1].ravel(), nu, "plan without inequalities"
+        return self.cold_guess(p0, v0, pT, vT, T, t_nodes), None, "cold"
 
     warm = None  #: the last solved constrained plan's interior-point state
     warm_plan = None  #: the PlanResult of that state (a warm_start given as this plan reuses it)
@@ -265,17 +267,18 @@ class InequalityPlanning:
         from .result import BoundaryState
         p = self.planner
         p0, v0, pT, vT, T, w = request
-        X0, how = self.start(ctx, guess, warm_start, request, t_nodes)
+        X0, nu0, how = self.start(ctx, guess, warm_start, request, t_nodes)
         if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
             from .obstacle_seed import seeded_start
-            X0, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
+            X1, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
             if blocked is not None:
                 return blocked
+            nu0, X0 = (nu0 if X1 is X0 else None), X1
         stats["start"] = how
         res = None
         method = p.options.method
         if method in ("auto", "newton"):
-            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start)
+            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start, nu0)
         if fields and (res is None or not res.success):
             stats["note"] = "IPOPT has no numerically evaluated distance field: no fallback"
             if res is None:
@@ -297,8 +300,9 @@ class InequalityPlanning:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
         return res
 
-    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False):
-        """The interior point from free nodes X0; a PlanResult (checked by the caller).
+    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None):
+        """The interior point from free nodes X0 (and the discrete constraints' multipliers
+        nu0, least-squares ones when None); a PlanResult (checked by the caller).
         Its slacks, multipliers and barrier parameter restart from the last constrained
         plan's when it starts from that plan (``warm_start`` True, or that very
         PlanResult) and imposes the same rows."""
@@ -309,9 +313,11 @@ class InequalityPlanning:
         from_last = stats.get("start") == "warm" or (
             stats.get("start") == "given plan" and warm_start is not None and warm_start is self.warm_plan)
         warm = self.warm if self.warm is not None and from_last and np.array_equal(self.warm.mask, mask) else None
-        # The last plan's multipliers of the discrete constraints, or least-squares ones.
-        nu0 = warm.nu.copy() if warm is not None and warm.nu.shape == (p.layout.n_multipliers,) else (
-            ctx.ls_multipliers(X0))
+        # The last plan's multipliers of the discrete constraints, the start's, or least-squares ones.
+        if warm is not None and warm.nu.shape == (p.layout.n_multipliers,):
+            nu0 = warm.nu.copy()
+        elif nu0 is None or np.shape(nu0) != (p.layout.n_multipliers,):
+            nu0 = ctx.ls_multipliers(X0)
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
         params = self.rows.parameters(valid)
         kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None
