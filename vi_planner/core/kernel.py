@@ -53,6 +53,9 @@ from .layout import BandedKKTLayout, BandLU
 #: The C sources, shipped with the package (``csrc/``).
 SOURCE_DIR = Path(__file__).parent / "csrc"
 SOURCES = ("newton.c", "interior_point.c", "band.c")
+#: Flags of single units, after CFLAGS: band.c's inner loops are vectorised at -O3 (the
+#: same values: no reassociation or contraction is allowed without -ffast-math and FMA).
+UNIT_FLAGS = {"band.c": ("-O3",)}
 #: The band routines of band.c, named after the LAPACK routines whose interfaces they have.
 BAND_ROUTINES = ("dgbsv", "dgbtrs", "dpbtrf", "dgbtrf")
 HEADERS = ("newton.h", "kernel_internal.h")
@@ -141,7 +144,7 @@ def ctypes_struct(name: str, rows, size: int, uses: set) -> type:
 def sources() -> tuple[list[Unit], list[tuple[str, bytes]]]:
     """The kernel's C units (with their flags) and headers, read from the package."""
     flags = (*CFLAGS, "-Werror") if required() else CFLAGS
-    units = [Unit(f, (SOURCE_DIR / f).read_bytes(), flags) for f in SOURCES]
+    units = [Unit(f, (SOURCE_DIR / f).read_bytes(), (*flags, *UNIT_FLAGS.get(f, ()))) for f in SOURCES]
     headers = [(f, (SOURCE_DIR / f).read_bytes()) for f in HEADERS]
     return units, headers
 

@@ -47,12 +47,12 @@ int vi_band_lu(int n, int kl, int ku, double *ab, int ldab, int *piv) {
             }
         if (km > 0) {
             double r = 1.0 / AB(j, j);
-            double *l = &AB(j + 1, j);
+            double *restrict l = &AB(j + 1, j); /* (column j; the columns updated are others) */
             for (int i = 0; i < km; i++) l[i] *= r;
             for (int c = j + 1; c <= ju; c++) {
                 double t = AB(j, c);
                 if (t == 0.0) continue;
-                double *col = &AB(j + 1, c);
+                double *restrict col = &AB(j + 1, c);
                 for (int i = 0; i < km; i++) col[i] -= l[i] * t;
             }
         }

@@ -75,8 +75,6 @@ typedef struct {
     double *csoc, *rsoc, *rhs;
     double *ab;
     int *piv;
-    int64_t *nzi; /* (3n) nonzero inputs of one row */
-    double *nzv;  /* (3n) and their entries */
 } Ctx;
 
 static void rows_eval(Ctx *c, const double *zm, Rows *out) {
@@ -330,8 +328,6 @@ typedef struct {
     int *piv;
     void **ptrs;
     long long *iw;
-    int64_t *nzi;
-    double *nzv;
 } Memory;
 
 static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, Memory *mem) {
@@ -347,8 +343,6 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     free(mem->piv);
     free(mem->ptrs);
     free(mem->iw);
-    free(mem->nzi);
-    free(mem->nzv);
     return status;
 }
 
@@ -377,10 +371,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int *piv = malloc(sizeof(int) * (size_t)(p->nvar + 1));
     void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
     long long *iw = malloc(sizeof(long long) * (size_t)(ip->rsz_iw + 1));
-    int64_t *nzi = malloc(sizeof(int64_t) * (size_t)n3);
-    double *nzv = malloc(sizeof(double) * (size_t)n3);
-    Memory mem = {block, piv, ptrs, iw, nzi, nzv};
-    if (!block || !piv || !ptrs || !iw || !nzi || !nzv) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
+    Memory mem = {block, piv, ptrs, iw};
+    if (!block || !piv || !ptrs || !iw) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
     double *at = block;
     c.cur = *p;
     c.cur.g = take(&at, S * n3);
@@ -418,8 +410,6 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.rarg = (const double **)ptrs;
     c.rres = (double **)(ptrs + ip->rsz_arg + 5);
     c.riw = iw;
-    c.nzi = nzi;
-    c.nzv = nzv;
 
     double mu_min = 1e-2 * tol, mu;
     int warm = call->warm != 0;
@@ -507,8 +497,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
         }
         double scale = 0.0;
         for (int64_t sg = 0; sg < S; sg++) {
-            double *Hs = Hb + sg * n3 * n3;
-            const double *H0 = cur->H + sg * n3 * n3, *Hg = rc->H + sg * n3 * n3;
+            double *restrict Hs = Hb + sg * n3 * n3;
+            const double *restrict H0 = cur->H + sg * n3 * n3, *restrict Hg = rc->H + sg * n3 * n3;
             for (int64_t k = 0; k < n3 * n3; k++) {
                 Hs[k] = H0[k] + Hg[k];
                 double v = fabs(Hs[k]);
@@ -517,17 +507,12 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
             for (int64_t r = 0; r < Rt; r++) {
                 double q = ratio[sg * Rt + r];
                 if (q == 0.0) continue;
-                const double *Jr = rc->J + (sg * Rt + r) * n3;
-                int64_t nz = 0; /* a row's Jacobian touches a few of the 3n inputs */
-                for (int64_t a = 0; a < n3; a++)
-                    if (Jr[a] != 0.0) {
-                        c.nzi[nz] = a;
-                        c.nzv[nz++] = Jr[a];
-                    }
-                for (int64_t i = 0; i < nz; i++) {
-                    double qa = q * c.nzv[i];
-                    double *Ha = Hs + c.nzi[i] * n3;
-                    for (int64_t j = 0; j < nz; j++) Ha[c.nzi[j]] += qa * c.nzv[j];
+                const double *restrict Jr = rc->J + (sg * Rt + r) * n3;
+                for (int64_t a = 0; a < n3; a++) { /* (a row's Jacobian touches a few of the 3n inputs) */
+                    if (Jr[a] == 0.0) continue;
+                    double qa = q * Jr[a];
+                    double *restrict Ha = Hs + a * n3;
+                    for (int64_t b = 0; b < n3; b++) Ha[b] += qa * Jr[b];
                 }
             }
         }
