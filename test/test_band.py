@@ -104,6 +104,16 @@ def test_a_singular_band_is_reported_as_lapack_reports_it():
     assert info == info_ref == 13
 
 
+def lower_band_of(A, kd):
+    """The lower band of a symmetric A in dpbtrf's storage."""
+    n = len(A)
+    ab = np.zeros((kd + 1, n), order="F")
+    for j in range(n):
+        for i in range(j, min(n, j + kd + 1)):
+            ab[i - j, j] = A[i, j]
+    return ab
+
+
 def _cholesky(ab):
     ab = np.array(ab, order="F")
     info = ctypes.c_int(-99)
@@ -116,10 +126,7 @@ def test_the_band_cholesky_is_lapacks_and_fails_where_it_fails(n, kd):
     rng = np.random.default_rng(n * kd + 1)
     B = random_band(rng, n, kd, 0, weak_diagonal=False)
     A = B @ B.T + 1e-3 * np.eye(n)  # positive definite with half-bandwidth kd
-    ab = np.zeros((kd + 1, n), order="F")
-    for j in range(n):
-        for i in range(j, min(n, j + kd + 1)):
-            ab[i - j, j] = A[i, j]
+    ab = lower_band_of(A, kd)
     ref, info_ref = dpbtrf(ab.copy(), lower=1)
     ours, info = _cholesky(ab)
     assert info == info_ref == 0
@@ -132,10 +139,7 @@ def test_the_band_cholesky_is_lapacks_and_fails_where_it_fails(n, kd):
     np.testing.assert_allclose(L @ L.T, A, atol=1e-10 * np.abs(A).max())
     if n > 5:  # indefinite: both stop at the same column
         A2 = A - 2 * np.abs(A).max() * np.outer(np.arange(n) == n // 2, np.arange(n) == n // 2)
-        ab2 = np.zeros((kd + 1, n), order="F")
-        for j in range(n):
-            for i in range(j, min(n, j + kd + 1)):
-                ab2[i - j, j] = A2[i, j]
+        ab2 = lower_band_of(A2, kd)
         _, info_ref = dpbtrf(ab2.copy(), lower=1)
         _, info = _cholesky(ab2)
         assert info == info_ref == n // 2 + 1
