@@ -297,6 +297,33 @@ def test_bad_yaml_fields_name_the_file_and_field(tmp_path, fields, field, words)
     assert isinstance(err, InvalidRequest) and isinstance(err, ValueError)
 
 
+def test_yaml_scalars_read_as_map_server_reads_them(tmp_path):
+    # map_server's yaml-cpp reads a scalar's text whatever its YAML type: 5e-2 and 1e+03
+    # (strings to a YAML 1.1 parser; map_saver writes large origins so) are numbers, a
+    # quoted number is a number, the mode is lower-cased, a quoted negate is read too.
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    path = tmp_path / "map.yaml"
+    path.write_text("image: m.pgm\nmode: Trinary\nresolution: 5e-2\norigin: [-1e+03, '2.5', 0]\n"
+                    "negate: '1'\noccupied_thresh: '0.65'\nfree_thresh: 1.96e-1\n")
+    grid = load_map(str(path))
+    assert grid.resolution == 0.05 and grid.origin == (-1000.0, 2.5)
+    assert grid.data.tolist() == [[0, 100]]           # negate: 1 (black free, white occupied)
+    for mode, negate, want in (("SCALE", "false", [[100, 0]]), ("Raw", "No", [[0, -1]])):
+        path.write_text(f"image: m.pgm\nmode: {mode}\nresolution: 0.1\norigin: [0, 0, 0]\n"
+                        f"negate: '{negate}'\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+        assert load_map(str(path)).data.tolist() == want
+    path.write_text("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 1e-3]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    with pytest.raises(MapError, match="origin: yaw 0.001 rad is not supported"):
+        load_map(str(path))
+
+
+def test_negative_p2_pixels_are_refused(tmp_path):
+    (tmp_path / "m.pgm").write_text("P2\n2 1\n255\n-2 255\n")
+    with pytest.raises(MapError, match="image: a P2 pixel is negative"):
+        load_map(str(write_yaml(tmp_path / "map.yaml")))
+
+
 def test_pgm_with_another_maxval_is_scaled_to_8_bits(tmp_path):
     (tmp_path / "m.pgm").write_bytes(b"P5\n# 16 bit\n4 1\n1000\n" +
                                      np.array([0, 196, 392, 1000], ">u2").tobytes())

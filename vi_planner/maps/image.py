@@ -71,6 +71,8 @@ def read_pgm(path: str) -> np.ndarray:
             raise MapError(path, "image", f"P2 data is not all integers ({exc})") from None
     if values.max(initial=0) > maxval:
         raise MapError(path, "image", f"a PGM pixel exceeds maxval {maxval}")
+    if values.min(initial=0) < 0:
+        raise MapError(path, "image", "a P2 pixel is negative; grey levels are 0..maxval")
     if maxval != 255:
         values = (values * 255 + maxval // 2) // maxval
     return values.astype(np.uint8).reshape(height, width)

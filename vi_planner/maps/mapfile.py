@@ -31,15 +31,40 @@ from .image import read_image
 MODES = ("trinary", "scale", "raw")
 
 
+#: The words yaml-cpp's ``as<bool>`` reads (map_server reads ``negate`` as an integer,
+#: then as a boolean).
+_BOOL_WORDS = {w: value for value, words in ((True, ("y", "yes", "true", "on")),
+                                             (False, ("n", "no", "false", "off")))
+               for word in words for w in (word, word.upper(), word.capitalize())}
+
+
+def _as_float(v) -> float | None:
+    """A YAML scalar as map_server's yaml-cpp ``as<double>`` reads it, or None.
+
+    yaml-cpp reads the scalar's text whatever its YAML type, so ``5e-2`` and ``1e+03``
+    (strings to PyYAML, whose YAML 1.1 floats need a dot and a signed exponent; map_saver
+    writes such numbers) and quoted numbers are numbers."""
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, str):
+        try:
+            return float(v.strip())
+        except ValueError:
+            return None
+    return None
+
+
 def _number(path, doc, key):
     if key not in doc:
         raise MapError(path, key, "is missing (map_server requires it)")
-    v = doc[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MapError(path, key, f"{v!r} is not a number")
+    v = _as_float(doc[key])
+    if v is None:
+        raise MapError(path, key, f"{doc[key]!r} is not a number")
     if not math.isfinite(v):
-        raise MapError(path, key, f"{v!r} is not finite")
-    return float(v)
+        raise MapError(path, key, f"{doc[key]!r} is not finite")
+    return v
 
 
 def read_map_yaml(path: str) -> dict:
@@ -75,9 +100,10 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "origin", "is missing (map_server requires it)")
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
         raise MapError(path, "origin", f"{origin!r} needs 3 numbers [x, y, yaw]")
-    if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-           for v in origin):
+    numbers = [_as_float(v) for v in origin]
+    if any(v is None or not math.isfinite(v) for v in numbers):
         raise MapError(path, "origin", f"{origin!r} needs 3 finite numbers [x, y, yaw]")
+    origin = numbers
     if origin[2] != 0:
         raise MapError(path, "origin", f"yaw {origin[2]} rad is not supported; only "
                        "axis-aligned maps (yaw 0) are: rotate the image and set yaw to 0")
@@ -85,6 +111,9 @@ def read_map_yaml(path: str) -> dict:
     if "negate" not in doc:
         raise MapError(path, "negate", "is missing (map_server requires it)")
     negate = doc["negate"]
+    if isinstance(negate, str):  # (quoted: yaml-cpp reads the text as an integer, then a boolean)
+        word = negate.strip()
+        negate = int(word) if word.lstrip("+-").isdigit() else _BOOL_WORDS.get(word, negate)
     if not isinstance(negate, (bool, int)):
         raise MapError(path, "negate", f"{negate!r} is neither an integer nor a boolean")
 
@@ -97,6 +126,8 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "free_thresh", f"{free_t} is above occupied_thresh {occ_t}")
 
     mode = doc.get("mode", "trinary")
+    if isinstance(mode, str):
+        mode = mode.lower()  # (map_server lower-cases it: "Trinary" is trinary)
     if mode not in MODES:
         raise MapError(path, "mode", f"{mode!r} is not one of {', '.join(MODES)}")
     return {"image": image, "resolution": resolution, "origin": (float(origin[0]), float(origin[1])),
