@@ -95,6 +95,31 @@ def test_refusals_name_the_field_and_say_why(wall):
     assert seed.length > 2.0 + 1.0  # around the wall, not through it
 
 
+def test_boundary_states_get_the_planners_own_checks(wall):
+    s = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, horizon_mode="path")
+    for start, words in (([math.nan, 0.0, 0.0], "must be finite"), ([-1.0, 0.0], "must have 3 entries")):
+        with pytest.raises(InvalidRequest) as e:
+            wall.plan(BoundaryState(start), BoundaryState([1.0, 0.0, 0.0]), None, s)
+        assert e.value.field == "start.q" and words in str(e.value)
+    # Staying put is planned, at any heading: the goal's heading is the planner's nearest
+    # representative, exactly the start's (not one rounded off it, a 1e-16 manoeuvre).
+    for yaw in (0.2, -2.5):
+        here = BoundaryState([-1.0, 0.0, yaw])
+        plan = wall.plan(here, here, None, s)
+        assert plan.success, plan.message
+        assert np.max(np.abs(np.asarray(plan.result.path_q) - here.q)) < 1e-9
+
+
+def test_cli_refuses_a_bad_start_in_a_map_in_one_line(capsys):
+    from vi_planner.tools.cli import main
+
+    for start in ("nan,0,0", "-1.5,-0.5"):
+        code = main(["plan", "--system", "unicycle", "--map", str(TB3), "--footprint", "0.2",
+                     f"--start={start}", "--goal", "1.5,0.5,0"])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and "start.q:" in err, err
+
+
 def test_no_path_and_the_horizon_from_the_path(wall):
     closed = wall_grid().data.copy()
     closed[:, 39:41] = 100

@@ -31,6 +31,9 @@ SAMPLES_PER_STEP = 8
 #: sawtooths of the odd and even nodes 0.35 to 1.  Coarser grids than N = 10 may have
 #: smooth plans refused (a failure, never a wrong plan).
 SLIP_TOLERANCE = 0.25
+#: Terms mu_i v_i smaller than this (velocity units) are round-off, not motion: a plan at
+#: rest (a stay-put request) is not refused for the ratio of two round-off values.
+SLIP_ROUND_OFF = 1e-12
 
 
 @dataclass(frozen=True)
@@ -156,13 +159,14 @@ def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     distribution D, and the size of the terms that cancel when it is in D.  The discrete constraints hold
     at the nodes; the velocity and obstacle rows read the path at the midpoints, which a
     plan can exploit by a sawtooth of the odd and even nodes (e.g. a heading that flips by
-    pi every step)."""
+    pi every step).  Terms below SLIP_ROUND_OFF count as 0."""
     if not system.m:
         return 0.0, 0.0
     mid, vel = 0.5 * (Q[1:] + Q[:-1]), (Q[1:] - Q[:-1]) / h
     mu = np.asarray(_mapped(system.constraints, len(mid))(mid.T), float).reshape(system.m, system.n, len(mid),
                                                                                 order="F")
     terms = mu * vel.T[None, :, :]  # (m, n, intervals)
+    terms[np.abs(terms) < SLIP_ROUND_OFF] = 0.0
     return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
 
 

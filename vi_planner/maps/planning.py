@@ -359,12 +359,12 @@ class MapPlanner:
         t0 = time.perf_counter()
         s = self.system
         pc = s.pose_coordinates
-        q0 = np.asarray(start.q, float)
-        qT = np.asarray(goal.q, float)
-        if "yaw" in pc:  # the goal heading nearest to the start's, as the planner takes it
-            i = pc["yaw"]
-            qT = qT.copy()
-            qT[i] = q0[i] + (qT[i] - q0[i] + math.pi) % (2 * math.pi) - math.pi
+        # The planner's own checks of the boundary states (sizes, finite values, the model's
+        # domain) and its goal angles nearest the start (a stay-put goal stays the start).
+        # With no horizon yet, the longest supported one: the manoeuvre-size rule then
+        # refuses the least, and the solve checks the real horizon.
+        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon)
+        q0, qT = np.array(q0, float), np.array(qT, float)
         goal = replace(goal, q=qT.tolist())
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
