@@ -120,6 +120,18 @@ def test_cli_refuses_a_bad_start_in_a_map_in_one_line(capsys):
         assert code == 2 and err.count("\n") == 1 and "start.q:" in err, err
 
 
+def test_a_prepared_map_keeps_only_the_latest_seed_searches():
+    # The clearance may change at every request: the searches (arrays of the map's size
+    # each) must not pile up, and the one in use is reused.
+    prepared = PreparedMap(wall_grid())
+    in_use, old = prepared.search(0.25), prepared.search(0.3)
+    for k in range(10):
+        assert prepared.search(0.25) is in_use
+        prepared.search(0.1 + 0.01 * k)
+    assert prepared.search(0.3) is not old            # dropped, built again when asked
+    assert prepared.search(0.25) is in_use
+
+
 def test_no_path_and_the_horizon_from_the_path(wall):
     closed = wall_grid().data.copy()
     closed[:, 39:41] = 100

@@ -66,6 +66,11 @@ DEPTH_KEPT = 0.5
 HEADING_SMOOTHING = 0.05
 #: Resampling step of the dense check (m).
 CHECK_STEP = 0.01
+#: Seed searches a prepared map keeps (one per radius = enclosing radius + clearance, the
+#: least recently asked dropped first): the footprint and clearance may change at every
+#: request, and one search holds several arrays of the map's size (about 430 MB for
+#: 4000 x 4000 cells).
+SEARCHES_KEPT = 4
 
 
 @dataclass(frozen=True)
@@ -184,12 +189,17 @@ class PreparedMap:
         return 1.0 + 0.2 * (corners / 17_000) ** 1.6
 
     def search(self, radius: float) -> SeedSearch:
+        """The seed search for ``radius``; the last SEARCHES_KEPT radii asked are kept."""
         key = round(float(radius), 9)
-        if key not in self._searches:
+        search = self._searches.pop(key, None)
+        if search is None:
             t0 = time.perf_counter()
-            self._searches[key] = SeedSearch(self.field, key)
+            search = SeedSearch(self.field, key)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
-        return self._searches[key]
+        self._searches[key] = search  # (now the newest)
+        while len(self._searches) > SEARCHES_KEPT:
+            del self._searches[next(iter(self._searches))]
+        return search
 
 
 def smoothed_headings(yaw: np.ndarray, w: int) -> np.ndarray:
