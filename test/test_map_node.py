@@ -303,3 +303,24 @@ def test_costmap_topic_lethal_threshold(costmap_nodes):
     reply = plan(nodes[65], start_band, goal_band)
     assert not reply.ok and reply.values["field"] == "start", reply.status.message
     assert "is in collision: footprint clearance -" in reply.status.message
+
+
+def test_a_map_is_prepared_with_the_seed_search_of_the_configured_footprint():
+    # The worker prepares each map off the request path: the seed search for the node's
+    # footprint + clearance too, not only at the first request (seconds on a large map).
+    from vi_planner.maps import OccupancyGrid
+    from vi_planner.ros import maps as ros_maps
+    from vi_planner.ros import params
+
+    cells = np.zeros((40, 40), np.int8)
+    cells[:, 20] = 100
+    msg = ros_maps.message_from_grid(OccupancyGrid(cells, 0.05, (0.0, 0.0)))
+    values = params.check_all({"footprint": [0.3], "clearance": 0.1})
+    prepared = ros_maps.prepare(msg, values, "test")
+    built = dict(prepared.timings)
+    assert "search_0.4" in built
+    prepared.search(0.4)
+    assert prepared.timings == built                  # nothing left to build for a request
+    bad = params.check_all({"footprint": [0.3]})
+    bad["clearance"] = math.nan                       # refused by the request, not here
+    assert ros_maps.prepare(msg, bad, "test").digest == prepared.digest

@@ -84,10 +84,19 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
 
 
 def prepare(msg: Any, values: Mapping[str, Any], source: str) -> PreparedMap:
+    """The map of ``msg``, with the seed search for the footprint and clearance of
+    ``values`` built too (the first request would build it: 6.5 s and 4 GB on a
+    4000 x 4000 map, past any time limit)."""
     grid = grid_from_message(msg, values["frame_id"])
-    return PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
-                       occupied_threshold=int(values["occupied_threshold"]),
-                       stamp_ns=messages.stamp_to_ns(msg.header.stamp), source=source)
+    prepared = PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
+                           occupied_threshold=int(values["occupied_threshold"]),
+                           stamp_ns=messages.stamp_to_ns(msg.header.stamp), source=source)
+    try:
+        settings = MapSettings(footprint=map_params.footprint_circles(values), clearance=float(values["clearance"]))
+    except InvalidRequest:  # (a request refuses it, naming the field)
+        return prepared
+    prepared.search(settings.enclosing_radius + settings.clearance)
+    return prepared
 
 
 @dataclass
