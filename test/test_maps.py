@@ -591,6 +591,26 @@ def test_seed_paths_on_real_maps_keep_the_clearance(name):
     assert bounded >= 10
 
 
+def test_dijkstras_grid_graph_is_the_8_connected_graph_of_the_traversable_cells():
+    from vi_planner.maps.search import _grid_graph
+
+    rng = np.random.default_rng(5)
+    trav = rng.random((23, 31)) < 0.7
+    graph, ids, cells = _grid_graph(trav)
+    assert_allclose(trav.nonzero(), cells.T)
+    assert (ids[trav] == np.arange(len(cells))).all() and (ids[~trav] == -1).all()
+    want = np.zeros((len(cells), len(cells)))   # by hand: every pair of neighbouring cells
+    for a, (i, j) in enumerate(cells):
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                ii, jj = i + di, j + dj
+                if (di or dj) and 0 <= ii < 23 and 0 <= jj < 31 and trav[ii, jj]:
+                    want[a, ids[ii, jj]] = math.hypot(di, dj)
+    got = graph.toarray()
+    assert_allclose(got + got.T, want)          # one edge per pair, Dijkstra runs undirected
+    assert (np.triu(got, 1) == got).all()
+
+
 def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():
     data = np.zeros((60, 60), np.int8)
     data[:, 30] = 100                   # a wall at x in [3.0, 3.1)

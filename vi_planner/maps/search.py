@@ -356,24 +356,26 @@ class SeedSearch:
 
 def _grid_graph(traversable):
     """The 8-connected graph of the traversable cells: (csr matrix, vertex id per cell or
-    -1, cell (row, col) per vertex)."""
+    -1, cell (row, col) per vertex).  Each vertex keeps its edges to the neighbours with
+    larger ids (right, and the three below; Dijkstra runs undirected), written straight
+    into CSR form with 32-bit indices: about 1 GB instead of 4 GB for 13 M cells."""
     from scipy.sparse import csr_matrix
 
     h, w = traversable.shape
     cells = np.argwhere(traversable)
-    ids = np.full((h, w), -1, dtype=np.int64)
-    ids[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
-    pad = np.pad(ids, 1, constant_values=-1)
-    rows, cols, weights = [], [], []
-    for di, dj, wgt in ((0, 1, 1.0), (1, 0, 1.0), (1, 1, _SQRT2), (1, -1, _SQRT2)):
-        nb = pad[1 + di:1 + di + h, 1 + dj:1 + dj + w]
-        ok = (ids >= 0) & (nb >= 0)
-        rows.append(ids[ok])
-        cols.append(nb[ok])
-        weights.append(np.full(int(ok.sum()), wgt))
     n = len(cells)
-    graph = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(n, n))
+    index = np.int64 if 4 * n >= 2**31 else np.int32
+    ids = np.full((h, w), -1, dtype=index)
+    ids[cells[:, 0], cells[:, 1]] = np.arange(n, dtype=index)
+    pad = np.pad(ids, 1, constant_values=-1)
+    i, j = cells[:, 0] + 1, cells[:, 1] + 1
+    steps = ((0, 1, 1.0), (1, -1, _SQRT2), (1, 0, 1.0), (1, 1, _SQRT2))  # increasing ids
+    nb = np.stack([pad[i + di, j + dj] for di, dj, _ in steps], axis=1)
+    ok = nb >= 0
+    indptr = np.zeros(n + 1, dtype=index)
+    np.cumsum(ok.sum(axis=1), out=indptr[1:])
+    weights = np.broadcast_to(np.array([wgt for _, _, wgt in steps]), nb.shape)[ok]
+    graph = csr_matrix((weights, nb[ok], indptr), shape=(n, n))
     return graph, ids, cells
 
 
