@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
-from vi_planner.maps import OccupancyGrid, load_map
+from vi_planner.maps import NoPath, OccupancyGrid, SeedSearch, load_map
 from vi_planner.maps.planning import IN_COLLISION, MapPlanner, MapSettings, PreparedMap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,6 +76,33 @@ def test_a_plan_in_collision_between_nodes_is_never_reported_solved(wall):
         wall._solver = original
     assert not plan.success and plan.status == IN_COLLISION and plan.min_clearance < 0
     assert "in collision between its nodes" in plan.message
+
+
+def test_a_point_footprint_without_clearance_never_passes_through_a_wall(wall):
+    # Radius 0: the exact clearance is 0 touching an obstacle and inside it alike, so
+    # neither the seed search nor the dense check may take 0 as clear.
+    closed = wall_grid().data.copy()
+    closed[:, 39:41] = 100
+    field = PreparedMap(OccupancyGrid(closed, 0.05, (-2.0, -2.0))).field
+    with pytest.raises(NoPath):
+        SeedSearch(field, 0.0).find((-1.0, 0.0), (1.0, 0.0))
+    crossing = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert wall.dense_clearance(crossing, ((0.0, 0.0, 0.0),)) <= 0.0
+
+    class Crossing:
+        def solve(self, start, goal, T, **kw):
+            q = np.linspace(start.q, goal.q, 41)
+            q[20], q[21] = crossing
+            return type("R", (), dict(success=True, status="solved", message="solved", q=q,
+                                      inequality_residual=0.0))()
+
+    original, wall._solver = wall._solver, Crossing()
+    try:
+        plan = wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0,
+                         MapSettings(footprint=((0.0, 0.0, 0.0),), clearance=0.0))
+    finally:
+        wall._solver = original
+    assert not plan.success and plan.status == IN_COLLISION
 
 
 def test_refusals_name_the_field_and_say_why(wall):

@@ -446,7 +446,7 @@ class MapPlanner:
         timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
         plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
                        horizon_source=source, min_clearance=gap, timings=timings, goal=goal)
-        if result.success and not gap >= 0.0:
+        if result.success and not gap > 0.0:  # (0 is also a point footprint inside an obstacle)
             plan.success, plan.status = False, IN_COLLISION
             plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "
                             f"{-gap:.4f} m into an obstacle (dense exact check); it is not reported as solved")

@@ -51,6 +51,11 @@ class SeedPath:
         return pts, np.arctan2(seg[k, 1], seg[k, 0])
 
 
+#: The least clearance (m) a seed path keeps, also for radius 0: the exact clearances are 0
+#: both touching an obstacle and inside it.
+POINT_CLEARANCE = 1e-9
+
+
 class SeedSearch:
     """Seed paths on one distance field for one clearance radius (build once per map and
     radius; :meth:`find` per request). ``radius`` is the footprint radius plus the
@@ -71,6 +76,9 @@ class SeedSearch:
                                  "(1 is plain A*: the shortest grid path)")
         self.heuristic_weight = w
         self.field = field
+        # A clearance of exactly 0 is also what a point inside an obstacle cell measures:
+        # radius 0 (a point footprint, no clearance) keeps POINT_CLEARANCE instead.
+        r = max(r, POINT_CLEARANCE)
         self.radius = r
         grid = field.grid
         self._h, self._w = grid.height, grid.width
