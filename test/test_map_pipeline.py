@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
-from vi_planner.maps import OccupancyGrid, load_map
+from vi_planner.maps import NoPath, OccupancyGrid, SeedSearch, load_map
 from vi_planner.maps.planning import IN_COLLISION, MapPlanner, MapSettings, PreparedMap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,6 +78,33 @@ def test_a_plan_in_collision_between_nodes_is_never_reported_solved(wall):
     assert "in collision between its nodes" in plan.message
 
 
+def test_a_point_footprint_without_clearance_never_passes_through_a_wall(wall):
+    # Radius 0: the exact clearance is 0 touching an obstacle and inside it alike, so
+    # neither the seed search nor the dense check may take 0 as clear.
+    closed = wall_grid().data.copy()
+    closed[:, 39:41] = 100
+    field = PreparedMap(OccupancyGrid(closed, 0.05, (-2.0, -2.0))).field
+    with pytest.raises(NoPath):
+        SeedSearch(field, 0.0).find((-1.0, 0.0), (1.0, 0.0))
+    crossing = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    assert wall.dense_clearance(crossing, ((0.0, 0.0, 0.0),)) <= 0.0
+
+    class Crossing:
+        def solve(self, start, goal, T, **kw):
+            q = np.linspace(start.q, goal.q, 41)
+            q[20], q[21] = crossing
+            return type("R", (), dict(success=True, status="solved", message="solved", q=q,
+                                      inequality_residual=0.0))()
+
+    original, wall._solver = wall._solver, Crossing()
+    try:
+        plan = wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0,
+                         MapSettings(footprint=((0.0, 0.0, 0.0),), clearance=0.0))
+    finally:
+        wall._solver = original
+    assert not plan.success and plan.status == IN_COLLISION
+
+
 def test_refusals_name_the_field_and_say_why(wall):
     s = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, bounds={"speed": (-0.5, 0.5)})
     with pytest.raises(InvalidRequest) as e:
@@ -93,6 +120,43 @@ def test_refusals_name_the_field_and_say_why(wall):
     assert e.value.field == "horizon"
     assert f"the shortest feasible horizon is {seed.length / 0.5:.3f} s" in str(e.value)
     assert seed.length > 2.0 + 1.0  # around the wall, not through it
+
+
+def test_boundary_states_get_the_planners_own_checks(wall):
+    s = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, horizon_mode="path")
+    for start, words in (([math.nan, 0.0, 0.0], "must be finite"), ([-1.0, 0.0], "must have 3 entries")):
+        with pytest.raises(InvalidRequest) as e:
+            wall.plan(BoundaryState(start), BoundaryState([1.0, 0.0, 0.0]), None, s)
+        assert e.value.field == "start.q" and words in str(e.value)
+    # Staying put is planned, at any heading: the goal's heading is the planner's nearest
+    # representative, exactly the start's (not one rounded off it, a 1e-16 manoeuvre).
+    for yaw in (0.2, -2.5):
+        here = BoundaryState([-1.0, 0.0, yaw])
+        plan = wall.plan(here, here, None, s)
+        assert plan.success, plan.message
+        assert np.max(np.abs(np.asarray(plan.result.path_q) - here.q)) < 1e-9
+
+
+def test_cli_refuses_a_bad_start_in_a_map_in_one_line(capsys):
+    from vi_planner.tools.cli import main
+
+    for start in ("nan,0,0", "-1.5,-0.5"):
+        code = main(["plan", "--system", "unicycle", "--map", str(TB3), "--footprint", "0.2",
+                     f"--start={start}", "--goal", "1.5,0.5,0"])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and "start.q:" in err, err
+
+
+def test_a_prepared_map_keeps_only_the_latest_seed_searches():
+    # The clearance may change at every request: the searches (arrays of the map's size
+    # each) must not pile up, and the one in use is reused.
+    prepared = PreparedMap(wall_grid())
+    in_use, old = prepared.search(0.25), prepared.search(0.3)
+    for k in range(10):
+        assert prepared.search(0.25) is in_use
+        prepared.search(0.1 + 0.01 * k)
+    assert prepared.search(0.3) is not old            # dropped, built again when asked
+    assert prepared.search(0.25) is in_use
 
 
 def test_no_path_and_the_horizon_from_the_path(wall):

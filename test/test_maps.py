@@ -297,6 +297,33 @@ def test_bad_yaml_fields_name_the_file_and_field(tmp_path, fields, field, words)
     assert isinstance(err, InvalidRequest) and isinstance(err, ValueError)
 
 
+def test_yaml_scalars_read_as_map_server_reads_them(tmp_path):
+    # map_server's yaml-cpp reads a scalar's text whatever its YAML type: 5e-2 and 1e+03
+    # (strings to a YAML 1.1 parser; map_saver writes large origins so) are numbers, a
+    # quoted number is a number, the mode is lower-cased, a quoted negate is read too.
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    path = tmp_path / "map.yaml"
+    path.write_text("image: m.pgm\nmode: Trinary\nresolution: 5e-2\norigin: [-1e+03, '2.5', 0]\n"
+                    "negate: '1'\noccupied_thresh: '0.65'\nfree_thresh: 1.96e-1\n")
+    grid = load_map(str(path))
+    assert grid.resolution == 0.05 and grid.origin == (-1000.0, 2.5)
+    assert grid.data.tolist() == [[0, 100]]           # negate: 1 (black free, white occupied)
+    for mode, negate, want in (("SCALE", "false", [[100, 0]]), ("Raw", "No", [[0, -1]])):
+        path.write_text(f"image: m.pgm\nmode: {mode}\nresolution: 0.1\norigin: [0, 0, 0]\n"
+                        f"negate: '{negate}'\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+        assert load_map(str(path)).data.tolist() == want
+    path.write_text("image: m.pgm\nresolution: 0.1\norigin: [0, 0, 1e-3]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    with pytest.raises(MapError, match="origin: yaw 0.001 rad is not supported"):
+        load_map(str(path))
+
+
+def test_negative_p2_pixels_are_refused(tmp_path):
+    (tmp_path / "m.pgm").write_text("P2\n2 1\n255\n-2 255\n")
+    with pytest.raises(MapError, match="image: a P2 pixel is negative"):
+        load_map(str(write_yaml(tmp_path / "map.yaml")))
+
+
 def test_pgm_with_another_maxval_is_scaled_to_8_bits(tmp_path):
     (tmp_path / "m.pgm").write_bytes(b"P5\n# 16 bit\n4 1\n1000\n" +
                                      np.array([0, 196, 392, 1000], ">u2").tobytes())
@@ -562,6 +589,26 @@ def test_seed_paths_on_real_maps_keep_the_clearance(name):
         assert headings.shape == (50,)
     assert found >= 15
     assert bounded >= 10
+
+
+def test_dijkstras_grid_graph_is_the_8_connected_graph_of_the_traversable_cells():
+    from vi_planner.maps.search import _grid_graph
+
+    rng = np.random.default_rng(5)
+    trav = rng.random((23, 31)) < 0.7
+    graph, ids, cells = _grid_graph(trav)
+    assert_allclose(trav.nonzero(), cells.T)
+    assert (ids[trav] == np.arange(len(cells))).all() and (ids[~trav] == -1).all()
+    want = np.zeros((len(cells), len(cells)))   # by hand: every pair of neighbouring cells
+    for a, (i, j) in enumerate(cells):
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                ii, jj = i + di, j + dj
+                if (di or dj) and 0 <= ii < 23 and 0 <= jj < 31 and trav[ii, jj]:
+                    want[a, ids[ii, jj]] = math.hypot(di, dj)
+    got = graph.toarray()
+    assert_allclose(got + got.T, want)          # one edge per pair, Dijkstra runs undirected
+    assert (np.triu(got, 1) == got).all()
 
 
 def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():

@@ -66,6 +66,11 @@ DEPTH_KEPT = 0.5
 HEADING_SMOOTHING = 0.05
 #: Resampling step of the dense check (m).
 CHECK_STEP = 0.01
+#: Seed searches a prepared map keeps (one per radius = enclosing radius + clearance, the
+#: least recently asked dropped first): the footprint and clearance may change at every
+#: request, and one search holds several arrays of the map's size (about 430 MB for
+#: 4000 x 4000 cells).
+SEARCHES_KEPT = 4
 
 
 @dataclass(frozen=True)
@@ -184,12 +189,17 @@ class PreparedMap:
         return 1.0 + 0.2 * (corners / 17_000) ** 1.6
 
     def search(self, radius: float) -> SeedSearch:
+        """The seed search for ``radius``; the last SEARCHES_KEPT radii asked are kept."""
         key = round(float(radius), 9)
-        if key not in self._searches:
+        search = self._searches.pop(key, None)
+        if search is None:
             t0 = time.perf_counter()
-            self._searches[key] = SeedSearch(self.field, key)
+            search = SeedSearch(self.field, key)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
-        return self._searches[key]
+        self._searches[key] = search  # (now the newest)
+        while len(self._searches) > SEARCHES_KEPT:
+            del self._searches[next(iter(self._searches))]
+        return search
 
 
 def smoothed_headings(yaw: np.ndarray, w: int) -> np.ndarray:
@@ -359,12 +369,12 @@ class MapPlanner:
         t0 = time.perf_counter()
         s = self.system
         pc = s.pose_coordinates
-        q0 = np.asarray(start.q, float)
-        qT = np.asarray(goal.q, float)
-        if "yaw" in pc:  # the goal heading nearest to the start's, as the planner takes it
-            i = pc["yaw"]
-            qT = qT.copy()
-            qT[i] = q0[i] + (qT[i] - q0[i] + math.pi) % (2 * math.pi) - math.pi
+        # The planner's own checks of the boundary states (sizes, finite values, the model's
+        # domain) and its goal angles nearest the start (a stay-put goal stays the start).
+        # With no horizon yet, the longest supported one: the manoeuvre-size rule then
+        # refuses the least, and the solve checks the real horizon.
+        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon)
+        q0, qT = np.array(q0, float), np.array(qT, float)
         goal = replace(goal, q=qT.tolist())
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
@@ -436,7 +446,7 @@ class MapPlanner:
         timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
         plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
                        horizon_source=source, min_clearance=gap, timings=timings, goal=goal)
-        if result.success and not gap >= 0.0:
+        if result.success and not gap > 0.0:  # (0 is also a point footprint inside an obstacle)
             plan.success, plan.status = False, IN_COLLISION
             plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "
                             f"{-gap:.4f} m into an obstacle (dense exact check); it is not reported as solved")

@@ -51,6 +51,11 @@ class SeedPath:
         return pts, np.arctan2(seg[k, 1], seg[k, 0])
 
 
+#: The least clearance (m) a seed path keeps, also for radius 0: the exact clearances are 0
+#: both touching an obstacle and inside it.
+POINT_CLEARANCE = 1e-9
+
+
 class SeedSearch:
     """Seed paths on one distance field for one clearance radius (build once per map and
     radius; :meth:`find` per request). ``radius`` is the footprint radius plus the
@@ -71,6 +76,9 @@ class SeedSearch:
                                  "(1 is plain A*: the shortest grid path)")
         self.heuristic_weight = w
         self.field = field
+        # A clearance of exactly 0 is also what a point inside an obstacle cell measures:
+        # radius 0 (a point footprint, no clearance) keeps POINT_CLEARANCE instead.
+        r = max(r, POINT_CLEARANCE)
         self.radius = r
         grid = field.grid
         self._h, self._w = grid.height, grid.width
@@ -356,24 +364,26 @@ class SeedSearch:
 
 def _grid_graph(traversable):
     """The 8-connected graph of the traversable cells: (csr matrix, vertex id per cell or
-    -1, cell (row, col) per vertex)."""
+    -1, cell (row, col) per vertex).  Each vertex keeps its edges to the neighbours with
+    larger ids (right, and the three below; Dijkstra runs undirected), written straight
+    into CSR form with 32-bit indices: about 1 GB instead of 4 GB for 13 M cells."""
     from scipy.sparse import csr_matrix
 
     h, w = traversable.shape
     cells = np.argwhere(traversable)
-    ids = np.full((h, w), -1, dtype=np.int64)
-    ids[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
-    pad = np.pad(ids, 1, constant_values=-1)
-    rows, cols, weights = [], [], []
-    for di, dj, wgt in ((0, 1, 1.0), (1, 0, 1.0), (1, 1, _SQRT2), (1, -1, _SQRT2)):
-        nb = pad[1 + di:1 + di + h, 1 + dj:1 + dj + w]
-        ok = (ids >= 0) & (nb >= 0)
-        rows.append(ids[ok])
-        cols.append(nb[ok])
-        weights.append(np.full(int(ok.sum()), wgt))
     n = len(cells)
-    graph = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(n, n))
+    index = np.int64 if 4 * n >= 2**31 else np.int32
+    ids = np.full((h, w), -1, dtype=index)
+    ids[cells[:, 0], cells[:, 1]] = np.arange(n, dtype=index)
+    pad = np.pad(ids, 1, constant_values=-1)
+    i, j = cells[:, 0] + 1, cells[:, 1] + 1
+    steps = ((0, 1, 1.0), (1, -1, _SQRT2), (1, 0, 1.0), (1, 1, _SQRT2))  # increasing ids
+    nb = np.stack([pad[i + di, j + dj] for di, dj, _ in steps], axis=1)
+    ok = nb >= 0
+    indptr = np.zeros(n + 1, dtype=index)
+    np.cumsum(ok.sum(axis=1), out=indptr[1:])
+    weights = np.broadcast_to(np.array([wgt for _, _, wgt in steps]), nb.shape)[ok]
+    graph = csr_matrix((weights, nb[ok], indptr), shape=(n, n))
     return graph, ids, cells
 
 
