@@ -32,10 +32,10 @@ from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
 from .inequality_checks import (
-    SLIP_TOLERANCE,
     check_boundary_state,
     inequality_report,
     interval_slip,
+    slips,
 )
 from .messages import start_advice
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, BoundaryState, PlanResult
@@ -235,7 +235,7 @@ class ConstrainedIPOPT:
         tol = opts.tolerance
         feasible = cres <= tol and report.residual <= tol
         slip, slip_scale = interval_slip(s, Q, h)
-        sawtooth = slip > SLIP_TOLERANCE * slip_scale
+        sawtooth = slips(slip, slip_scale, tol)
         if ret in IPOPT_SUCCESS and feasible and not sawtooth and s.domain_margin(Q) > 0:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
         elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
@@ -259,7 +259,8 @@ class ConstrainedIPOPT:
             elif sawtooth:
                 why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {slip_scale:.3g}): the "
                        f"{self.constraint_form} discrete constraints hold at the nodes while the odd and even "
-                       "nodes part ways; use constraint_form='midpoint'")
+                       "nodes part ways" + ("; use constraint_form='midpoint'" if self.constraint_form != "midpoint"
+                                            else ""))
             else:
                 why = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
             msg = f"solver failed: {why}"

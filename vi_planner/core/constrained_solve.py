@@ -25,7 +25,7 @@ from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
-from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
+from .inequality_checks import check_boundary_state, inequality_report, interval_slip, slips
 from .messages import with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -231,9 +231,10 @@ class InequalityPlanning:
             why = None
             if report_residual > tol:
                 why = f"the plan breaks an inequality by {report_residual:.3g} (tolerance {tol:g})"
-            elif slip > SLIP_TOLERANCE * scale:
-                why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g}); "
-                       "use constraint_form='midpoint'")
+            elif slips(slip, scale, tol):
+                why = f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g})"
+                if p.options.constraint_form != "midpoint":
+                    why += "; use constraint_form='midpoint'"
             if why is not None:
                 res.success, res.status, res.message = False, SOLVER_FAILED, f"solver failed: {why}"
         return res

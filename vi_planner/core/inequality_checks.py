@@ -33,6 +33,14 @@ SAMPLES_PER_STEP = 8
 SLIP_TOLERANCE = 0.25
 
 
+def slips(slip: float, scale: float, tolerance: float) -> bool:
+    """Whether a plan with :func:`interval_slip` (``slip``, ``scale``) slips between its
+    nodes: above SLIP_TOLERANCE of the terms that cancel, and above the solve's
+    ``tolerance`` (velocity units), so that a plan at rest, whose round-off terms are all
+    of one size, is not refused."""
+    return slip > SLIP_TOLERANCE * scale and slip > tolerance
+
+
 @dataclass(frozen=True)
 class ActiveConstraint:
     """One active inequality: its row label and at how many stages it is active."""
