@@ -43,3 +43,33 @@ def test_staying_at_rest_is_a_plan(unicycle_planner):
     assert res.success, res.message
     assert np.max(np.abs(np.asarray(res.q) - q)) <= 1e-6
     assert np.min(np.hypot(*(dense_xy(np.asarray(res.q)) - [1.3, 1.0]).T)) >= 0.3
+
+
+def box_distance(xy, x0, x1, y0, y1):
+    """Exact distance from points to an axis-aligned box (0 inside)."""
+    dx = np.maximum(np.maximum(x0 - xy[:, 0], xy[:, 0] - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - xy[:, 1], xy[:, 1] - y1), 0.0)
+    return np.hypot(dx, dy)
+
+
+def test_a_seed_path_for_a_point_goes_around_obstacle_cells():
+    """Radius 0 (a point robot): the path keeps out of the obstacle cells instead of
+    running straight through them."""
+    from vi_planner.maps import DistanceField, OccupancyGrid, SeedSearch
+
+    data = np.zeros((40, 40), np.int8)
+    data[10:30, 18:22] = 100  # a wall x in [1.8, 2.2], y in [1.0, 3.0] between start and goal
+    path = SeedSearch(DistanceField.build(OccupancyGrid(data, 0.1, (0.0, 0.0))), 0.0).find((1.0, 2.0), (3.0, 2.0))
+    s = np.linspace(0.0, 1.0, 200)
+    pts = np.vstack([a + s[:, None] * (b - a) for a, b in zip(path.points[:-1], path.points[1:])])
+    assert np.min(box_distance(pts, 1.8, 2.2, 1.0, 3.0)) > 0.0
+
+
+def test_a_point_robot_goes_around_a_circle_on_the_straight_line(unicycle_planner):
+    """The default footprint (a point) and a circle across the straight line: the seed
+    goes around it, and the plan is clear along the whole path."""
+    ineq = Inequalities(obstacles=[Circle(1.0, 0.0, 0.3)], footprint=Footprint())
+    res = unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                                 inequalities=ineq, warm_start=False)
+    assert res.success, res.message
+    assert np.min(np.hypot(*(dense_xy(np.asarray(res.q)) - [1.0, 0.0]).T)) >= 0.3 - 1e-9
