@@ -4,6 +4,10 @@ Every solved plan here is checked with the test's own formulas: the nodes, the b
 written out from them, and circle clearances sampled densely on the straight segments
 between the nodes.
 """
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -73,3 +77,28 @@ def test_a_point_robot_goes_around_a_circle_on_the_straight_line(unicycle_planne
                                  inequalities=ineq, warm_start=False)
     assert res.success, res.message
     assert np.min(np.hypot(*(dense_xy(np.asarray(res.q)) - [1.0, 0.0]).T)) >= 0.3 - 1e-9
+
+
+def strict_json(text):
+    """json.loads that refuses NaN and Infinity, which RFC 8259 JSON does not have."""
+    def refuse(token):
+        raise ValueError(f"{token} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_failed_map_plan_prints_strict_json(tmp_path):
+    """A goal walled in on a map: status "no path", and the JSON (whose clearance and
+    horizon are then unknown) still parses as strict JSON."""
+    pixels = np.full((40, 40), 254, np.uint8)  # 0.1 m cells, free
+    pixels[5:16, 25:36] = 0                    # a closed box around the goal...
+    pixels[7:14, 27:34] = 254                  # ...with room inside
+    (tmp_path / "box.pgm").write_bytes(b"P5\n40 40\n255\n" + pixels.tobytes())
+    (tmp_path / "box.yaml").write_text("image: box.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\n"
+                                       "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n")
+    out = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
+                          "--map", str(tmp_path / "box.yaml"), "--start", "1,1,0", "--goal", "3,3,0",
+                          "--footprint", "0.05", "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stderr
+    d = strict_json(out.stdout)
+    assert d["status"] == "no path" and d["success"] is False
+    assert d["min_clearance"] is None and d["horizon"] is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from vi_planner.tools.arguments import ArgumentParser
@@ -55,6 +56,21 @@ def _bound(text: str) -> tuple[str, tuple[float | None, float | None]]:
             raise argparse.ArgumentTypeError(f"{name.strip()}: {which} bound must be a number, got {word!r}") from None
 
     return name.strip(), (side(lo, "lower"), side(hi, "upper"))
+
+
+def _json(value) -> str:
+    """``value`` as strict JSON (RFC 8259): a non-finite number (a failed plan's NaN
+    clearance or horizon) becomes null, as in PlanResult.to_dict."""
+    def clean(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(value), allow_nan=False)
 
 
 def _circle(text: str) -> tuple[float, float, float]:
@@ -168,7 +184,7 @@ def run_plan(args) -> int:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
     else:
         print(
             f"{result.system}: {result.status}; cost {result.cost:.9g}; {result.iterations} iterations "
@@ -200,8 +216,6 @@ def run_plan(args) -> int:
 
 def _inequalities(args) -> Inequalities | None:
     """The request's inequalities from --bound, --obstacle and --footprint (None without)."""
-    import math
-
     if not math.isfinite(args.footprint) or args.footprint < 0:
         raise InvalidRequest("footprint", f"the radius must be a finite number >= 0 m, got {args.footprint!r}")
     if not args.bound and not args.obstacle:
@@ -235,7 +249,7 @@ def run_map_plan(args, planner) -> int:
         out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
                    horizon_source=plan.horizon_source, min_clearance=plan.min_clearance,
                    seed_length=plan.seed.length if plan.seed else None, timings=plan.timings)
-        print(json.dumps(out))
+        print(_json(out))
     else:
         print(f"{planner.system.name} in {args.map}: {plan.status}; horizon {plan.horizon:.3f} s "
               f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
