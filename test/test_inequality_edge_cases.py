@@ -17,6 +17,7 @@ from vi_planner.core import (
     Footprint,
     Inequalities,
     InequalityStructure,
+    InvalidRequest,
     Planner,
     PlannerOptions,
     get_system,
@@ -102,3 +103,29 @@ def test_a_failed_map_plan_prints_strict_json(tmp_path):
     d = strict_json(out.stdout)
     assert d["status"] == "no path" and d["success"] is False
     assert d["min_clearance"] is None and d["horizon"] is None
+
+
+def test_obstacles_given_as_a_generator_are_all_kept(unicycle_planner):
+    """Validation, the interior point and the IPOPT fallback each read the obstacles; a
+    generator must not be used up by the first and leave the others planning without."""
+    ineq = Inequalities(obstacles=(c for c in [Circle(1.0, 0.05, 0.3)]),
+                        footprint=Footprint(circles=(c for c in [(0.0, 0.0, 0.05)])))
+    res = unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                                 inequalities=ineq, warm_start=False)
+    assert res.success, res.message
+    assert np.min(np.hypot(*(dense_xy(np.asarray(res.q)) - [1.0, 0.05]).T)) >= 0.35 - 1e-9
+
+
+@pytest.mark.parametrize("ineq, field", [
+    (Inequalities(bounds={"speed": {"lo": 0.0, "hi": 1.0}}), "bounds.speed"),
+    (Inequalities(bounds={"speed": {0.0, 1.0}}), "bounds.speed"),
+    (Inequalities(obstacles=None), "obstacles"),
+    (Inequalities(obstacles=Circle(1.0, 0.0, 0.3)), "obstacles"),
+])
+def test_odd_containers_are_invalid_requests(unicycle_planner, ineq, field):
+    """A mapping or set for (lo, hi), or obstacles that are not a list: InvalidRequest
+    naming the field, not a KeyError or TypeError from inside."""
+    with pytest.raises(InvalidRequest) as info:
+        unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                               inequalities=ineq)
+    assert info.value.field == field

@@ -23,7 +23,7 @@ import numpy as np
 from .errors import InvalidRequest
 from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
-from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
+from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import check_boundary_state, inequality_report, interval_slip, slips
 from .messages import with_start_advice
@@ -154,7 +154,7 @@ class InequalityPlanning:
             return None
         if not isinstance(inequalities, Inequalities):
             raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(inequalities).__name__}")
-        obstacles = tuple(inequalities.obstacles)
+        obstacles = obstacles_of(inequalities)
         fields = [o for o in obstacles if is_numeric_field(o)]
         index = [j for j, o in enumerate(obstacles) if not is_numeric_field(o)]
         if fields:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence, Union
 
@@ -72,6 +73,10 @@ class Footprint:
     """The robot as circles (x_b, y_b, r) in the body frame; default one point."""
 
     circles: Sequence[Sequence[float]] = ((0.0, 0.0, 0.0),)
+
+    def __post_init__(self):
+        if isinstance(self.circles, Iterator):  # (read more than once: keep a generator's items)
+            object.__setattr__(self, "circles", tuple(self.circles))
 
     @classmethod
     def disc(cls, radius: float) -> "Footprint":
@@ -124,6 +129,13 @@ class Inequalities:
     obstacles: Sequence[Obstacle] = ()
     footprint: Footprint = Footprint()
     path_constraint: bool = True
+
+    def __post_init__(self):
+        # The checks and the solvers (the interior point, then IPOPT) each read the
+        # obstacles: a generator would be used up by the first, and the others would
+        # plan without them.
+        if isinstance(self.obstacles, Iterator):
+            object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
 
 @dataclass(frozen=True)
@@ -259,7 +271,7 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
         kind, i = known[name]
         table[kind][i] = (lo, hi)
     circles, polygons, field_values = [], [], None
-    obstacles = tuple(ineq.obstacles)
+    obstacles = obstacles_of(ineq)
     if obstacles and not has_planar_pose(system):
         raise InvalidRequest("obstacles", _no_pose(system))
     for j, ob in enumerate(obstacles):
@@ -330,6 +342,15 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     )
 
 
+def obstacles_of(ineq: Inequalities) -> tuple:
+    """``ineq.obstacles`` as a tuple, or InvalidRequest when it is not a sequence."""
+    try:
+        return tuple(ineq.obstacles)
+    except TypeError:
+        raise InvalidRequest("obstacles", "must be a list of Circle, Polygon or DistanceField (empty for "
+                             f"none), got {ineq.obstacles!r}") from None
+
+
 def _no_pose(system: MechanicalSystem) -> str:
     return (f"{system.name} has no planar pose (x and y in its pose_coordinates), so it cannot "
             "avoid obstacles; give make_system(pose_coordinates={'x': i, 'y': j})")
@@ -356,7 +377,7 @@ def _finite_array(fld: str, value) -> np.ndarray:
 
 
 def _bound_pair(fld: str, pair) -> tuple[float, float]:
-    if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+    if not isinstance(pair, (Sequence, np.ndarray)) or isinstance(pair, (str, bytes)) or len(pair) != 2:
         raise InvalidRequest(fld, f"must be (lo, hi), either side None for no bound, got {pair!r}")
     out = []
     for side, v, default in (("lo", pair[0], -math.inf), ("hi", pair[1], math.inf)):
