@@ -129,3 +129,17 @@ def test_odd_containers_are_invalid_requests(unicycle_planner, ineq, field):
         unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
                                inequalities=ineq)
     assert info.value.field == field
+
+
+CLI = [sys.executable, "-m", "vi_planner.tools.cli", "plan"]
+
+
+@pytest.mark.parametrize("flag, value", [("--obstacle", "1,,0,0.3"), ("--obstacle", ",1,0.3"),
+                                         ("--start", "0,,0"), ("--goal", "2,0,0,,")])
+def test_an_empty_item_in_a_list_of_numbers_is_refused(flag, value):
+    """1,,0,0.3 was read as the circle (1, 0, 0.3): a missing number must not be guessed."""
+    args = {"--system": "unicycle", "--start": "0,0,0", "--goal": "2,0,0", "--footprint": "0.1", flag: value}
+    out = subprocess.run(CLI + [w for kv in args.items() for w in kv], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and flag in lines[0] and "empty item" in lines[0], out.stderr

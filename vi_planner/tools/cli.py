@@ -24,8 +24,13 @@ from vi_planner.core import (
 
 
 def _floats(text: str) -> list[float]:
+    words = text.split(",")
+    if words[-1].strip() == "":  # (a trailing comma, or no numbers at all)
+        words.pop()
+    if any(w.strip() == "" for w in words):  # 1,,0.3: which number is missing?
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r} with an empty item")
     try:
-        return [float(x) for x in text.split(",") if x.strip() != ""]
+        return [float(x) for x in words]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
