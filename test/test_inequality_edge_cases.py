@@ -143,3 +143,18 @@ def test_an_empty_item_in_a_list_of_numbers_is_refused(flag, value):
     assert out.returncode == 2 and out.stdout == ""
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and flag in lines[0] and "empty item" in lines[0], out.stderr
+
+
+@pytest.mark.parametrize("ineq, field", [
+    (Inequalities(obstacles=[Circle(1e300, 0.0, 1.0)]), "obstacles[0]"),
+    (Inequalities(obstacles=[Circle(1.0, 0.05, 0.3), Circle(1.0, 1e200, 1.0)]), "obstacles[1]"),
+    (Inequalities(footprint=Footprint(((0.0, 0.0, 1e300),))), "footprint.circles[0]"),
+])
+def test_numbers_too_large_for_the_distances_are_refused(unicycle_planner, ineq, field):
+    """A circle 1e300 m away squares to inf: it made both solvers fail (with CasADi's NaN
+    warnings on stderr) on a request whose plan is the free one.  Beyond
+    options.max_magnitude, as for the boundary states, it is an InvalidRequest."""
+    with pytest.raises(InvalidRequest, match="exceeds the supported") as info:
+        unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                               inequalities=ineq)
+    assert info.value.field == field

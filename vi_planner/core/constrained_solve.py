@@ -163,7 +163,7 @@ class InequalityPlanning:
                                      "(x, y) for a distance field")
             inequalities = dataclasses.replace(inequalities, obstacles=tuple(obstacles[j] for j in index))
         try:
-            valid = self.rows.validated(inequalities)
+            valid = self.rows.validated(inequalities, self.planner.options.max_magnitude)
         except InvalidRequest as exc:  # name the obstacle by its index in the request
             m = re.match(r"obstacles\[(\d+)\](.*)", exc.field)
             if not (fields and m):

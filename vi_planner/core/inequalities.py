@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import InvalidRequest
+from .messages import distinct
 from .system import MechanicalSystem
 
 
@@ -246,8 +247,10 @@ def path_constraint_function(system: MechanicalSystem, pc: PathConstraint) -> ca
 
 
 def validated(system: MechanicalSystem, structure: InequalityStructure,
-              inequalities: Inequalities | None) -> ValidInequalities:
-    """Check ``inequalities`` for ``system`` and a problem built with ``structure``."""
+              inequalities: Inequalities | None, max_magnitude: float = math.inf) -> ValidInequalities:
+    """Check ``inequalities`` for ``system`` and a problem built with ``structure``;
+    obstacle and footprint numbers (m) beyond ``max_magnitude`` are refused, like
+    boundary states beyond the planner's ``options.max_magnitude``."""
     ineq = Inequalities() if inequalities is None else inequalities
     if not isinstance(ineq, Inequalities):
         raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(ineq).__name__}")
@@ -281,9 +284,11 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
             r = _number(f"{fld}.radius", ob.radius)
             if r <= 0:
                 raise InvalidRequest(f"{fld}.radius", f"must be positive (m), got {r:g}")
+            _within(fld, (x, y, r), max_magnitude)
             circles.append((x, y, r))
         elif isinstance(ob, Polygon):
-            polygons.append(_convex_polygon(f"{fld}.vertices", ob.vertices))
+            polygons.append(_within(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
+                                    max_magnitude))
         elif isinstance(ob, DistanceField):
             if structure.distance_field is None or ob.function is not structure.distance_field:
                 raise InvalidRequest(
@@ -325,7 +330,8 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     for j, c in enumerate(fp_circles):
         if len(c) != 3:
             raise InvalidRequest(f"footprint.circles[{j}]", f"must be (x, y, r) in the body frame, got {c!r}")
-        bx, by, r = (_number(f"footprint.circles[{j}]", v) for v in c)
+        bx, by, r = _within(f"footprint.circles[{j}]", [_number(f"footprint.circles[{j}]", v) for v in c],
+                            max_magnitude)
         if r < 0:
             raise InvalidRequest(f"footprint.circles[{j}].radius", f"must be >= 0 (m; 0 is a point), got {r:g}")
         if (bx or by) and "yaw" not in system.pose_coordinates:
@@ -364,6 +370,17 @@ def _number(fld: str, value) -> float:
     if not math.isfinite(x):
         raise InvalidRequest(fld, f"must be finite, got {value!r}")
     return x
+
+
+def _within(fld: str, values, limit: float):
+    """``values`` (m), or InvalidRequest when one is beyond ``limit`` in magnitude (their
+    squares would overflow in the distances long before they reach inf)."""
+    magnitude = float(np.max(np.abs(values)))
+    if magnitude > limit:
+        shown, bound = distinct(magnitude, limit, 3)
+        raise InvalidRequest(fld, f"magnitude {shown} m exceeds the supported {bound} m (options.max_magnitude); "
+                             "give it in a frame whose origin is nearer")
+    return values
 
 
 def _finite_array(fld: str, value) -> np.ndarray:

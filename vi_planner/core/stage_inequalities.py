@@ -234,8 +234,8 @@ class StageInequalities:
         k = np.arange(1, steps)
         return np.stack([(k >= 2) & (k <= steps - 2), k <= steps - 2, np.ones_like(k, bool)], axis=1).astype(float)
 
-    def validated(self, inequalities: Inequalities | None) -> ValidInequalities:
-        return validated(self.system, self.structure, inequalities)
+    def validated(self, inequalities: Inequalities | None, max_magnitude: float = math.inf) -> ValidInequalities:
+        return validated(self.system, self.structure, inequalities, max_magnitude)
 
     def parameters(self, valid: ValidInequalities) -> np.ndarray:
         """The parameter vector of :attr:`function` for validated inequalities."""
