@@ -158,3 +158,19 @@ def test_numbers_too_large_for_the_distances_are_refused(unicycle_planner, ineq,
         unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
                                inequalities=ineq)
     assert info.value.field == field
+
+
+@pytest.mark.parametrize("method, phi", [("newton", (None, 0.6)), ("newton", (-2.0, 2.0)), ("auto", (None, 0.6))])
+def test_a_steering_bound_that_leaves_the_singularity_open_names_the_domain(method, phi):
+    """The bicycle's sideways shift with phi bounded on one side only, or beyond pi/2:
+    the optimum still steers into tan(phi)'s singularity.  The failure says so and which
+    bound to give, as without any bound, instead of "raise max_iterations" or (IPOPT's
+    fallback) "relax the bounds"."""
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    planner = Planner(get_system("bicycle"), 100, PlannerOptions(method=method, time_limit=60), inequalities=structure)
+    res = planner.solve(BoundaryState([0.0, 0.0, 0.0, 0.0]), BoundaryState([0.0, 1.0, 0.0, 0.0]), 8.0,
+                        inequalities=Inequalities(bounds={"phi": phi}), warm_start=False)
+    assert not res.success
+    assert np.min(np.cos(np.asarray(res.q)[:, 3])) <= 1e-2  # (the iterates did reach the edge)
+    assert "model's domain" in res.message and "bound phi inside the domain" in res.message, res.message
+    assert "max_iterations" not in res.message and "relax the bounds" not in res.message, res.message

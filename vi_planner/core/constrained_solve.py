@@ -297,7 +297,11 @@ class InequalityPlanning:
             stats["note"] = "the time limit was over before IPOPT could start"
             res = p._result(TIME_LIMIT, None, None, ctx.iterations, "ipopt", ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res = self.checked(res, valid, ctx.h, fields, mask)
-        if not res.success:
+        if not res.success and len(res.q) and p.system.domain_margin(res.q) <= DOMAIN_NOTE_MARGIN:
+            # (not IPOPT's "relax the bounds" or "more iterations": the bound that is missing)
+            res.status, res.stats["note"] = SOLVER_FAILED, domain_note(p.system)
+            res.message = f"solver failed: {res.stats['note']}"
+        elif not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
         return res
 
@@ -348,7 +352,7 @@ class InequalityPlanning:
         res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
-        if out.status == MAX_ITERATIONS:
+        if res.status == MAX_ITERATIONS:  # (not when the iterates ran into the domain's edge)
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
                            "max_iterations); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
