@@ -174,3 +174,22 @@ def test_a_steering_bound_that_leaves_the_singularity_open_names_the_domain(meth
     assert np.min(np.cos(np.asarray(res.q)[:, 3])) <= 1e-2  # (the iterates did reach the edge)
     assert "model's domain" in res.message and "bound phi inside the domain" in res.message, res.message
     assert "max_iterations" not in res.message and "relax the bounds" not in res.message, res.message
+
+
+@pytest.mark.parametrize("args, flag", [
+    (["--map", "test/data/maps/tb3_sandbox.yaml", "--obstacle=-0.71,-0.58,0.2"], "--obstacle"),
+    (["--obstacle", "0,0.3,0.1", "--footprint-circles", "0.1,0,0.1,-0.1,0,0.1"], "--footprint-circles"),
+    (["--obstacle", "0,0.3,0.1", "--clearance", "0.5"], "--clearance"),
+    (["--cruise-speed", "1"], "--cruise-speed"),
+])
+def test_an_option_the_plan_would_ignore_is_refused(args, flag):
+    """--obstacle with --map was left out of the map's plan, which then ran through the
+    circle and was reported solved; --footprint-circles and --clearance without --map
+    were left out of the plan around the circles.  Each is one line and exit code 2."""
+    from pathlib import Path
+
+    out = subprocess.run(CLI + ["--system", "unicycle", "--start=-1.5,-0.5,0", "--goal", "1.5,0.5,0", *args],
+                         capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 2 and out.stdout == "", out.stdout
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"vi-planner plan: {flag}: "), out.stderr

@@ -85,6 +85,10 @@ def _circle(text: str) -> tuple[float, float, float]:
     return tuple(values)
 
 
+#: ``plan --map``'s --clearance [m] and --cruise-speed [m/s] when not given.
+MAP_CLEARANCE, MAP_CRUISE_SPEED = 0.05, 0.3
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -103,8 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "the constrained solve and the dense clearance check (docs/maps.md)")
     plan.add_argument("--footprint-circles", type=_floats, default=None, metavar="X1,Y1,R1,...",
                       help="with --map: the footprint as circles in the body frame, in place of --footprint R")
-    plan.add_argument("--clearance", type=float, default=0.05, help="with --map: extra distance kept [m]")
-    plan.add_argument("--cruise-speed", type=float, default=0.3, help="with --map: mean speed for the horizon [m/s]")
+    plan.add_argument("--clearance", type=float, default=None,
+                      help=f"with --map: extra distance kept [m] (default {MAP_CLEARANCE})")
+    plan.add_argument("--cruise-speed", type=float, default=None,
+                      help=f"with --map: mean speed for the horizon [m/s] (default {MAP_CRUISE_SPEED})")
     plan.add_argument("--steps", type=int, default=100, help="N (default 100)")
     plan.add_argument("--tolerance", type=float, default=1e-8)
     plan.add_argument("--max-iterations", type=int, default=100)
@@ -151,7 +157,27 @@ def run_params(argv: list[str]) -> int:
     return params_main(argv)
 
 
+def _ignored_option(args) -> str | None:
+    """The one-line complaint about an option this kind of plan would ignore, or None: a
+    circle or a footprint the plan silently left out would be a plan that collides."""
+    if args.map and args.obstacle:
+        return ("--obstacle: not taken with --map (the map's occupied cells are its obstacles); draw the "
+                "obstacle into the map, or plan without --map")
+    if not args.map:
+        for flag, value, instead in (
+                ("--footprint-circles", args.footprint_circles, "the footprint is one disc: --footprint R"),
+                ("--clearance", args.clearance, "add the clearance to --footprint R"),
+                ("--cruise-speed", args.cruise_speed, "give the horizon: --horizon T")):
+            if value is not None:
+                return f"{flag}: only with --map FILE.yaml; without a map {instead}"
+    return None
+
+
 def run_plan(args) -> int:
+    ignored = _ignored_option(args)
+    if ignored is not None:
+        print(f"vi-planner plan: {ignored}", file=sys.stderr)
+        return 2
     if args.plot is not None:
         from .plotting import PlotPathError, check_plot_path
 
@@ -244,8 +270,9 @@ def run_map_plan(args, planner) -> int:
               file=sys.stderr)
         return 2
     circles = ((0.0, 0.0, args.footprint),) if fp is None else tuple(tuple(fp[i:i + 3]) for i in range(0, len(fp), 3))
-    settings = MapSettings(footprint=circles, clearance=args.clearance, bounds=dict(args.bound),
-                           horizon_mode="path", cruise_speed=args.cruise_speed)
+    settings = MapSettings(footprint=circles, clearance=MAP_CLEARANCE if args.clearance is None else args.clearance,
+                           bounds=dict(args.bound), horizon_mode="path",
+                           cruise_speed=MAP_CRUISE_SPEED if args.cruise_speed is None else args.cruise_speed)
     mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
     plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
                    args.horizon, settings)
