@@ -193,3 +193,11 @@ def test_an_option_the_plan_would_ignore_is_refused(args, flag):
     assert out.returncode == 2 and out.stdout == "", out.stdout
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"vi-planner plan: {flag}: "), out.stderr
+
+
+@pytest.mark.parametrize("name, hint", [("SPEED", "speed"), ("YAW_RATE", "yaw_rate")])
+def test_a_bound_name_in_another_case_suggests_the_name(unicycle_planner, name, hint):
+    with pytest.raises(InvalidRequest, match=f"did you mean '{hint}'") as info:
+        unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                               inequalities=Inequalities(bounds={name: (None, 1.0)}))
+    assert info.value.field == f"bounds.{name}"

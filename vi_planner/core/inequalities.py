@@ -264,7 +264,8 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     for name, pair in ineq.bounds.items():
         fld = f"bounds.{name}"
         if name not in known:
-            close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
+            close = ([k for k in known if k.lower() == str(name).strip().lower()]  # (SPEED, ' phi')
+                     or difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5))
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise InvalidRequest(
                 fld, f"{system.name} has no coordinate, control or velocity named {name!r}; {hint}"
