@@ -201,3 +201,12 @@ def test_a_bound_name_in_another_case_suggests_the_name(unicycle_planner, name, 
         unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
                                inequalities=Inequalities(bounds={name: (None, 1.0)}))
     assert info.value.field == f"bounds.{name}"
+
+
+def test_an_initial_guess_beyond_the_supported_magnitude_is_refused(unicycle_planner):
+    """A guess through y = 1e300 made both solvers meet NaN (CasADi warnings on stderr)."""
+    ineq = Inequalities(obstacles=[Circle(1.0, 0.05, 0.3)])
+    with pytest.raises(InvalidRequest, match="exceeds the supported") as info:
+        unicycle_planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                               inequalities=ineq, initial_guess=[[0.0, 0.0, 0.0], [1.0, 1e300, 0.0], [2.0, 0.0, 0.0]])
+    assert info.value.field == "initial_guess"

@@ -64,6 +64,10 @@ def guess_nodes(planner, initial_guess, t_nodes: np.ndarray, horizon: float) -> 
         if not np.all(np.isfinite(Q)):
             raise InvalidRequest("initial_guess", "must be finite (NaN or inf found)")
         ts = np.linspace(0.0, horizon, len(Q))
+    limit = planner.options.max_magnitude
+    if float(np.max(np.abs(Q))) > limit:  # (as for the boundary states: beyond it the rows overflow)
+        raise InvalidRequest("initial_guess", f"magnitude {float(np.max(np.abs(Q))):.3g} exceeds the supported "
+                             f"{limit:.3g} (options.max_magnitude)")
     return np.stack([np.interp(tt, ts, Q[:, i]) for i in range(n)], axis=1).ravel()
 
 
