@@ -2,8 +2,8 @@
 square keeps the required clearance, then shortcut by a line-of-sight check.
 
 Guarantee: every point of the returned polyline (vertices and the segments between
-them) is at least ``radius`` away from every obstacle cell, and never touches one (also
-for radius 0, a point), measured exactly against the cells as squares. A* moves between centres of cells whose closed squares keep the
+them) is at least ``radius`` away from every obstacle cell, measured exactly against
+the cells as squares. A* moves between centres of cells whose closed squares keep the
 clearance (a diagonal step passes through the shared corner, which belongs to both);
 a shortcut is taken when every cell it crosses is such a cell (found exactly from its
 grid-line crossings), or when samples every res/8 along it all lie in cells keeping the
@@ -77,7 +77,7 @@ class SeedSearch:
         self._res = grid.resolution
         self._x0, self._y0 = grid.origin
         clear = field.cell_clearance
-        self.traversable = (clear >= r) & (clear > 0.0)  # (0: an obstacle cell or one touching it)
+        self.traversable = clear >= r
         self._labels, self.regions = ndimage.label(self.traversable, structure=np.ones((3, 3), bool))
         self._w2 = self._w + 2
         self._flat = np.pad(self.traversable, 1).ravel().tolist()
@@ -99,7 +99,7 @@ class SeedSearch:
             raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is outside the map "
                                  f"x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, {ymax:.3f})")
         c = float(self.field.point_clearance(p)[0])
-        if c < self.radius or c <= 0.0:
+        if c < self.radius:
             where = "inside an obstacle cell" if c == 0 else f"clearance {c:.3f} m"
             raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is in collision: {where}, "
                                  f"the footprint needs {self.radius:.3f} m")
@@ -114,8 +114,7 @@ class SeedSearch:
         return np.array([self._x0 + (j - 0.5) * self._res, self._y0 + (i - 0.5) * self._res])
 
     def _exact_clear(self, a, b):
-        c = self.field.segment_clearance(a, b, reach=self.radius)
-        return c >= self.radius and c > 0.0
+        return self.field.segment_clearance(a, b, reach=self.radius) >= self.radius
 
     def _cells_clear(self, a, b):
         """True when every cell whose interior the segment a-b crosses is traversable: the
