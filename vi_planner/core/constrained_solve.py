@@ -23,9 +23,9 @@ import numpy as np
 from .errors import InvalidRequest
 from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
-from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose
+from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
-from .inequality_checks import SLIP_TOLERANCE, check_boundary_state, inequality_report, interval_slip
+from .inequality_checks import check_boundary_state, inequality_report, interval_slip, slips
 from .messages import with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -64,6 +64,10 @@ def guess_nodes(planner, initial_guess, t_nodes: np.ndarray, horizon: float) -> 
         if not np.all(np.isfinite(Q)):
             raise InvalidRequest("initial_guess", "must be finite (NaN or inf found)")
         ts = np.linspace(0.0, horizon, len(Q))
+    limit = planner.options.max_magnitude
+    if float(np.max(np.abs(Q))) > limit:  # (as for the boundary states: beyond it the rows overflow)
+        raise InvalidRequest("initial_guess", f"magnitude {float(np.max(np.abs(Q))):.3g} exceeds the supported "
+                             f"{limit:.3g} (options.max_magnitude)")
     return np.stack([np.interp(tt, ts, Q[:, i]) for i in range(n)], axis=1).ravel()
 
 
@@ -154,7 +158,7 @@ class InequalityPlanning:
             return None
         if not isinstance(inequalities, Inequalities):
             raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(inequalities).__name__}")
-        obstacles = tuple(inequalities.obstacles)
+        obstacles = obstacles_of(inequalities)
         fields = [o for o in obstacles if is_numeric_field(o)]
         index = [j for j, o in enumerate(obstacles) if not is_numeric_field(o)]
         if fields:
@@ -163,7 +167,7 @@ class InequalityPlanning:
                                      "(x, y) for a distance field")
             inequalities = dataclasses.replace(inequalities, obstacles=tuple(obstacles[j] for j in index))
         try:
-            valid = self.rows.validated(inequalities)
+            valid = self.rows.validated(inequalities, self.planner.options.max_magnitude)
         except InvalidRequest as exc:  # name the obstacle by its index in the request
             m = re.match(r"obstacles\[(\d+)\](.*)", exc.field)
             if not (fields and m):
@@ -231,9 +235,10 @@ class InequalityPlanning:
             why = None
             if report_residual > tol:
                 why = f"the plan breaks an inequality by {report_residual:.3g} (tolerance {tol:g})"
-            elif slip > SLIP_TOLERANCE * scale:
-                why = (f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g}); "
-                       "use constraint_form='midpoint'")
+            elif slips(slip, scale, tol):
+                why = f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g})"
+                if p.options.constraint_form != "midpoint":
+                    why += "; use constraint_form='midpoint'"
             if why is not None:
                 res.success, res.status, res.message = False, SOLVER_FAILED, f"solver failed: {why}"
         return res
@@ -296,7 +301,11 @@ class InequalityPlanning:
             stats["note"] = "the time limit was over before IPOPT could start"
             res = p._result(TIME_LIMIT, None, None, ctx.iterations, "ipopt", ctx, t_nodes, T, p0, v0, pT, vT, stats)
         res = self.checked(res, valid, ctx.h, fields, mask)
-        if not res.success:
+        if not res.success and len(res.q) and p.system.domain_margin(res.q) <= DOMAIN_NOTE_MARGIN:
+            # (not IPOPT's "relax the bounds" or "more iterations": the bound that is missing)
+            res.status, res.stats["note"] = SOLVER_FAILED, domain_note(p.system)
+            res.message = f"solver failed: {res.stats['note']}"
+        elif not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
         return res
 
@@ -347,7 +356,7 @@ class InequalityPlanning:
         res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
-        if out.status == MAX_ITERATIONS:
+        if res.status == MAX_ITERATIONS:  # (not when the iterates ran into the domain's edge)
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
                            "max_iterations); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence, Union
 
@@ -29,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import InvalidRequest
+from .messages import distinct
 from .system import MechanicalSystem
 
 
@@ -72,6 +74,10 @@ class Footprint:
     """The robot as circles (x_b, y_b, r) in the body frame; default one point."""
 
     circles: Sequence[Sequence[float]] = ((0.0, 0.0, 0.0),)
+
+    def __post_init__(self):
+        if isinstance(self.circles, Iterator):  # (read more than once: keep a generator's items)
+            object.__setattr__(self, "circles", tuple(self.circles))
 
     @classmethod
     def disc(cls, radius: float) -> "Footprint":
@@ -124,6 +130,13 @@ class Inequalities:
     obstacles: Sequence[Obstacle] = ()
     footprint: Footprint = Footprint()
     path_constraint: bool = True
+
+    def __post_init__(self):
+        # The checks and the solvers (the interior point, then IPOPT) each read the
+        # obstacles: a generator would be used up by the first, and the others would
+        # plan without them.
+        if isinstance(self.obstacles, Iterator):
+            object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
 
 @dataclass(frozen=True)
@@ -234,8 +247,10 @@ def path_constraint_function(system: MechanicalSystem, pc: PathConstraint) -> ca
 
 
 def validated(system: MechanicalSystem, structure: InequalityStructure,
-              inequalities: Inequalities | None) -> ValidInequalities:
-    """Check ``inequalities`` for ``system`` and a problem built with ``structure``."""
+              inequalities: Inequalities | None, max_magnitude: float = math.inf) -> ValidInequalities:
+    """Check ``inequalities`` for ``system`` and a problem built with ``structure``;
+    obstacle and footprint numbers (m) beyond ``max_magnitude`` are refused, like
+    boundary states beyond the planner's ``options.max_magnitude``."""
     ineq = Inequalities() if inequalities is None else inequalities
     if not isinstance(ineq, Inequalities):
         raise InvalidRequest("inequalities", f"must be an Inequalities, got {type(ineq).__name__}")
@@ -249,7 +264,8 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     for name, pair in ineq.bounds.items():
         fld = f"bounds.{name}"
         if name not in known:
-            close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5)
+            close = ([k for k in known if k.lower() == str(name).strip().lower()]  # (SPEED, ' phi')
+                     or difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.5))
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise InvalidRequest(
                 fld, f"{system.name} has no coordinate, control or velocity named {name!r}; {hint}"
@@ -259,7 +275,7 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
         kind, i = known[name]
         table[kind][i] = (lo, hi)
     circles, polygons, field_values = [], [], None
-    obstacles = tuple(ineq.obstacles)
+    obstacles = obstacles_of(ineq)
     if obstacles and not has_planar_pose(system):
         raise InvalidRequest("obstacles", _no_pose(system))
     for j, ob in enumerate(obstacles):
@@ -269,9 +285,11 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
             r = _number(f"{fld}.radius", ob.radius)
             if r <= 0:
                 raise InvalidRequest(f"{fld}.radius", f"must be positive (m), got {r:g}")
+            _within(fld, (x, y, r), max_magnitude)
             circles.append((x, y, r))
         elif isinstance(ob, Polygon):
-            polygons.append(_convex_polygon(f"{fld}.vertices", ob.vertices))
+            polygons.append(_within(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
+                                    max_magnitude))
         elif isinstance(ob, DistanceField):
             if structure.distance_field is None or ob.function is not structure.distance_field:
                 raise InvalidRequest(
@@ -313,7 +331,8 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     for j, c in enumerate(fp_circles):
         if len(c) != 3:
             raise InvalidRequest(f"footprint.circles[{j}]", f"must be (x, y, r) in the body frame, got {c!r}")
-        bx, by, r = (_number(f"footprint.circles[{j}]", v) for v in c)
+        bx, by, r = _within(f"footprint.circles[{j}]", [_number(f"footprint.circles[{j}]", v) for v in c],
+                            max_magnitude)
         if r < 0:
             raise InvalidRequest(f"footprint.circles[{j}].radius", f"must be >= 0 (m; 0 is a point), got {r:g}")
         if (bx or by) and "yaw" not in system.pose_coordinates:
@@ -328,6 +347,15 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
         distance_field_values=field_values, footprint=np.array(foot, float).reshape(-1, 3),
         path_constraint=bool(ineq.path_constraint) and structure.path_constraint is not None,
     )
+
+
+def obstacles_of(ineq: Inequalities) -> tuple:
+    """``ineq.obstacles`` as a tuple, or InvalidRequest when it is not a sequence."""
+    try:
+        return tuple(ineq.obstacles)
+    except TypeError:
+        raise InvalidRequest("obstacles", "must be a list of Circle, Polygon or DistanceField (empty for "
+                             f"none), got {ineq.obstacles!r}") from None
 
 
 def _no_pose(system: MechanicalSystem) -> str:
@@ -345,6 +373,17 @@ def _number(fld: str, value) -> float:
     return x
 
 
+def _within(fld: str, values, limit: float):
+    """``values`` (m), or InvalidRequest when one is beyond ``limit`` in magnitude (their
+    squares would overflow in the distances long before they reach inf)."""
+    magnitude = float(np.max(np.abs(values)))
+    if magnitude > limit:
+        shown, bound = distinct(magnitude, limit, 3)
+        raise InvalidRequest(fld, f"magnitude {shown} m exceeds the supported {bound} m (options.max_magnitude); "
+                             "give it in a frame whose origin is nearer")
+    return values
+
+
 def _finite_array(fld: str, value) -> np.ndarray:
     try:
         a = np.asarray(value, float)
@@ -356,7 +395,7 @@ def _finite_array(fld: str, value) -> np.ndarray:
 
 
 def _bound_pair(fld: str, pair) -> tuple[float, float]:
-    if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+    if not isinstance(pair, (Sequence, np.ndarray)) or isinstance(pair, (str, bytes)) or len(pair) != 2:
         raise InvalidRequest(fld, f"must be (lo, hi), either side None for no bound, got {pair!r}")
     out = []
     for side, v, default in (("lo", pair[0], -math.inf), ("hi", pair[1], math.inf)):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from vi_planner.tools.arguments import ArgumentParser
@@ -23,8 +24,13 @@ from vi_planner.core import (
 
 
 def _floats(text: str) -> list[float]:
+    words = text.split(",")
+    if words[-1].strip() == "":  # (a trailing comma, or no numbers at all)
+        words.pop()
+    if any(w.strip() == "" for w in words):  # 1,,0.3: which number is missing?
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r} with an empty item")
     try:
-        return [float(x) for x in text.split(",") if x.strip() != ""]
+        return [float(x) for x in words]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
@@ -57,11 +63,30 @@ def _bound(text: str) -> tuple[str, tuple[float | None, float | None]]:
     return name.strip(), (side(lo, "lower"), side(hi, "upper"))
 
 
+def _json(value) -> str:
+    """``value`` as strict JSON (RFC 8259): a non-finite number (a failed plan's NaN
+    clearance or horizon) becomes null, as in PlanResult.to_dict."""
+    def clean(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(value), allow_nan=False)
+
+
 def _circle(text: str) -> tuple[float, float, float]:
     values = _floats(text)
     if len(values) != 3:
         raise argparse.ArgumentTypeError(f"expected X,Y,R (a circle: centre and radius in m), got {text!r}")
     return tuple(values)
+
+
+#: ``plan --map``'s --clearance [m] and --cruise-speed [m/s] when not given.
+MAP_CLEARANCE, MAP_CRUISE_SPEED = 0.05, 0.3
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,8 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "the constrained solve and the dense clearance check (docs/maps.md)")
     plan.add_argument("--footprint-circles", type=_floats, default=None, metavar="X1,Y1,R1,...",
                       help="with --map: the footprint as circles in the body frame, in place of --footprint R")
-    plan.add_argument("--clearance", type=float, default=0.05, help="with --map: extra distance kept [m]")
-    plan.add_argument("--cruise-speed", type=float, default=0.3, help="with --map: mean speed for the horizon [m/s]")
+    plan.add_argument("--clearance", type=float, default=None,
+                      help=f"with --map: extra distance kept [m] (default {MAP_CLEARANCE})")
+    plan.add_argument("--cruise-speed", type=float, default=None,
+                      help=f"with --map: mean speed for the horizon [m/s] (default {MAP_CRUISE_SPEED})")
     plan.add_argument("--steps", type=int, default=100, help="N (default 100)")
     plan.add_argument("--tolerance", type=float, default=1e-8)
     plan.add_argument("--max-iterations", type=int, default=100)
@@ -130,7 +157,27 @@ def run_params(argv: list[str]) -> int:
     return params_main(argv)
 
 
+def _ignored_option(args) -> str | None:
+    """The one-line complaint about an option this kind of plan would ignore, or None: a
+    circle or a footprint the plan silently left out would be a plan that collides."""
+    if args.map and args.obstacle:
+        return ("--obstacle: not taken with --map (the map's occupied cells are its obstacles); draw the "
+                "obstacle into the map, or plan without --map")
+    if not args.map:
+        for flag, value, instead in (
+                ("--footprint-circles", args.footprint_circles, "the footprint is one disc: --footprint R"),
+                ("--clearance", args.clearance, "add the clearance to --footprint R"),
+                ("--cruise-speed", args.cruise_speed, "give the horizon: --horizon T")):
+            if value is not None:
+                return f"{flag}: only with --map FILE.yaml; without a map {instead}"
+    return None
+
+
 def run_plan(args) -> int:
+    ignored = _ignored_option(args)
+    if ignored is not None:
+        print(f"vi-planner plan: {ignored}", file=sys.stderr)
+        return 2
     if args.plot is not None:
         from .plotting import PlotPathError, check_plot_path
 
@@ -168,7 +215,7 @@ def run_plan(args) -> int:
         print(f"vi-planner: invalid request: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(result.to_dict()))
+        print(_json(result.to_dict()))
     else:
         print(
             f"{result.system}: {result.status}; cost {result.cost:.9g}; {result.iterations} iterations "
@@ -200,8 +247,6 @@ def run_plan(args) -> int:
 
 def _inequalities(args) -> Inequalities | None:
     """The request's inequalities from --bound, --obstacle and --footprint (None without)."""
-    import math
-
     if not math.isfinite(args.footprint) or args.footprint < 0:
         raise InvalidRequest("footprint", f"the radius must be a finite number >= 0 m, got {args.footprint!r}")
     if not args.bound and not args.obstacle:
@@ -225,8 +270,9 @@ def run_map_plan(args, planner) -> int:
               file=sys.stderr)
         return 2
     circles = ((0.0, 0.0, args.footprint),) if fp is None else tuple(tuple(fp[i:i + 3]) for i in range(0, len(fp), 3))
-    settings = MapSettings(footprint=circles, clearance=args.clearance, bounds=dict(args.bound),
-                           horizon_mode="path", cruise_speed=args.cruise_speed)
+    settings = MapSettings(footprint=circles, clearance=MAP_CLEARANCE if args.clearance is None else args.clearance,
+                           bounds=dict(args.bound), horizon_mode="path",
+                           cruise_speed=MAP_CRUISE_SPEED if args.cruise_speed is None else args.cruise_speed)
     mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
     plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
                    args.horizon, settings)
@@ -235,7 +281,7 @@ def run_map_plan(args, planner) -> int:
         out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
                    horizon_source=plan.horizon_source, min_clearance=plan.min_clearance,
                    seed_length=plan.seed.length if plan.seed else None, timings=plan.timings)
-        print(json.dumps(out))
+        print(_json(out))
     else:
         print(f"{planner.system.name} in {args.map}: {plan.status}; horizon {plan.horizon:.3f} s "
               f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
