@@ -565,3 +565,27 @@ def test_ipopt_with_its_deadline_already_over_ends_as_a_time_limit():
                         deadline=time.monotonic() - 1.0)
     assert (res.status, res.success) == ("time limit", False)
     assert "time limit" in res.message and res.stats["note"].startswith("the time limit was over")
+
+
+def test_a_heading_that_alternates_between_the_nodes_is_never_reported_solved():
+    """Turning far cheaper than pushing (m = 1000, J = 0.1) with a speed bound: the
+    midpoint form's discrete problem has a minimum whose heading alternates by about
+    +-1.5 rad at every node (each midpoint in D, every node far from it), which the IPOPT
+    fallback finds.  Whatever the solver returns, a plan reported solved must not slip at
+    its nodes: written out here with centred velocities, sin(theta) xdot - cos(theta) ydot,
+    against the speed."""
+    system = get_system("unicycle", m=1000.0, J=0.1)
+    planner = Planner(system, 60, inequalities=InequalityStructure(max_circles=0, max_polygons=0,
+                                                                    max_footprint_circles=1))
+    res = planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                        inequalities=Inequalities(bounds={"speed": (None, 0.9)}), warm_start=False)
+    q = np.asarray(res.q, float)
+    h = res.t[1] - res.t[0]
+    v = (q[2:] - q[:-2]) / (2 * h)
+    node_slip = np.abs(np.sin(q[1:-1, 2]) * v[:, 0] - np.cos(q[1:-1, 2]) * v[:, 1])
+    speed = np.hypot(v[:, 0], v[:, 1])
+    if res.success:
+        assert node_slip.max() <= 0.05 * max(speed.max(), 1e-9), (node_slip.max(), res.message)
+    else:
+        assert "alternates between its nodes" in res.message and "yaw_rate" in res.message, res.message
+        assert node_slip.max() > 0.5 * speed.max()  # (it was the alternating plan)

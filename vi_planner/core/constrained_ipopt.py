@@ -32,9 +32,12 @@ from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
 from .inequality_checks import (
+    alternates,
+    alternation_note,
     check_boundary_state,
     inequality_report,
     interval_slip,
+    node_slip,
     slips,
 )
 from .messages import start_advice
@@ -236,7 +239,9 @@ class ConstrainedIPOPT:
         feasible = cres <= tol and report.residual <= tol
         slip, slip_scale = interval_slip(s, Q, h)
         sawtooth = slips(slip, slip_scale, tol)
-        if ret in IPOPT_SUCCESS and feasible and not sawtooth and s.domain_margin(Q) > 0:
+        nslip, nslip_scale = node_slip(s, Q, h)
+        alternating = alternates(nslip, nslip_scale, tol)
+        if ret in IPOPT_SUCCESS and feasible and not sawtooth and not alternating and s.domain_margin(Q) > 0:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
         elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
             status = MAX_ITERATIONS if ret == "Maximum_Iterations_Exceeded" else TIME_LIMIT
@@ -261,6 +266,8 @@ class ConstrainedIPOPT:
                        f"{self.constraint_form} discrete constraints hold at the nodes while the odd and even "
                        "nodes part ways" + ("; use constraint_form='midpoint'" if self.constraint_form != "midpoint"
                                             else ""))
+            elif alternating:
+                why = alternation_note(nslip, nslip_scale)
             else:
                 why = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
             msg = f"solver failed: {why}"

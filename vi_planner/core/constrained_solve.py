@@ -25,7 +25,7 @@ from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
-from .inequality_checks import check_boundary_state, inequality_report, interval_slip, slips
+from .inequality_checks import alternates, alternation_note, check_boundary_state, inequality_report, interval_slip, node_slip, slips
 from .messages import with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -230,6 +230,8 @@ class InequalityPlanning:
         report_residual = res.inequality_residual
         slip, scale = interval_slip(p.system, res.q, h)
         res.stats["interval_slip"] = slip
+        nslip, nscale = node_slip(p.system, np.asarray(res.q, float), h)
+        res.stats["node_slip"] = nslip
         if res.success:
             tol = p.options.tolerance
             why = None
@@ -239,6 +241,8 @@ class InequalityPlanning:
                 why = f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g})"
                 if p.options.constraint_form != "midpoint":
                     why += "; use constraint_form='midpoint'"
+            elif alternates(nslip, nscale, tol):
+                why = alternation_note(nslip, nscale)
             if why is not None:
                 res.success, res.status, res.message = False, SOLVER_FAILED, f"solver failed: {why}"
         return res

@@ -34,6 +34,11 @@ SLIP_TOLERANCE = 0.25
 #: Terms mu_i v_i smaller than this (velocity units) are round-off, not motion: a plan at
 #: rest (a stay-put request) is not refused for the ratio of two round-off values.
 SLIP_ROUND_OFF = 1e-12
+#: The most a plan may slip at its nodes (centred velocities), relative to the terms that
+#: cancel in D: measured at most 0.40 for smooth plans of the built-in systems at N = 10,
+#: 0.26 at N = 20, 0.04 at N = 50 (second order in h), and 0.9999 for a heading that
+#: alternates by about +-1.54 rad.
+NODE_SLIP_TOLERANCE = 0.6
 
 
 def slips(slip: float, scale: float, tolerance: float) -> bool:
@@ -161,6 +166,18 @@ def _mapped(function, count: int):
     return found[1]
 
 
+def _slip(system, points: np.ndarray, velocities: np.ndarray) -> tuple[float, float]:
+    """(max |mu(q) v|, max sum_i |mu_i(q) v_i|) over the rows (q, v) and the constraints;
+    terms below SLIP_ROUND_OFF count as 0."""
+    if not system.m or not len(points):
+        return 0.0, 0.0
+    mu = np.asarray(_mapped(system.constraints, len(points))(points.T), float).reshape(
+        system.m, system.n, len(points), order="F")
+    terms = mu * velocities.T[None, :, :]  # (m, n, points)
+    terms[np.abs(terms) < SLIP_ROUND_OFF] = 0.0
+    return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
+
+
 def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     """(max |mu(q_k+1/2) v_k|, max sum_i |mu_i(q_k+1/2) v_k,i|) over the intervals and
     constraints, v_k = (q_k+1 - q_k)/h: how far the path between the nodes is from the
@@ -168,14 +185,28 @@ def interval_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     at the nodes; the velocity and obstacle rows read the path at the midpoints, which a
     plan can exploit by a sawtooth of the odd and even nodes (e.g. a heading that flips by
     pi every step).  Terms below SLIP_ROUND_OFF count as 0."""
-    if not system.m:
-        return 0.0, 0.0
-    mid, vel = 0.5 * (Q[1:] + Q[:-1]), (Q[1:] - Q[:-1]) / h
-    mu = np.asarray(_mapped(system.constraints, len(mid))(mid.T), float).reshape(system.m, system.n, len(mid),
-                                                                                order="F")
-    terms = mu * vel.T[None, :, :]  # (m, n, intervals)
-    terms[np.abs(terms) < SLIP_ROUND_OFF] = 0.0
-    return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
+    return _slip(system, 0.5 * (Q[1:] + Q[:-1]), (Q[1:] - Q[:-1]) / h)
+
+
+def node_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
+    """:func:`interval_slip` at the inner nodes with the centred velocities
+    (q_k+1 - q_k-1)/(2h).  The midpoint form holds the constraints at the midpoints, where
+    a heading that alternates about the direction of travel (+theta, -theta, ...) is in D
+    while every node is far from it."""
+    return _slip(system, Q[1:-1], (Q[2:] - Q[:-2]) / (2 * h))
+
+
+def alternates(slip: float, scale: float, tolerance: float) -> bool:
+    """Whether a plan with :func:`node_slip` (``slip``, ``scale``) alternates between its
+    nodes: above NODE_SLIP_TOLERANCE of the terms that cancel and above ``tolerance``."""
+    return slip > NODE_SLIP_TOLERANCE * scale and slip > tolerance
+
+
+def alternation_note(slip: float, scale: float) -> str:
+    """Why a plan that :func:`alternates` is refused, and what to change."""
+    return (f"the plan alternates between its nodes (slip {slip:.3g} at the nodes against terms up to "
+            f"{scale:.3g}): the discrete problem has a sawtooth minimum here; bound the rate of the "
+            "alternating coordinate (e.g. yaw_rate) or make turning costlier")
 
 
 def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_step: int = SAMPLES_PER_STEP):
