@@ -589,3 +589,26 @@ def test_a_heading_that_alternates_between_the_nodes_is_never_reported_solved():
     else:
         assert "alternates between its nodes" in res.message and "yaw_rate" in res.message, res.message
         assert node_slip.max() > 0.5 * speed.max()  # (it was the alternating plan)
+
+
+@pytest.mark.parametrize("m", [1e-3, 1e-6])
+def test_a_light_robot_gets_the_plan_of_a_unit_one(m):
+    """The cost of the unicycle with mass m and inertia 0.1 m is m^2 times that of m = 1,
+    and its constraints and bounds do not depend on m: the optimal nodes are the same (an
+    analytic fact, whatever the discretisation).  Checked for the unconstrained parking and
+    for a pass with an active speed bound, against the unit robot's plans: the solver's
+    tolerances must not loosen with the cost's scale."""
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    bound = Inequalities(bounds={"speed": (None, 0.9)})
+    plans = {}
+    for mass in (1.0, m):
+        system = get_system("unicycle", m=mass, J=0.1 * mass)
+        parking = Planner(system, 60).solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0]), 3.0)
+        passing = Planner(system, 60, inequalities=structure).solve(
+            BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0, inequalities=bound, warm_start=False)
+        assert parking.success and passing.success, (parking.message, passing.message)
+        assert "velocity speed upper" in passing.active_constraints
+        plans[mass] = (parking, passing)
+    for unit, light in zip(plans[1.0], plans[m]):
+        assert light.cost / m**2 == pytest.approx(unit.cost, rel=1e-7)
+        np.testing.assert_allclose(light.q, unit.q, atol=1e-6)

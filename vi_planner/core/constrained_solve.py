@@ -341,7 +341,7 @@ class InequalityPlanning:
             full = mask if with_rows else mask[:, :0]
             if extra is not None:
                 full = np.hstack([full, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
-            out = kernel.solve(X0, nu0, h=ctx.h, tolerance=p.options.tolerance, deadline=ctx.deadline,
+            out = kernel.solve(X0, nu0, h=ctx.h, sigma=ctx.sigma, tolerance=p.options.tolerance, deadline=ctx.deadline,
                                max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
                                mask=full, field=extra, warm=warm, with_rows=with_rows)
             ctx.iterations += out.iterations

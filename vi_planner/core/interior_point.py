@@ -135,7 +135,7 @@ class InteriorPoint:
         self.mask = mask
         self.maskf = mask.astype(float)
         self.off = 1.0 - self.maskf
-        self.h4 = ctx.h ** 4
+        self.h4 = ctx.h ** 4 * ctx.sigma  # the barrier's scale (see Solve.sigma)
         N = self.p.steps
         self._node_of = (np.arange(N - 1)[:, None] + np.arange(3)[None, :])  # stage s: nodes s, s+1, s+2
 
@@ -227,7 +227,7 @@ class InteriorPoint:
             # and the barrier parameter of that point.
             s = np.where(m, np.maximum(np.abs(g), SLACK_FLOOR), 1.0)
             jmax = max(float(np.max(np.abs(J).sum(axis=2)[m], initial=0.0)), 1e-300)
-            z0 = 0.1 * max(amax(ctx.objective_gradient(ev)), ctx.h * ctx.h) / jmax
+            z0 = 0.1 * max(amax(ctx.objective_gradient(ev)), ctx.h * ctx.h * ctx.sigma) / jmax
             z = np.where(m, z0, 0.0)
             mu = min(MU_INITIAL, max(mu_min, float(np.mean((s * z)[m])) / h4))
             # ... then within CENTRING of the central path z = mu / s (multipliers far

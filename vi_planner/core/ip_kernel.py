@@ -72,7 +72,7 @@ class InteriorPointKernel:
         self.n_parameters = n_parameters
 
     def solve(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, where, params, mask,
-              field=None, warm=None, with_rows: bool = True) -> KernelIP:
+              field=None, warm=None, with_rows: bool = True, sigma: float = 1.0) -> KernelIP:
         """The interior point from (X, nu) on the stage buffers as prepared for this solve;
         ``mask`` (S, rows + field rows) the imposed rows; ``field``: a compiled field
         evaluator (``count`` rows); ``warm``: an IPState of the same mask.  With
@@ -109,7 +109,7 @@ class InteriorPointKernel:
             rsz_res=e.sz_res, rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
             field_rows=field.function if field is not None else None,
             field=ctypes.addressof(field.data) if field is not None else None)
-        call = self.lib.IPCall(h=h, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
+        call = self.lib.IPCall(h=h, sigma=sigma, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
                                mu_warm=warm.mu if warm is not None else 0.0, s=_ptr(s), z=_ptr(z))
         nu_arg = nu if nu.size else self.newton._nu0
         self.lib.interior_point(ctypes.byref(self.newton._prob), ctypes.byref(ip), ctypes.byref(call),

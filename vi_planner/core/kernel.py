@@ -88,12 +88,12 @@ _STRUCTS = {
         "nHq", "Hq_src", "Hq_lin", "Hq_ja", "Hq_jb", "smooth_band", "dgbsv", "dgbtrs", "dpbtrf", "dgbtrf",
         "F", "Ft", "G0", "cvec", "d", "qbase", "qwork", "Xt", "nut", "ferr"}),
     "Call": (1, {
-        "h", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
+        "h", "sigma", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
         "status", "it", "iterations", "simplified", "last_lu", "stat", "cres", "floor_stat", "floor_cres"}),
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
     "IPProblem": (3, {"R", "Rg", "rcols", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
                       "field_rows", "field"}),
-    "IPCall": (4, {"h", "tol", "deadline", "max_iter", "warm", "mu_warm", "s", "z", "status", "iterations", "evaluations",
+    "IPCall": (4, {"h", "sigma", "tol", "deadline", "max_iter", "warm", "mu_warm", "s", "z", "status", "iterations", "evaluations",
                    "stat", "cres", "viol", "sz", "mu"}),
 }
 
@@ -370,7 +370,7 @@ class NewtonKernel:
         self._nx, self._nnu = nx, nnu
 
     def newton(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, local: bool,
-               lu: BandLU | None, keep: BandLU | None, max_floor: float) -> KernelNewton:
+               lu: BandLU | None, keep: BandLU | None, max_floor: float, sigma: float = 1.0) -> KernelNewton:
         """Newton from (X, nu) (:meth:`Solve.newton`), on the stage buffers as prepared
         for this solve.  ``lu``: factors for a simplified first step; ``keep``: factors
         held elsewhere (the planner's, for its next warm re-plan) that must survive;
@@ -386,7 +386,7 @@ class NewtonKernel:
         held = [f.band for f in (keep, lu) if f is not None]
         lus = [b for b in self._bands if not any(b.band is a for a in held)][:2]
         # (An infinite deadline is fine: the C side compares, now() > inf is false.)
-        call = self.lib.Call(h=h, tol=tolerance, deadline=deadline, max_floor=max_floor, max_iter=max_iter,
+        call = self.lib.Call(h=h, sigma=sigma, tol=tolerance, deadline=deadline, max_floor=max_floor, max_iter=max_iter,
                              local=int(bool(local)))
         if lu is not None:
             # Factors as scipy keeps them: pivots 0-based, LAPACK's are 1-based.

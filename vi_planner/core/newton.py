@@ -75,6 +75,9 @@ class Solve:
         self.w = np.array(w, float)  # a copy of its own (see StageBuffers.prepare)
         self.fixed = fixed
         self.deadline = deadline
+        #: the cost's scale, at most 1 (:meth:`Planner.cost_scale`): the stationarity's
+        #: floor h^2 and the interior point's barrier scale h^4 are multiplied by it
+        self.sigma = planner.cost_scale(self.w)
         self.iterations = 0
         self.note = ""  # why Newton stopped, when the status alone does not say
         self._projected: Projected | None = None  # the last converged projection
@@ -136,7 +139,7 @@ class Solve:
         F = self.residual(ev) if F is None else F
         g0 = self.objective_gradient(ev) if G0 is None else G0
         fq = F[L.free_q]
-        scale = max(amax(g0), amax(fq - g0), self.h * self.h)  # (h * h as the kernel)
+        scale = max(amax(g0), amax(fq - g0), self.h * self.h * self.sigma)  # (as the kernel)
         stat = amax(fq) / scale
         cres = amax(self.constraints(ev)) / self.h if L.m else 0.0
         return stat, cres
@@ -156,7 +159,7 @@ class Solve:
         z = np.abs(self.p.stage_eval.z)
         g_err = np.einsum("sab,sb->sa", np.abs(ev["H"]), z)
         F_err = np.bincount(L.gradient_rows, weights=g_err[L.free_coordinate], minlength=L.n_unknowns)
-        scale = max(amax(g0), amax(F[L.free_q] - g0), self.h * self.h)
+        scale = max(amax(g0), amax(F[L.free_q] - g0), self.h * self.h * self.sigma)
         stat = float(eps * amax(F_err[L.free_q]) / scale)
         if not L.m:
             return stat, 0.0
@@ -310,8 +313,9 @@ class Solve:
         reduced Hessian's low-frequency eigenvalues scale like (h/T)^4, so an identity
         shift large enough to matter would swamp them and make Newton crawl at large N.
         As in IPOPT's inertia correction, the search starts just below the last shift
-        that worked (delta_last / 3) and grows by a factor 8.  Returns None when no shift
-        up to ``delta_max`` works.  ``scale``: the Hessian scale rho is taken from (default
+        that worked (delta_last / 3) and grows by a factor 8; the shifts are in units of
+        the cost's scale :attr:`sigma`.  Returns None when no shift up to ``delta_max``
+        (of those units) works.  ``scale``: the Hessian scale rho is taken from (default
         max |H|; the interior point gives that of its Hessian without the barrier term,
         whose entries z/s grow without bound near the solution and would swamp the test)."""
         L = self.layout
@@ -323,7 +327,9 @@ class Solve:
         HA = H + rho * np.einsum("sra,srb->sab", J, J) if L.m else H  # (faster than matmul here)
         base = np.bincount(L.reduced_band_position, weights=HA.take(L.reduced_hessian_entries), minlength=(L.reduced_bandwidth + 1) * L.n_free_q)
         base = base.reshape(L.reduced_bandwidth + 1, L.n_free_q)
-        delta_min = 1e-8
+        unit = self.sigma  # (the shifts in units of the cost's scale)
+        delta_min = 1e-8 * unit
+        delta_max = delta_max * unit
         delta = 0.0 if delta_last <= delta_min else delta_last / 3
         while delta <= delta_max:
             ab = base + delta * L.smoothing_band if delta else base
@@ -332,7 +338,7 @@ class Solve:
                 return delta
             if only_zero:
                 return None
-            delta = 1e-4 if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
+            delta = 1e-4 * unit if delta_last <= delta_min and delta == 0 else max(delta, delta_min) * 8
         return None
 
     def newton(self, X, nu, max_iter, local=False, lu=None):
@@ -446,7 +452,7 @@ class Solve:
         and side effects (iterations, notes, final evaluation and factors)."""
         p = self.p
         p.stage_eval.prepare(self.fixed, self.h, self.w)
-        out = kernel.newton(X, nu, h=self.h, tolerance=p.options.tolerance, deadline=self.deadline,
+        out = kernel.newton(X, nu, h=self.h, sigma=self.sigma, tolerance=p.options.tolerance, deadline=self.deadline,
                             max_iter=max_iter, local=local, lu=lu, keep=p.kept_factors,
                             max_floor=MAX_ROUNDOFF_FLOOR)
         self.floor = out.floor

@@ -61,6 +61,10 @@ from .inequalities import Inequalities, InequalityStructure
 #: floor h^2) do not resolve the plan: a 1e-5 m sideways move fails, and a 1e-8 m move
 #: would pass as its own initial guess.  Size 0 (stay put) is planned.
 MIN_MANOEUVRE = 1e-3
+#: The largest entry of the scaled objective's Hessian at rest for unit mass and weights
+#: (see Planner.cost_scale), and the smallest cost scale used (w m^2 = 1e-12).
+COST_SCALE_REFERENCE = 4.0
+MIN_COST_SCALE = 1e-12
 
 
 def check_manoeuvre(states, T, note: str = "") -> None:
@@ -173,6 +177,7 @@ class Planner:
         self._ipopt: IpoptFallback | None = None
         self._kernel = None  # the compiled Newton loop, False when there is none
         self._band = None  # the numpy loop's band routines (built on first use)
+        self._cost_scale = (None, 1.0)  # (key, value) of the last cost_scale
         #: what the last successful solve leaves for the next warm start
         self.warm_state: WarmState | None = None
 
@@ -201,6 +206,27 @@ class Planner:
         if self._band is None:
             self._band = band_routines(self._kernel_library())
         return self._band
+
+    def cost_scale(self, w) -> float:
+        """The cost's scale sigma in (0, 1] for the control weights w: the largest entry of
+        the scaled objective's Hessian h^4 d^2 Lbar / dz^2 at rest at the origin with
+        h = 1 (its kinetic part does not depend on h), over COST_SCALE_REFERENCE, its value
+        for unit mass and weights (4 w m^2 for the shipped systems: the second
+        difference's stencil squared; a configuration where it is not finite gives 1).
+        The tolerances are calibrated for sigma = 1; a smaller cost (a light robot, small
+        weights) scales the stationarity's floor h^2, the inertia test's shifts and the
+        interior point's barrier by sigma, so that they stay relative to the cost.  It is
+        never above 1: a larger cost keeps the absolute values (it only takes more
+        interior-point iterations)."""
+        w = np.asarray(w, float)
+        key = w.tobytes()
+        if self._cost_scale[0] == key:
+            return self._cost_scale[1]
+        H = np.asarray(self._stage_fn(np.zeros(3 * self.system.n), np.zeros(self.system.m), 1.0, w, 0.0)[1], float)
+        top = float(np.max(np.abs(H), initial=0.0)) if H.size else 0.0
+        sigma = min(1.0, max(top / COST_SCALE_REFERENCE, MIN_COST_SCALE)) if math.isfinite(top) else 1.0
+        self._cost_scale = (key, sigma)
+        return sigma
 
     def _kernel_library(self):
         """The kernel library with this planner's stage functions, or None without

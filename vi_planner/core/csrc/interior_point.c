@@ -48,7 +48,7 @@ typedef struct {
     Problem cur;      /* the same problem on copies of the current point's stage outputs */
     const IPProblem *ip;
     int64_t S, Rt, n3, nx, nnu, nvar, nq;
-    double h, h4, mu, mu_s;
+    double h, h4, floor, mu, mu_s; /* h4: h^4 sigma, the barrier's scale; floor: h^2 sigma */
     const double *mask;
     /* rows work: the generated function's outputs of one stage, the field's outputs */
     const double **rarg;
@@ -166,7 +166,7 @@ static void measures(Ctx *c, const Problem *q, const Rows *rw, const double *s, 
     t.g = c->gl;
     vi_residual(&t, F);
     vi_objective_gradient(q, c->G0);
-    vi_measures(&t, F, c->G0, c->h, &out->stat, &out->cres);
+    vi_measures(&t, F, c->G0, c->h, c->floor, &out->stat, &out->cres);
     double rp = 0.0, viol = 0.0, cerr = 0.0, sz = 0.0;
     for (int64_t i = 0; i < n; i++) {
         double v = fabs(rw->g[i] + s[i]);
@@ -354,7 +354,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int64_t S = p->stages, n3 = p->n3, Rt = ip->R + ip->nf, n = S * Rt;
     c.S = S, c.Rt = Rt, c.n3 = n3, c.nx = p->nx, c.nnu = p->nnu, c.nvar = p->nvar, c.nq = p->nq;
     c.h = call->h;
-    c.h4 = call->h * call->h * call->h * call->h;
+    c.h4 = call->h * call->h * call->h * call->h * call->sigma;
+    c.floor = call->h * call->h * call->sigma;
     c.mask = ip->mask;
     c.X = X, c.nu = nu, c.s = call->s, c.z = call->z;
     const double tol = call->tol, h4 = c.h4;
@@ -438,7 +439,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
         }
         jmax = vi_pymax(jmax, 1e-300);
         vi_objective_gradient(p, c.G0);
-        double z0 = 0.1 * vi_pymax(vi_amax(c.G0, p->nq), c.h * c.h) / jmax, sum = 0.0;
+        double z0 = 0.1 * vi_pymax(vi_amax(c.G0, p->nq), c.floor) / jmax, sum = 0.0;
         int64_t count = 0;
         for (int64_t i = 0; i < n; i++) {
             z[i] = mask[i] != 0.0 ? z0 : 0.0;
@@ -521,7 +522,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
         add_JTv(&c, cur->g, rc->J, c.w, c.gl);
         step.g = c.gl;
         vi_residual(&step, p->Ft); /* Fs */
-        delta = vi_convexified_hessian(&step, scale, delta, 0, CONVEXIFY_MAX);
+        delta = vi_convexified_hessian(&step, scale, delta, 0, CONVEXIFY_MAX, call->sigma);
         if (delta < 0) return finish(call, &c, VI_NO_SHIFT, its, &mem);
         int ok = 0;
         double reg = 0.0;

@@ -13,8 +13,10 @@ void vi_residual(const Problem *p, double *F);
 void vi_objective_gradient(const Problem *p, double *G0);
 double vi_abs_constraints(const Problem *p);
 double vi_objective(const Problem *p);
-void vi_measures(const Problem *p, const double *F, const double *G0, double h, double *stat, double *cres);
-double vi_convexified_hessian(const Problem *p, double scale, double delta_last, int only_zero, double delta_max);
+void vi_measures(const Problem *p, const double *F, const double *G0, double h, double floor, double *stat,
+                 double *cres);
+double vi_convexified_hessian(const Problem *p, double scale, double delta_last, int only_zero, double delta_max,
+                              double unit);
 void vi_kkt(const Problem *p, double *ab, int hessian, double delta_q, double delta_nu);
 int vi_all_finite(const double *a, int64_t n);
 int vi_lin_solve(const Problem *p, double *ab, int *piv, const double *F);

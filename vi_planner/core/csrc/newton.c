@@ -126,8 +126,8 @@ double vi_objective(const Problem *p) {
     return s;
 }
 
-void vi_measures(const Problem *p, const double *F, const double *G0, double h,
-                     double *stat, double *cres) {
+void vi_measures(const Problem *p, const double *F, const double *G0, double h, double floor, double *stat,
+                 double *cres) {
     double a0 = vi_amax(G0, p->nq), a1 = 0.0, af = 0.0;
     for (int64_t k = 0; k < p->nq; k++) {
         double fq = F[p->free_q[k]];
@@ -135,7 +135,7 @@ void vi_measures(const Problem *p, const double *F, const double *G0, double h,
         if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
         if (isnan(w) || isnan(af)) af = NAN; else if (w > af) af = w;
     }
-    double scale = vi_pymax(vi_pymax(a0, a1), h * h);
+    double scale = vi_pymax(vi_pymax(a0, a1), floor);
     *stat = af / scale;
     if (p->m) {
         double cm = 0.0;
@@ -152,7 +152,7 @@ void vi_measures(const Problem *p, const double *F, const double *G0, double h,
 /* Solve.roundoff_floor: the residuals that rounding alone can leave at the last
    evaluation (relative error eps in each stage input z: eps |H| |z| in the gradient,
    eps |J| |z| in the constraints). */
-static void roundoff_floor(const Problem *p, const double *F, const double *G0, double h,
+static void roundoff_floor(const Problem *p, const double *F, const double *G0, double h, double floor,
                            double *fs, double *fc) {
     const double eps = 2.220446049250313e-16;
     int64_t n3 = p->n3, m = p->m;
@@ -170,7 +170,7 @@ static void roundoff_floor(const Problem *p, const double *F, const double *G0, 
         if (isnan(v) || isnan(a1)) a1 = NAN; else if (v > a1) a1 = v;
         if (isnan(w) || isnan(ae)) ae = NAN; else if (w > ae) ae = w;
     }
-    *fs = eps * ae / vi_pymax(vi_pymax(a0, a1), h * h);
+    *fs = eps * ae / vi_pymax(vi_pymax(a0, a1), floor);
     double ce = 0.0;
     for (int64_t j = 0; j < p->nc; j++) {
         int64_t sr = p->c_src[j], s = sr / m, r = sr % m;
@@ -189,7 +189,7 @@ static int converged(const Problem *p, Call *call, const double *F, double stat,
     double tol = call->tol, fs, fc;
     call->floor_stat = call->floor_cres = NAN;
     if (stat <= tol && cres <= tol) return 1;
-    roundoff_floor(p, F, p->G0, call->h, &fs, &fc);
+    roundoff_floor(p, F, p->G0, call->h, call->h * call->h * call->sigma, &fs, &fc);
     if (stat <= vi_pymax(tol, fs) && cres <= vi_pymax(tol, fc)) {
         call->floor_stat = fs;
         call->floor_cres = fc;
@@ -199,8 +199,10 @@ static int converged(const Problem *p, Call *call, const double *F, double stat,
 }
 
 /* The shift delta of the inertia test (see Solve.convexified_hessian) of p->H, rho from
-   the Hessian scale ``scale`` (amax of H for Newton), shifts up to delta_max; -1 for none. */
-double vi_convexified_hessian(const Problem *p, double scale, double delta_last, int only_zero, double delta_max) {
+   the Hessian scale ``scale`` (amax of H for Newton), shifts in units of ``unit`` (the
+   cost's scale sigma) up to delta_max of them; -1 for none. */
+double vi_convexified_hessian(const Problem *p, double scale, double delta_last, int only_zero, double delta_max,
+                              double unit) {
     int64_t m = p->m, rows = p->bwq + 1, len = rows * p->nq;
     scale = vi_pymax(scale, 1e-300);
     double jm = vi_amax(p->J, p->nJ_all);
@@ -216,7 +218,8 @@ double vi_convexified_hessian(const Problem *p, double scale, double delta_last,
         }
         p->qbase[p->Hq_lin[k]] += v;
     }
-    const double delta_min = 1e-8;
+    const double delta_min = 1e-8 * unit;
+    delta_max *= unit;
     double delta = delta_last <= delta_min ? 0.0 : delta_last / 3;
     char uplo = 'L';
     int nq = (int)p->nq, kd = (int)p->bwq, ldab = (int)rows, info = 0;
@@ -228,7 +231,7 @@ double vi_convexified_hessian(const Problem *p, double scale, double delta_last,
         p->dpbtrf(&uplo, &nq, &kd, p->qwork, &ldab, &info);
         if (info == 0) return delta;
         if (only_zero) return -1.0;
-        delta = (delta_last <= delta_min && delta == 0.0) ? 1e-4 : vi_pymax(delta, delta_min) * 8;
+        delta = (delta_last <= delta_min && delta == 0.0) ? 1e-4 * unit : vi_pymax(delta, delta_min) * 8;
     }
     return -1.0;
 }
@@ -325,14 +328,14 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
     vi_residual(p, F);
     for (it = 0; it <= call->max_iter; it++) {
         vi_objective_gradient(p, p->G0);
-        vi_measures(p, F, p->G0, h, &stat, &cres);
+        vi_measures(p, F, p->G0, h, h * h * call->sigma, &stat, &cres);
         call->stat = stat;
         call->cres = cres;
         call->it = it;
         int state = converged(p, call, F, stat, cres);
         if (state < 0) return call->status = VI_FLOOR;
         if (state > 0) {
-            if (vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), 0.0, 1, 1e6) == 0.0) {
+            if (vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), 0.0, 1, 1e6, call->sigma) == 0.0) {
                 call->last_lu = last_lu;
                 return call->status = VI_SOLVED;
             }
@@ -349,7 +352,7 @@ int64_t vi_newton(const Problem *p, Call *call, double *X, double *nu) {
         if (it == call->max_iter) return call->status = VI_MAX_ITERATIONS;
         if (vi_now() > call->deadline) return call->status = VI_TIME_LIMIT;
         if (!local) {
-            delta = vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), delta, 0, 1e6);
+            delta = vi_convexified_hessian(p, vi_amax(p->H, p->nH_all), delta, 0, 1e6, call->sigma);
             if (delta < 0) return call->status = VI_NO_SHIFT;
         }
         int ok = 0;

@@ -51,11 +51,12 @@ typedef void (*vi_dgbtrf_t)(int *, int *, int *, int *, double *, int *, int *, 
     PTR(double *, lu) PTR(int *, piv) \
     I64(ok) I64(steps) I64(has_lu)
 
-/* One Newton call: inputs, then what Newton reports (status .. floor_cres; floor_stat and
-   floor_cres are NAN unless the residuals were accepted at, or stopped at, the round-off
-   floor, see Solve.converged). */
+/* One Newton call: inputs (sigma: the cost's scale, Solve.sigma, which scales the
+   stationarity's floor h^2), then what Newton reports (status .. floor_cres; floor_stat
+   and floor_cres are NAN unless the residuals were accepted at, or stopped at, the
+   round-off floor, see Solve.converged). */
 #define VI_CALL_FIELDS(I64, F64, PTR, PTR2) \
-    F64(h) F64(tol) F64(deadline) F64(max_floor) I64(max_iter) I64(local) \
+    F64(h) F64(sigma) F64(tol) F64(deadline) F64(max_floor) I64(max_iter) I64(local) \
     PTR(const double *, lu_in) PTR(const int *, piv_in) PTR2(double *, lu) PTR2(int *, piv) \
     I64(status) I64(it) I64(iterations) I64(simplified) I64(last_lu) \
     F64(stat) F64(cres) F64(floor_stat) F64(floor_cres)
@@ -79,11 +80,11 @@ typedef void (*vi_fieldrows_t)(const void *data, int64_t S, const double *z, con
     PTR(const double *, where) PTR(const double *, params) PTR(const double *, mask) \
     PTR(vi_fieldrows_t, field_rows) PTR(const void *, field)
 
-/* One interior-point call: inputs (warm: s and z hold the warm slacks and multipliers,
-   mu_warm the last barrier parameter), then what it reports; s and z (S, R + nf) hold
-   the final slacks and multipliers. */
+/* One interior-point call: inputs (sigma: the cost's scale, as Call's; warm: s and z
+   hold the warm slacks and multipliers, mu_warm the last barrier parameter), then what it
+   reports; s and z (S, R + nf) hold the final slacks and multipliers. */
 #define VI_IPCALL_FIELDS(I64, F64, PTR, PTR2) \
-    F64(h) F64(tol) F64(deadline) I64(max_iter) I64(warm) F64(mu_warm) \
+    F64(h) F64(sigma) F64(tol) F64(deadline) I64(max_iter) I64(warm) F64(mu_warm) \
     PTR(double *, s) PTR(double *, z) \
     I64(status) I64(iterations) I64(evaluations) F64(stat) F64(cres) F64(viol) F64(sz) F64(mu)
 
