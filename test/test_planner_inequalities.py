@@ -612,3 +612,26 @@ def test_a_light_robot_gets_the_plan_of_a_unit_one(m):
     for unit, light in zip(plans[1.0], plans[m]):
         assert light.cost / m**2 == pytest.approx(unit.cost, rel=1e-7)
         np.testing.assert_allclose(light.q, unit.q, atol=1e-6)
+
+
+@pytest.mark.parametrize("gap", [1e-9, 1.5e-3])
+def test_a_start_that_all_but_touches_an_obstacle_is_refused_with_the_clearance_it_needs(gap):
+    """Within twice the clearance smoothing (1 mm by default) of an obstacle no plan can
+    leave a state at rest: the first interval's row asks for more than the gap.  The
+    request is refused naming the start and the clearance needed (before, IPOPT ran for
+    about a second and blamed the horizon); 2.5 mm away the same request is planned, and
+    every node keeps clear of the circle (checked here from the nodes)."""
+    planner = Planner(get_system("unicycle"), 60, inequalities=InequalityStructure(max_circles=1, max_polygons=0,
+                                                                                    max_footprint_circles=1))
+    start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0])
+
+    def circle(g):
+        return Inequalities(obstacles=[Circle(-0.3 - g, 0.0, 0.3)], footprint=Footprint.disc(0.0))
+
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(start, goal, 3.0, inequalities=circle(gap), warm_start=False)
+    assert err.value.field == "start.q" and "0.002 m" in str(err.value) and "clearance_smoothing" in str(err.value)
+    res = planner.solve(start, goal, 3.0, inequalities=circle(2.5e-3), warm_start=False)
+    assert res.success, res.message
+    q = np.asarray(res.q)
+    assert np.min(np.hypot(q[:, 0] + 0.3025, q[:, 1])) >= 0.3

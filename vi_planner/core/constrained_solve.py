@@ -25,7 +25,8 @@ from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
-from .inequality_checks import alternates, alternation_note, check_boundary_state, inequality_report, interval_slip, node_slip, slips
+from .inequality_checks import alternates, alternation_note, check_boundary_state, inequality_report, interval_slip
+from .inequality_checks import node_slip, slips, too_close
 from .messages import with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -182,6 +183,8 @@ class InequalityPlanning:
             if cl < 0:
                 raise InvalidRequest(f"{name}.q", f"the footprint at the {name} overlaps the distance field's "
                                      f"obstacles by {-cl:.3g} m; move the {name} or check the map")
+            if fields:
+                too_close(cl, self.rows.structure.clearance_smoothing, name, "the distance field's obstacles")
         mask = self.rows.row_mask(valid, self.planner.steps)
         return (inequalities, valid, mask, fields) if mask.any() or fields else None
 

@@ -106,8 +106,9 @@ def _field(function, P, values) -> np.ndarray:
 
 def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v, field: str) -> None:
     """Raise InvalidRequest when the state (q, v) breaks a coordinate or velocity bound or
-    its footprint overlaps an obstacle (controls at the boundary are not given, so their
-    bounds are not checked here)."""
+    its footprint overlaps an obstacle or comes closer to one than twice the structure's
+    clearance_smoothing (controls at the boundary are not given, so their bounds are not
+    checked here)."""
     s = ineq.system
     q = np.asarray(q, float)
     checks = [(s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate")]
@@ -131,6 +132,22 @@ def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v
                 f"{field}.q", f"the footprint at the {field} overlaps {which} by {-cl:.3g} m; "
                 f"move the {field} or the obstacle",
             )
+        too_close(cl, ineq.structure.clearance_smoothing, field, _nearest_obstacle(valid, pc, q))
+
+
+def too_close(clearance: float, smoothing: float, field: str, which: str) -> None:
+    """InvalidRequest when a boundary state's footprint keeps less than twice ``smoothing``
+    (eps) from an obstacle: next to a state at rest an interval's obstacle row asks for
+    the reach 1/2 sqrt(|dp|^2 + eps^2) + 1/2 sqrt(|b|^2 dyaw^2 + eps^2) >= eps on top of the
+    footprint's radius, measured by a smoothed distance up to eps below the exact one, so
+    a plan can neither start nor end there (it failed after about a second of IPOPT, with
+    advice about the horizon)."""
+    need = 2.0 * smoothing
+    if clearance < need:
+        raise InvalidRequest(
+            f"{field}.q", f"the footprint at the {field} is only {clearance:.3g} m from {which}; the obstacle rows "
+            f"need at least {need:g} m there (2 x InequalityStructure.clearance_smoothing): move the {field} "
+            "away or build the structure with a smaller clearance_smoothing")
 
 
 def _nearest_obstacle(valid, pc, q) -> str:
