@@ -635,3 +635,26 @@ def test_a_start_that_all_but_touches_an_obstacle_is_refused_with_the_clearance_
     assert res.success, res.message
     q = np.asarray(res.q)
     assert np.min(np.hypot(q[:, 0] + 0.3025, q[:, 1])) >= 0.3
+
+
+def test_a_warm_start_after_a_bound_moved_takes_the_cold_solves_iterations():
+    """The last plan's slacks and multipliers are reused only for the same rows with the
+    same numbers: after the speed bound tightened from 0.9 to 0.75 the last plan breaks it,
+    and from its small barrier parameter the interior point crawled (92 iterations against
+    11 cold).  The warm re-plan now starts from the last nodes with fresh multipliers: the
+    cold plan's cost and about its iteration count."""
+    planner = Planner(get_system("unicycle"), 60, inequalities=InequalityStructure(max_circles=0, max_polygons=0,
+                                                                                    max_footprint_circles=1))
+    start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0])
+    fast, slow = (Inequalities(bounds={"speed": (None, b)}) for b in (0.9, 0.75))
+    cold = planner.solve(start, goal, 3.0, inequalities=slow, warm_start=False)
+    assert planner.solve(start, goal, 3.0, inequalities=fast, warm_start=False).success
+    warm = planner.solve(start, goal, 3.0, inequalities=slow, warm_start=True)
+    assert warm.success and cold.success and warm.stats["start"] == "warm"
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-8)
+    assert warm.stats["interior_point_iterations"] <= cold.stats["interior_point_iterations"] + 5
+    moved = BoundaryState([2.02, 0.0, 0.0])  # (same numbers: the multipliers are reused)
+    again = planner.solve(start, moved, 3.0, inequalities=slow, warm_start=True)
+    fresh = planner.solve(start, moved, 3.0, inequalities=slow, warm_start=False)
+    assert again.success and fresh.success and again.cost == pytest.approx(fresh.cost, rel=1e-8)
+    assert again.stats["interior_point_iterations"] <= fresh.stats["interior_point_iterations"]

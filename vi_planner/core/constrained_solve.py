@@ -328,14 +328,19 @@ class InequalityPlanning:
         extra = self.field_rows(fields, valid) if fields else None
         from_last = stats.get("start") == "warm" or (
             stats.get("start") == "given plan" and warm_start is not None and warm_start is self.warm_plan)
-        warm = self.warm if self.warm is not None and from_last and np.array_equal(self.warm.mask, mask) else None
+        params = self.rows.parameters(valid)
+        # The last plan's slacks and multipliers serve the same rows with the same numbers:
+        # after a bound moved, the last plan may break it, and from its small barrier
+        # parameter the interior point crawls (a speed bound 0.9 -> 0.75: 92 iterations
+        # against 11 from the same nodes with fresh multipliers).
+        warm = self.warm if (self.warm is not None and from_last and np.array_equal(self.warm.mask, mask)
+                             and self.warm.params is not None and np.array_equal(self.warm.params, params)) else None
         # The last plan's multipliers of the discrete constraints, the start's, or least-squares ones.
         if warm is not None and warm.nu.shape == (p.layout.n_multipliers,):
             nu0 = warm.nu.copy()
         elif nu0 is None or np.shape(nu0) != (p.layout.n_multipliers,):
             nu0 = ctx.ls_multipliers(X0)
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
-        params = self.rows.parameters(valid)
         kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None
         if kernel is not None:
             p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
@@ -376,6 +381,7 @@ class InequalityPlanning:
             for i, label in enumerate(extra.labels):
                 res.inequality_multipliers[label] = out.z[:, nc + i] / h4
         if res.success:
-            self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy())
+            self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy(),
+                                params.copy())
             self.warm_plan = res
         return res

@@ -59,6 +59,7 @@ class IPState(NamedTuple):
     z: np.ndarray  #: (S, rows) multipliers, solver scale (planner units times h^4)
     mu: float  #: last barrier parameter (planner units)
     mask: np.ndarray  #: (S, rows) the imposed rows it was solved with
+    params: np.ndarray | None = None  #: the rows' parameters (bounds, obstacles) it was solved with
 
 
 class IPOutcome(NamedTuple):
