@@ -32,7 +32,7 @@ from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
 from .inequality_checks import (
-    alternates,
+    NODE_SLIP_TOLERANCE,
     alternation_note,
     check_boundary_state,
     inequality_report,
@@ -240,7 +240,7 @@ class ConstrainedIPOPT:
         slip, slip_scale = interval_slip(s, Q, h)
         sawtooth = slips(slip, slip_scale, tol)
         nslip, nslip_scale = node_slip(s, Q, h)
-        alternating = alternates(nslip, nslip_scale, tol)
+        alternating = slips(nslip, nslip_scale, tol, NODE_SLIP_TOLERANCE)
         if ret in IPOPT_SUCCESS and feasible and not sawtooth and not alternating and s.domain_margin(Q) > 0:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
         elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):

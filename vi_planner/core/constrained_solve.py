@@ -25,8 +25,8 @@ from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
-from .inequality_checks import alternates, alternation_note, check_boundary_state, inequality_report, interval_slip
-from .inequality_checks import node_slip, slips, too_close
+from .inequality_checks import NODE_SLIP_TOLERANCE, alternation_note, check_boundary_state, inequality_report
+from .inequality_checks import interval_slip, node_slip, slips, too_close
 from .messages import with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -184,7 +184,7 @@ class InequalityPlanning:
                 raise InvalidRequest(f"{name}.q", f"the footprint at the {name} overlaps the distance field's "
                                      f"obstacles by {-cl:.3g} m; move the {name} or check the map")
             if fields:
-                too_close(cl, self.rows.structure.clearance_smoothing, name, "the distance field's obstacles")
+                too_close(cl, self.rows.structure.clearance_smoothing, name, lambda: "the distance field's obstacles")
         mask = self.rows.row_mask(valid, self.planner.steps)
         return (inequalities, valid, mask, fields) if mask.any() or fields else None
 
@@ -231,9 +231,9 @@ class InequalityPlanning:
                 if count:
                     res.active_constraints[label] = int(count)
         report_residual = res.inequality_residual
-        slip, scale = interval_slip(p.system, res.q, h)
+        slip, scale = interval_slip(p.system, Q, h)
         res.stats["interval_slip"] = slip
-        nslip, nscale = node_slip(p.system, np.asarray(res.q, float), h)
+        nslip, nscale = node_slip(p.system, Q, h)
         res.stats["node_slip"] = nslip
         if res.success:
             tol = p.options.tolerance
@@ -244,7 +244,7 @@ class InequalityPlanning:
                 why = f"the plan slips between its nodes ({slip:.3g} against terms up to {scale:.3g})"
                 if p.options.constraint_form != "midpoint":
                     why += "; use constraint_form='midpoint'"
-            elif alternates(nslip, nscale, tol):
+            elif slips(nslip, nscale, tol, NODE_SLIP_TOLERANCE):
                 why = alternation_note(nslip, nscale)
             if why is not None:
                 res.success, res.status, res.message = False, SOLVER_FAILED, f"solver failed: {why}"
@@ -331,8 +331,8 @@ class InequalityPlanning:
         params = self.rows.parameters(valid)
         # The last plan's slacks and multipliers serve the same rows with the same numbers:
         # after a bound moved, the last plan may break it, and from its small barrier
-        # parameter the interior point crawls (a speed bound 0.9 -> 0.75: 92 iterations
-        # against 11 from the same nodes with fresh multipliers).
+        # parameter the interior point crawls (a speed bound 0.9 -> 0.75 with them: 92
+        # iterations; from the same nodes with fresh multipliers: 11).
         warm = self.warm if (self.warm is not None and from_last and np.array_equal(self.warm.mask, mask)
                              and self.warm.params is not None and np.array_equal(self.warm.params, params)) else None
         # The last plan's multipliers of the discrete constraints, the start's, or least-squares ones.

@@ -41,12 +41,12 @@ SLIP_ROUND_OFF = 1e-12
 NODE_SLIP_TOLERANCE = 0.6
 
 
-def slips(slip: float, scale: float, tolerance: float) -> bool:
-    """Whether a plan with :func:`interval_slip` (``slip``, ``scale``) slips between its
-    nodes: above SLIP_TOLERANCE of the terms that cancel, and above the solve's
-    ``tolerance`` (velocity units), so that a plan at rest, whose round-off terms are all
-    of one size, is not refused."""
-    return slip > SLIP_TOLERANCE * scale and slip > tolerance
+def slips(slip: float, scale: float, tolerance: float, ratio: float = SLIP_TOLERANCE) -> bool:
+    """Whether a plan with :func:`interval_slip` (or :func:`node_slip`, with ``ratio``
+    NODE_SLIP_TOLERANCE) ``slip``, ``scale`` slips: above ``ratio`` of the terms that
+    cancel, and above the solve's ``tolerance`` (velocity units), so that a plan at rest,
+    whose round-off terms are all of one size, is not refused."""
+    return slip > ratio * scale and slip > tolerance
 
 
 @dataclass(frozen=True)
@@ -132,20 +132,20 @@ def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v
                 f"{field}.q", f"the footprint at the {field} overlaps {which} by {-cl:.3g} m; "
                 f"move the {field} or the obstacle",
             )
-        too_close(cl, ineq.structure.clearance_smoothing, field, _nearest_obstacle(valid, pc, q))
+        too_close(cl, ineq.structure.clearance_smoothing, field, lambda: _nearest_obstacle(valid, pc, q))
 
 
-def too_close(clearance: float, smoothing: float, field: str, which: str) -> None:
+def too_close(clearance: float, smoothing: float, field: str, which) -> None:
     """InvalidRequest when a boundary state's footprint keeps less than twice ``smoothing``
-    (eps) from an obstacle: next to a state at rest an interval's obstacle row asks for
-    the reach 1/2 sqrt(|dp|^2 + eps^2) + 1/2 sqrt(|b|^2 dyaw^2 + eps^2) >= eps on top of the
-    footprint's radius, measured by a smoothed distance up to eps below the exact one, so
-    a plan can neither start nor end there (it failed after about a second of IPOPT, with
-    advice about the horizon)."""
+    (eps) from an obstacle (``which()`` names it, called only then): next to a state at
+    rest an interval's obstacle row asks for the reach 1/2 sqrt(|dp|^2 + eps^2) +
+    1/2 sqrt(|b|^2 dyaw^2 + eps^2) >= eps on top of the footprint's radius, measured by a
+    smoothed distance up to eps below the exact one, so a plan can neither start nor end
+    there (IPOPT would search for about a second and blame the horizon)."""
     need = 2.0 * smoothing
     if clearance < need:
         raise InvalidRequest(
-            f"{field}.q", f"the footprint at the {field} is only {clearance:.3g} m from {which}; the obstacle rows "
+            f"{field}.q", f"the footprint at the {field} is only {clearance:.3g} m from {which()}; the obstacle rows "
             f"need at least {need:g} m there (2 x InequalityStructure.clearance_smoothing): move the {field} "
             "away or build the structure with a smaller clearance_smoothing")
 
@@ -213,14 +213,9 @@ def node_slip(system, Q: np.ndarray, h: float) -> tuple[float, float]:
     return _slip(system, Q[1:-1], (Q[2:] - Q[:-2]) / (2 * h))
 
 
-def alternates(slip: float, scale: float, tolerance: float) -> bool:
-    """Whether a plan with :func:`node_slip` (``slip``, ``scale``) alternates between its
-    nodes: above NODE_SLIP_TOLERANCE of the terms that cancel and above ``tolerance``."""
-    return slip > NODE_SLIP_TOLERANCE * scale and slip > tolerance
-
-
 def alternation_note(slip: float, scale: float) -> str:
-    """Why a plan that :func:`alternates` is refused, and what to change."""
+    """Why a plan whose :func:`node_slip` :func:`slips` (it alternates between its nodes)
+    is refused, and what to change."""
     return (f"the plan alternates between its nodes (slip {slip:.3g} at the nodes against terms up to "
             f"{scale:.3g}): the discrete problem has a sawtooth minimum here; bound the rate of the "
             "alternating coordinate (e.g. yaw_rate) or make turning costlier")

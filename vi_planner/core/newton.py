@@ -76,7 +76,8 @@ class Solve:
         self.fixed = fixed
         self.deadline = deadline
         #: the cost's scale, at most 1 (:meth:`Planner.cost_scale`): the stationarity's
-        #: floor h^2 and the interior point's barrier scale h^4 are multiplied by it
+        #: floor h^2, the inertia test's shifts and the interior point's barrier scale h^4
+        #: are multiplied by it
         self.sigma = planner.cost_scale(self.w)
         self.iterations = 0
         self.note = ""  # why Newton stopped, when the status alone does not say
