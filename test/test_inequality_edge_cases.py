@@ -137,7 +137,7 @@ CLI = [sys.executable, "-m", "vi_planner.tools.cli", "plan"]
 @pytest.mark.parametrize("flag, value", [("--obstacle", "1,,0,0.3"), ("--obstacle", ",1,0.3"),
                                          ("--start", "0,,0"), ("--goal", "2,0,0,,")])
 def test_an_empty_item_in_a_list_of_numbers_is_refused(flag, value):
-    """1,,0,0.3 was read as the circle (1, 0, 0.3): a missing number must not be guessed."""
+    """1,,0,0.3 is not the circle (1, 0, 0.3): a missing number must not be guessed."""
     args = {"--system": "unicycle", "--start": "0,0,0", "--goal": "2,0,0", "--footprint": "0.1", flag: value}
     out = subprocess.run(CLI + [w for kv in args.items() for w in kv], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and out.stdout == ""
@@ -183,9 +183,9 @@ def test_a_steering_bound_that_leaves_the_singularity_open_names_the_domain(meth
     (["--cruise-speed", "1"], "--cruise-speed"),
 ])
 def test_an_option_the_plan_would_ignore_is_refused(args, flag):
-    """--obstacle with --map was left out of the map's plan, which then ran through the
-    circle and was reported solved; --footprint-circles and --clearance without --map
-    were left out of the plan around the circles.  Each is one line and exit code 2."""
+    """--obstacle with --map would be left out of the map's plan, which would run through
+    the circle; --footprint-circles and --clearance without --map would be left out of the
+    plan around the circles.  Each is one line and exit code 2."""
     from pathlib import Path
 
     out = subprocess.run(CLI + ["--system", "unicycle", "--start=-1.5,-0.5,0", "--goal", "1.5,0.5,0", *args],

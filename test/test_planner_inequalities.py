@@ -618,8 +618,8 @@ def test_a_light_robot_gets_the_plan_of_a_unit_one(m):
 def test_a_start_that_all_but_touches_an_obstacle_is_refused_with_the_clearance_it_needs(gap):
     """Within twice the clearance smoothing (1 mm by default) of an obstacle no plan can
     leave a state at rest: the first interval's row asks for more than the gap.  The
-    request is refused naming the start and the clearance needed (before, IPOPT ran for
-    about a second and blamed the horizon); 2.5 mm away the same request is planned, and
+    request is refused naming the start and the clearance needed (IPOPT would search for
+    about a second and blame the horizon); 2.5 mm away the same request is planned, and
     every node keeps clear of the circle (checked here from the nodes)."""
     planner = Planner(get_system("unicycle"), 60, inequalities=InequalityStructure(max_circles=1, max_polygons=0,
                                                                                     max_footprint_circles=1))
@@ -640,9 +640,9 @@ def test_a_start_that_all_but_touches_an_obstacle_is_refused_with_the_clearance_
 def test_a_warm_start_after_a_bound_moved_takes_the_cold_solves_iterations():
     """The last plan's slacks and multipliers are reused only for the same rows with the
     same numbers: after the speed bound tightened from 0.9 to 0.75 the last plan breaks it,
-    and from its small barrier parameter the interior point crawled (92 iterations against
-    11 cold).  The warm re-plan now starts from the last nodes with fresh multipliers: the
-    cold plan's cost and about its iteration count."""
+    and from its small barrier parameter the interior point would crawl (92 iterations
+    against 11 cold).  The warm re-plan starts from the last nodes with fresh multipliers:
+    the cold plan's cost and about its iteration count."""
     planner = Planner(get_system("unicycle"), 60, inequalities=InequalityStructure(max_circles=0, max_polygons=0,
                                                                                     max_footprint_circles=1))
     start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0])
