@@ -85,8 +85,8 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
 
 def prepare(msg: Any, values: Mapping[str, Any], source: str) -> PreparedMap:
     """The map of ``msg``, with the seed search for the footprint and clearance of
-    ``values`` built too (the first request would build it: 6.5 s and 4 GB on a
-    4000 x 4000 map, past any time limit)."""
+    ``values`` built too (else the first request would build it: 3.5 s and 2.2 GB on a
+    mostly free 4000 x 4000 map, past any time limit)."""
     grid = grid_from_message(msg, values["frame_id"])
     prepared = PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
                            occupied_threshold=int(values["occupied_threshold"]),
