@@ -52,7 +52,7 @@ def assert_same(c, r):
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
 def test_compiled_interior_point_takes_the_numpy_steps(case):
     def make():
-        return Planner(get_system(case.system), case.steps, PlannerOptions(constraint_form=case.constraint_form),
+        return Planner(get_system(case.system), case.steps, PlannerOptions(constraint_form=case.constraint_form, time_limit=None),
                        inequalities=case.structure)
 
     def run(planner):

@@ -193,6 +193,33 @@ def run_fresh(tmp_path, script, **env):
                           timeout=120)
 
 
+FIRST_BUILD_SCRIPT = textwrap.dedent("""
+    import numpy as np
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+    from vi_planner.core.inequalities import Inequalities, InequalityStructure
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    p = Planner(get_system("particle"), 40, PlannerOptions(time_limit=0.3), inequalities=structure)
+    r = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0,
+                inequalities=Inequalities(bounds={"xdot": (None, 0.9)}))
+    again = p.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0,
+                    inequalities=Inequalities(bounds={"xdot": (None, 0.9)}), warm_start=False)
+    print(r.status, r.stats.get("build_time_s", 0.0), r.stats["loop_note"], "build_time_s" in again.stats)
+""")
+
+
+def test_a_first_solve_compiles_before_its_time_limit_starts(tmp_path):
+    """With an empty compile cache the first solve compiles the Newton loop and the
+    interior point (~1-2 s each); a time limit of 0.3 s counts the solve, not the build,
+    and the build time is in the first result's stats only."""
+    import os
+    proc = run_fresh(tmp_path, FIRST_BUILD_SCRIPT, PATH=os.environ.get("PATH", ""))
+    assert proc.returncode == 0, proc.stderr
+    status, built, note = proc.stdout.split(maxsplit=2)
+    assert status == "solved", proc.stdout
+    assert note.startswith("compiled interior-point loop False"), proc.stdout
+    assert float(built) > 0.0, proc.stdout
+
+
 def failing_compiler(tmp_path):
     """A 'compiler' that fails with a message of its own on stderr."""
     cc = tmp_path / "broken-cc"

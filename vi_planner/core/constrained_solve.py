@@ -134,6 +134,13 @@ class InequalityPlanning:
         self._field_rows = compiled or FieldRows(self.planner.system, fields, footprint, eps)
         return self._field_rows
 
+    def build(self) -> None:
+        """Compile the rows' derivatives and (methods "auto", "newton") the interior point
+        now (see :meth:`Planner.build_loops`)."""
+        if self.planner.options.method in ("auto", "newton"):
+            self.kernel()
+        self.row_buffers()
+
     def kernel(self):
         """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built
         on first use)."""

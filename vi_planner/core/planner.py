@@ -177,6 +177,7 @@ class Planner:
         self._ipopt: IpoptFallback | None = None
         self._kernel = None  # the compiled Newton loop, False when there is none
         self._band = None  # the numpy loop's band routines (built on first use)
+        self._loops_built: set[bool] = set()  # (see build_loops)
         self._cost_scale = (None, 1.0)  # (key, value) of the last cost_scale
         #: what the last successful solve leaves for the next warm start
         self.warm_state: WarmState | None = None
@@ -281,11 +282,27 @@ class Planner:
         for sub, derive in self.starts.planners():
             sub._set_options(derive(options))
 
+    def build_loops(self, constrained: bool) -> float:
+        """Build the compiled loops a solve runs, the Newton loop and (``constrained``)
+        the interior point, when they are not built yet; the seconds it took (0 when they
+        were).  With an empty compile cache each library takes ~1-2 s to compile: a solve
+        builds them before its clock starts, so that its time limit counts the solve."""
+        if constrained in self._loops_built or True in self._loops_built:  # (True: both built)
+            return 0.0
+        t0 = time.monotonic()
+        if self.options.method in ("auto", "newton"):
+            self.newton_kernel()
+        if constrained:
+            self.inequality_planning.build()
+        self._loops_built.add(constrained)
+        return time.monotonic() - t0
+
     def warm_up(self, ipopt: bool = True) -> None:
         """Build now what the first hard request would otherwise build lazily: the coarse
-        planner of the coarse-to-fine start, the compiled Newton loop (compiling it when
-        the cache has none, ~0.5 s) and (``ipopt=True``) the IPOPT fallback."""
-        self.newton_kernel()
+        planner of the coarse-to-fine start, the compiled Newton loop and interior point
+        (compiling them when the cache has none, ~1-2 s each) and (``ipopt=True``) the
+        IPOPT fallback."""
+        self.build_loops(self.inequality_planning is not None)
         self.starts.build()
         if ipopt and self.options.method in ("auto", "ipopt"):
             self.ipopt_fallback()
@@ -427,13 +444,15 @@ class Planner:
             raise InvalidRequest("inequalities", "this planner has no room for inequalities: build it with "
                                  "Planner(system, steps, inequalities=InequalityStructure(...))")
         imposed = planning.validated(inequalities, p0, v0, pT, vT) if planning is not None else None
+        built = self.build_loops(imposed is not None)
         limit = self.options.time_limit
-        deadline = min(t_begin + limit if limit is not None else math.inf, deadline or math.inf)
+        clock = t_begin + built  # (the time limit counts the solve, not a first build)
+        deadline = min(clock + limit if limit is not None else math.inf, deadline or math.inf)
         h, t_nodes = self.grid(T)
         guess = guess_nodes(self, initial_guess, t_nodes, T) if initial_guess is not None else None
         fixed = self.boundary_nodes(p0, v0, pT, vT, h)
         ctx = Solve(self, h, w, fixed, deadline)
-        stats: dict = {}
+        stats: dict = {"build_time_s": built} if built else {}
         shifts = _angles.goal_shifts(self.system.coordinate_names, self.system.angle_indices, goal.q, pT)
         if shifts:
             stats["goal_wrapped"] = shifts
