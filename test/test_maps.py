@@ -566,8 +566,9 @@ def test_seed_paths_on_real_maps_keep_the_clearance(name):
     for start, goal in random_queries(grid, checker, radius, 20, rng):
         try:
             path = search.find(start, goal)
-        except NoPath as exc:       # a start in a closed pocket of the map
-            assert exc.status == "no path" and "different free regions" in exc.reason
+        except NoPath as exc:       # a start in a pocket of the map, closed or narrow
+            assert exc.status == "no path" and ("different free regions" in exc.reason
+                                                or "joined only through passages narrower" in exc.reason)
             lab, _ = ndimage.label(search.traversable, structure=np.ones((3, 3)))
             continue
         found += 1
@@ -628,6 +629,13 @@ def test_seed_path_uses_a_gap_only_when_it_is_wide_enough():
     assert info.value.status == "no path"
     assert "different free regions for a clearance of 0.410 m" in str(info.value)
     assert isinstance(info.value, PlanningError)
+    # A disc of 0.76 m fits through 0.8 m, but no cell of 0.1 m whose whole square keeps
+    # 0.38 m lies in the gap (that needs 2 x 0.38 + 0.1 = 0.86 m): the message says so.
+    assert DistanceField.build(grid).point_clearance([(3.05, 3.0)])[0] >= 0.38
+    with pytest.raises(NoPath) as info:
+        SeedSearch(field, 0.38).find(start, goal)
+    assert "joined only through passages narrower than 2 x 0.380 m + one cell (0.1 m)" in str(info.value)
+    assert "finer resolution" in str(info.value)
 
 
 def test_seed_search_parameters_are_checked():

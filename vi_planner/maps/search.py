@@ -184,6 +184,29 @@ class SeedSearch:
                          "lower the clearance or use a finer map")
         return out
 
+    def _apart(self, s, g) -> str:
+        """Why no grid path joins start s and goal g (whose cells' regions differ): the
+        regions differ, or they meet only through passages that a disc of the radius may
+        pass but no cell whose whole square keeps the radius does (narrower than 2 radius
+        + one cell).  The second is told by the cell corners keeping the radius (the exact
+        distances on the corner lattice), 4-connected along the cell edges."""
+        r, res = self.radius, self._res
+        where = f"start ({s[0]:.3f}, {s[1]:.3f}) and goal ({g[0]:.3f}, {g[1]:.3f})"
+        pad = self.field.pad
+        corners = self.field.values[pad:-pad, pad:-pad] >= r  # (height + 1, width + 1)
+        labels, _ = ndimage.label(corners)
+
+        def regions(p):  # the corner regions of p's cell
+            i, j = self._cell(p)
+            return {int(v) for v in labels[i:i + 2, j:j + 2].ravel() if v}
+
+        if regions(s) & regions(g):
+            return (f"{where} are joined only through passages narrower than 2 x {r:.3f} m + one cell "
+                    f"({res:g} m): a disc of radius {r:.3f} m may pass them, but the seed search moves "
+                    f"through cells whose whole square keeps {r:.3f} m; use a map of finer resolution, "
+                    "or lower the footprint radius or the clearance")
+        return f"{where} lie in different free regions for a clearance of {r:.3f} m (footprint radius + clearance)"
+
     # -- the search --------------------------------------------------------------------
     def find(self, start, goal) -> SeedPath:
         """The seed path from ``start`` (x, y) to ``goal`` (x, y).
@@ -201,9 +224,7 @@ class SeedSearch:
         lab = self._lab
         common = {lab[n] for n in entries} & {lab[n] for n in exits}
         if not common:
-            raise NoPath(f"start ({s[0]:.3f}, {s[1]:.3f}) and goal ({g[0]:.3f}, {g[1]:.3f}) lie in "
-                         f"different free regions for a clearance of {r:.3f} m "
-                         f"(footprint radius + clearance)")
+            raise NoPath(self._apart(s, g))
         # A* in Python while it is cheaper than a full Dijkstra in C on the region
         region = int(sum(self._sizes[k] for k in common))
         budget = max(region // self.ASTAR_SHARE, 64)
