@@ -62,6 +62,9 @@ def test_a_plan_in_collision_between_nodes_is_never_reported_solved(wall):
     """The solver's answer goes through the dense check: a 'solved' result whose path
     crosses the wall between nodes is reported as in collision."""
     class Crossing:
+        def build_loops(self, **kw):
+            return 0.0
+
         def solve(self, start, goal, T, **kw):
             q = np.linspace(start.q, goal.q, 41)
             q[20], q[21] = [-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]
@@ -90,6 +93,9 @@ def test_a_point_footprint_without_clearance_never_passes_through_a_wall(wall):
     assert wall.dense_clearance(crossing, ((0.0, 0.0, 0.0),)) <= 0.0
 
     class Crossing:
+        def build_loops(self, **kw):
+            return 0.0
+
         def solve(self, start, goal, T, **kw):
             q = np.linspace(start.q, goal.q, 41)
             q[20], q[21] = crossing
@@ -182,6 +188,33 @@ def test_initial_guess_follows_the_seed_at_rest_at_both_ends(wall):
     assert wall.prepared.field.point_clearance(Q[:, :2]).min() >= 0.25 - 1e-9
     steps = np.hypot(*np.diff(Q[:, :2], axis=0).T)
     assert steps[0] < steps[20] / 5 and steps[-1] < steps[20] / 5
+
+
+def test_the_time_limit_counts_the_seed_search():
+    """A seed search that takes longer than the time limit (here a search held up by
+    0.3 s, the limit 0.2 s) ends the plan with status 'time limit', a message naming the
+    search, and no solve; the solve after a quick search gets only what the search left."""
+    import time as _time
+    planner = Planner(get_system("unicycle"), 40, PlannerOptions(time_limit=0.2))
+    prepared = PreparedMap(wall_grid())
+    mp = MapPlanner(planner, prepared)
+    settings = MapSettings(footprint=((0.0, 0.0, 0.1),), clearance=0.02, horizon_mode="path")
+    start, goal = BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0])
+    search = prepared.search(0.12)
+    find = search.find
+
+    def slow_find(a, b):
+        _time.sleep(0.3)
+        return find(a, b)
+
+    search.find = slow_find
+    plan = mp.plan(start, goal, None, settings)
+    assert (plan.success, plan.status, plan.result) == (False, "time limit", None)
+    assert "time limit of 0.2 s reached in the seed search" in plan.message and "raise time_limit" in plan.message
+    assert plan.timings["search"] >= 0.3
+    search.find = find
+    plan = mp.plan(start, goal, None, settings)
+    assert plan.success, plan.message
 
 
 @pytest.mark.parametrize("limit, runs", [(60.0, True), (0.5, False)])

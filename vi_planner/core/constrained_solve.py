@@ -22,6 +22,7 @@ import numpy as np
 
 from .errors import InvalidRequest
 from .field_kernel import CompiledFieldRows, compiled_field_rows
+from .field_kernel import library as field_kernel_library
 from .field_rows import FieldRows, field_clearance, is_numeric_field
 from .inequalities import Inequalities, InequalityStructure, ValidInequalities, has_planar_pose, obstacles_of
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
@@ -134,12 +135,15 @@ class InequalityPlanning:
         self._field_rows = compiled or FieldRows(self.planner.system, fields, footprint, eps)
         return self._field_rows
 
-    def build(self) -> None:
-        """Compile the rows' derivatives and (methods "auto", "newton") the interior point
-        now (see :meth:`Planner.build_loops`)."""
+    def build(self, fields: bool = False) -> None:
+        """Compile the rows' derivatives, (methods "auto", "newton") the interior point and
+        (``fields``, with ``compile``) the library of the distance-field rows now (see
+        :meth:`Planner.build_loops`)."""
         if self.planner.options.method in ("auto", "newton"):
             self.kernel()
         self.row_buffers()
+        if fields and self.planner.options.compile:
+            field_kernel_library()
 
     def kernel(self):
         """The compiled interior point (:mod:`.ip_kernel`) of these rows, or None (built

@@ -177,7 +177,7 @@ class Planner:
         self._ipopt: IpoptFallback | None = None
         self._kernel = None  # the compiled Newton loop, False when there is none
         self._band = None  # the numpy loop's band routines (built on first use)
-        self._loops_built: set[bool] = set()  # (see build_loops)
+        self._loops_built: set[str] = set()  # (see build_loops)
         self._cost_scale = (None, 1.0)  # (key, value) of the last cost_scale
         #: what the last successful solve leaves for the next warm start
         self.warm_state: WarmState | None = None
@@ -282,19 +282,21 @@ class Planner:
         for sub, derive in self.starts.planners():
             sub._set_options(derive(options))
 
-    def build_loops(self, constrained: bool) -> float:
-        """Build the compiled loops a solve runs, the Newton loop and (``constrained``)
-        the interior point, when they are not built yet; the seconds it took (0 when they
-        were).  With an empty compile cache each library takes ~1-2 s to compile: a solve
-        builds them before its clock starts, so that its time limit counts the solve."""
-        if constrained in self._loops_built or True in self._loops_built:  # (True: both built)
+    def build_loops(self, constrained: bool = False, fields: bool = False) -> float:
+        """Build the compiled loops a solve runs when they are not built yet: the Newton
+        loop, (``constrained``) the interior point and (``fields``) the distance-field
+        rows; the seconds it took (0 when they were built).  With an empty compile cache
+        each library takes ~1-2 s to compile: a solve builds them before its clock
+        starts, so that its time limit counts the solve."""
+        wanted = {"newton"} | ({"interior point"} if constrained else set()) | ({"fields"} if fields else set())
+        if wanted <= self._loops_built:
             return 0.0
         t0 = time.monotonic()
         if self.options.method in ("auto", "newton"):
             self.newton_kernel()
         if constrained:
-            self.inequality_planning.build()
-        self._loops_built.add(constrained)
+            self.inequality_planning.build(fields)
+        self._loops_built |= wanted
         return time.monotonic() - t0
 
     def warm_up(self, ipopt: bool = True) -> None:
@@ -444,7 +446,7 @@ class Planner:
             raise InvalidRequest("inequalities", "this planner has no room for inequalities: build it with "
                                  "Planner(system, steps, inequalities=InequalityStructure(...))")
         imposed = planning.validated(inequalities, p0, v0, pT, vT) if planning is not None else None
-        built = self.build_loops(imposed is not None)
+        built = self.build_loops(imposed is not None, imposed is not None and bool(imposed[3]))
         limit = self.options.time_limit
         clock = t_begin + built  # (the time limit counts the solve, not a first build)
         deadline = min(clock + limit if limit is not None else math.inf, deadline or math.inf)

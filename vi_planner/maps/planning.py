@@ -33,7 +33,7 @@ from vi_planner.core import BoundaryState, InvalidRequest, Planner
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
-from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED
+from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
 from .distance import DistanceField
 from .errors import NoPath
@@ -386,8 +386,14 @@ class MapPlanner:
             return (float(q[pc["x"]] + math.cos(yaw) * c[0] - math.sin(yaw) * c[1]),
                     float(q[pc["y"]] + math.sin(yaw) * c[0] + math.cos(yaw) * c[1]))
 
-        t_search = time.perf_counter()
+        # Built once per map and radius (the search) and per process (the compiled loops),
+        # before the clock starts.
         search = self.prepared.search(radius)
+        self._solver.build_loops(constrained=True, fields=True)
+        # The time limit counts the search and the solve.
+        limit = self.planner.options.time_limit
+        deadline = time.monotonic() + limit if limit is not None else math.inf
+        t_search = time.perf_counter()
         ends = np.array([centre(q0), centre(qT)])
         try:
             seed = None
@@ -403,6 +409,11 @@ class MapPlanner:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
+        if time.monotonic() > deadline:
+            return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
+                           f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
+                           "time_limit, or use a map of coarser resolution", seed=seed, horizon=math.nan, goal=goal,
+                           timings={"search": t_search, "total": time.perf_counter() - t0})
         shortest = self.shortest_horizon(seed, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
@@ -422,14 +433,13 @@ class MapPlanner:
                                       for bx, by, r in settings.footprint)),
         )
         t_solve = time.perf_counter()
-        limit = self.planner.options.time_limit
-        deadline = time.monotonic() + limit if limit is not None else math.inf
         if previous is not None:  # (the solver's last plan: its multipliers are reused too)
             guess = previous
-            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq)
+            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline)
         else:
             guess = self.initial_guess(seed, q0, qT, settings)
-            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess)
+            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
+                                        deadline=deadline)
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
