@@ -260,9 +260,10 @@ def respond_in_map(
         out["seed_length"] = float(plan.seed.length)
     if math.isfinite(plan.horizon):
         out["horizon"] = float(plan.horizon)
-    if plan.result is None:  # no path
+    if plan.result is None:  # no path (its reason starts "no path: "), or the search used the time limit
         current.previous = None
-        return refused(plan.status, plan.message, "", request.start_ns)
+        message = plan.message if plan.message.startswith(f"{plan.status}:") else f"{plan.status}: {plan.message}"
+        return refused(plan.status, message, "", request.start_ns)
     result = plan.result
     out.update(messages.result_values(result), plan_start_ns=request.start_ns,
                min_clearance=float(plan.min_clearance),
