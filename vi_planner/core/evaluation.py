@@ -107,3 +107,50 @@ class StageBuffers:
         g, H, c, J, obj, g_obj, u = (a.copy() for a in self.out)
         # H_s is symmetric, so its column-major block reads the same transposed.
         return {"g": g, "H": H, "c": c, "J": J.transpose(0, 2, 1), "obj": obj, "g_obj": g_obj, "u": u}
+
+
+class DenseMap:
+    """``function`` (inputs and outputs of any sparsity) at ``count`` points at once,
+    written by ``Function.buffer`` into preallocated arrays: a plain call converts
+    through CasADi's DM, ~0.1 ms per call.  Input i is a (count, numel_in(i)) array
+    (a row per point), output j a (count, size2_out(j), size1_out(j)) array: entry
+    [k, b, a] is output j's (a, b) at point k (CasADi's column-major layout)."""
+
+    def __init__(self, function: ca.Function, count: int):
+        self.function = function
+        self.count = int(count)
+        ins = [ca.SX.sym(function.name_in(i), function.numel_in(i)) for i in range(function.n_in())]
+        shaped = [ca.reshape(x, function.size1_in(i), function.size2_in(i)) for i, x in enumerate(ins)]
+        outs = [ca.densify(o) for o in function.call(shaped)]
+        dense = ca.Function(f"{function.name()}_dense", ins, outs).map(self.count)
+        self.inputs = [np.zeros((self.count, function.numel_in(i))) for i in range(function.n_in())]
+        self.outputs = [np.zeros((self.count, function.size2_out(j), function.size1_out(j)))
+                        for j in range(function.n_out())]
+        self._buf, self._run = dense.buffer()
+        for i, a in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(a))
+        for j, a in enumerate(self.outputs):
+            self._buf.set_res(j, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        """The outputs at the points ``args`` (input i broadcast to (count, numel_in(i)));
+        the arrays are overwritten by the next call."""
+        for a, x in zip(self.inputs, args):
+            a[...] = x
+        self._run()
+        return self.outputs
+
+
+_DENSE_MAPS: dict = {}  #: (function id, count) -> DenseMap
+
+
+def dense_map(function: ca.Function, count: int) -> DenseMap:
+    """The :class:`DenseMap` of ``function`` over ``count`` points, built once per
+    function and count (a few dozen kept)."""
+    key = (id(function), int(count))
+    found = _DENSE_MAPS.get(key)
+    if found is None or found.function is not function:
+        if len(_DENSE_MAPS) > 64:
+            _DENSE_MAPS.clear()
+        found = _DENSE_MAPS[key] = DenseMap(function, count)
+    return found

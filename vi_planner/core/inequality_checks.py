@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidRequest
+from .evaluation import dense_map
 from .inequalities import ValidInequalities
 from .obstacles import circle_distance, polygon_distance
 from .stage_inequalities import StageInequalities
@@ -114,7 +115,7 @@ def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v
     checks = [(s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate")]
     if np.isfinite(valid.velocity_bounds).any():  # (the velocities cost a CasADi call)
         checks.append((s.velocity_names, valid.velocity_bounds,
-                       np.asarray(ineq.velocity(q, np.asarray(v, float)), float).ravel(), f"{field}.v", "velocity"))
+                       ineq.velocity_at(q, np.asarray(v, float))[0].ravel(), f"{field}.v", "velocity"))
     for names, table, values, fld, what in checks:
         for name, (lo, hi), x in zip(names, table, values):
             if x < lo or x > hi:
@@ -188,9 +189,8 @@ def _slip(system, points: np.ndarray, velocities: np.ndarray) -> tuple[float, fl
     terms below SLIP_ROUND_OFF count as 0."""
     if not system.m or not len(points):
         return 0.0, 0.0
-    mu = np.asarray(_mapped(system.constraints, len(points))(points.T), float).reshape(
-        system.m, system.n, len(points), order="F")
-    terms = mu * velocities.T[None, :, :]  # (m, n, points)
+    mu = dense_map(system.constraints, len(points))(points)[0]  # (points, n, m)
+    terms = mu * velocities[:, :, None]
     terms[np.abs(terms) < SLIP_ROUND_OFF] = 0.0
     return float(np.max(np.abs(terms.sum(axis=1)))), float(np.max(np.abs(terms).sum(axis=1)))
 

@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from .discrete import DiscreteModel
+from .evaluation import DenseMap
 from .inequalities import (
     InequalityStructure,
     Inequalities,
@@ -104,6 +105,8 @@ class StageInequalities:
         if not planar:
             C = P = 0
         self._C, self._P, self._V, self._F = C, P, V, F
+        self._placement: dict[int, np.ndarray] = {}  # (see _placed)
+        self._last_parameters = None  # (valid, its parameters), see parameters
         sdf = st.distance_field if planar else None
         sdf_point, sdf_size = distance_field_arity(sdf) if sdf is not None else (False, 0)
         self._sdf_size = sdf_size
@@ -217,6 +220,8 @@ class StageInequalities:
         )
         qs, vs = ca.SX.sym("q", n), ca.SX.sym("qdot", n)
         self.velocity = ca.Function("w", [qs, vs], [self.velocity_expression(qs, vs)], ["q", "qdot"], ["w"])
+        #: :attr:`velocity` of one state through preallocated buffers (boundary checks)
+        self.velocity_at = DenseMap(self.velocity, 1)
         self._kind_index = {kind: np.array([i for i, r in enumerate(rows) if r.kind == kind], int)
                             for kind in ("coordinate", "control", "velocity", "obstacle", "path")}
 
@@ -238,7 +243,17 @@ class StageInequalities:
         return validated(self.system, self.structure, inequalities, max_magnitude)
 
     def parameters(self, valid: ValidInequalities) -> np.ndarray:
-        """The parameter vector of :attr:`function` for validated inequalities."""
+        """The parameter vector of :attr:`function` for validated inequalities (read-only;
+        the last one is kept for the same ``valid`` object, which a solve reads twice)."""
+        last = self._last_parameters
+        if last is not None and last[0] is valid:
+            return last[1]
+        p = self._parameters(valid)
+        p.setflags(write=False)
+        self._last_parameters = (valid, p)
+        return p
+
+    def _parameters(self, valid: ValidInequalities) -> np.ndarray:
         p = np.zeros(self.n_parameters)
         for kind, table in (("coordinate", valid.coordinate_bounds), ("control", valid.control_bounds),
                             ("velocity", valid.velocity_bounds)):
@@ -291,9 +306,18 @@ class StageInequalities:
                 on[i : i + per] = np.array(flags, bool) & foot_on
                 i += per
         on[i:] = valid.path_constraint
-        place = {NODE: 0, INTERVAL: 1, STAGE: 2}
-        cols = np.array([place[r.place] for r in self.rows], int)
-        return (self.where(steps)[:, cols] > 0) & on[None, :]
+        return self._placed(steps) & on[None, :]
+
+    def _placed(self, steps: int) -> np.ndarray:
+        """(S, rows) True where each row's place (node, interval, stage) is free for N =
+        ``steps`` (built once per N; read-only)."""
+        found = self._placement.get(steps)
+        if found is None:
+            place = {NODE: 0, INTERVAL: 1, STAGE: 2}
+            cols = np.array([place[r.place] for r in self.rows], int)
+            found = self._placement[steps] = self.where(steps)[:, cols] > 0
+            found.setflags(write=False)
+        return found
 
     def rows_of(self, kind: str) -> np.ndarray:
         """Indices of the rows of one kind."""
