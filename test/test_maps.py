@@ -268,6 +268,155 @@ def test_png_with_alpha_reads_like_map_server(tmp_path):
     assert raw.data[::-1].tolist() == [[0, -1, -1], [-1, 0, -1]]  # raw ignores alpha
 
 
+# -- image kinds other than 8-bit grey, as map_server's GraphicsMagick reads them -----------
+# map_io (Jazzy) converts the image with Magick::Image::type(GrayscaleType) and reads the
+# "I" channel as 8 bits: with GraphicsMagick's 16-bit quantum an 8-bit sample s is 257 s,
+# a colour pixel's quantum is round(0.299 R + 0.587 G + 0.114 B) (Rec. 601 luma, not the
+# channel mean), and a quantum q is the 8-bit level q // 257 (truncated).
+
+def write_png_by_hand(path, width, height, bit_depth, colour_type, samples):
+    """A PNG written without Pillow (16-bit colour, which Pillow cannot write)."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    rows = np.asarray(samples, dtype=">u2" if bit_depth == 16 else "u1").reshape(height, -1)
+    raw = b"".join(b"\x00" + row.tobytes() for row in rows)
+    ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw))
+                + chunk(b"IEND", b""))
+
+
+# colour -> map_server's grey level, by hand: quantum = round(257 (0.299 R + 0.587 G +
+# 0.114 B)), level = quantum // 257.
+COLOURS = [
+    ((0, 170, 0), 99),     # 25646.03 -> 25646 -> 99.79 -> 99 (Pillow's luma: 100; mean: 57)
+    ((0, 153, 0), 89),     # 23081.40 -> 23081 -> 89.81 -> 89 (Pillow's luma: 90)
+    ((255, 0, 0), 76),     # 19594.97 -> 19595 -> 76.25 -> 76
+    ((0, 0, 255), 29),     # 7470.99 -> 7471 -> 29.07 -> 29
+    ((40, 80, 120), 72),   # 18658.20 -> 18658 -> 72.60 -> 72 (Pillow's luma: 73)
+    ((230, 230, 230), 230),  # grey keeps its level
+]
+
+
+def test_colour_and_palette_images_become_grey_by_graphicsmagicks_luma(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    rgb = np.array([[c for c, _ in COLOURS]], dtype=np.uint8)
+    levels = [g for _, g in COLOURS]
+    Image.fromarray(rgb, mode="RGB").save(tmp_path / "rgb.png")
+    Image.fromarray(rgb, mode="RGB").save(tmp_path / "rgb.bmp")
+    palette = Image.fromarray(np.arange(len(COLOURS), dtype=np.uint8)[None, :], mode="P")
+    palette.putpalette([v for c, _ in COLOURS for v in c])
+    palette.save(tmp_path / "p.png")
+    opaque = np.concatenate([rgb, np.full(rgb.shape[:2] + (1,), 255, np.uint8)], axis=-1)
+    Image.fromarray(opaque, mode="RGBA").save(tmp_path / "rgba.png")
+    # raw: the grey level itself when 0..100; trinary (occ 0.65): p = 1 - 89/255 = 0.651
+    # is occupied, p = 1 - 99/255 = 0.612 unknown
+    want_raw = [v if v <= 100 else -1 for v in levels]
+    want_trinary = [100 if 1 - v / 255 >= 0.65 else 0 if 1 - v / 255 <= 0.196 else -1
+                    for v in levels]
+    assert want_raw == [99, 89, 76, 29, 72, -1] and want_trinary == [-1, 100, 100, 100, 100, 0]
+    for name in ("rgb.png", "rgb.bmp", "p.png", "rgba.png"):
+        raw = load_map(str(write_yaml(tmp_path / "a.yaml", image=name, mode="raw")))
+        assert raw.data.tolist() == [want_raw], name
+        tri = load_map(str(write_yaml(tmp_path / "b.yaml", image=name)))
+        assert tri.data.tolist() == [want_trinary], name
+
+
+def test_transparent_palette_and_colour_pixels_are_unknown(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    palette = Image.fromarray(np.array([[0, 1, 2]], dtype=np.uint8), mode="P")
+    palette.putpalette([0, 0, 0, 0, 153, 0, 255, 255, 255])
+    palette.save(tmp_path / "p.png", transparency=bytes([255, 254, 0]))  # tRNS alphas
+    rgba = np.array([[[0, 0, 0, 255], [0, 153, 0, 254], [255, 255, 255, 0]]], np.uint8)
+    Image.fromarray(rgba, mode="RGBA").save(tmp_path / "rgba.png")
+    for name in ("p.png", "rgba.png"):
+        for mode in ("trinary", "scale"):
+            grid = load_map(str(write_yaml(tmp_path / "m.yaml", image=name, mode=mode)))
+            assert grid.data.tolist() == [[100, -1, -1]], (name, mode)
+        raw = load_map(str(write_yaml(tmp_path / "m.yaml", image=name, mode="raw")))
+        assert raw.data.tolist() == [[0, 89, -1]]      # raw ignores alpha; green is 89
+
+
+def test_16_bit_grey_levels_are_truncated_to_8_bits(tmp_path):
+    # v // 257: 256 -> 0 (0.996), 25956 -> 100 (100.996), 65535 -> 255; a rounding
+    # reader gives 1 and 101 instead
+    values = [0, 256, 25956, 65535]
+    want_raw = [[0, 0, 100, -1]]
+    (tmp_path / "m.pgm").write_bytes(b"P5\n4 1\n65535\n" + np.array(values, ">u2").tobytes())
+    (tmp_path / "a.pgm").write_text("P2\n4 1\n65535\n" + " ".join(map(str, values)) + "\n")
+    for name in ("m.pgm", "a.pgm"):
+        grid = load_map(str(write_yaml(tmp_path / "m.yaml", image=name, mode="raw")))
+        assert grid.data.tolist() == want_raw, name
+    Image = pytest.importorskip("PIL.Image")
+    Image.fromarray(np.array([values], dtype=np.uint16)).save(tmp_path / "g.png")
+    grid = load_map(str(write_yaml(tmp_path / "m.yaml", image="g.png", mode="raw")))
+    assert grid.data.tolist() == want_raw
+    # a tRNS grey value makes those pixels transparent, so unknown in trinary
+    Image.fromarray(np.array([values], dtype=np.uint16)).save(tmp_path / "t.png", transparency=256)
+    grid = load_map(str(write_yaml(tmp_path / "m.yaml", image="t.png")))
+    assert grid.data.tolist() == [[100, -1, -1, 0]]    # p = 1, (transparent), 0.608, 0
+
+
+@pytest.mark.parametrize("colour_type, kind, per_pixel", [(2, "RGB", 3), (4, "grey+alpha", 2),
+                                                          (6, "RGBA", 4)])
+def test_16_bit_colour_or_alpha_png_is_refused(tmp_path, colour_type, kind, per_pixel):
+    pytest.importorskip("PIL.Image")
+    # Pillow keeps only the high byte of these samples: 65300 and 65535 both read as 255,
+    # while map_server's alpha 65300 // 257 = 254 is transparent; so they are refused
+    write_png_by_hand(tmp_path / "m.png", 2, 1, 16, colour_type, [65300] * (2 * per_pixel))
+    with pytest.raises(MapError) as info:
+        load_map(str(write_yaml(tmp_path / "m.yaml", image="m.png")))
+    assert info.value.field == "image"
+    assert f"16-bit {kind} PNG" in str(info.value) and "8-bit PNG" in str(info.value)
+
+
+def test_unsupported_pixel_modes_are_refused(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    Image.new("CMYK", (2, 1), (0, 0, 0, 255)).save(tmp_path / "m.tif")
+    with pytest.raises(MapError, match="image: pixel mode 'CMYK' is not supported"):
+        load_map(str(write_yaml(tmp_path / "m.yaml", image="m.tif")))
+
+
+def test_scale_rounds_as_map_servers_float_arithmetic(tmp_path):
+    # free 0.003, occ 0.603, v = 102: exactly, p = 0.6 and 100 (0.6 - 0.003) / 0.6 = 99.5.
+    # map_io computes in float: p = 1 - 0.4f = 0.6f, Eigen turns the double span 0.6 into
+    # 0.6f (not 0.603f - 0.003f = 0.59999996) and rounds with std::round:
+    import struct
+
+    def f32(x):
+        return struct.unpack("f", struct.pack("f", x))[0]
+
+    p = f32(1.0 - f32(102 / 255))
+    x = f32(f32(f32(p - f32(0.003)) / f32(0.603 - 0.003)) * 100.0)
+    assert x < 99.5 and math.floor(x + 0.5) == 99      # 99.49999, so 99 (not 100)
+    write_pgm(tmp_path / "m.pgm", [[102]])
+    grid = load_map(str(write_yaml(tmp_path / "m.yaml", mode="scale", free_thresh=0.003,
+                                   occupied_thresh=0.603)))
+    assert grid.data.tolist() == [[99]]
+
+
+def test_pgm_reads_without_pillow_and_other_formats_say_so(tmp_path):
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    (tmp_path / "m.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(30))
+    code = ("import sys; sys.modules['PIL'] = None\n"
+            "from vi_planner.maps import load_map, MapError\n"
+            f"print(load_map({str(write_yaml(tmp_path / 'a.yaml'))!r}).data.tolist())\n"
+            "try:\n"
+            f"    load_map({str(write_yaml(tmp_path / 'b.yaml', image='m.png'))!r})\n"
+            "except MapError as exc:\n"
+            "    print(exc)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0] == "[[100, 0]]"
+    assert out[1].endswith("image: only PGM (P5/P2) images are read without Pillow; "
+                           "install Pillow to read this format")
+
+
 @pytest.mark.parametrize("fields, field, words", [
     ({"image": None}, "image", "missing"),
     ({"image": ""}, "image", "not a file name"),

@@ -1,5 +1,13 @@
-"""Grey-level images for map files: a PGM reader (P5 binary and P2 ASCII, no
-dependencies) and other formats through Pillow when it is installed."""
+"""Grey-level images for map files, as nav2_map_server's GraphicsMagick (16-bit quantum)
+reads them: a PGM reader (P5 binary and P2 ASCII, no dependencies) and other formats
+through Pillow when it is installed.
+
+map_server converts the image to grey with GraphicsMagick (``type(GrayscaleType)``, then
+the ``"I"`` channel as 8 bits) and reads the alpha channel (``"A"``) of the original. With
+16-bit quanta that is: an 8-bit sample s is the quantum 257 s; a colour pixel's grey
+quantum is floor(0.299 R + 0.587 G + 0.114 B + 0.5), summed in float32 (Rec. 601 luma,
+not the channel mean); a quantum q becomes the 8-bit level q // 257 (truncated, so a
+16-bit grey level v gives v // 257, not a rounded v / 257)."""
 from __future__ import annotations
 
 import os
@@ -40,8 +48,9 @@ def _header_tokens(raw: bytes, count: int, source: str) -> tuple[list[int], int]
 def read_pgm(path: str) -> np.ndarray:
     """A PGM file (P5 or P2, maxval up to 65535) as 8-bit grey levels, row 0 = top.
 
-    Grey levels with a maxval other than 255 are scaled to 0..255 and rounded, as an
-    8-bit image library does."""
+    With maxval 65535 a level v is v // 257, as map_server's GraphicsMagick truncates its
+    16-bit quantum; with another maxval other than 255, v is scaled to 0..255 and
+    rounded."""
     with open(path, "rb") as f:
         raw = f.read()
     magic = raw[:2]
@@ -73,16 +82,57 @@ def read_pgm(path: str) -> np.ndarray:
         raise MapError(path, "image", f"a PGM pixel exceeds maxval {maxval}")
     if values.min(initial=0) < 0:
         raise MapError(path, "image", "a P2 pixel is negative; grey levels are 0..maxval")
-    if maxval != 255:
+    if maxval == 65535:
+        values = values // 257
+    elif maxval != 255:
         values = (values * 255 + maxval // 2) // maxval
     return values.astype(np.uint8).reshape(height, width)
+
+
+#: Rec. 601 luma of each 8-bit level as GraphicsMagick's GRAY transform tabulates it:
+#: float32 weight x float32 16-bit quantum (257 s).
+_LUMA_TABLES = tuple(np.float32(w) * (np.arange(256, dtype=np.float32) * np.float32(257))
+                     for w in ("0.299", "0.587", "0.114"))
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def magick_gray(rgb: np.ndarray) -> np.ndarray:
+    """8-bit grey levels of 8-bit RGB pixels (``[..., 3]``) as map_server gets them.
+
+    The three table entries are summed in float32, rounded to the 16-bit quantum
+    (floor(x + 0.5), clamped to 0..65535) and truncated to 8 bits (// 257). A grey
+    pixel (R = G = B) keeps its level."""
+    rgb = np.asarray(rgb, dtype=np.uint8)
+    red, green, blue = (table[rgb[..., i]] for i, table in enumerate(_LUMA_TABLES))
+    total = (red + green) + blue
+    quantum = np.floor(np.clip(total.astype(np.float64), 0.0, 65535.0) + 0.5)
+    quantum = np.minimum(quantum, 65535.0).astype(np.int64)
+    return (quantum // 257).astype(np.uint8)
+
+
+def _png_depth_and_colour(path: str) -> tuple[int, int] | None:
+    """A PNG file's (bit depth, colour type) from its IHDR chunk, or None if not a PNG."""
+    with open(path, "rb") as f:
+        head = f.read(26)
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return head[24], head[25]
+
+
+def _transparent_where(values: np.ndarray, key) -> np.ndarray:
+    """Alpha 0 where a pixel equals the tRNS key, 255 elsewhere."""
+    return np.where(values == key, 0, 255).astype(np.uint8)
 
 
 def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     """The grey levels (uint8, row 0 = top) and the alpha channel (or None) of a map image.
 
     PGM is read without dependencies; other formats (PNG, BMP, ...) need Pillow. Colour
-    images become grey by Pillow's ITU-R 601-2 luma."""
+    and palette images become grey by :func:`magick_gray` (GraphicsMagick's Rec. 601
+    luma); 16-bit grey levels v become v // 257. A 16-bit PNG with colour or alpha
+    channels is refused: Pillow keeps only the high byte of its samples, from which
+    map_server's grey levels and alpha cannot be recovered exactly."""
     if not os.path.isfile(path):
         raise MapError(path, "image", "file not found")
     with open(path, "rb") as f:
@@ -94,19 +144,32 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     except ImportError:
         raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
                        "install Pillow to read this format") from None
+    png = _png_depth_and_colour(path)
+    if png is not None and png[0] == 16 and png[1] in (2, 4, 6):
+        kind = {2: "RGB", 4: "grey+alpha", 6: "RGBA"}[png[1]]
+        raise MapError(path, "image", f"16-bit {kind} PNG cannot be read as map_server "
+                       "reads it (Pillow keeps only the high byte of each sample); save it "
+                       "as an 8-bit PNG or a 16-bit grey PNG without alpha")
     try:
         with Image.open(path) as img:
             img.load()
-            has_alpha = img.mode in ("LA", "RGBA", "PA") or "transparency" in img.info
-            if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-                arr = np.asarray(img, dtype=np.int64)
-                top = 65535 if img.mode.startswith("I;16") else max(int(arr.max(initial=0)), 1)
-                return ((arr * 255 + top // 2) // top).clip(0, 255).astype(np.uint8), None
-            if has_alpha:
-                la = np.asarray(img.convert("RGBA").convert("LA"))
+            mode, key = img.mode, img.info.get("transparency")
+            if mode in ("I;16", "I;16B", "I;16L") or (mode == "I" and png is not None):
+                levels = np.asarray(img, dtype=np.int64)
+                alpha = None if key is None else _transparent_where(levels, key)
+                return (levels // 257).astype(np.uint8), alpha
+            if mode in ("1", "L"):
+                levels = np.asarray(img.convert("L")).copy()
+                alpha = None if key is None or mode == "1" else _transparent_where(levels, key)
+                return levels, alpha
+            if mode == "LA":
+                la = np.asarray(img)
                 return la[..., 0].copy(), la[..., 1].copy()
-            return np.asarray(img.convert("L")).copy(), None
-    except MapError:
-        raise
+            if mode in ("P", "PA", "RGB", "RGBA", "RGBX"):
+                rgba = np.asarray(img.convert("RGBA"))
+                has_alpha = mode in ("PA", "RGBA") or key is not None
+                return magick_gray(rgba[..., :3]), (rgba[..., 3].copy() if has_alpha else None)
     except Exception as exc:  # Pillow raises many types for unreadable files
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
+    raise MapError(path, "image", f"pixel mode {mode!r} is not supported; save the map as "
+                   "8-bit grey, RGB or RGBA (or 16-bit grey PNG)")

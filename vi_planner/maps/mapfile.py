@@ -154,8 +154,13 @@ def occupancy_from_image(gray: np.ndarray, alpha: np.ndarray | None, *, mode: st
     if mode == "scale":
         between = (p > free_t) & (p < occ_t)
         if between.any():
-            scaled = (p[between] - free_t) / (occ_t - free_t) * np.float32(100.0)
-            out[between] = np.floor(scaled + np.float32(0.5)).astype(np.int8)
+            # Eigen converts each double operand to float: the span is the double
+            # difference rounded once, not the difference of the rounded thresholds.
+            span = np.float32(occupied_thresh - free_thresh)
+            scaled = (p[between] - free_t) / span * np.float32(100.0)
+            # Eigen's round() is std::round, half away from zero: floor(x + 0.5) in
+            # float64 (exact for a float32 x), not in float32 (which rounds 0.49999997 up)
+            out[between] = np.floor(scaled.astype(np.float64) + 0.5).astype(np.int8)
     if alpha is not None:
         out[np.asarray(alpha) < 255] = UNKNOWN
     return out
