@@ -274,8 +274,9 @@ def test_png_with_alpha_reads_like_map_server(tmp_path):
 # a colour pixel's quantum is round(0.299 R + 0.587 G + 0.114 B) (Rec. 601 luma, not the
 # channel mean), and a quantum q is the 8-bit level q // 257 (truncated).
 
-def write_png_by_hand(path, width, height, bit_depth, colour_type, samples):
-    """A PNG written without Pillow (16-bit colour, which Pillow cannot write)."""
+def write_png_by_hand(path, width, height, bit_depth, colour_type, samples, trns=None):
+    """A PNG written without Pillow (16-bit colour, low-bit grey with a tRNS key);
+    ``samples`` are the rows' bytes (or 16-bit samples), ``trns`` the tRNS chunk's data."""
     import struct
     import zlib
 
@@ -287,8 +288,9 @@ def write_png_by_hand(path, width, height, bit_depth, colour_type, samples):
     raw = b"".join(b"\x00" + row.tobytes() for row in rows)
     ihdr = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
     with open(path, "wb") as f:
-        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw))
-                + chunk(b"IEND", b""))
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+                + (chunk(b"tRNS", trns) if trns is not None else b"")
+                + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
 
 
 # colour -> map_server's grey level, by hand: quantum = round(257 (0.299 R + 0.587 G +
@@ -360,6 +362,23 @@ def test_16_bit_grey_levels_are_truncated_to_8_bits(tmp_path):
     Image.fromarray(np.array([values], dtype=np.uint16)).save(tmp_path / "t.png", transparency=256)
     grid = load_map(str(write_yaml(tmp_path / "m.yaml", image="t.png")))
     assert grid.data.tolist() == [[100, -1, -1, 0]]    # p = 1, (transparent), 0.608, 0
+
+
+def test_low_bit_grey_png_transparency_is_the_key_in_its_own_depth(tmp_path):
+    pytest.importorskip("PIL.Image")
+    # a 2-bit grey PNG 0, 3, 1, 3 (levels 0, 255, 85, 255) whose tRNS key is 3: the pixels
+    # of value 3 are transparent, so unknown; 0 (p = 1) and 85 (p = 0.667) are occupied
+    write_png_by_hand(tmp_path / "m.png", 4, 1, 2, 0, [0b00110111], trns=b"\x00\x03")
+    grid = load_map(str(write_yaml(tmp_path / "m.yaml", image="m.png")))
+    assert grid.data.tolist() == [[100, -1, 100, -1]]
+
+
+def test_rgb_png_with_a_transparent_colour_is_refused(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    rgb = np.array([[(10, 20, 30), (200, 200, 200)]], dtype=np.uint8)
+    Image.fromarray(rgb, mode="RGB").save(tmp_path / "m.png", transparency=(10, 20, 30))
+    with pytest.raises(MapError, match="image: an RGB PNG with a transparent colour"):
+        load_map(str(write_yaml(tmp_path / "m.yaml", image="m.png")))
 
 
 @pytest.mark.parametrize("colour_type, kind, per_pixel", [(2, "RGB", 3), (4, "grey+alpha", 2),
@@ -473,16 +492,34 @@ def test_negative_p2_pixels_are_refused(tmp_path):
         load_map(str(write_yaml(tmp_path / "map.yaml")))
 
 
-def test_pgm_with_another_maxval_is_scaled_to_8_bits(tmp_path):
+def test_pgm_with_another_maxval_reads_as_graphicsmagick_reads_it(tmp_path):
+    # GraphicsMagick's pnm coder, by hand (16-bit quanta, level = quantum // 257):
+    # fewer pixels than maxval: P5 takes the 16-bit sample v and rescales it by
+    # 65535 / round(65535 * 1000 / 65535) = 65.535, rounded: 196 -> 12844.86 -> 12845 -> 49
+    # (49.98), 392 -> 25689.72 -> 25690 -> 99 (99.96); rounding v * 255 / 1000 gives 50, 100
     (tmp_path / "m.pgm").write_bytes(b"P5\n# 16 bit\n4 1\n1000\n" +
                                      np.array([0, 196, 392, 1000], ">u2").tobytes())
     grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="raw")))
-    # raw mode shows the 8-bit level: round(v * 255 / 1000) = 0, 50 (49.98), 100 (99.96), 255
-    assert grid.data.tolist() == [[0, 50, 100, -1]]
+    assert grid.data.tolist() == [[0, 49, 99, -1]]
     grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="trinary")))
-    assert grid.data.tolist() == [[100, 100, -1, 0]]   # p = 1, 0.804, 0.608, 0
+    assert grid.data.tolist() == [[100, 100, -1, 0]]   # p = 1, 0.808, 0.612, 0
+    # P2, fewer pixels than maxval: round(65535 v / 15): 0 -> 0, 15 -> 65535
     (tmp_path / "m.pgm").write_text("P2\n# ascii\n2 1\n15\n0 15\n")
     assert load_map(str(write_yaml(tmp_path / "map.yaml"))).data.tolist() == [[100, 0]]
+    # at least maxval pixels: a grey colormap v * (65535 // maxval). P2, maxval 100:
+    # 20 -> 20 * 655 = 13100 -> 50 (50.97; rounding gives 51), 100 -> 65500 -> 254
+    (tmp_path / "m.pgm").write_text("P2\n10 10\n100\n" + " ".join(["20"] * 99) + " 100\n")
+    grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="raw")))
+    assert grid.data[::-1].ravel().tolist() == [50] * 99 + [-1]
+    # P5, maxval 15, 16 pixels: the colormap's 4369 v, rescaled again by
+    # 65535 / round(65535 * 15 / 255) = 17: every level above 0 is white (free)
+    (tmp_path / "m.pgm").write_bytes(b"P5\n16 1\n15\n" + bytes(range(16)))
+    grid = load_map(str(write_yaml(tmp_path / "map.yaml", mode="trinary")))
+    assert grid.data.tolist() == [[100] + [0] * 15]
+    # maxval 1 in P5 is read as packed bits by GraphicsMagick: refused
+    (tmp_path / "m.pgm").write_bytes(b"P5\n2 1\n1\n\x00\x01")
+    with pytest.raises(MapError, match="image: a P5 PGM with maxval 1 is read .* as packed bits"):
+        load_map(str(write_yaml(tmp_path / "map.yaml")))
 
 
 def test_bad_files_give_the_typed_error(tmp_path):

@@ -10,6 +10,7 @@ not the channel mean); a quantum q becomes the 8-bit level q // 257 (truncated, 
 16-bit grey level v gives v // 257, not a rounded v / 257)."""
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -46,11 +47,8 @@ def _header_tokens(raw: bytes, count: int, source: str) -> tuple[list[int], int]
 
 
 def read_pgm(path: str) -> np.ndarray:
-    """A PGM file (P5 or P2, maxval up to 65535) as 8-bit grey levels, row 0 = top.
-
-    With maxval 65535 a level v is v // 257, as map_server's GraphicsMagick truncates its
-    16-bit quantum; with another maxval other than 255, v is scaled to 0..255 and
-    rounded."""
+    """A PGM file (P5 or P2, maxval up to 65535) as 8-bit grey levels, row 0 = top, as
+    map_server's GraphicsMagick reads it (:func:`pgm_quanta`, then // 257)."""
     with open(path, "rb") as f:
         raw = f.read()
     magic = raw[:2]
@@ -62,6 +60,9 @@ def read_pgm(path: str) -> np.ndarray:
     if not 0 < maxval < 65536:
         raise MapError(path, "image", f"PGM maxval {maxval} is outside 1..65535")
     count = width * height
+    if magic == b"P5" and maxval == 1:
+        raise MapError(path, "image", "a P5 PGM with maxval 1 is read by map_server's "
+                       "GraphicsMagick as packed bits, not bytes; save it with maxval 255")
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype("u1")
         need = count * dtype.itemsize
@@ -82,11 +83,34 @@ def read_pgm(path: str) -> np.ndarray:
         raise MapError(path, "image", f"a PGM pixel exceeds maxval {maxval}")
     if values.min(initial=0) < 0:
         raise MapError(path, "image", "a P2 pixel is negative; grey levels are 0..maxval")
-    if maxval == 65535:
-        values = values // 257
-    elif maxval != 255:
-        values = (values * 255 + maxval // 2) // maxval
-    return values.astype(np.uint8).reshape(height, width)
+    quanta = pgm_quanta(values, maxval, binary=magic == b"P5")
+    return (quanta // 257).astype(np.uint8).reshape(height, width)
+
+
+def pgm_quanta(values: np.ndarray, maxval: int, binary: bool) -> np.ndarray:
+    """GraphicsMagick's 16-bit quanta for the PGM levels ``values`` (all the image's
+    pixels) with this maxval, as its coders/pnm.c reads them.
+
+    An image with at least maxval pixels is read through a grey colormap of maxval + 1
+    entries, v * (65535 // maxval) (an integer division: with maxval 100 white is 65500,
+    level 254); a smaller one scales directly: round(65535 v / maxval) for P2, the sample
+    itself (257 v for 8-bit samples) for P5. P5 then rescales a maxval other than 255 or
+    65535 once more, by 65535 / round(65535 maxval / 255) (8-bit samples) or
+    65535 / maxval (16-bit), rounding and clamping to 65535 (so through the colormap,
+    with maxval 15, every level above 0 is white)."""
+    values = np.asarray(values, dtype=np.int64)
+    if maxval <= values.size:
+        quanta = values * (65535 // maxval)
+    elif binary:
+        quanta = values * 257 if maxval <= 255 else values
+    else:
+        return np.floor(65535.0 * values / maxval + 0.5).astype(np.int64)
+    if binary:
+        sample_max = math.floor(65535.0 * maxval / (255 if maxval <= 255 else 65535) + 0.5)
+        if sample_max != 65535:
+            scaled = (65535.0 / sample_max) * quanta
+            quanta = np.where(scaled > 65535.0, 65535.0, np.floor(scaled + 0.5)).astype(np.int64)
+    return quanta
 
 
 #: Rec. 601 luma of each 8-bit level as GraphicsMagick's GRAY transform tabulates it:
@@ -111,13 +135,25 @@ def magick_gray(rgb: np.ndarray) -> np.ndarray:
     return (quantum // 257).astype(np.uint8)
 
 
-def _png_depth_and_colour(path: str) -> tuple[int, int] | None:
-    """A PNG file's (bit depth, colour type) from its IHDR chunk, or None if not a PNG."""
+def _png_header(path: str) -> tuple[int, int, bytes | None] | None:
+    """A PNG file's bit depth, colour type and tRNS chunk (or None) from the chunks before
+    its image data, or None if the file is not a PNG."""
     with open(path, "rb") as f:
         head = f.read(26)
-    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
-        return None
-    return head[24], head[25]
+        if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+            return None
+        depth, colour, trns = head[24], head[25], None
+        f.seek(33)  # past IHDR's data and CRC
+        while True:
+            chunk = f.read(8)
+            if len(chunk) < 8 or chunk[4:8] in (b"IDAT", b"IEND"):
+                return depth, colour, trns
+            length = int.from_bytes(chunk[:4], "big")
+            if chunk[4:8] == b"tRNS":
+                trns = f.read(length)
+                f.seek(4, os.SEEK_CUR)
+            else:
+                f.seek(length + 4, os.SEEK_CUR)
 
 
 def _transparent_where(values: np.ndarray, key) -> np.ndarray:
@@ -144,23 +180,36 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     except ImportError:
         raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
                        "install Pillow to read this format") from None
-    png = _png_depth_and_colour(path)
+    png = _png_header(path)
     if png is not None and png[0] == 16 and png[1] in (2, 4, 6):
         kind = {2: "RGB", 4: "grey+alpha", 6: "RGBA"}[png[1]]
         raise MapError(path, "image", f"16-bit {kind} PNG cannot be read as map_server "
                        "reads it (Pillow keeps only the high byte of each sample); save it "
                        "as an 8-bit PNG or a 16-bit grey PNG without alpha")
+    if png is not None and png[1] == 2 and png[2] is not None:
+        raise MapError(path, "image", "an RGB PNG with a transparent colour (tRNS) is not "
+                       "read as map_server reads it (its GraphicsMagick honours only a black "
+                       "key); give the PNG an alpha channel instead")
+    if png is not None and png[1] == 0 and png[2] is not None and len(png[2]) >= 2:
+        # the grey key in the file's own bit depth, as 8-bit (or 16-bit) levels
+        grey_key = int.from_bytes(png[2][:2], "big")
+        if png[0] < 8:
+            grey_key *= 255 // (2 ** png[0] - 1)
+    else:
+        grey_key = None
     try:
         with Image.open(path) as img:
             img.load()
             mode, key = img.mode, img.info.get("transparency")
+            if png is not None and png[1] == 0:
+                key = grey_key  # (Pillow gives a low-bit key unscaled, or scaled for 1 bit)
             if mode in ("I;16", "I;16B", "I;16L") or (mode == "I" and png is not None):
                 levels = np.asarray(img, dtype=np.int64)
                 alpha = None if key is None else _transparent_where(levels, key)
                 return (levels // 257).astype(np.uint8), alpha
             if mode in ("1", "L"):
                 levels = np.asarray(img.convert("L")).copy()
-                alpha = None if key is None or mode == "1" else _transparent_where(levels, key)
+                alpha = None if key is None else _transparent_where(levels, key)
                 return levels, alpha
             if mode == "LA":
                 la = np.asarray(img)
