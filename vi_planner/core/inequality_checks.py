@@ -113,7 +113,7 @@ def check_boundary_state(ineq: StageInequalities, valid: ValidInequalities, q, v
     s = ineq.system
     q = np.asarray(q, float)
     checks = [(s.coordinate_names, valid.coordinate_bounds, q, f"{field}.q", "coordinate")]
-    if np.isfinite(valid.velocity_bounds).any():  # (the velocities cost a CasADi call)
+    if np.isfinite(valid.velocity_bounds).any():  # (only then the velocities are evaluated)
         checks.append((s.velocity_names, valid.velocity_bounds,
                        ineq.velocity_at(q, np.asarray(v, float))[0].ravel(), f"{field}.v", "velocity"))
     for names, table, values, fld, what in checks:
