@@ -34,8 +34,9 @@ class PlannerOptions:
     (velocity units) must fall below it.  ``time_limit`` is wall-clock seconds per solve
     (``None`` for none); it starts after the compile of the planner's loops, which its
     first solve runs when the compile cache has none (``stats["build_time_s"]``).
-    ``boundary="centred"`` centres each fixed boundary pair on the boundary time, h = T/(N-1) (second order); ``"forward"`` is q0 = p0, q1 = p0 + h v0,
-    h = T/N (first order, see docs/solver.md).  ``velocity_tolerance`` bounds |mu(q) v|
+    ``boundary="centred"`` centres each fixed boundary pair on the boundary time,
+    h = T/(N-1) (second order); ``"forward"`` is q0 = p0, q1 = p0 + h v0, h = T/N (first
+    order, see docs/solver.md).  ``velocity_tolerance`` bounds |mu(q) v|
     for boundary velocities; ``max_magnitude`` bounds coordinates and velocities.
     """
 
