@@ -72,6 +72,7 @@ from vi_planner.ros.params import (
     ParameterError,
     PlannerConfig,
     check_all,
+    check_value,
     descriptor,
     unknown_parameter,
 )
@@ -279,8 +280,10 @@ class PlannerNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
+        # The checked values, not rclpy's: a double array arrives as array.array('d'),
+        # which the run log's parameter record (JSON) cannot hold.
         with self._values_lock:
-            self._values.update({p.name: p.value for p in params if p.name in SPECS})
+            self._values.update({p.name: check_value(SPECS[p.name], p.value) for p in params if p.name in SPECS})
         pending, self._pending_planner = self._pending_planner, None
         if pending is not None and pending[2] is None:
             with self._planner_lock:  # waits for a solve in progress

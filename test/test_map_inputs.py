@@ -1,0 +1,96 @@
+"""Hostile inputs to a node planning in a map: map messages a broken publisher could send,
+requests against them, and the map parameters set at run time.  Real node process, real
+map publisher, real GetPlan and SetParameters calls; every plan reported solved is
+checked by the test's own distance transform of the grid it published."""
+import math
+import time
+
+import numpy as np
+import pytest
+from nav_msgs.msg import OccupancyGrid as GridMsg
+
+from harness import NodeProcess, make_client, set_params
+from test_map_node import grid_msg, independent_clearance, resampled, wall_grid
+from vi_planner import runlog
+from vi_planner.ros import messages
+from vi_planner.ros.client import make_pose
+from vi_planner.ros.qos import LATCHED
+
+pytestmark = pytest.mark.ros
+
+MAP_TOPIC = "/hostile_test_map"
+START, GOAL = (-1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def hostile(ros, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hostile")
+    node, _ = ros
+    pub = node.create_publisher(GridMsg, MAP_TOPIC, LATCHED)
+    proc = NodeProcess(tmp, "/hostile", {
+        "system": "unicycle", "map_topic": MAP_TOPIC, "before_map": "refuse", "footprint": "[0.2]",
+        "clearance": 0.03, "log_dir": str(tmp / "logs"), "max_iterations": 500, "time_limit": 60.0,
+        "warm_start": False,
+    })
+    try:
+        client = make_client(ros, proc.name)
+        assert client.wait_for_service(60.0), proc.output()
+        yield proc, client, pub
+    finally:
+        assert proc.stop() == 0, proc.output()[-3000:]
+
+
+def plan(hostile, start=START, goal=GOAL):
+    proc, client, _ = hostile
+    assert proc.proc.poll() is None, f"node died:\n{proc.output()[-3000:]}"
+    try:
+        return client.plan(make_pose(*start), make_pose(*goal), timeout=120.0)
+    except TimeoutError as exc:
+        raise AssertionError(f"{exc}\n{proc.output()[-3000:]}") from None
+
+
+def publish_and_wait(hostile, msg, until, timeout: float = 60.0):
+    """Publish ``msg``, then plan the stay-put request until ``until(reply)`` holds; that reply."""
+    _, _, pub = hostile
+    pub.publish(msg)
+    deadline = time.monotonic() + timeout
+    while True:
+        reply = plan(hostile, START, START)
+        if until(reply):
+            return reply
+        assert time.monotonic() < deadline, f"the node never got there: {reply.status.message}"
+        time.sleep(0.3)
+
+
+def assert_clear(reply, cells, radius: float):
+    """The plan's path (resampled at 1 cm) keeps ``radius`` from the obstacle cells, by
+    the test's own EDT."""
+    _, xyz, _ = messages.path_arrays(reply.plan)
+    gap = independent_clearance(cells, resampled(xyz)).min()
+    assert gap >= radius - 0.011, f"the path comes within {gap:.3f} m of an obstacle"
+
+
+def stamped(stamp_s: int):
+    return lambda reply: reply.values.get("map_stamp_ns") == str(stamp_s * 10**9)
+
+
+def test_array_parameters_set_at_run_time_keep_the_run_logs(hostile, ros):
+    # rclpy hands a double array set at run time over as array.array('d'); the run log's
+    # parameter record must still be written, with the new values.
+    proc, _, _ = hostile
+    cells = wall_grid("top")
+    publish_and_wait(hostile, grid_msg(cells, 10), stamped(10))
+    assert set_params(ros, proc.name, footprint=[0.25], **{"bounds.speed": [-0.5, 0.5]}) == [(True, ""), (True, "")]
+    try:
+        reply = plan(hostile)
+        assert reply.ok and reply.values["status"] == "solved", reply.status.message
+        assert reply.values["mcap_file"] and not reply.values["log_error"], reply.status.message
+        logged = runlog.read_run_log(reply.values["mcap_file"]).parameters
+        assert logged["footprint"] == [0.25] and logged["bounds.speed"] == [-0.5, 0.5]
+        assert_clear(reply, cells, radius=0.25)
+    finally:
+        assert set_params(ros, proc.name, footprint=[0.2], **{"bounds.speed": [-math.inf, math.inf]}) == \
+            [(True, ""), (True, "")]
+    reply = plan(hostile)
+    assert reply.ok and reply.values["mcap_file"], reply.status.message
+    assert runlog.read_run_log(reply.values["mcap_file"]).parameters["bounds.speed"] == [-math.inf, math.inf]
