@@ -94,3 +94,76 @@ def test_array_parameters_set_at_run_time_keep_the_run_logs(hostile, ros):
     reply = plan(hostile)
     assert reply.ok and reply.values["mcap_file"], reply.status.message
     assert runlog.read_run_log(reply.values["mcap_file"]).parameters["bounds.speed"] == [-math.inf, math.inf]
+
+
+def broken(cells, stamp_s: int, **change) -> GridMsg:
+    """A map message with some of its fields broken (``data``, ``width``, ``resolution``,
+    ``origin``, ``orientation``: (x, y, z, w), ``frame``)."""
+    msg = grid_msg(cells, stamp_s, frame=change.get("frame", "map"))
+    if "data" in change:
+        msg.data = change["data"]
+    if "width" in change:
+        msg.info.width = change["width"]
+    if "height" in change:
+        msg.info.height = change["height"]
+    if "resolution" in change:
+        msg.info.resolution = change["resolution"]
+    if "origin" in change:
+        msg.info.origin.position.x, msg.info.origin.position.y = change["origin"]
+    if "orientation" in change:
+        o = msg.info.origin.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in change["orientation"])
+    return msg
+
+
+#: Map messages the node must refuse: (what, fields changed, the reason's words).
+REFUSED_MAPS = [
+    ("one cell short", {"data": wall_grid("top").ravel().tolist()[:-1]}, "holds 6399 cells, width*height is 6400"),
+    ("width*height too large", {"width": 81}, "holds 6400 cells, width*height is 6480"),
+    ("empty 0x0", {"width": 0, "height": 0, "data": []}, "the grid is 0x0 cells; both must be positive"),
+    ("zero resolution", {"resolution": 0.0}, "resolution: 0.0 m is not positive"),
+    ("negative resolution", {"resolution": -0.05}, "is not positive"),
+    ("NaN resolution", {"resolution": math.nan}, "resolution: nan is not finite"),
+    ("NaN origin", {"origin": (math.nan, -2.0)}, "origin.position: nan is not finite"),
+    ("infinite origin", {"origin": (-2.0, math.inf)}, "origin.position: inf is not finite"),
+    ("rotated origin", {"orientation": (0, 0, math.sin(math.pi / 4), math.cos(math.pi / 4))},
+     "a rotated map origin (yaw 1.5708 rad) is not supported"),
+    ("zero quaternion", {"orientation": (0, 0, 0, 0)}, "the zero quaternion is not a rotation"),
+    ("another frame", {"frame": "odom"}, "map in frame 'odom' refused"),
+]
+
+
+def test_a_map_refused_after_a_good_one_is_reported_with_every_plan(hostile):
+    # The node keeps planning in the last good map, and the caller is told that it is an
+    # older one and why the latest was refused (status key map_refused, and the message).
+    cells = wall_grid("top")
+    publish_and_wait(hostile, grid_msg(cells, 20), stamped(20))
+    reply = plan(hostile)
+    assert reply.ok and reply.values.get("map_refused", "") == "" and "older map" not in reply.status.message
+    bad_value = cells.copy()
+    bad_value[3, 7] = 101
+    for k, (what, change, reason) in enumerate(
+            REFUSED_MAPS + [("cell value 101", {"data": bad_value.ravel().tolist()}, "has value 101")]):
+        # (each broken map with other cells: a refusal must not depend on the content)
+        shifted = cells.copy()
+        shifted[5, 5 + k] = 100
+        msg = broken(shifted, 30 + k, **change)
+        publish_and_wait(hostile, msg, lambda r: reason in r.values.get("map_refused", ""), timeout=30.0)
+        reply = plan(hostile)
+        assert reply.ok and reply.values["status"] == "solved", (what, reply.status.message)
+        assert reply.values["map_stamp_ns"] == str(20 * 10**9), what  # the good map, not the broken one
+        message = reply.status.message
+        assert "planned in an older map" in message and f"stamp {20 * 10**9} ns" in message, (what, message)
+        assert f"the latest map on {MAP_TOPIC} was refused" in message and reason in message, (what, message)
+        assert reply.values["mcap_file"], (what, message)
+        assert_clear(reply, cells, radius=0.2)
+        # a refused request says which map it was refused in, too
+        refused = plan(hostile, (0.0, -1.0, 0.0, 0.0), GOAL)
+        assert not refused.ok and refused.values["field"] == "start", refused.status.message
+        assert reason in refused.values["map_refused"], what
+    # A good map again: planned in it, nothing refused.
+    publish_and_wait(hostile, grid_msg(wall_grid("bottom"), 90), stamped(90))
+    reply = plan(hostile)
+    assert reply.ok and reply.values["map_refused"] == "" and "older map" not in reply.status.message
+    _, xyz, _ = messages.path_arrays(reply.plan)
+    assert xyz[:, 1].min() < -0.8, "the new map's gap is at the bottom"

@@ -32,7 +32,7 @@ from vi_planner.ros import map_params, messages, requests
 #: Status key/values of a request planned in a map ("" when not applicable).
 MAP_STATUS_KEYS = (
     "map", "map_stamp_ns", "map_size", "map_digest", "min_clearance", "inequality_residual",
-    "seed_length", "search_time",
+    "seed_length", "search_time", "map_refused",
 )
 #: Topic (under the node's name) of the map in a run log.
 LOG_TOPIC = "map"
@@ -155,6 +155,11 @@ class MapSource:
         with self._lock:
             return self._current
 
+    def snapshot(self) -> tuple[CurrentMap | None, str]:
+        """(the current map, why the latest map message was refused or ""), read together."""
+        with self._lock:
+            return self._current, self.error
+
     def _on_map(self, msg) -> None:
         with self._wake:  # only the newest waiting map matters
             self._pending = msg
@@ -171,7 +176,8 @@ class MapSource:
             try:
                 self._install(msg, f"topic {self.topic}")
             except Exception as exc:  # noqa: BLE001 - keep the old map, say why
-                self.error = str(exc)
+                with self._lock:
+                    self.error = str(exc)
                 self._node.get_logger().warning(f"map on {self.topic}: {exc}")
 
     def _install(self, msg, source: str) -> None:
@@ -181,7 +187,7 @@ class MapSource:
         current.solver(self._planner())  # built here, not in the first request
         with self._lock:
             self._current = current
-        self.error = ""
+            self.error = ""
         self._node.get_logger().info(
             f"map from {source}: {prepared.size}, digest {prepared.digest}, ready in "
             f"{time.perf_counter() - t0:.2f} s")
@@ -320,13 +326,23 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
     """The node's answer to one request (node and replay): in the current map if there is
     one; before the first map, as ``before_map`` says (refused, or planned without
     obstacles with the status message saying so); without a map source, the free plan.
-    The outcome's ``map_msg`` attribute is the map message it planned in (None)."""
+    ``map_error``: why the latest map message was refused ("" if it was not); with a
+    current map, that map is an older one, and the status says so (key ``map_refused``,
+    and a plan's message).  The outcome's ``map_msg`` attribute is the map message it
+    planned in (None)."""
     enabled = bool(values["map_topic"] or values["map_yaml"])
     if current is not None:
         outcome = respond_in_map(current, planner, system, start, goal, values=values, now_ns=now_ns,
                                  odometry=odometry, odometry_received_ns=odometry_received_ns,
                                  odom_topic=odom_topic, warm_start=warm_start)
         outcome.map_msg = current.msg
+        if map_error:
+            outcome.values["map_refused"] = map_error
+            if outcome.ok:
+                outcome.message += (
+                    f" [planned in an older map ({current.prepared.source}, stamp "
+                    f"{current.prepared.stamp_ns} ns): the latest map on {map_topic or values['map_topic']} "
+                    f"was refused: {map_error}]")
         return outcome
     waiting = (f"no map has arrived on {map_topic or values['map_topic']}"
                + (f" (the latest was refused: {map_error})" if map_error else ""))

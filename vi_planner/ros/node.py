@@ -342,11 +342,12 @@ class PlannerNode(Node):
         with self._planner_lock:
             try:
                 system, planner = self._current_planner(values)
+                current_map, map_error = self._map.snapshot()
                 outcome = ros_maps.respond(
-                    self._map.current(), planner, system, request.start, request.goal, values=values,
+                    current_map, planner, system, request.start, request.goal, values=values,
                     now_ns=now_ns, odometry=odom, odometry_received_ns=odom_received_ns,
                     odom_topic=self._names["odom"], warm_start=values["warm_start"],
-                    map_topic=self._map.topic, map_error=self._map.error,
+                    map_topic=self._map.topic, map_error=map_error,
                 )
             except Exception as exc:  # a bug must cost one request, not the node
                 self.get_logger().error(traceback.format_exc())
