@@ -40,22 +40,22 @@ def hostile(ros, tmp_path_factory):
         assert proc.stop() == 0, proc.output()[-3000:]
 
 
-def plan(hostile, start=START, goal=GOAL):
+def plan(hostile, start=START, goal=GOAL, frame: str = "map"):
     proc, client, _ = hostile
     assert proc.proc.poll() is None, f"node died:\n{proc.output()[-3000:]}"
     try:
-        return client.plan(make_pose(*start), make_pose(*goal), timeout=120.0)
+        return client.plan(make_pose(*start, frame_id=frame), make_pose(*goal, frame_id=frame), timeout=120.0)
     except TimeoutError as exc:
         raise AssertionError(f"{exc}\n{proc.output()[-3000:]}") from None
 
 
-def publish_and_wait(hostile, msg, until, timeout: float = 60.0):
+def publish_and_wait(hostile, msg, until, timeout: float = 60.0, frame: str = "map"):
     """Publish ``msg``, then plan the stay-put request until ``until(reply)`` holds; that reply."""
     _, _, pub = hostile
     pub.publish(msg)
     deadline = time.monotonic() + timeout
     while True:
-        reply = plan(hostile, START, START)
+        reply = plan(hostile, START, START, frame=frame)
         if until(reply):
             return reply
         assert time.monotonic() < deadline, f"the node never got there: {reply.status.message}"
@@ -167,3 +167,37 @@ def test_a_map_refused_after_a_good_one_is_reported_with_every_plan(hostile):
     assert reply.ok and reply.values["map_refused"] == "" and "older map" not in reply.status.message
     _, xyz, _ = messages.path_arrays(reply.plan)
     assert xyz[:, 1].min() < -0.8, "the new map's gap is at the bottom"
+
+
+def test_frame_id_changed_at_run_time_is_not_planned_in_the_old_frames_map(hostile, ros):
+    # The map arrived in 'map'; frame_id then changes to 'odom'. A request in 'odom' must
+    # not be planned among the obstacles of the 'map' map; a map in 'odom' is then taken.
+    proc, _, _ = hostile
+    top, bottom = wall_grid("top"), wall_grid("bottom")
+    publish_and_wait(hostile, grid_msg(top, 100), stamped(100))
+    assert set_params(ros, proc.name, frame_id="odom") == [(True, "")]
+    try:
+        reply = plan(hostile, frame="odom")
+        assert not reply.ok and reply.values["field"] == "map", reply.status.message
+        assert "the current map (topic /hostile_test_map, stamp 100000000000 ns) is in frame 'map', and the node " \
+               "now plans in frame_id 'odom'" in reply.status.message
+        assert "publish the map in 'odom', or set frame_id back to 'map'" in reply.status.message
+        assert reply.values["mcap_file"] and reply.plan.poses == []
+        # a map in the new frame is taken (not refused for the start-up frame_id)
+        reply = publish_and_wait(hostile, grid_msg(bottom, 101, frame="odom"), stamped(101), frame="odom")
+        assert reply.values["map_refused"] == "", reply.values["map_refused"]
+        reply = plan(hostile, frame="odom")
+        assert reply.ok and reply.values["status"] == "solved", reply.status.message
+        assert reply.plan.header.frame_id == "odom"
+        assert_clear(reply, bottom, radius=0.2)
+        _, xyz, _ = messages.path_arrays(reply.plan)
+        assert xyz[:, 1].min() < -0.8, "planned in the 'odom' map: its gap is at the bottom"
+    finally:
+        assert set_params(ros, proc.name, frame_id="map") == [(True, "")]
+    # back in 'map': the 'odom' map is not used for requests in 'map'
+    reply = plan(hostile)
+    assert not reply.ok and reply.values["field"] == "map", reply.status.message
+    publish_and_wait(hostile, grid_msg(top, 102), stamped(102))
+    reply = plan(hostile)
+    assert reply.ok, reply.status.message
+    assert_clear(reply, top, radius=0.2)

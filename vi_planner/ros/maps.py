@@ -45,7 +45,7 @@ class MapRefused(ValueError):
 def grid_from_message(msg: Any, frame_id: str) -> OccupancyGrid:
     """nav_msgs/OccupancyGrid (rclpy or decoded from a log) -> OccupancyGrid, or MapRefused."""
     frame = str(msg.header.frame_id)
-    if frame.lstrip("/") != frame_id.lstrip("/"):
+    if not same_frame(frame, frame_id):
         raise MapRefused(f"map in frame {frame[:64]!r} refused: the node plans in frame_id {frame_id!r} and "
                          "does no TF lookup; publish the map in that frame or set frame_id")
     info = msg.info
@@ -151,6 +151,12 @@ class MapSource:
     def enabled(self) -> bool:
         return bool(self._values["map_topic"] or self._values["map_yaml"])
 
+    def set_values(self, values: Mapping[str, Any]) -> None:
+        """The node's parameters changed: the next map message is prepared with these
+        (its frame checked against this frame_id, the seed search of this footprint)."""
+        with self._lock:
+            self._values = dict(values)
+
     def current(self) -> CurrentMap | None:
         with self._lock:
             return self._current
@@ -182,7 +188,9 @@ class MapSource:
 
     def _install(self, msg, source: str) -> None:
         t0 = time.perf_counter()
-        prepared = prepare(msg, self._values, source)
+        with self._lock:
+            values = self._values
+        prepared = prepare(msg, values, source)
         current = CurrentMap(prepared, msg, {})
         current.solver(self._planner())  # built here, not in the first request
         with self._lock:
@@ -206,6 +214,22 @@ def map_values(current: CurrentMap | None, source_error: str = "") -> dict[str, 
     p = current.prepared
     values.update(map=f"{p.source} {p.digest}", map_stamp_ns=p.stamp_ns, map_size=p.size, map_digest=p.digest)
     return values
+
+
+def same_frame(a: str, b: str) -> bool:
+    return a.lstrip("/") == b.lstrip("/")
+
+
+def check_frame(current: CurrentMap, frame_id: str) -> None:
+    """InvalidRequest("map") when the current map is not in ``frame_id`` (the parameter
+    changed at run time after the map arrived): its obstacles would be read in the
+    wrong frame."""
+    map_frame = current.prepared.grid.frame_id
+    if not same_frame(map_frame, frame_id):
+        raise InvalidRequest(
+            "map", f"the current map ({current.prepared.source}, stamp {current.prepared.stamp_ns} ns) is in frame "
+            f"{map_frame[:64]!r}, and the node now plans in frame_id {frame_id[:64]!r} (no TF lookup); publish the "
+            f"map in {frame_id[:64]!r}, or set frame_id back to {map_frame[:64]!r}")
 
 
 def _moved_little(previous, q0, qT) -> bool:
@@ -249,6 +273,7 @@ def respond_in_map(
             odom_future_tolerance=values["odom_future_tolerance"],
         )
         settings = settings_from_values(values)
+        check_frame(current, frame_id)
         solver = current.solver(planner)
         from_path = request.horizon_source == "parameter" and settings.horizon_mode == "path"
         q0, qT = np.asarray(request.start.q, float), np.asarray(request.goal.q, float)

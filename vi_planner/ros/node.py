@@ -284,6 +284,9 @@ class PlannerNode(Node):
         # which the run log's parameter record (JSON) cannot hold.
         with self._values_lock:
             self._values.update({p.name: check_value(SPECS[p.name], p.value) for p in params if p.name in SPECS})
+            values = dict(self._values)
+        if getattr(self, "_map", None) is not None:  # (frame_id and footprint of the next map message)
+            self._map.set_values(values)
         pending, self._pending_planner = self._pending_planner, None
         if pending is not None and pending[2] is None:
             with self._planner_lock:  # waits for a solve in progress
