@@ -15,6 +15,7 @@ from vi_planner import runlog
 from vi_planner.ros import messages
 from vi_planner.ros.client import make_pose
 from vi_planner.ros.qos import LATCHED
+from vi_planner.tools import replay
 
 pytestmark = pytest.mark.ros
 
@@ -201,3 +202,33 @@ def test_frame_id_changed_at_run_time_is_not_planned_in_the_old_frames_map(hosti
     reply = plan(hostile)
     assert reply.ok, reply.status.message
     assert_clear(reply, top, radius=0.2)
+
+
+def test_a_start_or_goal_off_the_map_or_in_an_unknown_or_occupied_cell_says_so(hostile):
+    # The clearance alone ("in collision: footprint clearance -0.350 m" for a start 3 m
+    # off the map) does not tell the caller what is wrong with the pose.
+    cells = wall_grid("top")
+    cells[36:44, 6:14] = -1  # unknown: x in [-1.7, -1.3), y in [-0.2, 0.2)
+    publish_and_wait(hostile, grid_msg(cells, 110), stamped(110))
+    cases = [
+        ((-5.0, 0.0, 0.0, 0.0), GOAL, "start",
+         "(the pose is outside the map, which covers x in [-2, 2] m and y in [-2, 2] m of frame 'map'; the "
+         "outside counts as an obstacle (unknown_is_obstacle is true))"),
+        ((-0.5, 0.0, 0.0, 0.0), (1.0, 2.5, 0.0, 0.0), "goal", "(the pose is outside the map"),
+        ((-1.5, 0.0, 0.0, 0.0), GOAL, "start",
+         "(the pose is in an unknown cell (-1): unknown cells are obstacles while unknown_is_obstacle is true)"),
+        ((-0.5, 0.0, 0.0, 0.0), (0.0, -1.0, 0.0, 0.0), "goal",
+         "(the pose is in an occupied cell: value 100 >= occupied_threshold 65)"),
+        ((-1.15, 0.0, 0.0, 0.0), GOAL, "start", ""),  # a free cell; the footprint reaches into the unknown
+    ]
+    for start, goal, field, note in cases:
+        reply = plan(hostile, start, goal)
+        assert not reply.ok and reply.values["field"] == field, reply.status.message
+        message = reply.status.message
+        assert f"move the {field}" in message, message
+        if note:
+            assert note in message, message
+        else:
+            assert "the pose is" not in message, message
+        ok, lines = replay.replay(reply.values["mcap_file"])  # the logged refusal replays as it was
+        assert ok, "\n".join(lines)

@@ -232,6 +232,24 @@ def check_frame(current: CurrentMap, frame_id: str) -> None:
             f"map in {frame_id[:64]!r}, or set frame_id back to {map_frame[:64]!r}")
 
 
+def where_in_map(grid: OccupancyGrid, x: float, y: float, values: Mapping[str, Any]) -> str:
+    """For a start or goal the map refused: "" if its cell is free, else a note that it
+    lies outside the map (and the map's extent), or in an unknown or occupied cell."""
+    x0, x1, y0, y1 = grid.extent
+    if not (x0 <= x < x1 and y0 <= y < y1):
+        unknown = ("the outside counts as an obstacle (unknown_is_obstacle is true)" if values["unknown_is_obstacle"]
+                   else "the map's obstacles are too close")
+        return (f" (the pose is outside the map, which covers x in [{x0:.6g}, {x1:.6g}] m and y in "
+                f"[{y0:.6g}, {y1:.6g}] m of frame {grid.frame_id[:64]!r}; {unknown})")
+    rows, cols = grid.cell_of([[x, y]])
+    value = int(grid.data[min(int(rows[0]), grid.height - 1), min(int(cols[0]), grid.width - 1)])
+    if value < 0 and values["unknown_is_obstacle"]:
+        return " (the pose is in an unknown cell (-1): unknown cells are obstacles while unknown_is_obstacle is true)"
+    if value >= int(values["occupied_threshold"]):
+        return f" (the pose is in an occupied cell: value {value} >= occupied_threshold {values['occupied_threshold']})"
+    return ""
+
+
 def _moved_little(previous, q0, qT) -> bool:
     """The warm-start rule of the planner: start and goal each moved by less than half the
     start-goal distance."""
@@ -283,7 +301,12 @@ def respond_in_map(
         plan = solver.plan(request.start, request.goal, None if from_path else request.horizon, settings,
                            previous=previous)
     except InvalidRequest as exc:
-        return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}", exc.field,
+        note = ""
+        if exc.field in ("start", "goal") and request is not None:
+            q = (request.start if exc.field == "start" else request.goal).q
+            pc = system.pose_coordinates
+            note = where_in_map(current.prepared.grid, float(q[pc["x"]]), float(q[pc["y"]]), values)
+        return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}{note}", exc.field,
                        request.start_ns if request is not None else fallback_ns)
     out.update(start_source=request.start_source, horizon_source="path" if from_path else request.horizon_source,
                search_time=float(plan.timings.get("search", math.nan)))
