@@ -5,7 +5,6 @@ checked by the test's own distance transform of the grid it published."""
 import math
 import time
 
-import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid as GridMsg
 
