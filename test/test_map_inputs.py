@@ -128,6 +128,8 @@ REFUSED_MAPS = [
     ("infinite origin", {"origin": (-2.0, math.inf)}, "origin.position: inf is not finite"),
     ("rotated origin", {"orientation": (0, 0, math.sin(math.pi / 4), math.cos(math.pi / 4))},
      "a rotated map origin (yaw 1.5708 rad) is not supported"),
+    ("flipped origin (roll 180 degrees)", {"orientation": (1, 0, 0, 0)},
+     "the map origin's rotation (x, y, z, w) = (1, 0, 0, 0) tilts the map out of the x-y plane (roll or pitch)"),
     ("zero quaternion", {"orientation": (0, 0, 0, 0)}, "the zero quaternion is not a rotation"),
     ("another frame", {"frame": "odom"}, "map in frame 'odom' refused"),
 ]

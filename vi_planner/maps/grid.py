@@ -47,7 +47,11 @@ def _origin_xy(source, position, orientation):
     norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if norm < 1e-9:
         raise MapError(source, "origin.orientation", "the zero quaternion is not a rotation")
-    if max(abs(qx), abs(qy), abs(qz)) / norm > 1e-9:
+    if max(abs(qx), abs(qy)) / norm > 1e-9:
+        raise MapError(source, "origin.orientation",
+                       f"the map origin's rotation (x, y, z, w) = ({qx:g}, {qy:g}, {qz:g}, {qw:g}) tilts the map out "
+                       "of the x-y plane (roll or pitch); publish the map axis-aligned (identity orientation)")
+    if abs(qz) / norm > 1e-9:
         yaw = 2.0 * math.atan2(qz, qw)
         raise MapError(source, "origin.orientation",
                        f"a rotated map origin (yaw {yaw:.6g} rad) is not supported; "
