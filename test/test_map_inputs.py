@@ -5,6 +5,7 @@ checked by the test's own distance transform of the grid it published."""
 import math
 import time
 
+import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid as GridMsg
 
@@ -233,3 +234,56 @@ def test_a_start_or_goal_off_the_map_or_in_an_unknown_or_occupied_cell_says_so(h
             assert "the pose is" not in message, message
         ok, lines = replay.replay(reply.values["mcap_file"])  # the logged refusal replays as it was
         assert ok, "\n".join(lines)
+
+
+@pytest.fixture(scope="module")
+def free_nodes(ros, tmp_path_factory):
+    """Two nodes that plan without a map: one waiting for its map with before_map:=plan_free,
+    one without a map source; {name: (process, client)}."""
+    tmp = tmp_path_factory.mktemp("hostile_free")
+    common = {"system": "unicycle", "log_dir": str(tmp / "logs"), "warm_start": False}
+    procs = {"plan_free": NodeProcess(tmp, "/hostile_plan_free", {**common, "map_topic": "/hostile_no_map_here",
+                                                                   "before_map": "plan_free"}),
+             "no_map": NodeProcess(tmp, "/hostile_no_map", {**common, "map_topic": "''"})}
+    try:
+        nodes = {}
+        for name, proc in procs.items():
+            client = make_client(ros, proc.name)
+            assert client.wait_for_service(60.0), proc.output()
+            nodes[name] = (proc, client)
+        yield nodes
+    finally:
+        for proc in procs.values():
+            assert proc.stop() == 0, proc.output()[-3000:]
+
+
+@pytest.mark.parametrize("name, field, reason", [
+    ("plan_free", "map", "invalid request: map: no map has arrived on /hostile_no_map_here; without a map the node "
+     "plans without bounds and would not keep bounds.speed = [-0.1, 0.1]; wait for the map (map_server, SLAM), or "
+     "clear the bounds (bounds.speed:=[-.inf, .inf]) to plan without obstacles and bounds until then"),
+    ("no_map", "bounds.speed", "invalid request: bounds.speed: bounds apply only while planning in a map, and the "
+     "node has none (map_topic and map_yaml are empty), so it would not keep bounds.speed = [-0.1, 0.1]; give the "
+     "node a map (map_topic or map_yaml), or clear the bounds (bounds.speed:=[-.inf, .inf])"),
+])
+def test_bounds_are_not_broken_by_a_plan_without_a_map(free_nodes, ros, name, field, reason):
+    # The free planner takes no bounds: its plan of (0, 0) -> (1, 0) in 2 s peaks at
+    # 0.75 m/s. With bounds.speed = [-0.1, 0.1] that plan is not answered as solved.
+    proc, client = free_nodes[name]
+    start, goal = make_pose(0.0, 0.0), make_pose(1.0, 0.0)
+    assert set_params(ros, proc.name, **{"bounds.speed": [-0.1, 0.1]}) == [(True, "")]
+    try:
+        reply = client.plan(start, goal, timeout=60.0)
+        if reply.ok:
+            t, xyz, _ = messages.path_arrays(reply.plan)
+            speed = np.hypot(*np.diff(xyz[:, :2], axis=0).T) / np.diff(t)
+            raise AssertionError(f"answered as {reply.values['status']!r} with a peak speed of {speed.max():.3f} m/s, "
+                                 f"bound 0.1: {reply.status.message}")
+        assert reply.values["status"] == "invalid request" and reply.values["field"] == field
+        assert reply.status.message == reason
+        assert reply.plan.poses == [] and reply.values["mcap_file"]
+        ok, lines = replay.replay(reply.values["mcap_file"])
+        assert ok, "\n".join(lines)
+    finally:
+        assert set_params(ros, proc.name, **{"bounds.speed": [-math.inf, math.inf]}) == [(True, "")]
+    reply = client.plan(start, goal, timeout=60.0)  # no bounds: the free plan, as before
+    assert reply.ok and reply.values["status"] == "solved", reply.status.message

@@ -374,6 +374,8 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
     """The node's answer to one request (node and replay): in the current map if there is
     one; before the first map, as ``before_map`` says (refused, or planned without
     obstacles with the status message saying so); without a map source, the free plan.
+    The free planner takes no bounds: with bounds set, a request that would get a free
+    plan is refused instead (it would not keep them).
     ``map_error``: why the latest map message was refused ("" if it was not); with a
     current map, that map is an older one, and the status says so (key ``map_refused``,
     and a plan's message).  The outcome's ``map_msg`` attribute is the map message it
@@ -394,6 +396,7 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
         return outcome
     waiting = (f"no map has arrived on {map_topic or values['map_topic']}"
                + (f" (the latest was refused: {map_error})" if map_error else ""))
+    bounds = map_params.bounds(values)
     if enabled and values["before_map"] == "refuse":
         frame_id = values["frame_id"]
         out = {k: "" for k in requests.STATUS_KEYS}
@@ -403,6 +406,25 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
             system, frame_id, int(now_ns), INVALID_REQUEST,
             f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
             "before_map:=plan_free to plan without obstacles until then", out)
+    elif bounds:  # the free planner takes no bounds: its plan would break them
+        frame_id = values["frame_id"]
+        names = ", ".join(f"bounds.{name} = {map_params.flow(list(v))}" for name, v in bounds.items())
+        first = next(iter(bounds))
+        clear = f"bounds.{first}:=[-.inf, .inf]"
+        if enabled:
+            field = "map"
+            message = (f"{INVALID_REQUEST}: map: {waiting}; without a map the node plans without bounds and would "
+                       f"not keep {names}; wait for the map (map_server, SLAM), or clear the bounds ({clear}) to "
+                       "plan without obstacles and bounds until then")
+        else:
+            field = f"bounds.{first}"
+            message = (f"{INVALID_REQUEST}: {field}: bounds apply only while planning in a map, and the node has none "
+                       f"(map_topic and map_yaml are empty), so it would not keep {names}; give the node a map "
+                       f"(map_topic or map_yaml), or clear the bounds ({clear})")
+        out = {k: "" for k in requests.STATUS_KEYS}
+        out.update(map_values(None, map_error) if enabled else {}, system=system.name,
+                   steps=getattr(planner, "steps", ""), status=INVALID_REQUEST, field=field, plan_start_ns=int(now_ns))
+        outcome = requests.failed_outcome(system, frame_id, int(now_ns), INVALID_REQUEST, message, out)
     else:
         outcome = requests.respond(
             planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
