@@ -83,11 +83,46 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
     )
 
 
-def prepare(msg: Any, values: Mapping[str, Any], source: str) -> PreparedMap:
+#: Peak memory of preparing a map, per cell (bytes): the distance field, the seed search
+#: of one radius and the map's solver (measured 149-155 on mostly free maps of 1 and 4
+#: million cells, rounded up).
+PREPARE_BYTES_PER_CELL = 160
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo (bytes); None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(grid: OccupancyGrid, available: int | None) -> None:
+    """MapRefused when preparing ``grid`` would need more memory than ``available``
+    (bytes; None: not checked): a map too large for the machine is refused with the
+    reason instead of ending the node out of memory."""
+    cells = grid.width * grid.height
+    need = cells * PREPARE_BYTES_PER_CELL
+    if available is not None and need > available:
+        raise MapRefused(
+            f"map refused: {grid.width}x{grid.height} cells would need about {need / 2**30:.3g} GiB to prepare "
+            f"(about {PREPARE_BYTES_PER_CELL} bytes a cell: distance field, seed search, solver), and "
+            f"{available / 2**30:.3g} GiB is available; publish a smaller map or a coarser resolution (at most about "
+            f"{available // PREPARE_BYTES_PER_CELL} cells fit now)")
+
+
+def prepare(msg: Any, values: Mapping[str, Any], source: str,
+            available: Callable[[], int | None] = available_memory) -> PreparedMap:
     """The map of ``msg``, with the seed search for the footprint and clearance of
     ``values`` built too (else the first request would build it: 3.5 s and 2.2 GB on a
-    mostly free 4000 x 4000 map, past any time limit)."""
+    mostly free 4000 x 4000 map, past any time limit).  ``available()``: the memory
+    (bytes) it may take (:func:`check_memory`), by default MemAvailable."""
     grid = grid_from_message(msg, values["frame_id"])
+    check_memory(grid, available())
     prepared = PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
                            occupied_threshold=int(values["occupied_threshold"]),
                            stamp_ns=messages.stamp_to_ns(msg.header.stamp), source=source)
