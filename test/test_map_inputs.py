@@ -160,6 +160,9 @@ def test_a_map_refused_after_a_good_one_is_reported_with_every_plan(hostile):
         assert f"the latest map on {MAP_TOPIC} was refused" in message and reason in message, (what, message)
         assert reply.values["mcap_file"], (what, message)
         assert_clear(reply, cells, radius=0.2)
+        if k == 0:  # the logged plan (in the good map) replays
+            ok, lines = replay.replay(reply.values["mcap_file"])
+            assert ok, "\n".join(lines)
         # a refused request says which map it was refused in, too
         refused = plan(hostile, (0.0, -1.0, 0.0, 0.0), GOAL)
         assert not refused.ok and refused.values["field"] == "start", refused.status.message
