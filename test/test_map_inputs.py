@@ -314,3 +314,24 @@ def test_a_map_too_large_for_the_memory_left_is_refused_before_it_is_prepared():
     assert ros_maps.prepare(msg, values, "test", available=lambda: None).size == "80x80@0.05"  # (not Linux)
     free = ros_maps.available_memory()  # what the node checks against
     assert free is not None and free > 0
+
+
+def test_a_footprint_wider_than_the_map_says_so(hostile, ros):
+    # footprint [1e6] (a typo for a radius in mm, say) refuses every start; "move the
+    # start" alone cannot help, and the message says why.
+    proc, _, _ = hostile
+    cells = wall_grid("top")
+    publish_and_wait(hostile, grid_msg(cells, 120), stamped(120))
+    assert set_params(ros, proc.name, footprint=[1e6]) == [(True, "")]
+    try:
+        reply = plan(hostile)
+        assert not reply.ok and reply.values["field"] == "start", reply.status.message
+        assert reply.status.message.endswith(
+            "(the footprint with its clearance is 2e+06 m across, wider than the map, 4 x 4 m: no pose is clear; "
+            "check the footprint and clearance parameters)"), reply.status.message
+        assert reply.values["mcap_file"]
+    finally:
+        assert set_params(ros, proc.name, footprint=[0.2]) == [(True, "")]
+    reply = plan(hostile)
+    assert reply.ok, reply.status.message
+    assert_clear(reply, cells, radius=0.2)

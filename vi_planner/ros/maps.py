@@ -285,6 +285,17 @@ def where_in_map(grid: OccupancyGrid, x: float, y: float, values: Mapping[str, A
     return ""
 
 
+def footprint_fits(grid: OccupancyGrid, settings: MapSettings) -> str:
+    """For a start or goal the map refused: "" if the disc enclosing the footprint, with
+    the clearance, fits in the map, else a note that no pose can be clear."""
+    x0, x1, y0, y1 = grid.extent
+    diameter = 2.0 * (settings.enclosing_radius + settings.clearance)
+    if diameter <= min(x1 - x0, y1 - y0):
+        return ""
+    return (f" (the footprint with its clearance is {diameter:.6g} m across, wider than the map, "
+            f"{x1 - x0:.6g} x {y1 - y0:.6g} m: no pose is clear; check the footprint and clearance parameters)")
+
+
 def _moved_little(previous, q0, qT) -> bool:
     """The warm-start rule of the planner: start and goal each moved by less than half the
     start-goal distance."""
@@ -312,7 +323,7 @@ def respond_in_map(
     except InvalidRequest:
         t_start = 0
     fallback_ns = t_start if t_start > 0 else int(now_ns)
-    request = None
+    request = settings = None
 
     def refused(status: str, message: str, field: str, start_ns: int, result=None):
         out.update(status=status, field=field, plan_start_ns=start_ns)
@@ -341,6 +352,8 @@ def respond_in_map(
             q = (request.start if exc.field == "start" else request.goal).q
             pc = system.pose_coordinates
             note = where_in_map(current.prepared.grid, float(q[pc["x"]]), float(q[pc["y"]]), values)
+            if settings is not None:
+                note += footprint_fits(current.prepared.grid, settings)
         return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}{note}", exc.field,
                        request.start_ns if request is not None else fallback_ns)
     out.update(start_source=request.start_source, horizon_source="path" if from_path else request.horizon_source,
