@@ -36,6 +36,9 @@ MAP_STATUS_KEYS = (
 )
 #: Topic (under the node's name) of the map in a run log.
 LOG_TOPIC = "map"
+#: How a map source's error starts when no map could arrive (a publisher's QoS does not
+#: match), rather than one was refused.
+INCOMPATIBLE_QOS = "incompatible QoS: "
 
 
 class MapRefused(ValueError):
@@ -177,9 +180,13 @@ class MapSource:
         self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
         self._worker.start()
         self._sub = None
+        self.incompatible = ""  # why a publisher on map_topic cannot reach the node ("" if none was seen)
         if values["map_topic"]:
-            self._sub = node.create_subscription(GridMsg, values["map_topic"], self._on_map, LATCHED,
-                                                 callback_group=MutuallyExclusiveCallbackGroup())
+            from rclpy.event_handler import SubscriptionEventCallbacks
+
+            self._sub = node.create_subscription(
+                GridMsg, values["map_topic"], self._on_map, LATCHED, callback_group=MutuallyExclusiveCallbackGroup(),
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
             self.topic = self._sub.topic_name
 
     @property
@@ -197,9 +204,29 @@ class MapSource:
             return self._current
 
     def snapshot(self) -> tuple[CurrentMap | None, str]:
-        """(the current map, why the latest map message was refused or ""), read together."""
+        """(the current map, why the latest map message was refused or ""), read together;
+        before the first map, the reason may be a publisher whose QoS does not match."""
         with self._lock:
-            return self._current, self.error
+            return self._current, self.error or (self.incompatible if self._current is None else "")
+
+    def _on_incompatible_qos(self, event) -> None:
+        """A publisher on the map topic whose QoS does not match the subscription (reliable,
+        transient local): its maps never arrive; requests waiting for a map say so."""
+        from rclpy.qos import QoSPolicyKind
+
+        try:
+            policy = QoSPolicyKind(event.last_policy_kind).name
+        except ValueError:
+            policy = str(event.last_policy_kind)
+        advice = {
+            "DURABILITY": "publish the map transient local (latched), as map_server and Nav2 costmaps do",
+            "RELIABILITY": "publish the map reliable, as map_server and Nav2 costmaps do",
+        }.get(policy, "publish the map reliable and transient local, as map_server and Nav2 costmaps do")
+        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS the node cannot receive from ({policy} "
+                f"does not match: the node subscribes reliable + transient local); {advice}")
+        with self._lock:
+            self.incompatible = text
+        self._node.get_logger().warning(text)
 
     def _on_map(self, msg) -> None:
         with self._wake:  # only the newest waiting map matters
@@ -442,8 +469,11 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
                     f"{current.prepared.stamp_ns} ns): the latest map on {map_topic or values['map_topic']} "
                     f"was refused: {map_error}]")
         return outcome
-    waiting = (f"no map has arrived on {map_topic or values['map_topic']}"
-               + (f" (the latest was refused: {map_error})" if map_error else ""))
+    waiting = f"no map has arrived on {map_topic or values['map_topic']}"
+    if map_error.startswith(INCOMPATIBLE_QOS):
+        waiting += f" ({map_error})"
+    elif map_error:
+        waiting += f" (the latest was refused: {map_error})"
     bounds = map_params.bounds(values)
     if enabled and values["before_map"] == "refuse":
         frame_id = values["frame_id"]
