@@ -380,3 +380,43 @@ def test_a_map_publisher_whose_qos_cannot_reach_the_node_is_named(ros, tmp_path,
         if pub is not None:
             node.destroy_publisher(pub)
         assert proc.stop() == 0, proc.output()[-3000:]
+
+
+def test_maps_republished_rapidly_while_planning_each_plan_is_clear_in_the_map_it_names(hostile):
+    # 20 maps, the wall's gap moving each time, published every 50 ms while requests keep
+    # coming: each request keeps the map it started with, and the status names it. Every
+    # solved plan is checked against the grid of the stamp it reports; the last map wins.
+    import threading
+
+    _, client, pub = hostile
+    grids = {}
+    for k in range(20):
+        cells = wall_grid("top")
+        cells[:, 39:41] = 100
+        low = 4 + (k * 7) % 52  # the gap's lowest row
+        cells[low:low + 20, 39:41] = 0
+        grids[200 + k] = cells
+
+    def publish():
+        for stamp, cells in grids.items():
+            pub.publish(grid_msg(cells, stamp))
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=publish)
+    thread.start()
+    replies = []
+    try:
+        while thread.is_alive() or len(replies) < 3:
+            replies.append(plan(hostile))
+    finally:
+        thread.join()
+    replies.append(publish_and_wait(hostile, grid_msg(grids[219], 219), stamped(219)))
+    replies.append(plan(hostile))
+    for reply in replies:
+        stamp = int(reply.values["map_stamp_ns"] or 0) // 10**9
+        if reply.ok:
+            assert stamp in grids or stamp < 200, reply.values
+            assert_clear(reply, grids[stamp] if stamp in grids else wall_grid("top"), radius=0.2)
+        else:
+            assert reply.values["status"] in ("no path", "invalid request"), reply.status.message
+    assert replies[-1].ok and replies[-1].values["map_stamp_ns"] == str(219 * 10**9), replies[-1].status.message
