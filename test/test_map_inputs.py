@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid as GridMsg
 
-from harness import NodeProcess, make_client, set_params
+from harness import NodeProcess, make_client, set_params, start_and_wait_for_exit
 from test_map_node import grid_msg, independent_clearance, resampled, wall_grid
 from vi_planner import runlog
 from vi_planner.ros import messages
@@ -420,3 +420,19 @@ def test_maps_republished_rapidly_while_planning_each_plan_is_clear_in_the_map_i
         else:
             assert reply.values["status"] in ("no path", "invalid request"), reply.status.message
     assert replies[-1].ok and replies[-1].values["map_stamp_ns"] == str(219 * 10**9), replies[-1].status.message
+
+
+@pytest.mark.parametrize("params, reason", [
+    ({"map_topic": "'bad topic'"}, "parameter 'map_topic': Invalid topic name: topic name must not contain characters "
+                                   "other than alphanumerics, '_', '~', '{', or '}' ('bad topic'); give a ROS topic "
+                                   "name such as 'map' or '/robot/map'"),
+    ({"map_topic": "/map/"}, "parameter 'map_topic': Invalid topic name: topic name must not end with a forward slash"),
+    ({"map_topic": "/map_{x}"}, "parameter 'map_topic': Invalid topic name: unknown substitution: {x} ('/map_{x}')"),
+    ({"odom_topic": "/odom_{x}"}, "parameter 'odom_topic': Invalid topic name: unknown substitution: {x} "
+                                  "('/odom_{x}'); give a ROS topic name such as 'odom' or '/robot/odom'"),
+])
+def test_a_bad_topic_name_ends_the_node_with_one_line(tmp_path, params, reason):
+    code, out, lines = start_and_wait_for_exit(tmp_path, "/hostile_topic", {**params, "log_dir": str(tmp_path)})
+    assert code == 1, out
+    assert len(lines) == 1 and lines[0].startswith("vi_planner: bad configuration: "), out
+    assert reason in lines[0] and " at /" not in lines[0], lines[0]

@@ -148,9 +148,12 @@ class PlannerNode(Node):
         except InvalidRequest as exc:
             raise StartupError(f"cannot build the planner: {exc}") from None
 
+        if self._values["map_topic"]:
+            self._check_topic_name("map_topic", "'map' or '/robot/map'")
+        self._check_topic_name("odom_topic", "'odom' or '/robot/odom'")
         try:  # the map file now; topic maps are prepared by a worker thread as they come
             self._map = ros_maps.MapSource(self, self._values, lambda: self._planner)
-        except InvalidRequest as exc:
+        except (InvalidRequest, ros_maps.MapRefused) as exc:
             raise StartupError(f"map_yaml: {exc}") from None
         self._footprints_pub = self.create_publisher(MarkerArray, "~/footprints", PLAN_HISTORY)
 
@@ -235,6 +238,17 @@ class PlannerNode(Node):
             raise StartupError(str(exc)) from None
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise StartupError(" ".join(str(exc).split())) from None
+
+    def _check_topic_name(self, name: str, example: str) -> None:
+        """StartupError naming the parameter when its topic name does not resolve (an
+        invalid name, or an unknown substitution such as '{x}')."""
+        value = self._values[name]
+        try:
+            self.resolve_topic_name(value)
+        except (RuntimeError, ValueError) as exc:  # rclpy's RCLError
+            reason = re.sub(r", at \S+:\d+$", "", str(exc).splitlines()[0]).removeprefix("failed to resolve name: ")
+            raise StartupError(f"parameter '{name}': Invalid topic name: {reason} ({value!r}); give a ROS topic "
+                               f"name such as {example}") from None
 
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
         """rclpy's, with an unknown name refused by name and with the nearest known one
