@@ -32,10 +32,13 @@ from vi_planner.ros import map_params, messages, requests
 #: Status key/values of a request planned in a map ("" when not applicable).
 MAP_STATUS_KEYS = (
     "map", "map_stamp_ns", "map_size", "map_digest", "min_clearance", "inequality_residual",
-    "seed_length", "search_time",
+    "seed_length", "search_time", "map_refused",
 )
 #: Topic (under the node's name) of the map in a run log.
 LOG_TOPIC = "map"
+#: How a map source's error starts when no map could arrive (a publisher's QoS does not
+#: match), rather than one was refused.
+INCOMPATIBLE_QOS = "incompatible QoS: "
 
 
 class MapRefused(ValueError):
@@ -45,7 +48,7 @@ class MapRefused(ValueError):
 def grid_from_message(msg: Any, frame_id: str) -> OccupancyGrid:
     """nav_msgs/OccupancyGrid (rclpy or decoded from a log) -> OccupancyGrid, or MapRefused."""
     frame = str(msg.header.frame_id)
-    if frame.lstrip("/") != frame_id.lstrip("/"):
+    if not same_frame(frame, frame_id):
         raise MapRefused(f"map in frame {frame[:64]!r} refused: the node plans in frame_id {frame_id!r} and "
                          "does no TF lookup; publish the map in that frame or set frame_id")
     info = msg.info
@@ -83,11 +86,46 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
     )
 
 
-def prepare(msg: Any, values: Mapping[str, Any], source: str) -> PreparedMap:
+#: Peak memory of preparing a map, per cell (bytes): the distance field, the seed search
+#: of one radius and the map's solver (measured 149-155 on mostly free maps of 1 and 4
+#: million cells, rounded up).
+PREPARE_BYTES_PER_CELL = 160
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo (bytes); None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(grid: OccupancyGrid, available: int | None) -> None:
+    """MapRefused when preparing ``grid`` would need more memory than ``available``
+    (bytes; None: not checked): a map too large for the machine is refused with the
+    reason instead of ending the node out of memory."""
+    cells = grid.width * grid.height
+    need = cells * PREPARE_BYTES_PER_CELL
+    if available is not None and need > available:
+        raise MapRefused(
+            f"map refused: {grid.width}x{grid.height} cells would need about {need / 2**30:.3g} GiB to prepare "
+            f"(about {PREPARE_BYTES_PER_CELL} bytes a cell: distance field, seed search, solver), and "
+            f"{available / 2**30:.3g} GiB is available; publish a smaller map or a coarser resolution (at most about "
+            f"{available // PREPARE_BYTES_PER_CELL} cells fit now)")
+
+
+def prepare(msg: Any, values: Mapping[str, Any], source: str,
+            available: Callable[[], int | None] = available_memory) -> PreparedMap:
     """The map of ``msg``, with the seed search for the footprint and clearance of
     ``values`` built too (else the first request would build it: 3.5 s and 2.2 GB on a
-    mostly free 4000 x 4000 map, past any time limit)."""
+    mostly free 4000 x 4000 map, past any time limit).  ``available()``: the memory
+    (bytes) it may take (:func:`check_memory`), by default MemAvailable."""
     grid = grid_from_message(msg, values["frame_id"])
+    check_memory(grid, available())
     prepared = PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
                            occupied_threshold=int(values["occupied_threshold"]),
                            stamp_ns=messages.stamp_to_ns(msg.header.stamp), source=source)
@@ -142,18 +180,53 @@ class MapSource:
         self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
         self._worker.start()
         self._sub = None
+        self.incompatible = ""  # why a publisher on map_topic cannot reach the node ("" if none was seen)
         if values["map_topic"]:
-            self._sub = node.create_subscription(GridMsg, values["map_topic"], self._on_map, LATCHED,
-                                                 callback_group=MutuallyExclusiveCallbackGroup())
+            from rclpy.event_handler import SubscriptionEventCallbacks
+
+            self._sub = node.create_subscription(
+                GridMsg, values["map_topic"], self._on_map, LATCHED, callback_group=MutuallyExclusiveCallbackGroup(),
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
             self.topic = self._sub.topic_name
 
     @property
     def enabled(self) -> bool:
         return bool(self._values["map_topic"] or self._values["map_yaml"])
 
+    def set_values(self, values: Mapping[str, Any]) -> None:
+        """The node's parameters changed: the next map message is prepared with these
+        (its frame checked against this frame_id, the seed search of this footprint)."""
+        with self._lock:
+            self._values = dict(values)
+
     def current(self) -> CurrentMap | None:
         with self._lock:
             return self._current
+
+    def snapshot(self) -> tuple[CurrentMap | None, str]:
+        """(the current map, why the latest map message was refused or ""), read together;
+        before the first map, the reason may be a publisher whose QoS does not match."""
+        with self._lock:
+            return self._current, self.error or (self.incompatible if self._current is None else "")
+
+    def _on_incompatible_qos(self, event) -> None:
+        """A publisher on the map topic whose QoS does not match the subscription (reliable,
+        transient local): its maps never arrive; requests waiting for a map say so."""
+        from rclpy.qos import QoSPolicyKind
+
+        try:
+            policy = QoSPolicyKind(event.last_policy_kind).name
+        except ValueError:
+            policy = str(event.last_policy_kind)
+        advice = {
+            "DURABILITY": "publish the map transient local (latched), as map_server and Nav2 costmaps do",
+            "RELIABILITY": "publish the map reliable, as map_server and Nav2 costmaps do",
+        }.get(policy, "publish the map reliable and transient local, as map_server and Nav2 costmaps do")
+        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS the node cannot receive from ({policy} "
+                f"does not match: the node subscribes reliable + transient local); {advice}")
+        with self._lock:
+            self.incompatible = text
+        self._node.get_logger().warning(text)
 
     def _on_map(self, msg) -> None:
         with self._wake:  # only the newest waiting map matters
@@ -171,17 +244,20 @@ class MapSource:
             try:
                 self._install(msg, f"topic {self.topic}")
             except Exception as exc:  # noqa: BLE001 - keep the old map, say why
-                self.error = str(exc)
+                with self._lock:
+                    self.error = str(exc)
                 self._node.get_logger().warning(f"map on {self.topic}: {exc}")
 
     def _install(self, msg, source: str) -> None:
         t0 = time.perf_counter()
-        prepared = prepare(msg, self._values, source)
+        with self._lock:
+            values = self._values
+        prepared = prepare(msg, values, source)
         current = CurrentMap(prepared, msg, {})
         current.solver(self._planner())  # built here, not in the first request
         with self._lock:
             self._current = current
-        self.error = ""
+            self.error = ""
         self._node.get_logger().info(
             f"map from {source}: {prepared.size}, digest {prepared.digest}, ready in "
             f"{time.perf_counter() - t0:.2f} s")
@@ -200,6 +276,51 @@ def map_values(current: CurrentMap | None, source_error: str = "") -> dict[str, 
     p = current.prepared
     values.update(map=f"{p.source} {p.digest}", map_stamp_ns=p.stamp_ns, map_size=p.size, map_digest=p.digest)
     return values
+
+
+def same_frame(a: str, b: str) -> bool:
+    return a.lstrip("/") == b.lstrip("/")
+
+
+def check_frame(current: CurrentMap, frame_id: str) -> None:
+    """InvalidRequest("map") when the current map is not in ``frame_id`` (the parameter
+    changed at run time after the map arrived): its obstacles would be read in the
+    wrong frame."""
+    map_frame = current.prepared.grid.frame_id
+    if not same_frame(map_frame, frame_id):
+        raise InvalidRequest(
+            "map", f"the current map ({current.prepared.source}, stamp {current.prepared.stamp_ns} ns) is in frame "
+            f"{map_frame[:64]!r}, and the node now plans in frame_id {frame_id[:64]!r} (no TF lookup); publish the "
+            f"map in {frame_id[:64]!r}, or set frame_id back to {map_frame[:64]!r}")
+
+
+def where_in_map(grid: OccupancyGrid, x: float, y: float, values: Mapping[str, Any]) -> str:
+    """For a start or goal the map refused: "" if its cell is free, else a note that it
+    lies outside the map (and the map's extent), or in an unknown or occupied cell."""
+    x0, x1, y0, y1 = grid.extent
+    if not (x0 <= x < x1 and y0 <= y < y1):
+        unknown = ("the outside counts as an obstacle (unknown_is_obstacle is true)" if values["unknown_is_obstacle"]
+                   else "the map's obstacles are too close")
+        return (f" (the pose is outside the map, which covers x in [{x0:.6g}, {x1:.6g}] m and y in "
+                f"[{y0:.6g}, {y1:.6g}] m of frame {grid.frame_id[:64]!r}; {unknown})")
+    rows, cols = grid.cell_of([[x, y]])
+    value = int(grid.data[min(int(rows[0]), grid.height - 1), min(int(cols[0]), grid.width - 1)])
+    if value < 0 and values["unknown_is_obstacle"]:
+        return " (the pose is in an unknown cell (-1): unknown cells are obstacles while unknown_is_obstacle is true)"
+    if value >= int(values["occupied_threshold"]):
+        return f" (the pose is in an occupied cell: value {value} >= occupied_threshold {values['occupied_threshold']})"
+    return ""
+
+
+def footprint_fits(grid: OccupancyGrid, settings: MapSettings) -> str:
+    """For a start or goal the map refused: "" if the disc enclosing the footprint, with
+    the clearance, fits in the map, else a note that no pose can be clear."""
+    x0, x1, y0, y1 = grid.extent
+    diameter = 2.0 * (settings.enclosing_radius + settings.clearance)
+    if diameter <= min(x1 - x0, y1 - y0):
+        return ""
+    return (f" (the footprint with its clearance is {diameter:.6g} m across, wider than the map, "
+            f"{x1 - x0:.6g} x {y1 - y0:.6g} m: no pose is clear; check the footprint and clearance parameters)")
 
 
 def _moved_little(previous, q0, qT) -> bool:
@@ -229,7 +350,7 @@ def respond_in_map(
     except InvalidRequest:
         t_start = 0
     fallback_ns = t_start if t_start > 0 else int(now_ns)
-    request = None
+    request = settings = None
 
     def refused(status: str, message: str, field: str, start_ns: int, result=None):
         out.update(status=status, field=field, plan_start_ns=start_ns)
@@ -243,6 +364,7 @@ def respond_in_map(
             odom_future_tolerance=values["odom_future_tolerance"],
         )
         settings = settings_from_values(values)
+        check_frame(current, frame_id)
         solver = current.solver(planner)
         from_path = request.horizon_source == "parameter" and settings.horizon_mode == "path"
         q0, qT = np.asarray(request.start.q, float), np.asarray(request.goal.q, float)
@@ -252,7 +374,14 @@ def respond_in_map(
         plan = solver.plan(request.start, request.goal, None if from_path else request.horizon, settings,
                            previous=previous)
     except InvalidRequest as exc:
-        return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}", exc.field,
+        note = ""
+        if exc.field in ("start", "goal") and request is not None:
+            q = (request.start if exc.field == "start" else request.goal).q
+            pc = system.pose_coordinates
+            note = where_in_map(current.prepared.grid, float(q[pc["x"]]), float(q[pc["y"]]), values)
+            if settings is not None:
+                note += footprint_fits(current.prepared.grid, settings)
+        return refused(INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}{note}", exc.field,
                        request.start_ns if request is not None else fallback_ns)
     out.update(start_source=request.start_source, horizon_source="path" if from_path else request.horizon_source,
                search_time=float(plan.timings.get("search", math.nan)))
@@ -320,16 +449,32 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
     """The node's answer to one request (node and replay): in the current map if there is
     one; before the first map, as ``before_map`` says (refused, or planned without
     obstacles with the status message saying so); without a map source, the free plan.
-    The outcome's ``map_msg`` attribute is the map message it planned in (None)."""
+    The free planner takes no bounds: with bounds set, a request that would get a free
+    plan is refused instead (it would not keep them).
+    ``map_error``: why the latest map message was refused ("" if it was not); with a
+    current map, that map is an older one, and the status says so (key ``map_refused``,
+    and a plan's message).  The outcome's ``map_msg`` attribute is the map message it
+    planned in (None)."""
     enabled = bool(values["map_topic"] or values["map_yaml"])
     if current is not None:
         outcome = respond_in_map(current, planner, system, start, goal, values=values, now_ns=now_ns,
                                  odometry=odometry, odometry_received_ns=odometry_received_ns,
                                  odom_topic=odom_topic, warm_start=warm_start)
         outcome.map_msg = current.msg
+        if map_error:
+            outcome.values["map_refused"] = map_error
+            if outcome.ok:
+                outcome.message += (
+                    f" [planned in an older map ({current.prepared.source}, stamp "
+                    f"{current.prepared.stamp_ns} ns): the latest map on {map_topic or values['map_topic']} "
+                    f"was refused: {map_error}]")
         return outcome
-    waiting = (f"no map has arrived on {map_topic or values['map_topic']}"
-               + (f" (the latest was refused: {map_error})" if map_error else ""))
+    waiting = f"no map has arrived on {map_topic or values['map_topic']}"
+    if map_error.startswith(INCOMPATIBLE_QOS):
+        waiting += f" ({map_error})"
+    elif map_error:
+        waiting += f" (the latest was refused: {map_error})"
+    bounds = map_params.bounds(values)
     if enabled and values["before_map"] == "refuse":
         frame_id = values["frame_id"]
         out = {k: "" for k in requests.STATUS_KEYS}
@@ -339,6 +484,25 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
             system, frame_id, int(now_ns), INVALID_REQUEST,
             f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
             "before_map:=plan_free to plan without obstacles until then", out)
+    elif bounds:  # the free planner takes no bounds: its plan would break them
+        frame_id = values["frame_id"]
+        names = ", ".join(f"bounds.{name} = {map_params.flow(list(v))}" for name, v in bounds.items())
+        first = next(iter(bounds))
+        clear = f"bounds.{first}:=[-.inf, .inf]"
+        if enabled:
+            field = "map"
+            message = (f"{INVALID_REQUEST}: map: {waiting}; without a map the node plans without bounds and would "
+                       f"not keep {names}; wait for the map (map_server, SLAM), or clear the bounds ({clear}) to "
+                       "plan without obstacles and bounds until then")
+        else:
+            field = f"bounds.{first}"
+            message = (f"{INVALID_REQUEST}: {field}: bounds apply only while planning in a map, and the node has none "
+                       f"(map_topic and map_yaml are empty), so it would not keep {names}; give the node a map "
+                       f"(map_topic or map_yaml), or clear the bounds ({clear})")
+        out = {k: "" for k in requests.STATUS_KEYS}
+        out.update(map_values(None, map_error) if enabled else {}, system=system.name,
+                   steps=getattr(planner, "steps", ""), status=INVALID_REQUEST, field=field, plan_start_ns=int(now_ns))
+        outcome = requests.failed_outcome(system, frame_id, int(now_ns), INVALID_REQUEST, message, out)
     else:
         outcome = requests.respond(
             planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,

@@ -72,6 +72,7 @@ from vi_planner.ros.params import (
     ParameterError,
     PlannerConfig,
     check_all,
+    check_value,
     descriptor,
     unknown_parameter,
 )
@@ -147,9 +148,12 @@ class PlannerNode(Node):
         except InvalidRequest as exc:
             raise StartupError(f"cannot build the planner: {exc}") from None
 
+        if self._values["map_topic"]:
+            self._check_topic_name("map_topic", "'map' or '/robot/map'")
+        self._check_topic_name("odom_topic", "'odom' or '/robot/odom'")
         try:  # the map file now; topic maps are prepared by a worker thread as they come
             self._map = ros_maps.MapSource(self, self._values, lambda: self._planner)
-        except InvalidRequest as exc:
+        except (InvalidRequest, ros_maps.MapRefused) as exc:
             raise StartupError(f"map_yaml: {exc}") from None
         self._footprints_pub = self.create_publisher(MarkerArray, "~/footprints", PLAN_HISTORY)
 
@@ -235,6 +239,17 @@ class PlannerNode(Node):
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise StartupError(" ".join(str(exc).split())) from None
 
+    def _check_topic_name(self, name: str, example: str) -> None:
+        """StartupError naming the parameter when its topic name does not resolve (an
+        invalid name, or an unknown substitution such as '{x}')."""
+        value = self._values[name]
+        try:
+            self.resolve_topic_name(value)
+        except (RuntimeError, ValueError) as exc:  # rclpy's RCLError
+            reason = re.sub(r", at \S+:\d+$", "", str(exc).splitlines()[0]).removeprefix("failed to resolve name: ")
+            raise StartupError(f"parameter '{name}': Invalid topic name: {reason} ({value!r}); give a ROS topic "
+                               f"name such as {example}") from None
+
     def set_parameters_atomically(self, parameter_list: list[Parameter]) -> SetParametersResult:
         """rclpy's, with an unknown name refused by name and with the nearest known one
         (rclpy's own refusal lists no name: "undeclared parameter(s): []")."""
@@ -279,8 +294,13 @@ class PlannerNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
+        # The checked values, not rclpy's: a double array arrives as array.array('d'),
+        # which the run log's parameter record (JSON) cannot hold.
         with self._values_lock:
-            self._values.update({p.name: p.value for p in params if p.name in SPECS})
+            self._values.update({p.name: check_value(SPECS[p.name], p.value) for p in params if p.name in SPECS})
+            values = dict(self._values)
+        if getattr(self, "_map", None) is not None:  # (frame_id and footprint of the next map message)
+            self._map.set_values(values)
         pending, self._pending_planner = self._pending_planner, None
         if pending is not None and pending[2] is None:
             with self._planner_lock:  # waits for a solve in progress
@@ -339,11 +359,12 @@ class PlannerNode(Node):
         with self._planner_lock:
             try:
                 system, planner = self._current_planner(values)
+                current_map, map_error = self._map.snapshot()
                 outcome = ros_maps.respond(
-                    self._map.current(), planner, system, request.start, request.goal, values=values,
+                    current_map, planner, system, request.start, request.goal, values=values,
                     now_ns=now_ns, odometry=odom, odometry_received_ns=odom_received_ns,
                     odom_topic=self._names["odom"], warm_start=values["warm_start"],
-                    map_topic=self._map.topic, map_error=self._map.error,
+                    map_topic=self._map.topic, map_error=map_error,
                 )
             except Exception as exc:  # a bug must cost one request, not the node
                 self.get_logger().error(traceback.format_exc())
