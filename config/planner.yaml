@@ -43,11 +43,11 @@
     log_max_bytes: 0
     # run logs waiting to be written in the background; when full, requests wait (back-pressure); a SIGKILL loses at most these; in [1, 10000] (read-only)
     log_queue_size: 32
-    # nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty; non-empty (read-only)
+    # nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty; a name that is not a valid topic stops the node at start-up; non-empty (read-only)
     odom_topic: "odom"
     # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]
     odom_max_age: 1.0
-    # nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server and Nav2 costmaps publish); '' for none. A map in a frame other than frame_id is refused (read-only)
+    # nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server and Nav2 costmaps publish); '' for none; a name that is not a valid topic stops the node at start-up. A map in a frame other than frame_id is refused (read-only)
     map_topic: "map"
     # map_server YAML file loaded at start-up ('' for none); a map on map_topic replaces it (read-only)
     map_yaml: ""

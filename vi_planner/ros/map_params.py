@@ -42,7 +42,8 @@ def specs(ParamSpec) -> list:
         ParamSpec(
             "map_topic", str, "map",
             "nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server "
-            "and Nav2 costmaps publish); '' for none. A map in a frame other than frame_id is refused",
+            "and Nav2 costmaps publish); '' for none; a name that is not a valid topic stops the node at start-up. "
+            "A map in a frame other than frame_id is refused",
             read_only=True,
         ),
         ParamSpec(

@@ -175,7 +175,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec(
         "odom_topic", str, "odom",
-        "nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty",
+        "nav_msgs/Odometry topic giving the start state when start.header.frame_id is empty; a name that "
+        "is not a valid topic stops the node at start-up",
         constraints="non-empty", read_only=True,
     ),
     ParamSpec(
