@@ -65,37 +65,37 @@
     horizon_mode: "path"
     # mean speed [m/s] of horizon_mode 'path' (rest to rest, the peak is about 1.5 times it: keep it below 2/3 of a speed bound); in [0.001, 100]
     cruise_speed: 0.3
-    # bound [lo, hi] on x while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on x, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.x: [-.inf, .inf]
-    # bound [lo, hi] on y while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on y, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.y: [-.inf, .inf]
-    # bound [lo, hi] on theta while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on theta, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.theta: [-.inf, .inf]
-    # bound [lo, hi] on phi while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on phi, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.phi: [-.inf, .inf]
-    # bound [lo, hi] on drive_force while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on drive_force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.drive_force: [-.inf, .inf]
-    # bound [lo, hi] on steering_torque while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on steering_torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.steering_torque: [-.inf, .inf]
-    # bound [lo, hi] on speed while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on speed, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.speed: [-.inf, .inf]
-    # bound [lo, hi] on steering_rate while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on steering_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.steering_rate: [-.inf, .inf]
-    # bound [lo, hi] on z while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on z, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.z: [-.inf, .inf]
-    # bound [lo, hi] on u1 while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on u1, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.u1: [-.inf, .inf]
-    # bound [lo, hi] on u2 while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on u2, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.u2: [-.inf, .inf]
-    # bound [lo, hi] on xdot while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on xdot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.xdot: [-.inf, .inf]
-    # bound [lo, hi] on ydot while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on ydot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.ydot: [-.inf, .inf]
-    # bound [lo, hi] on force while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.force: [-.inf, .inf]
-    # bound [lo, hi] on torque while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.torque: [-.inf, .inf]
-    # bound [lo, hi] on yaw_rate while planning in a map (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on yaw_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
     bounds.yaw_rate: [-.inf, .inf]
     # how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped further ahead is refused (clocks that disagree, or use_sim_time set on one side only); in [0, 60]
     odom_future_tolerance: 0.1

@@ -260,36 +260,38 @@ def free_nodes(ros, tmp_path_factory):
             assert proc.stop() == 0, proc.output()[-3000:]
 
 
-@pytest.mark.parametrize("name, field, reason", [
-    ("plan_free", "map", "invalid request: map: no map has arrived on /hostile_no_map_here; without a map the node "
-     "plans without bounds and would not keep bounds.speed = [-0.1, 0.1]; wait for the map (map_server, SLAM), or "
-     "clear the bounds (bounds.speed:=[-.inf, .inf]) to plan without obstacles and bounds until then"),
-    ("no_map", "bounds.speed", "invalid request: bounds.speed: bounds apply only while planning in a map, and the "
-     "node has none (map_topic and map_yaml are empty), so it would not keep bounds.speed = [-0.1, 0.1]; give the "
-     "node a map (map_topic or map_yaml), or clear the bounds (bounds.speed:=[-.inf, .inf])"),
-])
-def test_bounds_are_not_broken_by_a_plan_without_a_map(free_nodes, ros, name, field, reason):
-    # The free planner takes no bounds: its plan of (0, 0) -> (1, 0) in 2 s peaks at
-    # 0.75 m/s. With bounds.speed = [-0.1, 0.1] that plan is not answered as solved.
+@pytest.mark.parametrize("name", ["plan_free", "no_map"])
+def test_bounds_are_kept_by_a_plan_without_a_map(free_nodes, ros, name):
+    # Without bounds the plan of (0, 0) -> (1, 0) in 2 s peaks at 0.75 m/s. With
+    # bounds.speed = [-0.6, 0.6] the node's planner keeps the bound without a map too
+    # (checked on the published path); with [-0.1, 0.1] no plan exists in 2 s (1 m at
+    # most 0.2 m), and none is reported solved.
     proc, client = free_nodes[name]
     start, goal = make_pose(0.0, 0.0), make_pose(1.0, 0.0)
-    assert set_params(ros, proc.name, **{"bounds.speed": [-0.1, 0.1]}) == [(True, "")]
+
+    def peak(plan):
+        t, xyz, _ = messages.path_arrays(plan)
+        return float((np.hypot(*np.diff(xyz[:, :2], axis=0).T) / np.diff(t)).max())
+
+    free = client.plan(start, goal, timeout=60.0)
+    assert free.ok and peak(free.plan) > 0.7, free.status.message
     try:
+        assert set_params(ros, proc.name, **{"bounds.speed": [-0.6, 0.6]}) == [(True, "")]
         reply = client.plan(start, goal, timeout=60.0)
-        if reply.ok:
-            t, xyz, _ = messages.path_arrays(reply.plan)
-            speed = np.hypot(*np.diff(xyz[:, :2], axis=0).T) / np.diff(t)
-            raise AssertionError(f"answered as {reply.values['status']!r} with a peak speed of {speed.max():.3f} m/s, "
-                                 f"bound 0.1: {reply.status.message}")
-        assert reply.values["status"] == "invalid request" and reply.values["field"] == field
-        assert reply.status.message == reason
-        assert reply.plan.poses == [] and reply.values["mcap_file"]
+        assert reply.ok and reply.values["status"] == "solved", reply.status.message
+        assert peak(reply.plan) <= 0.6 * (1 + 1e-6), peak(reply.plan)
+        assert float(reply.values["inequality_residual"]) <= 1e-8
+        assert ("[planned without obstacles" in reply.status.message) == (name == "plan_free")
         ok, lines = replay.replay(reply.values["mcap_file"])
         assert ok, "\n".join(lines)
+        assert set_params(ros, proc.name, **{"bounds.speed": [-0.1, 0.1]}) == [(True, "")]
+        reply = client.plan(start, goal, timeout=60.0)
+        assert not reply.ok and reply.plan.poses == [] and reply.values["status"] != "solved", reply.status.message
+        assert reply.values["mcap_file"]
     finally:
         assert set_params(ros, proc.name, **{"bounds.speed": [-math.inf, math.inf]}) == [(True, "")]
     reply = client.plan(start, goal, timeout=60.0)  # no bounds: the free plan, as before
-    assert reply.ok and reply.values["status"] == "solved", reply.status.message
+    assert reply.ok and peak(reply.plan) > 0.7, reply.status.message
 
 
 def test_a_map_too_large_for_the_memory_left_is_refused_before_it_is_prepared():

@@ -96,7 +96,7 @@ def specs(ParamSpec) -> list:
     for name in all_bound_names():
         rows.append(ParamSpec(
             f"bounds.{name}", list, list(UNBOUNDED),
-            f"bound [lo, hi] on {name} while planning in a map (-.inf/.inf: that side unbounded), for the "
+            f"bound [lo, hi] on {name}, in a map and without one (-.inf/.inf: that side unbounded), for the "
             "systems that have it; changes take effect at the next request",
             constraints="[lo, hi], lo < hi", allow_infinite=True,
         ))

@@ -23,7 +23,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from vi_planner.core import InvalidRequest
+from vi_planner.core import Inequalities, InvalidRequest
 from vi_planner.core.result import INVALID_REQUEST
 from vi_planner.maps import MapError, OccupancyGrid, load_map
 from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
@@ -449,8 +449,7 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
     """The node's answer to one request (node and replay): in the current map if there is
     one; before the first map, as ``before_map`` says (refused, or planned without
     obstacles with the status message saying so); without a map source, the free plan.
-    The free planner takes no bounds: with bounds set, a request that would get a free
-    plan is refused instead (it would not keep them).
+    The bounds apply in every case (the planner's constrained solve, without obstacles).
     ``map_error``: why the latest map message was refused ("" if it was not); with a
     current map, that map is an older one, and the status says so (key ``map_refused``,
     and a plan's message).  The outcome's ``map_msg`` attribute is the map message it
@@ -484,33 +483,17 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
             system, frame_id, int(now_ns), INVALID_REQUEST,
             f"{INVALID_REQUEST}: map: {waiting}; wait for the map (map_server, SLAM), or set "
             "before_map:=plan_free to plan without obstacles until then", out)
-    elif bounds:  # the free planner takes no bounds: its plan would break them
-        frame_id = values["frame_id"]
-        names = ", ".join(f"bounds.{name} = {map_params.flow(list(v))}" for name, v in bounds.items())
-        first = next(iter(bounds))
-        clear = f"bounds.{first}:=[-.inf, .inf]"
-        if enabled:
-            field = "map"
-            message = (f"{INVALID_REQUEST}: map: {waiting}; without a map the node plans without bounds and would "
-                       f"not keep {names}; wait for the map (map_server, SLAM), or clear the bounds ({clear}) to "
-                       "plan without obstacles and bounds until then")
-        else:
-            field = f"bounds.{first}"
-            message = (f"{INVALID_REQUEST}: {field}: bounds apply only while planning in a map, and the node has none "
-                       f"(map_topic and map_yaml are empty), so it would not keep {names}; give the node a map "
-                       f"(map_topic or map_yaml), or clear the bounds ({clear})")
-        out = {k: "" for k in requests.STATUS_KEYS}
-        out.update(map_values(None, map_error) if enabled else {}, system=system.name,
-                   steps=getattr(planner, "steps", ""), status=INVALID_REQUEST, field=field, plan_start_ns=int(now_ns))
-        outcome = requests.failed_outcome(system, frame_id, int(now_ns), INVALID_REQUEST, message, out)
     else:
         outcome = requests.respond(
             planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
             odometry=odometry, odometry_received_ns=odometry_received_ns, odom_max_age=values["odom_max_age"],
-            odom_topic=odom_topic, odom_future_tolerance=values["odom_future_tolerance"], warm_start=warm_start)
+            odom_topic=odom_topic, odom_future_tolerance=values["odom_future_tolerance"], warm_start=warm_start,
+            inequalities=Inequalities(bounds=bounds) if bounds else None)
         if enabled:
             outcome.values.update(map_values(None, map_error))
             if outcome.ok:
                 outcome.message += f" [planned without obstacles: {waiting} (before_map is plan_free)]"
+        if bounds and outcome.result is not None:
+            outcome.values["inequality_residual"] = float(outcome.result.inequality_residual)
     outcome.map_msg = None
     return outcome

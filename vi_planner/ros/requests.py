@@ -210,10 +210,11 @@ def failed_outcome(system: Any, frame_id: str, start_ns: int, status: str, messa
 
 
 def respond(planner: Any, system: Any, start: Any, goal: Any, *, frame_id: str, now_ns: int,
-            warm_start: bool = True, **rules: Any) -> Outcome:
+            warm_start: bool = True, inequalities: Any = None, **rules: Any) -> Outcome:
     """One GetPlan request end to end: messages in, core solve, messages out.
-    ``rules``: the other keyword arguments of :func:`plan_request` (``horizon``, the
-    odometry and its limits).
+    ``inequalities``: the request's bounds (an :class:`~vi_planner.core.Inequalities`,
+    for a planner built with a structure), or None.  ``rules``: the other keyword
+    arguments of :func:`plan_request` (``horizon``, the odometry and its limits).
 
     The node and ``vi-planner replay`` both call this, so a replay applies exactly the
     node's rules.  Never raises for bad input: an :class:`InvalidRequest` becomes a
@@ -235,7 +236,8 @@ def respond(planner: Any, system: Any, start: Any, goal: Any, *, frame_id: str, 
             start_source=request.start_source, horizon=float(request.horizon),
             horizon_source=request.horizon_source,
         )
-        result = planner.solve(request.start, request.goal, horizon=request.horizon, warm_start=warm_start)
+        result = planner.solve(request.start, request.goal, horizon=request.horizon, warm_start=warm_start,
+                               inequalities=inequalities)
     except InvalidRequest as exc:
         values.update(status=INVALID_REQUEST, field=exc.field, plan_start_ns=fallback_start_ns)
         return failed_outcome(system, frame_id, fallback_start_ns, INVALID_REQUEST, f"{INVALID_REQUEST}: {exc}",
