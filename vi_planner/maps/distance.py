@@ -66,9 +66,10 @@ class DistanceField:
     @classmethod
     def build(cls, grid: OccupancyGrid, *, unknown_is_obstacle: bool = True,
               occupied_threshold: int = DEFAULT_OCCUPIED_THRESHOLD, pad: int = 2,
-              spline: bool = True) -> "DistanceField":
+              spline: bool = True, outside_is_obstacle: bool | None = None) -> "DistanceField":
         """The field of ``grid``: obstacles are cells >= ``occupied_threshold`` and, if
-        ``unknown_is_obstacle``, unknown cells and the outside of the map.
+        ``unknown_is_obstacle``, unknown cells; the outside of the map is an obstacle when
+        ``outside_is_obstacle`` is true (default: as unknown cells are).
 
         ``spline=False`` defers the B-spline prefilter to the first evaluation."""
         if int(pad) < 1:
@@ -78,7 +79,8 @@ class DistanceField:
         obstacles = grid.obstacle_mask(unknown_is_obstacle=unknown_is_obstacle,
                                        occupied_threshold=occupied_threshold)
         # cells with one more ring of outside, so that every lattice corner has 4 cells
-        cells = np.pad(obstacles, pad + 1, constant_values=bool(unknown_is_obstacle))
+        outside = bool(unknown_is_obstacle if outside_is_obstacle is None else outside_is_obstacle)
+        cells = np.pad(obstacles, pad + 1, constant_values=outside)
         a, b, c, d = cells[:-1, :-1], cells[:-1, 1:], cells[1:, :-1], cells[1:, 1:]
         touches_obstacle = a | b | c | d
         touches_free = ~(a & b & c & d)
@@ -94,7 +96,7 @@ class DistanceField:
         t1 = time.perf_counter()
         x0 = grid.origin[0] - pad * res
         y0 = grid.origin[1] - pad * res
-        field = cls(grid, obstacles, values, (x0, y0), pad, unknown_is_obstacle,
+        field = cls(grid, obstacles, values, (x0, y0), pad, outside,
                     {"transform": t1 - t0})
         if spline:
             field.coefficients  # noqa: B018 (computes and times the prefilter)

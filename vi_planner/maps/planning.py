@@ -130,8 +130,10 @@ class PreparedMap:
         self.source = source
         self.unknown_is_obstacle = bool(unknown_is_obstacle)
         self.digest = grid_digest(grid)
+        # The outside of the map is an obstacle even when unknown cells are not: a plan
+        # never leaves the grid (the start and goal must lie in it too).
         self.field = DistanceField.build(grid, unknown_is_obstacle=unknown_is_obstacle,
-                                         occupied_threshold=occupied_threshold)
+                                         occupied_threshold=occupied_threshold, outside_is_obstacle=True)
         self._searches: dict[float, SeedSearch] = {}
         self._sdf = None
         self.timings = {"field": time.perf_counter() - t0}

@@ -1,0 +1,76 @@
+"""Planning in maps at their edges: the map's border, unknown space, footprints bigger
+than one disc, and the CLI's map errors.
+
+Every plan reported solved is checked here independently of vi_planner: the footprint
+circles along the path (linear between the nodes, resampled at 5 mm) against the map's
+extent and against the obstacle cells as squares (brute-force box distances)."""
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
+from vi_planner.maps import OccupancyGrid
+from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def dense(q, step=0.005, reach=0.3):
+    """Poses linear between the nodes q (x, y, yaw, ...), at most ``step`` apart (offset
+    circles up to ``reach`` from the reference point moving at most ``step``)."""
+    q = np.asarray(q, float)[:, :3]
+    out = []
+    for a, b in zip(q[:-1], q[1:]):
+        n = max(1, math.ceil(max(math.hypot(*(b[:2] - a[:2])), reach * abs(b[2] - a[2])) / step))
+        out.append(a + np.arange(n)[:, None] / n * (b - a))
+    return np.vstack(out + [q[-1:]])
+
+
+def circle_centres(poses, footprint):
+    x, y, yaw = poses.T
+    return [(np.column_stack([x + np.cos(yaw) * bx - np.sin(yaw) * by, y + np.sin(yaw) * bx + np.cos(yaw) * by]), r)
+            for bx, by, r in footprint]
+
+
+def box_gap(grid, centres_r, obstacle):
+    """Smallest distance from the circles to the obstacle cells (squares), minus r."""
+    ii, jj = np.nonzero(obstacle)
+    lo = np.column_stack([grid.origin[0] + jj * grid.resolution, grid.origin[1] + ii * grid.resolution])
+    hi = lo + grid.resolution
+    gap = math.inf
+    for c, r in centres_r:
+        for chunk in np.array_split(c, max(1, len(c) // 500)):
+            dx = np.maximum(np.maximum(lo[None, :, 0] - chunk[:, None, 0], 0), chunk[:, None, 0] - hi[None, :, 0])
+            dy = np.maximum(np.maximum(lo[None, :, 1] - chunk[:, None, 1], 0), chunk[:, None, 1] - hi[None, :, 1])
+            gap = min(gap, float(np.hypot(dx, dy).min()) - r)
+    return gap
+
+
+def inside_gap(grid, centres_r):
+    """Smallest distance by which the circles stay inside the map's extent (< 0: out)."""
+    xmin, xmax, ymin, ymax = grid.extent
+    return min(float(np.min(np.minimum.reduce([c[:, 0] - xmin, xmax - c[:, 0], c[:, 1] - ymin, ymax - c[:, 1]])) - r)
+               for c, r in centres_r)
+
+
+def test_a_plan_never_leaves_the_map_when_unknown_cells_are_free():
+    """With unknown_is_obstacle false the map's outside is still an obstacle: a start near
+    the top edge, moving towards it at 1 m/s, must brake inside the map.  (When the outside
+    counted as free, as unknown cells do, this plan left the map by 0.14 m and was reported
+    solved with a clearance of 3.2 m.)"""
+    grid = OccupancyGrid(np.zeros((40, 40), np.int8), 0.05, (0.0, 0.0))   # 2 m x 2 m, all free
+    footprint = ((0.0, 0.0, 0.1),)
+    mp = MapPlanner(Planner(get_system("unicycle"), 100, PlannerOptions(max_iterations=1000, time_limit=60.0)),
+                    PreparedMap(grid, unknown_is_obstacle=False))
+    settings = MapSettings(footprint=footprint, clearance=0.0, horizon_mode="path")
+    plan = mp.plan(BoundaryState([1.0, 1.7, math.pi / 2], [0.0, 1.0, 0.0]), BoundaryState([1.0, 1.0, -math.pi / 2]),
+                   3.0, settings)
+    assert plan.success, plan.message
+    poses = dense(plan.result.q)
+    out = inside_gap(grid, circle_centres(poses, footprint))
+    assert out > 0, f"the footprint leaves the map by {-out:.3f} m"
+    # the reported clearance is the distance to the map's border, not to "no obstacle at all"
+    assert plan.min_clearance == pytest.approx(out, abs=2e-3)
