@@ -74,3 +74,28 @@ def test_a_plan_never_leaves_the_map_when_unknown_cells_are_free():
     assert out > 0, f"the footprint leaves the map by {-out:.3f} m"
     # the reported clearance is the distance to the map's border, not to "no obstacle at all"
     assert plan.min_clearance == pytest.approx(out, abs=2e-3)
+
+
+def room(res=0.05, size=4.0, door=0.5):
+    """A size x size room (1-cell walls), split at x = size/2 by a wall with a door of
+    ``door`` m centred at y = size/2."""
+    n = int(round(size / res))
+    d = np.zeros((n, n), np.int8)
+    d[0, :] = d[-1, :] = d[:, 0] = d[:, -1] = 100
+    d[:, n // 2] = 100
+    yc = (np.arange(n) + 0.5) * res
+    d[np.abs(yc - size / 2) < door / 2, n // 2] = 0
+    return OccupancyGrid(d, res, (0.0, 0.0))
+
+
+@pytest.mark.parametrize("name, start, goal", [("start", [-1.0, 1.0, 0.0], [3.0, 3.0, 0.0]),
+                                               ("goal", [1.0, 1.0, 0.0], [30.0, 3.0, 0.0]),
+                                               ("goal", [1.0, 1.0, 0.0], [1.0, 4.0, 0.0])])
+def test_a_start_or_goal_off_the_map_is_refused_as_outside_the_map(name, start, goal):
+    """Not as "in collision" with the clamped field's edge value as its clearance."""
+    mp = MapPlanner(Planner(get_system("unicycle"), 50), PreparedMap(room()))
+    with pytest.raises(InvalidRequest) as info:
+        mp.plan(BoundaryState(start), BoundaryState(goal), None, MapSettings(footprint=((0.0, 0.0, 0.15),)))
+    assert info.value.field == name
+    assert "is outside the map x [0.000, 4.000), y [0.000, 4.000)" in str(info.value)
+    assert f"move the {name} into the map" in str(info.value)

@@ -285,16 +285,22 @@ class MapPlanner:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
         clearance the solver keeps (in collision when the clearance is negative)."""
         field_ = self.prepared.field
+        q = np.asarray(q, float)
+        x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
+        xmin, xmax, ymin, ymax = field_.grid.extent
+        if not (xmin <= x < xmax and ymin <= y < ymax):
+            raise InvalidRequest(
+                name, f"({x:.3f}, {y:.3f}) is outside the map x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, "
+                f"{ymax:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
         worst = math.inf
-        for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(np.asarray(q, float), settings.footprint)):
+        for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(q, settings.footprint)):
             exact = float(field_.point_clearance(centre)[0]) - r
             spline = float(spline_field.evaluate(centre)[0]) - r
             worst = min(worst, exact, spline)
         if worst < margin:
             what = "is in collision" if worst < 0 else "is too close to an obstacle"
-            x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
             raise InvalidRequest(
                 name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
