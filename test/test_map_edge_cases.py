@@ -99,3 +99,48 @@ def test_a_start_or_goal_off_the_map_is_refused_as_outside_the_map(name, start, 
     assert info.value.field == name
     assert "is outside the map x [0.000, 4.000), y [0.000, 4.000)" in str(info.value)
     assert f"move the {name} into the map" in str(info.value)
+
+
+CAR = ((0.0, 0.0, 0.12), (0.15, 0.0, 0.12), (0.3, 0.0, 0.12))   # body-frame circles along the wheelbase
+
+
+@pytest.fixture(scope="module")
+def car():
+    grid = room()
+    system = get_system("bicycle", wheelbase=0.3)
+    return grid, MapPlanner(Planner(system, 100, PlannerOptions(max_iterations=1000, time_limit=60.0)),
+                            PreparedMap(grid))
+
+
+def test_a_car_parked_along_a_wall_is_planned_not_refused_as_in_collision(car):
+    """The car's circles keep 0.21 - 0.12 = 0.09 m from the wall at the start, more than the
+    0.0475 m the planner needs; the disc that encloses them (0.27 m + 0.03 m) does not fit
+    there.  That disc is only the seed search's: the request is planned, and the plan keeps
+    the footprint clear (checked here by box distances to every obstacle cell).  (It was
+    refused: 'start: ... is in collision: clearance 0.210 m, the footprint needs 0.300 m'.)"""
+    grid, mp = car
+    settings = MapSettings(footprint=CAR, clearance=0.03, bounds={"phi": (-0.6, 0.6)}, horizon_mode="path",
+                           cruise_speed=0.3)
+    start, goal = [0.6, 0.05 + 0.21, 0.0, 0.0], [1.0, 1.5, math.pi / 2, 0.0]
+    plan = mp.plan(BoundaryState(start), BoundaryState(goal), None, settings)
+    assert plan.success, plan.message
+    q = np.asarray(plan.result.q)
+    np.testing.assert_allclose(q[[0, -1], :2], [start[:2], goal[:2]], atol=1e-9)
+    assert np.abs(q[:, 3]).max() <= 0.6 + 1e-6
+    gap = box_gap(grid, circle_centres(dense(q), CAR), grid.data >= 65)
+    assert gap > 0 and gap == pytest.approx(plan.min_clearance, abs=2e-3)
+
+
+def test_a_footprint_astride_a_post_fails_as_no_path_saying_why():
+    """Two circles 0.6 m apart astride a 5 cm post: each keeps 0.175 m from it, but the
+    post is at the centre of the disc that encloses them, where no seed search (neither
+    that disc's nor one of the largest circle's radius) can start: a failed plan ('no
+    path') that says so, not a refusal saying the start is in collision."""
+    d = room().data.copy()
+    d[20, 20] = 100                      # the post: x, y in [1.0, 1.05]
+    mp = MapPlanner(Planner(get_system("unicycle"), 50), PreparedMap(OccupancyGrid(d, 0.05, (0.0, 0.0))))
+    settings = MapSettings(footprint=((0.0, 0.0, 0.1), (0.6, 0.0, 0.1)), clearance=0.03, horizon_mode="path")
+    plan = mp.plan(BoundaryState([1.025 - 0.3, 1.025, 0.0]), BoundaryState([1.0, 3.0, 0.0]), None, settings)
+    assert not plan.success and plan.status == "no path", plan.message
+    assert "the disc that encloses the footprint does not fit at the start: its centre (1.025, 1.025) keeps 0.000 m" in plan.message
+    assert "move the start away from the obstacle" in plan.message

@@ -273,6 +273,31 @@ class MapPlanner:
         res.stats["fallback"] = "IPOPT on the map's CasADi distance function, from the same start"
         return res
 
+    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings) -> SeedPath:
+        """The seed path between the enclosing disc's centres at start and goal.  The
+        footprint there has passed :meth:`check_pose`, so when the enclosing disc does not
+        fit at an end (a car's circles along a wall), the search is for the footprint's
+        largest circle (plus the clearance) instead: the seed is only the solver's start,
+        and the dense check still measures the footprint itself."""
+        try:
+            return search.find(ends[0], ends[1])
+        except InvalidRequest as exc:
+            if exc.field not in ("start", "goal"):
+                raise
+            inner = max(r for _, _, r in settings.footprint) + settings.clearance
+            if inner >= search.radius:
+                raise
+            try:
+                return self.prepared.search(inner).find(ends[0], ends[1])
+            except InvalidRequest as again:
+                p = ends[0] if again.field == "start" else ends[1]
+                keeps = float(self.prepared.field.point_clearance(p)[0])
+                raise NoPath(f"the disc that encloses the footprint does not fit at the {again.field}: its centre "
+                             f"({p[0]:.3f}, {p[1]:.3f}) keeps {keeps:.3f} m from the obstacles, the seed search needs "
+                             f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
+                             "largest circle's radius + clearance), to start the solver from; move the "
+                             f"{again.field} away from the obstacle") from None
+
     def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
         pc = self.system.pose_coordinates
         q = np.atleast_2d(q)
@@ -405,7 +430,7 @@ class MapPlanner:
                 if moved <= max(REUSE_CELLS * self.prepared.field.resolution, REUSE_SHARE * last[1].length):
                     seed = search.reuse(last[1], ends[0], ends[1])
             if seed is None:
-                seed = search.find(ends[0], ends[1])
+                seed = self._find_seed(search, ends, settings)
             self._last_seed = (ends, seed)
         except NoPath as exc:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
