@@ -144,3 +144,23 @@ def test_a_footprint_astride_a_post_fails_as_no_path_saying_why():
     assert not plan.success and plan.status == "no path", plan.message
     assert "the disc that encloses the footprint does not fit at the start: its centre (1.025, 1.025) keeps 0.000 m" in plan.message
     assert "move the start away from the obstacle" in plan.message
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", *map(str, args)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+def test_the_image_given_as_the_map_file_is_one_line_naming_the_yaml(tmp_path):
+    """--map room.pgm (the image, not its YAML): one line, exit code 2 (it was a
+    UnicodeDecodeError traceback with exit code 1)."""
+    from vi_planner.maps import MapError, load_map
+
+    image = tmp_path / "room.pgm"
+    image.write_bytes(b"P5\n2 2\n255\n" + bytes([254, 0, 0xFE, 0xFF]))
+    with pytest.raises(MapError) as info:
+        load_map(image)
+    assert info.value.field == "map_yaml"
+    out = run_cli("--system", "unicycle", "--start", "0.5,0.5,0", "--goal", "1,1,0", "--map", image)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
+    assert f"{image}: map_yaml: is not a UTF-8 text file (an image?); give the map's YAML file" in out.stderr

@@ -80,6 +80,9 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         raise MapError(path, "map_yaml", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    except UnicodeDecodeError:
+        raise MapError(path, "map_yaml", "is not a UTF-8 text file (an image?); give the map's YAML file, "
+                       "whose image key names the image") from None
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
