@@ -164,3 +164,41 @@ def test_the_image_given_as_the_map_file_is_one_line_naming_the_yaml(tmp_path):
     out = run_cli("--system", "unicycle", "--start", "0.5,0.5,0", "--goal", "1,1,0", "--map", image)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
     assert f"{image}: map_yaml: is not a UTF-8 text file (an image?); give the map's YAML file" in out.stderr
+
+
+def write_room(tmp_path):
+    grid = room()
+    image = tmp_path / "room.pgm"
+    rows = np.where(grid.data[::-1] >= 65, 0, 254).astype(np.uint8)   # image row 0 = the map's top
+    image.write_bytes(b"P5\n%d %d\n255\n" % (grid.width, grid.height) + rows.tobytes())
+    yaml = tmp_path / "room.yaml"
+    yaml.write_text("image: room.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    return yaml
+
+
+def test_footprint_and_footprint_circles_together_are_refused(tmp_path):
+    """--footprint 0.2 with --footprint-circles 0,0,0.1: the plan kept 0.1 m and said
+    nothing about the 0.2 m disc it left out."""
+    out = run_cli("--system", "unicycle", "--start", "1,1,0", "--goal", "3,3,0", "--map", write_room(tmp_path),
+                  "--footprint", "0.2", "--footprint-circles", "0,0,0.1")
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert "--footprint: not taken with --footprint-circles" in out.stderr
+
+
+def test_plot_with_a_map_is_written_with_the_map(tmp_path):
+    """--plot with --map wrote nothing (and said nothing): now the figure, the map under
+    the path; with no plan (no path) the failure says that no figure was written."""
+    import matplotlib.image
+
+    yaml, png = write_room(tmp_path), tmp_path / "plan.png"
+    args = ("--system", "unicycle", "--start", "1,1,0", "--map", yaml, "--footprint", "0.15", "--plot", png)
+    out = run_cli(*args, "--goal", "3,3,0")
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    pixels = matplotlib.image.imread(png)
+    assert pixels.shape[0] > 100 and (pixels[..., :3].max(axis=-1) < 0.1).mean() > 0.005   # the black walls
+    png.unlink()
+    blocked = run_cli(*args[:-4], "--footprint", "0.3", "--plot", png, "--goal", "3,3,0")   # the door is 0.5 m
+    assert blocked.returncode == 1 and blocked.stderr.count("\n") == 1, blocked.stderr
+    assert "no path" in blocked.stderr and f"no figure written to {png}" in blocked.stderr
+    assert not png.exists()

@@ -163,6 +163,9 @@ def _ignored_option(args) -> str | None:
     if args.map and args.obstacle:
         return ("--obstacle: not taken with --map (the map's occupied cells are its obstacles); draw the "
                 "obstacle into the map, or plan without --map")
+    if args.map and args.footprint_circles is not None and args.footprint:
+        return ("--footprint: not taken with --footprint-circles (the circles are the whole footprint); give "
+                "one of them: add a circle 0,0,R to --footprint-circles for a disc at the reference point")
     if not args.map:
         for flag, value, instead in (
                 ("--footprint-circles", args.footprint_circles, "the footprint is one disc: --footprint R"),
@@ -227,22 +230,29 @@ def run_plan(args) -> int:
                       for name, s in result.stats.get("goal_wrapped", {}).items())
         )
     if args.plot is not None:
-        from .plotting import plot_plan
-
-        try:
-            plot_plan(result, args.plot, bounds=dict(args.bound), obstacles=args.obstacle,
-                      footprint=args.footprint)
-        except OSError as exc:  # e.g. the disk filled up after the check
-            print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
-            print(f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: "
-                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+        failed = _write_plot(args, result)
+        if failed is not None:
+            print(failed, file=sys.stderr)
             return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1
     return 0
+
+
+def _write_plot(args, result, grid=None, footprint=None) -> str | None:
+    """Draw ``result`` to ``args.plot`` (with the map ``grid`` under it); the one-line
+    complaint when the figure cannot be written, else None."""
+    from .plotting import plot_plan
+
+    try:
+        plot_plan(result, args.plot, bounds=dict(args.bound), obstacles=args.obstacle,
+                  footprint=args.footprint if footprint is None else footprint, grid=grid)
+    except OSError as exc:  # e.g. the disk filled up after the check
+        return f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}"
+    except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
+        return f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: {' '.join(str(exc).split())}"
+    return None
 
 
 def _inequalities(args) -> Inequalities | None:
@@ -288,6 +298,15 @@ def run_map_plan(args, planner) -> int:
               f"min clearance {plan.min_clearance:.4f} m; "
               + (f"cost {plan.result.cost:.9g}; {plan.result.iterations} iterations; " if plan.result else "")
               + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms")
+    if args.plot is not None:
+        if plan.result is None:  # (no path: nothing was solved, so there is nothing to draw)
+            plan.message += f"; no figure written to {args.plot}"
+        else:
+            failed = _write_plot(args, plan.result, grid=mp.prepared.grid,
+                                 footprint=settings.enclosing_radius)
+            if failed is not None:
+                print(failed, file=sys.stderr)
+                return 2
     if not plan.success:
         print(f"vi-planner: {plan.message}", file=sys.stderr)
         return 1

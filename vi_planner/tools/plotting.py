@@ -47,14 +47,33 @@ def check_plot_path(path: str | os.PathLike) -> None:
         raise PlotPathError(f"cannot write {path}: permission denied in {parent}")
 
 
-def plot_plan(result: PlanResult, path: str, bounds=None, obstacles=(), footprint: float = 0.0) -> None:
+#: Margin (m) around the path and the footprint of the map area drawn by :func:`plot_plan`.
+MAP_MARGIN = 1.0
+
+
+def plot_plan(result: PlanResult, path: str, bounds=None, obstacles=(), footprint: float = 0.0,
+              grid=None) -> None:
     """Path (x-y, with z as colour for the particle) and controls over time, as a PNG.
 
     ``bounds`` (name -> (lo, hi)): control bounds are drawn as dashed lines on the controls,
     bounds of the two path coordinates as a dashed box; ``obstacles``: circles (x, y, r),
-    filled, with the footprint radius ``footprint`` drawn around the path's start."""
+    filled, with the footprint radius ``footprint`` drawn around the path's start;
+    ``grid``: an occupancy grid (:class:`vi_planner.maps.OccupancyGrid`) drawn under the
+    path (occupied black, unknown grey), shown MAP_MARGIN around the path."""
     fig, (ax_path, ax_u) = plt.subplots(1, 2, figsize=(11, 4.5))
     bounds = dict(bounds or {})
+    if grid is not None:
+        import numpy as np
+
+        x0, x1, y0, y1 = grid.extent
+        shade = np.where(grid.data < 0, 0.5, 1.0 - np.asarray(grid.data, float) / 100.0)
+        ax_path.imshow(shade, origin="lower", extent=(x0, x1, y0, y1), cmap="gray", vmin=0.0, vmax=1.0,
+                       interpolation="nearest")
+        q = result.path_q
+        if q.size and q.shape[1] >= 2:
+            pad = MAP_MARGIN + footprint
+            ax_path.set_xlim(max(x0, q[:, 0].min() - pad), min(x1, q[:, 0].max() + pad))
+            ax_path.set_ylim(max(y0, q[:, 1].min() - pad), min(y1, q[:, 1].max() + pad))
     for x, y, r in obstacles:
         ax_path.add_patch(plt.Circle((x, y), r, color="0.5", alpha=0.5))
         if footprint > 0:
@@ -75,7 +94,7 @@ def plot_plan(result: PlanResult, path: str, bounds=None, obstacles=(), footprin
                     (ax_path.axvline if axis == 0 else ax_path.axhline)(value, ls="--", color="k", lw=0.8)
         ax_path.set_xlabel(names[0])
         ax_path.set_ylabel(names[1])
-        ax_path.set_aspect("equal", adjustable="datalim")
+        ax_path.set_aspect("equal", adjustable="datalim" if grid is None else "box")
         ax_path.legend(loc="best")
     ax_path.set_title(f"{result.system}: path ({result.status})")
     for j, name in enumerate(result.control_names):
