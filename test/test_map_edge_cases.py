@@ -202,3 +202,32 @@ def test_plot_with_a_map_is_written_with_the_map(tmp_path):
     assert blocked.returncode == 1 and blocked.stderr.count("\n") == 1, blocked.stderr
     assert "no path" in blocked.stderr and f"no figure written to {png}" in blocked.stderr
     assert not png.exists()
+
+
+@pytest.fixture(scope="module")
+def unicycle_room():
+    return MapPlanner(Planner(get_system("unicycle"), 100, PlannerOptions(max_iterations=1000, time_limit=60.0)),
+                      PreparedMap(room()))
+
+
+def test_a_turn_on_the_spot_gets_a_horizon_its_yaw_rate_bound_allows(unicycle_room):
+    """A half turn on the spot with |yaw_rate| <= 1 rad/s needs at least pi s, whatever the
+    path length (0 here).  The path horizon was 0.5 s (from the path length alone): the
+    solver spent seconds and failed as infeasible.  Now twice that shortest horizon, and
+    the plan keeps the bound at every interval (checked on the nodes)."""
+    settings = MapSettings(footprint=((0.0, 0.0, 0.15),), bounds={"yaw_rate": (-1.0, 1.0)}, horizon_mode="path")
+    plan = unicycle_room.plan(BoundaryState([1.0, 1.0, 0.0]), BoundaryState([1.0, 1.0, math.pi]), None, settings)
+    assert plan.success, plan.message
+    assert plan.horizon == pytest.approx(2 * math.pi)
+    q, t = np.asarray(plan.result.q), np.asarray(plan.result.t)
+    assert np.abs(np.diff(q[:, 2]) / np.diff(t)).max() <= 1.0 + 1e-6
+    assert q[-1, 2] == pytest.approx(math.pi)
+
+
+def test_a_given_horizon_too_short_for_the_yaw_rate_bound_is_refused_with_the_shortest(unicycle_room):
+    settings = MapSettings(footprint=((0.0, 0.0, 0.15),), bounds={"yaw_rate": (-1.0, 1.0)})
+    with pytest.raises(InvalidRequest) as info:
+        unicycle_room.plan(BoundaryState([1.0, 1.0, 0.0]), BoundaryState([1.0, 1.0, math.pi]), 2.0, settings)
+    assert info.value.field == "horizon"
+    assert ("2 s is too short for the yaw_rate bound: theta changes by 3.142 from start to goal, so the shortest "
+            "feasible horizon is 3.142 s") in str(info.value)

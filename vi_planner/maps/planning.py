@@ -359,6 +359,33 @@ class MapPlanner:
         vmax = max(lo, hi)
         return seed.length / vmax if math.isfinite(vmax) and vmax > 0 else 0.0
 
+    def rate_horizon(self, q0: np.ndarray, qT: np.ndarray, bounds: Mapping[str, Sequence[float]]):
+        """(shortest horizon s, velocity name, coordinate name, change) of the bounded
+        velocity that needs the longest time, or None: a velocity whose control direction
+        is one coordinate's unit vector (at the start, the goal and halfway) is that
+        coordinate's rate (the unicycle's yaw_rate, the car's steering_rate), so the
+        coordinate's change from start to goal over its largest |rate| is a lower bound on
+        the horizon, also for a turn on the spot, which has no path length."""
+        s, best = self.system, None
+        names = list(s.velocity_names)
+        Ys = [np.array(s.controls(q)) for q in (q0, qT, 0.5 * (q0 + qT))]
+        for name, (lo, hi) in bounds.items():
+            if name not in names:
+                continue
+            rate = max(math.inf if v is None else abs(float(v)) for v in (lo, hi))
+            if not (math.isfinite(rate) and rate > 0):
+                continue
+            col = [Y[:, names.index(name)] for Y in Ys]
+            i = int(np.argmax(np.abs(col[0])))
+            unit = np.zeros(len(q0))
+            unit[i] = 1.0
+            if not all(np.allclose(c, unit, atol=1e-12) for c in col):
+                continue
+            need = abs(float(qT[i] - q0[i])) / rate
+            if best is None or need > best[0]:
+                best = (need, name, s.coordinate_names[i], abs(float(qT[i] - q0[i])))
+        return best
+
     def initial_guess(self, seed: SeedPath, q0: np.ndarray, qT: np.ndarray, settings: MapSettings) -> np.ndarray:
         """(N+1, n) nodes uniform in time: the seed path (of the footprint's centre, moved
         back to the reference point) with the rest-to-rest law s = L (3 tau^2 - 2 tau^3),
@@ -437,9 +464,11 @@ class MapPlanner:
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
         shortest = self.shortest_horizon(seed, settings.bounds)
+        turn = self.rate_horizon(q0, qT, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T, source = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5), "path"
+                T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
+                source = "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
         else:
@@ -449,6 +478,12 @@ class MapPlanner:
                 "horizon", f"{T:.3g} s is too short for the speed bound: the collision-free path is "
                 f"{seed.length:.3f} m long, so the shortest feasible horizon is {shortest:.3f} s; give a "
                 "longer horizon (stamps or the horizon parameter), horizon_mode 'path', or a wider bounds.speed")
+        if turn is not None and T < turn[0]:
+            need, name, coord, change = turn
+            raise InvalidRequest(
+                "horizon", f"{T:.3g} s is too short for the {name} bound: {coord} changes by {change:.3f} from start "
+                f"to goal, so the shortest feasible horizon is {need:.3f} s; give a longer horizon (stamps or the "
+                f"horizon parameter), horizon_mode 'path', or a wider bounds.{name}")
         ineq = Inequalities(
             bounds=dict(settings.bounds), obstacles=[self.prepared.field],
             footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.prepared.field.resolution)
