@@ -231,3 +231,11 @@ def test_a_given_horizon_too_short_for_the_yaw_rate_bound_is_refused_with_the_sh
     assert info.value.field == "horizon"
     assert ("2 s is too short for the yaw_rate bound: theta changes by 3.142 from start to goal, so the shortest "
             "feasible horizon is 3.142 s") in str(info.value)
+
+
+def test_an_empty_map_name_is_refused_not_planned_without_the_map():
+    """--map "" (a script's --map "$MAP" with MAP unset) planned without any map, the
+    footprint ignored, and reported it solved with exit code 0."""
+    out = run_cli("--system", "unicycle", "--start", "1,1,0", "--goal", "3,3,0", "--map", "", "--footprint", "0.2")
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and out.stdout == "", out.stdout + out.stderr
+    assert "--map: the file name is empty" in out.stderr

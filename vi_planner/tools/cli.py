@@ -160,6 +160,8 @@ def run_params(argv: list[str]) -> int:
 def _ignored_option(args) -> str | None:
     """The one-line complaint about an option this kind of plan would ignore, or None: a
     circle or a footprint the plan silently left out would be a plan that collides."""
+    if args.map is not None and not args.map.strip():  # (--map "$MAP" with MAP unset)
+        return "--map: the file name is empty; give the map's YAML file, or leave --map out to plan without a map"
     if args.map and args.obstacle:
         return ("--obstacle: not taken with --map (the map's occupied cells are its obstacles); draw the "
                 "obstacle into the map, or plan without --map")
