@@ -239,3 +239,18 @@ def test_an_empty_map_name_is_refused_not_planned_without_the_map():
     out = run_cli("--system", "unicycle", "--start", "1,1,0", "--goal", "3,3,0", "--map", "", "--footprint", "0.2")
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and out.stdout == "", out.stdout + out.stderr
     assert "--map: the file name is empty" in out.stderr
+
+
+@pytest.mark.parametrize("yaw", ["6.283185307179586", "-6.283185307179586", "12.566370614359172"])
+def test_a_map_origin_yaw_of_whole_turns_is_axis_aligned(tmp_path, yaw):
+    """yaw 2 pi is the identity rotation (as the message path's quaternion check already
+    accepts); it was refused as 'yaw 6.283185307179586 rad is not supported'."""
+    from vi_planner.maps import MapError, load_map
+
+    yaml = write_room(tmp_path)
+    yaml.write_text(yaml.read_text().replace("origin: [0.0, 0.0, 0.0]", f"origin: [0.0, 0.0, {yaw}]"))
+    grid = load_map(yaml)
+    assert grid.origin == (0.0, 0.0) and np.array_equal(grid.data, room().data)
+    yaml.write_text(yaml.read_text().replace(f"origin: [0.0, 0.0, {yaw}]", "origin: [0.0, 0.0, 6.28318]"))
+    with pytest.raises(MapError, match="origin: yaw 6.28318 rad is not supported"):
+        load_map(yaml)

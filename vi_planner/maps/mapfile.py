@@ -107,7 +107,7 @@ def read_map_yaml(path: str) -> dict:
     if any(v is None or not math.isfinite(v) for v in numbers):
         raise MapError(path, "origin", f"{origin!r} needs 3 finite numbers [x, y, yaw]")
     origin = numbers
-    if origin[2] != 0:
+    if abs(math.remainder(origin[2], 2.0 * math.pi)) > 1e-12:  # (a whole turn, 2 pi, is axis-aligned too)
         raise MapError(path, "origin", f"yaw {origin[2]} rad is not supported; only "
                        "axis-aligned maps (yaw 0) are: rotate the image and set yaw to 0")
 
