@@ -254,3 +254,13 @@ def test_a_map_origin_yaw_of_whole_turns_is_axis_aligned(tmp_path, yaw):
     yaml.write_text(yaml.read_text().replace(f"origin: [0.0, 0.0, {yaw}]", "origin: [0.0, 0.0, 6.28318]"))
     with pytest.raises(MapError, match="origin: yaw 6.28318 rad is not supported"):
         load_map(yaml)
+
+
+def test_too_many_footprint_circles_say_how_many_a_map_plan_takes(tmp_path):
+    """Five circles: the message said 'build with a larger max_footprint_circles', which
+    no CLI or node user can do."""
+    out = run_cli("--system", "unicycle", "--start", "1,1,0", "--goal", "3,3,0", "--map", write_room(tmp_path),
+                  "--footprint-circles", ",".join(["0,0,0.1"] * 5))
+    assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+    assert ("footprint: 5 circles, but planning in a map takes at most 4; cover the robot with at most 4 circles"
+            in out.stderr)

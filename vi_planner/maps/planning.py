@@ -71,6 +71,9 @@ CHECK_STEP = 0.01
 #: request, and one search holds several arrays of the map's size (about 430 MB for
 #: 4000 x 4000 cells).
 SEARCHES_KEPT = 4
+#: Footprint circles a map planner's solver is built for (the node's footprint parameter
+#: has the same limit).
+MAX_FOOTPRINT_CIRCLES = 4
 
 
 @dataclass(frozen=True)
@@ -244,7 +247,7 @@ class MapPlanner:
         # The map enters each request as its distance field, evaluated numerically (the
         # interior point's field rows, compiled when they can be): nothing map-specific
         # is built here.
-        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4)
+        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=MAX_FOOTPRINT_CIRCLES)
         self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
         # The compiled interior point and the field's compiled rows, built now (the node
         # builds a MapPlanner off the request path) rather than inside a first request.
@@ -261,7 +264,7 @@ class MapPlanner:
         per map): slower, but it gets through the cases where the interior point's
         multipliers diverge (the car's seed is not drivable at sharp corners)."""
         if self._ipopt is None:
-            structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4,
+            structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=MAX_FOOTPRINT_CIRCLES,
                                             distance_field=self.prepared.sdf())
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
@@ -429,6 +432,9 @@ class MapPlanner:
         t0 = time.perf_counter()
         s = self.system
         pc = s.pose_coordinates
+        if len(settings.footprint) > MAX_FOOTPRINT_CIRCLES:
+            raise InvalidRequest("footprint", f"{len(settings.footprint)} circles, but planning in a map takes at most "
+                                 f"{MAX_FOOTPRINT_CIRCLES}; cover the robot with at most {MAX_FOOTPRINT_CIRCLES} circles")
         # The planner's own checks of the boundary states (sizes, finite values, the model's
         # domain) and its goal angles nearest the start (a stay-put goal stays the start).
         # With no horizon yet, the longest supported one: the manoeuvre-size rule then
