@@ -264,3 +264,22 @@ def test_too_many_footprint_circles_say_how_many_a_map_plan_takes(tmp_path):
     assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
     assert ("footprint: 5 circles, but planning in a map takes at most 4; cover the robot with at most 4 circles"
             in out.stderr)
+
+
+def test_literal_angles_plan_the_whole_turn_in_a_map(unicycle_room, tmp_path):
+    """angles='literal' (--literal-angles) was dropped in a map: start 0, goal 2 pi was
+    planned as no turn at all, and nothing said the goal had been wrapped."""
+    settings = MapSettings(footprint=((0.0, 0.0, 0.15),), horizon_mode="path")
+    start, goal = BoundaryState([1.0, 1.0, 0.0]), BoundaryState([3.0, 3.0, 2 * math.pi])
+    turn = unicycle_room.plan(start, goal, None, settings, angles="literal")
+    assert turn.success, turn.message
+    assert turn.result.q[-1][2] == pytest.approx(2 * math.pi) and turn.goal.q[2] == pytest.approx(2 * math.pi)
+    assert "goal_wrapped" not in turn.result.stats
+    near = unicycle_room.plan(start, goal, None, settings)
+    assert near.success and abs(near.result.q[-1][2]) < 1e-9
+    assert near.result.stats["goal_wrapped"]["theta"]["turns"] == -1
+    assert "goal theta 6.28319 planned as 0" in near.message
+    out = run_cli("--system", "unicycle", "--start", "1,1,0", "--goal", f"3,3,{2 * math.pi}", "--map", write_room(tmp_path),
+                  "--footprint", "0.15", "--literal-angles", "--json")
+    assert out.returncode == 0, out.stderr
+    assert __import__("json").loads(out.stdout)["q"][-1][2] == pytest.approx(2 * math.pi)

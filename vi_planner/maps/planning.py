@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner
+from vi_planner.core.angles import goal_shifts, shift_note
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
@@ -258,7 +259,7 @@ class MapPlanner:
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
-    def _fallback(self, start, goal, T, ineq, guess, failed, deadline):
+    def _fallback(self, start, goal, T, ineq, guess, failed, deadline, angles="nearest"):
         """IPOPT on the same request, from the same start, with the map's CasADi distance
         function (:meth:`PreparedMap.sdf`; the IPOPT planner is built on first use, once
         per map): slower, but it gets through the cases where the interior point's
@@ -269,7 +270,8 @@ class MapPlanner:
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
         res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
-                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]))
+                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]),
+                                angles=angles)
         res.stats["interior_point_status"] = failed.status
         res.stats["interior_point_message"] = failed.message
         res.stats["interior_point_iterations"] = failed.iterations
@@ -424,10 +426,11 @@ class MapPlanner:
 
     # ------------------------------------------------------------------ plan
     def plan(self, start: BoundaryState, goal: BoundaryState, horizon: float | None,
-             settings: MapSettings, previous: Any = None) -> MapPlan:
+             settings: MapSettings, previous: Any = None, angles: str = "nearest") -> MapPlan:
         """Plan from start to goal in this map.  ``horizon`` None: from the seed path
         (horizon_mode "path"); ``previous``: a PlanResult to start the solve from (a warm
-        re-plan) instead of the seed.  Raises InvalidRequest for refused input; returns a
+        re-plan) instead of the seed; ``angles``: the goal's angle coordinates as in
+        :meth:`Planner.solve` ("nearest" the start, or "literal": whole turns).  Raises InvalidRequest for refused input; returns a
         failed MapPlan for ``no path``, solver failures and plans that fail the check."""
         t0 = time.perf_counter()
         s = self.system
@@ -439,8 +442,9 @@ class MapPlanner:
         # domain) and its goal angles nearest the start (a stay-put goal stays the start).
         # With no horizon yet, the longest supported one: the manoeuvre-size rule then
         # refuses the least, and the solve checks the real horizon.
-        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon)
+        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
         q0, qT = np.array(q0, float), np.array(qT, float)
+        shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
         goal = replace(goal, q=qT.tolist())
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
@@ -500,20 +504,24 @@ class MapPlanner:
         deadline = time.monotonic() + limit if limit is not None else math.inf
         if previous is not None:  # (the solver's last plan: its multipliers are reused too)
             guess = previous
-            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq)
+            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, angles=angles)
         else:
             guess = self.initial_guess(seed, q0, qT, settings)
-            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess)
+            result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
+                                        angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
             if left > needs:
-                result = self._fallback(start, goal, T, ineq, guess, result, deadline)
+                result = self._fallback(start, goal, T, ineq, guess, result, deadline, angles)
             else:
                 result.message += (f"; the IPOPT fallback was not started ({left:.2g} s of the time limit left, it "
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
+        if shifts:  # (the solver was given the goal as planned: say what became of the given one)
+            result.stats["goal_wrapped"] = shifts
+            result.message = f"{result.message}; {shift_note(shifts)}"
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
         t_check = time.perf_counter() - t_check

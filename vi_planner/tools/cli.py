@@ -287,7 +287,7 @@ def run_map_plan(args, planner) -> int:
                            cruise_speed=MAP_CRUISE_SPEED if args.cruise_speed is None else args.cruise_speed)
     mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
     plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
-                   args.horizon, settings)
+                   args.horizon, settings, angles="literal" if args.literal_angles else "nearest")
     if args.json:
         out = plan.result.to_dict() if plan.result is not None else {}
         out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
@@ -299,7 +299,9 @@ def run_map_plan(args, planner) -> int:
               f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
               f"min clearance {plan.min_clearance:.4f} m; "
               + (f"cost {plan.result.cost:.9g}; {plan.result.iterations} iterations; " if plan.result else "")
-              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms")
+              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms"
+              + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
+                        for name, s in (plan.result.stats.get("goal_wrapped", {}) if plan.result else {}).items()))
     if args.plot is not None:
         if plan.result is None:  # (no path: nothing was solved, so there is nothing to draw)
             plan.message += f"; no figure written to {args.plot}"
