@@ -31,6 +31,7 @@ import numpy as np
 from .discrete import CONSTRAINT_FORMS, DiscreteModel
 from .errors import InvalidRequest
 from .inequalities import InequalityStructure, Inequalities
+from .ipopt import Deadline
 from .inequality_checks import (
     NODE_SLIP_TOLERANCE,
     alternation_note,
@@ -127,7 +128,10 @@ class ConstrainedIPOPT:
         self._gradients = ca.Function("lagrangian_gradient", [X, P, lam], [grad_f, grad_c])
         self._constraints = ca.Function("constraints", [X, P], [g_eq, g_in])
         self._eq_active = active
-        self._deadline = math.inf
+        # Stops IPOPT at each call's own deadline (the request's time limit, counted from its
+        # start), which max_wall_time, fixed at the build and counted from IPOPT's own start,
+        # cannot do.
+        self._deadline = Deadline(X.numel(), g.numel(), P.numel())
         solver_opts = {
             "ipopt.tol": opts.tolerance,
             "ipopt.constr_viol_tol": opts.tolerance,
@@ -145,6 +149,7 @@ class ConstrainedIPOPT:
             "error_on_fail": False,
             # One SX graph: derivatives through the mapped stage functions are ~10x faster.
             "expand": True,
+            "iteration_callback": self._deadline,
         }
         limit = opts.time_limit if time_limit == "planner" else time_limit
         if limit is not None:
@@ -169,11 +174,12 @@ class ConstrainedIPOPT:
     # ------------------------------------------------------------------ solve
     def solve(self, start: BoundaryState, goal: BoundaryState, horizon: float,
               inequalities: Inequalities | None = None, weights=None, initial=None,
-              perturbation: float = 0.1) -> ConstrainedResult:
+              perturbation: float = 0.1, deadline: float | None = None) -> ConstrainedResult:
         """Solve with these inequalities.  ``initial``: nodes (N+1, n) of the same N, or a
         :class:`PlanResult` (of any N: its nodes are interpolated linearly in time) to start
         from; otherwise the interpolation of :meth:`initial_guess` with ``perturbation``.  Raises :class:`InvalidRequest` for
-        bad input, including a start or goal that breaks an inequality."""
+        bad input, including a start or goal that breaks an inequality.  ``deadline``: a
+        ``time.monotonic()`` instant at which IPOPT stops (status ``time limit``)."""
         t_begin = time.monotonic()
         planner, ineq, N, n = self.planner, self.inequalities, self.steps, self.system.n
         p0, v0, pT, vT, T, w = planner.validate(start, goal, horizon, weights)
@@ -199,6 +205,7 @@ class ConstrainedIPOPT:
         mask = ineq.row_mask(valid, N)  # (S, rows); g_in is row-major per stage
         ubg = np.concatenate([np.zeros(self._n_eq), np.where(mask.ravel(), 0.0, np.inf)])
         lbg = np.concatenate([np.zeros(self._n_eq), np.full(self._n_in, -np.inf)])
+        self._deadline.deadline = math.inf if deadline is None else float(deadline)
         sol = self._solver(x0=x0, p=P, lbg=lbg, ubg=ubg)
         st = self._solver.stats()
         ret = st.get("return_status", "unknown")
@@ -243,7 +250,8 @@ class ConstrainedIPOPT:
         alternating = slips(nslip, nslip_scale, tol, NODE_SLIP_TOLERANCE)
         if ret in IPOPT_SUCCESS and feasible and not sawtooth and not alternating and s.domain_margin(Q) > 0:
             status, msg = SOLVED, f"solved in {its} iterations (ipopt); cost {cost:.6g}"
-        elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"):
+        elif ret in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded",
+                     "User_Requested_Stop"):
             status = MAX_ITERATIONS if ret == "Maximum_Iterations_Exceeded" else TIME_LIMIT
             reached = (f"inequality residual {report.residual:.3g} and constraint residual {cres:.3g}")
             if status == MAX_ITERATIONS:

@@ -308,7 +308,7 @@ class InequalityPlanning:
                 stats["interior_point_status"] = res.status
                 stats["interior_point_message"] = res.message
             out = self.ipopt().solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, given,
-                                     weights=w, initial=ctx.nodes(X0))
+                                     weights=w, initial=ctx.nodes(X0), deadline=ctx.deadline)
             out.stats.update(stats)
             res = out
         if res is None:  # method "ipopt" and the time limit over before it could start
