@@ -80,6 +80,9 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         raise MapError(path, "map_yaml", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
+    except UnicodeDecodeError:
+        raise MapError(path, "map_yaml", "is not a UTF-8 text file (an image?); give the map's YAML file, "
+                       "whose image key names the image") from None
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
@@ -104,7 +107,7 @@ def read_map_yaml(path: str) -> dict:
     if any(v is None or not math.isfinite(v) for v in numbers):
         raise MapError(path, "origin", f"{origin!r} needs 3 finite numbers [x, y, yaw]")
     origin = numbers
-    if origin[2] != 0:
+    if abs(math.remainder(origin[2], 2.0 * math.pi)) > 1e-12:  # (a whole turn, 2 pi, is axis-aligned too)
         raise MapError(path, "origin", f"yaw {origin[2]} rad is not supported; only "
                        "axis-aligned maps (yaw 0) are: rotate the image and set yaw to 0")
 

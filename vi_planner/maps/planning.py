@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner
+from vi_planner.core.angles import goal_shifts, shift_note
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
@@ -71,6 +72,9 @@ CHECK_STEP = 0.01
 #: request, and one search holds several arrays of the map's size (about 430 MB for
 #: 4000 x 4000 cells).
 SEARCHES_KEPT = 4
+#: Footprint circles a map planner's solver is built for (the node's footprint parameter
+#: has the same limit).
+MAX_FOOTPRINT_CIRCLES = 4
 
 
 @dataclass(frozen=True)
@@ -130,8 +134,10 @@ class PreparedMap:
         self.source = source
         self.unknown_is_obstacle = bool(unknown_is_obstacle)
         self.digest = grid_digest(grid)
+        # The outside of the map is an obstacle even when unknown cells are not: a plan
+        # never leaves the grid (the start and goal must lie in it too).
         self.field = DistanceField.build(grid, unknown_is_obstacle=unknown_is_obstacle,
-                                         occupied_threshold=occupied_threshold)
+                                         occupied_threshold=occupied_threshold, outside_is_obstacle=True)
         self._searches: dict[float, SeedSearch] = {}
         self._sdf = None
         self.timings = {"field": time.perf_counter() - t0}
@@ -242,7 +248,7 @@ class MapPlanner:
         # The map enters each request as its distance field, evaluated numerically (the
         # interior point's field rows, compiled when they can be): nothing map-specific
         # is built here.
-        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4)
+        self.structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=MAX_FOOTPRINT_CIRCLES)
         self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
         # The compiled interior point and the field's compiled rows, built now (the node
         # builds a MapPlanner off the request path) rather than inside a first request.
@@ -253,23 +259,49 @@ class MapPlanner:
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
-    def _fallback(self, start, goal, T, ineq, guess, failed, deadline):
+    def _fallback(self, start, goal, T, ineq, guess, failed, deadline, angles="nearest"):
         """IPOPT on the same request, from the same start, with the map's CasADi distance
         function (:meth:`PreparedMap.sdf`; the IPOPT planner is built on first use, once
         per map): slower, but it gets through the cases where the interior point's
         multipliers diverge (the car's seed is not drivable at sharp corners)."""
         if self._ipopt is None:
-            structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=4,
+            structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=MAX_FOOTPRINT_CIRCLES,
                                             distance_field=self.prepared.sdf())
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
         res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
-                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]))
+                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]),
+                                angles=angles)
         res.stats["interior_point_status"] = failed.status
         res.stats["interior_point_message"] = failed.message
         res.stats["interior_point_iterations"] = failed.iterations
         res.stats["fallback"] = "IPOPT on the map's CasADi distance function, from the same start"
         return res
+
+    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings) -> SeedPath:
+        """The seed path between the enclosing disc's centres at start and goal.  The
+        footprint there has passed :meth:`check_pose`, so when the enclosing disc does not
+        fit at an end (a car's circles along a wall), the search is for the footprint's
+        largest circle (plus the clearance) instead: the seed is only the solver's start,
+        and the dense check still measures the footprint itself."""
+        try:
+            return search.find(ends[0], ends[1])
+        except InvalidRequest as exc:
+            if exc.field not in ("start", "goal"):
+                raise
+            inner = max(r for _, _, r in settings.footprint) + settings.clearance
+            if inner >= search.radius:
+                raise
+            try:
+                return self.prepared.search(inner).find(ends[0], ends[1])
+            except InvalidRequest as again:
+                p = ends[0] if again.field == "start" else ends[1]
+                keeps = float(self.prepared.field.point_clearance(p)[0])
+                raise NoPath(f"the disc that encloses the footprint does not fit at the {again.field}: its centre "
+                             f"({p[0]:.3f}, {p[1]:.3f}) keeps {keeps:.3f} m from the obstacles, the seed search needs "
+                             f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
+                             "largest circle's radius + clearance), to start the solver from; move the "
+                             f"{again.field} away from the obstacle") from None
 
     def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
         pc = self.system.pose_coordinates
@@ -283,16 +315,22 @@ class MapPlanner:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
         clearance the solver keeps (in collision when the clearance is negative)."""
         field_ = self.prepared.field
+        q = np.asarray(q, float)
+        x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
+        xmin, xmax, ymin, ymax = field_.grid.extent
+        if not (xmin <= x < xmax and ymin <= y < ymax):
+            raise InvalidRequest(
+                name, f"({x:.3f}, {y:.3f}) is outside the map x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, "
+                f"{ymax:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
         worst = math.inf
-        for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(np.asarray(q, float), settings.footprint)):
+        for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(q, settings.footprint)):
             exact = float(field_.point_clearance(centre)[0]) - r
             spline = float(spline_field.evaluate(centre)[0]) - r
             worst = min(worst, exact, spline)
         if worst < margin:
             what = "is in collision" if worst < 0 else "is too close to an obstacle"
-            x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
             raise InvalidRequest(
                 name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
@@ -325,6 +363,33 @@ class MapPlanner:
         lo, hi = (math.inf if v is None else abs(float(v)) for v in bounds["speed"])
         vmax = max(lo, hi)
         return seed.length / vmax if math.isfinite(vmax) and vmax > 0 else 0.0
+
+    def rate_horizon(self, q0: np.ndarray, qT: np.ndarray, bounds: Mapping[str, Sequence[float]]):
+        """(shortest horizon s, velocity name, coordinate name, change) of the bounded
+        velocity that needs the longest time, or None: a velocity whose control direction
+        is one coordinate's unit vector (at the start, the goal and halfway) is that
+        coordinate's rate (the unicycle's yaw_rate, the car's steering_rate), so the
+        coordinate's change from start to goal over its largest |rate| is a lower bound on
+        the horizon, also for a turn on the spot, which has no path length."""
+        s, best = self.system, None
+        names = list(s.velocity_names)
+        Ys = [np.array(s.controls(q)) for q in (q0, qT, 0.5 * (q0 + qT))]
+        for name, (lo, hi) in bounds.items():
+            if name not in names:
+                continue
+            rate = max(math.inf if v is None else abs(float(v)) for v in (lo, hi))
+            if not (math.isfinite(rate) and rate > 0):
+                continue
+            col = [Y[:, names.index(name)] for Y in Ys]
+            i = int(np.argmax(np.abs(col[0])))
+            unit = np.zeros(len(q0))
+            unit[i] = 1.0
+            if not all(np.allclose(c, unit, atol=1e-12) for c in col):
+                continue
+            need = abs(float(qT[i] - q0[i])) / rate
+            if best is None or need > best[0]:
+                best = (need, name, s.coordinate_names[i], abs(float(qT[i] - q0[i])))
+        return best
 
     def initial_guess(self, seed: SeedPath, q0: np.ndarray, qT: np.ndarray, settings: MapSettings) -> np.ndarray:
         """(N+1, n) nodes uniform in time: the seed path (of the footprint's centre, moved
@@ -361,20 +426,25 @@ class MapPlanner:
 
     # ------------------------------------------------------------------ plan
     def plan(self, start: BoundaryState, goal: BoundaryState, horizon: float | None,
-             settings: MapSettings, previous: Any = None) -> MapPlan:
+             settings: MapSettings, previous: Any = None, angles: str = "nearest") -> MapPlan:
         """Plan from start to goal in this map.  ``horizon`` None: from the seed path
         (horizon_mode "path"); ``previous``: a PlanResult to start the solve from (a warm
-        re-plan) instead of the seed.  Raises InvalidRequest for refused input; returns a
+        re-plan) instead of the seed; ``angles``: the goal's angle coordinates as in
+        :meth:`Planner.solve` ("nearest" the start, or "literal": whole turns).  Raises InvalidRequest for refused input; returns a
         failed MapPlan for ``no path``, solver failures and plans that fail the check."""
         t0 = time.perf_counter()
         s = self.system
         pc = s.pose_coordinates
+        if len(settings.footprint) > MAX_FOOTPRINT_CIRCLES:
+            raise InvalidRequest("footprint", f"{len(settings.footprint)} circles, but planning in a map takes at most "
+                                 f"{MAX_FOOTPRINT_CIRCLES}; cover the robot with at most {MAX_FOOTPRINT_CIRCLES} circles")
         # The planner's own checks of the boundary states (sizes, finite values, the model's
         # domain) and its goal angles nearest the start (a stay-put goal stays the start).
         # With no horizon yet, the longest supported one: the manoeuvre-size rule then
         # refuses the least, and the solve checks the real horizon.
-        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon)
+        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
         q0, qT = np.array(q0, float), np.array(qT, float)
+        shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
         goal = replace(goal, q=qT.tolist())
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
@@ -403,7 +473,7 @@ class MapPlanner:
                 if moved <= max(REUSE_CELLS * self.prepared.field.resolution, REUSE_SHARE * last[1].length):
                     seed = search.reuse(last[1], ends[0], ends[1])
             if seed is None:
-                seed = search.find(ends[0], ends[1])
+                seed = self._find_seed(search, ends, settings)
             self._last_seed = (ends, seed)
         except NoPath as exc:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
@@ -415,9 +485,11 @@ class MapPlanner:
                            "time_limit, or use a map of coarser resolution", seed=seed, horizon=math.nan, goal=goal,
                            timings={"search": t_search, "total": time.perf_counter() - t0})
         shortest = self.shortest_horizon(seed, settings.bounds)
+        turn = self.rate_horizon(q0, qT, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T, source = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5), "path"
+                T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
+                source = "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
         else:
@@ -427,6 +499,12 @@ class MapPlanner:
                 "horizon", f"{T:.3g} s is too short for the speed bound: the collision-free path is "
                 f"{seed.length:.3f} m long, so the shortest feasible horizon is {shortest:.3f} s; give a "
                 "longer horizon (stamps or the horizon parameter), horizon_mode 'path', or a wider bounds.speed")
+        if turn is not None and T < turn[0]:
+            need, name, coord, change = turn
+            raise InvalidRequest(
+                "horizon", f"{T:.3g} s is too short for the {name} bound: {coord} changes by {change:.3f} from start "
+                f"to goal, so the shortest feasible horizon is {need:.3f} s; give a longer horizon (stamps or the "
+                f"horizon parameter), horizon_mode 'path', or a wider bounds.{name}")
         ineq = Inequalities(
             bounds=dict(settings.bounds), obstacles=[self.prepared.field],
             footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.prepared.field.resolution)
@@ -435,21 +513,25 @@ class MapPlanner:
         t_solve = time.perf_counter()
         if previous is not None:  # (the solver's last plan: its multipliers are reused too)
             guess = previous
-            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline)
+            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline,
+                                        angles=angles)
         else:
             guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
-                                        deadline=deadline)
+                                        deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
             if left > needs:
-                result = self._fallback(start, goal, T, ineq, guess, result, deadline)
+                result = self._fallback(start, goal, T, ineq, guess, result, deadline, angles)
             else:
                 result.message += (f"; the IPOPT fallback was not started ({left:.2g} s of the time limit left, it "
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
+        if shifts:  # (the solver was given the goal as planned: say what became of the given one)
+            result.stats["goal_wrapped"] = shifts
+            result.message = f"{result.message}; {shift_note(shifts)}"
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
         t_check = time.perf_counter() - t_check

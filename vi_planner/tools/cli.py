@@ -160,9 +160,14 @@ def run_params(argv: list[str]) -> int:
 def _ignored_option(args) -> str | None:
     """The one-line complaint about an option this kind of plan would ignore, or None: a
     circle or a footprint the plan silently left out would be a plan that collides."""
+    if args.map is not None and not args.map.strip():  # (--map "$MAP" with MAP unset)
+        return "--map: the file name is empty; give the map's YAML file, or leave --map out to plan without a map"
     if args.map and args.obstacle:
         return ("--obstacle: not taken with --map (the map's occupied cells are its obstacles); draw the "
                 "obstacle into the map, or plan without --map")
+    if args.map and args.footprint_circles is not None and args.footprint:
+        return ("--footprint: not taken with --footprint-circles (the circles are the whole footprint); give "
+                "one of them: add a circle 0,0,R to --footprint-circles for a disc at the reference point")
     if not args.map:
         for flag, value, instead in (
                 ("--footprint-circles", args.footprint_circles, "the footprint is one disc: --footprint R"),
@@ -227,22 +232,29 @@ def run_plan(args) -> int:
                       for name, s in result.stats.get("goal_wrapped", {}).items())
         )
     if args.plot is not None:
-        from .plotting import plot_plan
-
-        try:
-            plot_plan(result, args.plot, bounds=dict(args.bound), obstacles=args.obstacle,
-                      footprint=args.footprint)
-        except OSError as exc:  # e.g. the disk filled up after the check
-            print(f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-        except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
-            print(f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: "
-                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+        failed = _write_plot(args, result)
+        if failed is not None:
+            print(failed, file=sys.stderr)
             return 2
     if not result.success:
         print(f"vi-planner: {result.message}", file=sys.stderr)
         return 1
     return 0
+
+
+def _write_plot(args, result, grid=None, footprint=None) -> str | None:
+    """Draw ``result`` to ``args.plot`` (with the map ``grid`` under it); the one-line
+    complaint when the figure cannot be written, else None."""
+    from .plotting import plot_plan
+
+    try:
+        plot_plan(result, args.plot, bounds=dict(args.bound), obstacles=args.obstacle,
+                  footprint=args.footprint if footprint is None else footprint, grid=grid)
+    except OSError as exc:  # e.g. the disk filled up after the check
+        return f"vi-planner plan: --plot: cannot write {args.plot}: {exc.strerror or exc}"
+    except Exception as exc:  # noqa: BLE001 - a format whose tools are missing (.pgf without LaTeX)
+        return f"vi-planner plan: --plot: cannot write {args.plot}: {type(exc).__name__}: {' '.join(str(exc).split())}"
+    return None
 
 
 def _inequalities(args) -> Inequalities | None:
@@ -275,7 +287,7 @@ def run_map_plan(args, planner) -> int:
                            cruise_speed=MAP_CRUISE_SPEED if args.cruise_speed is None else args.cruise_speed)
     mp = MapPlanner(planner, PreparedMap(load_map(args.map)))
     plan = mp.plan(BoundaryState(args.start, args.start_velocity), BoundaryState(args.goal, args.goal_velocity),
-                   args.horizon, settings)
+                   args.horizon, settings, angles="literal" if args.literal_angles else "nearest")
     if args.json:
         out = plan.result.to_dict() if plan.result is not None else {}
         out.update(status=plan.status, success=plan.success, message=plan.message, horizon=plan.horizon,
@@ -287,7 +299,18 @@ def run_map_plan(args, planner) -> int:
               f"({plan.horizon_source}); seed path {plan.seed.length if plan.seed else float('nan'):.3f} m; "
               f"min clearance {plan.min_clearance:.4f} m; "
               + (f"cost {plan.result.cost:.9g}; {plan.result.iterations} iterations; " if plan.result else "")
-              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms")
+              + f"{plan.timings.get('total', 0.0) * 1e3:.0f} ms"
+              + "".join(f"; goal {name} {s['given']:.6g} planned as {s['planned']:.6g} (nearest the start)"
+                        for name, s in (plan.result.stats.get("goal_wrapped", {}) if plan.result else {}).items()))
+    if args.plot is not None:
+        if plan.result is None:  # (no path: nothing was solved, so there is nothing to draw)
+            plan.message += f"; no figure written to {args.plot}"
+        else:
+            failed = _write_plot(args, plan.result, grid=mp.prepared.grid,
+                                 footprint=settings.enclosing_radius)
+            if failed is not None:
+                print(failed, file=sys.stderr)
+                return 2
     if not plan.success:
         print(f"vi-planner: {plan.message}", file=sys.stderr)
         return 1
