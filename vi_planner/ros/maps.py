@@ -18,12 +18,14 @@ from __future__ import annotations
 import math
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from vi_planner.core import Inequalities, InvalidRequest
+from vi_planner.core import Inequalities, InequalityStructure, InvalidRequest
+from vi_planner.core.options import LIMITS
 from vi_planner.core.result import INVALID_REQUEST
 from vi_planner.maps import MapError, OccupancyGrid, load_map
 from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
@@ -442,6 +444,27 @@ def footprint_markers(system: Any, path: Any, values: Mapping[str, Any], every: 
     return arr
 
 
+#: Room for the bounds.* parameters in a plan without a map (no obstacles).
+FREE_STRUCTURE = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+_BOUNDED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def bounded_planner(planner: Any) -> Any:
+    """The planner that keeps the bounds.* parameters without a map: ``planner``'s system,
+    steps and options with room for bounds (FREE_STRUCTURE), built at the first bounded
+    request for this planner (about 0.4 s; the node's own planner stays as it is: with a
+    structure the discrete constraints take the midpoint form), its limits (time_limit,
+    tolerance, max_iterations) kept equal to ``planner``'s."""
+    found = _BOUNDED.get(planner)
+    if found is None:
+        found = _BOUNDED[planner] = type(planner)(planner.system, planner.steps, planner.options,
+                                                  inequalities=FREE_STRUCTURE)
+    limits = {k: getattr(planner.options, k) for k in LIMITS}
+    if any(getattr(found.options, k) != v for k, v in limits.items()):
+        found.set_limits(**limits)
+    return found
+
+
 def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, goal: Any, *,
             values: Mapping[str, Any], now_ns: int, odometry: Any = None,
             odometry_received_ns: int | None = None, odom_topic: str = "odom", warm_start: bool = True,
@@ -449,7 +472,7 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
     """The node's answer to one request (node and replay): in the current map if there is
     one; before the first map, as ``before_map`` says (refused, or planned without
     obstacles with the status message saying so); without a map source, the free plan.
-    The bounds apply in every case (the planner's constrained solve, without obstacles).
+    The bounds apply in every case (without a map: :func:`bounded_planner`).
     ``map_error``: why the latest map message was refused ("" if it was not); with a
     current map, that map is an older one, and the status says so (key ``map_refused``,
     and a plan's message).  The outcome's ``map_msg`` attribute is the map message it
@@ -485,9 +508,10 @@ def respond(current: CurrentMap | None, planner: Any, system: Any, start: Any, g
             "before_map:=plan_free to plan without obstacles until then", out)
     else:
         outcome = requests.respond(
-            planner, system, start, goal, frame_id=values["frame_id"], horizon=values["horizon"], now_ns=now_ns,
-            odometry=odometry, odometry_received_ns=odometry_received_ns, odom_max_age=values["odom_max_age"],
-            odom_topic=odom_topic, odom_future_tolerance=values["odom_future_tolerance"], warm_start=warm_start,
+            bounded_planner(planner) if bounds else planner, system, start, goal, frame_id=values["frame_id"],
+            horizon=values["horizon"], now_ns=now_ns, odometry=odometry, odometry_received_ns=odometry_received_ns,
+            odom_max_age=values["odom_max_age"], odom_topic=odom_topic,
+            odom_future_tolerance=values["odom_future_tolerance"], warm_start=warm_start,
             inequalities=Inequalities(bounds=bounds) if bounds else None)
         if enabled:
             outcome.values.update(map_values(None, map_error))

@@ -20,15 +20,12 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
 from vi_planner.ros.requests import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
-from vi_planner.core import InequalityStructure, get_system, list_systems
+from vi_planner.core import get_system, list_systems
 from vi_planner.core.options import LIMITS, METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
 from vi_planner.ros import map_params
 
 NODE_NAME = "vi_planner"
-#: The node's planner's room for inequalities: the bounds.* parameters, no obstacles (a
-#: map has a solver of its own, see vi_planner.maps.planning).
-FREE_STRUCTURE = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
 
 
 class ParameterError(ValueError):
@@ -317,8 +314,7 @@ class PlannerConfig:
         system = get_system(self.system, **self.system_params)
         known = {f.name for f in fields(PlannerOptions)}
         options = PlannerOptions(**{k: v for k, v in self.options.items() if k in known})
-        # Room for the bounds.* parameters (no obstacles: a map has a solver of its own).
-        planner = Planner(system, steps=self.steps, options=options, inequalities=FREE_STRUCTURE)
+        planner = Planner(system, steps=self.steps, options=options)
         # Build the lazily built parts (coarse start, IPOPT fallback) now, so that the
         # first hard request does not pay for them inside its time limit.
         if hasattr(planner, "warm_up"):
