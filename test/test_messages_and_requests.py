@@ -462,7 +462,7 @@ class FakePlanner:
     def __init__(self, system, result=None, error=None):
         self.system, self.result, self.error, self.calls = system, result, error, []
 
-    def solve(self, start, goal, horizon, warm_start=True):
+    def solve(self, start, goal, horizon, warm_start=True, inequalities=None):
         self.calls.append((start, goal, horizon))
         if self.error:
             raise self.error
