@@ -8,7 +8,7 @@ import pytest
 
 from vi_planner.core import BoundaryState, InvalidRequest, Planner, PlannerOptions, get_system
 from vi_planner.maps import NoPath, OccupancyGrid, SeedSearch, load_map
-from vi_planner.maps.planning import IN_COLLISION, MapPlanner, MapSettings, PreparedMap
+from vi_planner.maps.planning import IN_COLLISION, MAP_ADVICE, MapPlanner, MapSettings, PreparedMap
 
 ROOT = Path(__file__).resolve().parents[1]
 TB3 = ROOT / "test" / "data" / "maps" / "tb3_sandbox.yaml"
@@ -237,3 +237,5 @@ def test_a_failed_interior_point_goes_to_ipopt_when_the_time_limit_leaves_room(l
         assert not plan.success
         assert "fallback" not in stats and plan.result.method == "interior point"
         assert "the IPOPT fallback was not started" in plan.message and "raise time_limit" in plan.message
+        # (the solver started from the seed path: no advice to give it a start, but what to change)
+        assert "initial_guess" not in plan.message and MAP_ADVICE in plan.message, plan.message

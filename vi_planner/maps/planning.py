@@ -34,6 +34,7 @@ from vi_planner.core.angles import goal_shifts, shift_note
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
 from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
+from vi_planner.core.messages import start_advice
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
 from .distance import DistanceField
@@ -54,6 +55,10 @@ FALLBACK_STATUSES = (SOLVER_FAILED, MAX_ITERATIONS)
 FALLBACK_BUILD_TIME = 2.0
 #: Status of a plan whose dense check found the footprint in collision.
 IN_COLLISION = "in collision"
+#: What the caller of a failed map plan can change (the solver started from the seed path
+#: already, so the core's advice to give it a collision-free start does not apply).
+MAP_ADVICE = ("lengthen the horizon (the stamps or the horizon parameter, or a lower cruise_speed with "
+              "horizon_mode 'path'), relax the bounds, or lower the clearance")
 #: Solver margin on the spline distance, in cells: the cubic spline may over-state the
 #: clearance by up to about a quarter cell near convex corners (docs/maps.md).
 SPLINE_MARGIN_CELLS = 0.35
@@ -529,6 +534,9 @@ class MapPlanner:
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
+        if not result.success:  # (the seed path was its start: say what a map's caller can change)
+            for obstacles in (True, False):
+                result.message = result.message.replace(start_advice(obstacles), MAP_ADVICE)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
             result.message = f"{result.message}; {shift_note(shifts)}"

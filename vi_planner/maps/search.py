@@ -205,7 +205,8 @@ class SeedSearch:
                     f"({res:g} m): a disc of radius {r:.3f} m may pass them, but the seed search moves "
                     f"through cells whose whole square keeps {r:.3f} m; use a map of finer resolution, "
                     "or lower the footprint radius or the clearance")
-        return f"{where} lie in different free regions for a clearance of {r:.3f} m (footprint radius + clearance)"
+        return (f"{where} lie in different free regions for a clearance of {r:.3f} m "
+                "(the footprint's enclosing radius + clearance)")
 
     # -- the search --------------------------------------------------------------------
     def find(self, start, goal) -> SeedPath:
