@@ -10,11 +10,10 @@ import pytest
 from nav_msgs.msg import OccupancyGrid as GridMsg
 
 from harness import NodeProcess, make_client, set_params, start_and_wait_for_exit
-from test_map_node import grid_msg, independent_clearance, resampled, wall_grid
+from test_map_node import grid_msg, independent_clearance, map_node, resampled, wall_grid
 from vi_planner import runlog
 from vi_planner.ros import messages
 from vi_planner.ros.client import make_pose
-from vi_planner.ros.qos import LATCHED
 from vi_planner.tools import replay
 
 pytestmark = pytest.mark.ros
@@ -25,20 +24,8 @@ START, GOAL = (-1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
 
 @pytest.fixture(scope="module")
 def hostile(ros, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("hostile")
-    node, _ = ros
-    pub = node.create_publisher(GridMsg, MAP_TOPIC, LATCHED)
-    proc = NodeProcess(tmp, "/hostile", {
-        "system": "unicycle", "map_topic": MAP_TOPIC, "before_map": "refuse", "footprint": "[0.2]",
-        "clearance": 0.03, "log_dir": str(tmp / "logs"), "max_iterations": 500, "time_limit": 60.0,
-        "warm_start": False,
-    })
-    try:
-        client = make_client(ros, proc.name)
-        assert client.wait_for_service(60.0), proc.output()
-        yield proc, client, pub
-    finally:
-        assert proc.stop() == 0, proc.output()[-3000:]
+    with map_node(ros, tmp_path_factory.mktemp("hostile"), "/hostile", MAP_TOPIC) as running:
+        yield running
 
 
 def plan(hostile, start=START, goal=GOAL, frame: str = "map"):

@@ -2,6 +2,7 @@
 processes, real GetPlan calls.  Every plan is checked against the test's own distance
 transform of the grid it published (scipy EDT on a 1 cm raster of the obstacle cells),
 with the path resampled at 1 cm."""
+import contextlib
 import math
 import re
 import time
@@ -72,24 +73,37 @@ def resampled(xyz: np.ndarray, step: float = 0.01) -> np.ndarray:
     return np.array(pts)
 
 
-@pytest.fixture(scope="module")
-def mapnode(ros, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("mapnode")
-    node, _ = ros
-    pub = node.create_publisher(GridMsg, MAP_TOPIC, LATCHED)
-    proc = NodeProcess(tmp, "/h11map", {
-        "system": "unicycle", "map_topic": MAP_TOPIC, "before_map": "refuse", "footprint": "[0.2]",
-        "clearance": 0.03, "log_dir": str(tmp / "logs"), "max_iterations": 500, "time_limit": 60.0,
+def map_node_params(topic: str, log_dir) -> dict:
+    """The parameters of the map tests' nodes: a unicycle with a 0.2 m footprint planning
+    in the map on ``topic``, refusing requests before it, cold, with room to converge."""
+    return {
+        "system": "unicycle", "map_topic": topic, "before_map": "refuse", "footprint": "[0.2]",
+        "clearance": 0.03, "log_dir": str(log_dir), "max_iterations": 500, "time_limit": 60.0,
         "warm_start": False,
-    })
+    }
+
+
+@contextlib.contextmanager
+def map_node(ros, tmp, name: str, topic: str):
+    """A node (:func:`map_node_params`) named ``name`` with a latched map publisher on
+    ``topic``: (process, client, publisher), the node stopped at the end."""
+    node, _ = ros
+    pub = node.create_publisher(GridMsg, topic, LATCHED)
+    proc = NodeProcess(tmp, name, map_node_params(topic, tmp / "logs"))
     try:
         client = make_client(ros, proc.name)
         assert client.wait_for_service(60.0), proc.output()
-        markers = []
-        node.create_subscription(MarkerArray, f"{proc.name}/footprints", markers.append, LATCHED)
-        yield proc, client, pub, markers
+        yield proc, client, pub
     finally:
         assert proc.stop() == 0, proc.output()[-3000:]
+
+
+@pytest.fixture(scope="module")
+def mapnode(ros, tmp_path_factory):
+    with map_node(ros, tmp_path_factory.mktemp("mapnode"), "/h11map", MAP_TOPIC) as (proc, client, pub):
+        markers = []
+        ros[0].create_subscription(MarkerArray, f"{proc.name}/footprints", markers.append, LATCHED)
+        yield proc, client, pub, markers
 
 
 def plan(mapnode, start, goal):
@@ -241,11 +255,7 @@ def costmap_nodes(ros, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("costmap")
     node, _ = ros
     pub = node.create_publisher(GridMsg, COSTMAP_TOPIC, LATCHED)
-    common = {
-        "system": "unicycle", "map_topic": COSTMAP_TOPIC, "before_map": "refuse", "footprint": "[0.2]",
-        "clearance": 0.03, "log_dir": str(tmp / "logs"), "max_iterations": 500, "time_limit": 60.0,
-        "warm_start": False,
-    }
+    common = map_node_params(COSTMAP_TOPIC, tmp / "logs")
     procs = {100: NodeProcess(tmp, "/costmap_lethal", {**common, "occupied_threshold": 100}),
              65: NodeProcess(tmp, "/costmap_default", common)}  # config/planner.yaml: 65
     try:

@@ -58,25 +58,36 @@ def test_dense_check_sees_a_wall_crossed_between_two_nodes(wall):
     assert wall.dense_clearance(q_turn, ((0.4, 0.0, 0.05),)) < 0.0 < wall.dense_clearance(q_turn, ((0.0, 0.0, 0.05),))
 
 
+class CrossingSolver:
+    """A stand-in for the map's solver that reports 'solved' for 41 nodes from start to
+    goal whose nodes 20 and 21 are ``crossing`` (2, n): the dense check must catch it."""
+
+    def __init__(self, crossing):
+        self.crossing = crossing
+
+    def build_loops(self, **kw):
+        return 0.0
+
+    def solve(self, start, goal, T, **kw):
+        q = np.linspace(start.q, goal.q, 41)
+        q[20], q[21] = self.crossing
+        return type("R", (), dict(success=True, status="solved", message="solved", q=q, inequality_residual=0.0))()
+
+
+def plan_with_crossing_solver(wall, crossing, settings):
+    """``wall``'s plan of (-1, 0, 0) -> (1, 0, 0) in 5 s with a :class:`CrossingSolver`."""
+    original, wall._solver = wall._solver, CrossingSolver(crossing)
+    try:
+        return wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0, settings)
+    finally:
+        wall._solver = original
+
+
 def test_a_plan_in_collision_between_nodes_is_never_reported_solved(wall):
     """The solver's answer goes through the dense check: a 'solved' result whose path
     crosses the wall between nodes is reported as in collision."""
-    class Crossing:
-        def build_loops(self, **kw):
-            return 0.0
-
-        def solve(self, start, goal, T, **kw):
-            q = np.linspace(start.q, goal.q, 41)
-            q[20], q[21] = [-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]
-            return type("R", (), dict(success=True, status="solved", message="solved", q=q,
-                                      inequality_residual=0.0))()
-
-    original, wall._solver = wall._solver, Crossing()
-    try:
-        plan = wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0,
-                         MapSettings(footprint=((0.0, 0.0, 0.1),), clearance=0.02))
-    finally:
-        wall._solver = original
+    plan = plan_with_crossing_solver(wall, np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]]),
+                                     MapSettings(footprint=((0.0, 0.0, 0.1),), clearance=0.02))
     assert not plan.success and plan.status == IN_COLLISION and plan.min_clearance < 0
     assert "in collision between its nodes" in plan.message
 
@@ -92,22 +103,7 @@ def test_a_point_footprint_without_clearance_never_passes_through_a_wall(wall):
     crossing = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
     assert wall.dense_clearance(crossing, ((0.0, 0.0, 0.0),)) <= 0.0
 
-    class Crossing:
-        def build_loops(self, **kw):
-            return 0.0
-
-        def solve(self, start, goal, T, **kw):
-            q = np.linspace(start.q, goal.q, 41)
-            q[20], q[21] = crossing
-            return type("R", (), dict(success=True, status="solved", message="solved", q=q,
-                                      inequality_residual=0.0))()
-
-    original, wall._solver = wall._solver, Crossing()
-    try:
-        plan = wall.plan(BoundaryState([-1.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 5.0,
-                         MapSettings(footprint=((0.0, 0.0, 0.0),), clearance=0.0))
-    finally:
-        wall._solver = original
+    plan = plan_with_crossing_solver(wall, crossing, MapSettings(footprint=((0.0, 0.0, 0.0),), clearance=0.0))
     assert not plan.success and plan.status == IN_COLLISION
 
 
