@@ -37,6 +37,7 @@ def assert_same(c, r):
     assert (c.status, c.method, c.message) == (r.status, r.method, r.message)
     assert c.iterations == r.iterations
     assert c.stats.get("interior_point_iterations") == r.stats.get("interior_point_iterations")
+    assert c.stats.get("barrier_strategy") == r.stats.get("barrier_strategy")
     if not r.success:
         return
     scale = max(1.0, float(np.max(np.abs(r.q))))
@@ -49,10 +50,14 @@ def assert_same(c, r):
         assert np.max(np.abs(zc - zr)) <= 1e-6 * max(1.0, float(np.max(np.abs(zr)))), label
 
 
+@pytest.mark.parametrize("barrier", ["auto", "monotone"])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
-def test_compiled_interior_point_takes_the_numpy_steps(case):
+def test_compiled_interior_point_takes_the_numpy_steps(case, barrier):
+    """Cold solves with each barrier strategy ("auto": the adaptive one here, with its
+    fallback to the monotone one where it stalls)."""
     def make():
-        return Planner(get_system(case.system), case.steps, PlannerOptions(constraint_form=case.constraint_form, time_limit=None),
+        return Planner(get_system(case.system), case.steps,
+                       PlannerOptions(constraint_form=case.constraint_form, time_limit=None, barrier=barrier),
                        inequalities=case.structure)
 
     def run(planner):

@@ -6,6 +6,7 @@ The independent answers are IPOPT on the same constrained discrete problem
 nodes (forces, speeds, no slip, distances to circles), and a Lagrangian built here with
 CasADi gradients of the action sum.
 """
+import dataclasses
 import json
 import math
 import subprocess
@@ -156,9 +157,9 @@ IPOPT_LEAVES = ("polygon in the way",)
 INTERIOR_POINT_CASES = [c for c in CASES if c.name not in OTHER_MINIMUM]
 
 
-def _interior_point_plan(case):
+def _interior_point_plan(case, barrier="auto"):
     system = get_system(case.system)
-    planner = Planner(system, case.steps, NEWTON, inequalities=case.structure)
+    planner = Planner(system, case.steps, dataclasses.replace(NEWTON, barrier=barrier), inequalities=case.structure)
     start, goal = case.boundary()
     Q0 = _case_start(case, planner)
     _, t = planner.grid(case.horizon)
@@ -171,15 +172,47 @@ def _interior_point_plan(case):
     return planner, Q0, res
 
 
+@pytest.mark.parametrize("barrier", ["adaptive", "monotone"])
 @pytest.mark.parametrize("case", INTERIOR_POINT_CASES, ids=lambda c: c.name)
-def test_interior_point_agrees_with_ipopt(case):
-    planner, Q0, res = _interior_point_plan(case)
+def test_interior_point_agrees_with_ipopt(case, barrier):
+    """Both barrier strategies reach IPOPT's plan on the same discrete problem."""
+    planner, Q0, res = _interior_point_plan(case, barrier)
+    assert res.stats["barrier_strategy"].startswith(barrier)
     start, goal = case.boundary()
     ref = ConstrainedIPOPT(planner, case.structure).solve(start, goal, case.horizon, case.inequalities,
                                                           initial=Q0)
     assert ref.success, ref.message
     assert abs(res.cost - ref.cost) <= 1e-6 * abs(ref.cost)
     assert res.active_constraints == ref.active_constraints and res.active_constraints
+
+
+def test_the_adaptive_barrier_takes_fewer_iterations_on_bounds():
+    """Mehrotra's predictor-corrector against the monotone barrier, from the same free
+    plan, on the parking cases with bounds alone (the costs agree to 1e-7): fewer
+    interior-point iterations in all, and more in none of them."""
+    cases = [c for c in CASES if c.name.startswith("parking")]
+    totals = {}
+    for barrier in ("adaptive", "monotone"):
+        its = []
+        for case in cases:
+            options = PlannerOptions(barrier=barrier, time_limit=None, constraint_form=case.constraint_form)
+            planner = Planner(get_system(case.system), case.steps, options, inequalities=case.structure)
+            start, goal = case.boundary()
+            res = planner.solve(start, goal, case.horizon, inequalities=case.inequalities, warm_start=False)
+            assert res.success and res.method == "interior point", (case.name, res.message)
+            its.append((res.stats["interior_point_iterations"], res.cost, res.stats["barrier_strategy"]))
+        totals[barrier] = its
+    for case, a, m in zip(cases, totals["adaptive"], totals["monotone"]):
+        assert a[1] == pytest.approx(m[1], rel=1e-7), case.name  # (both converged to tolerance 1e-8)
+        assert a[0] <= m[0], (case.name, a, m)
+        assert m[2] == "monotone"
+    assert sum(a[0] for a in totals["adaptive"]) <= 0.8 * sum(m[0] for m in totals["monotone"])
+
+
+def test_an_unknown_barrier_strategy_is_refused():
+    with pytest.raises(InvalidRequest) as err:
+        Planner(get_system("unicycle"), 20, PlannerOptions(barrier="fast"))
+    assert err.value.field == "options.barrier" and "'auto', 'adaptive', 'monotone'" in str(err.value)
 
 
 def test_enough_cases_agree():

@@ -352,6 +352,8 @@ class InequalityPlanning:
         elif nu0 is None or np.shape(nu0) != (p.layout.n_multipliers,):
             nu0 = ctx.ls_multipliers(X0)
         budget = INTERIOR_POINT_BUDGET * p.options.max_iterations
+        barrier = p.options.barrier
+        adaptive = barrier == "adaptive" or (barrier == "auto" and extra is None)
         kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None
         if kernel is not None:
             p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
@@ -362,18 +364,19 @@ class InequalityPlanning:
                 full = np.hstack([full, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
             out = kernel.solve(X0, nu0, h=ctx.h, sigma=ctx.sigma, tolerance=p.options.tolerance, deadline=ctx.deadline,
                                max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
-                               mask=full, field=extra, warm=warm, with_rows=with_rows)
+                               mask=full, field=extra, warm=warm, with_rows=with_rows, adaptive=adaptive)
             ctx.iterations += out.iterations
             cols = np.arange(mask.shape[1] if with_rows else 0)
             stats["loop_note"] = "compiled interior-point loop"
         else:
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
-            out = ip.solve(X0, nu0, budget, p.options.tolerance, warm)
+            out = ip.solve(X0, nu0, budget, p.options.tolerance, warm, adaptive)
             cols = ip.cols
             stats["loop_note"] = "numpy interior-point loop"
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
+        stats["barrier_strategy"] = out.barrier
         if out.note:
             stats["note"] = out.note
         res = p._result(out.status, out.X, out.nu, ctx.iterations, "interior point", ctx, t_nodes, T,

@@ -21,10 +21,22 @@ factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)
 - The reduced Hessian is convexified by :meth:`Solve.convexified_hessian`, with the
   scale rho taken without the barrier term and shifts up to CONVEXIFY_MAX.
 - Cold start: multipliers within CENTRING of the central path mu / s.
-- Barrier: monotone (Fiacco-McCormick), mu <- max(mu_min, min(mu / 5, mu^1.5)) once the
-  barrier problem is solved to 10 mu.  mu is in the planner's units of the multipliers
-  (z / h^4, extremals of sum Lbar_d + lambda Phi_d + z g), so that the same mu means the
-  same thing at every N.  A warm start restarts it near the last complementarity.
+- Barrier, two strategies.  mu is in the planner's units of the multipliers (z / h^4,
+  extremals of sum Lbar_d + lambda Phi_d + z g), so that the same mu means the same
+  thing at every N.
+  - monotone (Fiacco-McCormick): mu <- max(mu_min, min(mu / 5, mu^1.5)) once the barrier
+    problem is solved to 10 mu.  A warm start restarts it near the last complementarity.
+  - adaptive (Mehrotra's predictor-corrector): every iteration first takes the affine
+    step (mu = 0) on the same factorisation (the matrix does not depend on mu), then sets
+    mu = sigma mu_avg, sigma = min(1, (mu_aff / mu_avg)^3), from the mean complementarity
+    mu_avg and the one mu_aff after the affine step to the boundary, and solves again with
+    the corrector's targets mu - ds_aff dz_aff.  Cold starts only: a warm start restarts
+    the monotone barrier near the last complementarity.  When the error max(stationarity,
+    constraints, |g + s|, max s z) has not fallen below PROGRESS times its best for
+    STALL iterations in a row, the solve goes on with the monotone strategy from
+    mu = mu_avg.  The corrector needs one more back-solve per iteration and, on the bound
+    rows, about a third fewer iterations; on distance fields (maps) the monotone
+    strategy took fewer (see :data:`~vi_planner.core.options.BARRIERS`).
 - Converged when the relative stationarity (with the inequality forces) and the discrete
   constraints are below the tolerance, every row holds to the tolerance, and max s z
   (planner units) is below the tolerance.
@@ -49,6 +61,7 @@ FILTER_THETA_MAX, FILTER_THETA_MIN = 1e4, 1e-4  #: largest infeasibility taken (
 CENTRING = 10.0  #: a cold start's multipliers are within this factor of mu / s
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
 CONVEXIFY_MAX = 1e8  #: the largest shift of the inertia test (Newton's is 1e6)
+PROGRESS, STALL = 0.9, 3  #: the adaptive barrier's fallback: no error below PROGRESS x best for STALL iterations
 
 
 class IPState(NamedTuple):
@@ -75,6 +88,8 @@ class IPOutcome(NamedTuple):
     complementarity: float  #: max s z (planner units)
     mu: float
     note: str
+    #: the barrier strategy: "monotone", "adaptive", or "adaptive, then monotone" (it stalled)
+    barrier: str = "monotone"
 
 
 class RowBuffers:
@@ -209,8 +224,39 @@ class InteriorPoint:
             c_soc, r_soc = alpha * c_soc, alpha * r_soc
         return False, point
 
+    def corrected_mu(self, lu, Hstep, ev, g, J, s, z, mu_min):
+        """Mehrotra's predictor: (mu, the corrector's per-row targets mu_s - ds_aff dz_aff
+        (solver scale)) from the affine step on the factorisation ``lu``, or None when it
+        cannot be taken."""
+        ctx, m, h4 = self.ctx, self.mask, self.h4
+        w = np.where(m, z + z * g / s, 0.0)
+        d = ctx.back_solve(lu, -ctx.residual({"H": Hstep, "J": ev["J"], "g": ev["g"] + _JTv(J, w), "c": ev["c"]}))
+        if d is None:
+            return None
+        dq, _ = ctx.split(d)
+        ds = np.where(m, -(g + s) - _Jv(J, self.stage_steps(dq)), 0.0)
+        dz = np.where(m, -z - z * ds / s, 0.0)
+        a_p, a_d = _max_step(s, ds, self.off, 1.0), _max_step(z, dz, self.off, 1.0)
+        mu_avg = float(np.mean((s * z)[m])) / h4
+        mu_aff = float(np.mean(((s + a_p * ds) * (z + a_d * dz))[m])) / h4
+        ratio = mu_aff / mu_avg
+        if not math.isfinite(ratio):
+            return None
+        mu = max(mu_min, min(1.0, ratio * ratio * ratio) * mu_avg)
+        return mu, np.where(m, mu * h4 - ds * dz, 0.0)
+
     # -------------------------------------------------------------- loop
-    def solve(self, X, nu, max_iter, tolerance, warm: IPState | None = None) -> IPOutcome:
+    def solve(self, X, nu, max_iter, tolerance, warm: IPState | None = None, adaptive: bool = False) -> IPOutcome:
+        """``adaptive``: Mehrotra's predictor-corrector barrier (else monotone), see the
+        module's notes."""
+        # (A warm start's slacks and multipliers sit near the last central path: the
+        # monotone barrier restarts there; the predictor's first steps from them were
+        # blocked, 13 iterations against the monotone 8 in a re-plan after a goal moved.)
+        adaptive = adaptive and self.mask.any() and not (warm is not None and warm.s.shape == self.mask.shape)
+        self.barrier = "adaptive" if adaptive else "monotone"
+        return self._solve(X, nu, max_iter, tolerance, warm, adaptive)._replace(barrier=self.barrier)
+
+    def _solve(self, X, nu, max_iter, tolerance, warm, adaptive) -> IPOutcome:
         ctx, m = self.ctx, self.mask
         h4 = self.h4
         S, R = m.shape
@@ -245,16 +291,23 @@ class InteriorPoint:
         filt, filt_mu, theta_max = [], None, None
         note = ""
         F, stat, cres, rp, viol, cerr, sz = self.measures(ev, g, J, s, z, mu)
+        best, stalled = math.inf, 0
         for it in range(max_iter + 1):
             # Converged?
             if stat <= tolerance and cres <= tolerance and rp <= tolerance and viol <= tolerance and sz <= tolerance:
                 return IPOutcome(SOLVED, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
+            if adaptive:  # no progress for STALL iterations: on with the monotone strategy
+                err = max(stat, cres, rp, sz)
+                best, stalled = (err, 0) if err <= PROGRESS * best else (best, stalled + 1)
+                if stalled >= STALL:
+                    adaptive = False
+                    mu = max(mu_min, min(MU_INITIAL, float(np.mean((s * z)[m])) / h4))
+                    cerr = amax((s * z)[m] / h4 - mu)
+                    self.barrier = "adaptive, then monotone"
             # Barrier problem solved: lower mu (repeatedly, while it stays solved).
-            while mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
+            while not adaptive and mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
                 mu = max(mu_min, min(MU_FACTOR * mu, mu ** MU_POWER))
                 cerr = amax((s * z)[m] / h4 - mu)
-            if filt_mu != mu:  # a new barrier problem: a new filter
-                filt, filt_mu = [], mu
             if it == max_iter:
                 return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
             if ctx.expired():
@@ -279,10 +332,23 @@ class InteriorPoint:
             if d is None:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the KKT matrix is singular")
+            target = mu_s  # (the complementarity each row's step aims at)
+            pc = self.corrected_mu(lu, H, ev, g, J, s, z, mu_min) if adaptive else None
+            if pc is not None:
+                mu, target = pc
+                mu_s = mu * h4
+                w = np.where(m, z + (target + z * g) / s, 0.0)
+                ev_step["g"] = ev["g"] + _JTv(J, w)
+                d = ctx.back_solve(lu, -ctx.residual(ev_step))
+                if d is None:
+                    return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
+                                     "the KKT matrix is singular")
+            if filt_mu != mu:  # a new barrier problem: a new filter
+                filt, filt_mu = [], mu
             dq, dnu = ctx.split(d)
             dg = _Jv(J, self.stage_steps(dq))
             ds = np.where(m, -(g + s) - dg, 0.0)
-            dz = np.where(m, (mu_s - s * z - z * ds) / s, 0.0)
+            dz = np.where(m, (target - s * z - z * ds) / s, 0.0)
             a_s = _max_step(s, ds, self.off)
             a_z = _max_step(z, dz, self.off)
             # Merit: barrier objective plus pi (|c|_1 + |g + s|_1).
@@ -356,11 +422,11 @@ class InteriorPoint:
         return IPOutcome(MAX_ITERATIONS, X, nu, s, z, its, stat, cres, viol, sz, mu, note)
 
 
-def _max_step(v, dv, off) -> float:
-    """Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v on the imposed rows (``off``:
+def _max_step(v, dv, off, tau=TAU) -> float:
+    """Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v on the imposed rows (``off``:
     1 on the others, where dv is 0 and v may be)."""
     lo = float(np.min(dv / (v + off)))
-    return 1.0 if lo >= -TAU else -TAU / lo
+    return 1.0 if lo >= -tau else -tau / lo
 
 
 def _norm2(F, rp, rc, mask) -> float:

@@ -49,6 +49,11 @@ class KernelIP(NamedTuple):
     mu: float
     note: str
     evaluations: int  #: trial points evaluated
+    barrier: str  #: the barrier strategy, as IPOutcome.barrier
+
+
+#: IPCall.barrier's codes (interior_point.c), in the words of IPOutcome.barrier
+BARRIERS = ("monotone", "adaptive", "adaptive, then monotone")
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -72,14 +77,15 @@ class InteriorPointKernel:
         self.n_parameters = n_parameters
 
     def solve(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, where, params, mask,
-              field=None, warm=None, with_rows: bool = True, sigma: float = 1.0) -> KernelIP:
+              field=None, warm=None, with_rows: bool = True, sigma: float = 1.0, adaptive: bool = False) -> KernelIP:
         """The interior point from (X, nu) on the stage buffers as prepared for this solve;
         ``mask`` (S, rows + field rows) the imposed rows; ``field``: a compiled field
         evaluator (``count`` rows); ``warm``: an IPState of the same mask.  With
         ``with_rows=False`` the generated rows are left out (a request that imposes none
         of them) and ``mask`` has the field's rows alone.  The loop carries only the rows
         imposed at some stage; the returned s and z have every row of ``mask`` (the
-        others: s = 1, z = 0)."""
+        others: s = 1, z = 0).  ``adaptive``: Mehrotra's predictor-corrector barrier, as
+        :meth:`InteriorPoint.solve`'s."""
         S = self.planner.layout.stages
         nf = field.count if field is not None else 0
         Rg = self.rows if with_rows else 0
@@ -110,7 +116,8 @@ class InteriorPointKernel:
             field_rows=field.function if field is not None else None,
             field=ctypes.addressof(field.data) if field is not None else None)
         call = self.lib.IPCall(h=h, sigma=sigma, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
-                               mu_warm=warm.mu if warm is not None else 0.0, s=_ptr(s), z=_ptr(z))
+                               mu_warm=warm.mu if warm is not None else 0.0, adaptive=int(adaptive),
+                               s=_ptr(s), z=_ptr(z))
         nu_arg = nu if nu.size else self.newton._nu0
         self.lib.interior_point(ctypes.byref(self.newton._prob), ctypes.byref(ip), ctypes.byref(call),
                                 _ptr(X), _ptr(nu_arg))
@@ -120,7 +127,7 @@ class InteriorPointKernel:
         s_all, z_all = np.ones(mask.shape), np.zeros(mask.shape)
         s_all[:, keep], z_all[:, keep] = s, z
         return KernelIP(status, X, nu, s_all, z_all, int(call.iterations), call.stat, call.cres, call.viol, call.sz,
-                        call.mu, FAILURES.get(code, ""), int(call.evaluations))
+                        call.mu, FAILURES.get(code, ""), int(call.evaluations), BARRIERS[call.barrier])
 
 
 def interior_point_kernel(planner, row_code, rows: int, n_parameters: int):

@@ -93,8 +93,8 @@ _STRUCTS = {
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
     "IPProblem": (3, {"R", "Rg", "rcols", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
                       "field_rows", "field"}),
-    "IPCall": (4, {"h", "sigma", "tol", "deadline", "max_iter", "warm", "mu_warm", "s", "z", "status", "iterations", "evaluations",
-                   "stat", "cres", "viol", "sz", "mu"}),
+    "IPCall": (4, {"h", "sigma", "tol", "deadline", "max_iter", "warm", "mu_warm", "adaptive", "s", "z", "status",
+                   "iterations", "evaluations", "stat", "cres", "viol", "sz", "mu", "barrier"}),
 }
 
 

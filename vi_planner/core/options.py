@@ -20,6 +20,11 @@ from .errors import InvalidRequest
 
 BOUNDARY_FORMS = ("centred", "forward")
 METHODS = ("auto", "newton", "ipopt")
+#: The interior point's barrier strategies (see :mod:`.interior_point`): "auto" takes
+#: Mehrotra's predictor-corrector ("adaptive") unless the request has a numerically
+#: evaluated distance field (a map), where the monotone strategy took fewer iterations
+#: (12 tb3_sandbox unicycle plans: 261 against 292).
+BARRIERS = ("auto", "adaptive", "monotone")
 MIN_STEPS = 5
 #: The options :meth:`Planner.set_limits` changes without a rebuild.
 LIMITS = ("tolerance", "max_iterations", "time_limit")
@@ -46,6 +51,8 @@ class PlannerOptions:
     constraint_form: str = "centred"
     boundary: str = "centred"
     method: str = "auto"
+    #: the interior point's barrier strategy, one of BARRIERS
+    barrier: str = "auto"
     max_steps: int = 20000
     velocity_tolerance: float = 1e-6
     max_magnitude: float = 1e6
@@ -69,6 +76,8 @@ class PlannerOptions:
             raise InvalidRequest("options.boundary", f"must be one of {BOUNDARY_FORMS}, got {self.boundary!r}")
         if self.method not in METHODS:
             raise InvalidRequest("options.method", f"must be one of {METHODS}, got {self.method!r}")
+        if self.barrier not in BARRIERS:
+            raise InvalidRequest("options.barrier", f"must be one of {BARRIERS}, got {self.barrier!r}")
         positive_int("options.max_steps", self.max_steps)
         finite_positive("options.velocity_tolerance", self.velocity_tolerance)
         finite_positive("options.max_magnitude", self.max_magnitude)

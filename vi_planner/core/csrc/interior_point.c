@@ -32,6 +32,11 @@
 #define SLACK_FLOOR 1e-2
 #define LINE_SEARCH_STEPS 30
 #define CONVEXIFY_MAX 1e8 /* the largest shift of the inertia test (Newton's is 1e6) */
+#define PROGRESS 0.9      /* the adaptive barrier's fallback: no error below PROGRESS x best ... */
+#define STALL 3           /* ... for STALL iterations in a row */
+
+/* IPCall.barrier: the strategy the solve ended with */
+enum { BARRIER_MONOTONE = 0, BARRIER_ADAPTIVE = 1, BARRIER_STALLED = 2 };
 
 /* Rows at one point: g (S, Rt), J (S, Rt, n3), Hessian of z . g (S, n3, n3). */
 typedef struct {
@@ -73,6 +78,8 @@ typedef struct {
     int64_t evaluations; /* trial points evaluated */
     /* second-order corrections */
     double *csoc, *rsoc, *rhs;
+    double *target; /* the rows' complementarity targets of the adaptive barrier's corrector */
+    double *d0;     /* the barrier step, kept while the predictor's back-solve uses p->d */
     double *ab;
     int *piv;
 } Ctx;
@@ -200,8 +207,8 @@ static double norm2(const Ctx *c, const double *F, const Rows *rw, const double 
     return a + b + d;
 }
 
-/* Largest alpha in (0, 1] with v + alpha dv >= (1 - TAU) v on the imposed rows. */
-static double max_step(const Ctx *c, const double *v, const double *dv) {
+/* Largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v on the imposed rows. */
+static double max_step_tau(const Ctx *c, const double *v, const double *dv, double tau) {
     double lo = 0.0;
     for (int64_t i = 0; i < c->S * c->Rt; i++) {
         if (c->mask[i] == 0.0) continue;
@@ -209,7 +216,48 @@ static double max_step(const Ctx *c, const double *v, const double *dv) {
         if (isnan(r)) return NAN;
         if (r < lo) lo = r;
     }
-    return lo >= -TAU ? 1.0 : -TAU / lo;
+    return lo >= -tau ? 1.0 : -tau / lo;
+}
+
+static double max_step(const Ctx *c, const double *v, const double *dv) { return max_step_tau(c, v, dv, TAU); }
+
+/* InteriorPoint.corrected_mu: Mehrotra's predictor on the factorisation in c->ab, for
+   the step problem whose gradient base is c->cur.g.  Sets *mu and c->target (the
+   corrector's per-row targets, solver scale); 0 when the affine step cannot be taken. */
+static int corrected_mu(Ctx *c, const Problem *step, double mu_min, double *mu) {
+    const Problem *p = c->p;
+    const Rows *rc = &c->rows_cur;
+    int64_t n = c->S * c->Rt;
+    const double *s = c->s, *z = c->z, *g = rc->g, *mask = c->mask;
+    double *ds = c->ds, *dz = c->dz;
+    for (int64_t i = 0; i < n; i++) c->w[i] = mask[i] != 0.0 ? z[i] + z[i] * g[i] / s[i] : 0.0;
+    add_JTv(c, c->cur.g, rc->J, c->w, c->gl);
+    Problem t = *step;
+    t.g = c->gl;
+    vi_residual(&t, c->rhs);
+    if (!vi_back_solve(p, c->ab, c->piv, c->rhs)) return 0;
+    for (int64_t i = 0; i < c->nx; i++) c->dq[i] = p->d[p->free_q[i]];
+    row_steps(c, rc->J, c->dq, c->dg);
+    for (int64_t i = 0; i < n; i++) {
+        ds[i] = mask[i] != 0.0 ? -(g[i] + s[i]) - c->dg[i] : 0.0;
+        dz[i] = mask[i] != 0.0 ? -z[i] - z[i] * ds[i] / s[i] : 0.0;
+    }
+    double a_p = max_step_tau(c, s, ds, 1.0), a_d = max_step_tau(c, z, dz, 1.0);
+    double sum = 0.0, sum_aff = 0.0;
+    int64_t count = 0;
+    for (int64_t i = 0; i < n; i++) {
+        if (mask[i] == 0.0) continue;
+        sum += s[i] * z[i];
+        sum_aff += (s[i] + a_p * ds[i]) * (z[i] + a_d * dz[i]);
+        count++;
+    }
+    double mu_avg = sum / (double)count / c->h4, mu_aff = sum_aff / (double)count / c->h4;
+    double ratio = mu_aff / mu_avg;
+    if (!isfinite(ratio)) return 0;
+    *mu = vi_pymax(mu_min, vi_pymin(1.0, ratio * ratio * ratio) * mu_avg);
+    double mu_s = *mu * c->h4;
+    for (int64_t i = 0; i < n; i++) c->target[i] = mask[i] != 0.0 ? mu_s - ds[i] * dz[i] : 0.0;
+    return 1;
 }
 
 /* The barrier objective sum obj - mu_s sum log s, and sum |c| + sum |g + s|, of q. */
@@ -367,7 +415,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
                       + S * n3 + p->nq + p->nvar + 2 * p->nx + 2 * p->nnu + 4 * n + S * n3 + Hsize /* step */
                       + p->nx + p->nnu + 2 * n /* kept step */
                       + p->nvar + 3 * n /* trial, ratio */ + 2 * (call->max_iter + 1) /* filter */
-                      + S * p->m + n + p->nvar + p->ab_rows * p->nvar /* corrections, band */ + 64;
+                      + S * p->m + n + p->nvar + p->ab_rows * p->nvar /* corrections, band */
+                      + n + p->nvar /* corrector targets, kept step */ + 64;
     double *block = malloc(sizeof(double) * (size_t)doubles);
     int *piv = malloc(sizeof(int) * (size_t)(p->nvar + 1));
     void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
@@ -407,6 +456,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.filt_t = take(&at, call->max_iter + 1), c.filt_b = take(&at, call->max_iter + 1);
     c.csoc = take(&at, S * p->m), c.rsoc = take(&at, n), c.rhs = take(&at, p->nvar);
     c.ab = take(&at, p->ab_rows * p->nvar);
+    c.target = take(&at, n);
+    c.d0 = take(&at, p->nvar);
     c.piv = piv;
     c.rarg = (const double **)ptrs;
     c.rres = (double **)(ptrs + ip->rsz_arg + 5);
@@ -465,11 +516,41 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     double filt_mu = NAN;
     int have_theta_max = 0;
     measures(&c, p, &c.rows_cur, s, z, c.Fcur, &c.mcur);
+    int64_t imposed = 0;
+    for (int64_t i = 0; i < n; i++) imposed += mask[i] != 0.0;
+    int adaptive = call->adaptive != 0 && imposed > 0 && !warm; /* (warm: the monotone barrier) */
+    call->barrier = adaptive ? BARRIER_ADAPTIVE : BARRIER_MONOTONE;
+    double best = INFINITY;
+    int stalled = 0;
     for (int64_t it = 0; it <= call->max_iter; it++) {
         Measures *m = &c.mcur;
         if (m->stat <= tol && m->cres <= tol && m->rp <= tol && m->viol <= tol && m->sz <= tol)
             return finish(call, &c, VI_SOLVED, its, &mem);
-        while (mu > mu_min && vi_pymax(vi_pymax(m->stat, m->cres), vi_pymax(m->rp, m->cerr)) <= KAPPA * mu) {
+        if (adaptive) { /* no progress for STALL iterations: on with the monotone strategy */
+            double err = vi_pymax(vi_pymax(vi_pymax(m->stat, m->cres), m->rp), m->sz);
+            if (err <= PROGRESS * best) {
+                best = err;
+                stalled = 0;
+            } else {
+                stalled++;
+            }
+            if (stalled >= STALL) {
+                adaptive = 0;
+                call->barrier = BARRIER_STALLED;
+                double sum = 0.0;
+                for (int64_t i = 0; i < n; i++)
+                    if (mask[i] != 0.0) sum += s[i] * z[i];
+                mu = vi_pymax(mu_min, vi_pymin(MU_INITIAL, sum / (double)imposed / h4));
+                double cerr = 0.0;
+                for (int64_t i = 0; i < n; i++) {
+                    if (mask[i] == 0.0) continue;
+                    double e = fabs(s[i] * z[i] / h4 - mu);
+                    if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
+                }
+                m->cerr = cerr;
+            }
+        }
+        while (!adaptive && mu > mu_min && vi_pymax(vi_pymax(m->stat, m->cres), vi_pymax(m->rp, m->cerr)) <= KAPPA * mu) {
             mu = vi_pymax(mu_min, vi_pymin(MU_FACTOR * mu, pow(mu, MU_POWER)));
             double cerr = 0.0;
             for (int64_t i = 0; i < n; i++) {
@@ -480,10 +561,6 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
             m->cerr = cerr;
         }
         c.mu = mu;
-        if (!(filt_mu == mu)) {
-            c.nfilt = 0;
-            filt_mu = mu;
-        }
         if (it == call->max_iter) return finish(call, &c, VI_MAX_ITERATIONS, its, &mem);
         if (vi_now() > call->deadline) return finish(call, &c, VI_TIME_LIMIT, its, &mem);
         double mu_s = c.mu_s = mu * h4;
@@ -533,13 +610,34 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
             reg = reg == 0.0 ? 1e-12 : reg * 1e3;
         }
         if (!ok) return finish(call, &c, VI_SINGULAR, its, &mem);
+        int corrected = 0;
+        if (adaptive) {
+            memcpy(c.d0, p->d, sizeof(double) * p->nvar);
+            corrected = corrected_mu(&c, &step, mu_min, &mu);
+            if (!corrected) memcpy(p->d, c.d0, sizeof(double) * p->nvar);
+        }
+        if (corrected) { /* the corrector: the same factorisation, the rows' targets */
+            c.mu = mu;
+            mu_s = c.mu_s = mu * h4;
+            for (int64_t i = 0; i < n; i++)
+                c.w[i] = mask[i] != 0.0 ? z[i] + (c.target[i] + z[i] * g[i]) / s[i] : 0.0;
+            add_JTv(&c, cur->g, rc->J, c.w, c.gl);
+            step.g = c.gl;
+            vi_residual(&step, c.rhs);
+            if (!vi_back_solve(p, c.ab, c.piv, c.rhs)) return finish(call, &c, VI_SINGULAR, its, &mem);
+        }
+        if (!(filt_mu == mu)) { /* a new barrier problem: a new filter */
+            c.nfilt = 0;
+            filt_mu = mu;
+        }
         for (int64_t i = 0; i < c.nx; i++) c.dq[i] = p->d[p->free_q[i]];
         for (int64_t j = 0; j < c.nnu; j++) c.dnu[j] = p->d[p->nu_pos[j]];
         row_steps(&c, rc->J, c.dq, c.dg);
         double *ds = c.ds, *dz = c.dz;
         for (int64_t i = 0; i < n; i++) {
+            double target = corrected ? c.target[i] : mu_s;
             ds[i] = mask[i] != 0.0 ? -(g[i] + s[i]) - c.dg[i] : 0.0;
-            dz[i] = mask[i] != 0.0 ? (mu_s - s[i] * z[i] - z[i] * ds[i]) / s[i] : 0.0;
+            dz[i] = mask[i] != 0.0 ? (target - s[i] * z[i] - z[i] * ds[i]) / s[i] : 0.0;
         }
         double a_s = max_step(&c, s, ds), a_z = max_step(&c, z, dz);
         double nmax = 0.0, zmax = 0.0;

@@ -84,9 +84,9 @@ typedef void (*vi_fieldrows_t)(const void *data, int64_t S, const double *z, con
    hold the warm slacks and multipliers, mu_warm the last barrier parameter), then what it
    reports; s and z (S, R + nf) hold the final slacks and multipliers. */
 #define VI_IPCALL_FIELDS(I64, F64, PTR, PTR2) \
-    F64(h) F64(sigma) F64(tol) F64(deadline) I64(max_iter) I64(warm) F64(mu_warm) \
+    F64(h) F64(sigma) F64(tol) F64(deadline) I64(max_iter) I64(warm) F64(mu_warm) I64(adaptive) \
     PTR(double *, s) PTR(double *, z) \
-    I64(status) I64(iterations) I64(evaluations) F64(stat) F64(cres) F64(viol) F64(sz) F64(mu)
+    I64(status) I64(iterations) I64(evaluations) F64(stat) F64(cres) F64(viol) F64(sz) F64(mu) I64(barrier)
 
 #define VI_DECLARE_I64(name) int64_t name;
 #define VI_DECLARE_F64(name) double name;
