@@ -29,8 +29,10 @@ factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)
   - adaptive (Mehrotra's predictor-corrector): every iteration first takes the affine
     step (mu = 0) on the same factorisation (the matrix does not depend on mu), then sets
     mu = sigma mu_avg, sigma = min(1, (mu_aff / mu_avg)^3), from the mean complementarity
-    mu_avg and the one mu_aff after the affine step to the boundary, and solves again with
-    the corrector's targets mu - ds_aff dz_aff.  Cold starts only: a warm start restarts
+    mu_avg and the one mu_aff after the affine step to the boundary (but mu_avg at most,
+    and at least max(stationarity, constraints, |g + s|) / SAFEGUARD: complementarity
+    that falls far ahead of feasibility jams the iterates at the boundary), and solves
+    again with the corrector's targets mu - ds_aff dz_aff.  Cold starts only: a warm start restarts
     the monotone barrier near the last complementarity.  When the error max(stationarity,
     constraints, |g + s|, max s z) has not fallen below PROGRESS times its best for
     STALL iterations in a row, the solve goes on with the monotone strategy from
@@ -62,6 +64,7 @@ CENTRING = 10.0  #: a cold start's multipliers are within this factor of mu / s
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
 CONVEXIFY_MAX = 1e8  #: the largest shift of the inertia test (Newton's is 1e6)
 PROGRESS, STALL = 0.9, 3  #: the adaptive barrier's fallback: no error below PROGRESS x best for STALL iterations
+SAFEGUARD = 100.0  #: the adaptive barrier's mu is at least max(stationarity, constraints, |g + s|) / SAFEGUARD
 
 
 class IPState(NamedTuple):
@@ -224,7 +227,7 @@ class InteriorPoint:
             c_soc, r_soc = alpha * c_soc, alpha * r_soc
         return False, point
 
-    def corrected_mu(self, lu, Hstep, ev, g, J, s, z, mu_min):
+    def corrected_mu(self, lu, Hstep, ev, g, J, s, z, mu_min, floor=0.0):
         """Mehrotra's predictor: (mu, the corrector's per-row targets mu_s - ds_aff dz_aff
         (solver scale)) from the affine step on the factorisation ``lu``, or None when it
         cannot be taken."""
@@ -242,7 +245,7 @@ class InteriorPoint:
         ratio = mu_aff / mu_avg
         if not math.isfinite(ratio):
             return None
-        mu = max(mu_min, min(1.0, ratio * ratio * ratio) * mu_avg)
+        mu = max(mu_min, min(mu_avg, max(min(1.0, ratio * ratio * ratio) * mu_avg, floor)))
         return mu, np.where(m, mu * h4 - ds * dz, 0.0)
 
     # -------------------------------------------------------------- loop
@@ -333,7 +336,7 @@ class InteriorPoint:
                 return IPOutcome(SOLVER_FAILED, X, nu, s, z, its, stat, cres, viol, sz, mu,
                                  "the KKT matrix is singular")
             target = mu_s  # (the complementarity each row's step aims at)
-            pc = self.corrected_mu(lu, H, ev, g, J, s, z, mu_min) if adaptive else None
+            pc = self.corrected_mu(lu, H, ev, g, J, s, z, mu_min, max(stat, cres, rp) / SAFEGUARD) if adaptive else None
             if pc is not None:
                 mu, target = pc
                 mu_s = mu * h4

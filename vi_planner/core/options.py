@@ -23,7 +23,7 @@ METHODS = ("auto", "newton", "ipopt")
 #: The interior point's barrier strategies (see :mod:`.interior_point`): "auto" takes
 #: Mehrotra's predictor-corrector ("adaptive") unless the request has a numerically
 #: evaluated distance field (a map), where the monotone strategy took fewer iterations
-#: (12 tb3_sandbox unicycle plans: 261 against 292).
+#: (12 tb3_sandbox unicycle plans: 261 against 281).
 BARRIERS = ("auto", "adaptive", "monotone")
 MIN_STEPS = 5
 #: The options :meth:`Planner.set_limits` changes without a rebuild.

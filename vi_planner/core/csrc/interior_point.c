@@ -34,6 +34,7 @@
 #define CONVEXIFY_MAX 1e8 /* the largest shift of the inertia test (Newton's is 1e6) */
 #define PROGRESS 0.9      /* the adaptive barrier's fallback: no error below PROGRESS x best ... */
 #define STALL 3           /* ... for STALL iterations in a row */
+#define SAFEGUARD 100.0   /* its mu is at least max(stationarity, constraints, |g + s|) / SAFEGUARD */
 
 /* IPCall.barrier: the strategy the solve ended with */
 enum { BARRIER_MONOTONE = 0, BARRIER_ADAPTIVE = 1, BARRIER_STALLED = 2 };
@@ -224,7 +225,7 @@ static double max_step(const Ctx *c, const double *v, const double *dv) { return
 /* InteriorPoint.corrected_mu: Mehrotra's predictor on the factorisation in c->ab, for
    the step problem whose gradient base is c->cur.g.  Sets *mu and c->target (the
    corrector's per-row targets, solver scale); 0 when the affine step cannot be taken. */
-static int corrected_mu(Ctx *c, const Problem *step, double mu_min, double *mu) {
+static int corrected_mu(Ctx *c, const Problem *step, double mu_min, double floor, double *mu) {
     const Problem *p = c->p;
     const Rows *rc = &c->rows_cur;
     int64_t n = c->S * c->Rt;
@@ -254,7 +255,7 @@ static int corrected_mu(Ctx *c, const Problem *step, double mu_min, double *mu) 
     double mu_avg = sum / (double)count / c->h4, mu_aff = sum_aff / (double)count / c->h4;
     double ratio = mu_aff / mu_avg;
     if (!isfinite(ratio)) return 0;
-    *mu = vi_pymax(mu_min, vi_pymin(1.0, ratio * ratio * ratio) * mu_avg);
+    *mu = vi_pymax(mu_min, vi_pymin(mu_avg, vi_pymax(vi_pymin(1.0, ratio * ratio * ratio) * mu_avg, floor)));
     double mu_s = *mu * c->h4;
     for (int64_t i = 0; i < n; i++) c->target[i] = mask[i] != 0.0 ? mu_s - ds[i] * dz[i] : 0.0;
     return 1;
@@ -613,7 +614,8 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
         int corrected = 0;
         if (adaptive) {
             memcpy(c.d0, p->d, sizeof(double) * p->nvar);
-            corrected = corrected_mu(&c, &step, mu_min, &mu);
+            double floor = vi_pymax(vi_pymax(c.mcur.stat, c.mcur.cres), c.mcur.rp) / SAFEGUARD;
+            corrected = corrected_mu(&c, &step, mu_min, floor, &mu);
             if (!corrected) memcpy(p->d, c.d0, sizeof(double) * p->nvar);
         }
         if (corrected) { /* the corrector: the same factorisation, the rows' targets */
