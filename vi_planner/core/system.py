@@ -50,7 +50,10 @@ class MechanicalSystem:
     pose_coordinates: Mapping[str, int] = field(default_factory=dict)
     description: str = ""
     #: Coordinate indices along which L_d, the constraints and the cost are invariant
-    #: under translation (symmetries for the discrete momentum map, Remark 2).
+    #: under translation (symmetries for the discrete momentum map, Remark 2): every
+    #: function of the description takes the same values when one of them is shifted
+    #: (checked by :func:`make_system`).  A map plan is solved with x and y moved to a
+    #: local frame only along these (vi_planner.maps.planning).
     translation_symmetries: tuple[int, ...] = ()
     #: Default control weights w passed to ``cost``.
     control_weights: tuple[float, ...] = ()
@@ -155,6 +158,8 @@ def make_system(
     is checked for dimensions, symmetry of M, and mu Y = 0 at a few sample points.
     ``angle_coordinates`` names the coordinates that are angles on the circle; the
     description must be 2 pi periodic in each (checked at the same points).
+    ``translation_symmetries`` are the indices of the coordinates along which the
+    description is invariant under translation (checked at the same points).
     ``velocity_names`` name the velocities w of qdot = Y(q) w (default ``w_<control>``);
     coordinate, control and velocity names must all differ, since bounds refer to them.
     """
@@ -180,6 +185,14 @@ def make_system(
         raise InvalidSystem(
             f"{name}: coordinate, control and velocity names must all differ, repeated: {', '.join(repeated)}"
         )
+    try:
+        symmetries = tuple(int(i) for i in translation_symmetries)
+    except (TypeError, ValueError):
+        raise InvalidSystem(f"{name}: translation_symmetries must be coordinate indices, got "
+                            f"{translation_symmetries!r}") from None
+    if any(not 0 <= i < n for i in symmetries) or len(set(symmetries)) != len(symmetries):
+        raise InvalidSystem(f"{name}: translation_symmetries must be distinct coordinate indices 0..{n - 1}, got "
+                            f"{list(translation_symmetries)}")
     m = n - k
     q = ca.SX.sym("q", n)
     qd = ca.SX.sym("qd", n)
@@ -225,7 +238,7 @@ def make_system(
         params=dict(params or {}),
         pose_coordinates=dict(pose_coordinates or {}),
         description=description,
-        translation_symmetries=tuple(translation_symmetries),
+        translation_symmetries=symmetries,
         angle_coordinates=angle_coordinates,  # (checked by MechanicalSystem)
     )
     _check_sample_points(system)
@@ -256,12 +269,20 @@ def _check_sample_points(system: MechanicalSystem) -> None:
                 )
         for i in system.angle_indices:
             _check_periodic(system, q, i, rng)
+        for i in system.translation_symmetries:
+            _check_periodic(system, q, i, rng, TRANSLATION_PROBE)
 
 
-def _check_periodic(system: MechanicalSystem, q, i: int, rng) -> None:
-    """Every function of the description takes the same values at q and q + 2 pi e_i."""
+#: The shift (m) at which a declared translation symmetry is checked (not a multiple of
+#: 2 pi, so that an angle is not taken for one).
+TRANSLATION_PROBE = 3.7
+
+
+def _check_periodic(system: MechanicalSystem, q, i: int, rng, shift: float = 2 * np.pi) -> None:
+    """Every function of the description takes the same values at q and q + shift e_i
+    (an angle: shift 2 pi; a translation symmetry: any shift)."""
     shifted = np.array(q, float)
-    shifted[i] += 2 * np.pi
+    shifted[i] += shift
     qd = rng.uniform(-1, 1, system.n)
     u = rng.uniform(-1, 1, system.n_controls)
     w = np.ones(system.n_controls)
@@ -274,6 +295,11 @@ def _check_periodic(system: MechanicalSystem, q, i: int, rng) -> None:
         a = np.asarray(fn(q, *args), float)
         b = np.asarray(fn(shifted, *args), float)
         if a.size and np.max(np.abs(a - b)) > 1e-9 * max(1.0, float(np.max(np.abs(a)))):
+            if shift != 2 * np.pi:
+                raise InvalidSystem(
+                    f"{system.name}: {system.coordinate_names[i]} is declared a translation symmetry, but the {what} "
+                    f"changes when it is shifted (by {np.max(np.abs(a - b)):.3g} at q={q}, shifted by {shift:g}); "
+                    "declare in translation_symmetries only coordinates the description does not depend on")
             raise InvalidSystem(
                 f"{system.name}: {system.coordinate_names[i]} is declared an angle, but the {what} "
                 f"is not 2 pi periodic in it (differs by {np.max(np.abs(a - b)):.3g} at q={q}); "
