@@ -199,9 +199,9 @@ def test_the_time_limit_counts_the_seed_search():
     search = prepared.search(0.12)
     find = search.find
 
-    def slow_find(a, b):
+    def slow_find(*args):
         _time.sleep(0.3)
-        return find(a, b)
+        return find(*args)
 
     search.find = slow_find
     plan = mp.plan(start, goal, None, settings)

@@ -102,6 +102,28 @@ class DistanceField:
             field.coefficients  # noqa: B018 (computes and times the prefilter)
         return field
 
+    def translated(self, dx: float, dy: float) -> "DistanceField":
+        """The same field in a frame whose origin is at (dx, dy) of this one: the grid's
+        origin moved by (-dx, -dy), every array (lattice values, obstacles, spline
+        coefficients, cell clearances) shared, nothing recomputed.  Its lattice origin is
+        computed from the moved grid origin as :meth:`build` computes it, so the field of a
+        map translated by (dx, dy) and translated back is the field of the original map
+        (when the subtraction is exact: see :class:`~vi_planner.maps.planning.PreparedMap`)."""
+        dx, dy = float(dx), float(dy)
+        if not (math.isfinite(dx) and math.isfinite(dy)):
+            raise ValueError(f"the translation ({dx!r}, {dy!r}) must be finite (m)")
+        if dx == 0.0 and dy == 0.0:
+            return self
+        g = self.grid
+        grid = OccupancyGrid(g.data, g.resolution, (g.origin[0] - dx, g.origin[1] - dy), g.frame_id)
+        res = grid.resolution
+        lattice = (grid.origin[0] - self.pad * res, grid.origin[1] - self.pad * res)
+        out = type(self)(grid, self.obstacles, self.values, lattice, self.pad, self.outside_is_obstacle, self.timings)
+        out._coeffs = self.coefficients
+        out._cell_clearance = self.cell_clearance
+        out._occ_padded = self._padded_obstacles()
+        return out
+
     @property
     def coefficients(self) -> np.ndarray:
         """Cubic B-spline coefficients, the lattice plus one mirrored ring (rows = y)."""

@@ -33,7 +33,7 @@ from vi_planner.core import BoundaryState, InvalidRequest, Planner
 from vi_planner.core.angles import goal_shifts, shift_note
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
-from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure
+from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure, validated
 from vi_planner.core.messages import start_advice
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
@@ -77,6 +77,11 @@ CHECK_STEP = 0.01
 #: request, and one search holds several arrays of the map's size (about 430 MB for
 #: 4000 x 4000 cells).
 SEARCHES_KEPT = 4
+#: The local frame a map is planned in (PreparedMap.local_offset) has its origin at the
+#: map's centre rounded to a multiple of this (m): a map whose centre lies within 500 m of
+#: its frame's origin is planned in that frame itself, and a map translated by whole
+#: kilometres is planned as the same local problem (up to the rounding of its origin).
+LOCAL_FRAME_STEP = 1000.0
 #: Footprint circles a map planner's solver is built for (the node's footprint parameter
 #: has the same limit).
 MAX_FOOTPRINT_CIRCLES = 4
@@ -129,7 +134,13 @@ def grid_digest(grid: OccupancyGrid) -> str:
 
 
 class PreparedMap:
-    """One map, ready to plan in: built once per map message, off the request path."""
+    """One map, ready to plan in: built once per map message, off the request path.
+
+    ``field`` is in the map's own frame.  A plan is solved in a local frame
+    (:meth:`local_offset`, :meth:`frame`): the map translated along the coordinates in
+    which the system is translation-invariant, so that a map far from its frame's origin
+    (UTM, a site frame) is solved with small numbers.  :meth:`search` and :meth:`sdf` are
+    those of the map's own frame."""
 
     def __init__(self, grid: OccupancyGrid, *, unknown_is_obstacle: bool = True,
                  occupied_threshold: int = 65, stamp_ns: int = 0, source: str = ""):
@@ -143,14 +154,70 @@ class PreparedMap:
         # never leaves the grid (the start and goal must lie in it too).
         self.field = DistanceField.build(grid, unknown_is_obstacle=unknown_is_obstacle,
                                          occupied_threshold=occupied_threshold, outside_is_obstacle=True)
-        self._searches: dict[float, SeedSearch] = {}
-        self._sdf = None
         self.timings = {"field": time.perf_counter() - t0}
+        self._frames: dict[tuple[float, float], MapFrame] = {}
 
     @property
     def size(self) -> str:
         g = self.grid
         return f"{g.width}x{g.height}@{g.resolution:g}"
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """The centre (x, y) of the map's area (m, in its frame)."""
+        xmin, xmax, ymin, ymax = self.grid.extent
+        return 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+
+    def local_offset(self, system) -> tuple[float, float]:
+        """The origin (m, in the map's frame) of the local frame ``system`` plans in: the
+        map's centre rounded to a multiple of LOCAL_FRAME_STEP, along x and along y when
+        the system declares that pose coordinate a translation symmetry (its description
+        does not change when the coordinate is shifted), else 0 along it."""
+        return tuple(float(LOCAL_FRAME_STEP * round(c / LOCAL_FRAME_STEP)) if shiftable else 0.0
+                     for c, shiftable in zip(self.centre, shiftable_axes(system)))
+
+    def frame(self, offset=(0.0, 0.0)) -> "MapFrame":
+        """The map in the frame whose origin is at ``offset`` (m, in the map's frame);
+        built on first use, kept with the map."""
+        key = (float(offset[0]), float(offset[1]))
+        found = self._frames.get(key)
+        if found is None:
+            found = self._frames[key] = MapFrame(self, key)
+        return found
+
+    def sdf(self):
+        """:meth:`MapFrame.sdf` of the map's own frame."""
+        return self.frame().sdf()
+
+    def sdf_build_estimate(self) -> float:
+        """:meth:`MapFrame.sdf_build_estimate` of the map's own frame."""
+        return self.frame().sdf_build_estimate()
+
+    def search(self, radius: float) -> SeedSearch:
+        """:meth:`MapFrame.search` of the map's own frame."""
+        return self.frame().search(radius)
+
+
+def shiftable_axes(system) -> tuple[bool, bool]:
+    """Whether the system's pose coordinates x and y are among its
+    ``translation_symmetries`` (so that a plan may be solved with them shifted)."""
+    pc, symmetric = system.pose_coordinates, set(system.translation_symmetries)
+    return tuple(axis in pc and pc[axis] in symmetric for axis in ("x", "y"))
+
+
+class MapFrame:
+    """A prepared map in a frame translated to ``offset`` (m, in the map's frame):
+    coordinates here are the map's minus ``offset``.  Its distance field shares every
+    array with the map's own (:meth:`DistanceField.translated`); the seed searches and the
+    IPOPT fallback's distance function are its own, built on first use."""
+
+    def __init__(self, prepared: PreparedMap, offset: tuple[float, float]):
+        self.prepared = prepared
+        self.offset = offset
+        self.field = prepared.field.translated(*offset)
+        self.timings = prepared.timings  # (the map's: one record of what was built)
+        self._searches: dict[float, SeedSearch] = {}
+        self._sdf = None
 
     def sdf(self):
         """The distance d(x, y) of the IPOPT fallback (:meth:`MapPlanner.plan`): a CasADi
@@ -200,12 +267,13 @@ class PreparedMap:
         return 1.0 + 0.2 * (corners / 17_000) ** 1.6
 
     def search(self, radius: float) -> SeedSearch:
-        """The seed search for ``radius``; the last SEARCHES_KEPT radii asked are kept."""
+        """The seed search for ``radius`` in this frame (its messages name points in the
+        map's frame); the last SEARCHES_KEPT radii asked are kept."""
         key = round(float(radius), 9)
         search = self._searches.pop(key, None)
         if search is None:
             t0 = time.perf_counter()
-            search = SeedSearch(self.field, key)
+            search = SeedSearch(self.field, key, shown_offset=self.offset)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
         self._searches[key] = search  # (now the newest)
         while len(self._searches) > SEARCHES_KEPT:
@@ -241,7 +309,14 @@ class MapPlan:
 
 class MapPlanner:
     """A constrained solver built for one prepared map (build once per map and
-    configuration, plan many).  ``planner`` gives the system, steps and options."""
+    configuration, plan many).  ``planner`` gives the system, steps and options.
+
+    :meth:`plan` takes and returns the map's frame.  It solves in the local frame
+    ``frame`` whose origin is at ``offset`` (m, in the map's frame; see
+    :meth:`PreparedMap.local_offset`): x and y minus the offset, along the pose
+    coordinates the system declares translation symmetries.  The other methods
+    (:meth:`check_pose`, :meth:`dense_clearance`, :meth:`initial_guess`) take
+    configurations in that local frame."""
 
     def __init__(self, planner: Planner, prepared: PreparedMap):
         self.planner = planner
@@ -250,6 +325,12 @@ class MapPlanner:
         if not {"x", "y"} <= set(self.system.pose_coordinates):
             raise InvalidRequest("system", f"{self.system.name} has no planar pose (x, y): it cannot plan in a map")
         t0 = time.perf_counter()
+        self.offset = prepared.local_offset(self.system)
+        self.frame = prepared.frame(self.offset)
+        pc = self.system.pose_coordinates
+        #: Added to a configuration in the local frame to give it in the map's frame.
+        self.shift = np.zeros(self.system.n)
+        self.shift[pc["x"]], self.shift[pc["y"]] = self.offset
         # The map enters each request as its distance field, evaluated numerically (the
         # interior point's field rows, compiled when they can be): nothing map-specific
         # is built here.
@@ -258,9 +339,10 @@ class MapPlanner:
         # The compiled interior point and the field's compiled rows, built now (the node
         # builds a MapPlanner off the request path) rather than inside a first request.
         self._solver.inequality_planning.kernel()
-        field_values(prepared.field)
+        field_values(self.frame.field)
         self._ipopt = None  # the fallback (see _fallback), built on first use
-        self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search
+        self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search (local frame)
+        self._last_plan = None  # (the PlanResult returned, the solver's own in the local frame)
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
@@ -271,11 +353,11 @@ class MapPlanner:
         multipliers diverge (the car's seed is not drivable at sharp corners)."""
         if self._ipopt is None:
             structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=MAX_FOOTPRINT_CIRCLES,
-                                            distance_field=self.prepared.sdf())
+                                            distance_field=self.frame.sdf())
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
         res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
-                                inequalities=replace(ineq, obstacles=[CasadiField(self.prepared.sdf())]),
+                                inequalities=replace(ineq, obstacles=[CasadiField(self.frame.sdf())]),
                                 angles=angles)
         res.stats["interior_point_status"] = failed.status
         res.stats["interior_point_message"] = failed.message
@@ -283,14 +365,14 @@ class MapPlanner:
         res.stats["fallback"] = "IPOPT on the map's CasADi distance function, from the same start"
         return res
 
-    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings) -> SeedPath:
+    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None) -> SeedPath:
         """The seed path between the enclosing disc's centres at start and goal.  The
         footprint there has passed :meth:`check_pose`, so when the enclosing disc does not
         fit at an end (a car's circles along a wall), the search is for the footprint's
         largest circle (plus the clearance) instead: the seed is only the solver's start,
         and the dense check still measures the footprint itself."""
         try:
-            return search.find(ends[0], ends[1])
+            return search.find(ends[0], ends[1], box)
         except InvalidRequest as exc:
             if exc.field not in ("start", "goal"):
                 raise
@@ -298,12 +380,15 @@ class MapPlanner:
             if inner >= search.radius:
                 raise
             try:
-                return self.prepared.search(inner).find(ends[0], ends[1])
+                return self.frame.search(inner).find(ends[0], ends[1], box)
             except InvalidRequest as again:
+                if again.field not in ("start", "goal"):
+                    raise
                 p = ends[0] if again.field == "start" else ends[1]
-                keeps = float(self.prepared.field.point_clearance(p)[0])
+                keeps = float(self.frame.field.point_clearance(p)[0])
+                ox, oy = self.offset
                 raise NoPath(f"the disc that encloses the footprint does not fit at the {again.field}: its centre "
-                             f"({p[0]:.3f}, {p[1]:.3f}) keeps {keeps:.3f} m from the obstacles, the seed search needs "
+                             f"({p[0] + ox:.3f}, {p[1] + oy:.3f}) keeps {keeps:.3f} m from the obstacles, the seed search needs "
                              f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
                              "largest circle's radius + clearance), to start the solver from; move the "
                              f"{again.field} away from the obstacle") from None
@@ -318,15 +403,18 @@ class MapPlanner:
 
     def check_pose(self, q, settings: MapSettings, name: str) -> None:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
-        clearance the solver keeps (in collision when the clearance is negative)."""
-        field_ = self.prepared.field
+        clearance the solver keeps (in collision when the clearance is negative).  ``q`` is
+        in the local frame; the message names the pose in the map's frame."""
+        field_ = self.frame.field
         q = np.asarray(q, float)
         x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
         xmin, xmax, ymin, ymax = field_.grid.extent
+        ox, oy = self.offset
+        shown = f"({x + ox:.3f}, {y + oy:.3f})"
         if not (xmin <= x < xmax and ymin <= y < ymax):
             raise InvalidRequest(
-                name, f"({x:.3f}, {y:.3f}) is outside the map x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, "
-                f"{ymax:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
+                name, f"{shown} is outside the map x [{xmin + ox:.3f}, {xmax + ox:.3f}), y [{ymin + oy:.3f}, "
+                f"{ymax + oy:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
         worst = math.inf
@@ -337,12 +425,12 @@ class MapPlanner:
         if worst < margin:
             what = "is in collision" if worst < 0 else "is too close to an obstacle"
             raise InvalidRequest(
-                name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m, the planner needs "
+                name, f"{shown} {what}: footprint clearance {worst:.3f} m, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
 
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
         """Smallest exact gap (m) between the footprint and the obstacles along the path
-        through the nodes q (linear in q between them), resampled at CHECK_STEP or finer.
+        through the nodes q (local frame; linear in q between them), resampled at CHECK_STEP or finer.
         The centre path of an offset circle between samples is an arc; its distance from
         the chord (the sagitta, |b| dyaw^2 / 8) is subtracted."""
         q = np.asarray(q, float)
@@ -357,7 +445,7 @@ class MapPlanner:
         frac = (np.arange(len(seg)) - first[seg]) / sub[seg]
         dense = np.vstack([q[seg] + frac[:, None] * dq[seg], q[-1:]])
         sagitta = reach * float(np.max(dyaw / sub, initial=0.0)) ** 2 / 8
-        gaps = [self.prepared.field.polyline_clearance(c) - r
+        gaps = [self.frame.field.polyline_clearance(c) - r
                 for (bx, by, r), c in zip(footprint, self._circle_centres(dense, footprint))]
         return float(min(gaps)) - sagitta
 
@@ -429,6 +517,111 @@ class MapPlanner:
         Q[0], Q[-1] = q0, qT
         return Q
 
+    # ------------------------------------------------------------------ frames
+    def check_reach(self) -> None:
+        """InvalidRequest("map") when the map reaches farther from its frame's origin than
+        the planner supports (``options.max_magnitude``) along x or y and the system is
+        not translation-invariant along it, so the plan cannot be solved in a local frame."""
+        limit = self.planner.options.max_magnitude
+        xmin, xmax, ymin, ymax = self.frame.field.grid.extent
+        s = self.system
+        for axis, lo, hi, shifted in (("x", xmin, xmax, self.offset[0]), ("y", ymin, ymax, self.offset[1])):
+            far = max(abs(lo), abs(hi))
+            if far <= limit:
+                continue
+            name = s.coordinate_names[s.pose_coordinates[axis]]
+            symmetric = ", ".join(s.coordinate_names[i] for i in s.translation_symmetries) or "none"
+            ox, oy = self.prepared.grid.origin
+            raise InvalidRequest(
+                "map", f"the map ({self.prepared.source or self.prepared.size}, origin ({ox:.6g}, {oy:.6g}) in frame "
+                f"{self.prepared.grid.frame_id!r}) reaches {far:.6g} m from the frame's origin along {axis}, beyond the "
+                f"{limit:g} m the planner supports (options.max_magnitude), and the {s.name} model is not "
+                f"translation-invariant in {name} (its translation_symmetries: {symmetric}), so the plan cannot be "
+                "solved in a local frame near the map; publish the map in a frame whose origin is near it (a "
+                "map_server origin near [0, 0, 0]), or plan with a model whose description does not change when "
+                f"{name} is shifted (declared in its translation_symmetries)")
+
+    def _moved(self, state: Any, sign: float) -> Any:
+        """A BoundaryState moved by sign x ``shift`` (-1: into the local frame); anything
+        that is not n finite-or-not numbers is left for the planner's checks to refuse."""
+        if not self.shift.any() or not isinstance(state, BoundaryState):
+            return state
+        try:
+            q = np.asarray(state.q, dtype=float)
+        except (TypeError, ValueError):
+            return state
+        if q.shape != self.shift.shape:
+            return state
+        return replace(state, q=q + sign * self.shift)
+
+    def local_bounds(self, bounds: Mapping[str, Sequence[float]], coordinate_bounds: np.ndarray) -> dict:
+        """The bounds in the local frame: those on the shifted pose coordinates moved by the
+        offset (from the validated ``coordinate_bounds`` of the map's frame), the rest as given."""
+        out = dict(bounds)
+        names = self.system.coordinate_names
+        for i in np.flatnonzero(self.shift):
+            if names[i] in out:
+                lo, hi = coordinate_bounds[i]
+                out[names[i]] = (float(lo - self.shift[i]), float(hi - self.shift[i]))
+        return out
+
+    def check_bounds(self, q: np.ndarray, coordinate_bounds: np.ndarray, name: str) -> None:
+        """InvalidRequest("<name>.q") when the start or goal q (map's frame) breaks a
+        coordinate bound, said in the map's frame (the solver would check it in the local one)."""
+        for coord, (lo, hi), x in zip(self.system.coordinate_names, coordinate_bounds, q):
+            if x < lo or x > hi:
+                side, by = (f">= {lo:.10g}", lo - x) if x < lo else (f"<= {hi:.10g}", x - hi)
+                raise InvalidRequest(
+                    f"{name}.q", f"coordinate {coord} = {x:.10g} breaks the bound {coord} {side} by {by:.3g}; "
+                    f"move the {name} inside the bounds or widen bounds.{coord}")
+
+    def seed_box(self, coordinate_bounds: np.ndarray, settings: MapSettings, ends: np.ndarray):
+        """The box (local frame) the seed path of the enclosing disc's centre keeps to, or
+        None: the bounds on x and y, shrunk by the centre's distance from the reference
+        point (so that the reference point keeps them at any heading), and widened to hold
+        the centres at the start and goal (whose reference points keep them)."""
+        pc = self.system.pose_coordinates
+        lo_hi = [coordinate_bounds[pc[axis]] - self.shift[pc[axis]] for axis in ("x", "y")]
+        if not np.isfinite(np.array(lo_hi)).any():
+            return None
+        reach = float(np.hypot(*settings.centre))
+        box = []
+        for k, (lo, hi) in enumerate(lo_hi):
+            lo, hi = lo + reach, hi - reach
+            box += [min(lo, ends[0, k], ends[1, k]), max(hi, ends[0, k], ends[1, k])]
+        return tuple(float(v) for v in box)
+
+    def _seed_in_map(self, seed: SeedPath | None) -> SeedPath | None:
+        """A seed path of the local frame in the map's frame."""
+        if seed is None or not any(self.offset):
+            return seed
+        off = np.array(self.offset)
+        box = None if seed.box is None else tuple(float(v) for v in np.array(seed.box) + np.repeat(off, 2))
+        return replace(seed, points=seed.points + off, box=box)
+
+    def _result_in_map(self, result):
+        """The solver's PlanResult (local frame) in the map's frame: a copy with the nodes,
+        the path and the boundary states moved (the velocities, controls, multipliers,
+        costs and clearances do not change)."""
+        if not self.shift.any():
+            return result
+        moved = {k: np.asarray(getattr(result, k), float) + self.shift for k in ("q", "path_q")
+                 if np.ndim(getattr(result, k)) == 2 and np.shape(getattr(result, k))[1] == len(self.shift)}
+        return replace(result, **moved, start=self._moved(result.start, 1.0), goal=self._moved(result.goal, 1.0))
+
+    def _local_plan(self, previous):
+        """A ``previous`` plan (map's frame) in the local frame: the solver's own when it is
+        the last plan returned (so that the interior point also restarts from its
+        multipliers), else a moved copy."""
+        if self._last_plan is not None and previous is self._last_plan[0]:
+            return self._last_plan[1]
+        if not self.shift.any() or not hasattr(previous, "q"):
+            return previous
+        q = np.asarray(previous.q, float)
+        if q.ndim != 2 or q.shape[1] != len(self.shift):
+            return previous
+        return replace(previous, q=q - self.shift)
+
     # ------------------------------------------------------------------ plan
     def plan(self, start: BoundaryState, goal: BoundaryState, horizon: float | None,
              settings: MapSettings, previous: Any = None, angles: str = "nearest") -> MapPlan:
@@ -436,24 +629,36 @@ class MapPlanner:
         (horizon_mode "path"); ``previous``: a PlanResult to start the solve from (a warm
         re-plan) instead of the seed; ``angles``: the goal's angle coordinates as in
         :meth:`Planner.solve` ("nearest" the start, or "literal": whole turns).  Raises InvalidRequest for refused input; returns a
-        failed MapPlan for ``no path``, solver failures and plans that fail the check."""
+        failed MapPlan for ``no path``, solver failures and plans that fail the check.
+
+        Start, goal, bounds, ``previous`` and the plan returned are in the map's frame; the
+        solve is in the local frame (``offset``): the plan is the same, to round-off, as
+        that of the same map and request translated to the frame's origin."""
         t0 = time.perf_counter()
         s = self.system
         pc = s.pose_coordinates
         if len(settings.footprint) > MAX_FOOTPRINT_CIRCLES:
             raise InvalidRequest("footprint", f"{len(settings.footprint)} circles, but planning in a map takes at most "
                                  f"{MAX_FOOTPRINT_CIRCLES}; cover the robot with at most {MAX_FOOTPRINT_CIRCLES} circles")
+        self.check_reach()
+        # The bounds as given (names, values), in the map's frame.
+        given = validated(s, self.structure, Inequalities(bounds=dict(settings.bounds)))
         # The planner's own checks of the boundary states (sizes, finite values, the model's
         # domain) and its goal angles nearest the start (a stay-put goal stays the start).
         # With no horizon yet, the longest supported one: the manoeuvre-size rule then
         # refuses the least, and the solve checks the real horizon.
+        start, goal = self._moved(start, -1.0), self._moved(goal, -1.0)  # (into the local frame)
         q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
         q0, qT = np.array(q0, float), np.array(qT, float)
         shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
         goal = replace(goal, q=qT.tolist())
+        planned_goal = replace(goal, q=(qT + self.shift).tolist())  # (the goal as planned, in the map's frame)
+        for name, q in (("start", q0), ("goal", qT)):
+            self.check_bounds(q + self.shift, given.coordinate_bounds, name)
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
         radius = settings.enclosing_radius + settings.clearance
+        bounds = self.local_bounds(settings.bounds, given.coordinate_bounds)
 
         def centre(q):
             c = settings.centre
@@ -463,34 +668,36 @@ class MapPlanner:
 
         # Built once per map and radius (the search) and per process (the compiled loops),
         # before the clock starts.
-        search = self.prepared.search(radius)
+        search = self.frame.search(radius)
+        ends = np.array([centre(q0), centre(qT)])
+        box = self.seed_box(given.coordinate_bounds, settings, ends)
+        search.box_cells(box)  # (once per box and radius)
         self._solver.build_loops(constrained=True, fields=True)
         # The time limit counts the search and the solve.
         limit = self.planner.options.time_limit
         deadline = time.monotonic() + limit if limit is not None else math.inf
         t_search = time.perf_counter()
-        ends = np.array([centre(q0), centre(qT)])
         try:
             seed = None
             last = self._last_seed
             if previous is not None and last is not None:  # (reuse refuses a path of another radius)
                 moved = np.max(np.hypot(*(ends - last[0]).T))
-                if moved <= max(REUSE_CELLS * self.prepared.field.resolution, REUSE_SHARE * last[1].length):
-                    seed = search.reuse(last[1], ends[0], ends[1])
+                if moved <= max(REUSE_CELLS * self.frame.field.resolution, REUSE_SHARE * last[1].length):
+                    seed = search.reuse(last[1], ends[0], ends[1], box)
             if seed is None:
-                seed = self._find_seed(search, ends, settings)
+                seed = self._find_seed(search, ends, settings, box)
             self._last_seed = (ends, seed)
         except NoPath as exc:
-            return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
+            return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
-                           "time_limit, or use a map of coarser resolution", seed=seed, horizon=math.nan, goal=goal,
-                           timings={"search": t_search, "total": time.perf_counter() - t0})
-        shortest = self.shortest_horizon(seed, settings.bounds)
-        turn = self.rate_horizon(q0, qT, settings.bounds)
+                           "time_limit, or use a map of coarser resolution", seed=self._seed_in_map(seed),
+                           horizon=math.nan, goal=planned_goal, timings={"search": t_search, "total": time.perf_counter() - t0})
+        shortest = self.shortest_horizon(seed, bounds)
+        turn = self.rate_horizon(q0, qT, bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
                 T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
@@ -511,13 +718,13 @@ class MapPlanner:
                 f"to goal, so the shortest feasible horizon is {need:.3f} s; give a longer horizon (stamps or the "
                 f"horizon parameter), horizon_mode 'path', or a wider bounds.{name}")
         ineq = Inequalities(
-            bounds=dict(settings.bounds), obstacles=[self.prepared.field],
-            footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.prepared.field.resolution)
+            bounds=bounds, obstacles=[self.frame.field],
+            footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.frame.field.resolution)
                                       for bx, by, r in settings.footprint)),
         )
         t_solve = time.perf_counter()
         if previous is not None:  # (the solver's last plan: its multipliers are reused too)
-            guess = previous
+            previous = guess = self._local_plan(previous)
             result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline,
                                         angles=angles)
         else:
@@ -526,7 +733,7 @@ class MapPlanner:
                                         deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
-            needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
+            needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
             if left > needs:
                 result = self._fallback(start, goal, T, ineq, guess, result, deadline, angles)
             else:
@@ -543,9 +750,11 @@ class MapPlanner:
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
         t_check = time.perf_counter() - t_check
+        local, result = result, self._result_in_map(result)
+        self._last_plan = (result, local)
         timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
-        plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
-                       horizon_source=source, min_clearance=gap, timings=timings, goal=goal)
+        plan = MapPlan(result.success, result.status, result.message, result=result, seed=self._seed_in_map(seed),
+                       horizon=T, horizon_source=source, min_clearance=gap, timings=timings, goal=planned_goal)
         if result.success and not gap > 0.0:  # (0 is also a point footprint inside an obstacle)
             plan.success, plan.status = False, IN_COLLISION
             plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "

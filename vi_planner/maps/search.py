@@ -9,6 +9,10 @@ a shortcut is taken when every cell it crosses is such a cell (found exactly fro
 grid-line crossings), or when samples every res/8 along it all lie in cells keeping the
 radius plus half the sample spacing (so the points between samples keep it too); the legs from the start and to the goal, which may lie in
 cells closer to an obstacle, are checked exactly against the obstacle cells.
+
+With a box (x_min, x_max, y_min, y_max; the bounds of a plan on x and y), A* moves only
+through the cells whose centre lies in it, and the start and goal must lie in it: every
+vertex of the path is in the box, and so, the box being convex, is every point.
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ class SeedPath:
     length: float           # m
     radius: float           # the clearance it keeps (footprint radius + clearance), m
     expanded: int           # A* cells expanded (0 for a straight line)
+    box: tuple | None = None  # the box (x_min, x_max, y_min, y_max) it stays in, None for none
 
     def sample(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """``count`` >= 2 points evenly spaced by arc length (count, 2) and the heading of
@@ -64,9 +69,14 @@ class SeedSearch:
     The search is weighted A* (octile heuristic times ``heuristic_weight``; its grid path
     is at most that factor longer than the shortest one, and 1 gives the shortest) with
     a budget of region_size / ASTAR_SHARE expansions, after which scipy's Dijkstra finds
-    the shortest grid path in C. The grid path is then shortcut."""
+    the shortest grid path in C. The grid path is then shortcut.
 
-    def __init__(self, field: DistanceField, radius: float, heuristic_weight: float = 1.2):
+    ``shown_offset`` (m) is added to the coordinates that messages show: a search on a
+    field translated to a local frame (:meth:`DistanceField.translated`) names points in
+    the map's own frame."""
+
+    def __init__(self, field: DistanceField, radius: float, heuristic_weight: float = 1.2,
+                 shown_offset=(0.0, 0.0)):
         r = float(radius)
         if not math.isfinite(r) or r < 0:
             raise InvalidRequest("radius", f"{radius!r} must be a finite clearance >= 0 m")
@@ -76,6 +86,7 @@ class SeedSearch:
                                  "(1 is plain A*: the shortest grid path)")
         self.heuristic_weight = w
         self.field = field
+        self.shown_offset = (float(shown_offset[0]), float(shown_offset[1]))
         # A clearance of exactly 0 is also what a point inside an obstacle cell measures:
         # radius 0 (a point footprint, no clearance) keeps POINT_CLEARANCE instead.
         r = max(r, POINT_CLEARANCE)
@@ -84,32 +95,72 @@ class SeedSearch:
         self._h, self._w = grid.height, grid.width
         self._res = grid.resolution
         self._x0, self._y0 = grid.origin
-        clear = field.cell_clearance
-        self.traversable = clear >= r
-        self._labels, self.regions = ndimage.label(self.traversable, structure=np.ones((3, 3), bool))
         self._w2 = self._w + 2
-        self._flat = np.pad(self.traversable, 1).ravel().tolist()
-        self._lab = np.pad(self._labels, 1).ravel()
-        self._sizes = np.bincount(self._labels.ravel())
-        self._graph = _grid_graph(self.traversable)
-        self._trav_padded = np.pad(self.traversable, 1)
         # the sampled line of sight: spacing and the clearance a sampled cell needs
         self._step = self._res / 8.0
-        self._los_clear = np.pad(clear >= r + self._step / 2.0, 1)
+        clear = field.cell_clearance
+        self._cells = _Cells(clear >= r, clear >= r + self._step / 2.0)
+        self.traversable = self._cells.traversable
+        self.regions = self._cells.regions
+        self._sizes = self._cells.sizes
+        self._boxed: dict = {}  # box -> _Cells inside it (the last BOXES_KEPT boxes asked)
+
+    #: Boxes (:meth:`find`'s ``box``) whose cells a search keeps, the least recently asked
+    #: dropped first: bounds may change at every request, and each box holds arrays of the
+    #: map's size.
+    BOXES_KEPT = 2
+
+    def box_cells(self, box) -> "_Cells":
+        """The traversable cells of this search whose centre lies in ``box`` (x_min, x_max,
+        y_min, y_max; infinite sides allowed): a grid path through them has its vertices
+        in the box, and so (the box is convex) all of it.  Prepared once per box (about as
+        long as the search's own preparation; a box that holds every traversable cell is
+        the search's own cells), before a request's clock starts when the caller asks for
+        it first (:meth:`MapPlanner.plan` does)."""
+        key = _box_key(box)
+        if key is None:
+            return self._cells
+        cells = self._boxed.pop(key, None)
+        if cells is None:
+            xmin, xmax, ymin, ymax = key
+            res = self._res
+            cx = self._x0 + (np.arange(self._w) + 0.5) * res
+            cy = self._y0 + (np.arange(self._h) + 0.5) * res
+            inside = ((cy >= ymin) & (cy <= ymax))[:, None] & ((cx >= xmin) & (cx <= xmax))[None, :]
+            base = self._cells
+            kept = base.traversable & inside
+            cells = base if np.array_equal(kept, base.traversable) else _Cells(kept)
+        self._boxed[key] = cells
+        while len(self._boxed) > self.BOXES_KEPT:
+            del self._boxed[next(iter(self._boxed))]
+        return cells
 
     # -- helpers -------------------------------------------------------------------------
-    def _check_point(self, name, p):
+    def _shown(self, p) -> str:
+        """A point (x, y) as messages show it, in the map's frame."""
+        return f"({p[0] + self.shown_offset[0]:.3f}, {p[1] + self.shown_offset[1]:.3f})"
+
+    def _shown_box(self, box) -> str:
+        ox, oy = self.shown_offset
+        xmin, xmax, ymin, ymax = box
+        return f"x [{xmin + ox:.3f}, {xmax + ox:.3f}], y [{ymin + oy:.3f}, {ymax + oy:.3f}]"
+
+    def _check_point(self, name, p, box=None):
         p = np.asarray(p, dtype=float).ravel()
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise InvalidRequest(name, f"{p.tolist()} needs two finite numbers (x, y) in metres")
         xmin, xmax, ymin, ymax = self.field.grid.extent
         if not (xmin <= p[0] < xmax and ymin <= p[1] < ymax):
-            raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is outside the map "
-                                 f"x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, {ymax:.3f})")
+            ox, oy = self.shown_offset
+            raise InvalidRequest(name, f"{self._shown(p)} is outside the map "
+                                 f"x [{xmin + ox:.3f}, {xmax + ox:.3f}), y [{ymin + oy:.3f}, {ymax + oy:.3f})")
+        if box is not None and not (box[0] <= p[0] <= box[1] and box[2] <= p[1] <= box[3]):
+            raise InvalidRequest(name, f"{self._shown(p)} is outside the box the path must stay in, "
+                                 f"{self._shown_box(box)}; move the {name} into it or widen the box")
         c = float(self.field.point_clearance(p)[0])
         if c < self.radius:
             where = "inside an obstacle cell" if c == 0 else f"clearance {c:.3f} m"
-            raise InvalidRequest(name, f"({p[0]:.3f}, {p[1]:.3f}) is in collision: {where}, "
+            raise InvalidRequest(name, f"{self._shown(p)} is in collision: {where}, "
                                  f"the footprint needs {self.radius:.3f} m")
         return p
 
@@ -124,7 +175,7 @@ class SeedSearch:
     def _exact_clear(self, a, b):
         return self.field.segment_clearance(a, b, reach=self.radius) >= self.radius
 
-    def _cells_clear(self, a, b):
+    def _cells_clear(self, a, b, cells):
         """True when every cell whose interior the segment a-b crosses is traversable: the
         segment then lies in the union of their closed squares. The cells are found
         exactly, from the segment's crossings of the grid lines (a crossing through a
@@ -144,9 +195,9 @@ class SeedSearch:
         i = np.floor((a[1] + mid * d1 - self._y0) / res).astype(np.int64) + 1
         if i.min() < 1 or j.min() < 1 or i.max() > self._h or j.max() > self._w:
             return False
-        return bool(self._trav_padded[i, j].all())
+        return bool(cells.trav_padded[i, j].all())
 
-    def _sampled_clear(self, a, b):
+    def _sampled_clear(self, a, b, cells):
         """True when samples at most res/8 apart along a-b all lie in cells keeping
         radius + res/16: every point of the segment is within res/16 of a sample, so it
         keeps the radius (a segment that clips the corner of a closer cell passes here
@@ -157,18 +208,18 @@ class SeedSearch:
         i = np.floor((a[1] + t * (b[1] - a[1]) - self._y0) / self._res).astype(np.int64) + 1
         if i.min() < 1 or j.min() < 1 or i.max() > self._h or j.max() > self._w:
             return False
-        return bool(self._los_clear[i, j].all())
+        return bool(cells.los_clear[i, j].all())
 
-    def _connections(self, name, p):
+    def _connections(self, name, p, cells):
         """Grid nodes reachable from p by a collision-free straight leg, with its length
         in cells."""
         i, j = self._cell(p)
-        if self.traversable[i, j]:  # the leg stays inside the cell's square
+        if cells.traversable[i, j]:  # the leg stays inside the cell's square
             node = (i + 1) * self._w2 + j + 1
             return {node: float(np.hypot(*(self._centre(node) - p))) / self._res}
         k = int(math.ceil(self.radius / self._res)) + 2
         i0, j0 = max(i - k, 0), max(j - k, 0)
-        ii, jj = np.nonzero(self.traversable[i0:i + k + 1, j0:j + k + 1])
+        ii, jj = np.nonzero(cells.traversable[i0:i + k + 1, j0:j + k + 1])
         ii, jj = ii + i0, jj + j0
         centres = np.column_stack([self._x0 + (jj + 0.5) * self._res, self._y0 + (ii + 0.5) * self._res])
         dist = np.hypot(centres[:, 0] - p[0], centres[:, 1] - p[1])
@@ -179,19 +230,31 @@ class SeedSearch:
                 if len(out) == self.LEGS:
                     break
         if not out:
-            raise NoPath(f"{name} ({p[0]:.3f}, {p[1]:.3f}) keeps {self.radius:.3f} m of clearance "
-                         "but no straight leg from it reaches a grid cell that does; "
-                         "lower the clearance or use a finer map")
+            inside = "" if cells is self._cells else " inside the box the path must stay in"
+            raise NoPath(f"{name} {self._shown(p)} keeps {self.radius:.3f} m of clearance "
+                         f"but no straight leg from it reaches a grid cell{inside} that does; "
+                         "lower the clearance or use a finer map" + ("" if not inside else ", or widen the box"))
         return out
 
-    def _apart(self, s, g) -> str:
+    def _apart(self, s, g, box=None) -> str:
         """Why no grid path joins start s and goal g (whose cells' regions differ): the
         regions differ, or they meet only through passages that a disc of the radius may
         pass but no cell whose whole square keeps the radius does (narrower than 2 radius
         + one cell).  The second is told by the cell corners keeping the radius (the exact
         distances on the corner lattice), 4-connected along the cell edges."""
         r, res = self.radius, self._res
-        where = f"start ({s[0]:.3f}, {s[1]:.3f}) and goal ({g[0]:.3f}, {g[1]:.3f})"
+        where = f"start {self._shown(s)} and goal {self._shown(g)}"
+        if box is not None:
+            lab = self._cells.lab
+            try:
+                joined = bool({lab[n] for n in self._connections("start", s, self._cells)}
+                              & {lab[n] for n in self._connections("goal", g, self._cells)})
+            except NoPath:
+                joined = False
+            if joined:
+                return (f"{where} are joined in the map, but not inside the box the path must stay in, "
+                        f"{self._shown_box(box)}, for a clearance of {r:.3f} m (the footprint's enclosing "
+                        "radius + clearance); widen the box (the bounds on x and y)")
         pad = self.field.pad
         corners = self.field.values[pad:-pad, pad:-pad] >= r  # (height + 1, width + 1)
         labels, _ = ndimage.label(corners)
@@ -209,37 +272,46 @@ class SeedSearch:
                 "(the footprint's enclosing radius + clearance)")
 
     # -- the search --------------------------------------------------------------------
-    def find(self, start, goal) -> SeedPath:
+    def find(self, start, goal, box=None) -> SeedPath:
         """The seed path from ``start`` (x, y) to ``goal`` (x, y).
 
-        Raises InvalidRequest (field ``start`` or ``goal``) for a point outside the map or
-        in collision (with its clearance), and :class:`NoPath` when no collision-free
-        connection exists."""
-        s = self._check_point("start", start)
-        g = self._check_point("goal", goal)
+        ``box`` (x_min, x_max, y_min, y_max; infinite sides allowed, None for none): the
+        path stays in it (the start and goal must lie in it): the grid path moves between
+        centres of cells that lie in the box and the shortcuts join vertices in it, so by
+        convexity every point of the path does (:meth:`box_cells`).
+
+        Raises InvalidRequest (field ``start`` or ``goal``) for a point outside the map,
+        outside the box, or in collision (with its clearance), and :class:`NoPath` when no
+        collision-free connection exists (inside the box)."""
+        box = _box_key(box)
+        s = self._check_point("start", start, box)
+        g = self._check_point("goal", goal, box)
         r = self.radius
-        if self._sampled_clear(s, g) or self._cells_clear(s, g) or self._exact_clear(s, g):
+        base = self._cells
+        # (the box is convex: a segment between points in it stays in it)
+        if self._sampled_clear(s, g, base) or self._cells_clear(s, g, base) or self._exact_clear(s, g):
             return SeedPath(np.array([s, g]), float(np.hypot(*(g - s))), r, 0)
-        entries = self._connections("start", s)
-        exits = self._connections("goal", g)
-        lab = self._lab
+        cells = self.box_cells(box)
+        entries = self._connections("start", s, cells)
+        exits = self._connections("goal", g, cells)
+        lab = cells.lab
         common = {lab[n] for n in entries} & {lab[n] for n in exits}
         if not common:
-            raise NoPath(self._apart(s, g))
+            raise NoPath(self._apart(s, g, box))
         # A* in Python while it is cheaper than a full Dijkstra in C on the region
-        region = int(sum(self._sizes[k] for k in common))
+        region = int(sum(cells.sizes[k] for k in common))
         budget = max(region // self.ASTAR_SHARE, 64)
-        found = self._astar(entries, exits, self._cell(g), budget)
-        nodes, expanded = found if found is not None else self._dijkstra(entries, exits)
+        found = self._astar(entries, exits, self._cell(g), budget, cells)
+        nodes, expanded = found if found is not None else self._dijkstra(entries, exits, cells)
         pts = [s] + [self._centre(n) for n in self._collapse(nodes)] + [g]
         for _ in range(3):  # a second pass removes what the first one's choices left
-            fewer = self._shortcut(pts)
+            fewer = self._shortcut(pts, base)  # (between points in the box: in the box)
             if len(fewer) == len(pts):
                 break
             pts = list(fewer)
         pts = np.array(pts)
         seg = np.diff(pts, axis=0)
-        return SeedPath(pts, float(np.hypot(seg[:, 0], seg[:, 1]).sum()), r, expanded)
+        return SeedPath(pts, float(np.hypot(seg[:, 0], seg[:, 1]).sum()), r, expanded, box)
 
     #: A* gets region_size / ASTAR_SHARE expansions before the search switches to
     #: scipy's Dijkstra (an A* expansion in Python costs about as much as 10-30 nodes of
@@ -248,9 +320,9 @@ class SeedSearch:
     #: Legs from a start (goal) whose own cell is not clear: the nearest ones that are.
     LEGS = 6
 
-    def _astar(self, entries, exits, goal_cell, budget):
+    def _astar(self, entries, exits, goal_cell, budget, cells):
         w2 = self._w2
-        free = self._flat
+        free = cells.flat
         gi, gj = goal_cell[0] + 1, goal_cell[1] + 1
         k = _SQRT2 - 1.0
         wh = self.heuristic_weight
@@ -298,11 +370,11 @@ class SeedSearch:
             path.append(parent[path[-1]])
         return path[::-1], expanded
 
-    def _dijkstra(self, entries, exits):
+    def _dijkstra(self, entries, exits, cells):
         """Shortest 8-connected path by scipy's Dijkstra from all entries at once."""
         from scipy.sparse.csgraph import dijkstra
 
-        graph, ids, cells = self._graph
+        graph, ids, where = cells.graph
         w2 = self._w2
 
         def vertex(node):
@@ -320,7 +392,7 @@ class SeedSearch:
         chain = [v]
         while pred[chain[-1]] >= 0:
             chain.append(pred[chain[-1]])
-        path = [int((cells[k, 0] + 1) * w2 + cells[k, 1] + 1) for k in chain[::-1]]
+        path = [int((where[k, 0] + 1) * w2 + where[k, 1] + 1) for k in chain[::-1]]
         return path, int(np.isfinite(dist).sum())
 
     @staticmethod
@@ -335,23 +407,28 @@ class SeedSearch:
         out.append(nodes[-1])
         return out
 
-    def reuse(self, seed: SeedPath, start, goal) -> SeedPath | None:
+    def reuse(self, seed: SeedPath, start, goal, box=None) -> SeedPath | None:
         """``seed`` (a path of this search) with its first and last points moved to
-        ``start`` and ``goal`` (x, y), when both moved legs are collision-free; else None.
-        The seed of a re-plan whose start or goal moved a little, without a new search.
-        Raises InvalidRequest like :meth:`find` for a point outside the map or in collision."""
-        s = self._check_point("start", start)
-        g = self._check_point("goal", goal)
+        ``start`` and ``goal`` (x, y), when both moved legs are collision-free and every
+        point lies in ``box`` (as in :meth:`find`); else None.  The seed of a re-plan whose
+        start or goal moved a little, without a new search.
+        Raises InvalidRequest like :meth:`find` for a point outside the map, the box, or in collision."""
+        box = _box_key(box)
+        s = self._check_point("start", start, box)
+        g = self._check_point("goal", goal, box)
         if seed.radius != self.radius or len(seed.points) < 2:
             return None
         pts = np.array(seed.points, dtype=float)
         pts[0], pts[-1] = s, g
-        legs = [(pts[0], pts[1])] if len(pts) == 2 else [(pts[0], pts[1]), (pts[-2], pts[-1])]
-        if not all(self._visible(a, b, True) for a, b in legs):
+        if box is not None and not ((pts[:, 0] >= box[0]).all() and (pts[:, 0] <= box[1]).all()
+                                    and (pts[:, 1] >= box[2]).all() and (pts[:, 1] <= box[3]).all()):
             return None
-        return SeedPath(pts, float(np.sum(np.hypot(*np.diff(pts, axis=0).T))), self.radius, 0)
+        legs = [(pts[0], pts[1])] if len(pts) == 2 else [(pts[0], pts[1]), (pts[-2], pts[-1])]
+        if not all(self._visible(a, b, True, self._cells) for a, b in legs):
+            return None
+        return SeedPath(pts, float(np.sum(np.hypot(*np.diff(pts, axis=0).T))), self.radius, 0, box)
 
-    def _shortcut(self, pts):
+    def _shortcut(self, pts, cells):
         """Greedy string pulling: from each kept vertex, go as far along as the line of
         sight allows. Consecutive vertices are always connected (grid runs or checked
         legs), so the result is never worse than the input."""
@@ -362,26 +439,59 @@ class SeedSearch:
             j = i + 1
             while j < last + 1:
                 nxt = j + 1
-                if nxt > last or not self._visible(pts[i], pts[nxt], i == 0 or nxt == last):
+                if nxt > last or not self._visible(pts[i], pts[nxt], i == 0 or nxt == last, cells):
                     break
                 j = nxt
             out.append(pts[j])
             i = j
         return np.array(out)
 
-    def _visible(self, a, b, at_end):
-        if self._sampled_clear(a, b) or self._cells_clear(a, b):
+    def _visible(self, a, b, at_end, cells):
+        if self._sampled_clear(a, b, cells) or self._cells_clear(a, b, cells):
             return True
-        return at_end and self._end_needs_exact(a, b) and self._exact_clear(a, b)
+        return at_end and self._end_needs_exact(a, b, cells) and self._exact_clear(a, b)
 
-    def _end_needs_exact(self, a, b):
+    def _end_needs_exact(self, a, b, cells):
         """True when a or b lies in a cell that is not traversable (the start or goal
         close to an obstacle), where only the exact check can accept a leg."""
         for p in (a, b):
             i, j = self._cell(p)
-            if not self.traversable[i, j]:
+            if not cells.traversable[i, j]:
                 return True
         return False
+
+
+class _Cells:
+    """The cells a search may move through and what the search derives from them: their
+    8-connected regions, the flat and padded masks of A* and of the line of sight, and
+    Dijkstra's graph."""
+
+    def __init__(self, traversable: np.ndarray, los_clear: np.ndarray | None = None):
+        self.traversable = traversable
+        self.labels, self.regions = ndimage.label(traversable, structure=np.ones((3, 3), bool))
+        self.flat = np.pad(traversable, 1).ravel().tolist()
+        self.lab = np.pad(self.labels, 1).ravel()
+        self.sizes = np.bincount(self.labels.ravel())
+        self.graph = _grid_graph(traversable)
+        self.trav_padded = np.pad(traversable, 1)
+        self.los_clear = None if los_clear is None else np.pad(los_clear, 1)  # (the line of sight's)
+
+
+def _box_key(box):
+    """``box`` as (x_min, x_max, y_min, y_max) floats, None for none (or an unbounded one);
+    InvalidRequest("box") for one that is not four numbers with min <= max."""
+    if box is None:
+        return None
+    try:
+        key = tuple(float(v) for v in box)
+    except (TypeError, ValueError):
+        raise InvalidRequest("box", f"{box!r} must be four numbers (x_min, x_max, y_min, y_max)") from None
+    if len(key) != 4 or any(math.isnan(v) for v in key) or key[0] > key[1] or key[2] > key[3]:
+        raise InvalidRequest("box", f"{box!r} must be four numbers (x_min, x_max, y_min, y_max) with "
+                             "x_min <= x_max and y_min <= y_max")
+    if key == (-math.inf, math.inf, -math.inf, math.inf):
+        return None
+    return key
 
 
 def _grid_graph(traversable):

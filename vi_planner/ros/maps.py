@@ -121,11 +121,13 @@ def check_memory(grid: OccupancyGrid, available: int | None) -> None:
 
 
 def prepare(msg: Any, values: Mapping[str, Any], source: str,
-            available: Callable[[], int | None] = available_memory) -> PreparedMap:
+            available: Callable[[], int | None] = available_memory, system: Any = None) -> PreparedMap:
     """The map of ``msg``, with the seed search for the footprint and clearance of
     ``values`` built too (else the first request would build it: 3.5 s and 2.2 GB on a
-    mostly free 4000 x 4000 map, past any time limit).  ``available()``: the memory
-    (bytes) it may take (:func:`check_memory`), by default MemAvailable."""
+    mostly free 4000 x 4000 map, past any time limit), in the local frame that ``system``
+    plans in (:meth:`PreparedMap.local_offset`; the map's own frame without a system).
+    ``available()``: the memory (bytes) it may take (:func:`check_memory`), by default
+    MemAvailable."""
     grid = grid_from_message(msg, values["frame_id"])
     check_memory(grid, available())
     prepared = PreparedMap(grid, unknown_is_obstacle=bool(values["unknown_is_obstacle"]),
@@ -135,7 +137,8 @@ def prepare(msg: Any, values: Mapping[str, Any], source: str,
         settings = MapSettings(footprint=map_params.footprint_circles(values), clearance=float(values["clearance"]))
     except InvalidRequest:  # (a request refuses it, naming the field)
         return prepared
-    prepared.search(settings.enclosing_radius + settings.clearance)
+    frame = prepared.frame(prepared.local_offset(system)) if system is not None else prepared.frame()
+    frame.search(settings.enclosing_radius + settings.clearance)
     return prepared
 
 
@@ -254,9 +257,10 @@ class MapSource:
         t0 = time.perf_counter()
         with self._lock:
             values = self._values
-        prepared = prepare(msg, values, source)
+        planner = self._planner()
+        prepared = prepare(msg, values, source, system=planner.system)
         current = CurrentMap(prepared, msg, {})
-        current.solver(self._planner())  # built here, not in the first request
+        current.solver(planner)  # built here, not in the first request
         with self._lock:
             self._current = current
             self.error = ""

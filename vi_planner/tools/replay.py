@@ -144,7 +144,8 @@ def replay(path: str | Path, tolerance: float = DEFAULT_TOLERANCE) -> tuple[bool
     current = None
     if logged_map is not None:  # planned in this map: prepare it as the node did
         try:
-            current = ros_maps.CurrentMap(ros_maps.prepare(logged_map, values, "run log"), logged_map, {})
+            current = ros_maps.CurrentMap(ros_maps.prepare(logged_map, values, "run log", system=system), logged_map,
+                                          {})
         except (ros_maps.MapRefused, PlanningError, ValueError) as exc:
             raise ReplayError(f"{path}: the logged map cannot be used: {exc}") from None
     # The map source as the node had it (logs from before maps have no map_topic: none).
