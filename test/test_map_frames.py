@@ -87,6 +87,22 @@ def test_a_far_map_plans_as_the_same_map_at_its_origin(tb3, unicycle, dx, dy, pa
     assert mp.offset == (1000.0 * round(dx / 1000.0), 1000.0 * round(dy / 1000.0))
 
 
+@pytest.mark.parametrize("dx, dy", [(3e5, 3e5), (5e6, -5e6)])
+def test_a_car_in_a_far_map_plans_as_at_its_origin(tb3, dx, dy):
+    """The car with a steering bound.  Its solve is sensitive to the last bits of a
+    request (in tb3_sandbox, other manoeuvres whose start moves by 3e-11 m end in another
+    local optimum), so this request's numbers are exact in binary at both offsets: the
+    local problem is then the same number for number."""
+    planner = Planner(get_system("bicycle", wheelbase=0.3), STEPS)
+    settings = MapSettings(footprint=((0.0, 0.0, 0.12), (0.15, 0.0, 0.12), (0.3, 0.0, 0.12)), clearance=0.03,
+                           bounds={"phi": (-0.6, 0.6)}, horizon_mode="path", cruise_speed=0.3)
+    start, goal = (-1.5, -0.5, 0.0, 0.0), (1.5, 0.5, 0.0, 0.0)
+    _, near = plan_pair(planner, tb3, 0.0, 0.0, start, goal, settings)
+    _, far = plan_pair(planner, tb3, dx, dy, start, goal, settings)
+    assert_same_plan(near, far, dx, dy)
+    assert np.max(np.abs(far.result.q - near.result.q)[:, 2:]) == 0.0  # (heading and steering: bit for bit)
+
+
 def test_a_warm_re_plan_in_a_far_map_restarts_from_the_last_plan_as_at_the_origin(tb3):
     """The plan returned (in the map's frame) given back as ``previous`` restarts the
     interior point from that plan's own multipliers, as at the origin (at N = 60: 4
