@@ -161,7 +161,7 @@ def test_the_particle_is_moved_along_x_and_z_only_and_a_map_far_in_y_is_refused_
         plan_pair(planner, tb3, 0.0, 5e6, start, goal, settings)
     text = str(err.value)
     assert err.value.field == "map"
-    assert "origin (-10, 4.99999e+06)" in text and "reaches 5.00001e+06 m from the frame's origin along y" in text
+    assert "origin (-10, 4999990) in frame 'map'" in text and "reaches 5000009.2 m from the frame's origin along y" in text
     assert "translation_symmetries: x, z" in text and "publish the map in a frame whose origin is near it" in text
 
 
@@ -239,6 +239,12 @@ def test_the_search_in_a_box():
     with pytest.raises(InvalidRequest) as err:
         search.find(s, g, (1.0, -1.0, 0.0, 1.0))
     assert err.value.field == "box"
+    # Dijkstra (after A*'s budget of 64 expansions) moves through the box's cells too.
+    search.ASTAR_SHARE = 10**9
+    by_dijkstra = search.find(s, g, box)
+    assert by_dijkstra.expanded > 64 and by_dijkstra.points[:, 1].min() >= -0.2
+    assert by_dijkstra.length == pytest.approx(path.length, rel=0.05)
+    del search.ASTAR_SHARE
     # reuse keeps to the box too: the path below the block is not reused inside y >= -0.2
     below = search.find(s, g)
     assert below.points[:, 1].min() < -0.2 and search.reuse(below, s, g, box) is None

@@ -533,8 +533,8 @@ class MapPlanner:
             symmetric = ", ".join(s.coordinate_names[i] for i in s.translation_symmetries) or "none"
             ox, oy = self.prepared.grid.origin
             raise InvalidRequest(
-                "map", f"the map ({self.prepared.source or self.prepared.size}, origin ({ox:.6g}, {oy:.6g}) in frame "
-                f"{self.prepared.grid.frame_id!r}) reaches {far:.6g} m from the frame's origin along {axis}, beyond the "
+                "map", f"the map ({self.prepared.source or self.prepared.size}, origin ({ox:.10g}, {oy:.10g}) in frame "
+                f"{self.prepared.grid.frame_id!r}) reaches {far:.10g} m from the frame's origin along {axis}, beyond the "
                 f"{limit:g} m the planner supports (options.max_magnitude), and the {s.name} model is not "
                 f"translation-invariant in {name} (its translation_symmetries: {symmetric}), so the plan cannot be "
                 "solved in a local frame near the map; publish the map in a frame whose origin is near it (a "

@@ -106,9 +106,9 @@ class SeedSearch:
         self._boxed: dict = {}  # box -> _Cells inside it (the last BOXES_KEPT boxes asked)
 
     #: Boxes (:meth:`find`'s ``box``) whose cells a search keeps, the least recently asked
-    #: dropped first: bounds may change at every request, and each box holds arrays of the
-    #: map's size.
-    BOXES_KEPT = 2
+    #: dropped first: each holds arrays of the map's size (about half the search's own
+    #: before Dijkstra's graph, which is built only when a search falls back to it).
+    BOXES_KEPT = 1
 
     def box_cells(self, box) -> "_Cells":
         """The traversable cells of this search whose centre lies in ``box`` (x_min, x_max,
@@ -129,7 +129,7 @@ class SeedSearch:
             inside = ((cy >= ymin) & (cy <= ymax))[:, None] & ((cx >= xmin) & (cx <= xmax))[None, :]
             base = self._cells
             kept = base.traversable & inside
-            cells = base if np.array_equal(kept, base.traversable) else _Cells(kept)
+            cells = base if np.array_equal(kept, base.traversable) else _Cells(kept, graph=False)
         self._boxed[key] = cells
         while len(self._boxed) > self.BOXES_KEPT:
             del self._boxed[next(iter(self._boxed))]
@@ -464,17 +464,23 @@ class SeedSearch:
 class _Cells:
     """The cells a search may move through and what the search derives from them: their
     8-connected regions, the flat and padded masks of A* and of the line of sight, and
-    Dijkstra's graph."""
+    Dijkstra's graph (built now with ``graph``, else on first use)."""
 
-    def __init__(self, traversable: np.ndarray, los_clear: np.ndarray | None = None):
+    def __init__(self, traversable: np.ndarray, los_clear: np.ndarray | None = None, graph: bool = True):
         self.traversable = traversable
         self.labels, self.regions = ndimage.label(traversable, structure=np.ones((3, 3), bool))
         self.flat = np.pad(traversable, 1).ravel().tolist()
         self.lab = np.pad(self.labels, 1).ravel()
         self.sizes = np.bincount(self.labels.ravel())
-        self.graph = _grid_graph(traversable)
+        self._graph = _grid_graph(traversable) if graph else None
         self.trav_padded = np.pad(traversable, 1)
         self.los_clear = None if los_clear is None else np.pad(los_clear, 1)  # (the line of sight's)
+
+    @property
+    def graph(self):
+        if self._graph is None:
+            self._graph = _grid_graph(self.traversable)
+        return self._graph
 
 
 def _box_key(box):
