@@ -145,6 +145,10 @@ def test_a_far_map_refuses_a_start_off_the_map_naming_it_in_the_maps_frame(tb3, 
         mp.plan(BoundaryState([5e6 + 11.0, 5e6, 0.0]), BoundaryState([5e6, 5e6 + 1.0, 0.0]), None, UNICYCLE)
     assert err.value.field == "start"
     assert "(5000011.000, 5000000.000) is outside the map x [4999990.000, 5000009.200)" in str(err.value)
+    # also when it is so far off that the local frame's magnitude is beyond max_magnitude
+    with pytest.raises(InvalidRequest) as err:
+        mp.plan(BoundaryState([5e6, 5e6, 0.0]), BoundaryState([-5e6, 5e6 + 1.0, 0.0]), None, UNICYCLE)
+    assert err.value.field == "goal" and "(-5000000.000, 5000001.000) is outside the map" in str(err.value)
 
 
 def test_the_particle_is_moved_along_x_and_z_only_and_a_map_far_in_y_is_refused_saying_why(tb3):

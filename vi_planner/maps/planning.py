@@ -401,20 +401,27 @@ class MapPlanner:
         c, s = np.cos(yaw), np.sin(yaw)
         return [np.column_stack([x + c * bx - s * by, y + s * bx + c * by]) for bx, by, _ in footprint]
 
+    def check_in_map(self, q, name: str) -> str:
+        """InvalidRequest(name) when the pose q (local frame) lies outside the map, said in
+        the map's frame; else the pose as messages show it."""
+        x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
+        grid = self.frame.field.grid
+        xmin, xmax, ymin, ymax = grid.extent
+        ox, oy = self.offset
+        shown = f"({x + ox:.3f}, {y + oy:.3f})"
+        if not (xmin <= x < xmax and ymin <= y < ymax):
+            raise InvalidRequest(
+                name, f"{shown} is outside the map x [{xmin + ox:.3f}, {xmax + ox:.3f}), y [{ymin + oy:.3f}, "
+                f"{ymax + oy:.3f}) (frame {grid.frame_id!r}); move the {name} into the map")
+        return shown
+
     def check_pose(self, q, settings: MapSettings, name: str) -> None:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
         clearance the solver keeps (in collision when the clearance is negative).  ``q`` is
         in the local frame; the message names the pose in the map's frame."""
         field_ = self.frame.field
         q = np.asarray(q, float)
-        x, y = float(q[self.system.pose_coordinates["x"]]), float(q[self.system.pose_coordinates["y"]])
-        xmin, xmax, ymin, ymax = field_.grid.extent
-        ox, oy = self.offset
-        shown = f"({x + ox:.3f}, {y + oy:.3f})"
-        if not (xmin <= x < xmax and ymin <= y < ymax):
-            raise InvalidRequest(
-                name, f"{shown} is outside the map x [{xmin + ox:.3f}, {xmax + ox:.3f}), y [{ymin + oy:.3f}, "
-                f"{ymax + oy:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
+        shown = self.check_in_map(q, name)
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
         worst = math.inf
@@ -648,7 +655,15 @@ class MapPlanner:
         # With no horizon yet, the longest supported one: the manoeuvre-size rule then
         # refuses the least, and the solve checks the real horizon.
         start, goal = self._moved(start, -1.0), self._moved(goal, -1.0)  # (into the local frame)
-        q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
+        try:
+            q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
+        except InvalidRequest as exc:  # (a magnitude of the local frame would mislead: off the map, say so)
+            if self.shift.any() and exc.field in ("start.q", "goal.q"):
+                name = exc.field[:-2]
+                q = np.asarray((start if name == "start" else goal).q, float)
+                if q.shape == self.shift.shape and np.all(np.isfinite(q)):
+                    self.check_in_map(q, name)
+            raise
         q0, qT = np.array(q0, float), np.array(qT, float)
         shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
         goal = replace(goal, q=qT.tolist())
