@@ -215,6 +215,22 @@ def test_an_unknown_barrier_strategy_is_refused():
     assert err.value.field == "options.barrier" and "'auto', 'adaptive', 'monotone'" in str(err.value)
 
 
+def test_a_failure_from_the_callers_start_does_not_advise_giving_a_start():
+    """A constrained request with no feasible plan advises initial_guess when the planner
+    chose the start; when the caller gave one, it says to try another instead."""
+    planner = Planner(get_system("unicycle"), 40, PlannerOptions(time_limit=3.0),
+                      inequalities=InequalityStructure(max_circles=1, max_polygons=0, max_footprint_circles=1))
+    start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0])
+    slow = Inequalities(bounds={"speed": (-0.05, 0.05)})  # 1 m in 2 s: no plan keeps it
+    own = planner.solve(start, goal, 2.0, inequalities=slow, warm_start=False)
+    assert not own.success and "Planner.solve(..., initial_guess=...)" in own.message
+    line = np.linspace([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 10)
+    given = planner.solve(start, goal, 2.0, inequalities=slow, warm_start=False, initial_guess=line)
+    assert not given.success and given.stats["start"] == "initial guess"
+    assert "Planner.solve(..., initial_guess=...)" not in given.message
+    assert "try a start other than the given initial_guess or warm_start" in given.message, given.message
+
+
 def test_enough_cases_agree():
     assert len(INTERIOR_POINT_CASES) >= 11 and len(INTERIOR_POINT_CASES) + len(OTHER_MINIMUM) == len(CASES)
 

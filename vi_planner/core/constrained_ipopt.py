@@ -174,12 +174,15 @@ class ConstrainedIPOPT:
     # ------------------------------------------------------------------ solve
     def solve(self, start: BoundaryState, goal: BoundaryState, horizon: float,
               inequalities: Inequalities | None = None, weights=None, initial=None,
-              perturbation: float = 0.1, deadline: float | None = None) -> ConstrainedResult:
+              perturbation: float = 0.1, deadline: float | None = None,
+              start_given: bool | None = None) -> ConstrainedResult:
         """Solve with these inequalities.  ``initial``: nodes (N+1, n) of the same N, or a
         :class:`PlanResult` (of any N: its nodes are interpolated linearly in time) to start
         from; otherwise the interpolation of :meth:`initial_guess` with ``perturbation``.  Raises :class:`InvalidRequest` for
         bad input, including a start or goal that breaks an inequality.  ``deadline``: a
-        ``time.monotonic()`` instant at which IPOPT stops (status ``time limit``)."""
+        ``time.monotonic()`` instant at which IPOPT stops (status ``time limit``).
+        ``start_given``: whether ``initial`` is the caller's own start, for the advice of a
+        failure (None: whenever it is given)."""
         t_begin = time.monotonic()
         planner, ineq, N, n = self.planner, self.inequalities, self.steps, self.system.n
         p0, v0, pT, vT, T, w = planner.validate(start, goal, horizon, weights)
@@ -211,10 +214,11 @@ class ConstrainedIPOPT:
         ret = st.get("return_status", "unknown")
         X = sol["x"].full().ravel()
         lam_g = sol["lam_g"].full().ravel()
+        given = initial is not None if start_given is None else start_given
         return self._result(X, lam_g, P, valid, mask, ret, int(st.get("iter_count", 0)), fixed, h, t_nodes, T,
-                            p0, v0, pT, vT, time.monotonic() - t_begin)
+                            p0, v0, pT, vT, time.monotonic() - t_begin, given)
 
-    def _result(self, X, lam_g, P, valid, mask, ret, its, fixed, h, t_nodes, T, p0, v0, pT, vT, wall):
+    def _result(self, X, lam_g, P, valid, mask, ret, its, fixed, h, t_nodes, T, p0, v0, pT, vT, wall, given=False):
         s, ineq, N, n = self.system, self.inequalities, self.steps, self.system.n
         S = N - 1
         opts = self.planner.options
@@ -256,15 +260,15 @@ class ConstrainedIPOPT:
             reached = (f"inequality residual {report.residual:.3g} and constraint residual {cres:.3g}")
             if status == MAX_ITERATIONS:
                 msg = (f"IPOPT stopped after {its} iterations, with {reached}; the inequalities may leave no "
-                       f"feasible plan for this horizon: {start_advice(valid.has_obstacles)}")
+                       f"feasible plan for this horizon: {start_advice(valid.has_obstacles, given)}")
             else:
                 msg = (f"IPOPT reached the time limit after {its} iterations, with {reached}; raise "
-                       f"time_limit, or {start_advice(valid.has_obstacles)}")
+                       f"time_limit, or {start_advice(valid.has_obstacles, given)}")
         else:
             status = SOLVER_FAILED
             if ret == "Infeasible_Problem_Detected":
                 why = (f"IPOPT reported {ret}: the inequalities may leave no feasible plan for this "
-                       f"horizon: {start_advice(valid.has_obstacles)}")
+                       f"horizon: {start_advice(valid.has_obstacles, given)}")
             elif ret not in IPOPT_SUCCESS:
                 why = f"IPOPT reported {ret}"
             elif not feasible:

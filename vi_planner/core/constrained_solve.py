@@ -298,6 +298,7 @@ class InequalityPlanning:
                 return blocked
             nu0, X0 = (nu0 if X1 is X0 else None), X1
         stats["start"] = how
+        caller_start = how in ("initial guess", "given plan")  # (the caller's own start, not the planner's)
         res = None
         method = p.options.method
         if method in ("auto", "newton"):
@@ -312,7 +313,8 @@ class InequalityPlanning:
                 stats["interior_point_status"] = res.status
                 stats["interior_point_message"] = res.message
             out = self.ipopt().solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, given,
-                                     weights=w, initial=ctx.nodes(X0), deadline=ctx.deadline)
+                                     weights=w, initial=ctx.nodes(X0), deadline=ctx.deadline,
+                                     start_given=caller_start)
             out.stats.update(stats)
             res = out
         if res is None:  # method "ipopt" and the time limit over before it could start
@@ -324,7 +326,7 @@ class InequalityPlanning:
             res.status, res.stats["note"] = SOLVER_FAILED, domain_note(p.system)
             res.message = f"solver failed: {res.stats['note']}"
         elif not res.success:
-            res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields))
+            res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields), caller_start)
         return res
 
     def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None):

@@ -18,9 +18,16 @@ SADDLE_NOTE = (
 )
 
 
-def start_advice(obstacles: bool) -> str:
+def start_advice(obstacles: bool, given: bool = False) -> str:
     """What the caller of a constrained solve that found no feasible plan can change
-    (``obstacles``: whether the request has any)."""
+    (``obstacles``: whether the request has any; ``given``: whether the solve started from
+    the caller's own start, an initial_guess or a PlanResult as warm_start)."""
+    if given:
+        if obstacles:
+            return ("try a start other than the given initial_guess or warm_start (a collision-free one), change "
+                    "the horizon, or remove obstacles")
+        return ("try a start other than the given initial_guess or warm_start (one that keeps the bounds), "
+                "lengthen the horizon, or relax the bounds")
     if obstacles:
         return ("start from a collision-free plan (Planner.solve(..., initial_guess=...): a PlanResult or "
                 "an (M, n) path such as a vi_planner.maps seed path), change the horizon, or remove obstacles")
@@ -28,9 +35,9 @@ def start_advice(obstacles: bool) -> str:
             "horizon, or relax the bounds")
 
 
-def with_start_advice(message: str, obstacles: bool) -> str:
+def with_start_advice(message: str, obstacles: bool, given: bool = False) -> str:
     """``message`` followed by :func:`start_advice`, unless it already names initial_guess."""
-    return message if "initial_guess" in message else f"{message}; {start_advice(obstacles)}"
+    return message if "initial_guess" in message else f"{message}; {start_advice(obstacles, given)}"
 
 
 def stalled_note(stat: float, cres: float, tolerance: float, steps: int) -> str:

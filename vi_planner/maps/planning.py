@@ -758,7 +758,8 @@ class MapPlanner:
         t_solve = time.perf_counter() - t_solve
         if not result.success:  # (the seed path was its start: say what a map's caller can change)
             for obstacles in (True, False):
-                result.message = result.message.replace(start_advice(obstacles), MAP_ADVICE)
+                for given in (True, False):
+                    result.message = result.message.replace(start_advice(obstacles, given), MAP_ADVICE)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
             result.message = f"{result.message}; {shift_note(shifts)}"
