@@ -209,6 +209,19 @@ def test_the_adaptive_barrier_takes_fewer_iterations_on_bounds():
     assert sum(a[0] for a in totals["adaptive"]) <= 0.8 * sum(m[0] for m in totals["monotone"])
 
 
+def test_cli_barrier_strategy_is_used_and_checked():
+    base = [sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle", "--start", "0,0,0",
+            "--goal", "0,0.5,0", "--horizon", "3", "--bound", "force=-0.3:0.3", "--json"]
+    runs = {b: subprocess.run(base + ["--barrier", b], capture_output=True, text=True, timeout=120)
+            for b in ("monotone", "adaptive")}
+    for b, run in runs.items():
+        assert run.returncode == 0, run.stderr
+        out = json.loads(run.stdout)
+        assert out["success"] and out["stats"]["barrier_strategy"].startswith(b)
+    bad = subprocess.run(base + ["--barrier", "fast"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--barrier" in bad.stderr
+
+
 def test_an_unknown_barrier_strategy_is_refused():
     with pytest.raises(InvalidRequest) as err:
         Planner(get_system("unicycle"), 20, PlannerOptions(barrier="fast"))

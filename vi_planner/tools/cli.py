@@ -21,6 +21,7 @@ from vi_planner.core import (
     get_system,
     list_systems,
 )
+from vi_planner.core.options import BARRIERS
 
 
 def _floats(text: str) -> list[float]:
@@ -122,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "midpoint (default with --bound or --obstacle; docs/constraints.md)")
     plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
     plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
+    plan.add_argument("--barrier", choices=BARRIERS, default="auto",
+                      help="the interior point's barrier strategy with --bound, --obstacle or --map: auto "
+                           "(default: Mehrotra's predictor-corrector, monotone for maps and warm starts), "
+                           "adaptive or monotone (docs/constraints.md)")
     plan.add_argument("--literal-angles", action="store_true",
                       help="plan the goal's angle coordinates (the heading theta) exactly as given, for "
                            "goals that mean whole turns (start 0, goal 6.2832 is one full turn); by "
@@ -203,6 +208,7 @@ def run_plan(args) -> int:
             constraint_form=args.constraint_form or ("midpoint" if inequalities is not None else "centred"),
             boundary=args.boundary,
             method=args.method,
+            barrier=args.barrier,
         )
         structure = (InequalityStructure(max_circles=max(1, len(args.obstacle)), max_polygons=0,
                                          max_footprint_circles=1) if inequalities is not None else None)
