@@ -222,9 +222,7 @@ class InequalityPlanning:
         if self.rows.n_rows and not mask.any():
             values = np.full(mask.shape, -1.0)  # (no row imposed: none to evaluate)
         elif self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
-            S = len(zst)
-            params = np.broadcast_to(self.rows.parameters(valid), (S, self.rows.n_parameters))
-            values = self.row_buffers()(zst, h, self.where, params, np.zeros((S, self.rows.n_rows)))[0]
+            values = self.row_buffers().values(zst, h, self.where, self.rows.parameters(valid))
         path = dense_path(res.q, res.t, res.horizon)
         report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon, values=values, mask=mask,
                                    path=path)

@@ -123,13 +123,21 @@ class RowBuffers:
 
     def __call__(self, z, h, where, params, mult):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)), fresh arrays."""
+        self._run(z, h, where, params, mult)
+        return self.g.copy(), self.J.transpose(0, 2, 1).copy(), self.H.copy()
+
+    def values(self, z, h, where, params) -> np.ndarray:
+        """g (S, R) alone (a fresh array), for a check of a plan."""
+        self._run(z, h, where, params, 0.0)
+        return self.g.copy()
+
+    def _run(self, z, h, where, params, mult) -> None:
         self.z[...] = z
         self.h[...] = h
         self.where[...] = where
         self.p[...] = params
         self.mult[...] = mult
         self.run()
-        return self.g.copy(), self.J.transpose(0, 2, 1).copy(), self.H.copy()
 
 
 class InteriorPoint:
