@@ -47,13 +47,31 @@ def _as_float(v) -> float | None:
     if isinstance(v, bool):
         return None
     if isinstance(v, (int, float)):
-        return float(v)
+        try:
+            return float(v)
+        except OverflowError:  # (an integer beyond the doubles: not finite)
+            return math.inf if v > 0 else -math.inf
     if isinstance(v, str):
         try:
             return float(v.strip())
         except ValueError:
             return None
     return None
+
+
+def _text_loader():
+    """PyYAML's safe loader without its timestamp resolver: map_server's yaml-cpp reads
+    every scalar as text, so a date-like value of a key it ignores (``stamp: 2001-02-30``)
+    is no error there, while PyYAML would construct (and fail on) a date."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.yaml_implicit_resolvers = {
+        first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
+        for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+    return Loader
 
 
 def _number(path, doc, key):
@@ -75,7 +93,7 @@ def read_map_yaml(path: str) -> dict:
     path = os.path.expanduser(str(path))
     try:
         with open(path, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
+            doc = yaml.load(f, Loader=_text_loader())  # (a SafeLoader)
     except OSError as exc:
         raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
@@ -83,6 +101,10 @@ def read_map_yaml(path: str) -> dict:
     except UnicodeDecodeError:
         raise MapError(path, "map_yaml", "is not a UTF-8 text file (an image?); give the map's YAML file, "
                        "whose image key names the image") from None
+    except RecursionError:
+        raise MapError(path, "map_yaml", "is not valid YAML for map_server (nested too deeply to read)") from None
+    except (ValueError, TypeError, OverflowError) as exc:  # a tagged value PyYAML cannot construct (!!float abc)
+        raise MapError(path, "map_yaml", f"is not valid YAML ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
