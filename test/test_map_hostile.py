@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vi_planner.core import InvalidRequest
@@ -72,3 +73,72 @@ def test_the_cli_says_a_bad_map_file_in_one_line(tmp_path, extra):
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0] and "Traceback" not in out.stderr
+
+
+# -- start and goal next to an obstacle ----------------------------------------------------
+def wall_room():
+    """A 4 m x 2 m room at 0.1 m (free inside, the outside an obstacle) with a wall one
+    cell thick along x = 2.0..2.1 from y = 0 to 1.5 (a gap above it): distances from the
+    wall's left face grow linearly, where the field's cubic spline is exact."""
+    from vi_planner.maps import OccupancyGrid
+    from vi_planner.maps.planning import PreparedMap
+
+    cells = np.zeros((20, 40), np.int8)
+    cells[:15, 20] = 100
+    return PreparedMap(OccupancyGrid(cells, 0.1, (0.0, 0.0)))
+
+
+@pytest.fixture(scope="module")
+def room_planner():
+    from vi_planner.core import Planner, PlannerOptions, get_system
+    from vi_planner.maps.planning import MapPlanner
+
+    return MapPlanner(Planner(get_system("unicycle"), 40, PlannerOptions(max_iterations=200, time_limit=20.0)),
+                      wall_room())
+
+
+@pytest.mark.parametrize("which", ["start", "goal"])
+def test_a_pose_the_solver_would_refuse_is_refused_by_the_map_check_saying_what_it_needs(room_planner, which):
+    # The solver (core) refuses a boundary footprint closer than 2 x clearance_smoothing
+    # (2 mm) to its inflated radius r + clearance + 0.35 cell; the map's own check must
+    # ask for that too, so that the refusal names the pose and what the planner needs,
+    # not InequalityStructure.clearance_smoothing (which neither the CLI nor the node set).
+    from vi_planner.core import BoundaryState
+    from vi_planner.maps.planning import SPLINE_MARGIN_CELLS, MapSettings
+
+    r, clearance, res = 0.2, 0.05, 0.1
+    inflated = r + clearance + SPLINE_MARGIN_CELLS * res
+    x = 2.0 - inflated - 0.001          # 1 mm beyond the inflated footprint, left of the wall
+    exact = float(room_planner.prepared.field.point_clearance([[x, 0.7]])[0])
+    assert abs(exact - (inflated + 0.001)) < 1e-9   # (the test's own geometry)
+    near, far = BoundaryState([x, 0.7, 0.0]), BoundaryState([1.0, 0.7, 0.0])
+    start, goal = (near, far) if which == "start" else (far, near)
+    settings = MapSettings(footprint=((0.0, 0.0, r),), clearance=clearance, horizon_mode="path", cruise_speed=0.3)
+    with pytest.raises(InvalidRequest) as info:
+        room_planner.plan(start, goal, None, settings)
+    assert info.value.field == which, str(info.value)
+    assert "too close to an obstacle" in str(info.value) and "clearance_smoothing" not in str(info.value)
+    # 3 mm beyond it the pose is planned
+    x = 2.0 - inflated - 0.003
+    near = BoundaryState([x, 0.7, 0.0])
+    start, goal = (near, far) if which == "start" else (far, near)
+    plan = room_planner.plan(start, goal, None, settings)
+    assert plan.success, plan.message
+
+
+def test_a_footprint_clear_of_every_cell_is_not_called_in_collision(tmp_path):
+    # 3 x 3 free cells of 0.1 m, the outside an obstacle: a 0.05 m disc centred 0.06 m
+    # from two edges keeps 0.01 m (exact), though the spline dips below 0 in the corner.
+    from vi_planner.core import BoundaryState, Planner, get_system
+    from vi_planner.maps import OccupancyGrid
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    prepared = PreparedMap(OccupancyGrid(np.zeros((3, 3), np.int8), 0.1, (-0.15, -0.15)))
+    mp = MapPlanner(Planner(get_system("unicycle"), 20), prepared)
+    assert abs(float(prepared.field.point_clearance([[-0.09, -0.09]])[0]) - 0.06) < 1e-12
+    settings = MapSettings(footprint=((0.0, 0.0, 0.05),), clearance=0.0)
+    with pytest.raises(InvalidRequest) as info:
+        mp.plan(BoundaryState([-0.09, -0.09, 0.0]), BoundaryState([0.0, 0.0, 0.0]), 1.0, settings)
+    assert info.value.field == "start"
+    assert "is too close to an obstacle" in str(info.value) and "in collision" not in str(info.value)
+    assert "exact 0.010 m" in str(info.value)

@@ -328,16 +328,24 @@ class MapPlanner:
                 name, f"({x:.3f}, {y:.3f}) is outside the map x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, "
                 f"{ymax:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
-        margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
-        worst = math.inf
+        # The solver's own check of its boundary states asks for twice its clearance
+        # smoothing beyond the inflated footprint (core.inequality_checks.too_close): a
+        # pose between the two would be refused by the solver, naming its internals.
+        smoothing = 2.0 * self.structure.clearance_smoothing
+        margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution + smoothing
+        worst = worst_exact = math.inf
         for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(q, settings.footprint)):
             exact = float(field_.point_clearance(centre)[0]) - r
             spline = float(spline_field.evaluate(centre)[0]) - r
-            worst = min(worst, exact, spline)
-        if worst < margin:
-            what = "is in collision" if worst < 0 else "is too close to an obstacle"
+            worst, worst_exact = min(worst, exact, spline), min(worst_exact, exact)
+        if worst < margin + 1e-12:  # (the solver's sum r + clearance + margin rounds too)
+            # in collision only when the footprint overlaps an obstacle cell; the spline
+            # may dip below zero next to one that the footprint does not touch
+            what = "is in collision" if worst_exact < 0 else "is too close to an obstacle"
+            exact_note = f" (exact {worst_exact:.3f} m; the solver's interpolated distance is lower)" if (
+                worst < 0 <= worst_exact) else ""
             raise InvalidRequest(
-                name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m, the planner needs "
+                name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
 
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
