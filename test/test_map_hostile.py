@@ -142,3 +142,42 @@ def test_a_footprint_clear_of_every_cell_is_not_called_in_collision(tmp_path):
     assert info.value.field == "start"
     assert "is too close to an obstacle" in str(info.value) and "in collision" not in str(info.value)
     assert "exact 0.010 m" in str(info.value)
+
+
+# -- a passage narrower for the solver than for the seed search ---------------------------
+def gap_wall(k: int):
+    """10 m x 5 m at 0.25 / k m a cell: a wall one coarse cell thick at x = 0..0.25 with a
+    0.75 m gap at y = 1.25..2.0 (three coarse cells)."""
+    from vi_planner.maps import OccupancyGrid
+
+    coarse = np.zeros((20, 40), np.int8)
+    coarse[:, 20] = 100
+    coarse[15:18, 20] = 0
+    return OccupancyGrid(np.kron(coarse, np.ones((k, k), np.int8)), 0.25 / k, (-5.0, -2.5))
+
+
+def test_a_passage_the_spline_narrows_below_the_footprint_is_named_in_the_failure():
+    # The gap keeps 0.375 m (exact) at its middle, enough for a 0.2 m disc with 0.05 m
+    # clearance; the cubic spline of the 0.25 m corner lattice gives about 0.29 m there,
+    # below the 0.34 m the solver keeps (radius + clearance + 0.35 cell): no horizon
+    # helps. The failure says where and what to change; on the same walls at 0.05 m a
+    # cell the same request is solved.
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, horizon_mode="path", cruise_speed=0.3)
+    start, goal = BoundaryState([-4.0, 1.6, 0.0]), BoundaryState([4.0, 1.6, 0.0])
+    options = PlannerOptions(max_iterations=50, time_limit=2.0)  # (the IPOPT fallback is not started)
+    coarse = MapPlanner(Planner(get_system("unicycle"), 60, options), PreparedMap(gap_wall(1)))
+    plan = coarse.plan(start, goal, None, settings)
+    assert not plan.success
+    m = __import__("re").search(r"the seed path passes \(([-\d.]+), ([-\d.]+)\), which keeps ([\d.]+) m", plan.message)
+    assert m, plan.message
+    x, y, keeps = (float(v) for v in m.groups())
+    assert 0.0 <= x <= 0.25 and 1.25 <= y <= 2.0 and keeps > 0.25   # in the gap, and clear of it
+    assert "use a map of finer resolution" in plan.message
+    fine = MapPlanner(Planner(get_system("unicycle"), 60, PlannerOptions(max_iterations=200, time_limit=20.0)),
+                      PreparedMap(gap_wall(5)))
+    plan = fine.plan(start, goal, None, settings)
+    assert plan.success, plan.message
+    assert fine.narrow_passage_note(plan.seed, settings) == ""

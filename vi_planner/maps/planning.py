@@ -348,6 +348,30 @@ class MapPlanner:
                 name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
 
+    def narrow_passage_note(self, seed: SeedPath, settings: MapSettings) -> str:
+        """For a failed solve: where the seed path (of the disc the search used) comes
+        closer, by the solver's interpolated distance, than that disc inflated as the
+        solver inflates the footprint (clearance + spline margin), a note naming the
+        point and what to change; "" when the seed keeps it everywhere.  The spline
+        under-states the distance on ridges (mid-passage) by up to about 0.4 cell, so a
+        passage the seed search passes (it measures exactly) may leave the solver no
+        feasible plan on a coarse map, whatever the horizon."""
+        field_ = self.prepared.field
+        res = field_.resolution
+        pts, _ = seed.sample(int(min(20_000, max(2, math.ceil(seed.length / (0.25 * res)) + 1))))
+        gaps = field_values(field_).evaluate(pts) - seed.radius
+        need = SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing
+        k = int(np.argmin(gaps))
+        if gaps[k] >= need:
+            return ""
+        exact = float(field_.point_clearance(pts[k])[0])
+        return (f"; the seed path passes ({pts[k, 0]:.3f}, {pts[k, 1]:.3f}), which keeps {exact:.3f} m from the "
+                f"obstacles, but the solver's interpolated distance there is {gaps[k] + seed.radius:.3f} m and the "
+                f"footprint needs {seed.radius + need:.3f} m (radius + clearance + spline margin): the map's "
+                f"cubic spline under-states the distance in passages a few cells wide, so at {res:g} m a cell this "
+                "passage may be too narrow for the solver; use a map of finer resolution, or lower the footprint "
+                "or the clearance")
+
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
         """Smallest exact gap (m) between the footprint and the obstacles along the path
         through the nodes q (linear in q between them), resampled at CHECK_STEP or finer.
@@ -545,6 +569,7 @@ class MapPlanner:
         if not result.success:  # (the seed path was its start: say what a map's caller can change)
             for obstacles in (True, False):
                 result.message = result.message.replace(start_advice(obstacles), MAP_ADVICE)
+            result.message += self.narrow_passage_note(seed, settings)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
             result.message = f"{result.message}; {shift_note(shifts)}"
