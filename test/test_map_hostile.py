@@ -181,3 +181,22 @@ def test_a_passage_the_spline_narrows_below_the_footprint_is_named_in_the_failur
     plan = fine.plan(start, goal, None, settings)
     assert plan.success, plan.message
     assert fine.narrow_passage_note(plan.seed, settings) == ""
+
+
+@pytest.mark.parametrize("cruise, bounds, field", [
+    (1e-9, {}, "cruise_speed"),
+    (0.3, {"speed": (-1e-9, 1e-9)}, "bounds.speed"),
+    (0.3, {"yaw_rate": (-1e-9, 1e-9)}, "bounds.yaw_rate"),
+])
+def test_a_path_horizon_beyond_the_planners_limit_names_the_setting_that_made_it(room_planner, cruise, bounds, field):
+    # No horizon was given: the refusal names the setting the horizon came from, not
+    # "horizon: 3.3e+09 s is beyond the supported 1e6 s".
+    from vi_planner.core import BoundaryState
+    from vi_planner.maps.planning import MapSettings
+
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, horizon_mode="path", cruise_speed=cruise,
+                           bounds=bounds)
+    with pytest.raises(InvalidRequest) as info:
+        room_planner.plan(BoundaryState([0.5, 0.7, 0.0]), BoundaryState([1.5, 0.7, 3.0]), None, settings)
+    assert info.value.field == field, str(info.value)
+    assert "beyond the supported 1e6 s" in str(info.value) and "horizon_mode 'path'" in str(info.value)

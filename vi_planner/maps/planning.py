@@ -80,6 +80,8 @@ SEARCHES_KEPT = 4
 #: Footprint circles a map planner's solver is built for (the node's footprint parameter
 #: has the same limit).
 MAX_FOOTPRINT_CIRCLES = 4
+#: The longest horizon the planner takes (s; Planner.validate).
+MAX_HORIZON = 1e6
 
 
 @dataclass(frozen=True)
@@ -525,7 +527,18 @@ class MapPlanner:
         turn = self.rate_horizon(q0, qT, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
+                terms = [(seed.length / settings.cruise_speed, "cruise_speed",
+                          f"the seed path's {seed.length:.3f} m at cruise_speed {settings.cruise_speed:g} m/s"),
+                         (2.0 * shortest, "bounds.speed", f"twice the {seed.length:.3f} m seed path at the largest "
+                          "speed bounds.speed allows"), (0.5, "horizon", "")]
+                if turn:
+                    terms.append((2.0 * turn[0], f"bounds.{turn[1]}", f"twice the {turn[3]:.3f} change of {turn[2]} "
+                                  f"at the largest rate bounds.{turn[1]} allows"))
+                T, name, why = max(terms, key=lambda t: t[0])
+                if T > MAX_HORIZON:  # (Planner.validate's limit: say which setting made the horizon)
+                    change = f"raise {name}" if name == "cruise_speed" else f"widen {name}"
+                    raise InvalidRequest(name, f"with horizon_mode 'path' the horizon would be {T:.3g} s ({why}), "
+                                         f"beyond the supported 1e6 s; {change}, or give the horizon")
                 source = "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
