@@ -200,3 +200,15 @@ def test_a_path_horizon_beyond_the_planners_limit_names_the_setting_that_made_it
         room_planner.plan(BoundaryState([0.5, 0.7, 0.0]), BoundaryState([1.5, 0.7, 3.0]), None, settings)
     assert info.value.field == field, str(info.value)
     assert "beyond the supported 1e6 s" in str(info.value) and "horizon_mode 'path'" in str(info.value)
+
+
+@pytest.mark.ros
+def test_a_node_given_such_a_map_yaml_ends_with_one_line(tmp_path):
+    from harness import start_and_wait_for_exit
+
+    path = write_map(tmp_path, "image: m.pgm\n" + KEYS + "extra: " + "[" * 3000 + "]" * 3000 + "\n")
+    code, out, lines = start_and_wait_for_exit(tmp_path, "/hostile_map_yaml",
+                                               {"map_yaml": str(path), "log_dir": str(tmp_path / "logs")})
+    assert code == 1, out
+    assert len(lines) == 1 and lines[0].startswith("vi_planner: bad configuration: map_yaml: "), out
+    assert str(path) in lines[0] and "nested too deeply" in lines[0], lines[0]
