@@ -156,30 +156,56 @@ def gap_wall(k: int):
     return OccupancyGrid(np.kron(coarse, np.ones((k, k), np.int8)), 0.25 / k, (-5.0, -2.5))
 
 
-def test_a_passage_the_spline_narrows_below_the_footprint_is_named_in_the_failure():
+def box_gap(grid, q, r):
+    """The test's own smallest distance (m) from a disc of radius r, its centre moving
+    linearly between the nodes q (resampled at 5 mm), to the obstacle cells (squares)
+    and to the map's edge (its outside is an obstacle), minus r."""
+    pts = np.vstack([a + (b - a) * t for a, b in zip(q[:-1, :2], q[1:, :2])
+                     for t in np.arange(max(1, int(np.ceil(np.hypot(*(b - a)) / 0.005)))) / max(
+                         1, int(np.ceil(np.hypot(*(b - a)) / 0.005)))] + [q[-1:, :2]])
+    ii, jj = np.nonzero(grid.data >= 65)
+    lo = np.column_stack([grid.origin[0] + jj * grid.resolution, grid.origin[1] + ii * grid.resolution])
+    gap = np.inf
+    for chunk in np.array_split(pts, max(1, len(pts) // 400)):
+        d = np.maximum(np.maximum(lo[None] - chunk[:, None], chunk[:, None] - (lo[None] + grid.resolution)), 0.0)
+        gap = min(gap, float(np.hypot(d[..., 0], d[..., 1]).min()))
+    xmin, xmax, ymin, ymax = grid.extent
+    edge = np.minimum.reduce([pts[:, 0] - xmin, xmax - pts[:, 0], pts[:, 1] - ymin, ymax - pts[:, 1]]).min()
+    return min(gap, float(edge)) - r
+
+
+def test_a_passage_the_spline_narrows_below_the_footprint_is_planned_with_a_lower_margin():
     # The gap keeps 0.375 m (exact) at its middle, enough for a 0.2 m disc with 0.05 m
     # clearance; the cubic spline of the 0.25 m corner lattice gives about 0.29 m there,
     # below the 0.34 m the solver keeps (radius + clearance + 0.35 cell): no horizon
-    # helps. The failure says where and what to change; on the same walls at 0.05 m a
-    # cell the same request is solved.
+    # helps, and the interior point and IPOPT failed after seconds. The planner then
+    # solves once more with the margin lowered to what the seed path keeps, and keeps
+    # that plan only if the exact check finds the clearance all along it.
     from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
     from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
 
     settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.05, horizon_mode="path", cruise_speed=0.3)
     start, goal = BoundaryState([-4.0, 1.6, 0.0]), BoundaryState([4.0, 1.6, 0.0])
-    options = PlannerOptions(max_iterations=50, time_limit=2.0)  # (the IPOPT fallback is not started)
-    coarse = MapPlanner(Planner(get_system("unicycle"), 60, options), PreparedMap(gap_wall(1)))
+    options = PlannerOptions(max_iterations=50, time_limit=20.0)
+    grid = gap_wall(1)
+    coarse = MapPlanner(Planner(get_system("unicycle"), 60, options), PreparedMap(grid))
     plan = coarse.plan(start, goal, None, settings)
-    assert not plan.success
-    m = __import__("re").search(r"the seed path passes \(([-\d.]+), ([-\d.]+)\), which keeps ([\d.]+) m", plan.message)
-    assert m, plan.message
+    assert plan.success, plan.message
+    assert "spline margin lowered" in plan.message and plan.result.stats["spline_margin"] < 0.35 * 0.25
+    q = np.asarray(plan.result.q)
+    assert box_gap(grid, q, 0.2) >= 0.05 - 1e-9          # the clearance, by the test's own measure
+    assert (q[:, 0].min() < 0.0 < q[:, 0].max()) and 1.25 < np.interp(0.125, q[:, 0], q[:, 1]) < 2.0  # through the gap
+    # the failure's note for such a seed names the point in the gap and what to change
+    note = coarse.narrow_passage_note(plan.seed, settings)
+    m = __import__("re").search(r"the seed path passes \(([-\d.]+), ([-\d.]+)\), which keeps ([\d.]+) m", note)
+    assert m, note
     x, y, keeps = (float(v) for v in m.groups())
-    assert 0.0 <= x <= 0.25 and 1.25 <= y <= 2.0 and keeps > 0.25   # in the gap, and clear of it
-    assert "use a map of finer resolution" in plan.message
+    assert 0.0 <= x <= 0.25 and 1.25 <= y <= 2.0 and keeps > 0.25 and "use a map of finer resolution" in note
+    # on the same walls at 0.05 m a cell the margin is kept
     fine = MapPlanner(Planner(get_system("unicycle"), 60, PlannerOptions(max_iterations=200, time_limit=20.0)),
                       PreparedMap(gap_wall(5)))
     plan = fine.plan(start, goal, None, settings)
-    assert plan.success, plan.message
+    assert plan.success and "spline margin lowered" not in plan.message, plan.message
     assert fine.narrow_passage_note(plan.seed, settings) == ""
 
 

@@ -62,6 +62,10 @@ MAP_ADVICE = ("lengthen the horizon (the stamps or the horizon parameter, or a l
 #: Solver margin on the spline distance, in cells: the cubic spline may over-state the
 #: clearance by up to about a quarter cell near convex corners (docs/maps.md).
 SPLINE_MARGIN_CELLS = 0.35
+#: A re-solve through a passage the spline narrows (MapPlanner._narrow_retry) lowers the
+#: margin to what the seed path keeps there, less this (cells), so that the seed is a
+#: strictly feasible start.
+RETRY_SLACK_CELLS = 0.02
 #: Lattice corners deeper inside obstacles than this (m) are left out of the IPOPT
 #: fallback's distance function (clamped to the rest): no iterate goes there, and the
 #: B-spline fit's cost grows with the number of corners.
@@ -350,29 +354,68 @@ class MapPlanner:
                 name, f"({x:.3f}, {y:.3f}) {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
 
-    def narrow_passage_note(self, seed: SeedPath, settings: MapSettings) -> str:
-        """For a failed solve: where the seed path (of the disc the search used) comes
-        closer, by the solver's interpolated distance, than that disc inflated as the
-        solver inflates the footprint (clearance + spline margin), a note naming the
-        point and what to change; "" when the seed keeps it everywhere.  The spline
-        under-states the distance on ridges (mid-passage) by up to about 0.4 cell, so a
-        passage the seed search passes (it measures exactly) may leave the solver no
-        feasible plan on a coarse map, whatever the horizon."""
+    def narrow_point(self, seed: SeedPath) -> tuple[np.ndarray, float, float] | None:
+        """Where the seed path (of the disc the search used, radius ``seed.radius``) comes
+        closest, by the solver's interpolated distance, when that is less than the disc
+        inflated as the solver inflates the footprint (spline margin and twice the
+        clearance smoothing): (point, spline distance, exact distance), else None.  The
+        spline under-states the distance on ridges (mid-passage) by up to about 0.4 cell,
+        so a passage the seed search passes (it measures exactly) may leave the solver
+        no feasible plan on a coarse map, whatever the horizon."""
         field_ = self.prepared.field
         res = field_.resolution
         pts, _ = seed.sample(int(min(20_000, max(2, math.ceil(seed.length / (0.25 * res)) + 1))))
-        gaps = field_values(field_).evaluate(pts) - seed.radius
-        need = SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing
-        k = int(np.argmin(gaps))
-        if gaps[k] >= need:
+        values = field_values(field_).evaluate(pts)
+        k = int(np.argmin(values))
+        if values[k] - seed.radius >= SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing:
+            return None
+        return pts[k], float(values[k]), float(field_.point_clearance(pts[k])[0])
+
+    def narrow_passage_note(self, seed: SeedPath, settings: MapSettings) -> str:
+        """For a failed solve: the note naming :meth:`narrow_point` and what to change,
+        or "" when the seed path keeps the solver's inflated radius everywhere."""
+        narrow = self.narrow_point(seed)
+        if narrow is None:
             return ""
-        exact = float(field_.point_clearance(pts[k])[0])
-        return (f"; the seed path passes ({pts[k, 0]:.3f}, {pts[k, 1]:.3f}), which keeps {exact:.3f} m from the "
-                f"obstacles, but the solver's interpolated distance there is {gaps[k] + seed.radius:.3f} m and the "
-                f"footprint needs {seed.radius + need:.3f} m (radius + clearance + spline margin): the map's "
+        p, spline, exact = narrow
+        res = self.prepared.field.resolution
+        need = seed.radius + SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing
+        return (f"; the seed path passes ({p[0]:.3f}, {p[1]:.3f}), which keeps {exact:.3f} m from the "
+                f"obstacles, but the solver's interpolated distance there is {spline:.3f} m and the "
+                f"footprint needs {need:.3f} m (radius + clearance + spline margin): the map's "
                 f"cubic spline under-states the distance in passages a few cells wide, so at {res:g} m a cell this "
                 "passage may be too narrow for the solver; use a map of finer resolution, or lower the footprint "
                 "or the clearance")
+
+    def _narrow_retry(self, start, goal, T, seed, q0, qT, ineq, settings, deadline, angles):
+        """After a failed solve whose seed path passes a passage the spline narrows below
+        the inflated footprint (:meth:`narrow_point`): the interior point once more from the
+        seed, with the spline margin lowered to what the seed keeps there, or None.  Its
+        plan is kept only when the dense exact check finds at least ``clearance`` all along
+        it (the margin is there to keep the clearance where the spline over-states it)."""
+        narrow = self.narrow_point(seed)
+        if narrow is None or time.monotonic() >= deadline:
+            return None
+        p, spline, _ = narrow
+        res = self.prepared.field.resolution
+        margin = min(SPLINE_MARGIN_CELLS * res,
+                     spline - seed.radius - 2.0 * self.structure.clearance_smoothing - RETRY_SLACK_CELLS * res)
+        if margin < 0.0:
+            return None
+        lowered = replace(ineq, footprint=Footprint(tuple((bx, by, r + settings.clearance + margin)
+                                                          for bx, by, r in settings.footprint)))
+        result = self._solver.solve(start, goal, T, warm_start=False, inequalities=lowered, deadline=deadline,
+                                    initial_guess=self.initial_guess(seed, q0, qT, settings), angles=angles)
+        if not result.success:
+            return None
+        gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint)
+        if not (gap >= settings.clearance and gap > 0.0):
+            return None
+        result.stats["spline_margin"] = margin
+        result.message += (f" (with the spline margin lowered from {SPLINE_MARGIN_CELLS:g} to {margin / res:.2f} cell: "
+                           f"the map's spline under-states the distance in the passage at ({p[0]:.3f}, {p[1]:.3f}); "
+                           f"the exact check keeps {gap:.3f} m, at least the clearance)")
+        return result
 
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
         """Smallest exact gap (m) between the footprint and the obstacles along the path
@@ -569,6 +612,9 @@ class MapPlanner:
             guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
                                         deadline=deadline, angles=angles)
+        if not result.success and result.status in FALLBACK_STATUSES:
+            retried = self._narrow_retry(start, goal, T, seed, q0, qT, ineq, settings, deadline, angles)
+            result = retried if retried is not None else result
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.prepared.sdf_build_estimate())
