@@ -192,6 +192,7 @@ def test_a_passage_the_spline_narrows_below_the_footprint_is_planned_with_a_lowe
     plan = coarse.plan(start, goal, None, settings)
     assert plan.success, plan.message
     assert "spline margin lowered" in plan.message and plan.result.stats["spline_margin"] < 0.35 * 0.25
+    assert plan.result.stats["full_margin_status"] in ("solver failed", "max iterations")
     q = np.asarray(plan.result.q)
     assert box_gap(grid, q, 0.2) >= 0.05 - 1e-9          # the clearance, by the test's own measure
     assert (q[:, 0].min() < 0.0 < q[:, 0].max()) and 1.25 < np.interp(0.125, q[:, 0], q[:, 1]) < 2.0  # through the gap

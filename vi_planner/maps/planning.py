@@ -387,10 +387,11 @@ class MapPlanner:
                 "passage may be too narrow for the solver; use a map of finer resolution, or lower the footprint "
                 "or the clearance")
 
-    def _narrow_retry(self, start, goal, T, seed, q0, qT, ineq, settings, deadline, angles):
+    def _narrow_retry(self, start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, failed):
         """After a failed solve whose seed path passes a passage the spline narrows below
         the inflated footprint (:meth:`narrow_point`): the interior point once more from the
-        seed, with the spline margin lowered to what the seed keeps there, or None.  Its
+        seed, with the spline margin lowered to what the seed keeps there, or None (``failed``:
+        the first solve's result, its status kept in the stats).  Its
         plan is kept only when the dense exact check finds at least ``clearance`` all along
         it (the margin is there to keep the clearance where the spline over-states it)."""
         narrow = self.narrow_point(seed)
@@ -412,6 +413,7 @@ class MapPlanner:
         if not (gap >= settings.clearance and gap > 0.0):
             return None
         result.stats["spline_margin"] = margin
+        result.stats["full_margin_status"] = failed.status  # (the first solve's, with SPLINE_MARGIN_CELLS)
         result.message += (f" (with the spline margin lowered from {SPLINE_MARGIN_CELLS:g} to {margin / res:.2f} cell: "
                            f"the map's spline under-states the distance in the passage at ({p[0]:.3f}, {p[1]:.3f}); "
                            f"the exact check keeps {gap:.3f} m, at least the clearance)")
@@ -613,7 +615,7 @@ class MapPlanner:
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
                                         deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
-            retried = self._narrow_retry(start, goal, T, seed, q0, qT, ineq, settings, deadline, angles)
+            retried = self._narrow_retry(start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, result)
             result = retried if retried is not None else result
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
