@@ -239,3 +239,19 @@ def test_a_node_given_such_a_map_yaml_ends_with_one_line(tmp_path):
     assert code == 1, out
     assert len(lines) == 1 and lines[0].startswith("vi_planner: bad configuration: map_yaml: "), out
     assert str(path) in lines[0] and "nested too deeply" in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("value, words", [(-1, "400 unknown, 0 occupied"), (100, "0 unknown, 400 occupied")])
+def test_a_map_without_a_free_cell_says_so(tmp_path, value, words):
+    # Not "in collision: footprint clearance -3.697 m": the field of a map without free
+    # cells is a constant, no distance.
+    from vi_planner.core import BoundaryState, Planner, get_system
+    from vi_planner.maps import OccupancyGrid
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    mp = MapPlanner(Planner(get_system("unicycle"), 20), PreparedMap(OccupancyGrid(np.full((20, 20), value, np.int8),
+                                                                                   0.1, (0.0, 0.0))))
+    with pytest.raises(InvalidRequest) as info:
+        mp.plan(BoundaryState([0.5, 0.5, 0.0]), BoundaryState([1.5, 1.5, 0.0]), 2.0, MapSettings())
+    assert info.value.field == "start"
+    assert f"the map has no free cell (its 400 cells are all obstacles: {words})" in str(info.value)

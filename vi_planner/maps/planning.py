@@ -333,6 +333,13 @@ class MapPlanner:
             raise InvalidRequest(
                 name, f"({x:.3f}, {y:.3f}) is outside the map x [{xmin:.3f}, {xmax:.3f}), y [{ymin:.3f}, "
                 f"{ymax:.3f}) (frame {field_.grid.frame_id!r}); move the {name} into the map")
+        if field_.obstacles.all():  # (no clearance to report: the field is a constant there)
+            g = field_.grid
+            unknown = int(np.count_nonzero(g.data < 0))
+            raise InvalidRequest(
+                name, f"({x:.3f}, {y:.3f}) is in collision: the map has no free cell (its {g.width * g.height} cells "
+                f"are all obstacles: {unknown} unknown, {g.width * g.height - unknown} occupied); check the map "
+                "(its image, negate and thresholds)")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
         # The solver's own check of its boundary states asks for twice its clearance
         # smoothing beyond the inflated footprint (core.inequality_checks.too_close): a
