@@ -62,6 +62,10 @@ MAP_ADVICE = ("lengthen the horizon (the stamps or the horizon parameter, or a l
 #: Solver margin on the spline distance, in cells: the cubic spline may over-state the
 #: clearance by up to about a quarter cell near convex corners (docs/maps.md).
 SPLINE_MARGIN_CELLS = 0.35
+#: A re-solve through a passage the spline narrows (MapPlanner._narrow_retry) lowers the
+#: margin to what the seed path keeps there, less this (cells), so that the seed is a
+#: strictly feasible start.
+RETRY_SLACK_CELLS = 0.02
 #: Lattice corners deeper inside obstacles than this (m) are left out of the IPOPT
 #: fallback's distance function (clamped to the rest): no iterate goes there, and the
 #: B-spline fit's cost grows with the number of corners.
@@ -85,6 +89,8 @@ LOCAL_FRAME_STEP = 1000.0
 #: Footprint circles a map planner's solver is built for (the node's footprint parameter
 #: has the same limit).
 MAX_FOOTPRINT_CIRCLES = 4
+#: The longest horizon the planner takes (s; Planner.validate).
+MAX_HORIZON = 1e6
 
 
 @dataclass(frozen=True)
@@ -422,18 +428,100 @@ class MapPlanner:
         field_ = self.frame.field
         q = np.asarray(q, float)
         shown = self.check_in_map(q, name)
+        if field_.obstacles.all():  # (no clearance to report: the field is a constant there)
+            g = field_.grid
+            unknown = int(np.count_nonzero(g.data < 0))
+            raise InvalidRequest(
+                name, f"{shown} is in collision: the map has no free cell (its {g.width * g.height} cells "
+                f"are all obstacles: {unknown} unknown, {g.width * g.height - unknown} occupied); check the map "
+                "(its image, negate and thresholds)")
         spline_field = field_values(field_)  # (the solver's spline, compiled when it can be)
-        margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution
-        worst = math.inf
+        # The solver's own check of its boundary states asks for twice its clearance
+        # smoothing beyond the inflated footprint (core.inequality_checks.too_close): a
+        # pose between the two would be refused by the solver, naming its internals.
+        smoothing = 2.0 * self.structure.clearance_smoothing
+        margin = settings.clearance + SPLINE_MARGIN_CELLS * field_.resolution + smoothing
+        worst = worst_exact = math.inf
         for (bx, by, r), centre in zip(settings.footprint, self._circle_centres(q, settings.footprint)):
             exact = float(field_.point_clearance(centre)[0]) - r
             spline = float(spline_field.evaluate(centre)[0]) - r
-            worst = min(worst, exact, spline)
-        if worst < margin:
-            what = "is in collision" if worst < 0 else "is too close to an obstacle"
+            worst, worst_exact = min(worst, exact, spline), min(worst_exact, exact)
+        if worst < margin + 1e-12:  # (the solver's sum r + clearance + margin rounds too)
+            # in collision only when the footprint overlaps an obstacle cell; the spline
+            # may dip below zero next to one that the footprint does not touch
+            what = "is in collision" if worst_exact < 0 else "is too close to an obstacle"
+            exact_note = f" (exact {worst_exact:.3f} m; the solver's interpolated distance is lower)" if (
+                worst < 0 <= worst_exact) else ""
             raise InvalidRequest(
-                name, f"{shown} {what}: footprint clearance {worst:.3f} m, the planner needs "
+                name, f"{shown} {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
+
+    def narrow_point(self, seed: SeedPath) -> tuple[np.ndarray, float, float] | None:
+        """Where the seed path (of the disc the search used, radius ``seed.radius``) comes
+        closest (local frame), by the solver's interpolated distance, when that is less than the disc
+        inflated as the solver inflates the footprint (spline margin and twice the
+        clearance smoothing): (point, spline distance, exact distance), else None.  The
+        spline under-states the distance on ridges (mid-passage) by up to about 0.4 cell,
+        so a passage the seed search passes (it measures exactly) may leave the solver
+        no feasible plan on a coarse map, whatever the horizon."""
+        field_ = self.frame.field
+        res = field_.resolution
+        pts, _ = seed.sample(int(min(20_000, max(2, math.ceil(seed.length / (0.25 * res)) + 1))))
+        values = field_values(field_).evaluate(pts)
+        k = int(np.argmin(values))
+        if values[k] - seed.radius >= SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing:
+            return None
+        return pts[k], float(values[k]), float(field_.point_clearance(pts[k])[0])
+
+    def narrow_passage_note(self, seed: SeedPath, settings: MapSettings) -> str:
+        """For a failed solve: the note naming :meth:`narrow_point` and what to change,
+        or "" when the seed path keeps the solver's inflated radius everywhere."""
+        narrow = self.narrow_point(seed)
+        if narrow is None:
+            return ""
+        p, spline, exact = narrow
+        p = p + np.asarray(self.offset, float)  # (shown in the map's frame)
+        res = self.frame.field.resolution
+        need = seed.radius + SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing
+        return (f"; the seed path passes ({p[0]:.3f}, {p[1]:.3f}), which keeps {exact:.3f} m from the "
+                f"obstacles, but the solver's interpolated distance there is {spline:.3f} m and the "
+                f"footprint needs {need:.3f} m (radius + clearance + spline margin): the map's "
+                f"cubic spline under-states the distance in passages a few cells wide, so at {res:g} m a cell this "
+                "passage may be too narrow for the solver; use a map of finer resolution, or lower the footprint "
+                "or the clearance")
+
+    def _narrow_retry(self, start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, failed):
+        """After a failed solve whose seed path passes a passage the spline narrows below
+        the inflated footprint (:meth:`narrow_point`): the interior point once more from the
+        seed, with the spline margin lowered to what the seed keeps there, or None (``failed``:
+        the first solve's result, its status kept in the stats).  Its
+        plan is kept only when the dense exact check finds at least ``clearance`` all along
+        it (the margin is there to keep the clearance where the spline over-states it)."""
+        narrow = self.narrow_point(seed)
+        if narrow is None or time.monotonic() >= deadline:
+            return None
+        p, spline, _ = narrow
+        res = self.frame.field.resolution
+        margin = min(SPLINE_MARGIN_CELLS * res,
+                     spline - seed.radius - 2.0 * self.structure.clearance_smoothing - RETRY_SLACK_CELLS * res)
+        if margin < 0.0:
+            return None
+        lowered = replace(ineq, footprint=Footprint(tuple((bx, by, r + settings.clearance + margin)
+                                                          for bx, by, r in settings.footprint)))
+        result = self._solver.solve(start, goal, T, warm_start=False, inequalities=lowered, deadline=deadline,
+                                    initial_guess=self.initial_guess(seed, q0, qT, settings), angles=angles)
+        if not result.success:
+            return None
+        gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint)
+        if not (gap >= settings.clearance and gap > 0.0):
+            return None
+        result.stats["spline_margin"] = margin
+        result.stats["full_margin_status"] = failed.status  # (the first solve's, with SPLINE_MARGIN_CELLS)
+        p = p + np.asarray(self.offset, float)  # (shown in the map's frame)
+        result.message += (f" (with the spline margin lowered from {SPLINE_MARGIN_CELLS:g} to {margin / res:.2f} cell: "
+                           f"the map's spline under-states the distance in the passage at ({p[0]:.3f}, {p[1]:.3f}); "
+                           f"the exact check keeps {gap:.3f} m, at least the clearance)")
+        return result
 
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
         """Smallest exact gap (m) between the footprint and the obstacles along the path
@@ -715,7 +803,18 @@ class MapPlanner:
         turn = self.rate_horizon(q0, qT, bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
+                terms = [(seed.length / settings.cruise_speed, "cruise_speed",
+                          f"the seed path's {seed.length:.3f} m at cruise_speed {settings.cruise_speed:g} m/s"),
+                         (2.0 * shortest, "bounds.speed", f"twice the {seed.length:.3f} m seed path at the largest "
+                          "speed bounds.speed allows"), (0.5, "horizon", "")]
+                if turn:
+                    terms.append((2.0 * turn[0], f"bounds.{turn[1]}", f"twice the {turn[3]:.3f} change of {turn[2]} "
+                                  f"at the largest rate bounds.{turn[1]} allows"))
+                T, name, why = max(terms, key=lambda t: t[0])
+                if T > MAX_HORIZON:  # (Planner.validate's limit: say which setting made the horizon)
+                    change = f"raise {name}" if name == "cruise_speed" else f"widen {name}"
+                    raise InvalidRequest(name, f"with horizon_mode 'path' the horizon would be {T:.3g} s ({why}), "
+                                         f"beyond the supported 1e6 s; {change}, or give the horizon")
                 source = "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
@@ -747,6 +846,9 @@ class MapPlanner:
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
                                         deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
+            retried = self._narrow_retry(start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, result)
+            result = retried if retried is not None else result
+        if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - time.monotonic()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
             if left > needs:
@@ -760,6 +862,7 @@ class MapPlanner:
             for obstacles in (True, False):
                 for given in (True, False):
                     result.message = result.message.replace(start_advice(obstacles, given), MAP_ADVICE)
+            result.message += self.narrow_passage_note(seed, settings)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
             result.message = f"{result.message}; {shift_note(shifts)}"
