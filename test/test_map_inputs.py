@@ -326,51 +326,6 @@ def test_a_footprint_wider_than_the_map_says_so(hostile, ros):
     assert_clear(reply, cells, radius=0.2)
 
 
-@pytest.mark.parametrize("durability, reliability, policy, advice", [
-    ("volatile", "reliable", "DURABILITY",
-     "publish the map transient local (latched), as map_server and Nav2 costmaps do"),
-    ("transient_local", "best_effort", "RELIABILITY", "publish the map reliable, as map_server and Nav2 costmaps do"),
-])
-def test_a_map_publisher_whose_qos_cannot_reach_the_node_is_named(ros, tmp_path, durability, reliability, policy,
-                                                                   advice):
-    # A volatile map publisher (e.g. a SLAM node publishing with default QoS) never reaches
-    # the reliable + transient-local subscription: "no map has arrived; wait for the map"
-    # would wait forever. The refusal names the publisher's mismatched policy.
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-    node, _ = ros
-    topic = f"/hostile_qos_{policy.lower()}"
-    qos = QoSProfile(depth=1, durability=getattr(DurabilityPolicy, durability.upper()),
-                     reliability=getattr(ReliabilityPolicy, reliability.upper()))
-    proc = NodeProcess(tmp_path, f"/hostile_qos_{policy.lower()}", {
-        "system": "unicycle", "map_topic": topic, "before_map": "refuse", "log_dir": str(tmp_path / "logs")})
-    pub = None
-    try:
-        client = make_client(ros, proc.name)
-        assert client.wait_for_service(60.0), proc.output()
-        pub = node.create_publisher(GridMsg, topic, qos)
-        deadline = time.monotonic() + 30.0
-        while True:
-            pub.publish(grid_msg(wall_grid("top"), 5))
-            reply = client.plan(make_pose(*START), make_pose(*GOAL), timeout=60.0)
-            assert not reply.ok and reply.values["field"] == "map", reply.status.message
-            if "incompatible QoS" in reply.status.message or time.monotonic() > deadline:
-                break
-            time.sleep(0.3)
-        assert reply.status.message == (
-            f"invalid request: map: no map has arrived on {topic} (incompatible QoS: a publisher on {topic} offers a "
-            f"QoS the node cannot receive from ({policy} does not match: the node subscribes reliable + transient "
-            f"local); {advice}); wait for the map (map_server, SLAM), or set before_map:=plan_free to plan without "
-            "obstacles until then")
-        assert reply.values["mcap_file"]
-        ok, lines = replay.replay(reply.values["mcap_file"])
-        assert ok, "\n".join(lines)
-    finally:
-        if pub is not None:
-            node.destroy_publisher(pub)
-        assert proc.stop() == 0, proc.output()[-3000:]
-
-
 def test_maps_republished_rapidly_while_planning_each_plan_is_clear_in_the_map_it_names(hostile):
     # 20 maps, the wall's gap moving each time, published every 50 ms while requests keep
     # coming: each request keeps the map it started with, and the status names it. Every

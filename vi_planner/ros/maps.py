@@ -5,16 +5,22 @@
   is refused with the reason.
 - :func:`message_from_grid`: the other way (a map file, logged as the message).
 - :class:`MapSource` (node side): loads ``map_yaml`` at start-up and subscribes to
-  ``map_topic`` (reliable, transient-local, as map_server publishes).  Each map message is
-  prepared (distance field, solver distance function, solver) by a worker thread, off the
-  request path, and swapped in between requests: a request takes the current map when it
-  starts and keeps it to the end, so a new map never stalls it.
+  ``map_topic`` three times (:data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`: reliable +
+  transient local as map_server publishes, reliable + volatile, best effort + volatile),
+  so that a publisher of any reliability and durability reaches the node.  A map that
+  arrives through several of them, or repeats the map in use, is dropped before it is
+  prepared (:func:`sample_identity`, :func:`map_key`).  Each map message is prepared
+  (distance field, solver distance function, solver) by a worker thread, off the request
+  path, and swapped in between requests: a request takes the current map when it starts
+  and keeps it to the end, so a new map never stalls it.
 - :func:`respond_in_map`: one GetPlan request in a map, with the node's request rules
   (:func:`vi_planner.ros.requests.plan_request`), used by the node and by
   ``vi-planner replay``.
 """
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
 import threading
 import time
@@ -38,9 +44,11 @@ MAP_STATUS_KEYS = (
 )
 #: Topic (under the node's name) of the map in a run log.
 LOG_TOPIC = "map"
-#: How a map source's error starts when no map could arrive (a publisher's QoS does not
-#: match), rather than one was refused.
+#: How a map source's error starts when no map could arrive (a publisher's QoS matches
+#: none of the node's subscriptions), rather than one was refused.
 INCOMPATIBLE_QOS = "incompatible QoS: "
+#: Sample identities remembered to drop a map that arrives through several subscriptions.
+SEEN_SAMPLES = 16
 
 
 class MapRefused(ValueError):
@@ -139,6 +147,30 @@ def prepare(msg: Any, values: Mapping[str, Any], source: str,
     return prepared
 
 
+def sample_identity(info: Mapping[str, int]) -> tuple[int, int] | None:
+    """The publisher's identity of one received sample, from rclpy's message info: its
+    source timestamp and publication sequence number, the same for every subscription
+    that receives it (None where the rmw gives no source timestamp)."""
+    stamp = int(info.get("source_timestamp", 0))
+    return (stamp, int(info.get("publication_sequence_number", 0))) if stamp > 0 else None
+
+
+def map_key(msg: Any) -> bytes:
+    """SHA-256 of a map message's header, info and cells: equal for the same map (the same
+    stamp, frame, geometry and cells), whichever subscription or publication it came by."""
+    info, o = msg.info, msg.info.origin
+    h = hashlib.sha256(repr((
+        msg.header.stamp.sec, msg.header.stamp.nanosec, str(msg.header.frame_id),
+        info.map_load_time.sec, info.map_load_time.nanosec, float(info.resolution), int(info.width),
+        int(info.height), o.position.x, o.position.y, o.position.z,
+        o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w)).encode())
+    try:
+        h.update(memoryview(msg.data))  # rclpy: array.array('b'), no copy
+    except TypeError:  # a list (a message built in Python)
+        h.update(np.asarray(msg.data, dtype=np.int8).tobytes())
+    return h.digest()
+
+
 @dataclass
 class CurrentMap:
     """A prepared map with its message (logged with each request) and its solvers."""
@@ -165,14 +197,21 @@ class MapSource:
         from nav_msgs.msg import OccupancyGrid as GridMsg
         from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 
-        from vi_planner.ros.qos import LATCHED
+        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
 
         self._node, self._values, self._planner = node, dict(values), planner
         self._lock = threading.Lock()
         self._current: CurrentMap | None = None
         self.error = ""  # why the latest map message was refused ("" when none was)
+        self.prepared = 0  # maps prepared (or refused) so far, the map file included
         self._pending = None
         self._wake = threading.Condition()
+        # (under _wake) what drops a map before it is prepared: the identities of the
+        # samples received lately, and the keys of the waiting map and of the latest one
+        # taken (None once it was refused or the parameters changed: a copy is prepared).
+        self._seen: collections.deque = collections.deque(maxlen=SEEN_SAMPLES)
+        self._pending_key: bytes | None = None
+        self._taken_key: bytes | None = None
         self._closed = False
         self.topic = ""
         if values["map_yaml"]:
@@ -181,15 +220,22 @@ class MapSource:
             self._install(msg, f"file {values['map_yaml']}")
         self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
         self._worker.start()
-        self._sub = None
+        self._subs = []
         self.incompatible = ""  # why a publisher on map_topic cannot reach the node ("" if none was seen)
         if values["map_topic"]:
             from rclpy.event_handler import SubscriptionEventCallbacks
 
-            self._sub = node.create_subscription(
-                GridMsg, values["map_topic"], self._on_map, LATCHED, callback_group=MutuallyExclusiveCallbackGroup(),
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
-            self.topic = self._sub.topic_name
+            group = MutuallyExclusiveCallbackGroup()  # (one map callback at a time)
+            for qos in MAP_SUBSCRIPTIONS:
+                # A publisher that misses the stricter subscriptions reaches the last one
+                # (best effort + volatile, which every publisher matches): only there is a
+                # mismatch a map that cannot arrive.  rclpy's default warning on the others
+                # would name every volatile or best-effort map publisher.
+                events = (SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
+                          if qos is MAP_SUBSCRIPTIONS[-1] else SubscriptionEventCallbacks(use_default_callbacks=False))
+                self._subs.append(node.create_subscription(
+                    GridMsg, values["map_topic"], self.receive, qos, callback_group=group, event_callbacks=events))
+            self.topic = self._subs[0].topic_name
 
     @property
     def enabled(self) -> bool:
@@ -199,7 +245,10 @@ class MapSource:
         """The node's parameters changed: the next map message is prepared with these
         (its frame checked against this frame_id, the seed search of this footprint)."""
         with self._lock:
-            self._values = dict(values)
+            changed, self._values = dict(values) != self._values, dict(values)
+        if changed:  # a copy of the map in use is prepared again, with these values
+            with self._wake:
+                self._taken_key = None
 
     def current(self) -> CurrentMap | None:
         with self._lock:
@@ -212,28 +261,41 @@ class MapSource:
             return self._current, self.error or (self.incompatible if self._current is None else "")
 
     def _on_incompatible_qos(self, event) -> None:
-        """A publisher on the map topic whose QoS does not match the subscription (reliable,
-        transient local): its maps never arrive; requests waiting for a map say so."""
+        """A publisher on the map topic that not even the best-effort, volatile subscription
+        matches (with ROS's reliability, durability, deadline and liveliness policies none
+        does): its maps never arrive; requests waiting for a map say so."""
         from rclpy.qos import QoSPolicyKind
 
         try:
             policy = QoSPolicyKind(event.last_policy_kind).name
         except ValueError:
             policy = str(event.last_policy_kind)
-        advice = {
-            "DURABILITY": "publish the map transient local (latched), as map_server and Nav2 costmaps do",
-            "RELIABILITY": "publish the map reliable, as map_server and Nav2 costmaps do",
-        }.get(policy, "publish the map reliable and transient local, as map_server and Nav2 costmaps do")
-        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS the node cannot receive from ({policy} "
-                f"does not match: the node subscribes reliable + transient local); {advice}")
+        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS none of the node's subscriptions can "
+                f"receive from ({policy} does not match: the node subscribes reliable + transient local, reliable + "
+                f"volatile and best effort + volatile, with the default deadline and liveliness); publish the map "
+                f"with the default {policy.lower()} policy")
         with self._lock:
             self.incompatible = text
         self._node.get_logger().warning(text)
 
-    def _on_map(self, msg) -> None:
-        with self._wake:  # only the newest waiting map matters
-            self._pending = msg
+    def receive(self, msg, info) -> bool:
+        """One map sample from any of the subscriptions (``info``: rclpy's message info):
+        dropped if the same sample came by another one, however late, or if it is the map
+        waiting or the latest one taken; otherwise it replaces the waiting map (only the
+        newest waiting map matters).  True when it was taken for preparation."""
+        identity = sample_identity(info)
+        with self._wake:
+            if identity is not None:
+                if identity in self._seen:
+                    return False
+                self._seen.append(identity)
+        key = map_key(msg)  # (outside the lock: the worker takes maps meanwhile)
+        with self._wake:
+            if key == self._pending_key or key == self._taken_key:
+                return False
+            self._pending, self._pending_key = msg, key
             self._wake.notify()
+        return True
 
     def _work(self) -> None:
         while True:
@@ -242,10 +304,14 @@ class MapSource:
                     self._wake.wait()
                 if self._closed:
                     return
-                msg, self._pending = self._pending, None
+                msg, key, self._pending, self._pending_key = self._pending, self._pending_key, None, None
+                self._taken_key = key
             try:
                 self._install(msg, f"topic {self.topic}")
             except Exception as exc:  # noqa: BLE001 - keep the old map, say why
+                with self._wake:  # (a copy is tried again: the memory may be there then)
+                    if self._taken_key == key:
+                        self._taken_key = None
                 with self._lock:
                     self.error = str(exc)
                 self._node.get_logger().warning(f"map on {self.topic}: {exc}")
@@ -254,9 +320,13 @@ class MapSource:
         t0 = time.perf_counter()
         with self._lock:
             values = self._values
-        prepared = prepare(msg, values, source)
-        current = CurrentMap(prepared, msg, {})
-        current.solver(self._planner())  # built here, not in the first request
+        try:
+            prepared = prepare(msg, values, source)
+            current = CurrentMap(prepared, msg, {})
+            current.solver(self._planner())  # built here, not in the first request
+        finally:
+            with self._lock:
+                self.prepared += 1
         with self._lock:
             self._current = current
             self.error = ""

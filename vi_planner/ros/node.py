@@ -373,7 +373,7 @@ class PlannerNode(Node):
             odom_during_plan = self._odom_count - odom_count
         outcome.values.update(
             request_id=request_id, mcap_file=str(log_path), log_error="",
-            odometry_during_plan=odom_during_plan, planner_builds=self._builds,
+            odometry_during_plan=odom_during_plan, planner_builds=self._builds, maps_prepared=self._map.prepared,
             # The pairing key (vi_planner.ros.pairing): the sequence number is filled in by
             # _send_response, from the request header; the digests by _after_response.
             **{key: "" for key in pairing.KEYS},
