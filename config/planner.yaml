@@ -47,7 +47,7 @@
     odom_topic: "odom"
     # oldest odometry accepted as a start state [s] (age = now - header.stamp); in [0, 3600]
     odom_max_age: 1.0
-    # nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server and Nav2 costmaps publish); '' for none; a name that is not a valid topic stops the node at start-up. A map in a frame other than frame_id is refused (read-only)
+    # nav_msgs/OccupancyGrid topic of the map to plan in (any reliability and durability: map_server's latched map, SLAM nodes' volatile or best-effort maps); '' for none; a name that is not a valid topic stops the node at start-up. A map in a frame other than frame_id is refused (read-only)
     map_topic: "map"
     # map_server YAML file loaded at start-up ('' for none); a map on map_topic replaces it (read-only)
     map_yaml: ""

@@ -41,8 +41,9 @@ def specs(ParamSpec) -> list:
     rows = [
         ParamSpec(
             "map_topic", str, "map",
-            "nav_msgs/OccupancyGrid topic of the map to plan in (reliable, transient-local, as map_server "
-            "and Nav2 costmaps publish); '' for none; a name that is not a valid topic stops the node at start-up. "
+            "nav_msgs/OccupancyGrid topic of the map to plan in (any reliability and durability: map_server's "
+            "latched map, SLAM nodes' volatile or best-effort maps); '' for none; a name that is not a valid topic "
+            "stops the node at start-up. "
             "A map in a frame other than frame_id is refused",
             read_only=True,
         ),
