@@ -169,17 +169,20 @@ def test_a_latched_map_published_before_the_node_started_is_planned_in_and_prepa
         assert proc.stop() == 0, proc.output()[-3000:]
 
 
-def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(ros):
+def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(ros):  # (rclpy initialised)
     # The node's map source on a real rclpy node, fed as its three subscriptions feed it:
     # each sample with rclpy's message info. A copy of a sample is dropped however late it
     # comes (a best-effort copy of map A arriving after map B must not bring A back), and
-    # so is a new publication of the map in use; a changed parameter or a refusal lets the
-    # next copy through.
+    # so is a new publication of the map in use; after a parameter change that map's next
+    # publication is prepared again, and a refused map is tried again at its next
+    # publication (not for a copy of the refused sample).
+    import rclpy
+
     from vi_planner.core import Planner, get_system
     from vi_planner.ros import maps as ros_maps
     from vi_planner.ros import params
 
-    node, _ = ros
+    node = rclpy.create_node("qos_test_map_source")
     values = params.check_all({"system": "unicycle", "map_topic": "/qos_test_source_map", "footprint": [0.2]})
     planner = Planner(get_system("unicycle"), 20)
     source = ros_maps.MapSource(node, values, lambda: planner)
@@ -225,5 +228,4 @@ def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(r
         assert settle(5)[0] == 351 and source.prepared == 5
     finally:
         source.close()
-        for sub in source._subs:
-            node.destroy_subscription(sub)
+        node.destroy_node()
