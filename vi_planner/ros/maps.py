@@ -208,7 +208,8 @@ class MapSource:
         self._wake = threading.Condition()
         # (under _wake) what drops a map before it is prepared: the identities of the
         # samples received lately, and the keys of the waiting map and of the latest one
-        # taken (None once it was refused or the parameters changed: a copy is prepared).
+        # taken (None once it was refused or the parameters changed: its next publication
+        # is prepared).
         self._seen: collections.deque = collections.deque(maxlen=SEEN_SAMPLES)
         self._pending_key: bytes | None = None
         self._taken_key: bytes | None = None
@@ -228,8 +229,8 @@ class MapSource:
             group = MutuallyExclusiveCallbackGroup()  # (one map callback at a time)
             for qos in MAP_SUBSCRIPTIONS:
                 # A publisher that misses the stricter subscriptions reaches the last one
-                # (best effort + volatile, which every publisher matches): only there is a
-                # mismatch a map that cannot arrive.  rclpy's default warning on the others
+                # (best effort + volatile, which every publisher matches): only a mismatch
+                # there means maps that cannot arrive.  rclpy's default warning on the others
                 # would name every volatile or best-effort map publisher.
                 events = (SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
                           if qos is MAP_SUBSCRIPTIONS[-1] else SubscriptionEventCallbacks(use_default_callbacks=False))
@@ -246,7 +247,7 @@ class MapSource:
         (its frame checked against this frame_id, the seed search of this footprint)."""
         with self._lock:
             changed, self._values = dict(values) != self._values, dict(values)
-        if changed:  # a copy of the map in use is prepared again, with these values
+        if changed:  # the map in use, published again, is prepared again with these values
             with self._wake:
                 self._taken_key = None
 
@@ -309,7 +310,7 @@ class MapSource:
             try:
                 self._install(msg, f"topic {self.topic}")
             except Exception as exc:  # noqa: BLE001 - keep the old map, say why
-                with self._wake:  # (a copy is tried again: the memory may be there then)
+                with self._wake:  # (its next publication is tried again: the memory may be there then)
                     if self._taken_key == key:
                         self._taken_key = None
                 with self._lock:
