@@ -4,7 +4,9 @@ was made in: the wall's gap is at the top in one map and at the bottom in the ot
 every plan is checked by the test's own distance transform of the grid published.  The
 status value ``maps_prepared`` counts the maps the node prepared, so a map that reaches it
 through more than one of its subscriptions, or again and again from a periodic publisher,
-must count once."""
+must count once.  The node's subscriptions of the map topic are read from the ROS graph:
+one (reliable + transient local) while only latched publishers are there, and one more of
+each laxer kind a publisher needs, each at most once."""
 import threading
 import time
 
@@ -61,6 +63,27 @@ def wait_until(hostile, until, timeout: float = 30.0):
             return reply
         assert time.monotonic() < deadline, f"the node never got there: {reply.status.message}"
         time.sleep(0.2)
+
+
+LATCHED_SUB = ("RELIABLE", "TRANSIENT_LOCAL")
+RELIABLE_SUB = ("RELIABLE", "VOLATILE")
+BEST_EFFORT_SUB = ("BEST_EFFORT", "VOLATILE")
+
+
+def subscriptions(ros, proc, topic) -> list:
+    """The node's subscriptions of ``topic`` in the ROS graph, seen from the test's node:
+    (reliability, durability) of each, sorted."""
+    node, _ = ros
+    return sorted((i.qos_profile.reliability.name, i.qos_profile.durability.name)
+                  for i in node.get_subscriptions_info_by_topic(topic)
+                  if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == proc.name)
+
+
+def wait_for_subscriptions(ros, proc, topic, expected: list, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while (seen := subscriptions(ros, proc, topic)) != sorted(expected):
+        assert time.monotonic() < deadline, f"the node's subscriptions of {topic}: {seen}, expected {sorted(expected)}"
+        time.sleep(0.1)
 
 
 def prepared(reply) -> int:
@@ -136,10 +159,11 @@ def test_a_new_map_from_a_volatile_publisher_replaces_the_last_one(qos_node, ros
         node.destroy_publisher(pub)
 
 
-def test_a_latched_map_published_before_the_node_started_is_planned_in_and_prepared_once(ros, tmp_path):
+def test_a_latched_map_published_before_the_node_started_is_planned_in_through_one_subscription(ros, tmp_path):
     # map_server publishes its map once, latched, usually before the planner starts: the
-    # node, joining late, still gets it. A later map through the same latched publisher
-    # reaches all three of the node's subscriptions and is prepared once.
+    # node, joining late, still gets it. With only a latched publisher the node keeps its
+    # one reliable + transient local subscription (each map is delivered and converted
+    # once), and prepares each map once.
     node, _ = ros
     topic = "/qos_test_latched_map"
     pub = node.create_publisher(GridMsg, topic, LATCHED)
@@ -157,15 +181,68 @@ def test_a_latched_map_published_before_the_node_started_is_planned_in_and_prepa
         pub.publish(grid_msg(bottom, 341))
         reply = wait_until(running, stamped(341))
         assert_planned_in(running, bottom, "bottom")
-        # Its copies from the other subscriptions arrived within milliseconds of the
-        # first; five requests later the count is still two.
         for _ in range(5):
             reply = plan(running, START, START)
             assert prepared(reply) == 2 and reply.values["map_stamp_ns"] == str(341 * 10**9), reply.values
             time.sleep(0.1)
-        assert "incompatible" not in proc.output().lower()
+        # Seconds after start-up, two maps received: still the one subscription.
+        assert subscriptions(ros, proc, topic) == [LATCHED_SUB]
+        assert "incompatible" not in proc.output().lower() and "subscribed" not in proc.output()
     finally:
         node.destroy_publisher(pub)
+        assert proc.stop() == 0, proc.output()[-3000:]
+
+
+def test_publishers_the_latched_subscription_cannot_match_add_one_subscription_of_each_kind(ros, tmp_path):
+    # A reliable volatile publisher that was there before the node: the node adds a
+    # reliable + volatile subscription and plans in its map. A best-effort one that
+    # appears later: best effort + volatile is added once (both stricter subscriptions
+    # report it). A latched map then reaches all three and is prepared once.
+    node, _ = ros
+    topic = "/qos_test_mixed_map"
+    top, bottom = wall_grid("top"), wall_grid("bottom")
+    volatile = node.create_publisher(GridMsg, topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                                                durability=DurabilityPolicy.VOLATILE))
+    best_effort = latched = None
+    # (a publisher the node's subscription is created after)
+    publisher = Periodic(volatile, grid_msg(top, 360))
+    proc = NodeProcess(tmp_path, "/qos_mixed", map_node_params(topic, tmp_path / "logs"))
+    try:
+        client = make_client(ros, proc.name)
+        assert client.wait_for_service(60.0), proc.output()
+        running = (proc, client, None)
+        wait_until(running, stamped(360), timeout=60.0)
+        assert_planned_in(running, top, "top")
+        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB])
+        publisher.stop()
+
+        best_effort = node.create_publisher(GridMsg, topic, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
+        publisher = Periodic(best_effort, grid_msg(bottom, 361))
+        reply = wait_until(running, stamped(361))
+        assert prepared(reply) == 2, reply.values["maps_prepared"]
+        assert_planned_in(running, bottom, "bottom")
+        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+        publisher.stop()
+
+        latched = node.create_publisher(GridMsg, topic, LATCHED)
+        latched.publish(grid_msg(top, 362))
+        wait_until(running, stamped(362))
+        assert_planned_in(running, top, "top")
+        for _ in range(5):
+            reply = plan(running, START, START)
+            assert prepared(reply) == 3 and reply.values["map_stamp_ns"] == str(362 * 10**9), reply.values
+            time.sleep(0.1)
+        assert subscriptions(ros, proc, topic) == sorted([LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+        output = proc.output()
+        assert "incompatible" not in output.lower()
+        assert output.count("subscribed reliable + volatile too") == 1, output[-3000:]
+        assert output.count("subscribed best effort + volatile too") == 1, output[-3000:]
+    finally:
+        publisher.stop()
+        for pub in (volatile, best_effort, latched):
+            if pub is not None:
+                node.destroy_publisher(pub)
         assert proc.stop() == 0, proc.output()[-3000:]
 
 

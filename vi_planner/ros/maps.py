@@ -5,11 +5,14 @@
   is refused with the reason.
 - :func:`message_from_grid`: the other way (a map file, logged as the message).
 - :class:`MapSource` (node side): loads ``map_yaml`` at start-up and subscribes to
-  ``map_topic`` three times (:data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`: reliable +
-  transient local as map_server publishes, reliable + volatile, best effort + volatile),
-  so that a publisher of any reliability and durability reaches the node.  A map that
-  arrives through several of them, or repeats the map in use, is dropped before it is
-  prepared (:func:`sample_identity`, :func:`map_key`).  Each map message is prepared
+  ``map_topic`` reliable + transient local, as map_server publishes; when that
+  subscription reports a publisher it cannot match (volatile or best effort), it adds a
+  reliable + volatile or a best effort + volatile one, each at most once
+  (:data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`, :func:`extra_map_subscriptions`), so
+  that a publisher of any reliability and durability reaches the node and a latched map
+  arrives once when no other publisher needs more.  A map that arrives through several of
+  them, or repeats the map in use, is dropped before it is prepared
+  (:func:`sample_identity`, :func:`map_key`).  Each map message is prepared
   (distance field, solver distance function, solver) by a worker thread, off the request
   path, and swapped in between requests: a request takes the current map when it starts
   and keeps it to the end, so a new map never stalls it.
@@ -147,6 +150,29 @@ def prepare(msg: Any, values: Mapping[str, Any], source: str,
     return prepared
 
 
+def extra_map_subscriptions(subscription: int, policy: str, publishers: int = 1) -> tuple[int, ...]:
+    """The map subscriptions to add (indices in :data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`)
+    when subscription ``subscription`` reports ``publishers`` new publishers it cannot
+    match, ``policy`` (a ``QoSPolicyKind`` name) the last one's mismatch.  The latched
+    subscription's DURABILITY: reliable + volatile (a volatile reliable publisher, whose
+    large maps keep their retransmissions); its RELIABILITY: best effort + volatile; both
+    for another policy, or when several publishers were found at once (the event names the
+    last one's policy only).  The reliable + volatile one's: best effort + volatile.  The
+    best effort + volatile one's: none is left (the caller reports the publisher)."""
+    if subscription == 0:
+        if publishers <= 1 and policy == "DURABILITY":
+            return (1,)
+        if publishers <= 1 and policy == "RELIABILITY":
+            return (2,)
+        return (1, 2)
+    return (2,) if subscription == 1 else ()
+
+
+def qos_name(qos) -> str:
+    """'reliable + transient local', 'best effort + volatile', ... for a QoS profile."""
+    return " + ".join(p.name.lower().replace("_", " ") for p in (qos.reliability, qos.durability))
+
+
 def sample_identity(info: Mapping[str, int]) -> tuple[int, int] | None:
     """The publisher's identity of one received sample, from rclpy's message info: its
     source timestamp and publication sequence number, the same for every subscription
@@ -194,10 +220,7 @@ class MapSource:
     for which the worker builds the map's solver ahead of the first request."""
 
     def __init__(self, node, values: Mapping[str, Any], planner: Callable[[], Any]):
-        from nav_msgs.msg import OccupancyGrid as GridMsg
         from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-
-        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
 
         self._node, self._values, self._planner = node, dict(values), planner
         self._lock = threading.Lock()
@@ -221,22 +244,57 @@ class MapSource:
             self._install(msg, f"file {values['map_yaml']}")
         self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
         self._worker.start()
-        self._subs = []
+        self._subs: dict[int, Any] = {}  # index in MAP_SUBSCRIPTIONS -> subscription
+        self._subs_lock = threading.Lock()
+        self._group = MutuallyExclusiveCallbackGroup()  # (one map or event callback at a time)
         self.incompatible = ""  # why a publisher on map_topic cannot reach the node ("" if none was seen)
         if values["map_topic"]:
-            from rclpy.event_handler import SubscriptionEventCallbacks
-
-            group = MutuallyExclusiveCallbackGroup()  # (one map callback at a time)
-            for qos in MAP_SUBSCRIPTIONS:
-                # A publisher that misses the stricter subscriptions reaches the last one
-                # (best effort + volatile, which every publisher matches): only a mismatch
-                # there means maps that cannot arrive.  rclpy's default warning on the others
-                # would name every volatile or best-effort map publisher.
-                events = (SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
-                          if qos is MAP_SUBSCRIPTIONS[-1] else SubscriptionEventCallbacks(use_default_callbacks=False))
-                self._subs.append(node.create_subscription(
-                    GridMsg, values["map_topic"], self.receive, qos, callback_group=group, event_callbacks=events))
+            self._subscribe(0)
             self.topic = self._subs[0].topic_name
+
+    def _subscribe(self, k: int, reason: str = "") -> None:
+        """Subscribe to map_topic with ``MAP_SUBSCRIPTIONS[k]`` unless that subscription
+        exists.  Called from the event callbacks too, on an executor thread: rclpy's
+        create_subscription adds the subscription and its event handlers to the node's
+        lists (which the executor re-reads for every wait) and wakes the executor; the
+        callback group only records it, so the group's running callback is no obstacle."""
+        from nav_msgs.msg import OccupancyGrid as GridMsg
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
+
+        with self._subs_lock:
+            if k in self._subs or self._closed:
+                return
+            qos = MAP_SUBSCRIPTIONS[k]
+            # A publisher a subscription cannot match brings in a laxer one; only the
+            # laxest one's (best effort + volatile, which every publisher with ROS's
+            # policies matches) means maps that cannot arrive.  (Own callbacks: rclpy's
+            # default warning would name every volatile or best-effort map publisher.)
+            on_incompatible = (self._on_incompatible_qos if k == len(MAP_SUBSCRIPTIONS) - 1
+                               else lambda event: self._on_unmatched_publisher(k, event))
+            try:
+                self._subs[k] = self._node.create_subscription(
+                    GridMsg, self._values["map_topic"], self.receive, qos, callback_group=self._group,
+                    event_callbacks=SubscriptionEventCallbacks(incompatible_qos=on_incompatible))
+            except Exception as exc:  # noqa: BLE001 - from an event callback: the executor must go on
+                if not self._subs:
+                    raise  # (at start-up: the node's error)
+                self._node.get_logger().warning(f"map on {self.topic}: cannot subscribe {qos_name(qos)}: {exc}")
+                return
+        if reason:
+            self._node.get_logger().info(f"map on {self.topic}: {reason}; subscribed {qos_name(qos)} too")
+
+    def _on_unmatched_publisher(self, k: int, event) -> None:
+        """Subscription ``k`` found a publisher on the map topic whose QoS it cannot match:
+        add the subscriptions that can (:func:`extra_map_subscriptions`)."""
+        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
+
+        policy, n = policy_name(event.last_policy_kind), event.total_count_change
+        found = (f"a publisher the {qos_name(MAP_SUBSCRIPTIONS[k])} subscription cannot match ({policy})" if n <= 1 else
+                 f"{n} publishers the {qos_name(MAP_SUBSCRIPTIONS[k])} subscription cannot match (the last: {policy})")
+        for extra in extra_map_subscriptions(k, policy, n):
+            self._subscribe(extra, found)
 
     @property
     def enabled(self) -> bool:
@@ -265,12 +323,7 @@ class MapSource:
         """A publisher on the map topic that not even the best-effort, volatile subscription
         matches (with ROS's reliability, durability, deadline and liveliness policies none
         does): its maps never arrive; requests waiting for a map say so."""
-        from rclpy.qos import QoSPolicyKind
-
-        try:
-            policy = QoSPolicyKind(event.last_policy_kind).name
-        except ValueError:
-            policy = str(event.last_policy_kind)
+        policy = policy_name(event.last_policy_kind)
         text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS none of the node's subscriptions can "
                 f"receive from ({policy} does not match: the node subscribes reliable + transient local, reliable + "
                 f"volatile and best effort + volatile, with the default deadline and liveliness); publish the map "
@@ -336,9 +389,19 @@ class MapSource:
             f"{time.perf_counter() - t0:.2f} s")
 
     def close(self) -> None:
-        with self._wake:
+        with self._subs_lock, self._wake:  # (and no subscription is added after it)
             self._closed = True
             self._wake.notify()
+
+
+def policy_name(kind: int) -> str:
+    """The ``QoSPolicyKind`` name of an incompatible-QoS event's ``last_policy_kind``."""
+    from rclpy.qos import QoSPolicyKind
+
+    try:
+        return QoSPolicyKind(kind).name
+    except ValueError:
+        return str(kind)
 
 
 def map_values(current: CurrentMap | None, source_error: str = "") -> dict[str, Any]:

@@ -13,13 +13,15 @@ with the same profiles.
 (``ros2 topic echo``, RViz).  It matches the node's publishers (depth is not part of
 QoS matching), and a late joiner gets the newest message only.
 
-``MAP_SUBSCRIPTIONS`` are the node's three subscriptions of ``map_topic``, all depth 1:
-reliable + transient local (``LATCHED``: map_server's and Nav2's latched map, also the one
-published before the node started), reliable + volatile (the default QoS of a ROS
-publisher: SLAM nodes, custom mappers; its maps then arrive reliably) and best effort +
-volatile (matches every publisher: best-effort ones too).  A publisher matches each of
-them whose requests it meets, so one map can arrive up to three times;
-:class:`vi_planner.ros.maps.MapSource` prepares it once.
+``MAP_SUBSCRIPTIONS`` are the node's possible subscriptions of ``map_topic``, all depth
+1: reliable + transient local (``LATCHED``: map_server's and Nav2's latched map, also the
+one published before the node started; always there), reliable + volatile (the default
+QoS of a ROS publisher: SLAM nodes, custom mappers; its maps then arrive reliably) and
+best effort + volatile (matches every publisher: best-effort ones too).  The second and
+third are created only once a publisher the first cannot match is found
+(:func:`vi_planner.ros.maps.extra_map_subscriptions`).  A publisher matches each of them
+whose requests it meets, so once there are several, one map can arrive up to three
+times; :class:`vi_planner.ros.maps.MapSource` prepares it once.
 
 ``SERVICE_QOS`` is the services' default profile with a history of 100 instead of 10,
 and is meant for both ends of ``~/plan``:
