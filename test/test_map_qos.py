@@ -246,6 +246,39 @@ def test_publishers_the_latched_subscription_cannot_match_add_one_subscription_o
         assert proc.stop() == 0, proc.output()[-3000:]
 
 
+def test_two_laxer_publishers_there_before_the_node_add_both_subscriptions(ros, tmp_path):
+    # A reliable volatile and a best-effort publisher of the same map, both there before
+    # the node: the rmw may report them in one event, naming only the last one's policy;
+    # either way the node adds both laxer subscriptions, plans in the map, and prepares it
+    # once while both keep publishing it.
+    node, _ = ros
+    topic = "/qos_test_two_map"
+    cells = wall_grid("bottom")
+    pubs = [node.create_publisher(GridMsg, topic, QoSProfile(depth=1, reliability=reliability,
+                                                             durability=DurabilityPolicy.VOLATILE))
+            for reliability in (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT)]
+    publishers = [Periodic(pub, grid_msg(cells, 370)) for pub in pubs]
+    proc = NodeProcess(tmp_path, "/qos_two", map_node_params(topic, tmp_path / "logs"))
+    try:
+        client = make_client(ros, proc.name)
+        assert client.wait_for_service(60.0), proc.output()
+        running = (proc, client, None)
+        wait_until(running, stamped(370), timeout=60.0)
+        assert_planned_in(running, cells, "bottom")
+        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+        used = [p.count for p in publishers]
+        while any(p.count < n + 10 for p, n in zip(publishers, used)):
+            reply = plan(running, START, START)
+            assert prepared(reply) == 1, reply.values["maps_prepared"]
+        assert "incompatible" not in proc.output().lower()
+    finally:
+        for publisher in publishers:
+            publisher.stop()
+        for pub in pubs:
+            node.destroy_publisher(pub)
+        assert proc.stop() == 0, proc.output()[-3000:]
+
+
 def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(ros):  # (rclpy initialised)
     # The node's map source on a real rclpy node, fed as its three subscriptions feed it:
     # each sample with rclpy's message info. A copy of a sample is dropped however late it
