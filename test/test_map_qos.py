@@ -280,7 +280,7 @@ def test_two_laxer_publishers_there_before_the_node_add_both_subscriptions(ros, 
 
 
 def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(ros):  # (rclpy initialised)
-    # The node's map source on a real rclpy node, fed as its three subscriptions feed it:
+    # The node's map source on a real rclpy node, fed as its subscriptions feed it:
     # each sample with rclpy's message info. A copy of a sample is dropped however late it
     # comes (a best-effort copy of map A arriving after map B must not bring A back), and
     # so is a new publication of the map in use; after a parameter change that map's next
