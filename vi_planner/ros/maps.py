@@ -5,16 +5,25 @@
   is refused with the reason.
 - :func:`message_from_grid`: the other way (a map file, logged as the message).
 - :class:`MapSource` (node side): loads ``map_yaml`` at start-up and subscribes to
-  ``map_topic`` (reliable, transient-local, as map_server publishes).  Each map message is
-  prepared (distance field, solver distance function, solver) by a worker thread, off the
-  request path, and swapped in between requests: a request takes the current map when it
-  starts and keeps it to the end, so a new map never stalls it.
+  ``map_topic`` reliable + transient local, as map_server publishes; when that
+  subscription reports a publisher it cannot match (volatile or best effort), it adds a
+  reliable + volatile or a best effort + volatile one, each at most once
+  (:data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`, :func:`extra_map_subscriptions`), so
+  that a publisher of any reliability and durability reaches the node and a latched map
+  arrives once when no other publisher needs more.  A map that arrives through several of
+  them, or repeats the map in use, is dropped before it is prepared
+  (:func:`sample_identity`, :func:`map_key`).  Each map message is prepared
+  (distance field, solver distance function, solver) by a worker thread, off the request
+  path, and swapped in between requests: a request takes the current map when it starts
+  and keeps it to the end, so a new map never stalls it.
 - :func:`respond_in_map`: one GetPlan request in a map, with the node's request rules
   (:func:`vi_planner.ros.requests.plan_request`), used by the node and by
   ``vi-planner replay``.
 """
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
 import threading
 import time
@@ -38,9 +47,11 @@ MAP_STATUS_KEYS = (
 )
 #: Topic (under the node's name) of the map in a run log.
 LOG_TOPIC = "map"
-#: How a map source's error starts when no map could arrive (a publisher's QoS does not
-#: match), rather than one was refused.
+#: How a map source's error starts when no map could arrive (a publisher's QoS matches
+#: none of the node's subscriptions), rather than one was refused.
 INCOMPATIBLE_QOS = "incompatible QoS: "
+#: Sample identities remembered to drop a map that arrives through several subscriptions.
+SEEN_SAMPLES = 16
 
 
 class MapRefused(ValueError):
@@ -142,6 +153,53 @@ def prepare(msg: Any, values: Mapping[str, Any], source: str,
     return prepared
 
 
+def extra_map_subscriptions(subscription: int, policy: str, publishers: int = 1) -> tuple[int, ...]:
+    """The map subscriptions to add (indices in :data:`vi_planner.ros.qos.MAP_SUBSCRIPTIONS`)
+    when subscription ``subscription`` reports ``publishers`` new publishers it cannot
+    match, ``policy`` (a ``QoSPolicyKind`` name) the last one's mismatch.  The latched
+    subscription's DURABILITY: reliable + volatile (a volatile reliable publisher, whose
+    large maps keep their retransmissions); its RELIABILITY: best effort + volatile; both
+    for another policy, or when several publishers were found at once (the event names the
+    last one's policy only).  The reliable + volatile one's: best effort + volatile.  The
+    best effort + volatile one's: none is left (the caller reports the publisher)."""
+    if subscription == 0:
+        if publishers <= 1 and policy == "DURABILITY":
+            return (1,)
+        if publishers <= 1 and policy == "RELIABILITY":
+            return (2,)
+        return (1, 2)
+    return (2,) if subscription == 1 else ()
+
+
+def qos_name(qos) -> str:
+    """'reliable + transient local', 'best effort + volatile', ... for a QoS profile."""
+    return " + ".join(p.name.lower().replace("_", " ") for p in (qos.reliability, qos.durability))
+
+
+def sample_identity(info: Mapping[str, int]) -> tuple[int, int] | None:
+    """The publisher's identity of one received sample, from rclpy's message info: its
+    source timestamp and publication sequence number, the same for every subscription
+    that receives it (None where the rmw gives no source timestamp)."""
+    stamp = int(info.get("source_timestamp", 0))
+    return (stamp, int(info.get("publication_sequence_number", 0))) if stamp > 0 else None
+
+
+def map_key(msg: Any) -> bytes:
+    """SHA-256 of a map message's header, info and cells: equal for the same map (the same
+    stamp, frame, geometry and cells), whichever subscription or publication it came by."""
+    info, o = msg.info, msg.info.origin
+    h = hashlib.sha256(repr((
+        msg.header.stamp.sec, msg.header.stamp.nanosec, str(msg.header.frame_id),
+        info.map_load_time.sec, info.map_load_time.nanosec, float(info.resolution), int(info.width),
+        int(info.height), o.position.x, o.position.y, o.position.z,
+        o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w)).encode())
+    try:
+        h.update(memoryview(msg.data))  # rclpy: array.array('b'), no copy
+    except TypeError:  # a list (a message built in Python)
+        h.update(np.asarray(msg.data, dtype=np.int8).tobytes())
+    return h.digest()
+
+
 @dataclass
 class CurrentMap:
     """A prepared map with its message (logged with each request) and its solvers."""
@@ -165,17 +223,22 @@ class MapSource:
     for which the worker builds the map's solver ahead of the first request."""
 
     def __init__(self, node, values: Mapping[str, Any], planner: Callable[[], Any]):
-        from nav_msgs.msg import OccupancyGrid as GridMsg
         from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-
-        from vi_planner.ros.qos import LATCHED
 
         self._node, self._values, self._planner = node, dict(values), planner
         self._lock = threading.Lock()
         self._current: CurrentMap | None = None
         self.error = ""  # why the latest map message was refused ("" when none was)
+        self.prepared = 0  # maps prepared (or refused) so far, the map file included
         self._pending = None
         self._wake = threading.Condition()
+        # (under _wake) what drops a map before it is prepared: the identities of the
+        # samples received lately, and the keys of the waiting map and of the latest one
+        # taken (None once it was refused or the parameters changed: its next publication
+        # is prepared).
+        self._seen: collections.deque = collections.deque(maxlen=SEEN_SAMPLES)
+        self._pending_key: bytes | None = None
+        self._taken_key: bytes | None = None
         self._closed = False
         self.topic = ""
         if values["map_yaml"]:
@@ -184,15 +247,57 @@ class MapSource:
             self._install(msg, f"file {values['map_yaml']}")
         self._worker = threading.Thread(target=self._work, name="vi_planner_map", daemon=True)
         self._worker.start()
-        self._sub = None
+        self._subs: dict[int, Any] = {}  # index in MAP_SUBSCRIPTIONS -> subscription
+        self._subs_lock = threading.Lock()
+        self._group = MutuallyExclusiveCallbackGroup()  # (one map or event callback at a time)
         self.incompatible = ""  # why a publisher on map_topic cannot reach the node ("" if none was seen)
         if values["map_topic"]:
-            from rclpy.event_handler import SubscriptionEventCallbacks
+            self._subscribe(0)
+            self.topic = self._subs[0].topic_name
 
-            self._sub = node.create_subscription(
-                GridMsg, values["map_topic"], self._on_map, LATCHED, callback_group=MutuallyExclusiveCallbackGroup(),
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
-            self.topic = self._sub.topic_name
+    def _subscribe(self, k: int, reason: str = "") -> None:
+        """Subscribe to map_topic with ``MAP_SUBSCRIPTIONS[k]`` unless that subscription
+        exists.  Called from the event callbacks too, on an executor thread: rclpy's
+        create_subscription adds the subscription and its event handlers to the node's
+        lists (which the executor re-reads for every wait) and wakes the executor; the
+        callback group only records it, so the group's running callback is no obstacle."""
+        from nav_msgs.msg import OccupancyGrid as GridMsg
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
+
+        with self._subs_lock:
+            if k in self._subs or self._closed:
+                return
+            qos = MAP_SUBSCRIPTIONS[k]
+            # A publisher a subscription cannot match brings in a laxer one; only the
+            # laxest one's (best effort + volatile, which every publisher with ROS's
+            # policies matches) means maps that cannot arrive.  (Own callbacks: rclpy's
+            # default warning would name every volatile or best-effort map publisher.)
+            on_incompatible = (self._on_incompatible_qos if k == len(MAP_SUBSCRIPTIONS) - 1
+                               else lambda event: self._on_unmatched_publisher(k, event))
+            try:
+                self._subs[k] = self._node.create_subscription(
+                    GridMsg, self._values["map_topic"], self.receive, qos, callback_group=self._group,
+                    event_callbacks=SubscriptionEventCallbacks(incompatible_qos=on_incompatible))
+            except Exception as exc:  # noqa: BLE001 - from an event callback: the executor must go on
+                if not self._subs:
+                    raise  # (at start-up: the node's error)
+                self._node.get_logger().warning(f"map on {self.topic}: cannot subscribe {qos_name(qos)}: {exc}")
+                return
+        if reason:
+            self._node.get_logger().info(f"map on {self.topic}: {reason}; subscribed {qos_name(qos)} too")
+
+    def _on_unmatched_publisher(self, k: int, event) -> None:
+        """Subscription ``k`` found a publisher on the map topic whose QoS it cannot match:
+        add the subscriptions that can (:func:`extra_map_subscriptions`)."""
+        from vi_planner.ros.qos import MAP_SUBSCRIPTIONS
+
+        policy, n = policy_name(event.last_policy_kind), event.total_count_change
+        found = (f"a publisher the {qos_name(MAP_SUBSCRIPTIONS[k])} subscription cannot match ({policy})" if n <= 1 else
+                 f"{n} publishers the {qos_name(MAP_SUBSCRIPTIONS[k])} subscription cannot match (the last: {policy})")
+        for extra in extra_map_subscriptions(k, policy, n):
+            self._subscribe(extra, found)
 
     @property
     def enabled(self) -> bool:
@@ -202,7 +307,10 @@ class MapSource:
         """The node's parameters changed: the next map message is prepared with these
         (its frame checked against this frame_id, the seed search of this footprint)."""
         with self._lock:
-            self._values = dict(values)
+            changed, self._values = dict(values) != self._values, dict(values)
+        if changed:  # the map in use, published again, is prepared again with these values
+            with self._wake:
+                self._taken_key = None
 
     def current(self) -> CurrentMap | None:
         with self._lock:
@@ -215,28 +323,36 @@ class MapSource:
             return self._current, self.error or (self.incompatible if self._current is None else "")
 
     def _on_incompatible_qos(self, event) -> None:
-        """A publisher on the map topic whose QoS does not match the subscription (reliable,
-        transient local): its maps never arrive; requests waiting for a map say so."""
-        from rclpy.qos import QoSPolicyKind
-
-        try:
-            policy = QoSPolicyKind(event.last_policy_kind).name
-        except ValueError:
-            policy = str(event.last_policy_kind)
-        advice = {
-            "DURABILITY": "publish the map transient local (latched), as map_server and Nav2 costmaps do",
-            "RELIABILITY": "publish the map reliable, as map_server and Nav2 costmaps do",
-        }.get(policy, "publish the map reliable and transient local, as map_server and Nav2 costmaps do")
-        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS the node cannot receive from ({policy} "
-                f"does not match: the node subscribes reliable + transient local); {advice}")
+        """A publisher on the map topic that not even the best-effort, volatile subscription
+        matches (with ROS's reliability, durability, deadline and liveliness policies none
+        does): its maps never arrive; requests waiting for a map say so."""
+        policy = policy_name(event.last_policy_kind)
+        text = (f"{INCOMPATIBLE_QOS}a publisher on {self.topic} offers a QoS none of the node's subscriptions can "
+                f"receive from ({policy} does not match: the node subscribes reliable + transient local, reliable + "
+                f"volatile and best effort + volatile, with the default deadline and liveliness); publish the map "
+                f"with the default {policy.lower()} policy")
         with self._lock:
             self.incompatible = text
         self._node.get_logger().warning(text)
 
-    def _on_map(self, msg) -> None:
-        with self._wake:  # only the newest waiting map matters
-            self._pending = msg
+    def receive(self, msg, info) -> bool:
+        """One map sample from any of the subscriptions (``info``: rclpy's message info):
+        dropped if the same sample came by another one, however late, or if it is the map
+        waiting or the latest one taken; otherwise it replaces the waiting map (only the
+        newest waiting map matters).  True when it was taken for preparation."""
+        identity = sample_identity(info)
+        with self._wake:
+            if identity is not None:
+                if identity in self._seen:
+                    return False
+                self._seen.append(identity)
+        key = map_key(msg)  # (outside the lock: the worker takes maps meanwhile)
+        with self._wake:
+            if key == self._pending_key or key == self._taken_key:
+                return False
+            self._pending, self._pending_key = msg, key
             self._wake.notify()
+        return True
 
     def _work(self) -> None:
         while True:
@@ -245,10 +361,14 @@ class MapSource:
                     self._wake.wait()
                 if self._closed:
                     return
-                msg, self._pending = self._pending, None
+                msg, key, self._pending, self._pending_key = self._pending, self._pending_key, None, None
+                self._taken_key = key
             try:
                 self._install(msg, f"topic {self.topic}")
             except Exception as exc:  # noqa: BLE001 - keep the old map, say why
+                with self._wake:  # (its next publication is tried again: the memory may be there then)
+                    if self._taken_key == key:
+                        self._taken_key = None
                 with self._lock:
                     self.error = str(exc)
                 self._node.get_logger().warning(f"map on {self.topic}: {exc}")
@@ -257,10 +377,14 @@ class MapSource:
         t0 = time.perf_counter()
         with self._lock:
             values = self._values
-        planner = self._planner()
-        prepared = prepare(msg, values, source, system=planner.system)
-        current = CurrentMap(prepared, msg, {})
-        current.solver(planner)  # built here, not in the first request
+        try:
+            planner = self._planner()
+            prepared = prepare(msg, values, source, system=planner.system)
+            current = CurrentMap(prepared, msg, {})
+            current.solver(planner)  # built here, not in the first request
+        finally:
+            with self._lock:
+                self.prepared += 1
         with self._lock:
             self._current = current
             self.error = ""
@@ -269,9 +393,19 @@ class MapSource:
             f"{time.perf_counter() - t0:.2f} s")
 
     def close(self) -> None:
-        with self._wake:
+        with self._subs_lock, self._wake:  # (and no subscription is added after it)
             self._closed = True
             self._wake.notify()
+
+
+def policy_name(kind: int) -> str:
+    """The ``QoSPolicyKind`` name of an incompatible-QoS event's ``last_policy_kind``."""
+    from rclpy.qos import QoSPolicyKind
+
+    try:
+        return QoSPolicyKind(kind).name
+    except ValueError:
+        return str(kind)
 
 
 def map_values(current: CurrentMap | None, source_error: str = "") -> dict[str, Any]:
