@@ -388,3 +388,34 @@ def test_without_the_kernel_library_the_numpy_loop_runs_with_scipys_lapack_and_s
     assert planner.newton_kernel() is None
     assert planner.band_routines() is band.SCIPY
     assert planner.solve(BoundaryState(np.zeros(3)), BoundaryState(np.array([1.0, 0.5, 0.8])), 2.0).success
+
+
+def test_threads_publishing_the_same_library_do_not_collide(tmp_path):
+    """Two threads of one process that build the same key (the node's map worker and a
+    request after a change of steps) each stage their own copy: every publish ends with
+    the whole library in place, none fails on a staging file another one moved."""
+    import threading
+
+    from vi_planner.core import compiled
+
+    src = tmp_path / "built.so"
+    src.write_bytes(b"\x7fELF" + bytes(range(256)) * 64)
+    target = tmp_path / "cache" / "lib.so"
+    errors, start = [], threading.Barrier(8)
+
+    def publish():
+        start.wait()
+        for _ in range(40):
+            try:
+                compiled._publish(src, target)
+            except OSError as exc:  # pragma: no cover - the failure this test is for
+                errors.append(exc)
+
+    threads = [threading.Thread(target=publish) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors, errors[:3]
+    assert target.read_bytes() == src.read_bytes()
+    assert [p.name for p in target.parent.iterdir()] == ["lib.so"]  # (no staging file left)

@@ -16,11 +16,14 @@ When compiling fails, the note says so with the compiler's own error output.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import secrets
 import shutil
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 from typing import NamedTuple
 
@@ -63,10 +66,19 @@ def _build(src_path: Path, target: Path, cc: str, tmp: str, flags=CFLAGS) -> Non
 
 
 def _publish(tmp_so: Path, target: Path) -> None:
+    """Copy ``tmp_so`` to ``target`` atomically, through a staging file of its own (two
+    threads or processes building the same key each stage their copy)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    staged = target.with_suffix(f".{os.getpid()}.tmp")
-    shutil.copyfile(tmp_so, staged)
-    os.replace(staged, target)
+    staged = target.parent / f".{target.name}.{os.getpid()}.{threading.get_ident()}.{secrets.token_hex(4)}.tmp"
+    fd = os.open(staged, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # (the umask applies, as to a copy)
+    try:
+        with os.fdopen(fd, "wb") as out, open(tmp_so, "rb") as src:
+            shutil.copyfileobj(src, out)
+        os.replace(staged, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(staged)
+        raise
 
 
 def failure(exc: BaseException) -> str:
