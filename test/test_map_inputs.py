@@ -282,26 +282,26 @@ def test_bounds_are_kept_by_a_plan_without_a_map(free_nodes, ros, name):
 
 
 def test_a_map_too_large_for_the_memory_left_is_refused_before_it_is_prepared():
-    # Preparing a map takes about PREPARE_BYTES_PER_CELL bytes a cell (a 10000 x 10000
+    # Preparing a map takes about memory.PREPARE_BYTES_PER_CELL bytes a cell (a 10000 x 10000
     # map: 15 GiB): one larger than the memory available is refused with the reason (the
     # node keeps its map and says so, as for any refused map) instead of ending the node
     # out of memory. The available memory is injected; the node reads MemAvailable.
-    from vi_planner.maps import OccupancyGrid
+    from vi_planner.maps import OccupancyGrid, memory
     from vi_planner.ros import maps as ros_maps
     from vi_planner.ros import params
 
     values = params.check_all({"footprint": [0.2], "clearance": 0.05})
     msg = ros_maps.message_from_grid(OccupancyGrid(wall_grid("top"), 0.05, (-2.0, -2.0)))
-    need = 80 * 80 * ros_maps.PREPARE_BYTES_PER_CELL
+    need = 80 * 80 * memory.PREPARE_BYTES_PER_CELL
     with pytest.raises(ros_maps.MapRefused) as refused:
         ros_maps.prepare(msg, values, "test", available=lambda: need - 1)
-    assert str(refused.value).startswith(
+    assert str(refused.value) == (
         "map refused: 80x80 cells would need about 0.000954 GiB to prepare (about 160 bytes a cell: distance field, "
-        "seed search, solver), and 0.000954 GiB is available; publish a smaller map or a coarser resolution (at "
-        "most about 6399 cells fit now)")
+        "seed search, solver), and 0.000954 GiB is available (at most about 6399 cells fit now); publish a smaller "
+        "map or a coarser resolution")
     assert ros_maps.prepare(msg, values, "test", available=lambda: need).size == "80x80@0.05"
     assert ros_maps.prepare(msg, values, "test", available=lambda: None).size == "80x80@0.05"  # (not Linux)
-    free = ros_maps.available_memory()  # what the node checks against
+    free = memory.available_memory()  # what the node checks against
     assert free is not None and free > 0
 
 

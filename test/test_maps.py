@@ -898,3 +898,42 @@ def test_benchmark_script_runs_and_writes_its_json(tmp_path):
     for s in res["search"]:
         assert s["queries"] == 20 and s["find_ms"]["n"] == 20
     assert "transform (mask + EDT)" in out.stdout
+
+
+def test_a_map_image_too_large_for_the_memory_is_refused_before_it_is_read(tmp_path):
+    """The image's size is read from its header; a map whose reading and preparation
+    would need more than the memory available is a MapError naming both, before its
+    pixels are read (the available memory is injected; the default reads MemAvailable)."""
+    from vi_planner.maps import memory
+
+    image = tmp_path / "big.pgm"
+    image.write_bytes(b"P5\n# a comment\n3000 2000\n255\n" + bytes(3000 * 2000))
+    yaml = tmp_path / "big.yaml"
+    yaml.write_text("image: big.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    need = 3000 * 2000 * memory.PREPARE_BYTES_PER_CELL
+    with pytest.raises(MapError) as err:
+        load_map(str(yaml), available=lambda: need // 2)
+    assert err.value.field == "image" and "3000x2000 cells would need about 0.894 GiB" in str(err.value)
+    assert "use a smaller map or a coarser resolution" in str(err.value)
+    assert load_map(str(yaml), available=lambda: need).width == 3000
+    # a header claiming more pixels than the data holds is still the data's error
+    image.write_bytes(b"P5 200000 200000 255\n" + bytes(16))
+    with pytest.raises(MapError) as err:
+        load_map(str(yaml), available=lambda: None)
+    assert "PGM data holds 16 bytes" in str(err.value)
+    with pytest.raises(MapError) as err:
+        load_map(str(yaml))  # (this machine: 4e10 cells do not fit)
+    assert "200000x200000 cells would need" in str(err.value)
+
+
+def test_the_cli_refuses_a_map_too_large_in_one_line(tmp_path):
+    image = tmp_path / "huge.pgm"
+    image.write_bytes(b"P5 300000 300000 255\n" + bytes(16))  # (the header is read, not the pixels)
+    (tmp_path / "huge.yaml").write_text("image: huge.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
+                                        "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    run = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
+                          "--map", str(tmp_path / "huge.yaml"), "--start", "1,1,0", "--goal", "2,1,0"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "300000x300000 cells would need" in run.stderr

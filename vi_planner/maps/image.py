@@ -161,6 +161,37 @@ def _transparent_where(values: np.ndarray, key) -> np.ndarray:
     return np.where(values == key, 0, 255).astype(np.uint8)
 
 
+#: Bytes of a PGM read to find its size (the header, comments included, is shorter
+#: in any map_server file; a longer one is read whole).
+PGM_HEADER_BYTES = 1 << 16
+
+
+def image_size(path: str) -> tuple[int, int]:
+    """(width, height) of a map image from its header alone, before its pixels are read."""
+    if not os.path.isfile(path):
+        raise MapError(path, "image", "file not found")
+    with open(path, "rb") as f:
+        head = f.read(PGM_HEADER_BYTES)
+        if head[:2] in (b"P5", b"P2"):
+            try:
+                (width, height, _), _ = _header_tokens(head, 3, path)
+            except MapError:
+                if len(head) < PGM_HEADER_BYTES:
+                    raise
+                (width, height, _), _ = _header_tokens(head + f.read(), 3, path)
+            return width, height
+    try:
+        from PIL import Image
+    except ImportError:
+        raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
+                       "install Pillow to read this format") from None
+    try:
+        with Image.open(path) as img:  # (lazy: the header only)
+            return img.size
+    except Exception as exc:  # Pillow raises many types for unreadable files
+        raise MapError(path, "image", f"cannot read the image ({exc})") from None
+
+
 def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     """The grey levels (uint8, row 0 = top) and the alpha channel (or None) of a map image.
 

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Callable
 
 import numpy as np
 
 from .errors import MapError
 from .grid import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
-from .image import read_image
+from .image import image_size, read_image
+from .memory import available_memory, too_large
 
 MODES = ("trinary", "scale", "raw")
 
@@ -191,9 +193,16 @@ def occupancy_from_image(gray: np.ndarray, alpha: np.ndarray | None, *, mode: st
     return out
 
 
-def load_map(yaml_path: str, frame_id: str = "map") -> OccupancyGrid:
-    """Load a map_server map (YAML + image) as an :class:`OccupancyGrid` in ``frame_id``."""
+def load_map(yaml_path: str, frame_id: str = "map",
+             available: Callable[[], int | None] = available_memory) -> OccupancyGrid:
+    """Load a map_server map (YAML + image) as an :class:`OccupancyGrid` in ``frame_id``.
+    An image too large to read and prepare in the memory ``available()`` (bytes, None:
+    not checked) is a :class:`MapError` before its pixels are read."""
     meta = read_map_yaml(yaml_path)
+    width, height = image_size(meta["image"])
+    why = too_large(width, height, available())
+    if why is not None:
+        raise MapError(meta["image"], "image", f"{why}; use a smaller map or a coarser resolution")
     gray, alpha = read_image(meta["image"])
     cells = occupancy_from_image(gray, alpha, mode=meta["mode"], negate=meta["negate"],
                                  occupied_thresh=meta["occupied_thresh"],

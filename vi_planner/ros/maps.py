@@ -37,6 +37,7 @@ from vi_planner.core import Inequalities, InequalityStructure, InvalidRequest
 from vi_planner.core.options import LIMITS
 from vi_planner.core.result import INVALID_REQUEST
 from vi_planner.maps import MapError, OccupancyGrid, load_map
+from vi_planner.maps.memory import available_memory, too_large
 from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
 from vi_planner.ros import map_params, messages, requests
 
@@ -102,33 +103,13 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
 #: Peak memory of preparing a map, per cell (bytes): the distance field, the seed search
 #: of one radius and the map's solver (measured 149-155 on mostly free maps of 1 and 4
 #: million cells, rounded up).
-PREPARE_BYTES_PER_CELL = 160
-
-
-def available_memory() -> int | None:
-    """MemAvailable of /proc/meminfo (bytes); None where it cannot be read."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 def check_memory(grid: OccupancyGrid, available: int | None) -> None:
     """MapRefused when preparing ``grid`` would need more memory than ``available``
     (bytes; None: not checked): a map too large for the machine is refused with the
     reason instead of ending the node out of memory."""
-    cells = grid.width * grid.height
-    need = cells * PREPARE_BYTES_PER_CELL
-    if available is not None and need > available:
-        raise MapRefused(
-            f"map refused: {grid.width}x{grid.height} cells would need about {need / 2**30:.3g} GiB to prepare "
-            f"(about {PREPARE_BYTES_PER_CELL} bytes a cell: distance field, seed search, solver), and "
-            f"{available / 2**30:.3g} GiB is available; publish a smaller map or a coarser resolution (at most about "
-            f"{available // PREPARE_BYTES_PER_CELL} cells fit now)")
+    why = too_large(grid.width, grid.height, available)
+    if why is not None:
+        raise MapRefused(f"map refused: {why}; publish a smaller map or a coarser resolution")
 
 
 def prepare(msg: Any, values: Mapping[str, Any], source: str,

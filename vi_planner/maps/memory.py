@@ -1,0 +1,37 @@
+"""The memory a map needs against what the machine has.
+
+Reading a map and preparing it (distance field, seed search, the solver's field) takes
+about :data:`PREPARE_BYTES_PER_CELL` bytes a cell.  A map too large for the machine is
+refused with the numbers, before it is read or prepared, instead of ending the process
+out of memory.
+"""
+from __future__ import annotations
+
+#: Bytes a cell that reading and preparing a map take (measured: distance field, seed
+#: search and the solver's field of a 4000 x 4000 map, with the image read).
+PREPARE_BYTES_PER_CELL = 160
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo (bytes); None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def too_large(width: int, height: int, available: int | None) -> str | None:
+    """Why a map of ``width`` x ``height`` cells does not fit into ``available`` bytes
+    (None: not checked), or None when it does; the caller adds what to change."""
+    cells = int(width) * int(height)
+    need = cells * PREPARE_BYTES_PER_CELL
+    if available is None or need <= available:
+        return None
+    return (f"{width}x{height} cells would need about {need / 2**30:.3g} GiB to prepare "
+            f"(about {PREPARE_BYTES_PER_CELL} bytes a cell: distance field, seed search, solver), and "
+            f"{available / 2**30:.3g} GiB is available (at most about {available // PREPARE_BYTES_PER_CELL} "
+            "cells fit now)")
