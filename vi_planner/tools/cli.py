@@ -122,7 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="discrete no-slip constraints: centred (default without inequalities), forward, or "
                            "midpoint (default with --bound or --obstacle; docs/constraints.md)")
     plan.add_argument("--boundary", choices=("centred", "forward"), default="centred")
-    plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto")
+    plan.add_argument("--method", choices=("auto", "newton", "ipopt"), default="auto",
+                      help="auto (default: Newton or the interior point, IPOPT as the fallback), newton (no "
+                           "fallback) or ipopt; with --map, auto or newton (IPOPT has no map's distance field)")
     plan.add_argument("--barrier", choices=BARRIERS, default="auto",
                       help="the interior point's barrier strategy with --bound, --obstacle or --map: auto "
                            "(default: Mehrotra's predictor-corrector, monotone for maps and warm starts), "
