@@ -135,3 +135,33 @@ def test_the_report_of_a_plan_reads_the_rows_function(name):
     assert res.inequality_residual == pytest.approx(ref.residual, abs=1e-12)
     assert res.min_clearance == pytest.approx(ref.min_clearance, abs=1e-12)
     assert res.active_constraints == {a.label: a.count for a in ref.active}
+
+
+@pytest.mark.parametrize("barrier", ["auto", "adaptive"])
+def test_map_plans_take_the_numpy_steps(barrier):
+    """Plans in a real map (tb3_sandbox, a map's distance field as compiled rows), from the
+    seed path: "auto" is the monotone barrier there, "adaptive" forced takes the
+    predictor-corrector (and its fallback) through the field's rows as well."""
+    from pathlib import Path
+
+    from vi_planner.core import BoundaryState
+    from vi_planner.maps import load_map
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    prepared = PreparedMap(load_map(str(Path(__file__).parent / "data" / "maps" / "tb3_sandbox.yaml")))
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3)
+    requests = [((-1.5, -0.5, 0.0), (1.5, 0.5, 0.0)), ((0.5, -1.5, 1.0), (-0.5, 1.6, -2.0))]
+
+    def make():
+        return MapPlanner(Planner(get_system("unicycle"), 60, PlannerOptions(time_limit=None, barrier=barrier)),
+                          prepared)
+
+    def run(planner):
+        return [planner.plan(BoundaryState(list(a)), BoundaryState(list(b)), None, settings).result
+                for a, b in requests]
+
+    cs, rs = both(make, run)
+    for c, r in zip(cs, rs):
+        assert r.success, r.message
+        assert_same(c, r)
+        assert c.stats["barrier_strategy"].startswith("monotone" if barrier == "auto" else "adaptive")
