@@ -12,7 +12,10 @@ each solve as its distance field, so the solver has nothing map-specific in it):
 3. the horizon: the given one, or, with ``horizon_mode="path"`` and none given, the seed
    path's length over ``cruise_speed``.  A horizon shorter than the seed path's length over
    the speed bound is refused with that shortest horizon;
-4. the initial guess: the seed path with a rest-to-rest time law, headings along it;
+4. the initial guess: for a system whose curvature is bounded (a car with a bounded
+   steering angle, :mod:`~vi_planner.maps.turning`), a drivable path of a hybrid-A*
+   search (:mod:`~vi_planner.maps.drive`) when it finds one within its share of the time
+   limit; else the seed path with a rest-to-rest time law, headings along it;
 5. the constrained solve (obstacles = the map's distance field, the footprint circles
    inflated by ``clearance`` and a spline margin);
 6. the dense check: every footprint circle's centre path, resampled at 1 cm or finer
@@ -40,7 +43,9 @@ from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 from .distance import DistanceField
 from .errors import NoPath
 from .grid import OccupancyGrid
+from .drive import DrivePath, DriveSearch
 from .search import SeedPath, SeedSearch
+from .turning import turning_model
 
 HORIZON_MODES = ("fixed", "path")
 #: A warm re-plan (``previous`` given) whose start and goal moved less than REUSE_CELLS
@@ -77,6 +82,14 @@ CHECK_STEP = 0.01
 #: request, and one search holds several arrays of the map's size (about 430 MB for
 #: 4000 x 4000 cells).
 SEARCHES_KEPT = 4
+#: The drivable seed's search gets this share of the time limit left after the grid
+#: search, and at most DRIVE_TIME (s); past it the grid path seeds the solve.
+DRIVE_SHARE, DRIVE_TIME = 0.25, 1.0
+#: The drivable seed's search keeps to the cells within DRIVE_REACH times the grid path's
+#: length plus DRIVE_REACH_RADII turning radii of the goal (grid distance).
+DRIVE_REACH, DRIVE_REACH_RADII = 1.5, 6.0
+#: Drivable seed searches a map planner keeps (one per footprint, clearance and turning bound).
+DRIVE_SEARCHES_KEPT = 4
 #: Footprint circles a map planner's solver is built for (the node's footprint parameter
 #: has the same limit).
 MAX_FOOTPRINT_CIRCLES = 4
@@ -237,13 +250,16 @@ class MapPlan:
     min_clearance: float = math.nan   # the dense check's smallest gap (m) between footprint and obstacles
     timings: dict = field(default_factory=dict)
     goal: BoundaryState | None = None  # the goal as planned (heading unwrapped)
+    drive: DrivePath | None = None     # the drivable seed the solve started from (a car), or None
 
 
 class MapPlanner:
     """A constrained solver built for one prepared map (build once per map and
-    configuration, plan many).  ``planner`` gives the system, steps and options."""
+    configuration, plan many).  ``planner`` gives the system, steps and options;
+    ``drivable_seed`` False seeds a car's cold plans with the grid path too (for
+    comparisons)."""
 
-    def __init__(self, planner: Planner, prepared: PreparedMap):
+    def __init__(self, planner: Planner, prepared: PreparedMap, drivable_seed: bool = True):
         self.planner = planner
         self.system = planner.system
         self.prepared = prepared
@@ -261,6 +277,9 @@ class MapPlanner:
         field_values(prepared.field)
         self._ipopt = None  # the fallback (see _fallback), built on first use
         self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search
+        self.drivable_seed = bool(drivable_seed)
+        self._drive_searches: dict[tuple, DriveSearch] = {}
+        self._turning_key, self._turning_value = None, None
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
@@ -307,6 +326,39 @@ class MapPlanner:
                              f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
                              "largest circle's radius + clearance), to start the solver from; move the "
                              f"{again.field} away from the obstacle") from None
+
+    def _turning(self, settings: MapSettings):
+        """The system's turning bound under the settings' bounds (None: it has none), kept
+        for the last bounds asked."""
+        key = tuple(sorted((k, tuple(v)) for k, v in settings.bounds.items()))
+        if self._turning_key != key:
+            self._turning_key, self._turning_value = key, turning_model(self.system, settings.bounds)
+        return self._turning_value
+
+    def _drive_search(self, settings: MapSettings, turning) -> DriveSearch:
+        """The drivable seed search for this footprint, clearance and turning bound (the
+        last DRIVE_SEARCHES_KEPT kept)."""
+        key = (settings.footprint, settings.clearance, round(turning.kappa_max, 12))
+        search = self._drive_searches.pop(key, None)
+        if search is None:
+            search = DriveSearch(self.prepared.field, settings.footprint, settings.clearance, turning)
+        self._drive_searches[key] = search
+        while len(self._drive_searches) > DRIVE_SEARCHES_KEPT:
+            del self._drive_searches[next(iter(self._drive_searches))]
+        return search
+
+    def _find_drive(self, drive_search: DriveSearch, q0, qT, deadline: float, seed: SeedPath):
+        """(the drivable path or None, a note for the plan's stats)."""
+        pc = self.system.pose_coordinates
+        pose = lambda q: (q[pc["x"]], q[pc["y"]], q[pc["yaw"]])  # noqa: E731
+        left = deadline - time.monotonic()
+        budget = min(DRIVE_SHARE * left, DRIVE_TIME) if math.isfinite(left) else DRIVE_TIME
+        reach = DRIVE_REACH * seed.length + DRIVE_REACH_RADII * drive_search.radius
+        path = drive_search.find(pose(q0), pose(qT), deadline=time.monotonic() + budget, reach=reach)
+        if path is None:
+            return None, (f"grid path (no drivable path found within {budget:.3g} s or "
+                          f"{drive_search.max_expansions} expansions)")
+        return path, f"drivable ({len(path.pieces)} pieces, {path.cusps} cusps, {path.expanded} expansions)"
 
     def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
         pc = self.system.pose_coordinates
@@ -464,6 +516,8 @@ class MapPlanner:
         # Built once per map and radius (the search) and per process (the compiled loops),
         # before the clock starts.
         search = self.prepared.search(radius)
+        turning = self._turning(settings) if self.drivable_seed and previous is None else None
+        drive_search = self._drive_search(settings, turning) if turning is not None else None
         self._solver.build_loops(constrained=True, fields=True)
         # The time limit counts the search and the solve.
         limit = self.planner.options.time_limit
@@ -484,16 +538,22 @@ class MapPlanner:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
+        drive, seed_note, t_drive = None, "grid path", 0.0
+        if drive_search is not None and time.monotonic() < deadline:
+            t_drive = time.perf_counter()
+            drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed)
+            t_drive = time.perf_counter() - t_drive
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
                            "time_limit, or use a map of coarser resolution", seed=seed, horizon=math.nan, goal=goal,
-                           timings={"search": t_search, "total": time.perf_counter() - t0})
+                           timings={"search": t_search, "drive": t_drive, "total": time.perf_counter() - t0})
         shortest = self.shortest_horizon(seed, settings.bounds)
         turn = self.rate_horizon(q0, qT, settings.bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                T = max(seed.length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
+                length = max(seed.length, drive.length) if drive is not None else seed.length
+                T = max(length / settings.cruise_speed, 2.0 * shortest, 0.5, 2.0 * turn[0] if turn else 0.0)
                 source = "path"
             else:
                 raise InvalidRequest("horizon", "no horizon given and horizon_mode is 'fixed'")
@@ -521,7 +581,10 @@ class MapPlanner:
             result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline,
                                         angles=angles)
         else:
-            guess = self.initial_guess(seed, q0, qT, settings)
+            if drive is not None:
+                guess = drive.configurations(s, turning, q0, qT, self.planner.steps + 1)
+            else:
+                guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
                                         deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
@@ -534,6 +597,8 @@ class MapPlanner:
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
+        if drive_search is not None:
+            result.stats["seed"] = seed_note
         if not result.success:  # (the seed path was its start: say what a map's caller can change)
             for obstacles in (True, False):
                 result.message = result.message.replace(start_advice(obstacles), MAP_ADVICE)
@@ -543,9 +608,10 @@ class MapPlanner:
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
         t_check = time.perf_counter() - t_check
-        timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
+        timings = {"search": t_search, "drive": t_drive, "solve": t_solve, "check": t_check,
+                   "total": time.perf_counter() - t0}
         plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
-                       horizon_source=source, min_clearance=gap, timings=timings, goal=goal)
+                       horizon_source=source, min_clearance=gap, timings=timings, goal=goal, drive=drive)
         if result.success and not gap > 0.0:  # (0 is also a point footprint inside an obstacle)
             plan.success, plan.status = False, IN_COLLISION
             plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "

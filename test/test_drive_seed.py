@@ -1,0 +1,154 @@
+"""The car's drivable seed in a map (vi_planner.maps.turning, vi_planner.maps.drive).
+
+Checked independently of the search's own formulas: the turning bound against tan(phi)/l;
+Dubins paths against closed-form lengths and their end poses; the seed path by
+finite differences of densely sampled poses (no sideways motion, |dyaw/ds| within the
+bound) and by the test's own scipy EDT of the obstacle cells at 1 cm; and a plan whose
+grid-path seed takes hundreds of interior-point iterations takes few from it."""
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from harness import ROOT
+from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+from vi_planner.maps import load_map
+from vi_planner.maps.drive import DriveSearch, dubins_candidates, dubins_pieces
+from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+from vi_planner.maps.turning import turning_model
+
+MAP = ROOT / "test" / "data" / "maps" / "tb3_sandbox.yaml"
+WHEELBASE, PHI = 0.3, 0.6
+SETTINGS = MapSettings(footprint=((0.0, 0.0, 0.12), (0.15, 0.0, 0.12), (0.3, 0.0, 0.12)), clearance=0.03,
+                       bounds={"phi": (-PHI, PHI)}, horizon_mode="path", cruise_speed=0.3)
+# A manoeuvre of benchmarks/map_planning.py's bicycle (its first pair): from the room's
+# top, heading away from the goal, to below the central posts.
+START = (0.0948, 1.8847, 2.4958, 0.0)
+GOAL = (0.5491, 0.3269, 1.7322, 0.0)
+SUB = 5  # 1 cm sub-cells of the 5 cm map
+
+
+@pytest.fixture(scope="module")
+def prepared():
+    return PreparedMap(load_map(MAP))
+
+
+@pytest.fixture(scope="module")
+def car():
+    return get_system("bicycle", wheelbase=WHEELBASE)
+
+
+def test_turning_bound_from_the_control_directions(car):
+    model = turning_model(car, {"phi": (-PHI, PHI)})
+    assert model.kappa_max == pytest.approx(math.tan(PHI) / WHEELBASE, rel=1e-12)
+    assert model.steering(1.0) == pytest.approx(math.atan(WHEELBASE), abs=1e-4)
+    assert model.steering(-1.0) == pytest.approx(-math.atan(WHEELBASE), abs=1e-4)
+    # asymmetric bounds: the tighter side
+    assert turning_model(car, {"phi": (-0.6, 0.3)}).kappa_max == pytest.approx(math.tan(0.3) / WHEELBASE)
+    # unbounded steering, a system that turns on the spot, one without a heading: none
+    assert turning_model(car, {}) is None
+    assert turning_model(car, {"speed": (-1.0, 1.0)}) is None
+    assert turning_model(get_system("unicycle"), {"speed": (-1.0, 1.0)}) is None
+    assert turning_model(get_system("particle"), {}) is None
+
+
+@pytest.mark.parametrize("a, b, length", [
+    ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0), 3.0),                  # straight ahead
+    ((0.0, 0.0, 0.0), (0.0, 1.0, math.pi), math.pi * 0.5),    # a half circle of radius 0.5
+    ((0.0, 0.0, 0.0), (0.5, 1.0, math.pi / 2), math.pi / 4 + 0.5),  # quarter circle, then straight
+])
+def test_dubins_shortest_lengths(a, b, length):
+    radius = 0.5
+    words = sorted(dubins_candidates(a, b, radius, 1), key=lambda w: w[0])
+    pieces = next(p for p in (dubins_pieces(a, b, radius, 1, w[3], w[4]) for w in words) if p is not None)
+    assert sum(p.length for p in pieces) == pytest.approx(length, abs=1e-9)
+    assert all(abs(p.kappa) <= 1 / radius + 1e-12 for p in pieces)
+    end = pieces[-1].end
+    assert math.hypot(end[0] - b[0], end[1] - b[1]) < 1e-9
+    # driven in reverse: the mirror image's length, ending at b too
+    back = sorted(dubins_candidates(b, a, radius, -1), key=lambda w: w[0])
+    pieces = next(p for p in (dubins_pieces(b, a, radius, -1, w[3], w[4]) for w in back) if p is not None)
+    assert sum(p.length for p in pieces) == pytest.approx(length, abs=1e-9)
+    assert all(p.direction == -1 for p in pieces)
+
+
+def _obstacle_distance(grid):
+    """The test's own distance (m) to the obstacle cells (>= 65, unknown, outside) on a
+    1 cm raster, and a lookup that takes each sub-cell's worst point."""
+    obstacle = (grid.data >= 65) | (grid.data < 0)
+    fine = np.pad(np.kron(obstacle, np.ones((SUB, SUB), bool)), SUB, constant_values=True)
+    step = grid.resolution / SUB
+    dist = ndimage.distance_transform_edt(~fine) * step
+
+    def clearance(xy):
+        i = np.floor((xy[:, 1] - grid.origin[1]) / step).astype(int) + SUB
+        j = np.floor((xy[:, 0] - grid.origin[0]) / step).astype(int) + SUB
+        return dist[i, j] - step
+
+    return clearance
+
+
+def test_the_seed_is_drivable_and_clear(prepared, car):
+    model = turning_model(car, SETTINGS.bounds)
+    search = DriveSearch(prepared.field, SETTINGS.footprint, SETTINGS.clearance, model)
+    path = search.find(START[:3], GOAL[:3])
+    assert path is not None
+    poses, _, direction = path.dense(0.002)
+    # ends: the requested poses, the heading unwrapped as asked
+    np.testing.assert_allclose(poses[0], START[:3], atol=1e-9)
+    np.testing.assert_allclose(poses[-1], GOAL[:3], atol=1e-6)
+    # drivable: each small step moves along the heading (forward or back), never sideways,
+    # and turns at most kappa_max per metre driven
+    d = np.diff(poses, axis=0)
+    ds = np.hypot(d[:, 0], d[:, 1])
+    moving = ds > 1e-9
+    mid = poses[:-1, 2] + 0.5 * d[:, 2]
+    along = d[:, 0] * np.cos(mid) + d[:, 1] * np.sin(mid)
+    across = -d[:, 0] * np.sin(mid) + d[:, 1] * np.cos(mid)
+    assert np.all(np.abs(across[moving]) <= 1e-6 * ds[moving] + 1e-12)
+    assert np.all(np.abs(d[moving, 2]) <= model.kappa_max * ds[moving] * (1 + 1e-6))
+    assert np.all(np.sign(along[moving]) == direction[1:][moving])
+    # clear: every footprint circle keeps its radius + the clearance (the test's own EDT)
+    clearance = _obstacle_distance(prepared.grid)
+    for bx, by, r in SETTINGS.footprint:
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        centre = np.column_stack([poses[:, 0] + c * bx - s * by, poses[:, 1] + s * bx + c * by])
+        assert clearance(centre).min() >= r + SETTINGS.clearance
+    # the straight segment is blocked (the grid path turns) and the seed turns the car round
+    assert path.length > math.dist(START[:2], GOAL[:2])
+    # the solver's seed: nodes uniform in time, steering from the curvature, at rest at the ends
+    Q = path.configurations(car, model, np.array(START), np.array(GOAL), 101)
+    np.testing.assert_allclose(Q[[0, -1]], [START, GOAL], atol=1e-6)
+    assert np.all(np.abs(Q[:, 3]) <= PHI + 1e-12)
+    step = np.hypot(*np.diff(Q[:, :2], axis=0).T)
+    assert step[0] < 0.2 * step.max() and step[-1] < 0.2 * step.max()
+
+
+def test_a_car_plan_that_took_hundreds_of_iterations_takes_few(prepared, car):
+    planner = Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0))
+    plan = MapPlanner(planner, prepared).plan(BoundaryState(list(START)), BoundaryState(list(GOAL)), None, SETTINGS)
+    assert plan.success, plan.message
+    assert plan.result.stats["seed"].startswith("drivable")
+    assert "fallback" not in plan.result.stats
+    assert plan.result.iterations <= 60
+    assert plan.min_clearance > 0
+    grid_seeded = MapPlanner(planner, prepared, drivable_seed=False).plan(
+        BoundaryState(list(START)), BoundaryState(list(GOAL)), None, SETTINGS)
+    taken = grid_seeded.result.stats.get("interior_point_iterations", grid_seeded.result.iterations)
+    assert not grid_seeded.success or taken >= 5 * plan.result.iterations
+
+
+def test_no_drivable_path_in_time_keeps_the_grid_path_seed(prepared, car):
+    planner = Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0))
+    mp = MapPlanner(planner, prepared)
+    model = turning_model(car, SETTINGS.bounds)
+    mp._drive_search(SETTINGS, model).max_expansions = 1  # (the search's budget: one expansion)
+    plan = mp.plan(BoundaryState(list(START)), BoundaryState(list(GOAL)), None, SETTINGS)
+    assert plan.drive is None
+    assert plan.result.stats["seed"].startswith("grid path (no drivable path found")
+    # the unicycle has no turning bound: no drivable search, no seed note
+    uni = MapPlanner(Planner(get_system("unicycle"), 100), prepared)
+    plan = uni.plan(BoundaryState([0.0948, 1.8847, 2.4958]), BoundaryState([0.5491, 0.3269, 1.7322]), None,
+                    MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3))
+    assert plan.success and plan.drive is None and "seed" not in plan.result.stats
