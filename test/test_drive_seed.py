@@ -152,3 +152,11 @@ def test_no_drivable_path_in_time_keeps_the_grid_path_seed(prepared, car):
     plan = uni.plan(BoundaryState([0.0948, 1.8847, 2.4958]), BoundaryState([0.5491, 0.3269, 1.7322]), None,
                     MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3))
     assert plan.success and plan.drive is None and "seed" not in plan.result.stats
+
+
+def test_a_car_that_stays_put_keeps_the_grid_path_seed(prepared, car):
+    planner = Planner(car, 40, PlannerOptions(max_iterations=1000, time_limit=60.0))
+    plan = MapPlanner(planner, prepared).plan(BoundaryState(list(START)), BoundaryState(list(START)), 5.0, SETTINGS)
+    assert plan.success, plan.message
+    assert plan.drive is None and plan.result.stats["seed"].startswith("grid path")
+    np.testing.assert_allclose(plan.result.q, np.tile(START, (41, 1)), atol=1e-4)

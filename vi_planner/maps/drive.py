@@ -392,11 +392,14 @@ class DriveSearch:
     def find(self, start, goal, deadline: float = math.inf, reach: float = math.inf):
         """A :class:`DrivePath` from pose ``start`` to ``goal`` (x, y, yaw of the reference
         point; the goal's yaw unwrapped as the plan needs it), or None (no path found
-        within ``max_expansions`` or by ``deadline``, a time.monotonic() value).  ``reach``
+        within ``max_expansions`` or by ``deadline``, a time.monotonic() value, or the
+        start is the goal: nothing to drive).  ``reach``
         (m): the search keeps to the cells within this grid distance of the goal."""
         max_expansions = self.max_expansions
         start = tuple(float(v) for v in start)
         goal = tuple(float(v) for v in goal)
+        if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 1e-9 and abs(goal[2] - start[2]) < 1e-9:
+            return None  # nothing to drive
         ends = np.array([start, goal])
         end_gap = np.min(self.lower_clearance(self._centres_local(ends[:, None, :])[:, 0]), axis=0)  # (J,)
         slack = 0.5 * self.sample * self._travel
@@ -479,10 +482,8 @@ class DriveSearch:
             if abs(turn - change) > 1e-6:
                 continue  # ends at the goal's heading plus whole turns
             pieces = dubins_pieces(pose, goal, self.radius, direction, word, segs)
-            if pieces is None:
-                continue
             if not pieces:
-                return pieces
+                continue  # (none: not at the goal; empty: already there, which needs no shot)
             if self.pieces_gap(pieces, need) >= 0:
                 return pieces
         return None
