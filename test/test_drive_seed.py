@@ -89,15 +89,18 @@ def _obstacle_distance(grid):
     return clearance
 
 
-def test_the_seed_is_drivable_and_clear(prepared, car):
+@pytest.mark.parametrize("order", ["forward", "backward"])
+def test_the_seed_is_drivable_and_clear(prepared, car, order):
+    # (the search runs away from the end with less room: one of the two orders reverses its path)
+    start, goal = (START, GOAL) if order == "forward" else (GOAL, START)
     model = turning_model(car, SETTINGS.bounds)
     search = DriveSearch(prepared.field, SETTINGS.footprint, SETTINGS.clearance, model)
-    path = search.find(START[:3], GOAL[:3])
+    path = search.find(start[:3], goal[:3])
     assert path is not None
     poses, _, direction = path.dense(0.002)
     # ends: the requested poses, the heading unwrapped as asked
-    np.testing.assert_allclose(poses[0], START[:3], atol=1e-9)
-    np.testing.assert_allclose(poses[-1], GOAL[:3], atol=1e-6)
+    np.testing.assert_allclose(poses[0], start[:3], atol=1e-6)
+    np.testing.assert_allclose(poses[-1], goal[:3], atol=1e-6)
     # drivable: each small step moves along the heading (forward or back), never sideways,
     # and turns at most kappa_max per metre driven
     d = np.diff(poses, axis=0)
@@ -116,10 +119,10 @@ def test_the_seed_is_drivable_and_clear(prepared, car):
         centre = np.column_stack([poses[:, 0] + c * bx - s * by, poses[:, 1] + s * bx + c * by])
         assert clearance(centre).min() >= r + SETTINGS.clearance
     # the straight segment is blocked (the grid path turns) and the seed turns the car round
-    assert path.length > math.dist(START[:2], GOAL[:2])
+    assert path.length > math.dist(start[:2], goal[:2])
     # the solver's seed: nodes uniform in time, steering from the curvature, at rest at the ends
-    Q = path.configurations(car, model, np.array(START), np.array(GOAL), 101)
-    np.testing.assert_allclose(Q[[0, -1]], [START, GOAL], atol=1e-6)
+    Q = path.configurations(car, model, np.array(start), np.array(goal), 101)
+    np.testing.assert_allclose(Q[[0, -1]], [start, goal], atol=1e-6)
     assert np.all(np.abs(Q[:, 3]) <= PHI + 1e-12)
     step = np.hypot(*np.diff(Q[:, :2], axis=0).T)
     assert step[0] < 0.2 * step.max() and step[-1] < 0.2 * step.max()

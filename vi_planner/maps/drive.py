@@ -12,9 +12,11 @@ A grid path's corners cannot be driven by a system whose curvature is bounded
 - **Closed set.**  Poses are binned by (x, y) cells of BIN_CELLS map cells and
   HEADING_BINS headings; the first pose to reach a bin keeps it.
 - **Heuristic.**  The shortest 8-connected grid distance to the goal (scipy's Dijkstra
-  from the goal, on the cells where the footprint's smallest circle fits, up to ``reach``
+  from the goal, on the cells where the footprint's smallest circle fits somewhere, up to ``reach``
   when the caller gives one: cells beyond are not searched), at least the straight
-  distance, times HEURISTIC_WEIGHT.
+  distance, and within APPROACH_RADII turning radii of the goal at least the
+  obstacle-free cost of the approach (the Dubins length forward, or REVERSE_COST times
+  the reversed one, tabled per bin and heading), times HEURISTIC_WEIGHT.
 - **Analytic expansion.**  From the start, then from every SHOT_EVERY_NEAR-th pose it
   expands near the goal and every SHOT_EVERY-th further away, it tries a Dubins path to
   the goal pose at the turning radius 1 / k, driven forward, and one driven in reverse
@@ -70,6 +72,9 @@ SHOT_RADII = 4.0
 SHOT_EVERY_NEAR, SHOT_EVERY = 2, 10
 #: Share of the curvature bound the seed's turns use.
 CURVATURE_SHARE = 0.8
+#: The heuristic's obstacle-free approach costs are tabled within this many turning radii
+#: of the goal (beyond, the grid distance is close to them).
+APPROACH_RADII = 6.0
 #: Expansions a search may take.
 MAX_EXPANSIONS = 6000
 #: Extra clearance (map cells) the seed keeps beyond each circle's radius + clearance, when
@@ -270,6 +275,64 @@ def dubins_pieces(a, b, radius: float, direction: int, word: str, segs) -> list[
     return pieces if err < 1e-6 else None
 
 
+def dubins_lengths(alpha, beta, d) -> np.ndarray:
+    """The shortest Dubins length (in turning radii) for arrays of alpha, beta, d (as in
+    :func:`dubins_words`), vectorised."""
+    sa, sb, ca, cb = np.sin(alpha), np.sin(beta), np.cos(alpha), np.cos(beta)
+    cab = np.cos(alpha - beta)
+    tau = 2 * np.pi
+    best = np.full(np.broadcast(alpha, beta, d).shape, np.inf)
+    with np.errstate(invalid="ignore"):
+        p2 = 2 + d * d - 2 * cab + 2 * d * (sa - sb)
+        tmp = np.arctan2(cb - ca, d + sa - sb)
+        best = np.minimum(best, np.where(p2 >= 0, (-alpha + tmp) % tau + np.sqrt(p2) + (beta - tmp) % tau, np.inf))
+        p2 = 2 + d * d - 2 * cab + 2 * d * (sb - sa)
+        tmp = np.arctan2(ca - cb, d - sa + sb)
+        best = np.minimum(best, np.where(p2 >= 0, (alpha - tmp) % tau + np.sqrt(p2) + (-beta + tmp) % tau, np.inf))
+        p2 = -2 + d * d + 2 * cab + 2 * d * (sa + sb)
+        p = np.sqrt(p2)
+        tmp = np.arctan2(-ca - cb, d + sa + sb) - np.arctan2(-2.0, p)
+        best = np.minimum(best, np.where(p2 >= 0, (-alpha + tmp) % tau + p + (-beta + tmp) % tau, np.inf))
+        p2 = -2 + d * d + 2 * cab - 2 * d * (sa + sb)
+        p = np.sqrt(p2)
+        tmp = np.arctan2(ca + cb, d - sa - sb) - np.arctan2(2.0, p)
+        best = np.minimum(best, np.where(p2 >= 0, (alpha - tmp) % tau + p + (beta - tmp) % tau, np.inf))
+        tmp = (6 - d * d + 2 * cab + 2 * d * (sa - sb)) / 8
+        p = (tau - np.arccos(tmp)) % tau
+        t = (alpha - np.arctan2(ca - cb, d - sa + sb) + p / 2) % tau
+        best = np.minimum(best, np.where(np.abs(tmp) <= 1, t + p + (alpha - beta - t + p) % tau, np.inf))
+        tmp = (6 - d * d + 2 * cab + 2 * d * (sb - sa)) / 8
+        p = (tau - np.arccos(tmp)) % tau
+        t = (-alpha + np.arctan2(-ca + cb, d + sa - sb) + p / 2) % tau
+        best = np.minimum(best, np.where(np.abs(tmp) <= 1, t + p + (beta - alpha - t + p) % tau, np.inf))
+    return best
+
+
+def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
+    """The obstacle-free cost (m) of driving from a pose (x, y, yaw) in the goal's frame to
+    the goal: the Dubins length forward, or REVERSE_COST times the reversed one, whichever
+    is less, on a grid of (x, y) of ``step`` within +-``extent`` and HEADING_BINS headings."""
+    n = int(math.ceil(extent / step))
+    xs = np.arange(-n, n + 1) * step
+    yaw = np.arange(HEADING_BINS) * (2 * np.pi / HEADING_BINS)
+    X, Y, TH = np.meshgrid(xs, xs, yaw, indexing="ij")
+    d = np.hypot(X, Y) / radius
+    phi = np.arctan2(-Y, -X)
+    fwd = dubins_lengths(TH - phi, -phi, d)
+    rev = dubins_lengths(TH + np.pi - phi, np.pi - phi, d)
+    return (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
+
+
+def _reversed(pieces):
+    """The same path driven from its end to its start (each piece from its end pose, in
+    the other direction, with the same curvature per signed distance)."""
+    out = []
+    for p in reversed(pieces):
+        x, y, yaw = p.end
+        out.append(Piece(x, y, yaw, p.kappa, p.length, -p.direction))
+    return out
+
+
 def _lower_bounds(values: np.ndarray, res: float) -> np.ndarray:
     """Per sub-cell (SUBCELLS x SUBCELLS to a cell of the corner lattice ``values``), a
     lower bound on the exact distance at any point in it: the distance is 1-Lipschitz, so
@@ -336,10 +399,15 @@ class DriveSearch:
         self._prim_end = local[:, -1, :]
         self._prim_centres = self._centres_local(local)
         self._lower = _lower_bounds(field.values, res)
-        # The heuristic's grid: cells where the smallest circle fits.
+        # The heuristic's grid: cells where the smallest circle fits somewhere (a cell's
+        # points are within a diagonal of its least clearance).
         smallest = float(np.min(self.floor))
-        self._trav = field.cell_clearance >= smallest
+        self._trav = field.cell_clearance >= smallest - math.sqrt(2.0) * res
         self._graph = _grid_graph(self._trav)
+        # Near the goal, the heuristic is at least the obstacle-free cost of the approach.
+        self._table_step = self.bin
+        self._table_n = int(math.ceil(APPROACH_RADII * self.radius / self.bin))
+        self._table = _approach_table(self.radius, self.bin, self._table_n * self.bin)
 
     def _centres_local(self, local):
         c, s = np.cos(local[..., 2])[..., None], np.sin(local[..., 2])[..., None]
@@ -394,8 +462,8 @@ class DriveSearch:
         point; the goal's yaw unwrapped as the plan needs it), or None (no path found
         within ``max_expansions`` or by ``deadline``, a time.monotonic() value, or the
         start is the goal: nothing to drive).  ``reach``
-        (m): the search keeps to the cells within this grid distance of the goal."""
-        max_expansions = self.max_expansions
+        (m): the search keeps to the cells within this grid distance of its target (the
+        goal, or the start when it searches from the goal)."""
         start = tuple(float(v) for v in start)
         goal = tuple(float(v) for v in goal)
         if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 1e-9 and abs(goal[2] - start[2]) < 1e-9:
@@ -409,6 +477,21 @@ class DriveSearch:
         shot = self._shot(start, goal, need)
         if shot is not None:
             return DrivePath(tuple(shot), 1)
+        # Search away from the end with less room: its first arcs leave it from the exact
+        # pose, and the shot lands at the roomier end.
+        room = np.min(self.lower_clearance(self._centres_local(ends[:, None, :])[:, 0]) - need, axis=1)
+        if room[1] < room[0]:
+            found = self._search(goal, start, need, deadline, reach)
+            if found is None:
+                return None
+            pieces, expanded = found
+            return DrivePath(tuple(_reversed(pieces)), expanded)
+        found = self._search(start, goal, need, deadline, reach)
+        return None if found is None else DrivePath(tuple(found[0]), found[1])
+
+    def _search(self, start, goal, need, deadline, reach):
+        """(pieces, expansions) of the hybrid A* from start to goal, or None."""
+        max_expansions = self.max_expansions
         hgrid = self._heuristic(goal[:2], reach)
         x0, y0 = self.field.grid.origin
         H, W = hgrid.shape
@@ -417,6 +500,20 @@ class DriveSearch:
             i = np.clip(((xy[..., 1] - y0) // self.res).astype(np.int64), 0, H - 1)
             j = np.clip(((xy[..., 0] - x0) // self.res).astype(np.int64), 0, W - 1)
             return np.maximum(hgrid[i, j], np.hypot(xy[..., 0] - goal[0], xy[..., 1] - goal[1]))
+
+        cg, sg = math.cos(goal[2]), math.sin(goal[2])
+        nt = self._table_n
+
+        def h_pose(xy, yaw):
+            """h_of, and at least the tabled obstacle-free approach cost near the goal."""
+            h = h_of(xy)
+            dx, dy = xy[..., 0] - goal[0], xy[..., 1] - goal[1]
+            i = np.rint((cg * dx + sg * dy) / self._table_step).astype(np.int64) + nt
+            j = np.rint((-sg * dx + cg * dy) / self._table_step).astype(np.int64) + nt
+            k = np.rint((yaw - goal[2]) * (HEADING_BINS / (2 * np.pi))).astype(np.int64) % HEADING_BINS
+            inside = (i >= 0) & (j >= 0) & (i <= 2 * nt) & (j <= 2 * nt)
+            t = self._table[np.clip(i, 0, 2 * nt), np.clip(j, 0, 2 * nt), k]
+            return np.where(inside, np.maximum(h, t), h)
 
         def key(x, y, yaw):
             return (int(x // self.bin), int(y // self.bin), int(round(yaw / (2 * math.pi) * HEADING_BINS)) % HEADING_BINS)
@@ -440,13 +537,13 @@ class DriveSearch:
             if expanded > 1 and expanded % (SHOT_EVERY_NEAR if near else SHOT_EVERY) == 1:
                 shot = self._shot((x, y, yaw), goal, need)
                 if shot is not None:
-                    return DrivePath(tuple(self._trace(nodes, n)) + tuple(shot), expanded)
+                    return self._trace(nodes, n) + list(shot), expanded
             c, s = math.cos(yaw), math.sin(yaw)
             rot = np.array([[c, -s], [s, c]])
             centres = c_all @ rot.T + np.array([x, y])               # (P, M, J, 2)
             gaps = np.min(self._gaps(centres, need), axis=1)          # (P,)
             ends = s_all[:, :2] @ rot.T + np.array([x, y])
-            hs = h_of(ends)
+            hs = h_pose(ends, yaw + s_all[:, 2])
             for p in np.flatnonzero(gaps >= 0):
                 ex, ey = float(ends[p, 0]), float(ends[p, 1])
                 eyaw = yaw + float(s_all[p, 2])
