@@ -163,3 +163,23 @@ def test_a_car_that_stays_put_keeps_the_grid_path_seed(prepared, car):
     assert plan.success, plan.message
     assert plan.drive is None and plan.result.stats["seed"].startswith("grid path")
     np.testing.assert_allclose(plan.result.q, np.tile(START, (41, 1)), atol=1e-4)
+
+
+def test_a_car_may_arrive_the_other_way_round(prepared, car):
+    # The goal heading is 3.6 rad from the start's: the nearest angle turns the car right
+    # by 2.68 rad, the drivable path turns it left by 3.6 rad; the goal is planned as the
+    # drivable path reaches it (the same heading on the circle).
+    start, goal = (0.7285, 1.8676, -1.2556, 0.0), (0.7301, -1.682, 2.3471, 0.0)
+    planner = Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0))
+    plan = MapPlanner(planner, prepared).plan(BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
+    assert plan.success, plan.message
+    assert plan.result.stats["seed"].startswith("drivable")
+    turned = plan.drive.pieces[-1].end[2] - start[2]
+    assert abs(turned - (goal[2] - start[2])) < 1e-6  # left, not the nearest angle's right turn
+    assert plan.goal.q[2] == pytest.approx(goal[2], abs=1e-12)
+    assert plan.result.q[-1][2] == pytest.approx(goal[2], abs=1e-8)
+    assert plan.result.iterations <= 60
+    grid_seeded = MapPlanner(planner, prepared, drivable_seed=False).plan(
+        BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
+    assert grid_seeded.result.q[-1][2] == pytest.approx(goal[2] - 2 * math.pi, abs=1e-8)  # (the nearest angle)
+    assert grid_seeded.result.stats.get("interior_point_iterations", grid_seeded.result.iterations) >= 150

@@ -40,7 +40,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -323,6 +323,11 @@ def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
     return (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
 
 
+def _within(i: np.ndarray, top: int) -> np.ndarray:
+    """Indices clipped to 0..top (np.clip's wrapper costs more than the search's lookups)."""
+    return np.minimum(np.maximum(i, 0), top)
+
+
 def _reversed(pieces):
     """The same path driven from its end to its start (each piece from its end pose, in
     the other direction, with the same curvature per signed distance)."""
@@ -369,6 +374,7 @@ class DriveSearch:
                  max_expansions: int = MAX_EXPANSIONS):
         self.field = field
         self.max_expansions = int(max_expansions)
+        self._turns = False
         self.turning = turning
         self.footprint = np.array(footprint, float).reshape(-1, 3)
         self.clearance = float(clearance)
@@ -421,7 +427,7 @@ class DriveSearch:
         j, i = g[..., 0].astype(np.int64), g[..., 1].astype(np.int64)
         h, w = self._lower.shape
         ok = (g[..., 0] >= 0) & (g[..., 1] >= 0) & (i < h) & (j < w)
-        return np.where(ok, self._lower[np.clip(i, 0, h - 1), np.clip(j, 0, w - 1)], -np.inf)
+        return np.where(ok, self._lower[_within(i, h - 1), _within(j, w - 1)], -np.inf)
 
     def _gaps(self, centres, need):
         """Per sample row, the smallest (lower-bound clearance - need - half the travel
@@ -457,13 +463,16 @@ class DriveSearch:
         dist[cells[:, 0], cells[:, 1]] = d * self.res
         return dist
 
-    def find(self, start, goal, deadline: float = math.inf, reach: float = math.inf):
+    def find(self, start, goal, deadline: float = math.inf, reach: float = math.inf, turns: bool = False):
         """A :class:`DrivePath` from pose ``start`` to ``goal`` (x, y, yaw of the reference
         point; the goal's yaw unwrapped as the plan needs it), or None (no path found
         within ``max_expansions`` or by ``deadline``, a time.monotonic() value, or the
         start is the goal: nothing to drive).  ``reach``
         (m): the search keeps to the cells within this grid distance of its target (the
-        goal, or the start when it searches from the goal)."""
+        goal, or the start when it searches from the goal).  ``turns``: the path may end at
+        the goal's heading plus whole turns (its last piece's end says which); else at
+        the goal's heading as given."""
+        self._turns = bool(turns)
         start = tuple(float(v) for v in start)
         goal = tuple(float(v) for v in goal)
         if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 1e-9 and abs(goal[2] - start[2]) < 1e-9:
@@ -485,7 +494,12 @@ class DriveSearch:
             if found is None:
                 return None
             pieces, expanded = found
-            return DrivePath(tuple(_reversed(pieces)), expanded)
+            pieces = _reversed(pieces)
+            # (with whole turns allowed it may begin at the start's heading plus turns: shift it)
+            shift = 2 * math.pi * round((pieces[0].yaw - start[2]) / (2 * math.pi))
+            if shift:
+                pieces = [replace(p, yaw=p.yaw - shift) for p in pieces]
+            return DrivePath(tuple(pieces), expanded)
         found = self._search(start, goal, need, deadline, reach)
         return None if found is None else DrivePath(tuple(found[0]), found[1])
 
@@ -497,8 +511,8 @@ class DriveSearch:
         H, W = hgrid.shape
 
         def h_of(xy):
-            i = np.clip(((xy[..., 1] - y0) // self.res).astype(np.int64), 0, H - 1)
-            j = np.clip(((xy[..., 0] - x0) // self.res).astype(np.int64), 0, W - 1)
+            i = _within(((xy[..., 1] - y0) // self.res).astype(np.int64), H - 1)
+            j = _within(((xy[..., 0] - x0) // self.res).astype(np.int64), W - 1)
             return np.maximum(hgrid[i, j], np.hypot(xy[..., 0] - goal[0], xy[..., 1] - goal[1]))
 
         cg, sg = math.cos(goal[2]), math.sin(goal[2])
@@ -512,7 +526,7 @@ class DriveSearch:
             j = np.rint((-sg * dx + cg * dy) / self._table_step).astype(np.int64) + nt
             k = np.rint((yaw - goal[2]) * (HEADING_BINS / (2 * np.pi))).astype(np.int64) % HEADING_BINS
             inside = (i >= 0) & (j >= 0) & (i <= 2 * nt) & (j <= 2 * nt)
-            t = self._table[np.clip(i, 0, 2 * nt), np.clip(j, 0, 2 * nt), k]
+            t = self._table[_within(i, 2 * nt), _within(j, 2 * nt), k]
             return np.where(inside, np.maximum(h, t), h)
 
         def key(x, y, yaw):
@@ -576,8 +590,8 @@ class DriveSearch:
         change = goal[2] - pose[2]
         words = dubins_candidates(pose, goal, self.radius, 1) + dubins_candidates(pose, goal, self.radius, -1)
         for _, turn, direction, word, segs in sorted(words, key=lambda w: w[0] * (REVERSE_COST if w[2] < 0 else 1.0)):
-            if abs(turn - change) > 1e-6:
-                continue  # ends at the goal's heading plus whole turns
+            if abs((math.remainder(turn - change, 2 * math.pi) if self._turns else turn - change)) > 1e-6:
+                continue  # ends at the goal's heading plus whole turns, which were not allowed
             pieces = dubins_pieces(pose, goal, self.radius, direction, word, segs)
             if not pieces:
                 continue  # (none: not at the goal; empty: already there, which needs no shot)

@@ -347,14 +347,14 @@ class MapPlanner:
             del self._drive_searches[next(iter(self._drive_searches))]
         return search
 
-    def _find_drive(self, drive_search: DriveSearch, q0, qT, deadline: float, seed: SeedPath):
+    def _find_drive(self, drive_search: DriveSearch, q0, qT, deadline: float, seed: SeedPath, turns: bool):
         """(the drivable path or None, a note for the plan's stats)."""
         pc = self.system.pose_coordinates
         pose = lambda q: (q[pc["x"]], q[pc["y"]], q[pc["yaw"]])  # noqa: E731
         left = deadline - time.monotonic()
         budget = min(DRIVE_SHARE * left, DRIVE_TIME) if math.isfinite(left) else DRIVE_TIME
         reach = DRIVE_REACH * seed.length + DRIVE_REACH_RADII * drive_search.radius
-        path = drive_search.find(pose(q0), pose(qT), deadline=time.monotonic() + budget, reach=reach)
+        path = drive_search.find(pose(q0), pose(qT), deadline=time.monotonic() + budget, reach=reach, turns=turns)
         if path is None:
             return None, (f"grid path (no drivable path found within {budget:.3g} s or "
                           f"{drive_search.max_expansions} expansions)")
@@ -502,7 +502,7 @@ class MapPlanner:
         q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
         q0, qT = np.array(q0, float), np.array(qT, float)
         shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
-        goal = replace(goal, q=qT.tolist())
+        given_goal, goal = goal, replace(goal, q=qT.tolist())
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
         radius = settings.enclosing_radius + settings.clearance
@@ -541,8 +541,14 @@ class MapPlanner:
         drive, seed_note, t_drive = None, "grid path", 0.0
         if drive_search is not None and time.monotonic() < deadline:
             t_drive = time.perf_counter()
-            drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed)
+            drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed, angles == "nearest")
             t_drive = time.perf_counter() - t_drive
+            turned = drive.pieces[-1].end[2] - qT[pc["yaw"]] if drive is not None else 0.0
+            if abs(turned) > 1.0:  # (whole turns: the drivable path arrives the other way round)
+                qT[pc["yaw"]] += 2 * math.pi * round(turned / (2 * math.pi))
+                shifts = goal_shifts(s.coordinate_names, s.angle_indices, given_goal.q, qT)
+                goal = replace(goal, q=qT.tolist())
+                angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
