@@ -37,6 +37,7 @@ heading from the path, the steering coordinate from the pieces' curvature.
 """
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import time
@@ -308,10 +309,12 @@ def dubins_lengths(alpha, beta, d) -> np.ndarray:
     return best
 
 
+@functools.lru_cache(maxsize=4)
 def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
     """The obstacle-free cost (m) of driving from a pose (x, y, yaw) in the goal's frame to
     the goal: the Dubins length forward, or REVERSE_COST times the reversed one, whichever
-    is less, on a grid of (x, y) of ``step`` within +-``extent`` and HEADING_BINS headings."""
+    is less, on a grid of (x, y) of ``step`` within +-``extent`` and HEADING_BINS headings
+    (read-only; kept for the last few radii and steps: it does not depend on the map)."""
     n = int(math.ceil(extent / step))
     xs = np.arange(-n, n + 1) * step
     yaw = np.arange(HEADING_BINS) * (2 * np.pi / HEADING_BINS)
@@ -320,7 +323,9 @@ def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
     phi = np.arctan2(-Y, -X)
     fwd = dubins_lengths(TH - phi, -phi, d)
     rev = dubins_lengths(TH + np.pi - phi, np.pi - phi, d)
-    return (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
+    table = (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
+    table.flags.writeable = False
+    return table
 
 
 def _within(i: np.ndarray, top: int) -> np.ndarray:
