@@ -171,7 +171,8 @@ def test_a_car_may_arrive_the_other_way_round(prepared, car):
     # drivable path reaches it (the same heading on the circle).
     start, goal = (0.7285, 1.8676, -1.2556, 0.0), (0.7301, -1.682, 2.3471, 0.0)
     planner = Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0))
-    plan = MapPlanner(planner, prepared).plan(BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
+    mp = MapPlanner(planner, prepared)
+    plan = mp.plan(BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
     assert plan.success, plan.message
     assert plan.result.stats["seed"].startswith("drivable")
     turned = plan.drive.pieces[-1].end[2] - start[2]
@@ -179,6 +180,12 @@ def test_a_car_may_arrive_the_other_way_round(prepared, car):
     assert plan.goal.q[2] == pytest.approx(goal[2], abs=1e-12)
     assert plan.result.q[-1][2] == pytest.approx(goal[2], abs=1e-8)
     assert plan.result.iterations <= 60
+    # a re-plan from it (the goal moved by 3.6 cm) keeps its way round, and is quick
+    moved = (goal[0] + 0.036,) + goal[1:]
+    again = mp.plan(BoundaryState(list(start)), BoundaryState(list(moved)), None, SETTINGS, previous=plan.result)
+    assert again.success, again.message
+    assert again.result.q[-1][2] == pytest.approx(goal[2], abs=1e-8)
+    assert again.result.iterations <= 30
     grid_seeded = MapPlanner(planner, prepared, drivable_seed=False).plan(
         BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
     assert grid_seeded.result.q[-1][2] == pytest.approx(goal[2] - 2 * math.pi, abs=1e-8)  # (the nearest angle)

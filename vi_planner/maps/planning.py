@@ -503,6 +503,17 @@ class MapPlanner:
         q0, qT = np.array(q0, float), np.array(qT, float)
         shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
         given_goal, goal = goal, replace(goal, q=qT.tolist())
+        if previous is not None and angles == "nearest" and self.drivable_seed and self._turning(settings) is not None:
+            # A car's plan may arrive the other way round than the nearest angle (its
+            # drivable seed's winding): a re-plan from it keeps that winding.
+            i = pc["yaw"]
+            last = float(np.asarray(previous.q, float)[-1][i])
+            near = last + math.remainder(qT[i] - last, 2 * math.pi)
+            if abs(near - qT[i]) > 1.0:
+                qT[i] = near
+                shifts = goal_shifts(s.coordinate_names, s.angle_indices, given_goal.q, qT)
+                goal = replace(goal, q=qT.tolist())
+                angles = "literal"
         self.check_pose(q0, settings, "start")
         self.check_pose(qT, settings, "goal")
         radius = settings.enclosing_radius + settings.clearance
