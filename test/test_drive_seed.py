@@ -154,7 +154,7 @@ def test_no_drivable_path_in_time_keeps_the_grid_path_seed(prepared, car):
     uni = MapPlanner(Planner(get_system("unicycle"), 100), prepared)
     plan = uni.plan(BoundaryState([0.0948, 1.8847, 2.4958]), BoundaryState([0.5491, 0.3269, 1.7322]), None,
                     MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3))
-    assert plan.success and plan.drive is None and "seed" not in plan.result.stats
+    assert plan.success and plan.drive is None and "seed" not in plan.result.stats and "drive" not in plan.timings
 
 
 def test_a_car_that_stays_put_keeps_the_grid_path_seed(prepared, car):

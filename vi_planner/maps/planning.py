@@ -560,11 +560,12 @@ class MapPlanner:
                 shifts = goal_shifts(s.coordinate_names, s.angle_indices, given_goal.q, qT)
                 goal = replace(goal, q=qT.tolist())
                 angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
+        drive_timing = {"drive": t_drive} if drive_search is not None else {}
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
                            "time_limit, or use a map of coarser resolution", seed=seed, horizon=math.nan, goal=goal,
-                           timings={"search": t_search, "drive": t_drive, "total": time.perf_counter() - t0})
+                           timings={"search": t_search, **drive_timing, "total": time.perf_counter() - t0})
         shortest = self.shortest_horizon(seed, settings.bounds)
         turn = self.rate_horizon(q0, qT, settings.bounds)
         if horizon is None:
@@ -625,7 +626,7 @@ class MapPlanner:
         t_check = time.perf_counter()
         gap = self.dense_clearance(np.asarray(result.q, float), settings.footprint) if result.success else math.nan
         t_check = time.perf_counter() - t_check
-        timings = {"search": t_search, "drive": t_drive, "solve": t_solve, "check": t_check,
+        timings = {"search": t_search, **drive_timing, "solve": t_solve, "check": t_check,
                    "total": time.perf_counter() - t0}
         plan = MapPlan(result.success, result.status, result.message, result=result, seed=seed, horizon=T,
                        horizon_source=source, min_clearance=gap, timings=timings, goal=goal, drive=drive)
