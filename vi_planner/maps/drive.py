@@ -310,11 +310,13 @@ def dubins_lengths(alpha, beta, d) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
+def _approach_table(radius: float, step: float, extent: float, backwards: bool = False) -> np.ndarray:
     """The obstacle-free cost (m) of driving from a pose (x, y, yaw) in the goal's frame to
     the goal: the Dubins length forward, or REVERSE_COST times the reversed one, whichever
-    is less, on a grid of (x, y) of ``step`` within +-``extent`` and HEADING_BINS headings
-    (read-only; kept for the last few radii and steps: it does not depend on the map)."""
+    is less (``backwards``: for a search from the goal, whose path is then driven the
+    other way, REVERSE_COST on the forward one), on a grid of (x, y) of ``step`` within
+    +-``extent`` and HEADING_BINS headings (read-only; kept for the last few radii and
+    steps: it does not depend on the map)."""
     n = int(math.ceil(extent / step))
     xs = np.arange(-n, n + 1) * step
     yaw = np.arange(HEADING_BINS) * (2 * np.pi / HEADING_BINS)
@@ -323,6 +325,8 @@ def _approach_table(radius: float, step: float, extent: float) -> np.ndarray:
     phi = np.arctan2(-Y, -X)
     fwd = dubins_lengths(TH - phi, -phi, d)
     rev = dubins_lengths(TH + np.pi - phi, np.pi - phi, d)
+    if backwards:
+        fwd, rev = rev, fwd
     table = (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
     table.flags.writeable = False
     return table
@@ -418,7 +422,7 @@ class DriveSearch:
         # Near the goal, the heuristic is at least the obstacle-free cost of the approach.
         self._table_step = self.bin
         self._table_n = int(math.ceil(APPROACH_RADII * self.radius / self.bin))
-        self._table = _approach_table(self.radius, self.bin, self._table_n * self.bin)
+        self._tables = {b: _approach_table(self.radius, self.bin, self._table_n * self.bin, b) for b in (False, True)}
 
     def _centres_local(self, local):
         c, s = np.cos(local[..., 2])[..., None], np.sin(local[..., 2])[..., None]
@@ -495,7 +499,7 @@ class DriveSearch:
         # pose, and the shot lands at the roomier end.
         room = np.min(self.lower_clearance(self._centres_local(ends[:, None, :])[:, 0]) - need, axis=1)
         if room[1] < room[0]:
-            found = self._search(goal, start, need, deadline, reach)
+            found = self._search(goal, start, need, deadline, reach, backwards=True)
             if found is None:
                 return None
             pieces, expanded = found
@@ -508,9 +512,13 @@ class DriveSearch:
         found = self._search(start, goal, need, deadline, reach)
         return None if found is None else DrivePath(tuple(found[0]), found[1])
 
-    def _search(self, start, goal, need, deadline, reach):
-        """(pieces, expansions) of the hybrid A* from start to goal, or None."""
+    def _search(self, start, goal, need, deadline, reach, backwards=False):
+        """(pieces, expansions) of the hybrid A* from start to goal, or None.  ``backwards``:
+        the path will be driven from goal to start, so the costs of driving forward and in
+        reverse change places."""
         max_expansions = self.max_expansions
+        table = self._tables[backwards]
+        reverse = 1 if backwards else -1  # (the direction that costs REVERSE_COST per metre)
         hgrid = self._heuristic(goal[:2], reach)
         x0, y0 = self.field.grid.origin
         H, W = hgrid.shape
@@ -531,7 +539,7 @@ class DriveSearch:
             j = np.rint((-sg * dx + cg * dy) / self._table_step).astype(np.int64) + nt
             k = np.rint((yaw - goal[2]) * (HEADING_BINS / (2 * np.pi))).astype(np.int64) % HEADING_BINS
             inside = (i >= 0) & (j >= 0) & (i <= 2 * nt) & (j <= 2 * nt)
-            t = self._table[_within(i, 2 * nt), _within(j, 2 * nt), k]
+            t = table[_within(i, 2 * nt), _within(j, 2 * nt), k]
             return np.where(inside, np.maximum(h, t), h)
 
         def key(x, y, yaw):
@@ -554,7 +562,7 @@ class DriveSearch:
                 return None
             near = float(h_of(np.array([x, y]))) <= SHOT_RADII * self.radius
             if expanded > 1 and expanded % (SHOT_EVERY_NEAR if near else SHOT_EVERY) == 1:
-                shot = self._shot((x, y, yaw), goal, need)
+                shot = self._shot((x, y, yaw), goal, need, backwards)
                 if shot is not None:
                     return self._trace(nodes, n) + list(shot), expanded
             c, s = math.cos(yaw), math.sin(yaw)
@@ -570,7 +578,7 @@ class DriveSearch:
                 if k in closed or not math.isfinite(hs[p]):
                     continue
                 pk, pd = float(self._prim_kappa[p]), int(self._prim_dir[p])
-                cost = self.step * (REVERSE_COST if pd < 0 else 1.0)
+                cost = self.step * (REVERSE_COST if pd == reverse else 1.0)
                 cost += self.step * STEER_COST * abs(pk) / self.kappa_max
                 cost += STEER_CHANGE_COST * abs(pk - kap) / self.kappa_max
                 cost += CUSP_COST if (dirn != 0 and pd != dirn) else 0.0
@@ -589,12 +597,14 @@ class DriveSearch:
             n = parent
         return chain[::-1]
 
-    def _shot(self, pose, goal, need):
+    def _shot(self, pose, goal, need, backwards=False):
         """The cheapest collision-free Dubins path (forward, or reverse at REVERSE_COST per
-        metre) from pose to the goal whose heading change is the goal's, or None."""
+        metre; ``backwards``: the other way round) from pose to the goal whose heading
+        change is the goal's, or None."""
         change = goal[2] - pose[2]
+        reverse = 1 if backwards else -1
         words = dubins_candidates(pose, goal, self.radius, 1) + dubins_candidates(pose, goal, self.radius, -1)
-        for _, turn, direction, word, segs in sorted(words, key=lambda w: w[0] * (REVERSE_COST if w[2] < 0 else 1.0)):
+        for _, turn, direction, word, segs in sorted(words, key=lambda w: w[0] * (REVERSE_COST if w[2] == reverse else 1.0)):
             if abs((math.remainder(turn - change, 2 * math.pi) if self._turns else turn - change)) > 1e-6:
                 continue  # ends at the goal's heading plus whole turns, which were not allowed
             pieces = dubins_pieces(pose, goal, self.radius, direction, word, segs)
