@@ -190,3 +190,23 @@ def test_a_car_may_arrive_the_other_way_round(prepared, car):
         BoundaryState(list(start)), BoundaryState(list(goal)), None, SETTINGS)
     assert grid_seeded.result.q[-1][2] == pytest.approx(goal[2] - 2 * math.pi, abs=1e-8)  # (the nearest angle)
     assert grid_seeded.result.stats.get("interior_point_iterations", grid_seeded.result.iterations) >= 150
+
+
+def test_a_path_driven_backwards_passes_the_same_poses():
+    from vi_planner.maps.drive import Piece, DrivePath, _reversed
+
+    pieces = [Piece(0.0, 0.0, 0.3, 1.5, 0.7, 1), Piece(*_end_of(0.0, 0.0, 0.3, 1.5, 0.7), 0.0, 0.4, -1)]
+    pieces.append(Piece(*pieces[1].end, -2.0, 0.5, -1))
+    there, _, d1 = DrivePath(tuple(pieces), 0).dense(0.001)
+    back, _, d2 = DrivePath(tuple(_reversed(pieces)), 0).dense(0.001)
+    np.testing.assert_allclose(back[0], there[-1], atol=1e-12)
+    np.testing.assert_allclose(back[-1], there[0], atol=1e-12)
+    # the same curve (each pose of one lies on the other), each piece in the other direction
+    dist = np.min(np.hypot(back[:, None, 0] - there[None, :, 0], back[:, None, 1] - there[None, :, 1]), axis=1)
+    assert dist.max() < 1e-3
+    assert [p.direction for p in _reversed(pieces)] == [1, 1, -1]
+
+
+def _end_of(x, y, yaw, kappa, length):
+    th = yaw + kappa * length
+    return x + (math.sin(th) - math.sin(yaw)) / kappa, y - (math.cos(th) - math.cos(yaw)) / kappa, th
