@@ -12,7 +12,10 @@ each solve as its distance field, so the solver has nothing map-specific in it):
 3. the horizon: the given one, or, with ``horizon_mode="path"`` and none given, the seed
    path's length over ``cruise_speed``.  A horizon shorter than the seed path's length over
    the speed bound is refused with that shortest horizon;
-4. the initial guess: the seed path with a rest-to-rest time law, headings along it;
+4. the initial guess: for a system whose curvature is bounded (a car with a bounded
+   steering angle, :mod:`~vi_planner.maps.turning`), a drivable path of a hybrid-A*
+   search (:mod:`~vi_planner.maps.drive`) when it finds one within its share of the time
+   limit; else the seed path with a rest-to-rest time law, headings along it;
 5. the constrained solve (obstacles = the map's distance field, the footprint circles
    inflated by ``clearance`` and a spline margin);
 6. the dense check: every footprint circle's centre path, resampled at 1 cm or finer
@@ -40,7 +43,9 @@ from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 from .distance import DistanceField
 from .errors import NoPath
 from .grid import OccupancyGrid
+from .drive import DrivePath, DriveSearch
 from .search import SeedPath, SeedSearch
+from .turning import turning_model
 
 HORIZON_MODES = ("fixed", "path")
 #: A warm re-plan (``previous`` given) whose start and goal moved less than REUSE_CELLS
@@ -86,6 +91,14 @@ SEARCHES_KEPT = 4
 #: its frame's origin is planned in that frame itself, and a map translated by whole
 #: kilometres is planned as the same local problem (up to the rounding of its origin).
 LOCAL_FRAME_STEP = 1000.0
+#: The drivable seed's search gets this share of the time limit left after the grid
+#: search, and at most DRIVE_TIME (s); past it the grid path seeds the solve.
+DRIVE_SHARE, DRIVE_TIME = 0.25, 1.0
+#: The drivable seed's search keeps to the cells within DRIVE_REACH times the grid path's
+#: length plus DRIVE_REACH_RADII turning radii of the goal (grid distance).
+DRIVE_REACH, DRIVE_REACH_RADII = 1.5, 6.0
+#: Drivable seed searches a map planner keeps (one per footprint, clearance and turning bound).
+DRIVE_SEARCHES_KEPT = 4
 #: Footprint circles a map planner's solver is built for (the node's footprint parameter
 #: has the same limit).
 MAX_FOOTPRINT_CIRCLES = 4
@@ -311,11 +324,14 @@ class MapPlan:
     min_clearance: float = math.nan   # the dense check's smallest gap (m) between footprint and obstacles
     timings: dict = field(default_factory=dict)
     goal: BoundaryState | None = None  # the goal as planned (heading unwrapped)
+    drive: DrivePath | None = None     # the drivable seed the solve started from (a car), or None
 
 
 class MapPlanner:
     """A constrained solver built for one prepared map (build once per map and
-    configuration, plan many).  ``planner`` gives the system, steps and options.
+    configuration, plan many).  ``planner`` gives the system, steps and options;
+    ``drivable_seed`` False seeds a car's cold plans with the grid path too (for
+    comparisons).
 
     :meth:`plan` takes and returns the map's frame.  It solves in the local frame
     ``frame`` whose origin is at ``offset`` (m, in the map's frame; see
@@ -324,7 +340,7 @@ class MapPlanner:
     (:meth:`check_pose`, :meth:`dense_clearance`, :meth:`initial_guess`) take
     configurations in that local frame."""
 
-    def __init__(self, planner: Planner, prepared: PreparedMap):
+    def __init__(self, planner: Planner, prepared: PreparedMap, drivable_seed: bool = True):
         self.planner = planner
         self.system = planner.system
         self.prepared = prepared
@@ -349,6 +365,9 @@ class MapPlanner:
         self._ipopt = None  # the fallback (see _fallback), built on first use
         self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search (local frame)
         self._last_plan = None  # (the PlanResult returned, the solver's own in the local frame)
+        self.drivable_seed = bool(drivable_seed)
+        self._drive_searches: dict[tuple, DriveSearch] = {}
+        self._turning_key, self._turning_value = None, None
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ helpers
@@ -398,6 +417,39 @@ class MapPlanner:
                              f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
                              "largest circle's radius + clearance), to start the solver from; move the "
                              f"{again.field} away from the obstacle") from None
+
+    def _turning(self, settings: MapSettings):
+        """The system's turning bound under the settings' bounds (None: it has none), kept
+        for the last bounds asked."""
+        key = tuple(sorted((k, tuple(v)) for k, v in settings.bounds.items()))
+        if self._turning_key != key:
+            self._turning_key, self._turning_value = key, turning_model(self.system, settings.bounds)
+        return self._turning_value
+
+    def _drive_search(self, settings: MapSettings, turning) -> DriveSearch:
+        """The drivable seed search for this footprint, clearance and turning bound (the
+        last DRIVE_SEARCHES_KEPT kept)."""
+        key = (settings.footprint, settings.clearance, round(turning.kappa_max, 12))
+        search = self._drive_searches.pop(key, None)
+        if search is None:
+            search = DriveSearch(self.frame.field, settings.footprint, settings.clearance, turning)
+        self._drive_searches[key] = search
+        while len(self._drive_searches) > DRIVE_SEARCHES_KEPT:
+            del self._drive_searches[next(iter(self._drive_searches))]
+        return search
+
+    def _find_drive(self, drive_search: DriveSearch, q0, qT, deadline: float, seed: SeedPath, turns: bool):
+        """(the drivable path or None, a note for the plan's stats)."""
+        pc = self.system.pose_coordinates
+        pose = lambda q: (q[pc["x"]], q[pc["y"]], q[pc["yaw"]])  # noqa: E731
+        left = deadline - time.monotonic()
+        budget = min(DRIVE_SHARE * left, DRIVE_TIME) if math.isfinite(left) else DRIVE_TIME
+        reach = DRIVE_REACH * seed.length + DRIVE_REACH_RADII * drive_search.radius
+        path = drive_search.find(pose(q0), pose(qT), deadline=time.monotonic() + budget, reach=reach, turns=turns)
+        if path is None:
+            return None, (f"grid path (no drivable path found within {budget:.3g} s or "
+                          f"{drive_search.max_expansions} expansions)")
+        return path, f"drivable ({len(path.pieces)} pieces, {path.cusps} cusps, {path.expanded} expansions)"
 
     def _circle_centres(self, q: np.ndarray, footprint) -> list[np.ndarray]:
         pc = self.system.pose_coordinates
@@ -686,6 +738,24 @@ class MapPlanner:
             box += [min(lo, ends[0, k], ends[1, k]), max(hi, ends[0, k], ends[1, k])]
         return tuple(float(v) for v in box)
 
+    def keeps_box(self, Q: np.ndarray, coordinate_bounds: np.ndarray) -> bool:
+        """Whether the configurations Q (local frame) keep the bounds on x and y (given in
+        the map's frame)."""
+        pc = self.system.pose_coordinates
+        for axis in ("x", "y"):
+            i = pc[axis]
+            lo, hi = coordinate_bounds[i] - self.shift[i]
+            if not (np.all(Q[:, i] >= lo) and np.all(Q[:, i] <= hi)):
+                return False
+        return True
+
+    def _drive_in_map(self, drive: DrivePath | None) -> DrivePath | None:
+        """A drivable path of the local frame in the map's frame."""
+        if drive is None or not any(self.offset):
+            return drive
+        ox, oy = self.offset
+        return replace(drive, pieces=tuple(replace(p, x=p.x + ox, y=p.y + oy) for p in drive.pieces))
+
     def _seed_in_map(self, seed: SeedPath | None) -> SeedPath | None:
         """A seed path of the local frame in the map's frame."""
         if seed is None or not any(self.offset):
@@ -754,7 +824,18 @@ class MapPlanner:
             raise
         q0, qT = np.array(q0, float), np.array(qT, float)
         shifts = goal_shifts(s.coordinate_names, s.angle_indices, goal.q, qT)
-        goal = replace(goal, q=qT.tolist())
+        given_goal, goal = goal, replace(goal, q=qT.tolist())
+        if previous is not None and angles == "nearest" and self.drivable_seed and self._turning(settings) is not None:
+            # A car's plan may arrive the other way round than the nearest angle (its
+            # drivable seed's winding): a re-plan from it keeps that winding.
+            i = pc["yaw"]
+            last = float(np.asarray(previous.q, float)[-1][i])
+            near = last + math.remainder(qT[i] - last, 2 * math.pi)
+            if abs(near - qT[i]) > 1.0:
+                qT[i] = near
+                shifts = goal_shifts(s.coordinate_names, s.angle_indices, given_goal.q, qT)
+                goal = replace(goal, q=qT.tolist())
+                angles = "literal"
         planned_goal = replace(goal, q=(qT + self.shift).tolist())  # (the goal as planned, in the map's frame)
         for name, q in (("start", q0), ("goal", qT)):
             self.check_bounds(q + self.shift, given.coordinate_bounds, name)
@@ -775,6 +856,8 @@ class MapPlanner:
         ends = np.array([centre(q0), centre(qT)])
         box = self.seed_box(given.coordinate_bounds, settings, ends)
         search.box_cells(box)  # (once per box and radius)
+        turning = self._turning(settings) if self.drivable_seed and previous is None else None
+        drive_search = self._drive_search(settings, turning) if turning is not None else None
         self._solver.build_loops(constrained=True, fields=True)
         # The time limit counts the search and the solve.
         limit = self.planner.options.time_limit
@@ -794,17 +877,33 @@ class MapPlanner:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
+        drive, seed_note, t_drive = None, "grid path", 0.0
+        if drive_search is not None and time.monotonic() < deadline:
+            t_drive = time.perf_counter()
+            drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed, angles == "nearest")
+            t_drive = time.perf_counter() - t_drive
+            turned = drive.pieces[-1].end[2] - qT[pc["yaw"]] if drive is not None else 0.0
+            if abs(turned) > 1.0:  # (whole turns: the drivable path arrives the other way round)
+                qT[pc["yaw"]] += 2 * math.pi * round(turned / (2 * math.pi))
+                shifts = goal_shifts(s.coordinate_names, s.angle_indices, given_goal.q, qT)
+                goal = replace(goal, q=qT.tolist())
+                planned_goal = replace(goal, q=(qT + self.shift).tolist())
+                angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
+        drive_timing = {"drive": t_drive} if drive_search is not None else {}
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
                            "time_limit, or use a map of coarser resolution", seed=self._seed_in_map(seed),
-                           horizon=math.nan, goal=planned_goal, timings={"search": t_search, "total": time.perf_counter() - t0})
+                           horizon=math.nan, goal=planned_goal,
+                           timings={"search": t_search, **drive_timing, "total": time.perf_counter() - t0})
         shortest = self.shortest_horizon(seed, bounds)
         turn = self.rate_horizon(q0, qT, bounds)
         if horizon is None:
             if settings.horizon_mode == "path":
-                terms = [(seed.length / settings.cruise_speed, "cruise_speed",
-                          f"the seed path's {seed.length:.3f} m at cruise_speed {settings.cruise_speed:g} m/s"),
+                length, what = ((drive.length, "drivable path") if drive is not None and drive.length > seed.length
+                                else (seed.length, "seed path"))
+                terms = [(length / settings.cruise_speed, "cruise_speed",
+                          f"the {what}'s {length:.3f} m at cruise_speed {settings.cruise_speed:g} m/s"),
                          (2.0 * shortest, "bounds.speed", f"twice the {seed.length:.3f} m seed path at the largest "
                           "speed bounds.speed allows"), (0.5, "horizon", "")]
                 if turn:
@@ -842,7 +941,11 @@ class MapPlanner:
             result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline,
                                         angles=angles)
         else:
-            guess = self.initial_guess(seed, q0, qT, settings)
+            guess = drive.configurations(s, turning, q0, qT, self.planner.steps + 1) if drive is not None else None
+            if guess is not None and not self.keeps_box(guess, given.coordinate_bounds):
+                guess, seed_note = None, "grid path (the drivable path leaves the bounds on x or y)"
+            if guess is None:
+                guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
                                         deadline=deadline, angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
@@ -858,10 +961,12 @@ class MapPlanner:
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
+        if drive_search is not None:
+            result.stats["seed"] = seed_note
         if not result.success:  # (the seed path was its start: say what a map's caller can change)
             for obstacles in (True, False):
-                for given in (True, False):
-                    result.message = result.message.replace(start_advice(obstacles, given), MAP_ADVICE)
+                for own in (True, False):
+                    result.message = result.message.replace(start_advice(obstacles, own), MAP_ADVICE)
             result.message += self.narrow_passage_note(seed, settings)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
@@ -871,9 +976,11 @@ class MapPlanner:
         t_check = time.perf_counter() - t_check
         local, result = result, self._result_in_map(result)
         self._last_plan = (result, local)
-        timings = {"search": t_search, "solve": t_solve, "check": t_check, "total": time.perf_counter() - t0}
+        timings = {"search": t_search, **drive_timing, "solve": t_solve, "check": t_check,
+                   "total": time.perf_counter() - t0}
         plan = MapPlan(result.success, result.status, result.message, result=result, seed=self._seed_in_map(seed),
-                       horizon=T, horizon_source=source, min_clearance=gap, timings=timings, goal=planned_goal)
+                       horizon=T, horizon_source=source, min_clearance=gap, timings=timings, goal=planned_goal,
+                       drive=self._drive_in_map(drive))
         if result.success and not gap > 0.0:  # (0 is also a point footprint inside an obstacle)
             plan.success, plan.status = False, IN_COLLISION
             plan.message = (f"the solver's plan is in collision between its nodes: the footprint comes "
