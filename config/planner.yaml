@@ -61,7 +61,7 @@
     footprint: [0.2]
     # extra distance [m] the plan keeps from obstacles beyond the footprint (the seed search and the solver); a start or goal closer than this is refused; in [0, 10]
     clearance: 0.05
-    # in a map, when the stamps give no horizon: 'path' takes T = seed path length / cruise_speed, 'fixed' the horizon parameter; one of fixed, path
+    # in a map, when the stamps give no horizon: 'path' takes T = seed path length / cruise_speed (a car's: the longer of the grid path and its drivable path), 'fixed' the horizon parameter; one of fixed, path
     horizon_mode: "path"
     # mean speed [m/s] of horizon_mode 'path' (rest to rest, the peak is about 1.5 times it: keep it below 2/3 of a speed bound); in [0.001, 100]
     cruise_speed: 0.3

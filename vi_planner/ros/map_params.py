@@ -83,8 +83,8 @@ def specs(ParamSpec) -> list:
         ),
         ParamSpec(
             "horizon_mode", str, "path",
-            "in a map, when the stamps give no horizon: 'path' takes T = seed path length / cruise_speed, "
-            "'fixed' the horizon parameter",
+            "in a map, when the stamps give no horizon: 'path' takes T = seed path length / cruise_speed "
+            "(a car's: the longer of the grid path and its drivable path), 'fixed' the horizon parameter",
             choices=("fixed", "path"),
         ),
         ParamSpec(
