@@ -222,6 +222,17 @@ static double max_step_tau(const Ctx *c, const double *v, const double *dv, doub
 
 static double max_step(const Ctx *c, const double *v, const double *dv) { return max_step_tau(c, v, dv, TAU); }
 
+/* max |s z / h4 - mu| over the imposed rows (NaN when any term is). */
+static double complementarity_error(const Ctx *c, double mu) {
+    double cerr = 0.0;
+    for (int64_t i = 0; i < c->S * c->Rt; i++) {
+        if (c->mask[i] == 0.0) continue;
+        double e = fabs(c->s[i] * c->z[i] / c->h4 - mu);
+        if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
+    }
+    return cerr;
+}
+
 /* InteriorPoint.corrected_mu: Mehrotra's predictor on the factorisation in c->ab, for
    the step problem whose gradient base is c->cur.g.  Sets *mu and c->target (the
    corrector's per-row targets, solver scale); 0 when the affine step cannot be taken. */
@@ -542,24 +553,12 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
                 for (int64_t i = 0; i < n; i++)
                     if (mask[i] != 0.0) sum += s[i] * z[i];
                 mu = vi_pymax(mu_min, vi_pymin(MU_INITIAL, sum / (double)imposed / h4));
-                double cerr = 0.0;
-                for (int64_t i = 0; i < n; i++) {
-                    if (mask[i] == 0.0) continue;
-                    double e = fabs(s[i] * z[i] / h4 - mu);
-                    if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
-                }
-                m->cerr = cerr;
+                m->cerr = complementarity_error(&c, mu);
             }
         }
         while (!adaptive && mu > mu_min && vi_pymax(vi_pymax(m->stat, m->cres), vi_pymax(m->rp, m->cerr)) <= KAPPA * mu) {
             mu = vi_pymax(mu_min, vi_pymin(MU_FACTOR * mu, pow(mu, MU_POWER)));
-            double cerr = 0.0;
-            for (int64_t i = 0; i < n; i++) {
-                if (mask[i] == 0.0) continue;
-                double e = fabs(s[i] * z[i] / h4 - mu);
-                if (isnan(e) || isnan(cerr)) cerr = NAN; else if (e > cerr) cerr = e;
-            }
-            m->cerr = cerr;
+            m->cerr = complementarity_error(&c, mu);
         }
         c.mu = mu;
         if (it == call->max_iter) return finish(call, &c, VI_MAX_ITERATIONS, its, &mem);
