@@ -937,3 +937,18 @@ def test_the_cli_refuses_a_map_too_large_in_one_line(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
     assert "300000x300000 cells would need" in run.stderr
+
+
+def test_scalars_yaml_cpp_reads_as_text_are_read_as_text(tmp_path):
+    """map_server's yaml-cpp reads every scalar as the text written: ``image: 2020`` names
+    the file "2020", and ``mode: off`` is the (unknown) mode "off", not PyYAML's int and
+    bool."""
+    (tmp_path / "2020").write_bytes(b"P5 4 3 255\n" + bytes([254] * 12))
+    base = "resolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    (tmp_path / "year.yaml").write_text("image: 2020\n" + base)
+    grid = load_map(str(tmp_path / "year.yaml"))
+    assert (grid.width, grid.height) == (4, 3) and (grid.data == 0).all()
+    (tmp_path / "off.yaml").write_text("image: 2020\nmode: off\n" + base)
+    with pytest.raises(MapError) as err:
+        load_map(str(tmp_path / "off.yaml"))
+    assert err.value.field == "mode" and "'off' is not one of trinary, scale, raw" in str(err.value)

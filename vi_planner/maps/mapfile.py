@@ -76,6 +76,20 @@ def _text_loader():
     return Loader
 
 
+def _scalar_texts(path: str) -> dict:
+    """The top-level scalars of a map YAML file as the text they are written in (yaml-cpp
+    reads ``image: 2020`` as the file name "2020" and ``mode: off`` as "off", where PyYAML
+    constructs an int and a bool)."""
+    import yaml
+
+    with open(path, encoding="utf-8") as f:
+        node = yaml.compose(f, Loader=_text_loader())
+    if not isinstance(node, yaml.MappingNode):
+        return {}
+    return {k.value: v.value for k, v in node.value
+            if isinstance(k, yaml.ScalarNode) and isinstance(v, yaml.ScalarNode)}
+
+
 def _number(path, doc, key):
     if key not in doc:
         raise MapError(path, key, "is missing (map_server requires it)")
@@ -110,9 +124,12 @@ def read_map_yaml(path: str) -> dict:
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
+    texts = _scalar_texts(path) if any(isinstance(doc.get(k), (bool, int, float)) for k in ("image", "mode")) else {}
     image = doc.get("image")
     if image is None:
         raise MapError(path, "image", "is missing (map_server requires it)")
+    if isinstance(image, (bool, int, float)):  # (a number or a word PyYAML reads as one: the text)
+        image = texts.get("image", image)
     if not isinstance(image, str) or not image:
         raise MapError(path, "image", f"{image!r} is not a file name")
     if not os.path.isabs(image):
@@ -153,6 +170,8 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "free_thresh", f"{free_t} is above occupied_thresh {occ_t}")
 
     mode = doc.get("mode", "trinary")
+    if isinstance(mode, (bool, int, float)):
+        mode = texts.get("mode", mode)
     if isinstance(mode, str):
         mode = mode.lower()  # (map_server lower-cases it: "Trinary" is trinary)
     if mode not in MODES:
