@@ -32,11 +32,11 @@ factorisation per step.  Then ds = -(g + s) - J dz_stage, dz = (mu - s z - z ds)
     mu_avg and the one mu_aff after the affine step to the boundary (but mu_avg at most,
     and at least max(stationarity, constraints, |g + s|) / SAFEGUARD: complementarity
     that falls far ahead of feasibility jams the iterates at the boundary), and solves
-    again with the corrector's targets mu - ds_aff dz_aff.  Cold starts only: a warm start restarts
-    the monotone barrier near the last complementarity.  When the error max(stationarity,
-    constraints, |g + s|, max s z) has not fallen below PROGRESS times its best for
-    STALL iterations in a row, the solve goes on with the monotone strategy from
-    mu = mu_avg.  The corrector needs one more back-solve per iteration and, on the bound
+    again with the corrector's targets mu - ds_aff dz_aff.  Cold starts only: a warm
+    start restarts the monotone barrier near the last complementarity.  When the error
+    max(stationarity, constraints, |g + s|, max s z) has not fallen below PROGRESS times
+    its best for STALL iterations in a row, the solve goes on with the monotone strategy
+    from mu = mu_avg.  The corrector needs one more back-solve per iteration and, on the bound
     rows, about a third fewer iterations; on distance fields (maps) the monotone
     strategy took fewer (see :data:`~vi_planner.core.options.BARRIERS`).
 - Converged when the relative stationarity (with the inequality forces) and the discrete
