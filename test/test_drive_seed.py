@@ -5,6 +5,7 @@ Dubins paths against closed-form lengths and their end poses; the seed path by
 finite differences of densely sampled poses (no sideways motion, |dyaw/ds| within the
 bound) and by the test's own scipy EDT of the obstacle cells at 1 cm; and a plan whose
 grid-path seed takes hundreds of interior-point iterations takes few from it."""
+import dataclasses
 import math
 
 import numpy as np
@@ -146,7 +147,7 @@ def test_no_drivable_path_in_time_keeps_the_grid_path_seed(prepared, car):
     planner = Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0))
     mp = MapPlanner(planner, prepared)
     model = turning_model(car, SETTINGS.bounds)
-    mp._drive_search(SETTINGS, model).max_expansions = 1  # (the search's budget: one expansion)
+    mp._drive_search(SETTINGS, model)[0].max_expansions = 1  # (the search's budget: one expansion)
     plan = mp.plan(BoundaryState(list(START)), BoundaryState(list(GOAL)), None, SETTINGS)
     assert plan.drive is None
     assert plan.result.stats["seed"].startswith("grid path (no drivable path found")
@@ -210,3 +211,35 @@ def test_a_path_driven_backwards_passes_the_same_poses():
 def _end_of(x, y, yaw, kappa, length):
     th = yaw + kappa * length
     return x + (math.sin(th) - math.sin(yaw)) / kappa, y - (math.cos(th) - math.cos(yaw)) / kappa, th
+
+
+def test_a_wide_turning_radius_keeps_the_search_small(prepared, car):
+    """|phi| <= 0.01 turns on a 37 m radius: the approach table near the goal spans six
+    radii, which on the search's bins of 0.1 m was 4441 x 4441 x 72 entries (11 GiB for
+    one of its arrays: the process ran out of memory). Its grid is now at most
+    APPROACH_HALF_STEPS each side, coarser for a wide radius; a car with that bound plans,
+    from the grid path when no drivable one is found."""
+    from vi_planner.maps import drive
+
+    planner = MapPlanner(Planner(car, 60, PlannerOptions(time_limit=1.0)), prepared)
+    search, _ = planner._drive_search(SETTINGS, turning_model(car, {"phi": (-0.01, 0.01)}))
+    for table in search._tables.values():
+        assert table.shape == (2 * search._table_n + 1,) * 2 + (drive.HEADING_BINS,)
+        assert search._table_n <= drive.APPROACH_HALF_STEPS
+    settings = dataclasses.replace(SETTINGS, bounds={"phi": (-0.01, 0.01)})
+    plan = planner.plan(BoundaryState([-1.5, -0.5, 0.0, 0.0]), BoundaryState([1.5, 0.5, 0.0, 0.0]), None, settings)
+    assert plan.result is not None and plan.result.stats["seed"].startswith(("drivable", "grid path"))
+
+
+def test_a_drivable_search_too_large_for_the_memory_seeds_from_the_grid_path(prepared, car):
+    """Building the drivable search takes about DRIVE_BYTES_PER_CELL bytes a cell at its
+    peak; where the memory available (injected here) is less, the car is seeded by the
+    grid path and the plan's stats say why, instead of the process running out of memory."""
+    start, goal = BoundaryState([-1.5, -0.5, 0.0, 0.0]), BoundaryState([1.5, 0.5, 0.0, 0.0])
+    planner = MapPlanner(Planner(car, 60, PlannerOptions(time_limit=10.0)), prepared, available=lambda: 10**6)
+    plan = planner.plan(start, goal, None, SETTINGS)
+    note = plan.result.stats["seed"]
+    assert note.startswith("grid path (") and "to build the drivable seed search" in note, note
+    assert plan.drive is None
+    roomy = MapPlanner(Planner(car, 60, PlannerOptions(time_limit=10.0)), prepared, available=lambda: None)
+    assert roomy.plan(start, goal, None, SETTINGS).result.stats["seed"].startswith("drivable")

@@ -76,6 +76,10 @@ CURVATURE_SHARE = 0.8
 #: The heuristic's obstacle-free approach costs are tabled within this many turning radii
 #: of the goal (beyond, the grid distance is close to them).
 APPROACH_RADII = 6.0
+#: ... on a grid of at most this many steps each side of the goal (coarser than the
+#: search's bins for a wide turning radius or a fine map: the table's size, and the
+#: memory its build takes, stay bounded).
+APPROACH_HALF_STEPS = 60
 #: Expansions a search may take.
 MAX_EXPANSIONS = 6000
 #: Extra clearance (map cells) the seed keeps beyond each circle's radius + clearance, when
@@ -420,9 +424,11 @@ class DriveSearch:
         self._trav = field.cell_clearance >= smallest - math.sqrt(2.0) * res
         self._graph = _grid_graph(self._trav)
         # Near the goal, the heuristic is at least the obstacle-free cost of the approach.
-        self._table_step = self.bin
-        self._table_n = int(math.ceil(APPROACH_RADII * self.radius / self.bin))
-        self._tables = {b: _approach_table(self.radius, self.bin, self._table_n * self.bin, b) for b in (False, True)}
+        extent = APPROACH_RADII * self.radius
+        self._table_step = max(self.bin, extent / APPROACH_HALF_STEPS)
+        self._table_n = int(math.ceil(extent / self._table_step))
+        self._tables = {b: _approach_table(self.radius, self._table_step, self._table_n * self._table_step, b)
+                        for b in (False, True)}
 
     def _centres_local(self, local):
         c, s = np.cos(local[..., 2])[..., None], np.sin(local[..., 2])[..., None]

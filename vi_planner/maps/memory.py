@@ -10,6 +10,10 @@ from __future__ import annotations
 #: Bytes a cell that reading and preparing a map take (measured: distance field, seed
 #: search and the solver's field of a 4000 x 4000 map, with the image read).
 PREPARE_BYTES_PER_CELL = 160
+#: Bytes a cell that building a car's drivable seed search takes at its peak (measured
+#: 444 on a 1.7 M cell map; it keeps 150: the collision check's lower bounds and the
+#: heuristic's grid graph).
+DRIVE_BYTES_PER_CELL = 450
 
 
 def available_memory() -> int | None:
@@ -24,14 +28,15 @@ def available_memory() -> int | None:
     return None
 
 
-def too_large(width: int, height: int, available: int | None) -> str | None:
+def too_large(width: int, height: int, available: int | None, per_cell: int = PREPARE_BYTES_PER_CELL,
+              what: str = "to prepare (about {per_cell} bytes a cell: distance field, seed search, solver)"
+              ) -> str | None:
     """Why a map of ``width`` x ``height`` cells does not fit into ``available`` bytes
-    (None: not checked), or None when it does; the caller adds what to change."""
+    (None: not checked) at ``per_cell`` bytes a cell, or None when it does; the caller
+    adds what to change."""
     cells = int(width) * int(height)
-    need = cells * PREPARE_BYTES_PER_CELL
+    need = cells * per_cell
     if available is None or need <= available:
         return None
-    return (f"{width}x{height} cells would need about {need / 2**30:.3g} GiB to prepare "
-            f"(about {PREPARE_BYTES_PER_CELL} bytes a cell: distance field, seed search, solver), and "
-            f"{available / 2**30:.3g} GiB is available (at most about {available // PREPARE_BYTES_PER_CELL} "
-            "cells fit now)")
+    return (f"{width}x{height} cells would need about {need / 2**30:.3g} GiB {what.format(per_cell=per_cell)}, and "
+            f"{available / 2**30:.3g} GiB is available (at most about {available // per_cell} cells fit now)")

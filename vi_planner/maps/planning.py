@@ -28,7 +28,7 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -44,6 +44,7 @@ from .distance import DistanceField
 from .errors import NoPath
 from .grid import OccupancyGrid
 from .drive import DrivePath, DriveSearch
+from .memory import DRIVE_BYTES_PER_CELL, available_memory, too_large
 from .search import SeedPath, SeedSearch
 from .turning import turning_model
 
@@ -340,8 +341,10 @@ class MapPlanner:
     (:meth:`check_pose`, :meth:`dense_clearance`, :meth:`initial_guess`) take
     configurations in that local frame."""
 
-    def __init__(self, planner: Planner, prepared: PreparedMap, drivable_seed: bool = True):
+    def __init__(self, planner: Planner, prepared: PreparedMap, drivable_seed: bool = True,
+                 available: Callable[[], int | None] = available_memory):
         self.planner = planner
+        self._available = available  # (the memory a drivable seed search may take, bytes; None: unchecked)
         self.system = planner.system
         self.prepared = prepared
         if not {"x", "y"} <= set(self.system.pose_coordinates):
@@ -426,17 +429,23 @@ class MapPlanner:
             self._turning_key, self._turning_value = key, turning_model(self.system, settings.bounds)
         return self._turning_value
 
-    def _drive_search(self, settings: MapSettings, turning) -> DriveSearch:
-        """The drivable seed search for this footprint, clearance and turning bound (the
-        last DRIVE_SEARCHES_KEPT kept)."""
+    def _drive_search(self, settings: MapSettings, turning) -> tuple[DriveSearch | None, str]:
+        """(the drivable seed search for this footprint, clearance and turning bound, the
+        last DRIVE_SEARCHES_KEPT kept; or None and why, when building it would not fit
+        into the memory available: the car is then seeded by the grid path)."""
         key = (settings.footprint, settings.clearance, round(turning.kappa_max, 12))
         search = self._drive_searches.pop(key, None)
         if search is None:
+            g = self.frame.field.grid
+            why = too_large(g.width, g.height, self._available(), DRIVE_BYTES_PER_CELL,
+                            "to build the drivable seed search (about {per_cell} bytes a cell)")
+            if why is not None:
+                return None, f"grid path ({why})"
             search = DriveSearch(self.frame.field, settings.footprint, settings.clearance, turning)
         self._drive_searches[key] = search
         while len(self._drive_searches) > DRIVE_SEARCHES_KEPT:
             del self._drive_searches[next(iter(self._drive_searches))]
-        return search
+        return search, "grid path"
 
     def _find_drive(self, drive_search: DriveSearch, q0, qT, deadline: float, seed: SeedPath, turns: bool):
         """(the drivable path or None, a note for the plan's stats)."""
@@ -857,7 +866,7 @@ class MapPlanner:
         box = self.seed_box(given.coordinate_bounds, settings, ends)
         search.box_cells(box)  # (once per box and radius)
         turning = self._turning(settings) if self.drivable_seed and previous is None else None
-        drive_search = self._drive_search(settings, turning) if turning is not None else None
+        drive_search, seed_note = self._drive_search(settings, turning) if turning is not None else (None, "grid path")
         self._solver.build_loops(constrained=True, fields=True)
         # The time limit counts the search and the solve.
         limit = self.planner.options.time_limit
@@ -877,7 +886,7 @@ class MapPlanner:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
-        drive, seed_note, t_drive = None, "grid path", 0.0
+        drive, t_drive = None, 0.0
         if drive_search is not None and time.monotonic() < deadline:
             t_drive = time.perf_counter()
             drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed, angles == "nearest")
@@ -961,7 +970,7 @@ class MapPlanner:
                                    f"needs about {needs:.2g} s to be built for this map first: raise "
                                    "time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
-        if drive_search is not None:
+        if turning is not None:
             result.stats["seed"] = seed_note
         if not result.success:  # (the seed path was its start: say what a map's caller can change)
             for obstacles in (True, False):
