@@ -242,4 +242,7 @@ def test_a_drivable_search_too_large_for_the_memory_seeds_from_the_grid_path(pre
     assert note.startswith("grid path (") and "to build the drivable seed search" in note, note
     assert plan.drive is None
     roomy = MapPlanner(Planner(car, 60, PlannerOptions(time_limit=10.0)), prepared, available=lambda: None)
-    assert roomy.plan(start, goal, None, SETTINGS).result.stats["seed"].startswith("drivable")
+    first = roomy.plan(start, goal, None, SETTINGS)
+    assert first.result.stats["seed"].startswith("drivable")
+    again = roomy.plan(start, goal, None, SETTINGS)  # (the search is built once: before the first plan's clock)
+    assert first.timings["drive_build"] > again.timings["drive_build"] >= 0.0

@@ -866,7 +866,9 @@ class MapPlanner:
         box = self.seed_box(given.coordinate_bounds, settings, ends)
         search.box_cells(box)  # (once per box and radius)
         turning = self._turning(settings) if self.drivable_seed and previous is None else None
+        t_build = time.perf_counter()  # (a new turning bound, footprint or clearance builds its search)
         drive_search, seed_note = self._drive_search(settings, turning) if turning is not None else (None, "grid path")
+        t_build = time.perf_counter() - t_build
         self._solver.build_loops(constrained=True, fields=True)
         # The time limit counts the search and the solve.
         limit = self.planner.options.time_limit
@@ -898,7 +900,7 @@ class MapPlanner:
                 goal = replace(goal, q=qT.tolist())
                 planned_goal = replace(goal, q=(qT + self.shift).tolist())
                 angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
-        drive_timing = {"drive": t_drive} if drive_search is not None else {}
+        drive_timing = {"drive": t_drive, "drive_build": t_build} if drive_search is not None else {}
         if time.monotonic() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
                            f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
