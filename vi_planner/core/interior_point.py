@@ -63,6 +63,9 @@ FILTER_THETA_MAX, FILTER_THETA_MIN = 1e4, 1e-4  #: largest infeasibility taken (
 CENTRING = 10.0  #: a cold start's multipliers are within this factor of mu / s
 SLACK_FLOOR = 1e-2  #: initial slacks are at least this (row units) on a cold start
 CONVEXIFY_MAX = 1e8  #: the largest shift of the inertia test (Newton's is 1e6)
+#: The barrier strategy a solve ended with (IPOutcome.barrier; interior_point.c's
+#: IPCall.barrier is the index): the adaptive one "then monotone" when it stalled.
+BARRIER_OUTCOMES = MONOTONE, ADAPTIVE, STALLED = ("monotone", "adaptive", "adaptive, then monotone")
 PROGRESS, STALL = 0.9, 3  #: the adaptive barrier's fallback: no error below PROGRESS x best for STALL iterations
 SAFEGUARD = 100.0  #: the adaptive barrier's mu is at least max(stationarity, constraints, |g + s|) / SAFEGUARD
 
@@ -92,7 +95,7 @@ class IPOutcome(NamedTuple):
     mu: float
     note: str
     #: the barrier strategy: "monotone", "adaptive", or "adaptive, then monotone" (it stalled)
-    barrier: str = "monotone"
+    barrier: str = MONOTONE
 
 
 class RowBuffers:
@@ -264,7 +267,7 @@ class InteriorPoint:
         # monotone barrier restarts there; the predictor's first steps from them were
         # blocked, 13 iterations against the monotone 8 in a re-plan after a goal moved.)
         adaptive = adaptive and self.mask.any() and not (warm is not None and warm.s.shape == self.mask.shape)
-        self.barrier = "adaptive" if adaptive else "monotone"
+        self.barrier = ADAPTIVE if adaptive else MONOTONE
         return self._solve(X, nu, max_iter, tolerance, warm, adaptive)._replace(barrier=self.barrier)
 
     def _solve(self, X, nu, max_iter, tolerance, warm, adaptive) -> IPOutcome:
@@ -314,7 +317,7 @@ class InteriorPoint:
                     adaptive = False
                     mu = max(mu_min, min(MU_INITIAL, float(np.mean((s * z)[m])) / h4))
                     cerr = amax((s * z)[m] / h4 - mu)
-                    self.barrier = "adaptive, then monotone"
+                    self.barrier = STALLED
             # Barrier problem solved: lower mu (repeatedly, while it stays solved).
             while not adaptive and mu > mu_min and max(stat, cres, rp, cerr) <= KAPPA * mu:
                 mu = max(mu_min, min(MU_FACTOR * mu, mu ** MU_POWER))

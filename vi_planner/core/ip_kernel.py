@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import kernel as _kernel
+from .interior_point import BARRIER_OUTCOMES
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT
 
 #: False: every interior point runs in numpy (the reference the tests compare with).
@@ -51,9 +52,6 @@ class KernelIP(NamedTuple):
     evaluations: int  #: trial points evaluated
     barrier: str  #: the barrier strategy, as IPOutcome.barrier
 
-
-#: IPCall.barrier's codes (interior_point.c), in the words of IPOutcome.barrier
-BARRIERS = ("monotone", "adaptive", "adaptive, then monotone")
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -127,7 +125,7 @@ class InteriorPointKernel:
         s_all, z_all = np.ones(mask.shape), np.zeros(mask.shape)
         s_all[:, keep], z_all[:, keep] = s, z
         return KernelIP(status, X, nu, s_all, z_all, int(call.iterations), call.stat, call.cres, call.viol, call.sz,
-                        call.mu, FAILURES.get(code, ""), int(call.evaluations), BARRIERS[call.barrier])
+                        call.mu, FAILURES.get(code, ""), int(call.evaluations), BARRIER_OUTCOMES[call.barrier])
 
 
 def interior_point_kernel(planner, row_code, rows: int, n_parameters: int):

@@ -268,9 +268,9 @@ def _check_sample_points(system: MechanicalSystem) -> None:
                     f"got |mu Y| = {np.max(np.abs(mu @ Y)):.3g} at q={q}"
                 )
         for i in system.angle_indices:
-            _check_periodic(system, q, i, rng)
+            _check_invariant(system, q, i, rng, 2 * np.pi, "angle")
         for i in system.translation_symmetries:
-            _check_periodic(system, q, i, rng, TRANSLATION_PROBE)
+            _check_invariant(system, q, i, rng, TRANSLATION_PROBE, "translation")
 
 
 #: The shift (m) at which a declared translation symmetry is checked (not a multiple of
@@ -278,9 +278,10 @@ def _check_sample_points(system: MechanicalSystem) -> None:
 TRANSLATION_PROBE = 3.7
 
 
-def _check_periodic(system: MechanicalSystem, q, i: int, rng, shift: float = 2 * np.pi) -> None:
-    """Every function of the description takes the same values at q and q + shift e_i
-    (an angle: shift 2 pi; a translation symmetry: any shift)."""
+def _check_invariant(system: MechanicalSystem, q, i: int, rng, shift: float, declared: str) -> None:
+    """Every function of the description takes the same values at q and q + shift e_i, as
+    coordinate i is ``declared``: an "angle" (shift 2 pi) or a "translation" symmetry (any
+    shift)."""
     shifted = np.array(q, float)
     shifted[i] += shift
     qd = rng.uniform(-1, 1, system.n)
@@ -295,7 +296,7 @@ def _check_periodic(system: MechanicalSystem, q, i: int, rng, shift: float = 2 *
         a = np.asarray(fn(q, *args), float)
         b = np.asarray(fn(shifted, *args), float)
         if a.size and np.max(np.abs(a - b)) > 1e-9 * max(1.0, float(np.max(np.abs(a)))):
-            if shift != 2 * np.pi:
+            if declared == "translation":
                 raise InvalidSystem(
                     f"{system.name}: {system.coordinate_names[i]} is declared a translation symmetry, but the {what} "
                     f"changes when it is shifted (by {np.max(np.abs(a - b)):.3g} at q={q}, shifted by {shift:g}); "

@@ -180,16 +180,22 @@ def image_size(path: str) -> tuple[int, int]:
                     raise
                 (width, height, _), _ = _header_tokens(head + f.read(), 3, path)
             return width, height
-    try:
-        from PIL import Image
-    except ImportError:
-        raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
-                       "install Pillow to read this format") from None
+    Image = _pillow(path)
     try:
         with Image.open(path) as img:  # (lazy: the header only)
             return img.size
     except Exception as exc:  # Pillow raises many types for unreadable files
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
+
+
+def _pillow(path: str):
+    """Pillow's Image module, or the MapError for a non-PGM image without Pillow."""
+    try:
+        from PIL import Image
+    except ImportError:
+        raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
+                       "install Pillow to read this format") from None
+    return Image
 
 
 def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -206,11 +212,7 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
         magic = f.read(2)
     if magic in (b"P5", b"P2"):
         return read_pgm(path), None
-    try:
-        from PIL import Image
-    except ImportError:
-        raise MapError(path, "image", "only PGM (P5/P2) images are read without Pillow; "
-                       "install Pillow to read this format") from None
+    Image = _pillow(path)
     png = _png_header(path)
     if png is not None and png[0] == 16 and png[1] in (2, 4, 6):
         kind = {2: "RGB", 4: "grey+alpha", 6: "RGBA"}[png[1]]

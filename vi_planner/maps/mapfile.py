@@ -19,6 +19,7 @@ itself when it is 0..100, otherwise -1. The image's first row is the map's top r
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from typing import Callable
@@ -61,6 +62,7 @@ def _as_float(v) -> float | None:
     return None
 
 
+@functools.lru_cache(maxsize=1)
 def _text_loader():
     """PyYAML's safe loader without its timestamp resolver: map_server's yaml-cpp reads
     every scalar as text, so a date-like value of a key it ignores (``stamp: 2001-02-30``)
