@@ -7,8 +7,9 @@ out of memory.
 """
 from __future__ import annotations
 
-#: Bytes a cell that reading and preparing a map take (measured: distance field, seed
-#: search and the solver's field of a 4000 x 4000 map, with the image read).
+#: Peak memory of preparing a map, per cell (bytes): the distance field, the seed search
+#: of one radius and the map's solver (measured 149-155 on mostly free maps of 1 and 4
+#: million cells, rounded up).
 PREPARE_BYTES_PER_CELL = 160
 #: Bytes a cell that building a car's drivable seed search takes at its peak (measured
 #: 444 on a 1.7 M cell map; it keeps 150: the collision check's lower bounds and the

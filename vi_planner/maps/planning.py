@@ -414,9 +414,8 @@ class MapPlanner:
                     raise
                 p = ends[0] if again.field == "start" else ends[1]
                 keeps = float(self.frame.field.point_clearance(p)[0])
-                ox, oy = self.offset
                 raise NoPath(f"the disc that encloses the footprint does not fit at the {again.field}: its centre "
-                             f"({p[0] + ox:.3f}, {p[1] + oy:.3f}) keeps {keeps:.3f} m from the obstacles, the seed search needs "
+                             f"{self._shown(*p)} keeps {keeps:.3f} m from the obstacles, the seed search needs "
                              f"{search.radius:.3f} m (enclosing radius + clearance), or at least {inner:.3f} m (the "
                              "largest circle's radius + clearance), to start the solver from; move the "
                              f"{again.field} away from the obstacle") from None
@@ -475,7 +474,7 @@ class MapPlanner:
         grid = self.frame.field.grid
         xmin, xmax, ymin, ymax = grid.extent
         ox, oy = self.offset
-        shown = f"({x + ox:.3f}, {y + oy:.3f})"
+        shown = self._shown(x, y)
         if not (xmin <= x < xmax and ymin <= y < ymax):
             raise InvalidRequest(
                 name, f"{shown} is outside the map x [{xmin + ox:.3f}, {xmax + ox:.3f}), y [{ymin + oy:.3f}, "
@@ -541,10 +540,9 @@ class MapPlanner:
         if narrow is None:
             return ""
         p, spline, exact = narrow
-        p = p + np.asarray(self.offset, float)  # (shown in the map's frame)
         res = self.frame.field.resolution
         need = seed.radius + SPLINE_MARGIN_CELLS * res + 2.0 * self.structure.clearance_smoothing
-        return (f"; the seed path passes ({p[0]:.3f}, {p[1]:.3f}), which keeps {exact:.3f} m from the "
+        return (f"; the seed path passes {self._shown(*p)}, which keeps {exact:.3f} m from the "
                 f"obstacles, but the solver's interpolated distance there is {spline:.3f} m and the "
                 f"footprint needs {need:.3f} m (radius + clearance + spline margin): the map's "
                 f"cubic spline under-states the distance in passages a few cells wide, so at {res:g} m a cell this "
@@ -578,9 +576,8 @@ class MapPlanner:
             return None
         result.stats["spline_margin"] = margin
         result.stats["full_margin_status"] = failed.status  # (the first solve's, with SPLINE_MARGIN_CELLS)
-        p = p + np.asarray(self.offset, float)  # (shown in the map's frame)
         result.message += (f" (with the spline margin lowered from {SPLINE_MARGIN_CELLS:g} to {margin / res:.2f} cell: "
-                           f"the map's spline under-states the distance in the passage at ({p[0]:.3f}, {p[1]:.3f}); "
+                           f"the map's spline under-states the distance in the passage at {self._shown(*p)}; "
                            f"the exact check keeps {gap:.3f} m, at least the clearance)")
         return result
 
@@ -736,8 +733,7 @@ class MapPlanner:
         None: the bounds on x and y, shrunk by the centre's distance from the reference
         point (so that the reference point keeps them at any heading), and widened to hold
         the centres at the start and goal (whose reference points keep them)."""
-        pc = self.system.pose_coordinates
-        lo_hi = [coordinate_bounds[pc[axis]] - self.shift[pc[axis]] for axis in ("x", "y")]
+        lo_hi = self._local_xy_bounds(coordinate_bounds)
         if not np.isfinite(np.array(lo_hi)).any():
             return None
         reach = float(np.hypot(*settings.centre))
@@ -751,12 +747,18 @@ class MapPlanner:
         """Whether the configurations Q (local frame) keep the bounds on x and y (given in
         the map's frame)."""
         pc = self.system.pose_coordinates
-        for axis in ("x", "y"):
-            i = pc[axis]
-            lo, hi = coordinate_bounds[i] - self.shift[i]
-            if not (np.all(Q[:, i] >= lo) and np.all(Q[:, i] <= hi)):
-                return False
-        return True
+        return all(np.all(Q[:, pc[axis]] >= lo) and np.all(Q[:, pc[axis]] <= hi)
+                   for axis, (lo, hi) in zip(("x", "y"), self._local_xy_bounds(coordinate_bounds)))
+
+    def _local_xy_bounds(self, coordinate_bounds: np.ndarray) -> list[np.ndarray]:
+        """The (lo, hi) bounds of x and of y (given in the map's frame) in the local frame."""
+        pc = self.system.pose_coordinates
+        return [coordinate_bounds[pc[axis]] - self.shift[pc[axis]] for axis in ("x", "y")]
+
+    def _shown(self, x: float, y: float) -> str:
+        """A point (x, y) of the local frame as messages show it, in the map's frame."""
+        ox, oy = self.offset
+        return f"({x + ox:.3f}, {y + oy:.3f})"
 
     def _drive_in_map(self, drive: DrivePath | None) -> DrivePath | None:
         """A drivable path of the local frame in the map's frame."""

@@ -100,9 +100,6 @@ def settings_from_values(values: Mapping[str, Any]) -> MapSettings:
     )
 
 
-#: Peak memory of preparing a map, per cell (bytes): the distance field, the seed search
-#: of one radius and the map's solver (measured 149-155 on mostly free maps of 1 and 4
-#: million cells, rounded up).
 def check_memory(grid: OccupancyGrid, available: int | None) -> None:
     """MapRefused when preparing ``grid`` would need more memory than ``available``
     (bytes; None: not checked): a map too large for the machine is refused with the
