@@ -84,18 +84,26 @@ def map_node_params(topic: str, log_dir) -> dict:
 
 
 @contextlib.contextmanager
-def map_node(ros, tmp, name: str, topic: str):
-    """A node (:func:`map_node_params`) named ``name`` with a latched map publisher on
-    ``topic``: (process, client, publisher), the node stopped at the end."""
-    node, _ = ros
-    pub = node.create_publisher(GridMsg, topic, LATCHED)
+def map_node_process(ros, tmp, name: str, topic: str):
+    """A node (:func:`map_node_params`) named ``name`` planning in the map on ``topic``,
+    its service reached: (process, client), the node stopped at the end."""
     proc = NodeProcess(tmp, name, map_node_params(topic, tmp / "logs"))
     try:
         client = make_client(ros, proc.name)
         assert client.wait_for_service(60.0), proc.output()
-        yield proc, client, pub
+        yield proc, client
     finally:
         assert proc.stop() == 0, proc.output()[-3000:]
+
+
+@contextlib.contextmanager
+def map_node(ros, tmp, name: str, topic: str):
+    """:func:`map_node_process` with a latched map publisher on ``topic``, created before
+    the node: (process, client, publisher)."""
+    node, _ = ros
+    pub = node.create_publisher(GridMsg, topic, LATCHED)
+    with map_node_process(ros, tmp, name, topic) as (proc, client):
+        yield proc, client, pub
 
 
 @pytest.fixture(scope="module")

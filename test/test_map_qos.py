@@ -14,8 +14,7 @@ import pytest
 from nav_msgs.msg import OccupancyGrid as GridMsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from harness import NodeProcess, make_client
-from test_map_node import grid_msg, map_node, map_node_params, wall_grid
+from test_map_node import grid_msg, map_node, map_node_process, wall_grid
 from test_map_inputs import assert_clear, plan, stamped
 from vi_planner.ros import messages
 from vi_planner.ros.qos import LATCHED
@@ -169,28 +168,25 @@ def test_a_latched_map_published_before_the_node_started_is_planned_in_through_o
     pub = node.create_publisher(GridMsg, topic, LATCHED)
     top, bottom = wall_grid("top"), wall_grid("bottom")
     pub.publish(grid_msg(top, 340))
-    proc = NodeProcess(tmp_path, "/qos_latched", map_node_params(topic, tmp_path / "logs"))
     try:
-        client = make_client(ros, proc.name)
-        assert client.wait_for_service(60.0), proc.output()
-        running = (proc, client, pub)
-        reply = wait_until(running, stamped(340), timeout=60.0)
-        assert prepared(reply) == 1, reply.values["maps_prepared"]
-        assert_planned_in(running, top, "top")
+        with map_node_process(ros, tmp_path, "/qos_latched", topic) as (proc, client):
+            running = (proc, client, pub)
+            reply = wait_until(running, stamped(340), timeout=60.0)
+            assert prepared(reply) == 1, reply.values["maps_prepared"]
+            assert_planned_in(running, top, "top")
 
-        pub.publish(grid_msg(bottom, 341))
-        reply = wait_until(running, stamped(341))
-        assert_planned_in(running, bottom, "bottom")
-        for _ in range(5):
-            reply = plan(running, START, START)
-            assert prepared(reply) == 2 and reply.values["map_stamp_ns"] == str(341 * 10**9), reply.values
-            time.sleep(0.1)
-        # Seconds after start-up, two maps received: still the one subscription.
-        assert subscriptions(ros, proc, topic) == [LATCHED_SUB]
-        assert "incompatible" not in proc.output().lower() and "subscribed" not in proc.output()
+            pub.publish(grid_msg(bottom, 341))
+            reply = wait_until(running, stamped(341))
+            assert_planned_in(running, bottom, "bottom")
+            for _ in range(5):
+                reply = plan(running, START, START)
+                assert prepared(reply) == 2 and reply.values["map_stamp_ns"] == str(341 * 10**9), reply.values
+                time.sleep(0.1)
+            # Seconds after start-up, two maps received: still the one subscription.
+            assert subscriptions(ros, proc, topic) == [LATCHED_SUB]
+            assert "incompatible" not in proc.output().lower() and "subscribed" not in proc.output()
     finally:
         node.destroy_publisher(pub)
-        assert proc.stop() == 0, proc.output()[-3000:]
 
 
 def test_publishers_the_latched_subscription_cannot_match_add_one_subscription_of_each_kind(ros, tmp_path):
@@ -206,44 +202,41 @@ def test_publishers_the_latched_subscription_cannot_match_add_one_subscription_o
     best_effort = latched = None
     # (a publisher the node's subscription is created after)
     publisher = Periodic(volatile, grid_msg(top, 360))
-    proc = NodeProcess(tmp_path, "/qos_mixed", map_node_params(topic, tmp_path / "logs"))
     try:
-        client = make_client(ros, proc.name)
-        assert client.wait_for_service(60.0), proc.output()
-        running = (proc, client, None)
-        wait_until(running, stamped(360), timeout=60.0)
-        assert_planned_in(running, top, "top")
-        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB])
-        publisher.stop()
+        with map_node_process(ros, tmp_path, "/qos_mixed", topic) as (proc, client):
+            running = (proc, client, None)
+            wait_until(running, stamped(360), timeout=60.0)
+            assert_planned_in(running, top, "top")
+            wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB])
+            publisher.stop()
 
-        best_effort = node.create_publisher(GridMsg, topic, QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
-        publisher = Periodic(best_effort, grid_msg(bottom, 361))
-        reply = wait_until(running, stamped(361))
-        assert prepared(reply) == 2, reply.values["maps_prepared"]
-        assert_planned_in(running, bottom, "bottom")
-        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
-        publisher.stop()
+            best_effort = node.create_publisher(GridMsg, topic, QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
+            publisher = Periodic(best_effort, grid_msg(bottom, 361))
+            reply = wait_until(running, stamped(361))
+            assert prepared(reply) == 2, reply.values["maps_prepared"]
+            assert_planned_in(running, bottom, "bottom")
+            wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+            publisher.stop()
 
-        latched = node.create_publisher(GridMsg, topic, LATCHED)
-        latched.publish(grid_msg(top, 362))
-        wait_until(running, stamped(362))
-        assert_planned_in(running, top, "top")
-        for _ in range(5):
-            reply = plan(running, START, START)
-            assert prepared(reply) == 3 and reply.values["map_stamp_ns"] == str(362 * 10**9), reply.values
-            time.sleep(0.1)
-        assert subscriptions(ros, proc, topic) == sorted([LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
-        output = proc.output()
-        assert "incompatible" not in output.lower()
-        assert output.count("subscribed reliable + volatile too") == 1, output[-3000:]
-        assert output.count("subscribed best effort + volatile too") == 1, output[-3000:]
+            latched = node.create_publisher(GridMsg, topic, LATCHED)
+            latched.publish(grid_msg(top, 362))
+            wait_until(running, stamped(362))
+            assert_planned_in(running, top, "top")
+            for _ in range(5):
+                reply = plan(running, START, START)
+                assert prepared(reply) == 3 and reply.values["map_stamp_ns"] == str(362 * 10**9), reply.values
+                time.sleep(0.1)
+            assert subscriptions(ros, proc, topic) == sorted([LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+            output = proc.output()
+            assert "incompatible" not in output.lower()
+            assert output.count("subscribed reliable + volatile too") == 1, output[-3000:]
+            assert output.count("subscribed best effort + volatile too") == 1, output[-3000:]
     finally:
         publisher.stop()
         for pub in (volatile, best_effort, latched):
             if pub is not None:
                 node.destroy_publisher(pub)
-        assert proc.stop() == 0, proc.output()[-3000:]
 
 
 def test_two_laxer_publishers_there_before_the_node_add_both_subscriptions(ros, tmp_path):
@@ -258,25 +251,22 @@ def test_two_laxer_publishers_there_before_the_node_add_both_subscriptions(ros, 
                                                              durability=DurabilityPolicy.VOLATILE))
             for reliability in (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT)]
     publishers = [Periodic(pub, grid_msg(cells, 370)) for pub in pubs]
-    proc = NodeProcess(tmp_path, "/qos_two", map_node_params(topic, tmp_path / "logs"))
     try:
-        client = make_client(ros, proc.name)
-        assert client.wait_for_service(60.0), proc.output()
-        running = (proc, client, None)
-        wait_until(running, stamped(370), timeout=60.0)
-        assert_planned_in(running, cells, "bottom")
-        wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
-        used = [p.count for p in publishers]
-        while any(p.count < n + 10 for p, n in zip(publishers, used)):
-            reply = plan(running, START, START)
-            assert prepared(reply) == 1, reply.values["maps_prepared"]
-        assert "incompatible" not in proc.output().lower()
+        with map_node_process(ros, tmp_path, "/qos_two", topic) as (proc, client):
+            running = (proc, client, None)
+            wait_until(running, stamped(370), timeout=60.0)
+            assert_planned_in(running, cells, "bottom")
+            wait_for_subscriptions(ros, proc, topic, [LATCHED_SUB, RELIABLE_SUB, BEST_EFFORT_SUB])
+            used = [p.count for p in publishers]
+            while any(p.count < n + 10 for p, n in zip(publishers, used)):
+                reply = plan(running, START, START)
+                assert prepared(reply) == 1, reply.values["maps_prepared"]
+            assert "incompatible" not in proc.output().lower()
     finally:
         for publisher in publishers:
             publisher.stop()
         for pub in pubs:
             node.destroy_publisher(pub)
-        assert proc.stop() == 0, proc.output()[-3000:]
 
 
 def test_a_map_source_prepares_each_map_once_whatever_order_its_copies_come_in(ros):  # (rclpy initialised)
