@@ -69,6 +69,32 @@ def test_compiled_interior_point_takes_the_numpy_steps(case, barrier):
     assert_same(c, r)
 
 
+def test_rows_of_some_groups_take_the_numpy_steps():
+    """The compiled loop evaluates only the row groups with an imposed row (here the
+    bounds, circle 0 and polygon 0 of a structure with three circles and two polygons, on
+    a two-circle footprint), the numpy loop every row: the same steps."""
+    from vi_planner.core.inequalities import Polygon
+    structure = InequalityStructure(max_circles=3, max_polygons=2, max_footprint_circles=2)
+    ineq = Inequalities(bounds={"speed": (None, 0.9)},
+                        obstacles=[Circle(0.6, 0.1, 0.15), Polygon([(1.3, -0.5), (1.5, -0.5), (1.5, -0.05), (1.3, -0.05)])],
+                        footprint=Footprint(((0.05, 0, 0.05), (-0.05, 0, 0.05))))
+
+    def make():
+        return Planner(get_system("unicycle"), 60, PlannerOptions(time_limit=None), inequalities=structure)
+
+    def run(planner):
+        from vi_planner.core import BoundaryState
+        return planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([2.0, 0.0, 0.0]), 3.0,
+                             inequalities=ineq, warm_start=False)
+
+    c, r = both(make, run)
+    assert r.success, r.message
+    rows = make().inequality_planning.rows
+    assert [g.name for g in rows.groups] == ["bounds", "circle 0", "circle 1", "circle 2", "polygon 0", "polygon 1"]
+    assert {label.split(" footprint")[0] for label in r.active_constraints} >= {"obstacle circle 0", "obstacle polygon 0"}
+    assert_same(c, r)
+
+
 def test_warm_re_plans_agree():
     """A solve, then warm re-plans after the goal and a circle moved (the barrier
     restarted near the last complementarity, slacks and multipliers from the last plan)."""

@@ -100,7 +100,9 @@ class InequalityPlanning:
         self.where = self.rows.where(planner.steps)
         self._ipopt = None
         self._derivatives = None
+        self._values = None
         self._row_code = False  # not generated yet (None: not compiled)
+        self._group_codes = False  # (the same)
         self._kernel = False  # not built yet (None: none here)
         self._field_rows = None  # the rows of the last numerically evaluated fields
 
@@ -113,13 +115,36 @@ class InequalityPlanning:
             self._derivatives = RowBuffers(self.rows.derivatives, p.steps, p.system.n, self.row_code())
         return self._derivatives
 
+    def row_values(self):
+        """The rows' values at every stage (the check of a plan), compiled when the
+        planner compiles (built on first use)."""
+        if self._values is None:
+            from .compiled import stage_code
+            from .interior_point import RowValues
+            p = self.planner
+            code = stage_code(self.rows.values) if self._compiles() else None
+            self._values = RowValues(self.rows.values, p.steps, p.system.n, code)
+        return self._values
+
     def row_code(self):
         """The generated C of the rows' derivatives, when the planner compiles (once)."""
         if self._row_code is False:
-            from .compiled import compiler, stage_code
-            compiled = self.planner.options.compile and compiler() is not None
-            self._row_code = stage_code(self.rows.derivatives) if compiled else None
+            from .compiled import stage_code
+            self._row_code = stage_code(self.rows.derivatives) if self._compiles() else None
         return self._row_code
+
+    def group_codes(self):
+        """The generated C of each row group's derivatives (for the compiled interior
+        point), when the planner compiles (once)."""
+        if self._group_codes is False:
+            from .compiled import stage_code
+            self._group_codes = (tuple(stage_code(g.derivatives) for g in self.rows.groups)
+                                 if self._compiles() else None)
+        return self._group_codes
+
+    def _compiles(self) -> bool:
+        from .compiled import compiler
+        return self.planner.options.compile and compiler() is not None
 
     def field_rows(self, fields, valid):
         """The rows of the numerically evaluated fields: compiled when they can be
@@ -136,12 +161,16 @@ class InequalityPlanning:
         return self._field_rows
 
     def build(self, fields: bool = False) -> None:
-        """Compile the rows' derivatives, (methods "auto", "newton") the interior point and
-        (``fields``, with ``compile``) the library of the distance-field rows now (see
-        :meth:`Planner.build_loops`)."""
-        if self.planner.options.method in ("auto", "newton"):
-            self.kernel()
-        self.row_buffers()
+        """Compile now (see :meth:`Planner.build_loops`): the rows' values (the check of a
+        plan); for methods "auto" and "newton" the compiled interior point, and the rows'
+        derivatives for the numpy one when there is no compiled one or ``fields`` (a
+        field evaluated in numpy runs the numpy loop); with ``fields`` and ``compile``
+        the library of the distance-field rows."""
+        method = self.planner.options.method
+        kernel = self.kernel() if method in ("auto", "newton") else None
+        if method in ("auto", "newton") and (kernel is None or fields):
+            self.row_buffers()
+        self.row_values()
         if fields and self.planner.options.compile:
             field_kernel_library()
 
@@ -150,8 +179,7 @@ class InequalityPlanning:
         on first use)."""
         if self._kernel is False:
             from .ip_kernel import interior_point_kernel
-            self._kernel = interior_point_kernel(self.planner, self.row_code(), self.rows.n_rows,
-                                                 self.rows.n_parameters)
+            self._kernel = interior_point_kernel(self.planner, self.group_codes(), self.rows)
         return self._kernel
 
     def ipopt(self):
@@ -222,7 +250,7 @@ class InequalityPlanning:
         if self.rows.n_rows and not mask.any():
             values = np.full(mask.shape, -1.0)  # (no row imposed: none to evaluate)
         elif self.rows.n_rows and len(res.q) == p.steps + 1:  # (the compiled rows, at the plan's stages)
-            values = self.row_buffers().values(zst, h, self.where, self.rows.parameters(valid))
+            values = self.row_values()(zst, h, self.where, self.rows.parameters(valid))
         path = dense_path(res.q, res.t, res.horizon)
         report = inequality_report(self.rows, valid, res.q, h, res.t, res.horizon, values=values, mask=mask,
                                    path=path)

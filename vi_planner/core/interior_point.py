@@ -129,11 +129,6 @@ class RowBuffers:
         self._run(z, h, where, params, mult)
         return self.g.copy(), self.J.transpose(0, 2, 1).copy(), self.H.copy()
 
-    def values(self, z, h, where, params) -> np.ndarray:
-        """g (S, R) alone (a fresh array), for a check of a plan."""
-        self._run(z, h, where, params, 0.0)
-        return self.g.copy()
-
     def _run(self, z, h, where, params, mult) -> None:
         self.z[...] = z
         self.h[...] = h
@@ -141,6 +136,36 @@ class RowBuffers:
         self.p[...] = params
         self.mult[...] = mult
         self.run()
+
+
+class RowValues:
+    """Zero-copy evaluation of the mapped :attr:`StageInequalities.values` (the rows alone,
+    for the check of a plan; compiled when ``code``, its generated C, is given)."""
+
+    def __init__(self, values, steps: int, n: int, code=None):
+        fn, self.note = values, "interpreted"
+        if code is not None:
+            from .compiled import compile_function
+            fn, self.note = compile_function(values, code)
+        S = steps - 1
+        self.z = np.zeros((S, 3 * n))
+        self.h = np.zeros(S)
+        self.where = np.zeros((S, 3))
+        self.p = np.zeros((S, values.size1_in(3)))
+        self.g = np.zeros((S, values.size1_out(0)))
+        self._buf, self.run = fn.map(S).buffer()
+        for i, a in enumerate((self.z, self.h, self.where, self.p)):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self.g))
+
+    def __call__(self, z, h, where, params) -> np.ndarray:
+        """g (S, R) at the stage inputs z (a fresh array)."""
+        self.z[...] = z
+        self.h[...] = h
+        self.where[...] = where
+        self.p[...] = params
+        self.run()
+        return self.g.copy()
 
 
 class InteriorPoint:

@@ -59,20 +59,27 @@ def _ptr(a: np.ndarray) -> int:
 
 
 class InteriorPointKernel:
-    """The compiled interior point for one planner and its inequality rows (the generated
-    code ``row_code`` of :attr:`StageInequalities.derivatives`, ``rows`` rows of
-    ``n_parameters`` parameters).  Build with :func:`interior_point_kernel`."""
+    """The compiled interior point for one planner and its inequality rows ``rows``
+    (:class:`~.stage_inequalities.StageInequalities`; ``group_codes``: the generated code
+    of each of its :attr:`~.stage_inequalities.StageInequalities.groups`).  Build with
+    :func:`interior_point_kernel`."""
 
-    def __init__(self, planner, lib, row_code, rows: int, n_parameters: int):
+    def __init__(self, planner, lib, group_codes, rows):
         self.lib = lib
         self.planner = planner
         self.newton = _kernel.NewtonKernel(planner.layout, planner.stage_eval, planner.first_order_eval, lib,
                                            *(code.name for code in planner._stage_codes))
-        self.entry = lib.stages[row_code.name]
-        if (self.entry.n_in, self.entry.n_out) != (5, 3):
-            raise ValueError(f"{row_code.name} has {self.entry.n_in} inputs and {self.entry.n_out} outputs, not 5 and 3")
-        self.rows = rows
-        self.n_parameters = n_parameters
+        entries = [lib.stages[code.name] for code in group_codes]
+        for code, e in zip(group_codes, entries):
+            if (e.n_in, e.n_out) != (5, 3):
+                raise ValueError(f"{code.name} has {e.n_in} inputs and {e.n_out} outputs, not 5 and 3")
+        self.row_groups = rows
+        self.rows = rows.n_rows
+        self.n_parameters = rows.n_parameters
+        self._gfn = np.array([e.address for e in entries], dtype=np.uint64)
+        self._gstart = np.ascontiguousarray(rows.group_start, dtype=np.int64)
+        # (work sizes: the largest of any group's)
+        self._work = {k: max([getattr(e, k) for e in entries], default=0) for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")}
 
     def solve(self, X, nu, *, h: float, tolerance: float, deadline: float, max_iter: int, where, params, mask,
               field=None, warm=None, with_rows: bool = True, sigma: float = 1.0, adaptive: bool = False) -> KernelIP:
@@ -94,6 +101,8 @@ class InteriorPointKernel:
             raise ValueError(f"where {where.shape}, params {params.shape}, mask {mask.shape}: expected "
                              f"({S}, 3), ({S}, {self.n_parameters}), ({S}, {Rg + nf})")
         rcols = np.flatnonzero(mask[:, :Rg].any(axis=0)).astype(np.int64)
+        rpos = np.ascontiguousarray(self.row_groups.group_position[rcols], dtype=np.int64)
+        groups = self.row_groups.imposed_groups(rcols)
         keep = np.concatenate([rcols, np.arange(Rg, Rg + nf)])  # the columns the loop carries
         R, Rt = len(rcols), len(keep)
         maskf = np.ascontiguousarray(mask[:, keep], dtype=np.float64)
@@ -107,10 +116,11 @@ class InteriorPointKernel:
             z = np.ascontiguousarray(np.asarray(warm.z, dtype=np.float64)[:, keep])
         else:
             warm, s, z = None, np.zeros((S, Rt)), np.zeros((S, Rt))
-        e = self.entry
+        w = self._work
         ip = self.lib.IPProblem(
-            R=R, Rg=Rg, rcols=_ptr(rcols), nf=nf, np=self.n_parameters, rows=e.address, rsz_arg=e.sz_arg,
-            rsz_res=e.sz_res, rsz_iw=e.sz_iw, rsz_w=e.sz_w, where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
+            R=R, Rg=Rg, rpos=_ptr(rpos), nf=nf, np=self.n_parameters, ngroups=len(groups), groups=_ptr(groups),
+            gstart=_ptr(self._gstart), gfn=_ptr(self._gfn), rsz_arg=w["sz_arg"], rsz_res=w["sz_res"],
+            rsz_iw=w["sz_iw"], rsz_w=w["sz_w"], where=_ptr(where), params=_ptr(params), mask=_ptr(maskf),
             field_rows=field.function if field is not None else None,
             field=ctypes.addressof(field.data) if field is not None else None)
         call = self.lib.IPCall(h=h, sigma=sigma, tol=tolerance, deadline=deadline, max_iter=max_iter, warm=int(warm is not None),
@@ -128,13 +138,14 @@ class InteriorPointKernel:
                         call.mu, FAILURES.get(code, ""), int(call.evaluations), BARRIER_OUTCOMES[call.barrier])
 
 
-def interior_point_kernel(planner, row_code, rows: int, n_parameters: int):
-    """The compiled interior point for ``planner`` (None when the planner has no compiled
-    loop, or the library with the rows cannot be built; the reason is then in
-    ``planner.loop_note``)."""
-    if not ENABLED or planner.newton_kernel() is None or row_code is None:
+def interior_point_kernel(planner, group_codes, rows):
+    """The compiled interior point for ``planner`` and the inequality rows ``rows``
+    (``group_codes``: the generated code of its groups; None when the planner does not
+    compile), or None when the planner has no compiled loop or the library with the rows
+    cannot be built (the reason is then in ``planner.loop_note``)."""
+    if not ENABLED or planner.newton_kernel() is None or group_codes is None:
         return None
-    lib = _kernel.library(tuple(planner._stage_codes) + (row_code,))
+    lib = _kernel.library(tuple(planner._stage_codes) + tuple(group_codes))
     if lib.interior_point is None:
         return None
-    return InteriorPointKernel(planner, lib, row_code, rows, n_parameters)
+    return InteriorPointKernel(planner, lib, group_codes, rows)

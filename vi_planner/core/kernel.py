@@ -91,8 +91,8 @@ _STRUCTS = {
         "h", "sigma", "tol", "deadline", "max_floor", "max_iter", "local", "lu_in", "piv_in", "lu", "piv",
         "status", "it", "iterations", "simplified", "last_lu", "stat", "cres", "floor_stat", "floor_cres"}),
     "ProjCall": (2, {"h", "tol", "reg", "deadline", "max_iter", "lu", "piv", "ok", "steps", "has_lu"}),
-    "IPProblem": (3, {"R", "Rg", "rcols", "nf", "np", "rows", "rsz_arg", "rsz_res", "rsz_iw", "rsz_w", "where", "params", "mask",
-                      "field_rows", "field"}),
+    "IPProblem": (3, {"R", "Rg", "rpos", "nf", "np", "ngroups", "groups", "gstart", "gfn", "rsz_arg", "rsz_res",
+                      "rsz_iw", "rsz_w", "where", "params", "mask", "field_rows", "field"}),
     "IPCall": (4, {"h", "sigma", "tol", "deadline", "max_iter", "warm", "mu_warm", "adaptive", "s", "z", "status",
                    "iterations", "evaluations", "stat", "cres", "viol", "sz", "mu", "barrier"}),
 }

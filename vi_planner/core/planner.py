@@ -465,6 +465,23 @@ class Planner:
                 res.message = f"{res.message}; {_angles.shift_note(shifts)}"
             return res
 
+        status, X, nu, its, used = self._free_attempt(ctx, start, goal, T, weights, warm_start, angles, guess,
+                                                      (p0, v0, pT, vT, w), t_nodes, stats, t_begin)
+        res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
+        res.solve_time = time.monotonic() - t_begin
+        if shifts:
+            res.message = f"{res.message}; {_angles.shift_note(shifts)}"
+        if res.success:
+            kept = KeptFactors(ctx.h, ctx.w, ctx.final_lu) if ctx.final_lu is not None else None
+            self.warm_state = WarmState(X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed), kept)
+        return res
+
+    def _free_attempt(self, ctx: Solve, start, goal, T, weights, warm_start, angles, guess, request, t_nodes,
+                      stats, t_begin) -> Attempt:
+        """The plan without inequalities on ``ctx``: warm, sequenced, direct, multistart,
+        then (method "auto"/"ipopt") IPOPT; the final (status, X, nu, iterations, method)."""
+        p0, v0, pT, vT, w = request
+        fixed = ctx.fixed
         attempt = None
         method = self.options.method
         newton_ok = method in ("auto", "newton")
@@ -555,14 +572,7 @@ class Planner:
             status, ctx.note = SOLVER_FAILED, ctx.floor_note
         if ctx.note:
             stats["note"] = ctx.note
-        res = self._result(status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats)
-        res.solve_time = time.monotonic() - t_begin
-        if shifts:
-            res.message = f"{res.message}; {_angles.shift_note(shifts)}"
-        if res.success:
-            kept = KeptFactors(ctx.h, ctx.w, ctx.final_lu) if ctx.final_lu is not None else None
-            self.warm_state = WarmState(X.copy(), nu.copy(), tuple(np.copy(f) for f in fixed), kept)
-        return res
+        return Attempt(status, X, nu, its, used)
 
     def _result(self, status, X, nu, its, used, ctx, t_nodes, T, p0, v0, pT, vT, stats) -> PlanResult:
         s = self.system

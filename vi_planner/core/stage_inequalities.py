@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -90,7 +91,11 @@ class StageInequalities:
     with z = [qm; q; qp], for a Newton-type solver (an interior point adds
     J^T diag(mult / slack) J to the stage's Hessian block, inside the band); ``rows``
     labels the rows; ``where(N)`` and ``parameters(valid)`` give the two inputs that
-    place the stages and carry the request's numbers.
+    place the stages and carry the request's numbers.  ``values(z, h, where, p)``: the
+    rows alone.  ``groups``: the same rows in groups (the bounds, each obstacle, the
+    path constraint), each with a ``derivatives`` of its own, so that a compiled solver
+    skips a group with no imposed row (a request with two circles of a structure's
+    eight).
     """
 
     def __init__(self, model: DiscreteModel, structure: InequalityStructure | None = None):
@@ -105,6 +110,9 @@ class StageInequalities:
         if not planar:
             C = P = 0
         self._C, self._P, self._V, self._F = C, P, V, F
+        # (a padding polygon's parameters: a switched-off unit triangle)
+        normals, offsets = polygon_edges(np.array([[0, 0], [1, 0], [0, 1]], float), V)
+        self._padding_polygon = np.concatenate([normals.ravel("F"), offsets, [0.0, math.log(3)]])
         self._placement: dict[int, np.ndarray] = {}  # (see _placed)
         self._last_parameters = None  # (valid, its parameters), see parameters
         sdf = st.distance_field if planar else None
@@ -218,6 +226,16 @@ class StageInequalities:
             [ca.densify(H), ca.densify(ca.jacobian(H, zs)), ca.densify(hess)],
             ["z", "h", "where", "p", "mult"], ["ineq", "jac", "hess"],
         )
+        #: the rows alone, in the inputs of :attr:`derivatives` (the check of a plan)
+        self.values = ca.Function("inequality_stage_values", [zs, h, where, p], [ca.densify(H)],
+                                  ["z", "h", "where", "p"], ["ineq"])
+        self.groups = _groups(rows, exprs, zs, h, where, p)
+        #: the rows in the groups' order: group g has rows group_start[g] .. group_start[g+1]-1
+        #: of it, and row i of :attr:`rows` is at group_position[i]
+        self.group_start = np.cumsum([0] + [len(g.rows) for g in self.groups]).astype(np.int64)
+        self.group_position = np.empty(self.n_rows, np.int64)
+        for g, group in zip(self.group_start, self.groups):
+            self.group_position[group.rows] = g + np.arange(len(group.rows))
         qs, vs = ca.SX.sym("q", n), ca.SX.sym("qdot", n)
         self.velocity = ca.Function("w", [qs, vs], [self.velocity_expression(qs, vs)], ["q", "qdot"], ["w"])
         #: :attr:`velocity` of one state through preallocated buffers (boundary checks)
@@ -277,8 +295,7 @@ class StageInequalities:
                     normals, offsets = polygon_edges(valid.polygons[o], V)
                     polys[:, o] = np.concatenate([normals.ravel("F"), offsets, [1.0, math.log(len(valid.polygons[o]))]])
                 else:
-                    normals, offsets = polygon_edges(np.array([[0, 0], [1, 0], [0, 1]], float), V)
-                    polys[:, o] = np.concatenate([normals.ravel("F"), offsets, [0.0, math.log(3)]])
+                    polys[:, o] = self._padding_polygon
             p[self._slices["polygons"]] = polys.ravel("F")
         if valid.distance_field_values is not None and self.structure.distance_field is not None:
             p[self._slices["field"]] = np.concatenate([[1.0], valid.distance_field_values])
@@ -322,3 +339,43 @@ class StageInequalities:
     def rows_of(self, kind: str) -> np.ndarray:
         """Indices of the rows of one kind."""
         return self._kind_index[kind]
+
+    def imposed_groups(self, columns: np.ndarray) -> np.ndarray:
+        """The indices of the groups with a row among ``columns`` (row indices)."""
+        on = np.zeros(len(self.groups), bool)
+        on[np.searchsorted(self.group_start, self.group_position[columns], side="right") - 1] = True
+        return np.flatnonzero(on).astype(np.int64)
+
+
+class RowGroup(NamedTuple):
+    """Rows that a solver evaluates together, or not at all when none of them is
+    imposed: ``derivatives`` has the inputs and outputs of
+    :attr:`StageInequalities.derivatives`, for the rows ``rows`` alone."""
+
+    name: str
+    rows: np.ndarray
+    derivatives: ca.Function
+
+
+def _group_of(row: Row) -> str:
+    """The bounds are one group, each obstacle (all footprint circles) one, the path
+    constraint one: a request imposes few obstacles of a structure's many."""
+    if row.kind in ("coordinate", "control", "velocity"):
+        return "bounds"
+    return row.name if row.kind == "obstacle" else row.kind
+
+
+def _groups(rows, exprs, zs, h, where, p) -> tuple[RowGroup, ...]:
+    names: dict[str, list[int]] = {}
+    for i, row in enumerate(rows):
+        names.setdefault(_group_of(row), []).append(i)
+    groups = []
+    for g, (name, index) in enumerate(names.items()):
+        H = ca.vertcat(*(exprs[i] for i in index))
+        mult = ca.SX.sym("mult", len(index))
+        hess, _ = ca.hessian(ca.dot(mult, H), zs)
+        fn = ca.Function(f"inequality_rows_{g}", [zs, h, where, p, mult],
+                         [ca.densify(H), ca.densify(ca.jacobian(H, zs)), ca.densify(hess)],
+                         ["z", "h", "where", "p", "mult"], ["ineq", "jac", "hess"])
+        groups.append(RowGroup(name, np.array(index, np.int64), fn))
+    return tuple(groups)

@@ -7,9 +7,10 @@
    same barrier updates.  Sums and dot products add in another order than numpy's, so
    the iterates agree to round-off, not bit for bit (the tests compare the two loops).
 
-   Rows: the R rows a request imposes of a generated stage function's Rg (bounds,
-   circles, polygons, a CasADi distance field, a path constraint; the others are left
-   out) and the nf rows of a numerically evaluated distance field (vi_fieldrows_t).  Rows
+   Rows: the R rows a request imposes of the Rg rows of the generated stage functions
+   (bounds, circles, polygons, a CasADi distance field, a path constraint; the others
+   are left out, and a group of rows without an imposed one is not evaluated) and the nf
+   rows of a numerically evaluated distance field (vi_fieldrows_t).  Rows
    not imposed at a stage (mask 0) carry g = -1, J = 0, s = 1, z = 0, where every sum and
    step bound below is unchanged by them. */
 #include "kernel_internal.h"
@@ -56,10 +57,12 @@ typedef struct {
     int64_t S, Rt, n3, nx, nnu, nvar, nq;
     double h, h4, floor, mu, mu_s; /* h4: h^4 sigma, the barrier's scale; floor: h^2 sigma */
     const double *mask;
-    /* rows work: the generated function's outputs of one stage, the field's outputs */
+    /* rows work: the generated functions' outputs of one stage (the groups' rows in
+       their order, a group's Hessian), the field's outputs */
     const double **rarg;
-    double **rres, *rw, *rg, *rJ, *rz, *fg, *fJ, *fH, *fmult;
+    double **rres, *rw, *rg, *rJ, *rz, *rH, *fg, *fJ, *fH, *fmult;
     long long *riw;
+    int64_t *jbase, *jstride; /* imposed row r: its Jacobian entries at rJ[jbase + a * jstride] */
     Rows rows_cur, rows_try;
     double *gl;  /* (S, n3) stage gradients with the inequality forces */
     double *G0;  /* (nq) objective gradient */
@@ -90,25 +93,32 @@ static void rows_eval(Ctx *c, const double *zm, Rows *out) {
     const IPProblem *ip = c->ip;
     int64_t S = c->S, Rt = c->Rt, R = ip->R, Rg = ip->Rg, n3 = c->n3, nf = ip->nf;
     const double *mask = c->mask;
-    const int64_t *cols = ip->rcols;
+    const int64_t *pos = ip->rpos;
     if (R == 0) memset(out->H, 0, sizeof(double) * S * n3 * n3); /* (no generated rows) */
     else memset(c->rz, 0, sizeof(double) * Rg);
     for (int64_t s = 0; s < S && R > 0; s++) {
-        for (int64_t r = 0; r < R; r++) c->rz[cols[r]] = zm[s * Rt + r]; /* (the other rows': 0) */
+        for (int64_t r = 0; r < R; r++) c->rz[pos[r]] = zm[s * Rt + r]; /* (the other rows': 0) */
+        double *H = out->H + s * n3 * n3;
         c->rarg[0] = p->z + s * n3;
         c->rarg[1] = &c->h;
         c->rarg[2] = ip->where + 3 * s;
         c->rarg[3] = ip->params + s * ip->np;
-        c->rarg[4] = c->rz;
-        c->rres[0] = c->rg;
-        c->rres[1] = c->rJ;
-        c->rres[2] = out->H + s * n3 * n3;
-        ip->rows(c->rarg, c->rres, c->riw, c->rw, 0);
+        for (int64_t k = 0; k < ip->ngroups; k++) {
+            int64_t g = ip->groups[k], at = ip->gstart[g];
+            c->rarg[4] = c->rz + at;
+            c->rres[0] = c->rg + at;
+            c->rres[1] = c->rJ + n3 * at;
+            c->rres[2] = k == 0 ? H : c->rH; /* (the first group's Hessian in place, the others added) */
+            ip->gfn[g](c->rarg, c->rres, c->riw, c->rw, 0);
+            if (k > 0)
+                for (int64_t a = 0; a < n3 * n3; a++) H[a] += c->rH[a];
+        }
         for (int64_t r = 0; r < R; r++) {
             double m = mask[s * Rt + r];
-            out->g[s * Rt + r] = c->rg[cols[r]] * m - (1.0 - m);
+            out->g[s * Rt + r] = c->rg[pos[r]] * m - (1.0 - m);
             double *Jr = out->J + (s * Rt + r) * n3;
-            for (int64_t a = 0; a < n3; a++) Jr[a] = c->rJ[a * Rg + cols[r]] * m;
+            const double *Jg = c->rJ + c->jbase[r]; /* (the row's group's Jacobian, column-major) */
+            for (int64_t a = 0; a < n3; a++) Jr[a] = Jg[a * c->jstride[r]] * m;
         }
     }
     if (nf) {
@@ -388,6 +398,7 @@ typedef struct {
     int *piv;
     void **ptrs;
     long long *iw;
+    int64_t *rows;
 } Memory;
 
 static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, Memory *mem) {
@@ -403,6 +414,7 @@ static int64_t finish(IPCall *call, const Ctx *c, int64_t status, int64_t its, M
     free(mem->piv);
     free(mem->ptrs);
     free(mem->iw);
+    free(mem->rows);
     return status;
 }
 
@@ -422,7 +434,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int64_t nf = ip->nf > 0 ? ip->nf : 0;
     int64_t Hsize = p->nH_all > S * n3 * n3 ? p->nH_all : S * n3 * n3;
     int64_t doubles = 2 * S * n3 + p->nH_all + S * p->m + p->nJ_all + p->nobj /* current point */
-                      + 2 * ip->Rg + n3 * ip->Rg + ip->rsz_w + nf * S * (2 + n3) + S * n3 * n3 /* rows work */
+                      + 2 * ip->Rg + n3 * ip->Rg + n3 * n3 + ip->rsz_w + nf * S * (2 + n3) + S * n3 * n3 /* rows work */
                       + 2 * (n + n * n3 + S * n3 * n3) /* rows at two points */
                       + S * n3 + p->nq + p->nvar + 2 * p->nx + 2 * p->nnu + 4 * n + S * n3 + Hsize /* step */
                       + p->nx + p->nnu + 2 * n /* kept step */
@@ -433,8 +445,9 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     int *piv = malloc(sizeof(int) * (size_t)(p->nvar + 1));
     void **ptrs = malloc(sizeof(void *) * (size_t)(ip->rsz_arg + ip->rsz_res + 10));
     long long *iw = malloc(sizeof(long long) * (size_t)(ip->rsz_iw + 1));
-    Memory mem = {block, piv, ptrs, iw};
-    if (!block || !piv || !ptrs || !iw) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
+    int64_t *rows = malloc(sizeof(int64_t) * (size_t)(2 * ip->R + 1));
+    Memory mem = {block, piv, ptrs, iw, rows};
+    if (!block || !piv || !ptrs || !iw || !rows) return finish(call, &c, VI_NO_MEMORY, 0, &mem);
     double *at = block;
     c.cur = *p;
     c.cur.g = take(&at, S * n3);
@@ -446,6 +459,7 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.rg = take(&at, ip->Rg);
     c.rz = take(&at, ip->Rg);
     c.rJ = take(&at, n3 * ip->Rg);
+    c.rH = take(&at, n3 * n3);
     c.rw = take(&at, ip->rsz_w);
     c.fg = take(&at, nf * S);
     c.fmult = take(&at, nf * S);
@@ -474,6 +488,13 @@ int64_t vi_interior_point(const Problem *p, const IPProblem *ip, IPCall *call, d
     c.rarg = (const double **)ptrs;
     c.rres = (double **)(ptrs + ip->rsz_arg + 5);
     c.riw = iw;
+    c.jbase = rows, c.jstride = rows + ip->R;
+    for (int64_t r = 0; r < ip->R; r++) { /* the group of imposed row r, and its place in it */
+        int64_t g = 0;
+        while (ip->gstart[g + 1] <= ip->rpos[r]) g++;
+        c.jstride[r] = ip->gstart[g + 1] - ip->gstart[g];
+        c.jbase[r] = n3 * ip->gstart[g] + (ip->rpos[r] - ip->gstart[g]);
+    }
 
     double mu_min = 1e-2 * tol, mu;
     int warm = call->warm != 0;

@@ -68,15 +68,18 @@ typedef void (*vi_fieldrows_t)(const void *data, int64_t S, const double *z, con
                                double *g, double *J, double *H);
 
 /* The inequality rows of one interior-point solve (see interior_point.py): R of the Rg
-   rows of the generated stage function `rows` (inputs z, h, where, p, mult; outputs
-   g (Rg), dg/dz (Rg x 3n, column-major), Hessian of mult . g (3n x 3n)), those listed in
-   rcols (the rows the request imposes somewhere; R = 0: not called), with its work
-   sizes, and nf rows of a distance field (field_rows on field; nf = 0 without).
-   where (S, 3), params (S, np) and mask (S, R + nf: 1 imposed, 0 not) are fixed for the
-   solve. */
+   rows of the generated stage functions, those the request imposes somewhere (R = 0:
+   none is called), and nf rows of a distance field (field_rows on field; nf = 0
+   without).  The Rg rows come in G groups, each a generated stage function gfn[g]
+   (inputs z, h, where, p, mult; outputs g, dg/dz column-major, Hessian of mult . g
+   (3n x 3n)) of rows gstart[g] .. gstart[g+1]-1 of the group order; the loop calls the
+   ngroups groups listed in groups (those with an imposed row), with work sizes at least
+   rsz_*.  Imposed row r is at rpos[r] of the group order.  where (S, 3), params (S, np)
+   and mask (S, R + nf: 1 imposed, 0 not) are fixed for the solve. */
 #define VI_IPPROBLEM_FIELDS(I64, F64, PTR, PTR2) \
-    I64(R) I64(Rg) PTR(const int64_t *, rcols) I64(nf) I64(np) \
-    PTR(vi_stage_t, rows) I64(rsz_arg) I64(rsz_res) I64(rsz_iw) I64(rsz_w) \
+    I64(R) I64(Rg) PTR(const int64_t *, rpos) I64(nf) I64(np) \
+    I64(ngroups) PTR(const int64_t *, groups) PTR(const int64_t *, gstart) PTR(const vi_stage_t *, gfn) \
+    I64(rsz_arg) I64(rsz_res) I64(rsz_iw) I64(rsz_w) \
     PTR(const double *, where) PTR(const double *, params) PTR(const double *, mask) \
     PTR(vi_fieldrows_t, field_rows) PTR(const void *, field)
 
