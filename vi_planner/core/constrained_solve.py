@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
 
 import numpy as np
 
@@ -29,7 +30,8 @@ from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import NODE_SLIP_TOLERANCE, alternation_note, check_boundary_state, inequality_report
 from .inequality_checks import interval_slip, node_slip, slips, too_close
 from .messages import with_start_advice
-from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
+from .newton import Solve
+from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
 
 #: The interior point's iteration budget in units of max_iterations (it takes more,
@@ -299,13 +301,15 @@ class InequalityPlanning:
         if warm_start and self.warm is not None:
             return self.warm.X.copy(), None, "warm"
         from .result import BoundaryState
+        p = self.planner
         p0, v0, pT, vT, T, w = request
-        free = self.planner.solve(BoundaryState(p0, v0), BoundaryState(pT, vT), T, w, warm_start=False,
-                                  deadline=ctx.deadline, angles="literal")
-        ctx.iterations += free.iterations
-        if free.success:
-            nu = self.planner.starts.scaled_multipliers(np.asarray(free.multipliers, float), ctx.h)
-            return free.q[2 : self.planner.steps - 1].ravel(), nu, "plan without inequalities"
+        # (the planner's own solve without inequalities, short of a PlanResult)
+        free = Solve(p, ctx.h, w, ctx.fixed, ctx.deadline)
+        status, X, nu, its, _ = p._free_attempt(free, BoundaryState(p0, v0), BoundaryState(pT, vT), T, w, False,
+                                                "literal", None, (p0, v0, pT, vT, w), t_nodes, {}, time.monotonic())
+        ctx.iterations += its
+        if status == SOLVED and p.system.domain_margin(free.nodes(X)) > 0:
+            return X.copy(), nu.copy(), "plan without inequalities"
         return self.cold_guess(p0, v0, pT, vT, T, t_nodes), None, "cold"
 
     warm = None  #: the last solved constrained plan's interior-point state
