@@ -715,8 +715,34 @@ def test_a_warm_start_after_a_bound_moved_takes_the_cold_solves_iterations():
     assert warm.success and cold.success and warm.stats["start"] == "warm"
     assert warm.cost == pytest.approx(cold.cost, rel=1e-8)
     assert warm.stats["interior_point_iterations"] <= cold.stats["interior_point_iterations"] + 5
-    moved = BoundaryState([2.02, 0.0, 0.0])  # (same numbers: the multipliers are reused)
+    moved = BoundaryState([2.02, 0.0, 0.0])  # (same numbers: the multipliers are reused, for a while)
     again = planner.solve(start, moved, 3.0, inequalities=slow, warm_start=True)
     fresh = planner.solve(start, moved, 3.0, inequalities=slow, warm_start=False)
     assert again.success and fresh.success and again.cost == pytest.approx(fresh.cost, rel=1e-8)
-    assert again.stats["interior_point_iterations"] <= fresh.stats["interior_point_iterations"]
+    from vi_planner.core.constrained_solve import WARM_ITERATIONS
+    assert again.stats["interior_point_iterations"] <= fresh.stats["interior_point_iterations"] + WARM_ITERATIONS
+
+
+def test_a_re_plan_whose_active_set_moves_starts_again_from_fresh_multipliers():
+    """Parking with force and speed bounds: after the goal moved 1 cm the bounds' active
+    arcs move, and from the last plan's slacks and multipliers (at its barrier parameter
+    of ~1e-9) the interior point crawled: 51 iterations at N = 100, 6x the cold solve's.
+    They now get WARM_ITERATIONS, then the same nodes start again with fresh ones: the
+    cold plan's cost, in at most WARM_ITERATIONS more iterations than the cold solve.  A
+    re-plan that converges from them (the same request again) keeps them."""
+    from vi_planner.core.constrained_solve import WARM_ITERATIONS
+    planner = Planner(get_system("unicycle"), 100, inequalities=InequalityStructure(max_circles=0, max_polygons=0,
+                                                                                     max_footprint_circles=1))
+    bounds = Inequalities(bounds={"force": (-0.3, 0.3), "speed": (-0.3, 0.3)})
+    start, goal, moved = (BoundaryState(q) for q in ([0.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.51, 0.0]))
+    assert planner.solve(start, goal, 3.0, inequalities=bounds, warm_start=False).success
+    warm = planner.solve(start, moved, 3.0, inequalities=bounds, warm_start=True)
+    cold = planner.solve(start, moved, 3.0, inequalities=bounds, warm_start=False)
+    assert warm.success and cold.success and warm.stats["start"] == "warm"
+    assert warm.stats["warm_iterations"] == WARM_ITERATIONS
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-7)
+    assert warm.stats["interior_point_iterations"] <= cold.stats["interior_point_iterations"] + WARM_ITERATIONS
+    same = planner.solve(start, moved, 3.0, inequalities=bounds, warm_start=True)
+    assert same.success and "warm_iterations" not in same.stats
+    assert same.stats["interior_point_iterations"] <= 2
+    assert same.cost == pytest.approx(cold.cost, rel=1e-7)

@@ -38,6 +38,9 @@ from .stage_inequalities import StageInequalities
 #: shorter steps than Newton's method without inequalities: the fraction to the boundary
 #: and the barrier's sequence of problems; the time limit still applies).
 INTERIOR_POINT_BUDGET = 3
+#: Iterations a re-plan gets from the last plan's slacks and multipliers before it starts
+#: again from fresh ones (see InequalityPlanning.interior_point)
+WARM_ITERATIONS = 5
 
 #: Relative amplitude of the bump added to the interpolated guess of a constrained cold
 #: start (a straight rest-to-rest line is degenerate for the constraints).
@@ -387,24 +390,44 @@ class InequalityPlanning:
         barrier = p.options.barrier
         adaptive = barrier == "adaptive" or (barrier == "auto" and extra is None)
         kernel = self.kernel() if extra is None or isinstance(extra, CompiledFieldRows) else None
-        if kernel is not None:
-            p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
-            S = len(mask)
-            with_rows = extra is None or bool(mask.any())  # (a map with no bounds: the field's rows alone)
-            full = mask if with_rows else mask[:, :0]
-            if extra is not None:
-                full = np.hstack([full, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
-            out = kernel.solve(X0, nu0, h=ctx.h, sigma=ctx.sigma, tolerance=p.options.tolerance, deadline=ctx.deadline,
-                               max_iter=budget, where=self.where, params=np.broadcast_to(params, (S, len(params))),
-                               mask=full, field=extra, warm=warm, with_rows=with_rows, adaptive=adaptive)
-            ctx.iterations += out.iterations
-            cols = np.arange(mask.shape[1] if with_rows else 0)
-            stats["loop_note"] = "compiled interior-point loop"
-        else:
+        stats["loop_note"] = "compiled interior-point loop" if kernel is not None else "numpy interior-point loop"
+
+        def run(X, nu, state, max_iter):
+            """(outcome, the columns of mask it carries) of one interior point."""
+            if kernel is not None:
+                p.stage_eval.prepare(ctx.fixed, ctx.h, ctx.w)
+                S = len(mask)
+                with_rows = extra is None or bool(mask.any())  # (a map with no bounds: the field's rows alone)
+                full = mask if with_rows else mask[:, :0]
+                if extra is not None:
+                    full = np.hstack([full, np.repeat(self.where[:, 1:2] > 0, extra.count, axis=1)])
+                out = kernel.solve(X, nu, h=ctx.h, sigma=ctx.sigma, tolerance=p.options.tolerance,
+                                   deadline=ctx.deadline, max_iter=max_iter, where=self.where,
+                                   params=np.broadcast_to(params, (S, len(params))), mask=full, field=extra,
+                                   warm=state, with_rows=with_rows, adaptive=adaptive)
+                ctx.iterations += out.iterations
+                return out, np.arange(mask.shape[1] if with_rows else 0)
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
-            out = ip.solve(X0, nu0, budget, p.options.tolerance, warm, adaptive)
-            cols = ip.cols
-            stats["loop_note"] = "numpy interior-point loop"
+            return ip.solve(X, nu, max_iter, p.options.tolerance, state, adaptive), ip.cols
+
+        if warm is None or not adaptive:
+            out, cols = run(X0, nu0, warm, budget)
+        else:
+            # The last plan's slacks and multipliers sit on its central path, at its small
+            # barrier parameter.  A re-plan after the goal moved a little converges from
+            # them in 1 to 5 iterations (circles, polygons, the bicycle's steering bound,
+            # a speed bound), but where the active set moves, as the unicycle's force and
+            # speed bounds when parking, the iterates crawl: 34 iterations at N = 100 for
+            # 1 cm, 64 for 3 cm, against 8 and 10 from fresh ones with the adaptive
+            # barrier.  So they get WARM_ITERATIONS; then the same nodes start again with
+            # fresh slacks and multipliers.  (With a distance field, whose cold start runs
+            # the monotone barrier, the warm start is kept: a map re-plan after a 1 % goal
+            # move took 5.2 ms with it, 5.9 to 8.5 ms with this restart.)
+            out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS))
+            if out.status == MAX_ITERATIONS and budget > out.iterations:
+                stats["warm_iterations"] = out.iterations
+                out, cols = run(X0, nu0, None, budget - out.iterations)
+                out = out._replace(iterations=out.iterations + stats["warm_iterations"])
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
