@@ -419,12 +419,12 @@ class InequalityPlanning:
             # a speed bound), but where the active set moves, as the unicycle's force and
             # speed bounds when parking, the iterates crawl: 34 iterations at N = 100 for
             # 1 cm, 64 for 3 cm, against 8 and 10 from fresh ones with the adaptive
-            # barrier.  So they get WARM_ITERATIONS; then the same nodes start again with
-            # fresh slacks and multipliers.  (With a distance field, whose cold start runs
+            # barrier.  So they get WARM_ITERATIONS; then (or when they fail sooner) the
+            # same nodes start again with fresh slacks and multipliers.  (With a distance field, whose cold start runs
             # the monotone barrier, the warm start is kept: a map re-plan after a 1 % goal
             # move took 5.2 ms with it, 5.9 to 8.5 ms with this restart.)
             out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS))
-            if out.status == MAX_ITERATIONS and budget > out.iterations:
+            if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and budget > out.iterations and not ctx.expired():
                 stats["warm_iterations"] = out.iterations
                 out, cols = run(X0, nu0, None, budget - out.iterations)
                 out = out._replace(iterations=out.iterations + stats["warm_iterations"])
