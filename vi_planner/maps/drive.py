@@ -37,7 +37,6 @@ heading from the path, the steering coordinate from the pieces' curvature.
 """
 from __future__ import annotations
 
-import functools
 import heapq
 import math
 import time
@@ -313,27 +312,68 @@ def dubins_lengths(alpha, beta, d) -> np.ndarray:
     return best
 
 
-@functools.lru_cache(maxsize=4)
-def _approach_table(radius: float, step: float, extent: float, backwards: bool = False) -> np.ndarray:
+#: Approach tables a process keeps, built or partly built (they do not depend on the map).
+TABLES_KEPT = 4
+
+
+class DriveBuildTimeout(Exception):
+    """The drivable search's build did not finish by its deadline.  What was built of its
+    approach tables is kept (:func:`approach_table`): a later build continues from there."""
+
+    def __init__(self, done: int, total: int, what: str = ""):
+        super().__init__(what or f"{done} of {total} rows of its heading tables built")
+        self.done, self.total = done, total
+
+
+class _TableBuild:
+    """One approach table, built a row (one x of the grid) at a time."""
+
+    def __init__(self, radius: float, step: float, extent: float, backwards: bool):
+        self.radius, self.backwards = radius, backwards
+        n = int(math.ceil(extent / step))
+        self.xs = np.arange(-n, n + 1) * step
+        self.table = np.empty((len(self.xs), len(self.xs), HEADING_BINS), dtype=np.float32)
+        self.done = 0
+
+    def finish(self, deadline: float, clock) -> np.ndarray:
+        yaw = np.arange(HEADING_BINS) * (2 * np.pi / HEADING_BINS)
+        Y, TH = np.meshgrid(self.xs, yaw, indexing="ij")
+        while self.done < len(self.xs):
+            if clock() > deadline:
+                raise DriveBuildTimeout(self.done, len(self.xs))
+            X = self.xs[self.done]
+            d = np.hypot(X, Y) / self.radius
+            phi = np.arctan2(-Y, -X)
+            fwd = dubins_lengths(TH - phi, -phi, d)
+            rev = dubins_lengths(TH + np.pi - phi, np.pi - phi, d)
+            if self.backwards:
+                fwd, rev = rev, fwd
+            self.table[self.done] = (np.minimum(fwd, REVERSE_COST * rev) * self.radius).astype(np.float32)
+            self.done += 1
+        self.table.flags.writeable = False
+        return self.table
+
+
+_TABLES: dict[tuple, _TableBuild] = {}
+
+
+def approach_table(radius: float, step: float, extent: float, backwards: bool = False, *,
+                   deadline: float = math.inf, clock=time.monotonic) -> np.ndarray:
     """The obstacle-free cost (m) of driving from a pose (x, y, yaw) in the goal's frame to
     the goal: the Dubins length forward, or REVERSE_COST times the reversed one, whichever
     is less (``backwards``: for a search from the goal, whose path is then driven the
     other way, REVERSE_COST on the forward one), on a grid of (x, y) of ``step`` within
-    +-``extent`` and HEADING_BINS headings (read-only; kept for the last few radii and
-    steps: it does not depend on the map)."""
-    n = int(math.ceil(extent / step))
-    xs = np.arange(-n, n + 1) * step
-    yaw = np.arange(HEADING_BINS) * (2 * np.pi / HEADING_BINS)
-    X, Y, TH = np.meshgrid(xs, xs, yaw, indexing="ij")
-    d = np.hypot(X, Y) / radius
-    phi = np.arctan2(-Y, -X)
-    fwd = dubins_lengths(TH - phi, -phi, d)
-    rev = dubins_lengths(TH + np.pi - phi, np.pi - phi, d)
-    if backwards:
-        fwd, rev = rev, fwd
-    table = (np.minimum(fwd, REVERSE_COST * rev) * radius).astype(np.float32)
-    table.flags.writeable = False
-    return table
+    +-``extent`` and HEADING_BINS headings (read-only; it does not depend on the map).
+
+    Built a row at a time; raises :class:`DriveBuildTimeout` when ``clock()`` passes
+    ``deadline`` before the last row.  The last TABLES_KEPT tables asked are kept, also
+    those partly built: the next call for one continues where the last stopped."""
+    key = (float(radius), float(step), float(extent), bool(backwards))
+    build = _TABLES.pop(key, None) or _TableBuild(*key)
+    _TABLES[key] = build  # (now the newest)
+    while len(_TABLES) > TABLES_KEPT:
+        del _TABLES[next(iter(_TABLES))]
+    return build.finish(deadline, clock)
 
 
 def _within(i: np.ndarray, top: int) -> np.ndarray:
@@ -351,7 +391,7 @@ def _reversed(pieces):
     return out
 
 
-def _lower_bounds(values: np.ndarray, res: float) -> np.ndarray:
+def _lower_bounds(values: np.ndarray, res: float, deadline: float = math.inf, clock=time.monotonic) -> np.ndarray:
     """Per sub-cell (SUBCELLS x SUBCELLS to a cell of the corner lattice ``values``), a
     lower bound on the exact distance at any point in it: the distance is 1-Lipschitz, so
     it is at least v_c minus the sub-cell's farthest distance from c, for each corner c of
@@ -361,6 +401,8 @@ def _lower_bounds(values: np.ndarray, res: float) -> np.ndarray:
     edges = np.arange(SUBCELLS + 1) / SUBCELLS
     for a in range(SUBCELLS):
         for b in range(SUBCELLS):
+            if clock() > deadline:
+                return out
             for di in (0, 1):
                 for dj in (0, 1):
                     fy = max(abs(edges[a] - di), abs(edges[a + 1] - di))
@@ -381,10 +423,12 @@ class DriveSearch:
     """Hybrid-A* seeds for one distance field, footprint, clearance and turning bound
     (build once; :meth:`find` per request).  ``footprint``: circles (x_b, y_b, r) in the
     body frame of the pose the search moves (the system's reference point); ``clearance``:
-    the gap (m) each circle must keep beyond its radius."""
+    the gap (m) each circle must keep beyond its radius.  ``deadline``: a ``clock()``
+    instant by which the build must be done, else it stops with :class:`DriveBuildTimeout`
+    (checked between its steps and between the rows of its tables)."""
 
     def __init__(self, field: DistanceField, footprint, clearance: float, turning: TurningModel,
-                 max_expansions: int = MAX_EXPANSIONS):
+                 max_expansions: int = MAX_EXPANSIONS, *, deadline: float = math.inf, clock=time.monotonic):
         self.field = field
         self.max_expansions = int(max_expansions)
         self._turns = False
@@ -417,18 +461,26 @@ class DriveSearch:
         self._prim_dir = np.array([d for _, d in prims])
         self._prim_end = local[:, -1, :]
         self._prim_centres = self._centres_local(local)
-        self._lower = _lower_bounds(field.values, res)
+        # Near the goal, the heuristic is at least the obstacle-free cost of the approach.
+        extent = APPROACH_RADII * self.radius
+        self._table_step = max(self.bin, extent / APPROACH_HALF_STEPS)
+        self._table_n = int(math.ceil(extent / self._table_step))
+        rows = 2 * self._table_n + 1  # (of each of the two tables)
+        self._lower = _lower_bounds(field.values, res, deadline, clock)
+        if clock() > deadline:
+            raise DriveBuildTimeout(0, 2 * rows, "its collision bounds of the map not yet built")
         # The heuristic's grid: cells where the smallest circle fits somewhere (a cell's
         # points are within a diagonal of its least clearance).
         smallest = float(np.min(self.floor))
         self._trav = field.cell_clearance >= smallest - math.sqrt(2.0) * res
         self._graph = _grid_graph(self._trav)
-        # Near the goal, the heuristic is at least the obstacle-free cost of the approach.
-        extent = APPROACH_RADII * self.radius
-        self._table_step = max(self.bin, extent / APPROACH_HALF_STEPS)
-        self._table_n = int(math.ceil(extent / self._table_step))
-        self._tables = {b: _approach_table(self.radius, self._table_step, self._table_n * self._table_step, b)
-                        for b in (False, True)}
+        self._tables = {}
+        for b in (False, True):
+            try:
+                self._tables[b] = approach_table(self.radius, self._table_step, self._table_n * self._table_step, b,
+                                                 deadline=deadline, clock=clock)
+            except DriveBuildTimeout as exc:  # (count the rows of both tables)
+                raise DriveBuildTimeout(exc.done + rows * b, 2 * rows) from None
 
     def _centres_local(self, local):
         c, s = np.cos(local[..., 2])[..., None], np.sin(local[..., 2])[..., None]

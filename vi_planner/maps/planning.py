@@ -43,7 +43,7 @@ from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 from .distance import DistanceField
 from .errors import NoPath
 from .grid import OccupancyGrid
-from .drive import DrivePath, DriveSearch
+from .drive import DriveBuildTimeout, DrivePath, DriveSearch
 from .memory import DRIVE_BYTES_PER_CELL, available_memory, too_large
 from .search import SeedPath, SeedSearch
 from .turning import turning_model
@@ -95,6 +95,10 @@ LOCAL_FRAME_STEP = 1000.0
 #: The drivable seed's search gets this share of the time limit left after the grid
 #: search, and at most DRIVE_TIME (s); past it the grid path seeds the solve.
 DRIVE_SHARE, DRIVE_TIME = 0.25, 1.0
+#: Building a drivable seed search (a new footprint, clearance or turning bound) may take
+#: this share of the time limit left when it starts; past it the grid path seeds the solve,
+#: and what was built of its map-independent heading tables is kept for a later request.
+DRIVE_BUILD_SHARE = 0.5
 #: The drivable seed's search keeps to the cells within DRIVE_REACH times the grid path's
 #: length plus DRIVE_REACH_RADII turning radii of the goal (grid distance).
 DRIVE_REACH, DRIVE_REACH_RADII = 1.5, 6.0
@@ -342,8 +346,12 @@ class MapPlanner:
     configurations in that local frame."""
 
     def __init__(self, planner: Planner, prepared: PreparedMap, drivable_seed: bool = True,
-                 available: Callable[[], int | None] = available_memory):
+                 available: Callable[[], int | None] = available_memory,
+                 clock: Callable[[], float] = time.monotonic):
         self.planner = planner
+        #: The clock of a request's time limit (seconds; the solver's deadlines are
+        #: converted to time.monotonic()); tests inject one.
+        self.clock = clock
         self._available = available  # (the memory a drivable seed search may take, bytes; None: unchecked)
         self.system = planner.system
         self.prepared = prepared
@@ -364,6 +372,7 @@ class MapPlanner:
         # The compiled interior point and the field's compiled rows, built now (the node
         # builds a MapPlanner off the request path) rather than inside a first request.
         self._solver.inequality_planning.kernel()
+        self._solver.build_loops(constrained=True, fields=True)
         field_values(self.frame.field)
         self._ipopt = None  # the fallback (see _fallback), built on first use
         self._last_seed = None  # ((start, goal) centres, SeedPath) of the last search (local frame)
@@ -384,7 +393,8 @@ class MapPlanner:
                                             distance_field=self.frame.sdf())
             self._ipopt = Planner(self.system, self.planner.steps, replace(self.planner.options, method="ipopt"),
                                   inequalities=structure)
-        res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess, deadline=deadline,
+        res = self._ipopt.solve(start, goal, T, warm_start=False, initial_guess=guess,
+                                deadline=self.solver_deadline(deadline),
                                 inequalities=replace(ineq, obstacles=[CasadiField(self.frame.sdf())]),
                                 angles=angles)
         res.stats["interior_point_status"] = failed.status
@@ -428,10 +438,12 @@ class MapPlanner:
             self._turning_key, self._turning_value = key, turning_model(self.system, settings.bounds)
         return self._turning_value
 
-    def _drive_search(self, settings: MapSettings, turning) -> tuple[DriveSearch | None, str]:
+    def _drive_search(self, settings: MapSettings, turning, deadline: float = math.inf
+                      ) -> tuple[DriveSearch | None, str]:
         """(the drivable seed search for this footprint, clearance and turning bound, the
         last DRIVE_SEARCHES_KEPT kept; or None and why, when building it would not fit
-        into the memory available: the car is then seeded by the grid path)."""
+        into the memory available, or into DRIVE_BUILD_SHARE of the time left before
+        ``deadline`` (a ``clock`` instant): the car is then seeded by the grid path)."""
         key = (settings.footprint, settings.clearance, round(turning.kappa_max, 12))
         search = self._drive_searches.pop(key, None)
         if search is None:
@@ -440,7 +452,15 @@ class MapPlanner:
                             "to build the drivable seed search (about {per_cell} bytes a cell)")
             if why is not None:
                 return None, f"grid path ({why})"
-            search = DriveSearch(self.frame.field, settings.footprint, settings.clearance, turning)
+            now = self.clock()
+            left = deadline - now
+            try:
+                search = DriveSearch(self.frame.field, settings.footprint, settings.clearance, turning,
+                                     deadline=now + DRIVE_BUILD_SHARE * left, clock=self.clock)
+            except DriveBuildTimeout as exc:
+                return None, (f"grid path (building the drivable seed search did not fit into "
+                              f"{DRIVE_BUILD_SHARE:.0%} of the {left:.3g} s left of the time limit: stopped with "
+                              f"{exc}; a later request continues the tables, or raise time_limit)")
         self._drive_searches[key] = search
         while len(self._drive_searches) > DRIVE_SEARCHES_KEPT:
             del self._drive_searches[next(iter(self._drive_searches))]
@@ -450,7 +470,7 @@ class MapPlanner:
         """(the drivable path or None, a note for the plan's stats)."""
         pc = self.system.pose_coordinates
         pose = lambda q: (q[pc["x"]], q[pc["y"]], q[pc["yaw"]])  # noqa: E731
-        left = deadline - time.monotonic()
+        left = deadline - self.clock()
         budget = min(DRIVE_SHARE * left, DRIVE_TIME) if math.isfinite(left) else DRIVE_TIME
         reach = DRIVE_REACH * seed.length + DRIVE_REACH_RADII * drive_search.radius
         path = drive_search.find(pose(q0), pose(qT), deadline=time.monotonic() + budget, reach=reach, turns=turns)
@@ -557,7 +577,7 @@ class MapPlanner:
         plan is kept only when the dense exact check finds at least ``clearance`` all along
         it (the margin is there to keep the clearance where the spline over-states it)."""
         narrow = self.narrow_point(seed)
-        if narrow is None or time.monotonic() >= deadline:
+        if narrow is None or self.clock() >= deadline:
             return None
         p, spline, _ = narrow
         res = self.frame.field.resolution
@@ -567,7 +587,8 @@ class MapPlanner:
             return None
         lowered = replace(ineq, footprint=Footprint(tuple((bx, by, r + settings.clearance + margin)
                                                           for bx, by, r in settings.footprint)))
-        result = self._solver.solve(start, goal, T, warm_start=False, inequalities=lowered, deadline=deadline,
+        result = self._solver.solve(start, goal, T, warm_start=False, inequalities=lowered,
+                                    deadline=self.solver_deadline(deadline),
                                     initial_guess=self.initial_guess(seed, q0, qT, settings), angles=angles)
         if not result.success:
             return None
@@ -580,6 +601,45 @@ class MapPlanner:
                            f"the map's spline under-states the distance in the passage at {self._shown(*p)}; "
                            f"the exact check keeps {gap:.3f} m, at least the clearance)")
         return result
+
+    def solver_deadline(self, deadline: float) -> float:
+        """A ``deadline`` of :attr:`clock` as the solver's: a time.monotonic() instant."""
+        if self.clock is time.monotonic or not math.isfinite(deadline):
+            return deadline
+        return time.monotonic() + (deadline - self.clock())
+
+    def check_boundary_steps(self, q0, v0, qT, vT, T: float, settings: MapSettings) -> None:
+        """InvalidRequest("start.v" or "goal.v") when the two nodes a boundary state fixes
+        (its pose and velocity over one step h, :meth:`Planner.grid` and
+        :meth:`Planner.boundary_nodes`) put the footprint into an obstacle or off the map,
+        at them or between them: the dense check would find every plan of this horizon and
+        steps in collision there, whatever the controls (local frame)."""
+        N = self.planner.steps
+        h = self.planner.grid(T)[0]
+        q0, v0, qT, vT = (np.asarray(a, float) for a in (q0, v0, qT, vT))
+        fixed = self.planner.boundary_nodes(q0, v0, qT, vT, h)
+        pc = self.system.pose_coordinates
+        xmin, xmax, ymin, ymax = self.frame.field.grid.extent
+        for name, pair, v, which in (("start", fixed[:2], v0, "first"), ("goal", fixed[2:], vT, "last")):
+            if not np.any(v):
+                continue
+            Q = np.array(pair)
+            gap = self.dense_clearance(Q, settings.footprint)
+            if gap > 0.0:
+                continue
+            apart = float(np.hypot(*(Q[1] - Q[0])[[pc["x"], pc["y"]]]))
+            off = [q for q in Q if not (xmin <= q[pc["x"]] < xmax and ymin <= q[pc["y"]] < ymax)]
+            if off:
+                where = f"the node at {self._shown(off[0][pc['x']], off[0][pc['y']])} is outside the map"
+            elif gap < 0.0:
+                where = f"the footprint there comes {-gap:.3f} m into an obstacle"
+            else:
+                where = "the footprint there touches an obstacle"
+            raise InvalidRequest(
+                f"{name}.v", f"the {name} velocity ({apart / h:.4g} m/s in the plane) fixes the plan's {which} two "
+                f"nodes {apart:.3f} m apart at the {name} (over one step h = {h:.4g} s of the horizon {T:.4g} s in "
+                f"{N} steps), and {where}: every plan of this horizon and steps collides there, whatever the controls; lower "
+                f"the {name} velocity, raise steps, or shorten the horizon")
 
     def dense_clearance(self, q: np.ndarray, footprint) -> float:
         """Smallest exact gap (m) between the footprint and the obstacles along the path
@@ -809,8 +869,14 @@ class MapPlanner:
 
         Start, goal, bounds, ``previous`` and the plan returned are in the map's frame; the
         solve is in the local frame (``offset``): the plan is the same, to round-off, as
-        that of the same map and request translated to the frame's origin."""
+        that of the same map and request translated to the frame's origin.
+
+        The time limit (``options.time_limit``) counts from the call (on :attr:`clock`):
+        the checks, the seed search and its first build for a radius, the drivable seed's
+        build and search, the solve, its retry and its IPOPT fallback."""
         t0 = time.perf_counter()
+        limit = self.planner.options.time_limit
+        deadline = self.clock() + limit if limit is not None else math.inf
         s = self.system
         pc = s.pose_coordinates
         if len(settings.footprint) > MAX_FOOTPRINT_CIRCLES:
@@ -825,7 +891,7 @@ class MapPlanner:
         # refuses the least, and the solve checks the real horizon.
         start, goal = self._moved(start, -1.0), self._moved(goal, -1.0)  # (into the local frame)
         try:
-            q0, _, qT, _, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
+            q0, v0, qT, vT, _, _ = self.planner.validate(start, goal, 1e6 if horizon is None else horizon, angles=angles)
         except InvalidRequest as exc:  # (a magnitude of the local frame would mislead: off the map, say so)
             if self.shift.any() and exc.field in ("start.q", "goal.q"):
                 name = exc.field[:-2]
@@ -861,20 +927,17 @@ class MapPlanner:
             return (float(q[pc["x"]] + math.cos(yaw) * c[0] - math.sin(yaw) * c[1]),
                     float(q[pc["y"]] + math.sin(yaw) * c[0] + math.cos(yaw) * c[1]))
 
-        # Built once per map and radius (the search) and per process (the compiled loops),
-        # before the clock starts.
+        # Built once per map and radius (the search; its build counts in the time limit).
         search = self.frame.search(radius)
         ends = np.array([centre(q0), centre(qT)])
         box = self.seed_box(given.coordinate_bounds, settings, ends)
         search.box_cells(box)  # (once per box and radius)
         turning = self._turning(settings) if self.drivable_seed and previous is None else None
         t_build = time.perf_counter()  # (a new turning bound, footprint or clearance builds its search)
-        drive_search, seed_note = self._drive_search(settings, turning) if turning is not None else (None, "grid path")
+        drive_search, seed_note = (self._drive_search(settings, turning, deadline) if turning is not None
+                                   else (None, "grid path"))
         t_build = time.perf_counter() - t_build
-        self._solver.build_loops(constrained=True, fields=True)
-        # The time limit counts the search and the solve.
-        limit = self.planner.options.time_limit
-        deadline = time.monotonic() + limit if limit is not None else math.inf
+        self._solver.build_loops(constrained=True, fields=True)  # (built with the map planner: a no-op)
         t_search = time.perf_counter()
         try:
             seed = None
@@ -891,7 +954,7 @@ class MapPlanner:
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
         drive, t_drive = None, 0.0
-        if drive_search is not None and time.monotonic() < deadline:
+        if drive_search is not None and self.clock() < deadline:
             t_drive = time.perf_counter()
             drive, seed_note = self._find_drive(drive_search, q0, qT, deadline, seed, angles == "nearest")
             t_drive = time.perf_counter() - t_drive
@@ -902,10 +965,11 @@ class MapPlanner:
                 goal = replace(goal, q=qT.tolist())
                 planned_goal = replace(goal, q=(qT + self.shift).tolist())
                 angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
-        drive_timing = {"drive": t_drive, "drive_build": t_build} if drive_search is not None else {}
-        if time.monotonic() > deadline:
+        drive_timing = {"drive": t_drive, "drive_build": t_build} if turning is not None else {}
+        if self.clock() > deadline:
             return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
-                           f"({t_search:.3g} s on {self.prepared.size}) before the solve could start; raise "
+                           f"({t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
+                           "request arrived, with its checks and first builds) before the solve could start; raise "
                            "time_limit, or use a map of coarser resolution", seed=self._seed_in_map(seed),
                            horizon=math.nan, goal=planned_goal,
                            timings={"search": t_search, **drive_timing, "total": time.perf_counter() - t0})
@@ -943,6 +1007,7 @@ class MapPlanner:
                 "horizon", f"{T:.3g} s is too short for the {name} bound: {coord} changes by {change:.3f} from start "
                 f"to goal, so the shortest feasible horizon is {need:.3f} s; give a longer horizon (stamps or the "
                 f"horizon parameter), horizon_mode 'path', or a wider bounds.{name}")
+        self.check_boundary_steps(q0, v0, qT, vT, T, settings)
         ineq = Inequalities(
             bounds=bounds, obstacles=[self.frame.field],
             footprint=Footprint(tuple((bx, by, r + settings.clearance + SPLINE_MARGIN_CELLS * self.frame.field.resolution)
@@ -951,8 +1016,8 @@ class MapPlanner:
         t_solve = time.perf_counter()
         if previous is not None:  # (the solver's last plan: its multipliers are reused too)
             previous = guess = self._local_plan(previous)
-            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq, deadline=deadline,
-                                        angles=angles)
+            result = self._solver.solve(start, goal, T, warm_start=previous, inequalities=ineq,
+                                        deadline=self.solver_deadline(deadline), angles=angles)
         else:
             guess = drive.configurations(s, turning, q0, qT, self.planner.steps + 1) if drive is not None else None
             if guess is not None and not self.keeps_box(guess, given.coordinate_bounds):
@@ -960,12 +1025,12 @@ class MapPlanner:
             if guess is None:
                 guess = self.initial_guess(seed, q0, qT, settings)
             result = self._solver.solve(start, goal, T, warm_start=False, inequalities=ineq, initial_guess=guess,
-                                        deadline=deadline, angles=angles)
+                                        deadline=self.solver_deadline(deadline), angles=angles)
         if not result.success and result.status in FALLBACK_STATUSES:
             retried = self._narrow_retry(start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, result)
             result = retried if retried is not None else result
         if not result.success and result.status in FALLBACK_STATUSES:
-            left = deadline - time.monotonic()
+            left = deadline - self.clock()
             needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
             if left > needs:
                 result = self._fallback(start, goal, T, ineq, guess, result, deadline, angles)
