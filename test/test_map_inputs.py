@@ -119,8 +119,28 @@ REFUSED_MAPS = [
     ("flipped origin (roll 180 degrees)", {"orientation": (1, 0, 0, 0)},
      "the map origin's rotation (x, y, z, w) = (1, 0, 0, 0) tilts the map out of the x-y plane (roll or pitch)"),
     ("zero quaternion", {"orientation": (0, 0, 0, 0)}, "the zero quaternion is not a rotation"),
+    ("flipped origin written with a 1e300 component", {"orientation": (1e300, 0, 0, 1)},
+     "(x, y, z, w) = (1e+300, 0, 0, 1) tilts the map out of the x-y plane"),
     ("another frame", {"frame": "odom"}, "map in frame 'odom' refused"),
 ]
+
+
+@pytest.mark.parametrize("q, words", [
+    ((1e300, 0.0, 0.0, 1.0), "(x, y, z, w) = (1e+300, 0, 0, 1) tilts the map out of the x-y plane"),
+    ((0.0, 1e300, 0.0, 1.0), "(x, y, z, w) = (0, 1e+300, 0, 1) tilts the map out of the x-y plane"),
+    ((0.0, 0.0, 1e300, 1.0), "a rotated map origin (yaw 3.14159 rad) is not supported"),
+])
+def test_an_origin_orientation_component_of_1e300_is_refused_without_a_warning(q, words):
+    # Its sum of squares overflows: the norm is taken without it, so the rotation is seen.
+    import warnings
+
+    from vi_planner.ros.maps import MapRefused, grid_from_message
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(MapRefused) as info:
+            grid_from_message(broken(wall_grid("top"), 1, orientation=q), "map")
+    assert words in str(info.value), str(info.value)
 
 
 def test_a_map_refused_after_a_good_one_is_reported_with_every_plan(hostile):

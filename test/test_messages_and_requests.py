@@ -142,6 +142,35 @@ def test_odometry_of_the_particle_is_its_world_velocity(systems):
     assert_allclose(v, [1.0, 2.0, 0.5])
 
 
+def test_the_particles_odometry_twist_is_rotated_by_a_quaternion_with_a_1e300_component(systems):
+    # (0, 0, 1e300, 1e300) is the heading pi/2 scaled: its norm overflows a sum of squares,
+    # which made it the identity; the twist is rotated by it as by the unit quaternion.
+    import warnings
+
+    scaled = odometry(1.0, 0.5, vx=1.0, vy=2.0, vz=0.5)
+    o = scaled.pose.pose.orientation
+    o.x, o.y, o.z, o.w = 0.0, 0.0, 1e300, 1e300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, v = messages.state_from_odometry(systems["particle"], scaled)
+    _, unit = messages.state_from_odometry(systems["particle"], odometry(1.0, 0.5, math.pi / 2, vx=1.0, vy=2.0, vz=0.5))
+    assert_allclose(v, unit, atol=1e-12)
+    assert_allclose(v, [-2.0, 1.0, 0.5], atol=1e-12)
+
+
+@pytest.mark.parametrize("component", "xyzw")
+def test_a_pose_orientation_component_of_1e300_is_refused_without_a_warning(systems, component):
+    import warnings
+
+    p = pose(1.0, 2.0)
+    setattr(p.pose.orientation, component, 1e300)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InvalidRequest) as err:
+            request(systems["unicycle"], p, pose(2.0, 2.0))
+    assert err.value.field == "start.pose.orientation" and "is not a rotation" in str(err.value)
+
+
 # ------------------------------------------------------------------ request rules
 
 

@@ -44,7 +44,7 @@ def _origin_xy(source, position, orientation):
     if len(q) != 4:
         raise MapError(source, "origin.orientation", f"needs a quaternion (x, y, z, w), got {len(q)} numbers")
     qx, qy, qz, qw = q
-    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    norm = math.hypot(qx, qy, qz, qw)  # (no overflow: a component of 1e300 is a rotation too)
     if norm < 1e-9:
         raise MapError(source, "origin.orientation", "the zero quaternion is not a rotation")
     if max(abs(qx), abs(qy)) / norm > 1e-9:

@@ -106,7 +106,7 @@ def quaternion_from_yaw(yaw: float):
 def _rotate(q: Any, v: Sequence[float]) -> np.ndarray:
     """Rotate vector v by the (normalised) quaternion q: body frame -> parent frame."""
     x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
+    n = math.hypot(x, y, z, w)  # (no overflow for components beyond 1e154)
     if n < 1e-9:
         return np.asarray(v, float)
     x, y, z, w = x / n, y / n, z / n, w / n
