@@ -176,6 +176,26 @@ def test_a_steering_bound_that_leaves_the_singularity_open_names_the_domain(meth
     assert "max_iterations" not in res.message and "relax the bounds" not in res.message, res.message
 
 
+def test_a_solve_stopped_by_its_deadline_at_the_domains_edge_says_time_limit():
+    """A solve the time limit stopped is reported as a time limit even when its last
+    iterate lies at the edge of the model's domain (with the bound to add), never as a
+    solver failure.  The deadline is already over when the solve starts, and the given
+    start steers at phi = pi/2 - 1e-3: the iterate the answer shows is that start."""
+    import time
+
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    planner = Planner(get_system("bicycle"), 40, PlannerOptions(time_limit=60), inequalities=structure)
+    guess = np.zeros((41, 4))
+    guess[:, 1] = np.linspace(0.0, 1.0, 41)
+    guess[1:-1, 3] = np.pi / 2 - 1e-3
+    res = planner.solve(BoundaryState([0.0, 0.0, 0.0, 0.0]), BoundaryState([0.0, 1.0, 0.0, 0.0]), 8.0,
+                        inequalities=Inequalities(bounds={"speed": (-2.0, 2.0)}), warm_start=False,
+                        initial_guess=guess, deadline=time.monotonic() - 1.0)
+    assert not res.success and res.status == "time limit", res.message
+    assert res.iterations == 0 and np.min(np.cos(np.asarray(res.q)[:, 3])) <= 1e-2
+    assert res.message.startswith("time limit reached") and "bound phi inside the domain" in res.message
+
+
 @pytest.mark.parametrize("args, flag", [
     (["--map", "test/data/maps/tb3_sandbox.yaml", "--obstacle=-0.71,-0.58,0.2"], "--obstacle"),
     (["--obstacle", "0,0.3,0.1", "--footprint-circles", "0.1,0,0.1,-0.1,0,0.1"], "--footprint-circles"),

@@ -90,6 +90,17 @@ def domain_note(system) -> str:
             f"(Inequalities(bounds={{'{name}': (-0.6, 0.6)}}) on a planner built with an InequalityStructure)")
 
 
+def domain_outcome(status: str, system) -> tuple[str, str]:
+    """(status, message) of a failed solve whose last iterate is at the edge of the
+    model's domain: "solver failed" with :func:`domain_note`, or, when the time limit
+    stopped it, still "time limit" (what happened) with the note (why more time would
+    not help)."""
+    note = domain_note(system)
+    if status == TIME_LIMIT:
+        return TIME_LIMIT, f"time limit reached, and {note}"
+    return SOLVER_FAILED, f"solver failed: {note}"
+
+
 class InequalityPlanning:
     """The inequality rows of one planner and the solvers on them; built with the planner."""
 
@@ -321,8 +332,8 @@ class InequalityPlanning:
         res = self.checked(res, valid, ctx.h, fields, mask)
         if not res.success and len(res.q) and p.system.domain_margin(res.q) <= DOMAIN_NOTE_MARGIN:
             # (not IPOPT's "relax the bounds" or "more iterations": the bound that is missing)
-            res.status, res.stats["note"] = SOLVER_FAILED, domain_note(p.system)
-            res.message = f"solver failed: {res.stats['note']}"
+            res.stats["note"] = domain_note(p.system)
+            res.status, res.message = domain_outcome(res.status, p.system)
         elif not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields), caller_start)
         return res

@@ -28,7 +28,7 @@ from . import kernel as _kernel
 from .band import BandRoutines
 from .band import routines as band_routines
 from .compiled import compile_function, compiler, stage_code
-from .constrained_solve import DOMAIN_NOTE_MARGIN, InequalityPlanning, domain_note, guess_nodes
+from .constrained_solve import DOMAIN_NOTE_MARGIN, InequalityPlanning, domain_note, domain_outcome, guess_nodes
 from .discrete import DiscreteModel
 from .errors import InvalidRequest
 from .evaluation import StageBuffers
@@ -605,17 +605,20 @@ class Planner:
             path_q = Q.copy()
             path_v = V.copy()
         path_t[-1] = T  # exact end time despite round-off
+        edge = False
         if status == SOLVED and s.domain_margin(Q) <= 0:
             # A converged plan through a singularity of the model is no plan.
             status = SOLVER_FAILED
             stats["note"] = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
         elif status != SOLVED and s.domain_margin(Q) <= DOMAIN_NOTE_MARGIN:
-            status = SOLVER_FAILED  # (the message says which bound to add, not "more iterations")
+            edge = True  # (the message says which bound to add, not "more iterations")
             stats["note"] = domain_note(s)
+            status, edge_message = domain_outcome(status, s)
         ok = status == SOLVED
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"
             if ok
+            else edge_message if edge and status == TIME_LIMIT
             else failure_message(status, self.options, stats, stat, cres, its)
         )
         if ok and ctx.floor is not None:
