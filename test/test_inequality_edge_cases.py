@@ -196,6 +196,21 @@ def test_a_solve_stopped_by_its_deadline_at_the_domains_edge_says_time_limit():
     assert res.message.startswith("time limit reached") and "bound phi inside the domain" in res.message
 
 
+def test_the_constrained_ipopt_fallback_is_not_started_when_its_build_would_overrun():
+    """Building IPOPT on the constrained problem grows with the steps (one SX graph, several
+    seconds at 1000 steps) and cannot be interrupted: an interior point that fails with
+    less time left than the build needs is answered at once, saying so (it ran 4.8 s
+    against a 3 s limit)."""
+    structure = InequalityStructure(max_circles=1, max_polygons=0, max_footprint_circles=1)
+    planner = Planner(get_system("unicycle"), 1000, PlannerOptions(max_iterations=1, time_limit=3.0),
+                      inequalities=structure)
+    res = planner.solve(BoundaryState([0.0, 0.0, 0.0]), BoundaryState([1.0, 0.0, 0.0]), 2.0,
+                        inequalities=Inequalities(obstacles=[Circle(0.5, 0.0, 0.1)]), warm_start=False)
+    assert not res.success and res.method == "interior point", res.message
+    assert "the IPOPT fallback was not started" in res.message and "to build it at 1000 steps" in res.message
+    assert "interior_point_status" not in res.stats and res.stats["ipopt_skipped"]["needs_s"] > 3.0
+
+
 @pytest.mark.parametrize("args, flag", [
     (["--map", "test/data/maps/tb3_sandbox.yaml", "--obstacle=-0.71,-0.58,0.2"], "--obstacle"),
     (["--obstacle", "0,0.3,0.1", "--footprint-circles", "0.1,0,0.1,-0.1,0,0.1"], "--footprint-circles"),

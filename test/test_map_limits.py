@@ -174,3 +174,17 @@ def test_the_cli_refuses_such_a_start_velocity_in_one_line(tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "start.v" in lines[0] and "outside the map" in lines[0], out.stderr
     assert "lengthen the horizon" not in lines[0]
+
+
+# -- the IPOPT fallback's build -----------------------------------------------------------
+def test_the_ipopt_fallback_is_not_started_when_its_build_for_many_steps_would_overrun():
+    # IPOPT's build grows with the steps (one SX graph, about 10 s at 1000 steps) and
+    # cannot be interrupted: with 5 s it does not start, and the message says why.
+    from vi_planner.maps.planning import MapPlanner
+
+    planner = Planner(get_system("unicycle"), 1000, PlannerOptions(max_iterations=1, time_limit=5.0))
+    mp = MapPlanner(planner, room())
+    plan = mp.plan(BoundaryState([1.0, 1.0, 0.0]), BoundaryState([3.0, 1.2, 0.0]), None, settings())
+    assert not plan.success and plan.result.method == "interior point", plan.message
+    assert "fallback" not in plan.result.stats
+    assert "the IPOPT fallback was not started" in plan.message and "for this map and 1000 steps" in plan.message

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from .inequalities import Inequalities, InequalityStructure, ValidInequalities, 
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import NODE_SLIP_TOLERANCE, alternation_note, check_boundary_state, inequality_report
 from .inequality_checks import interval_slip, node_slip, slips, too_close
-from .messages import with_start_advice
+from .messages import distinct, with_start_advice
 from .result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
 
@@ -36,6 +37,12 @@ from .stage_inequalities import StageInequalities
 #: shorter steps than Newton's method without inequalities: the fraction to the boundary
 #: and the barrier's sequence of problems; the time limit still applies).
 INTERIOR_POINT_BUDGET = 3
+
+#: Seconds a step that building the constrained IPOPT fallback takes (CasADi expands the
+#: whole problem into one SX graph: measured 1.4-2.7 s at N = 300 with 1-8 circle
+#: obstacles, unicycle and bicycle, on a 2-core machine under a load of 1.7).  Its first
+#: use starts only when the time left holds that much (:meth:`InequalityPlanning.solve`).
+IPOPT_BUILD_PER_STEP = 0.01
 
 #: Relative amplitude of the bump added to the interpolated guess of a constrained cold
 #: start (a straight rest-to-rest line is degenerate for the constraints).
@@ -164,6 +171,10 @@ class InequalityPlanning:
             self._kernel = interior_point_kernel(self.planner, self.row_code(), self.rows.n_rows,
                                                  self.rows.n_parameters)
         return self._kernel
+
+    def ipopt_build_estimate(self) -> float:
+        """Seconds that building :meth:`ipopt` will take (0 once built)."""
+        return 0.0 if self._ipopt is not None else IPOPT_BUILD_PER_STEP * self.planner.steps
 
     def ipopt(self):
         """IPOPT on the constrained discrete problem (built on first use, once)."""
@@ -317,6 +328,14 @@ class InequalityPlanning:
             if res is None:
                 raise InvalidRequest("options.method", "a numerically evaluated distance field needs the "
                                      "interior point: use method 'auto' or 'newton'")
+        elif (res is not None and not res.success and method == "auto" and not ctx.expired()
+              and ctx.deadline - time.monotonic() <= self.ipopt_build_estimate()):
+            # (its build cannot be interrupted: it starts only when it can end in time)
+            needs, left = self.ipopt_build_estimate(), ctx.deadline - time.monotonic()
+            stats["ipopt_skipped"] = {"needs_s": needs, "left_s": left}
+            shown_needs, shown_left = distinct(needs, left)
+            res.message += (f"; the IPOPT fallback was not started (about {shown_needs} s needed to build it at "
+                            f"{p.steps} steps, {shown_left} s of the time limit left: raise time_limit to let it run)")
         elif (res is None or not res.success) and method in ("auto", "ipopt") and not ctx.expired():
             if res is not None:
                 stats["interior_point_status"] = res.status

@@ -59,6 +59,11 @@ FALLBACK_STATUSES = (SOLVER_FAILED, MAX_ITERATIONS)
 #: CasADi function and IPOPT on it, about 1.2 s on tb3_sandbox; larger maps take longer,
 #: see PreparedMap.sdf_build_estimate): with less of the time limit left it is not started.
 FALLBACK_BUILD_TIME = 2.0
+#: ... and each step beyond FALLBACK_STEPS adds this (s) to it: IPOPT's problem is one SX
+#: graph of every stage with MAX_FOOTPRINT_CIRCLES circles on the distance function
+#: (measured 9.4 s for the unicycle and 13.1 s for the bicycle at 1000 steps, 0.7 and
+#: 1.0 s at 100, on a 2-core machine under a load of 1.7).
+FALLBACK_STEP_TIME, FALLBACK_STEPS = 0.015, 100
 #: Status of a plan whose dense check found the footprint in collision.
 IN_COLLISION = "in collision"
 #: What the caller of a failed map plan can change (the solver started from the seed path
@@ -402,6 +407,17 @@ class MapPlanner:
         res.stats["interior_point_iterations"] = failed.iterations
         res.stats["fallback"] = "IPOPT on the map's CasADi distance function, from the same start"
         return res
+
+    def fallback_build_estimate(self) -> float:
+        """Seconds that the IPOPT fallback's first use in this map takes to build (0 once
+        built): the map's distance function and IPOPT on it at FALLBACK_STEPS steps
+        (:meth:`MapFrame.sdf_build_estimate`, at least FALLBACK_BUILD_TIME), plus
+        FALLBACK_STEP_TIME a step beyond.  Its build cannot be interrupted: the fallback
+        starts only when the time limit left holds it."""
+        if self._ipopt is not None:
+            return 0.0
+        return (max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
+                + FALLBACK_STEP_TIME * max(0, self.planner.steps - FALLBACK_STEPS))
 
     def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None) -> SeedPath:
         """The seed path between the enclosing disc's centres at start and goal.  The
@@ -1031,13 +1047,13 @@ class MapPlanner:
             result = retried if retried is not None else result
         if not result.success and result.status in FALLBACK_STATUSES:
             left = deadline - self.clock()
-            needs = 0.0 if self._ipopt is not None else max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
+            needs = self.fallback_build_estimate()
             if left > needs:
                 result = self._fallback(start, goal, T, ineq, guess, result, deadline, angles)
             else:
                 result.message += (f"; the IPOPT fallback was not started ({left:.2g} s of the time limit left, it "
-                                   f"needs about {needs:.2g} s to be built for this map first: raise "
-                                   "time_limit to let it run)")
+                                   f"needs about {needs:.2g} s to be built for this map and {self.planner.steps} "
+                                   "steps first: raise time_limit to let it run)")
         t_solve = time.perf_counter() - t_solve
         if turning is not None:
             result.stats["seed"] = seed_note
