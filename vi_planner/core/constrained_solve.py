@@ -29,7 +29,7 @@ from .inequalities import Inequalities, InequalityStructure, ValidInequalities, 
 from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import NODE_SLIP_TOLERANCE, alternation_note, check_boundary_state, inequality_report
 from .inequality_checks import interval_slip, node_slip, slips, too_close
-from .messages import with_start_advice
+from .messages import distinct, with_start_advice
 from .newton import Solve
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
@@ -41,6 +41,12 @@ INTERIOR_POINT_BUDGET = 3
 #: Iterations a re-plan gets from the last plan's slacks and multipliers before it starts
 #: again from fresh ones (see InequalityPlanning.interior_point)
 WARM_ITERATIONS = 5
+
+#: Seconds a step that building the constrained IPOPT fallback takes (CasADi expands the
+#: whole problem into one SX graph: measured 1.4-2.7 s at N = 300 with 1-8 circle
+#: obstacles, unicycle and bicycle, on a 2-core machine under a load of 1.7).  Its first
+#: use starts only when the time left holds that much (:meth:`InequalityPlanning.solve`).
+IPOPT_BUILD_PER_STEP = 0.01
 
 #: Relative amplitude of the bump added to the interpolated guess of a constrained cold
 #: start (a straight rest-to-rest line is degenerate for the constraints).
@@ -93,6 +99,17 @@ def domain_note(system) -> str:
     return (f"the iterates left the {system.name} model's domain ({system.domain_description}); "
             f"more iterations will not help: bound {name} inside the domain, e.g. --bound {name}=-0.6:0.6 "
             f"(Inequalities(bounds={{'{name}': (-0.6, 0.6)}}) on a planner built with an InequalityStructure)")
+
+
+def domain_outcome(status: str, system) -> tuple[str, str]:
+    """(status, message) of a failed solve whose last iterate is at the edge of the
+    model's domain: "solver failed" with :func:`domain_note`, or, when the time limit
+    stopped it, still "time limit" (what happened) with the note (why more time would
+    not help)."""
+    note = domain_note(system)
+    if status == TIME_LIMIT:
+        return TIME_LIMIT, f"time limit reached, and {note}"
+    return SOLVER_FAILED, f"solver failed: {note}"
 
 
 class InequalityPlanning:
@@ -186,6 +203,10 @@ class InequalityPlanning:
             from .ip_kernel import interior_point_kernel
             self._kernel = interior_point_kernel(self.planner, self.group_codes(), self.rows)
         return self._kernel
+
+    def ipopt_build_estimate(self) -> float:
+        """Seconds that building :meth:`ipopt` will take (0 once built)."""
+        return 0.0 if self._ipopt is not None else IPOPT_BUILD_PER_STEP * self.planner.steps
 
     def ipopt(self):
         """IPOPT on the constrained discrete problem (built on first use, once)."""
@@ -341,6 +362,14 @@ class InequalityPlanning:
             if res is None:
                 raise InvalidRequest("options.method", "a numerically evaluated distance field needs the "
                                      "interior point: use method 'auto' or 'newton'")
+        elif (res is not None and not res.success and method == "auto" and not ctx.expired()
+              and ctx.deadline - time.monotonic() <= self.ipopt_build_estimate()):
+            # (its build cannot be interrupted: it starts only when it can end in time)
+            needs, left = self.ipopt_build_estimate(), ctx.deadline - time.monotonic()
+            stats["ipopt_skipped"] = {"needs_s": needs, "left_s": left}
+            shown_needs, shown_left = distinct(needs, left)
+            res.message += (f"; the IPOPT fallback was not started (about {shown_needs} s needed to build it at "
+                            f"{p.steps} steps, {shown_left} s of the time limit left: raise time_limit to let it run)")
         elif (res is None or not res.success) and method in ("auto", "ipopt") and not ctx.expired():
             if res is not None:
                 stats["interior_point_status"] = res.status
@@ -356,8 +385,8 @@ class InequalityPlanning:
         res = self.checked(res, valid, ctx.h, fields, mask)
         if not res.success and len(res.q) and p.system.domain_margin(res.q) <= DOMAIN_NOTE_MARGIN:
             # (not IPOPT's "relax the bounds" or "more iterations": the bound that is missing)
-            res.status, res.stats["note"] = SOLVER_FAILED, domain_note(p.system)
-            res.message = f"solver failed: {res.stats['note']}"
+            res.stats["note"] = domain_note(p.system)
+            res.status, res.message = domain_outcome(res.status, p.system)
         elif not res.success:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields), caller_start)
         return res
