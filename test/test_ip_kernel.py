@@ -72,7 +72,8 @@ def test_compiled_interior_point_takes_the_numpy_steps(case, barrier):
 def test_rows_of_some_groups_take_the_numpy_steps():
     """The compiled loop evaluates only the row groups with an imposed row (here the
     bounds, circle 0 and polygon 0 of a structure with three circles and two polygons, on
-    a two-circle footprint), the numpy loop every row: the same steps."""
+    a two-circle footprint: not circles 1-2 nor polygon 1), the numpy loop every row: the
+    same steps."""
     from vi_planner.core.inequalities import Polygon
     structure = InequalityStructure(max_circles=3, max_polygons=2, max_footprint_circles=2)
     ineq = Inequalities(bounds={"speed": (None, 0.9)},
@@ -90,7 +91,7 @@ def test_rows_of_some_groups_take_the_numpy_steps():
     c, r = both(make, run)
     assert r.success, r.message
     rows = make().inequality_planning.rows
-    assert [g.name for g in rows.groups] == ["bounds", "circle 0", "circle 1", "circle 2", "polygon 0", "polygon 1"]
+    assert [g.name for g in rows.groups] == ["bounds", "circles 0", "circles 1-2", "polygons 0", "polygons 1"]
     assert {label.split(" footprint")[0] for label in r.active_constraints} >= {"obstacle circle 0", "obstacle polygon 0"}
     assert_same(c, r)
 

@@ -357,18 +357,36 @@ class RowGroup(NamedTuple):
     derivatives: ca.Function
 
 
-def _group_of(row: Row) -> str:
-    """The bounds are one group, each obstacle (all footprint circles) one, the path
-    constraint one: a request imposes few obstacles of a structure's many."""
+def _group_of(row: Row, counts: dict[str, int]) -> str:
+    """The bounds are one group and the path constraint one.  A request fills the
+    obstacle slots of each kind from the first, so the circles (polygons) come in blocks
+    of slots 0, 1-4, 5-20, 21-84, ... (all footprint circles of each): a request with k
+    of them evaluates fewer than 4k + 1 slots, in few groups.  (Each group's Hessian is
+    added to the stage's, and each group computes the footprint's centres again: with
+    blocks 0, 1, 2-3, 4-7, 8-9 a request imposing all 10 circles of its structure took
+    5 % longer than with one group, with a group per slot 18 %.)"""
     if row.kind in ("coordinate", "control", "velocity"):
         return "bounds"
-    return row.name if row.kind == "obstacle" else row.kind
+    if row.kind != "obstacle" or row.name == "distance field":
+        return row.name if row.kind == "obstacle" else row.kind
+    kind, index = row.name.split()
+    i = int(index)
+    lo = 0
+    while 4 * lo + 1 <= i:
+        lo = 4 * lo + 1
+    hi = min(4 * lo + 1, counts[kind]) - 1
+    return f"{kind}s {lo}" if lo == hi else f"{kind}s {lo}-{hi}"
 
 
 def _groups(rows, exprs, zs, h, where, p) -> tuple[RowGroup, ...]:
+    counts: dict[str, int] = {}
+    for row in rows:
+        if row.kind == "obstacle" and row.name != "distance field":
+            kind, index = row.name.split()
+            counts[kind] = max(counts.get(kind, 0), int(index) + 1)
     names: dict[str, list[int]] = {}
     for i, row in enumerate(rows):
-        names.setdefault(_group_of(row), []).append(i)
+        names.setdefault(_group_of(row, counts), []).append(i)
     groups = []
     for g, (name, index) in enumerate(names.items()):
         H = ca.vertcat(*(exprs[i] for i in index))
