@@ -229,6 +229,25 @@ def test_a_path_horizon_beyond_the_planners_limit_names_the_setting_that_made_it
     assert "beyond the supported 1e6 s" in str(info.value) and "horizon_mode 'path'" in str(info.value)
 
 
+@pytest.mark.parametrize("footprint, clearance, field", [
+    (((0.0, 0.0, 1e300),), 0.05, "footprint[0]"),
+    (((0.0, 0.0, 0.2), (1e300, 0.0, 0.1)), 0.05, "footprint[1]"),
+    (((0.0, 0.0, 0.2),), 1e300, "clearance"),
+])
+def test_a_footprint_or_clearance_beyond_the_supported_lengths_is_refused_in_one_short_line(
+        room_planner, footprint, clearance, field):
+    # They were printed as distances, with 300 digits ("the planner needs 1000...0.000 m").
+    from vi_planner.core import BoundaryState
+    from vi_planner.maps.planning import MapSettings
+
+    settings = MapSettings(footprint=footprint, clearance=clearance, horizon_mode="path", cruise_speed=0.3)
+    with pytest.raises(InvalidRequest) as info:
+        room_planner.plan(BoundaryState([0.5, 0.7, 0.0]), BoundaryState([1.5, 0.7, 0.0]), None, settings)
+    assert info.value.field == field, str(info.value)
+    assert "exceeds the supported 1e+06 m (options.max_magnitude)" in str(info.value)
+    assert len(str(info.value)) < 200
+
+
 @pytest.mark.ros
 def test_a_node_given_such_a_map_yaml_ends_with_one_line(tmp_path):
     from harness import start_and_wait_for_exit

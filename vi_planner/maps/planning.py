@@ -517,6 +517,19 @@ class MapPlanner:
                 f"{ymax + oy:.3f}) (frame {grid.frame_id!r}); move the {name} into the map")
         return shown
 
+    def check_lengths(self, settings: MapSettings) -> None:
+        """InvalidRequest when a footprint number or the clearance is beyond the lengths
+        the planner supports (``options.max_magnitude``), as the core refuses them, before
+        any check prints them as distances."""
+        limit = self.planner.options.max_magnitude
+        for i, circle in enumerate(settings.footprint):
+            if max(abs(v) for v in circle) > limit:
+                raise InvalidRequest(f"footprint[{i}]", f"{max(abs(v) for v in circle):g} m exceeds the supported "
+                                     f"{limit:g} m (options.max_magnitude); give the footprint in metres")
+        if settings.clearance > limit:
+            raise InvalidRequest("clearance", f"{settings.clearance:g} m exceeds the supported {limit:g} m "
+                                 "(options.max_magnitude); give the clearance in metres")
+
     def check_pose(self, q, settings: MapSettings, name: str) -> None:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
         clearance the solver keeps (in collision when the clearance is negative).  ``q`` is
@@ -898,6 +911,7 @@ class MapPlanner:
         if len(settings.footprint) > MAX_FOOTPRINT_CIRCLES:
             raise InvalidRequest("footprint", f"{len(settings.footprint)} circles, but planning in a map takes at most "
                                  f"{MAX_FOOTPRINT_CIRCLES}; cover the robot with at most {MAX_FOOTPRINT_CIRCLES} circles")
+        self.check_lengths(settings)
         self.check_reach()
         # The bounds as given (names, values), in the map's frame.
         given = validated(s, self.structure, Inequalities(bounds=dict(settings.bounds)))
