@@ -473,8 +473,9 @@ class InequalityPlanning:
         nc = len(cols)
         z = np.zeros(mask.shape)
         z[:, cols] = out.z[:, :nc]
-        res.inequality_multipliers = {r.label: np.where(mask[:, i], z[:, i] / h4, 0.0)
-                                      for i, r in enumerate(self.rows.rows) if mask[:, i].any()}
+        zs = np.ascontiguousarray(np.where(mask, z / h4, 0.0).T)  # (a row per inequality)
+        rows = self.rows.rows
+        res.inequality_multipliers = {rows[i].label: zs[i] for i in np.flatnonzero(mask.any(axis=0))}
         if extra is not None:
             for i, label in enumerate(extra.labels):
                 res.inequality_multipliers[label] = out.z[:, nc + i] / h4

@@ -223,11 +223,30 @@ def alternation_note(slip: float, scale: float) -> str:
 
 def dense_path(Q: np.ndarray, t_nodes: np.ndarray, horizon: float, samples_per_step: int = SAMPLES_PER_STEP):
     """Configurations on the piecewise-linear path through the nodes, sampled densely on
-    [0, T] (the node times inside it included)."""
-    N = len(Q) - 1
-    t = np.linspace(0.0, horizon, samples_per_step * N + 1)
-    t = np.union1d(t, t_nodes[(t_nodes >= 0) & (t_nodes <= horizon)])
-    return np.stack([np.interp(t, t_nodes, Q[:, i]) for i in range(Q.shape[1])], axis=1)
+    [0, T] (the node times inside it included, each node exactly)."""
+    i, w = _dense_weights(np.asarray(t_nodes, float), float(horizon), samples_per_step * (len(Q) - 1) + 1)
+    Q = np.asarray(Q, float)
+    return Q[i] * (1.0 - w) + Q[i + 1] * w
+
+
+_WEIGHTS: dict = {}  #: (t_nodes, horizon, samples) -> the samples' intervals and weights
+
+
+def _dense_weights(t_nodes: np.ndarray, horizon: float, samples: int):
+    """(i, w): the dense samples of [0, T] (uniform, and the node times inside it) lie at
+    t_nodes[i] + w (t_nodes[i+1] - t_nodes[i]), 0 <= w <= 1; kept for the last grids (a
+    planner's plans share theirs)."""
+    key = (t_nodes.tobytes(), horizon, samples)
+    found = _WEIGHTS.get(key)
+    if found is None:
+        t = np.linspace(0.0, horizon, samples)
+        t = np.sort(np.concatenate([t, t_nodes[(t_nodes >= 0) & (t_nodes <= horizon)]]))
+        i = np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, len(t_nodes) - 2)
+        w = np.clip((t - t_nodes[i]) / (t_nodes[i + 1] - t_nodes[i]), 0.0, 1.0)[:, None]
+        if len(_WEIGHTS) >= 16:
+            _WEIGHTS.clear()
+        found = _WEIGHTS[key] = (i, w)
+    return found
 
 
 def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.ndarray, h: float,

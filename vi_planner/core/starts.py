@@ -193,6 +193,7 @@ class Starts:
         self.coarse_planner = None
         self.sequence_planner = None
         self._batch = None
+        self._resamplings: dict = {}  # (see resampling)
 
     @property
     def p(self):
@@ -246,10 +247,26 @@ class Starts:
         time (those multipliers are comparable across grids)."""
         p = self.p
         N = p.steps
-        X = interpolate(t_src, Q, t_nodes[2 : N - 1]).ravel()
+        X = (self.resampling(t_src, t_nodes[2 : N - 1]) @ np.asarray(Q, float)).ravel()
         if not p.system.m:
             return X, np.zeros(0)
-        return X, self.scaled_multipliers(interpolate(t_src[1:-1], lam, t_nodes[1:N]), h)
+        return X, self.scaled_multipliers(self.resampling(t_src[1:-1], t_nodes[1:N]) @ np.asarray(lam, float), h)
+
+    def resampling(self, t_src, t_dst) -> np.ndarray:
+        """The matrix M with interpolate(t_src, Y, t_dst) = M @ Y (the interpolation is
+        linear in Y), kept per pair of grids relative to t_src's span: a horizon scales
+        both grids, and the multistart's coarse plan comes to the same grid at every
+        request (two numpy products in place of ~40 calls)."""
+        t_src, t_dst = np.asarray(t_src, float), np.asarray(t_dst, float)
+        span = t_src[-1] - t_src[0]
+        key = (len(t_src), len(t_dst), np.round((t_dst - t_src[0]) / span, 12).tobytes(),
+               np.round((t_src - t_src[0]) / span, 12).tobytes())
+        found = self._resamplings.get(key)
+        if found is None:
+            if len(self._resamplings) >= 8:
+                self._resamplings.clear()
+            found = self._resamplings[key] = interpolate(t_src, np.eye(len(t_src)), t_dst)
+        return found
 
     def scaled_multipliers(self, lam, h):
         """The solver's multipliers nu = lambda h^3 of the imposed constraints, from the
