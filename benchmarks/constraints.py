@@ -10,6 +10,10 @@ Rows (medians of interleaved repeats, ratios within the same run):
   (no warm start: the plan without inequalities, then the interior point), N = 100;
 - the same with 10 circle obstacles around the manoeuvre as well;
 - the same bounds at N = 1000 (growth N = 1000 / N = 100);
+- the same bounds on a planner with the default structure (room for 8 circles, 2
+  polygons, 2 footprint circles, none imposed here), and its ratio to the first row;
+- warm re-plans of the bounds request, N = 100, the goal moving 1 cm back and forth
+  (each plan from the last one);
 - ConstrainedIPOPT (IPOPT on the same constrained discrete problem, built once, the
   planner's tolerance) from the same start, and the ratio;
 - the unconstrained parking and particle plans: a planner without a structure next to
@@ -76,15 +80,31 @@ def main(argv=None) -> int:
     with_circles = Inequalities(bounds=BOUNDS, obstacles=CIRCLES)
     p100 = Planner(unicycle, 100, inequalities=structure)
     p1000 = Planner(unicycle, 1000, inequalities=structure)
-    for p in (p100, p1000):  # build the lazily built parts (compiled loop, row derivatives)
+    p_default = Planner(unicycle, 100, inequalities=InequalityStructure())
+    for p in (p100, p1000, p_default):  # build the lazily built parts (compiled loop, row derivatives)
         p.solve(START, GOAL, T, inequalities=bounds, warm_start=False)
     medians = {}
     for key, planner, ineq, n in (("bounds, N=100", p100, bounds, reps), ("bounds and 10 circles, N=100", p100, with_circles, reps),
-                                  ("bounds, N=1000", p1000, bounds, big_reps)):
+                                  ("bounds, N=1000", p1000, bounds, big_reps),
+                                  ("bounds, N=100, default structure", p_default, bounds, reps)):
         m, res = timed(lambda: planner.solve(START, GOAL, T, inequalities=ineq, warm_start=False), n)
         medians[key] = m
         row(f"unicycle parking, {key}, cold", m, res, interior_point_iterations=res.stats.get("interior_point_iterations"),
             inequality_residual=res.inequality_residual)
+
+    # Warm re-plans: the goal moves 1 cm back and forth, each plan from the last.
+    p100.solve(START, GOAL, T, inequalities=bounds, warm_start=False)
+    moved = (BoundaryState([0.0, 0.51, 0.0]), GOAL)
+    times, its = [], []
+    for k in range(reps):
+        t0 = time.perf_counter()
+        res = p100.solve(START, moved[k % 2], T, inequalities=bounds, warm_start=True)
+        times.append(time.perf_counter() - t0)
+        its.append(res.stats.get("interior_point_iterations"))
+        assert res.success and res.stats["start"] == "warm", res.message
+    medians["warm"] = float(np.median(times))
+    row("unicycle parking, bounds, N=100, warm re-plan after a 1 cm goal move", medians["warm"], res,
+        interior_point_iterations_median=float(np.median(its)))
 
     # IPOPT on the same constrained problem, built once, from the planner's start (the
     # plan without inequalities), at the planner's tolerance.
@@ -122,6 +142,8 @@ def main(argv=None) -> int:
         "bounds_N100_ms": medians["bounds, N=100"] * 1e3,
         "bounds_circles_N100_ms": medians["bounds and 10 circles, N=100"] * 1e3,
         "growth_N1000_over_N100": medians["bounds, N=1000"] / medians["bounds, N=100"],
+        "warm_replan_N100_ms": medians["warm"] * 1e3,
+        "default_structure_over_bounds_structure": medians["bounds, N=100, default structure"] / medians["bounds, N=100"],
         "speedup_over_constrained_ipopt": m_ip / m_vi,
         "unconstrained_ratio_structure_over_plain": unconstrained,
         "targets": {"bounds_N100_ms": 3.0, "bounds_circles_N100_ms": 10.0, "growth": 10.0, "speedup": 5.0,
