@@ -443,3 +443,18 @@ def test_flow_refuses_the_forward_constraint():
     with pytest.raises(InvalidRequest, match="centred constraint") as info:
         DiscreteFlow(get_system("particle"), 0.1, constraint_form="forward")
     assert info.value.field == "constraint_form"
+
+
+def test_a_plan_does_not_depend_on_the_requests_before_it():
+    """The same cold request gives the same plan, bit for bit, on a fresh planner and on
+    one that planned other horizons first (the node and an in-process planner must agree:
+    the start's interpolation matrices are kept per relative grid, and computed from it)."""
+    def last(horizons):
+        planner = Planner(get_system("unicycle"), 100)
+        for T in horizons:
+            planner.solve(BoundaryState([0, 0, 0]), BoundaryState([0, 0.5, 0]), T, warm_start=False)
+        return planner.solve(BoundaryState([0, 0, 0]), BoundaryState([0, 0.5, 0]), 3.0, warm_start=False)
+
+    fresh, after = last([]), last([2.7, 3.3])
+    assert fresh.success and after.success
+    assert np.array_equal(fresh.q, after.q) and fresh.cost == after.cost

@@ -253,19 +253,23 @@ class Starts:
         return X, self.scaled_multipliers(self.resampling(t_src[1:-1], t_nodes[1:N]) @ np.asarray(lam, float), h)
 
     def resampling(self, t_src, t_dst) -> np.ndarray:
-        """The matrix M with interpolate(t_src, Y, t_dst) = M @ Y (the interpolation is
-        linear in Y), kept per pair of grids relative to t_src's span: a horizon scales
-        both grids, and the multistart's coarse plan comes to the same grid at every
-        request (two numpy products in place of ~40 calls)."""
+        """The matrix M with interpolate(t_src, Y, t_dst) = M @ Y (to round-off: the
+        interpolation is linear in Y), for the two grids relative to t_src's span: a
+        horizon scales both grids, and the multistart's coarse plan comes to the same grid
+        at every request (two numpy products in place of ~40 calls).  M is computed from
+        the relative grids, rounded, which are also its key: the same for every horizon,
+        whatever the requests before (a node and an in-process planner give the same
+        plans)."""
         t_src, t_dst = np.asarray(t_src, float), np.asarray(t_dst, float)
         span = t_src[-1] - t_src[0]
-        key = (len(t_src), len(t_dst), np.round((t_dst - t_src[0]) / span, 12).tobytes(),
-               np.round((t_src - t_src[0]) / span, 12).tobytes())
+        x_src = np.round((t_src - t_src[0]) / span, 12)
+        x_dst = np.round((t_dst - t_src[0]) / span, 12)
+        key = (x_src.tobytes(), x_dst.tobytes())
         found = self._resamplings.get(key)
         if found is None:
             if len(self._resamplings) >= 8:
                 self._resamplings.clear()
-            found = self._resamplings[key] = interpolate(t_src, np.eye(len(t_src)), t_dst)
+            found = self._resamplings[key] = interpolate(x_src, np.eye(len(x_src)), x_dst)
         return found
 
     def scaled_multipliers(self, lam, h):
