@@ -171,3 +171,34 @@ def test_cli_plans_in_a_map_file():
                          timeout=300)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
     assert "start: (0.000, -1.000) is in collision" in bad.stderr
+
+
+def test_a_map_re_plan_after_a_larger_goal_move_does_not_crawl_from_the_warm_multipliers():
+    """tb3_sandbox, the unicycle: after the goal moved by 10 % of the start-goal distance,
+    the re-plan from the last plan's slacks and multipliers (monotone barrier, at the last
+    plan's barrier parameter) took 186 interior-point iterations, against 18 for a fresh
+    start from the same nodes.  The warm start now gets WARM_FIELD_ITERATIONS, then the
+    same nodes start again fresh: the same plan, in at most WARM_FIELD_ITERATIONS + 25."""
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+    from vi_planner.core.constrained_solve import WARM_FIELD_ITERATIONS
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3)
+    prepared = PreparedMap(load_map(MAPS["tb3_sandbox"]))
+    start, goal, moved = (BoundaryState(q) for q in ([-0.425, 1.975, 2.4958], [1.625, 0.475, 1.7322],
+                                                       [1.879, 0.602, 1.7322]))
+
+    def planner():
+        return MapPlanner(Planner(get_system("unicycle"), 100, PlannerOptions(max_iterations=1000, time_limit=60.0)),
+                          prepared)
+
+    mp = planner()
+    first = mp.plan(start, goal, None, settings)
+    assert first.success, first.message
+    again = mp.plan(start, moved, None, settings, previous=first.result)
+    cold = planner().plan(start, moved, None, settings)
+    assert again.success and cold.success, (again.message, cold.message)
+    assert again.result.stats["start"] == "given plan"
+    assert again.result.stats["warm_iterations"] == WARM_FIELD_ITERATIONS
+    assert again.result.stats["interior_point_iterations"] <= WARM_FIELD_ITERATIONS + 25
+    assert again.result.cost == pytest.approx(cold.result.cost, rel=1e-6)

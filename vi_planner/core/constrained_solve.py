@@ -41,6 +41,9 @@ INTERIOR_POINT_BUDGET = 3
 #: Iterations a re-plan gets from the last plan's slacks and multipliers before it starts
 #: again from fresh ones (see InequalityPlanning.interior_point)
 WARM_ITERATIONS = 5
+#: ... and with a numerically evaluated distance field (a map), whose cold start runs the
+#: monotone barrier
+WARM_FIELD_ITERATIONS = 15
 
 #: Seconds a step that building the constrained IPOPT fallback takes (CasADi expands the
 #: whole problem into one SX graph: measured 1.4-2.7 s at N = 300 with 1-8 circle
@@ -439,7 +442,7 @@ class InequalityPlanning:
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
             return ip.solve(X, nu, max_iter, p.options.tolerance, state, adaptive), ip.cols
 
-        if warm is None or not adaptive:
+        if warm is None:
             out, cols = run(X0, nu0, warm, budget)
         else:
             # The last plan's slacks and multipliers sit on its central path, at its small
@@ -449,10 +452,12 @@ class InequalityPlanning:
             # speed bounds when parking, the iterates crawl: 34 iterations at N = 100 for
             # 1 cm, 64 for 3 cm, against 8 and 10 from fresh ones with the adaptive
             # barrier.  So they get WARM_ITERATIONS; then (or when they fail sooner) the
-            # same nodes start again with fresh slacks and multipliers.  (With a distance field, whose cold start runs
-            # the monotone barrier, the warm start is kept: a map re-plan after a 1 % goal
-            # move took 5.2 ms with it, 5.9 to 8.5 ms with this restart.)
-            out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS))
+            # same nodes start again with fresh slacks and multipliers.  With a distance
+            # field (a map, monotone from a cold start) they get WARM_FIELD_ITERATIONS: on
+            # tb3_sandbox, re-plans after a 1 % goal move take 3 to 13 iterations from
+            # them (5 gave 5.9 to 8.5 ms against 5.2), but after 10 % up to 130 for the
+            # unicycle and 477 for the car, against 19 to 39 cold.
+            out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS if adaptive else WARM_FIELD_ITERATIONS))
             if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and budget > out.iterations and not ctx.expired():
                 stats["warm_iterations"] = out.iterations
                 out, cols = run(X0, nu0, None, budget - out.iterations)
