@@ -246,3 +246,28 @@ def test_a_drivable_search_too_large_for_the_memory_seeds_from_the_grid_path(pre
     assert first.result.stats["seed"].startswith("drivable")
     again = roomy.plan(start, goal, None, SETTINGS)  # (the search is built once: before the first plan's clock)
     assert first.timings["drive_build"] > again.timings["drive_build"] >= 0.0
+
+
+def test_a_car_re_plan_keeps_the_horizon_of_the_way_it_drives(prepared, car):
+    """horizon_mode 'path': a cold car plan takes its horizon from the drivable seed (a
+    manoeuvre with a cusp here: 12.2 s), but a re-plan from the last plan has no drivable
+    seed, and the grid seed's length gave it 1.9 s after a 1 % goal move: the plan's cost
+    went up 240 times.  The re-plan's horizon now counts the last plan's path."""
+    start = BoundaryState([-0.4284, -2.0152, 1.2066, 0.0])
+    goal, moved = BoundaryState([-0.8792, -1.5322, -1.8811, 0.0]), BoundaryState([-0.8726, -1.5322, -1.8811, 0.0])
+
+    def planner():
+        return MapPlanner(Planner(car, 100, PlannerOptions(max_iterations=1000, time_limit=60.0)), prepared)
+
+    mp = planner()
+    first = mp.plan(start, goal, None, SETTINGS)
+    assert first.success, first.message
+    assert first.drive is not None
+    again = mp.plan(start, moved, None, SETTINGS, previous=first.result)
+    cold = planner().plan(start, moved, None, SETTINGS)
+    assert again.success and cold.success, (again.message, cold.message)
+    q = np.asarray(first.result.q)
+    travelled = float(np.sum(np.hypot(np.diff(q[:, 0]), np.diff(q[:, 1]))))  # (x, y: the first two coordinates)
+    assert again.horizon >= travelled / SETTINGS.cruise_speed - 1e-9
+    assert again.horizon >= 0.8 * cold.horizon
+    assert again.result.cost <= 2.0 * cold.result.cost

@@ -874,6 +874,14 @@ class MapPlanner:
                  if np.ndim(getattr(result, k)) == 2 and np.shape(getattr(result, k))[1] == len(self.shift)}
         return replace(result, **moved, start=self._moved(result.start, 1.0), goal=self._moved(result.goal, 1.0))
 
+    def travelled(self, plan) -> float:
+        """Length (m) of a plan's path in (x, y) through its nodes (0 without nodes)."""
+        q = np.asarray(getattr(plan, "q", ()), float)
+        if q.ndim != 2 or len(q) < 2 or q.shape[1] != self.system.n:
+            return 0.0
+        pc = self.system.pose_coordinates
+        return float(np.sum(np.hypot(np.diff(q[:, pc["x"]]), np.diff(q[:, pc["y"]]))))
+
     def _local_plan(self, previous):
         """A ``previous`` plan (map's frame) in the local frame: the solver's own when it is
         the last plan returned (so that the interior point also restarts from its
@@ -1009,6 +1017,14 @@ class MapPlanner:
             if settings.horizon_mode == "path":
                 length, what = ((drive.length, "drivable path") if drive is not None and drive.length > seed.length
                                 else (seed.length, "seed path"))
+                if previous is not None and self.drivable_seed and self._turning(settings) is not None:
+                    # A re-plan of the car has no drivable seed (it starts from the last plan),
+                    # and its grid seed can be far shorter than the way the car drives: the
+                    # last plan's path keeps the horizon (a 1 % goal move went from 12.2 s to
+                    # 1.9 s, and the plan's cost up 240 times).
+                    travelled = self.travelled(previous)
+                    if travelled > length:
+                        length, what = travelled, "last plan"
                 terms = [(length / settings.cruise_speed, "cruise_speed",
                           f"the {what}'s {length:.3f} m at cruise_speed {settings.cruise_speed:g} m/s"),
                          (2.0 * shortest, "bounds.speed", f"twice the {seed.length:.3f} m seed path at the largest "
