@@ -346,17 +346,35 @@ class InequalityPlanning:
         p0, v0, pT, vT, T, w = request
         X0, nu0, how = self.start(ctx, guess, warm_start, request, t_nodes)
         if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
-            from .obstacle_seed import seeded_start
-            X1, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
+            X0, nu0, how, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X0, nu0, how, stats)
             if blocked is not None:
                 return blocked
-            nu0, X0 = (nu0 if X1 is X0 else None), X1
         stats["start"] = how
         caller_start = how in ("initial guess", "given plan")  # (the caller's own start, not the planner's)
         res = None
         method = p.options.method
+        restart = None
+        if how == "warm" and not fields:  # (a map's cold start is its caller's seed path: the same nodes)
+            restart = {}  # (filled by cold(): the cold start the warm attempt gave way to)
+
+            def cold():
+                """The request's cold start (nodes, multipliers or None), as a cold solve
+                takes it, or None when its seed finds no way through (that refusal is then
+                the answer)."""
+                X, nu, start = self.start(ctx, None, False, request, t_nodes)
+                X, nu, start, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X, nu, start, stats)
+                restart.update(X=X, blocked=blocked)
+                if blocked is not None:
+                    return None
+                stats["restart"] = start
+                return X, nu
         if method in ("auto", "newton"):
-            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start, nu0)
+            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start, nu0,
+                                      cold=cold if restart is not None else None)
+            if restart:
+                if restart["blocked"] is not None:
+                    return restart["blocked"]
+                X0 = restart["X"]  # (IPOPT's start as well, as in the cold solve)
         if fields and (res is None or not res.success):
             stats["note"] = "IPOPT has no numerically evaluated distance field: no fallback"
             if res is None:
@@ -391,12 +409,23 @@ class InequalityPlanning:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields), caller_start)
         return res
 
-    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None):
+    def seeded(self, ctx, valid, fields, request, t_nodes, X0, nu0, how, stats):
+        """(X0, nu0, how, None) of a planner's start (not the caller's), or the obstacle
+        seed's when X0's path collides (nu0 None), or (..., a "no path" result) when the
+        obstacles leave no way through (:func:`~.obstacle_seed.seeded_start`)."""
+        from .obstacle_seed import seeded_start
+        X1, how, blocked = seeded_start(self.planner, ctx, valid, fields, request, t_nodes, X0, how, stats)
+        return X1, (nu0 if X1 is X0 else None), how, blocked
+
+    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None,
+                       cold=None):
         """The interior point from free nodes X0 (and the discrete constraints' multipliers
         nu0, least-squares ones when None); a PlanResult (checked by the caller).
         Its slacks, multipliers and barrier parameter restart from the last constrained
         plan's when it starts from that plan (``warm_start`` True, or that very
-        PlanResult) and imposes the same rows."""
+        PlanResult) and imposes the same rows.  ``cold()``: the (nodes, multipliers or
+        None) to start again from when those have not converged in WARM_ITERATIONS (a
+        warm start: the request's cold start; None, or no ``cold``: the same nodes)."""
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
@@ -449,14 +478,30 @@ class InequalityPlanning:
             # speed bounds when parking, the iterates crawl: 34 iterations at N = 100 for
             # 1 cm, 64 for 3 cm, against 8 and 10 from fresh ones with the adaptive
             # barrier.  So they get WARM_ITERATIONS; then (or when they fail sooner) the
-            # same nodes start again with fresh slacks and multipliers.  (With a distance field, whose cold start runs
+            # request starts again as a cold solve (warm_start True: from its cold start;
+            # the last plan given as warm_start: from its nodes), with fresh slacks and
+            # multipliers.  (From the last nodes with fresh ones the parking re-plan after
+            # the horizon grew 10 % took 38 iterations, the cold solve 6, and past a circle
+            # a goal 0.3 m aside ended in a minimum of cost 1.94 against the cold 1.25.)
+            # (With a distance field, whose cold start runs
             # the monotone barrier, the warm start is kept: a map re-plan after a 1 % goal
             # move took 5.2 ms with it, 5.9 to 8.5 ms with this restart.)
             out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS))
-            if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and budget > out.iterations and not ctx.expired():
+            if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and not ctx.expired():
+                # (from the cold start with the whole budget, the cold solve's steps: a warm
+                # re-plan ends as the cold solve of its request does, in at most
+                # WARM_ITERATIONS more iterations; the time limit still counts from the request)
                 stats["warm_iterations"] = out.iterations
-                out, cols = run(X0, nu0, None, budget - out.iterations)
-                out = out._replace(iterations=out.iterations + stats["warm_iterations"])
+                X, nu, left = X0, nu0, budget - out.iterations
+                if cold is not None:
+                    fresh = cold()
+                    X, nu = fresh if fresh is not None else (None, None)
+                    if fresh is not None and (nu is None or np.shape(nu) != (p.layout.n_multipliers,)):
+                        nu = ctx.ls_multipliers(X)
+                    left = budget if fresh is not None else 0  # (None: the caller refuses the request)
+                if left > 0:
+                    out, cols = run(X, nu, None, left)
+                    out = out._replace(iterations=out.iterations + stats["warm_iterations"])
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
@@ -467,8 +512,10 @@ class InequalityPlanning:
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
         if res.status == MAX_ITERATIONS:  # (not when the iterates ran into the domain's edge)
+            after = (f", after {stats['warm_iterations']} from the last plan's slacks and multipliers"
+                     if "warm_iterations" in stats and cold is not None else "")
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
-                           "max_iterations); raise max_iterations or relax tolerance")
+                           f"max_iterations{after}); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
         nc = len(cols)
         z = np.zeros(mask.shape)
