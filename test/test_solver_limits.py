@@ -245,3 +245,25 @@ def test_the_smallest_tolerance_gives_plans_at_the_floor_that_say_so():
     assert tight.success and "converged to the round-off floor, not to tolerance 1e-14" in tight.message
     assert loose.success and "round-off" not in loose.message
     np.testing.assert_allclose(tight.q, loose.q, atol=1e-9)
+
+
+@pytest.mark.parametrize("constrained", [False, True])
+def test_a_deadline_without_a_time_limit_ends_in_a_result_that_names_it(constrained):
+    """Planner.solve(..., deadline=...) on a planner built with time_limit=None: a
+    deadline already over ends in a "time limit" result whose message names the deadline
+    (its text once formatted the missing time limit, a TypeError out of solve)."""
+    import time
+
+    from vi_planner.core import Inequalities, InequalityStructure
+    from vi_planner.core.messages import failure_message
+    from vi_planner.core.result import TIME_LIMIT
+
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1) if constrained else None
+    planner = Planner(get_system("unicycle"), 40, PlannerOptions(time_limit=None), inequalities=structure)
+    ineq = Inequalities(bounds={"speed": (-0.3, 0.3)}) if constrained else None
+    res = planner.solve(*PARKING, inequalities=ineq, deadline=time.monotonic())
+    assert res.status == "time limit" and not res.success
+    assert res.message.startswith("deadline reached before convergence") and "give a later deadline" in res.message
+    skipped = failure_message(TIME_LIMIT, PlannerOptions(time_limit=None), {"ipopt_skipped": {"needs_s": 0.4,
+                                                                                             "left_s": 0.1}})
+    assert "the deadline leaves too little for the IPOPT fallback" in skipped, skipped

@@ -112,17 +112,20 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterat
         reached = f"; residuals reached: stationarity {stat:.3g}, constraints {cres:.3g}"
     solver = stats.get("ipopt_status") or stats.get("newton_status") or ""
     solver = f" (solver status: {solver})" if solver else ""
+    # (no time_limit: the caller's deadline, Planner.solve(..., deadline=...), stopped it)
+    limit = "the deadline" if options.time_limit is None else f"the time limit of {options.time_limit:g} s"
+    more = "give a later deadline" if options.time_limit is None else "raise time_limit"
     skipped = stats.get("ipopt_skipped")
     if skipped:  # Newton found no plan and the fallback could not finish in the time left
         needs, left = distinct(skipped["needs_s"], skipped["left_s"])
         if status == TIME_LIMIT:
             return (
-                f"Newton found no plan and the time limit of {options.time_limit:g} s leaves too little "
+                f"Newton found no plan and {limit} leaves too little "
                 f"for the IPOPT fallback (about {needs} s at this number of steps, {left} s left){reached}; "
-                "raise time_limit, lower steps, or give a nearer goal"
+                f"{more}, lower steps, or give a nearer goal"
             )
-        skipped = (f"; the IPOPT fallback was not started (about {needs} s needed, {left} s of the time "
-                   f"limit of {options.time_limit:g} s left: raise time_limit to let it run)")
+        skipped = (f"; the IPOPT fallback was not started (about {needs} s needed, {left} s of "
+                   f"{limit} left: {more} to let it run)")
         reached += skipped
     if stats.get("note") and status == SOLVER_FAILED:
         return f"solver failed: {stats['note']}{skipped or ''}"
@@ -134,8 +137,8 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterat
         )
     if status == TIME_LIMIT:
         return (
-            f"time limit of {options.time_limit:g} s reached before convergence{solver}{reached}; "
-            "raise time_limit, lower steps, or give a nearer goal"
+            f"{limit[4:]} reached before convergence{solver}{reached}; "
+            f"{more}, lower steps, or give a nearer goal"
         )
     if status == MAX_ITERATIONS:
         counted = "" if iterations is None else (
