@@ -133,6 +133,24 @@ def test_the_seed_picks_the_shorter_side(planner, obstacle, expected):
     assert np.array_equal(again.q, res.q)  # deterministic
 
 
+@pytest.mark.parametrize("y_bounds, expected", [((-0.1, 0.8), +1), ((-0.8, 0.1), -1)])
+def test_the_seed_keeps_to_the_side_the_bounds_allow(planner, y_bounds, expected):
+    """A circle centred on the straight line, and a bound on y that leaves only one side:
+    the seed goes around on that side (a seed on the other side started the interior
+    point and IPOPT where neither found a plan, "the inequalities may leave no feasible
+    plan", for the one of the two mirror requests whose side the search had not
+    picked).  Checked densely here: clear of the circle and within the bounds."""
+    lo, hi = y_bounds
+    ineq = Inequalities(bounds={"y": y_bounds}, obstacles=[Circle(1.0, 0.0, 0.3)], footprint=Footprint.disc(R_FOOT))
+    res = planner.solve(START, GOAL, T, inequalities=ineq, warm_start=False)
+    assert res.success, res.message
+    assert res.stats["start"] == "obstacle seed"
+    assert np.sign(side(res)) == expected
+    xy = dense_xy(res.q)
+    assert np.min(circle_clearance(xy, 1.0, 0.0, 0.3 + R_FOOT)) >= -1e-6
+    assert lo - 1e-9 <= np.min(xy[:, 1]) and np.max(xy[:, 1]) <= hi + 1e-9
+
+
 def test_an_enclosed_goal_is_no_path(planner):
     """Eight circles of radius 0.2 on a ring of radius 0.55 around the goal: neighbours are
     0.42 m apart, less than their diameters plus the footprint's (0.8 m)."""

@@ -93,7 +93,7 @@ def obstacle_seed(system, valid, fields, p0, pT, samples: int = 400):
     raises :class:`SeedBlocked` when the search finds no path; None when no seed can be
     built (a field without a grid, start or goal without room on the grid): the caller
     keeps its start."""
-    from ..maps import DistanceField, NoPath, OccupancyGrid, SeedSearch  # (maps imports core)
+    from ..maps import DistanceField, NoPath  # (maps imports core)
     from .errors import InvalidRequest
 
     pose = system.pose_coordinates
@@ -123,11 +123,19 @@ def obstacle_seed(system, valid, fields, p0, pT, samples: int = 400):
                polygon_distance(centres, V) <= half) for V in valid.polygons]
     for _, occ in cells:
         occupied |= occ
-    grid = OccupancyGrid(np.where(occupied, 100, 0).astype(np.int8), res, (x0, y0))
-    field = DistanceField.build(grid, unknown_is_obstacle=outside_is_obstacle)
-    room = float(min(field.point_clearance(a)[0], field.point_clearance(b)[0]))
-    radius = min(reach * (1.0 + SEED_MARGIN), room) if room >= reach else max(room, 0.0)
-    search = SeedSearch(field, radius)
+    # The bounds on x and y hold the reference point: cells farther than the footprint's
+    # reach beyond them are walls, so that the search keeps to the side the bounds allow
+    # (a way around a circle on the other side is a start the interior point does not
+    # leave).  When the walls leave no way on the grid, the search runs without them.
+    lo, hi = np.asarray(valid.coordinate_bounds, float)[[ix, iy]].T
+    walls = ((centres < lo - reach - half) | (centres > hi + reach + half)).any(axis=-1)
+    if walls.any() and not maps:
+        try:
+            path = _seed_search(occupied | walls, res, x0, y0, False, a, b, reach).find(a, b)
+            return path_configurations(system, path.points, p0, pT, samples)
+        except (NoPath, InvalidRequest):
+            pass
+    search = _seed_search(occupied, res, x0, y0, outside_is_obstacle, a, b, reach)
     try:
         path = search.find(a, b)
     except NoPath as exc:
@@ -137,6 +145,17 @@ def obstacle_seed(system, valid, fields, p0, pT, samples: int = 400):
     except InvalidRequest:
         return None
     return path_configurations(system, path.points, p0, pT, samples)
+
+
+def _seed_search(occupied, res, x0, y0, outside_is_obstacle, a, b, reach):
+    """The seed search from a to b on the grid of ``occupied`` cells."""
+    from ..maps import DistanceField, OccupancyGrid, SeedSearch  # (maps imports core)
+
+    grid = OccupancyGrid(np.where(occupied, 100, 0).astype(np.int8), res, (x0, y0))
+    field = DistanceField.build(grid, unknown_is_obstacle=outside_is_obstacle)
+    room = float(min(field.point_clearance(a)[0], field.point_clearance(b)[0]))
+    radius = min(reach * (1.0 + SEED_MARGIN), room) if room >= reach else max(room, 0.0)
+    return SeedSearch(field, radius)
 
 
 def _num(x: float) -> str:
