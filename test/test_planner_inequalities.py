@@ -748,40 +748,33 @@ def test_a_re_plan_whose_active_set_moves_starts_again_from_fresh_multipliers():
     assert same.cost == pytest.approx(cold.cost, rel=1e-7)
 
 
-@pytest.mark.parametrize("change", ["horizon", "goal past a circle", "iteration budget"])
-def test_a_warm_re_plan_that_starts_again_ends_as_the_cold_solve(change):
-    """A warm re-plan whose last slacks and multipliers have not converged in
-    WARM_ITERATIONS starts again from the request's cold start with the whole budget: the
-    cold solve's plan bit for bit, in exactly WARM_ITERATIONS more interior-point
-    iterations.  From the last plan's nodes with fresh slacks and multipliers (N = 60)
-    the parking re-plan after the horizon grew 10 % took 38 iterations after the 5 warm
-    ones, against 6 for the cold solve; past a circle, the goal 0.3 m aside ended in
-    another minimum of cost 1.94 against the cold plan's 1.25; with max_iterations = 3
-    (the interior point's budget 9) the re-plan that the cold solve makes in 6 ran out
-    of iterations."""
-    from vi_planner.core.constrained_solve import WARM_ITERATIONS
-    options = PlannerOptions(time_limit=None, method="newton",
-                             max_iterations=3 if change == "iteration budget" else 100)
-    structure = InequalityStructure(max_circles=1, max_polygons=0, max_footprint_circles=1)
-    start = BoundaryState([0.0, 0.0, 0.0])
-    if change == "goal past a circle":
-        ineq = Inequalities(bounds={"speed": (None, 0.9)}, obstacles=[Circle(1.0, 0.05, 0.3)],
-                            footprint=Footprint.disc(0.1))
-        first, again = (start, BoundaryState([2.0, 0.0, 0.0]), 3.0), (start, BoundaryState([2.0, 0.3, 0.0]), 3.0)
-    else:
-        ineq = Inequalities(bounds={"force": (-0.3, 0.3), "speed": (-0.3, 0.3)})
-        first, again = (start, BoundaryState([0.0, 0.5, 0.0]), 3.0), (start, BoundaryState([0.0, 0.5, 0.0]), 3.3)
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_warm_re_plan_that_fails_from_the_last_nodes_ends_as_the_cold_solve(compiled):
+    """A warm re-plan (warm_start=True) whose interior point gets nowhere from the last
+    plan's nodes starts again from the request's cold start with the whole budget, before
+    IPOPT: the cold solve's plan bit for bit.  With max_iterations = 3 (the interior
+    point's budget 9) the parking re-plan after the horizon grew 10 % ran out of
+    iterations from the last nodes (5 warm, 4 fresh), where the cold solve takes 6."""
+    from vi_planner.core import ip_kernel
+    options = PlannerOptions(time_limit=None, method="newton", max_iterations=3)
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    ineq = Inequalities(bounds={"force": (-0.3, 0.3), "speed": (-0.3, 0.3)})
+    start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0])
 
     def make():
         return Planner(get_system("unicycle"), 60, options, inequalities=structure)
 
-    planner = make()
-    assert planner.solve(*first, inequalities=ineq, warm_start=False).success
-    warm = planner.solve(*again, inequalities=ineq, warm_start=True)
-    cold = make().solve(*again, inequalities=ineq, warm_start=False)
+    ip_kernel.ENABLED = compiled
+    try:
+        planner = make()
+        assert planner.solve(start, goal, 3.0, inequalities=ineq, warm_start=False).success
+        warm = planner.solve(start, goal, 3.3, inequalities=ineq, warm_start=True)
+        cold = make().solve(start, goal, 3.3, inequalities=ineq, warm_start=False)
+    finally:
+        ip_kernel.ENABLED = True
     assert cold.success, cold.message
     assert warm.success, warm.message
-    assert warm.stats["start"] == "warm" and warm.stats["warm_iterations"] == WARM_ITERATIONS
+    assert warm.stats["start"] == "warm" and warm.stats["warm_iterations"] == 5
     assert np.array_equal(warm.q, cold.q) and warm.cost == cold.cost
-    assert warm.stats["interior_point_iterations"] == cold.stats["interior_point_iterations"] + WARM_ITERATIONS
+    assert warm.stats["interior_point_iterations"] == cold.stats["interior_point_iterations"] + 9
     assert warm.stats["restart"] == cold.stats["start"]

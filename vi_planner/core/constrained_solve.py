@@ -424,8 +424,8 @@ class InequalityPlanning:
         Its slacks, multipliers and barrier parameter restart from the last constrained
         plan's when it starts from that plan (``warm_start`` True, or that very
         PlanResult) and imposes the same rows.  ``cold()``: the (nodes, multipliers or
-        None) to start again from when those have not converged in WARM_ITERATIONS (a
-        warm start: the request's cold start; None, or no ``cold``: the same nodes)."""
+        None) of the request's cold start, to start again from when X0 (the last plan's
+        nodes, warm_start True) led nowhere (None: no way through, the caller refuses)."""
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
@@ -478,30 +478,29 @@ class InequalityPlanning:
             # speed bounds when parking, the iterates crawl: 34 iterations at N = 100 for
             # 1 cm, 64 for 3 cm, against 8 and 10 from fresh ones with the adaptive
             # barrier.  So they get WARM_ITERATIONS; then (or when they fail sooner) the
-            # request starts again as a cold solve (warm_start True: from its cold start;
-            # the last plan given as warm_start: from its nodes), with fresh slacks and
-            # multipliers.  (From the last nodes with fresh ones the parking re-plan after
-            # the horizon grew 10 % took 38 iterations, the cold solve 6, and past a circle
-            # a goal 0.3 m aside ended in a minimum of cost 1.94 against the cold 1.25.)
-            # (With a distance field, whose cold start runs
+            # same nodes start again with fresh slacks and multipliers.  (With a distance field, whose cold start runs
             # the monotone barrier, the warm start is kept: a map re-plan after a 1 % goal
             # move took 5.2 ms with it, 5.9 to 8.5 ms with this restart.)
             out, cols = run(X0, nu0, warm, min(budget, WARM_ITERATIONS))
-            if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and not ctx.expired():
-                # (from the cold start with the whole budget, the cold solve's steps: a warm
-                # re-plan ends as the cold solve of its request does, in at most
-                # WARM_ITERATIONS more iterations; the time limit still counts from the request)
+            if out.status in (MAX_ITERATIONS, SOLVER_FAILED) and budget > out.iterations and not ctx.expired():
                 stats["warm_iterations"] = out.iterations
-                X, nu, left = X0, nu0, budget - out.iterations
-                if cold is not None:
-                    fresh = cold()
-                    X, nu = fresh if fresh is not None else (None, None)
-                    if fresh is not None and (nu is None or np.shape(nu) != (p.layout.n_multipliers,)):
-                        nu = ctx.ls_multipliers(X)
-                    left = budget if fresh is not None else 0  # (None: the caller refuses the request)
-                if left > 0:
-                    out, cols = run(X, nu, None, left)
-                    out = out._replace(iterations=out.iterations + stats["warm_iterations"])
+                out, cols = run(X0, nu0, None, budget - out.iterations)
+                out = out._replace(iterations=out.iterations + stats["warm_iterations"])
+        tried = None  # (the iterations from the last plan's nodes, when the cold start followed)
+        if cold is not None and out.status in (MAX_ITERATIONS, SOLVER_FAILED) and not ctx.expired():
+            # The last plan's nodes led nowhere (a warm_start=True re-plan): the request's
+            # cold start with the whole budget, as its cold solve, before IPOPT (with
+            # max_iterations = 3 a parking re-plan after the horizon grew 10 % ran out of
+            # its 9 iterations from the last nodes, 5 warm and 4 fresh; cold it takes 6).
+            # Only then: the cold start of the bicycle runs its multistart (0.7 s where a
+            # warm re-plan takes 6 ms).
+            fresh = cold()
+            if fresh is not None:
+                tried, (X, nu) = out.iterations, fresh
+                if nu is None or np.shape(nu) != (p.layout.n_multipliers,):
+                    nu = ctx.ls_multipliers(X)
+                out, cols = run(X, nu, None, budget)
+                out = out._replace(iterations=out.iterations + tried)
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
@@ -512,8 +511,7 @@ class InequalityPlanning:
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
         if res.status == MAX_ITERATIONS:  # (not when the iterates ran into the domain's edge)
-            after = (f", after {stats['warm_iterations']} from the last plan's slacks and multipliers"
-                     if "warm_iterations" in stats and cold is not None else "")
+            after = f", after {tried} from the last plan's nodes" if tried is not None else ""
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
                            f"max_iterations{after}); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
