@@ -746,3 +746,35 @@ def test_a_re_plan_whose_active_set_moves_starts_again_from_fresh_multipliers():
     assert same.success and "warm_iterations" not in same.stats
     assert same.stats["interior_point_iterations"] <= 2
     assert same.cost == pytest.approx(cold.cost, rel=1e-7)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_warm_re_plan_that_fails_from_the_last_nodes_ends_as_the_cold_solve(compiled):
+    """A warm re-plan (warm_start=True) whose interior point gets nowhere from the last
+    plan's nodes starts again from the request's cold start with the whole budget, before
+    IPOPT: the cold solve's plan bit for bit.  With max_iterations = 3 (the interior
+    point's budget 9) the parking re-plan after the horizon grew 10 % ran out of
+    iterations from the last nodes (5 warm, 4 fresh), where the cold solve takes 6."""
+    from vi_planner.core import ip_kernel
+    options = PlannerOptions(time_limit=None, method="newton", max_iterations=3)
+    structure = InequalityStructure(max_circles=0, max_polygons=0, max_footprint_circles=1)
+    ineq = Inequalities(bounds={"force": (-0.3, 0.3), "speed": (-0.3, 0.3)})
+    start, goal = BoundaryState([0.0, 0.0, 0.0]), BoundaryState([0.0, 0.5, 0.0])
+
+    def make():
+        return Planner(get_system("unicycle"), 60, options, inequalities=structure)
+
+    ip_kernel.ENABLED = compiled
+    try:
+        planner = make()
+        assert planner.solve(start, goal, 3.0, inequalities=ineq, warm_start=False).success
+        warm = planner.solve(start, goal, 3.3, inequalities=ineq, warm_start=True)
+        cold = make().solve(start, goal, 3.3, inequalities=ineq, warm_start=False)
+    finally:
+        ip_kernel.ENABLED = True
+    assert cold.success, cold.message
+    assert warm.success, warm.message
+    assert warm.stats["start"] == "warm" and warm.stats["warm_iterations"] == 5
+    assert np.array_equal(warm.q, cold.q) and warm.cost == cold.cost
+    assert warm.stats["interior_point_iterations"] == cold.stats["interior_point_iterations"] + 9
+    assert warm.stats["restart"] == cold.stats["start"]

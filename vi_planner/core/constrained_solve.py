@@ -349,17 +349,35 @@ class InequalityPlanning:
         p0, v0, pT, vT, T, w = request
         X0, nu0, how = self.start(ctx, guess, warm_start, request, t_nodes)
         if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
-            from .obstacle_seed import seeded_start
-            X1, how, blocked = seeded_start(p, ctx, valid, fields, request, t_nodes, X0, how, stats)
+            X0, nu0, how, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X0, nu0, how, stats)
             if blocked is not None:
                 return blocked
-            nu0, X0 = (nu0 if X1 is X0 else None), X1
         stats["start"] = how
         caller_start = how in ("initial guess", "given plan")  # (the caller's own start, not the planner's)
         res = None
         method = p.options.method
+        restart = None
+        if how == "warm" and not fields:  # (a map's cold start is its caller's seed path: the same nodes)
+            restart = {}  # (filled by cold(): the cold start the warm attempt gave way to)
+
+            def cold():
+                """The request's cold start (nodes, multipliers or None), as a cold solve
+                takes it, or None when its seed finds no way through (that refusal is then
+                the answer)."""
+                X, nu, start = self.start(ctx, None, False, request, t_nodes)
+                X, nu, start, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X, nu, start, stats)
+                restart.update(X=X, blocked=blocked)
+                if blocked is not None:
+                    return None
+                stats["restart"] = start
+                return X, nu
         if method in ("auto", "newton"):
-            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start, nu0)
+            res = self.interior_point(ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start, nu0,
+                                      cold=cold if restart is not None else None)
+            if restart:
+                if restart["blocked"] is not None:
+                    return restart["blocked"]
+                X0 = restart["X"]  # (IPOPT's start as well, as in the cold solve)
         if fields and (res is None or not res.success):
             stats["note"] = "IPOPT has no numerically evaluated distance field: no fallback"
             if res is None:
@@ -394,12 +412,23 @@ class InequalityPlanning:
             res.message = with_start_advice(res.message, valid.has_obstacles or bool(fields), caller_start)
         return res
 
-    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None):
+    def seeded(self, ctx, valid, fields, request, t_nodes, X0, nu0, how, stats):
+        """(X0, nu0, how, None) of a planner's start (not the caller's), or the obstacle
+        seed's when X0's path collides (nu0 None), or (..., a "no path" result) when the
+        obstacles leave no way through (:func:`~.obstacle_seed.seeded_start`)."""
+        from .obstacle_seed import seeded_start
+        X1, how, blocked = seeded_start(self.planner, ctx, valid, fields, request, t_nodes, X0, how, stats)
+        return X1, (nu0 if X1 is X0 else None), how, blocked
+
+    def interior_point(self, ctx, valid, mask, fields, X0, request, t_nodes, stats, warm_start=False, nu0=None,
+                       cold=None):
         """The interior point from free nodes X0 (and the discrete constraints' multipliers
         nu0, least-squares ones when None); a PlanResult (checked by the caller).
         Its slacks, multipliers and barrier parameter restart from the last constrained
         plan's when it starts from that plan (``warm_start`` True, or that very
-        PlanResult) and imposes the same rows."""
+        PlanResult) and imposes the same rows.  ``cold()``: the (nodes, multipliers or
+        None) of the request's cold start, to start again from when X0 (the last plan's
+        nodes, warm_start True) led nowhere (None: no way through, the caller refuses)."""
         from .interior_point import InteriorPoint, IPState
         p = self.planner
         p0, v0, pT, vT, T, w = request
@@ -462,6 +491,21 @@ class InequalityPlanning:
                 stats["warm_iterations"] = out.iterations
                 out, cols = run(X0, nu0, None, budget - out.iterations)
                 out = out._replace(iterations=out.iterations + stats["warm_iterations"])
+        tried = None  # (the iterations from the last plan's nodes, when the cold start followed)
+        if cold is not None and out.status in (MAX_ITERATIONS, SOLVER_FAILED) and not ctx.expired():
+            # The last plan's nodes led nowhere (a warm_start=True re-plan): the request's
+            # cold start with the whole budget, as its cold solve, before IPOPT (with
+            # max_iterations = 3 a parking re-plan after the horizon grew 10 % ran out of
+            # its 9 iterations from the last nodes, 5 warm and 4 fresh; cold it takes 6).
+            # Only then: the cold start of the bicycle runs its multistart (0.7 s where a
+            # warm re-plan takes 6 ms).
+            fresh = cold()
+            if fresh is not None:
+                tried, (X, nu) = out.iterations, fresh
+                if nu is None or np.shape(nu) != (p.layout.n_multipliers,):
+                    nu = ctx.ls_multipliers(X)
+                out, cols = run(X, nu, None, budget)
+                out = out._replace(iterations=out.iterations + tried)
         stats["interior_point_iterations"] = out.iterations
         stats["complementarity"] = out.complementarity
         stats["barrier"] = out.mu
@@ -472,8 +516,9 @@ class InequalityPlanning:
                         p0, v0, pT, vT, stats)
         res.stationarity_residual = out.stationarity
         if res.status == MAX_ITERATIONS:  # (not when the iterates ran into the domain's edge)
+            after = f", after {tried} from the last plan's nodes" if tried is not None else ""
             res.message = (f"no convergence within {budget} interior-point iterations ({INTERIOR_POINT_BUDGET} x "
-                           "max_iterations); raise max_iterations or relax tolerance")
+                           f"max_iterations{after}); raise max_iterations or relax tolerance")
         h4 = ctx.h ** 4
         nc = len(cols)
         z = np.zeros(mask.shape)
