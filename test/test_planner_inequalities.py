@@ -727,9 +727,9 @@ def test_a_re_plan_whose_active_set_moves_starts_again_from_fresh_multipliers():
     """Parking with force and speed bounds: after the goal moved 1 cm the bounds' active
     arcs move, and from the last plan's slacks and multipliers (at its barrier parameter
     of ~1e-9) the interior point crawled: 51 iterations at N = 100, 6x the cold solve's.
-    They now get WARM_ITERATIONS, then the same nodes start again with fresh ones: the
-    cold plan's cost, in at most WARM_ITERATIONS more iterations than the cold solve.  A
-    re-plan that converges from them (the same request again) keeps them."""
+    They now get WARM_ITERATIONS, then the same nodes start again with fresh ones: here
+    the cold plan's cost, in at most WARM_ITERATIONS more iterations than the cold solve.
+    A re-plan that converges from them (the same request again) keeps them."""
     from vi_planner.core.constrained_solve import WARM_ITERATIONS
     planner = Planner(get_system("unicycle"), 100, inequalities=InequalityStructure(max_circles=0, max_polygons=0,
                                                                                      max_footprint_circles=1))
