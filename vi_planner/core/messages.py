@@ -113,7 +113,8 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterat
     solver = stats.get("ipopt_status") or stats.get("newton_status") or ""
     solver = f" (solver status: {solver})" if solver else ""
     # (no time_limit: the caller's deadline, Planner.solve(..., deadline=...), stopped it)
-    limit = "the deadline" if options.time_limit is None else f"the time limit of {options.time_limit:g} s"
+    stop = "deadline" if options.time_limit is None else f"time limit of {options.time_limit:g} s"
+    limit = f"the {stop}"
     more = "give a later deadline" if options.time_limit is None else "raise time_limit"
     skipped = stats.get("ipopt_skipped")
     if skipped:  # Newton found no plan and the fallback could not finish in the time left
@@ -137,7 +138,7 @@ def failure_message(status, options, stats, stat=math.nan, cres=math.nan, iterat
         )
     if status == TIME_LIMIT:
         return (
-            f"{limit[4:]} reached before convergence{solver}{reached}; "
+            f"{stop} reached before convergence{solver}{reached}; "
             f"{more}, lower steps, or give a nearer goal"
         )
     if status == MAX_ITERATIONS:
