@@ -285,10 +285,10 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
             r = _number(f"{fld}.radius", ob.radius)
             if r <= 0:
                 raise InvalidRequest(f"{fld}.radius", f"must be positive (m), got {r:g}")
-            _within(fld, (x, y, r), max_magnitude)
+            within_magnitude(fld, (x, y, r), max_magnitude)
             circles.append((x, y, r))
         elif isinstance(ob, Polygon):
-            polygons.append(_within(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
+            polygons.append(within_magnitude(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
                                     max_magnitude))
         elif isinstance(ob, DistanceField):
             if structure.distance_field is None or ob.function is not structure.distance_field:
@@ -331,7 +331,7 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
     for j, c in enumerate(fp_circles):
         if len(c) != 3:
             raise InvalidRequest(f"footprint.circles[{j}]", f"must be (x, y, r) in the body frame, got {c!r}")
-        bx, by, r = _within(f"footprint.circles[{j}]", [_number(f"footprint.circles[{j}]", v) for v in c],
+        bx, by, r = within_magnitude(f"footprint.circles[{j}]", [_number(f"footprint.circles[{j}]", v) for v in c],
                             max_magnitude)
         if r < 0:
             raise InvalidRequest(f"footprint.circles[{j}].radius", f"must be >= 0 (m; 0 is a point), got {r:g}")
@@ -373,14 +373,15 @@ def _number(fld: str, value) -> float:
     return x
 
 
-def _within(fld: str, values, limit: float):
-    """``values`` (m), or InvalidRequest when one is beyond ``limit`` in magnitude (their
-    squares would overflow in the distances long before they reach inf)."""
+def within_magnitude(fld: str, values, limit: float, advice: str = "give it in a frame whose origin is nearer"):
+    """``values`` (m), or InvalidRequest (ending in ``advice``) when one is beyond
+    ``limit`` in magnitude (their squares would overflow in the distances long before
+    they reach inf)."""
     magnitude = float(np.max(np.abs(values)))
     if magnitude > limit:
         shown, bound = distinct(magnitude, limit, 3)
         raise InvalidRequest(fld, f"magnitude {shown} m exceeds the supported {bound} m (options.max_magnitude); "
-                             "give it in a frame whose origin is nearer")
+                             f"{advice}")
     return values
 
 

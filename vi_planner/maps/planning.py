@@ -36,7 +36,7 @@ from vi_planner.core import BoundaryState, InvalidRequest, Planner
 from vi_planner.core.angles import goal_shifts, shift_note
 from vi_planner.core.field_kernel import field_values
 from vi_planner.core.inequalities import DistanceField as CasadiField
-from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure, validated
+from vi_planner.core.inequalities import Footprint, Inequalities, InequalityStructure, validated, within_magnitude
 from vi_planner.core.messages import start_advice
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
@@ -523,12 +523,8 @@ class MapPlanner:
         any check prints them as distances."""
         limit = self.planner.options.max_magnitude
         for i, circle in enumerate(settings.footprint):
-            if max(abs(v) for v in circle) > limit:
-                raise InvalidRequest(f"footprint[{i}]", f"{max(abs(v) for v in circle):g} m exceeds the supported "
-                                     f"{limit:g} m (options.max_magnitude); give the footprint in metres")
-        if settings.clearance > limit:
-            raise InvalidRequest("clearance", f"{settings.clearance:g} m exceeds the supported {limit:g} m "
-                                 "(options.max_magnitude); give the clearance in metres")
+            within_magnitude(f"footprint[{i}]", circle, limit, "give the footprint in metres")
+        within_magnitude("clearance", [settings.clearance], limit, "give the clearance in metres")
 
     def check_pose(self, q, settings: MapSettings, name: str) -> None:
         """InvalidRequest(name) when the footprint at q is closer to an obstacle than the
