@@ -432,7 +432,7 @@ def test_new_obstacles_and_bounds_do_not_rebuild(monkeypatch):
     assert first.success, first.message
     builds = []
     for module, name in ((stage_inequalities, "StageInequalities"), (interior_point, "RowBuffers"),
-                         (constrained_solve, "InequalityPlanning")):
+                         (interior_point, "RowValues"), (constrained_solve, "InequalityPlanning")):
         cls = getattr(module, name)
         original = cls.__init__
         monkeypatch.setattr(cls, "__init__", lambda self, *a, _o=original, _n=name, **k: (builds.append(_n), _o(self, *a, **k))[1])

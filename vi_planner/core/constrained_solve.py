@@ -137,7 +137,7 @@ class InequalityPlanning:
         if self._derivatives is None:
             from .interior_point import RowBuffers
             p = self.planner
-            self._derivatives = RowBuffers(self.rows.derivatives, p.steps, p.system.n, self.row_code())
+            self._derivatives = RowBuffers(self.rows.derivatives, p.steps, self.row_code())
         return self._derivatives
 
     def row_values(self):
@@ -148,7 +148,7 @@ class InequalityPlanning:
             from .interior_point import RowValues
             p = self.planner
             code = stage_code(self.rows.values) if self._compiles() else None
-            self._values = RowValues(self.rows.values, p.steps, p.system.n, code)
+            self._values = RowValues(self.rows.values, p.steps, code)
         return self._values
 
     def row_code(self):

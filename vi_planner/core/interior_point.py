@@ -98,74 +98,49 @@ class IPOutcome(NamedTuple):
     barrier: str = MONOTONE
 
 
-class RowBuffers:
-    """Zero-copy evaluation of the mapped :attr:`StageInequalities.derivatives` (compiled
-    with the planner's stage functions when they are) into preallocated numpy arrays."""
+class _MappedRows:
+    """Zero-copy evaluation of one of :class:`StageInequalities`'s functions of the stage
+    inputs (z, h, where, p[, mult]), mapped over the steps - 1 stages (compiled when
+    ``code``, its generated C (:func:`~.compiled.stage_code`), is given; else
+    interpreted), into preallocated numpy arrays: input i is a (S, numel_in(i)) array,
+    output j a (S, size2_out(j), size1_out(j)) one (CasADi's column-major layout)."""
 
-    def __init__(self, derivatives, steps: int, n: int, code=None):
-        """``code``: the rows' generated C (:func:`~.compiled.stage_code`), to compile;
-        None: interpreted."""
-        fn, self.note = derivatives, "interpreted"
+    def __init__(self, function, steps: int, code=None):
+        fn, self.note = function, "interpreted"
         if code is not None:
             from .compiled import compile_function
-            fn, self.note = compile_function(derivatives, code)
-        S, R = steps - 1, derivatives.size1_in(4)
-        self.z = np.zeros((S, 3 * n))
-        self.h = np.zeros(S)
-        self.where = np.zeros((S, 3))
-        self.p = np.zeros((S, derivatives.size1_in(3)))
-        self.mult = np.zeros((S, R))
-        self.g = np.zeros((S, R))
-        self.J = np.zeros((S, 3 * n, R))
-        self.H = np.zeros((S, 3 * n, 3 * n))
+            fn, self.note = compile_function(function, code)
+        S = steps - 1
+        self.inputs = [np.zeros((S, function.numel_in(i))) for i in range(function.n_in())]
+        self.outputs = [np.zeros((S, function.size2_out(j), function.size1_out(j))) for j in range(function.n_out())]
         self._buf, self.run = fn.map(S).buffer()
-        for i, a in enumerate((self.z, self.h, self.where, self.p, self.mult)):
+        for i, a in enumerate(self.inputs):
             self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate((self.g, self.J, self.H)):
-            self._buf.set_res(i, memoryview(a))
+        for j, a in enumerate(self.outputs):
+            self._buf.set_res(j, memoryview(a))
+
+    def _evaluate(self, *args) -> list[np.ndarray]:
+        for a, x in zip(self.inputs, args):
+            a[...] = x  # (h a scalar, p one vector: broadcast to every stage)
+        self.run()
+        return self.outputs
+
+
+class RowBuffers(_MappedRows):
+    """:attr:`StageInequalities.derivatives` at every stage (the numpy interior point)."""
 
     def __call__(self, z, h, where, params, mult):
         """(g (S, R), J (S, R, 3n), Hessian of mult . g (S, 3n, 3n)), fresh arrays."""
-        self._run(z, h, where, params, mult)
-        return self.g.copy(), self.J.transpose(0, 2, 1).copy(), self.H.copy()
-
-    def _run(self, z, h, where, params, mult) -> None:
-        self.z[...] = z
-        self.h[...] = h
-        self.where[...] = where
-        self.p[...] = params
-        self.mult[...] = mult
-        self.run()
+        g, J, H = self._evaluate(z, h, where, params, mult)
+        return g[:, 0].copy(), J.transpose(0, 2, 1).copy(), H.copy()
 
 
-class RowValues:
-    """Zero-copy evaluation of the mapped :attr:`StageInequalities.values` (the rows alone,
-    for the check of a plan; compiled when ``code``, its generated C, is given)."""
-
-    def __init__(self, values, steps: int, n: int, code=None):
-        fn, self.note = values, "interpreted"
-        if code is not None:
-            from .compiled import compile_function
-            fn, self.note = compile_function(values, code)
-        S = steps - 1
-        self.z = np.zeros((S, 3 * n))
-        self.h = np.zeros(S)
-        self.where = np.zeros((S, 3))
-        self.p = np.zeros((S, values.size1_in(3)))
-        self.g = np.zeros((S, values.size1_out(0)))
-        self._buf, self.run = fn.map(S).buffer()
-        for i, a in enumerate((self.z, self.h, self.where, self.p)):
-            self._buf.set_arg(i, memoryview(a))
-        self._buf.set_res(0, memoryview(self.g))
+class RowValues(_MappedRows):
+    """:attr:`StageInequalities.values` at every stage (the check of a plan)."""
 
     def __call__(self, z, h, where, params) -> np.ndarray:
         """g (S, R) at the stage inputs z (a fresh array)."""
-        self.z[...] = z
-        self.h[...] = h
-        self.where[...] = where
-        self.p[...] = params
-        self.run()
-        return self.g.copy()
+        return self._evaluate(z, h, where, params)[0][:, 0].copy()
 
 
 class InteriorPoint:
