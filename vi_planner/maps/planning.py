@@ -376,7 +376,6 @@ class MapPlanner:
         self._solver = Planner(self.system, planner.steps, planner.options, inequalities=self.structure)
         # The compiled interior point and the field's compiled rows, built now (the node
         # builds a MapPlanner off the request path) rather than inside a first request.
-        self._solver.inequality_planning.kernel()
         self._solver.build_loops(constrained=True, fields=True)
         field_values(self.frame.field)
         self._ipopt = None  # the fallback (see _fallback), built on first use
@@ -971,7 +970,6 @@ class MapPlanner:
         drive_search, seed_note = (self._drive_search(settings, turning, deadline) if turning is not None
                                    else (None, "grid path"))
         t_build = time.perf_counter() - t_build
-        self._solver.build_loops(constrained=True, fields=True)  # (built with the map planner: a no-op)
         t_search = time.perf_counter()
         try:
             seed = None
