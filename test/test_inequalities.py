@@ -459,7 +459,7 @@ def test_stage_derivatives_match_finite_differences():
     mult = rng.uniform(0, 1, ineq.n_rows)
 
     def rows(zz):
-        return np.asarray(ineq.function(zz[:4], zz[4:8], zz[8:], h, where, p), float).ravel()
+        return np.asarray(ineq.values(zz, h, where, p), float).ravel()
 
     H, J, W = (np.asarray(x, float) for x in ineq.derivatives(z, h, where, p, mult))
     assert np.allclose(H.ravel(), rows(z))

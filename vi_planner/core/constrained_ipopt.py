@@ -119,7 +119,7 @@ class ConstrainedIPOPT:
             phi = h * phi_fn.map(S)(qm, qc, qp, h)
             g_eq = ca.vec(phi[:, [i for i in range(S) if active[i]]])
         where = ca.DM(ineq.where(N).T)
-        g_in = ca.vec(ineq.function.map(S)(qm, qc, qp, h, where, p_ineq)) if ineq.n_rows else ca.MX(0, 1)
+        g_in = ca.vec(ineq.values.map(S)(ca.vertcat(qm, qc, qp), h, where, p_ineq)) if ineq.n_rows else ca.MX(0, 1)
         self._n_eq, self._n_in = g_eq.numel(), g_in.numel()
         g = ca.vertcat(g_eq, g_in)
         lam = ca.MX.sym("lam", g.numel())

@@ -254,8 +254,8 @@ def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.n
                       samples_per_step: int = SAMPLES_PER_STEP, values: np.ndarray | None = None,
                       mask: np.ndarray | None = None, path: np.ndarray | None = None) -> InequalityReport:
     """Residual, clearance and active set of the nodes Q (N+1, n) of a plan; ``values``:
-    the rows at its stages (S, rows) when already evaluated, by :attr:`ineq.function` or
-    the compiled derivatives of the same rows; ``mask``: ``ineq.row_mask(valid, N)`` and
+    the rows at its stages (S, rows) when already evaluated (:attr:`ineq.values`, compiled
+    or not); ``mask``: ``ineq.row_mask(valid, N)`` and
     ``path``: ``dense_path(Q, t_nodes, horizon, samples_per_step)``, when already computed."""
     N = len(Q) - 1
     S = N - 1
@@ -263,8 +263,9 @@ def inequality_report(ineq: StageInequalities, valid: ValidInequalities, Q: np.n
     if values is not None:
         H = np.asarray(values, float)
     elif ineq.n_rows:
-        fmap = _mapped(ineq.function, S)
-        H = np.asarray(fmap(Q[:-2].T, Q[1:-1].T, Q[2:].T, h, ineq.where(N).T, ineq.parameters(valid)), float).T
+        fmap = _mapped(ineq.values, S)
+        z = np.concatenate([Q[:-2], Q[1:-1], Q[2:]], axis=1)  # (the stages' inputs)
+        H = np.asarray(fmap(z.T, h, ineq.where(N).T, ineq.parameters(valid)), float).T
     else:
         H = np.zeros((S, 0))
     residual = float(np.max(H[mask], initial=0.0))

@@ -86,13 +86,12 @@ class Row:
 class StageInequalities:
     """The inequality rows of one system's stages; built once per (model, structure).
 
-    ``function(qm, q, qp, h, where, p) -> h`` (rows,): the rows of one stage, <= 0 when
-    they hold; ``derivatives(z, h, where, p, mult) -> (h, dh/dz, Hessian of mult . h)``
-    with z = [qm; q; qp], for a Newton-type solver (an interior point adds
-    J^T diag(mult / slack) J to the stage's Hessian block, inside the band); ``rows``
-    labels the rows; ``where(N)`` and ``parameters(valid)`` give the two inputs that
-    place the stages and carry the request's numbers.  ``values(z, h, where, p)``: the
-    rows alone.  ``groups``: the same rows in groups (the bounds, each obstacle, the
+    ``values(z, h, where, p) -> h`` (rows,): the rows of one stage, <= 0 when they hold,
+    with z = [qm; q; qp]; ``derivatives(z, h, where, p, mult) -> (h, dh/dz, Hessian of
+    mult . h)``, for a Newton-type solver (an interior point adds J^T diag(mult / slack) J
+    to the stage's Hessian block, inside the band); ``rows`` labels the rows; ``where(N)``
+    and ``parameters(valid)`` give the two inputs that place the stages and carry the
+    request's numbers.  ``groups``: the same rows in groups (the bounds, each obstacle, the
     path constraint), each with a ``derivatives`` of its own, so that a compiled solver
     skips a group with no imposed row (a request with two circles of a structure's
     eight).
@@ -213,12 +212,11 @@ class StageInequalities:
         self.rows: tuple[Row, ...] = tuple(rows)
         self.n_rows = len(rows)
         H = ca.vertcat(*exprs) if exprs else ca.SX(0, 1)
-        self.function = ca.Function(
-            "inequality_stage", [a, b, c, h, where, p], [H], ["qm", "q", "qp", "h", "where", "p"], ["ineq"]
-        )
-        # For a Newton-type solver: the rows, their Jacobian in z = [q_k-1; q_k; q_k+1] and
-        # the Hessian of mult . h (mult >= 0 the rows' multipliers), all dense.
-        zs = ca.vertcat(a, b, c)
+        zs = ca.vertcat(a, b, c)  # (a stage's nodes q_k-1, q_k, q_k+1)
+        self.values = ca.Function("inequality_stage", [zs, h, where, p], [ca.densify(H)],
+                                  ["z", "h", "where", "p"], ["ineq"])
+        # For a Newton-type solver: the rows, their Jacobian in z and the Hessian of
+        # mult . h (mult >= 0 the rows' multipliers), all dense.
         mult = ca.SX.sym("mult", self.n_rows)
         hess, _ = ca.hessian(ca.dot(mult, H), zs) if self.n_rows else (ca.SX(3 * n, 3 * n), None)
         self.derivatives = ca.Function(
@@ -226,9 +224,6 @@ class StageInequalities:
             [ca.densify(H), ca.densify(ca.jacobian(H, zs)), ca.densify(hess)],
             ["z", "h", "where", "p", "mult"], ["ineq", "jac", "hess"],
         )
-        #: the rows alone, in the inputs of :attr:`derivatives` (the check of a plan)
-        self.values = ca.Function("inequality_stage_values", [zs, h, where, p], [ca.densify(H)],
-                                  ["z", "h", "where", "p"], ["ineq"])
         self.groups = _groups(rows, exprs, zs, h, where, p)
         #: the rows in the groups' order: group g has rows group_start[g] .. group_start[g+1]-1
         #: of it, and row i of :attr:`rows` is at group_position[i]
@@ -261,7 +256,7 @@ class StageInequalities:
         return validated(self.system, self.structure, inequalities, max_magnitude)
 
     def parameters(self, valid: ValidInequalities) -> np.ndarray:
-        """The parameter vector of :attr:`function` for validated inequalities (read-only;
+        """The parameter vector of :attr:`values` for validated inequalities (read-only;
         the last one is kept for the same ``valid`` object, which a solve reads twice)."""
         last = self._last_parameters
         if last is not None and last[0] is valid:
