@@ -615,21 +615,21 @@ class Planner:
             path_q = Q.copy()
             path_v = V.copy()
         path_t[-1] = T  # exact end time despite round-off
-        edge = False
+        edge_message = None  # (a time limit that stopped the iterates at the domain's edge)
         if status == SOLVED and s.domain_margin(Q) <= 0:
             # A converged plan through a singularity of the model is no plan.
             status = SOLVER_FAILED
             stats["note"] = f"the plan leaves the {s.name} model's domain ({s.domain_description})"
         elif status != SOLVED and s.domain_margin(Q) <= DOMAIN_NOTE_MARGIN:
-            edge = True  # (the message says which bound to add, not "more iterations")
+            # (the message says which bound to add, not "more iterations")
             stats["note"] = domain_note(s)
-            status, edge_message = domain_outcome(status, s)
+            status, message = domain_outcome(status, s)
+            edge_message = message if status == TIME_LIMIT else None
         ok = status == SOLVED
         msg = (
             f"solved in {its} iterations ({used}); cost {cost:.6g}"
             if ok
-            else edge_message if edge and status == TIME_LIMIT
-            else failure_message(status, self.options, stats, stat, cres, its)
+            else edge_message or failure_message(status, self.options, stats, stat, cres, its)
         )
         if ok and ctx.floor is not None:
             msg += floor_note(ctx.floor, stat, cres, self.options.tolerance, self.steps, stats)
