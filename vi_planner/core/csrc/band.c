@@ -16,7 +16,19 @@
 
 #include <math.h>
 
-int vi_band_lu(int n, int kl, int ku, double *ab, int ldab, int *piv) {
+/* On x86-64 with glibc (ELF ifuncs), each routine is also compiled for AVX2, chosen when
+   the library loads: four doubles per instruction in the column updates, the same values
+   (no contraction into FMA is allowed, and the loops have no reductions to reorder). */
+#if defined(__x86_64__) && defined(__ELF__) && defined(__GLIBC__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define VI_CLONES __attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+#ifndef VI_CLONES
+#define VI_CLONES
+#endif
+
+VI_CLONES int vi_band_lu(int n, int kl, int ku, double *ab, int ldab, int *piv) {
     const int kv = ku + kl;
 #define AB(i, j) ab[(kv + (i) - (j)) + (int64_t)(j) * ldab]
     int info = 0, ju = 0;
@@ -61,7 +73,7 @@ int vi_band_lu(int n, int kl, int ku, double *ab, int ldab, int *piv) {
 #undef AB
 }
 
-void vi_band_lu_solve(int n, int kl, int ku, const double *ab, int ldab, const int *piv, double *b) {
+VI_CLONES void vi_band_lu_solve(int n, int kl, int ku, const double *ab, int ldab, const int *piv, double *b) {
     const int kv = ku + kl;
 #define AB(i, j) ab[(kv + (i) - (j)) + (int64_t)(j) * ldab]
     for (int j = 0; j < n - 1 && kl > 0; j++) {
@@ -86,7 +98,7 @@ void vi_band_lu_solve(int n, int kl, int ku, const double *ab, int ldab, const i
 #undef AB
 }
 
-int vi_band_cholesky(int n, int kd, double *ab, int ldab) {
+VI_CLONES int vi_band_cholesky(int n, int kd, double *ab, int ldab) {
     for (int j = 0; j < n; j++) {
         double *col = ab + (int64_t)j * ldab;
         double ajj = col[0];
