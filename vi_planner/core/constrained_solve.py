@@ -30,7 +30,7 @@ from .inequality_checks import ACTIVE_TOLERANCE, dense_path
 from .inequality_checks import NODE_SLIP_TOLERANCE, alternation_note, check_boundary_state, inequality_report
 from .inequality_checks import interval_slip, node_slip, slips, too_close
 from .messages import distinct, with_start_advice
-from .newton import Solve
+from .newton import FinalEvaluation, Solve
 from .result import MAX_ITERATIONS, SOLVED, SOLVER_FAILED, TIME_LIMIT, PlanResult
 from .stage_inequalities import StageInequalities
 
@@ -467,6 +467,9 @@ class InequalityPlanning:
                                    params=np.broadcast_to(params, (S, len(params))), mask=full, field=extra,
                                    warm=state, with_rows=with_rows, adaptive=adaptive)
                 ctx.iterations += out.iterations
+                if out.status == SOLVED:  # (the stage buffers hold the evaluation at out.X: cost, controls)
+                    ctx.final_ev = FinalEvaluation(out.X, p.stage_eval.snapshot(derivatives=False),
+                                                   out.stationarity, out.constraint_residual)
                 return out, np.arange(mask.shape[1] if with_rows else 0)
             ip = InteriorPoint(ctx, self.row_buffers(), self.where, params, mask, extra)
             return ip.solve(X, nu, max_iter, p.options.tolerance, state, adaptive), ip.cols
