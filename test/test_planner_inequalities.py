@@ -748,6 +748,50 @@ def test_a_re_plan_whose_active_set_moves_starts_again_from_fresh_multipliers():
     assert same.cost == pytest.approx(cold.cost, rel=1e-7)
 
 
+def _circle_planner():
+    return Planner(get_system("unicycle"), 100, inequalities=InequalityStructure(max_circles=1, max_polygons=0,
+                                                                                  max_footprint_circles=1))
+
+
+def test_a_warm_re_plan_after_the_heading_crossed_pi_starts_from_the_shifted_plan():
+    """A robot heading about pi reads its yaw in (-pi, pi]: from 3.1 to 3.15 - 2 pi, a
+    start a whole turn below the last plan's.  The last constrained plan, shifted by that
+    turn and carried to the new boundary nodes, is the warm start (as for plans without
+    inequalities); unshifted it made the re-plan spin a full turn around the circle:
+    cost 7.1 against 0.27 cold, in 49 iterations."""
+    ineq = Inequalities(bounds={"speed": (-0.6, 0.6)}, obstacles=[Circle(-0.5, -0.05, 0.15)])
+    planner = _circle_planner()
+    first = planner.solve(BoundaryState([0.0, 0.0, 3.1]), BoundaryState([-1.0, 0.0, 3.1]), 3.0, inequalities=ineq,
+                          warm_start=False)
+    assert first.success, first.message
+    start, goal = BoundaryState([-0.01, 0.0, 3.15 - 2 * math.pi]), BoundaryState([-1.0, 0.0, 3.1])
+    warm = planner.solve(start, goal, 3.0, inequalities=ineq, warm_start=True)
+    cold = _circle_planner().solve(start, goal, 3.0, inequalities=ineq, warm_start=False)
+    assert warm.success and cold.success, (warm.message, cold.message)
+    assert warm.stats["start"] == "warm" and warm.stats["warm_start_turns"] == {"theta": -1}
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
+    assert np.max(np.abs(warm.q - cold.q)) < 1e-5
+    assert warm.stats["interior_point_iterations"] <= cold.stats["interior_point_iterations"]
+
+
+def test_a_warm_re_plan_after_the_goal_jumped_is_solved_cold():
+    """A goal that moved more than half the manoeuvre: the last constrained plan is no
+    start (the rule of the plans without inequalities); from it the re-plan kept the old
+    way round the circle with the old headings, cost 12.1 against 0.13 cold.  Now it is
+    the cold plan, bit for bit, and the stats say why."""
+    ineq = Inequalities(bounds={"speed": (-0.6, 0.6)}, obstacles=[Circle(0.5, 0.05, 0.15)])
+    planner = _circle_planner()
+    origin = BoundaryState([0.0, 0.0, 0.0])
+    assert planner.solve(origin, BoundaryState([1.0, 0.0, 0.0]), 3.0, inequalities=ineq, warm_start=False).success
+    goal = BoundaryState([0.2, 0.6, 2.0])
+    warm = planner.solve(origin, goal, 3.0, inequalities=ineq, warm_start=True)
+    cold = _circle_planner().solve(origin, goal, 3.0, inequalities=ineq, warm_start=False)
+    assert warm.success and cold.success, (warm.message, cold.message)
+    assert "more than 0.5 x the manoeuvre" in warm.stats["warm_start_skipped"]
+    assert warm.stats["start"] == cold.stats["start"] == "plan without inequalities"
+    assert np.array_equal(warm.q, cold.q) and warm.cost == cold.cost
+
+
 @pytest.mark.parametrize("compiled", [True, False])
 def test_a_warm_re_plan_that_fails_from_the_last_nodes_ends_as_the_cold_solve(compiled):
     """A warm re-plan (warm_start=True) whose interior point gets nowhere from the last

@@ -317,16 +317,20 @@ class InequalityPlanning:
         return res
 
     # ------------------------------------------------------------------ solve
-    def start(self, ctx, guess, warm_start, request, t_nodes):
+    def start(self, ctx, guess, warm_start, request, t_nodes, stats):
         """(free nodes, multipliers or None, how) to start from: the given guess, the last
-        constrained plan (a warm start), the plan without inequalities (with its
-        multipliers, exact at its nodes), or the interpolated guess with a bump."""
+        constrained plan (a warm start: carried over to this request's boundary nodes, as
+        the plans without inequalities are, unless the boundary moved too far), the plan
+        without inequalities (with its multipliers, exact at its nodes), or the
+        interpolated guess with a bump."""
         if guess is not None:
             return guess, None, "initial guess"
         if isinstance(warm_start, PlanResult):
             return guess_nodes(self.planner, warm_start, t_nodes, request[4]), None, "given plan"
         if warm_start and self.warm is not None:
-            return self.warm.X.copy(), None, "warm"
+            X = self.planner.starts.follow(self.warm.X, self.warm.fixed, ctx.fixed, stats)
+            if X is not None:
+                return X, None, "warm"
         from .result import BoundaryState
         p = self.planner
         p0, v0, pT, vT, T, w = request
@@ -347,7 +351,7 @@ class InequalityPlanning:
         from .result import BoundaryState
         p = self.planner
         p0, v0, pT, vT, T, w = request
-        X0, nu0, how = self.start(ctx, guess, warm_start, request, t_nodes)
+        X0, nu0, how = self.start(ctx, guess, warm_start, request, t_nodes, stats)
         if how in ("plan without inequalities", "cold"):  # not the caller's: go around obstacles
             X0, nu0, how, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X0, nu0, how, stats)
             if blocked is not None:
@@ -364,7 +368,7 @@ class InequalityPlanning:
                 """The request's cold start (nodes, multipliers or None), as a cold solve
                 takes it, or None when its seed finds no way through (that refusal is then
                 the answer)."""
-                X, nu, start = self.start(ctx, None, False, request, t_nodes)
+                X, nu, start = self.start(ctx, None, False, request, t_nodes, stats)
                 X, nu, start, blocked = self.seeded(ctx, valid, fields, request, t_nodes, X, nu, start, stats)
                 restart.update(X=X, blocked=blocked)
                 if blocked is not None:
@@ -534,6 +538,6 @@ class InequalityPlanning:
                 res.inequality_multipliers[label] = out.z[:, nc + i] / h4
         if res.success:
             self.warm = IPState(out.X.copy(), out.nu.copy(), out.s.copy(), out.z.copy(), out.mu, mask.copy(),
-                                params.copy())
+                                params.copy(), tuple(np.copy(f) for f in ctx.fixed))
             self.warm_plan = res
         return res

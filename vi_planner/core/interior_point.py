@@ -79,6 +79,7 @@ class IPState(NamedTuple):
     mu: float  #: last barrier parameter (planner units)
     mask: np.ndarray  #: (S, rows) the imposed rows it was solved with
     params: np.ndarray | None = None  #: the rows' parameters (bounds, obstacles) it was solved with
+    fixed: tuple | None = None  #: its boundary nodes (q0, q1, q_N-1, q_N)
 
 
 class IPOutcome(NamedTuple):

@@ -383,6 +383,14 @@ class Starts:
             lu = factors.lu if same else None
         else:
             return None
+        X = self.follow(X, old_fixed, fixed, stats)
+        return None if X is None else WarmStart(X, nu.copy(), lu)
+
+    def follow(self, X, old_fixed, fixed, stats) -> np.ndarray | None:
+        """The free nodes X of a plan with boundary nodes ``old_fixed``, carried over to
+        the boundary nodes ``fixed`` of a re-plan, or None (``stats`` says why) when the
+        boundary moved too far for the old plan to be a good start."""
+        p = self.p
         # The last plan shifted by whole turns of its angle coordinates is an equally good
         # plan (the system is periodic in them): start from the copy next to this start.
         turns = _angles.turns_between(p.system.angle_indices, old_fixed[1], fixed[1])
@@ -403,9 +411,9 @@ class Starts:
             return None
         # Blend the change of the boundary nodes into the interior, linearly in the index.
         N, n = p.steps, p.system.n
-        Xr = X.reshape(N - 3, n)
+        Xr = np.array(X, dtype=float).reshape(N - 3, n)
         s = (np.arange(2, N - 1) - 1.0) / (N - 2)
         d0 = fixed[1] - old_fixed[1]
         d1 = fixed[2] - old_fixed[2]
         Xr += (1 - s)[:, None] * d0 + s[:, None] * d1
-        return WarmStart(Xr.ravel(), nu.copy(), lu)
+        return Xr.ravel()
