@@ -202,3 +202,36 @@ def test_a_map_re_plan_after_a_larger_goal_move_does_not_crawl_from_the_warm_mul
     assert again.result.stats["warm_iterations"] == WARM_FIELD_ITERATIONS
     assert again.result.stats["interior_point_iterations"] <= WARM_FIELD_ITERATIONS + 25
     assert again.result.cost == pytest.approx(cold.result.cost, rel=1e-6)
+
+
+def test_a_start_heading_across_pi_plans_as_on_its_other_branch():
+    """tb3_sandbox, the unicycle heading west: a yaw read as 3.15 - 2 pi (as a quaternion
+    gives it, in (-pi, pi]) against a grid path heading of about 3.1.  The guess took
+    the path's headings as they came and the plan turned a whole turn (cost 0.41 against
+    0.12 with the yaw given as 3.15), cold and warm; a warm re-plan from the last plan
+    (headings about 3.1) did the same.  Both now plan as on the start's branch: the cost
+    of the yaw given as 3.15, with headings that stay within a turn."""
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3)
+    prepared = PreparedMap(load_map(MAPS["tb3_sandbox"]))
+
+    def planner():
+        return MapPlanner(Planner(get_system("unicycle"), 100, PlannerOptions(max_iterations=1000, time_limit=60.0)),
+                          prepared)
+
+    goal = BoundaryState([-0.425, 0.975, 3.1])
+    mp = planner()
+    first = mp.plan(BoundaryState([1.625, 0.475, 3.1]), goal, None, settings)
+    assert first.success, first.message
+    across = BoundaryState([1.6, 0.475, 3.15 - 2 * math.pi])
+    ref = planner().plan(BoundaryState([1.6, 0.475, 3.15]), goal, None, settings)
+    cold = planner().plan(across, goal, None, settings)
+    warm = mp.plan(across, goal, None, settings, previous=first.result)
+    for plan in (ref, cold, warm):
+        assert plan.success, plan.message
+        assert np.ptp(plan.result.q[:, 2]) < math.pi, plan.result.q[:, 2]
+    assert cold.result.cost == pytest.approx(ref.result.cost, rel=1e-6)
+    assert warm.result.stats["start"] == "given plan" and warm.result.stats["warm_start_turns"] == {"theta": -1}
+    assert warm.result.cost == pytest.approx(cold.result.cost, rel=1e-6)

@@ -740,6 +740,9 @@ class MapPlanner:
         if "yaw" in pc and len(seg) and cum[-1] > 0:
             i = pc["yaw"]
             heading = np.unwrap(np.arctan2(*np.diff(pts, axis=0).T[::-1]))
+            # (on the start's branch: a yaw read as 3.15 - 2 pi against a path heading of 3.1
+            # must not make the guess, and then the plan, turn a whole turn)
+            heading += 2 * math.pi * round((q0[i] - heading[0]) / (2 * math.pi))
             idx = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(seg) - 1)
             yaw = heading[idx]
             yaw0 = yaw[0] + (q0[i] - yaw[0] + math.pi) % (2 * math.pi) - math.pi
