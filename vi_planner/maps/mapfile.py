@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import re
 from typing import Callable
 
 import numpy as np
@@ -41,12 +42,49 @@ _BOOL_WORDS = {w: value for value, words in ((True, ("y", "yes", "true", "on")),
                for word in words for w in (word, word.upper(), word.capitalize())}
 
 
-def _as_float(v) -> float | None:
+#: A number as yaml-cpp's ``as<double>`` reads a scalar's text (a C++ stream in the classic
+#: locale, the whole text consumed): decimal digits, one point, an exponent, trailing
+#: white space; no hexadecimal, underscores, sexagesimal or leading space.  So ``010`` is
+#: 10 (PyYAML's YAML 1.1 reads the octal 8), and ``0x10``, ``1_000`` and ``1:30`` are no
+#: numbers (PyYAML's 16, 1000 and 90).
+_CPP_DOUBLE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?[ \t\n\v\f\r]*\Z")
+#: yaml-cpp's own spellings of infinity and NaN, read after the stream failed.
+_CPP_SPECIAL = {**{w: math.inf for w in (".inf", ".Inf", ".INF", "+.inf", "+.Inf", "+.INF")},
+                **{w: -math.inf for w in ("-.inf", "-.Inf", "-.INF")},
+                **{w: math.nan for w in (".nan", ".NaN", ".NAN")}}
+#: An integer as yaml-cpp's ``as<int>`` reads it: the base from the prefix (0x
+#: hexadecimal, 0 octal), within a C++ int.
+_CPP_INT = re.compile(r"([+-]?)(?:0[xX]([0-9a-fA-F]+)|(0[0-7]*)|([1-9][0-9]*))[ \t\n\v\f\r]*\Z")
+
+
+def _cpp_double(text: str) -> float | None:
+    """A scalar's text as yaml-cpp's ``as<double>`` reads it, or None where it fails."""
+    if _CPP_DOUBLE.match(text):
+        return float(text)
+    return _CPP_SPECIAL.get(text)
+
+
+def _cpp_int(text: str) -> int | None:
+    """A scalar's text as yaml-cpp's ``as<int>`` reads it, or None where it fails."""
+    m = _CPP_INT.match(text)
+    if m is None:
+        return None
+    sign, hexa, octal, decimal = m.groups()
+    value = int(hexa, 16) if hexa is not None else int(octal, 8) if octal is not None else int(decimal)
+    value = -value if sign == "-" else value
+    return value if -2**31 <= value < 2**31 else None
+
+
+def _as_float(v, text: str | None = None) -> float | None:
     """A YAML scalar as map_server's yaml-cpp ``as<double>`` reads it, or None.
 
-    yaml-cpp reads the scalar's text whatever its YAML type, so ``5e-2`` and ``1e+03``
-    (strings to PyYAML, whose YAML 1.1 floats need a dot and a signed exponent; map_saver
-    writes such numbers) and quoted numbers are numbers."""
+    yaml-cpp reads the scalar's text whatever its YAML type: with the ``text`` written in
+    the file, that text (:func:`_cpp_double`; ``5e-2`` and ``1e+03``, strings to PyYAML,
+    whose YAML 1.1 floats need a dot and a signed exponent, are numbers, and map_saver
+    writes such numbers).  Without it (a value PyYAML merged in with ``<<``), the value
+    as PyYAML constructed it."""
+    if text is not None:
+        return _cpp_double(text)
     if isinstance(v, bool):
         return None
     if isinstance(v, (int, float)):
@@ -81,25 +119,36 @@ def _text_loader():
 def _scalar_texts(path: str) -> dict:
     """The top-level scalars of a map YAML file as the text they are written in (yaml-cpp
     reads ``image: 2020`` as the file name "2020" and ``mode: off`` as "off", where PyYAML
-    constructs an int and a bool)."""
+    constructs an int and a bool), and a sequence of scalars (``origin``) as the list of
+    their texts (None for an item that is no scalar)."""
     import yaml
 
     with open(path, encoding="utf-8") as f:
         node = yaml.compose(f, Loader=_text_loader())
     if not isinstance(node, yaml.MappingNode):
         return {}
-    return {k.value: v.value for k, v in node.value
-            if isinstance(k, yaml.ScalarNode) and isinstance(v, yaml.ScalarNode)}
+    texts = {}
+    for k, v in node.value:
+        if not isinstance(k, yaml.ScalarNode):
+            continue
+        if isinstance(v, yaml.ScalarNode):
+            texts[k.value] = v.value
+        elif isinstance(v, yaml.SequenceNode):
+            texts[k.value] = [item.value if isinstance(item, yaml.ScalarNode) else None for item in v.value]
+    return texts
 
 
-def _number(path, doc, key):
+def _number(path, doc, texts, key):
     if key not in doc:
         raise MapError(path, key, "is missing (map_server requires it)")
-    v = _as_float(doc[key])
+    text = texts.get(key)
+    text = text if isinstance(text, str) else None
+    v = _as_float(doc[key], text)
     if v is None:
-        raise MapError(path, key, f"{doc[key]!r} is not a number")
+        shown = doc[key] if text is None else text
+        raise MapError(path, key, f"{shown!r} is not a number as map_server reads it (a decimal such as 0.05 or 5e-2)")
     if not math.isfinite(v):
-        raise MapError(path, key, f"{doc[key]!r} is not finite")
+        raise MapError(path, key, f"{doc[key] if text is None else text!r} is not finite")
     return v
 
 
@@ -126,7 +175,7 @@ def read_map_yaml(path: str) -> dict:
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
-    texts = _scalar_texts(path) if any(isinstance(doc.get(k), (bool, int, float)) for k in ("image", "mode")) else {}
+    texts = _scalar_texts(path)
     image = doc.get("image")
     if image is None:
         raise MapError(path, "image", "is missing (map_server requires it)")
@@ -137,7 +186,7 @@ def read_map_yaml(path: str) -> dict:
     if not os.path.isabs(image):
         image = os.path.join(os.path.dirname(path) or ".", image)
 
-    resolution = _number(path, doc, "resolution")
+    resolution = _number(path, doc, texts, "resolution")
     if resolution <= 0:
         raise MapError(path, "resolution", f"{resolution} m/pixel is not positive")
 
@@ -146,9 +195,13 @@ def read_map_yaml(path: str) -> dict:
         raise MapError(path, "origin", "is missing (map_server requires it)")
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:
         raise MapError(path, "origin", f"{origin!r} needs 3 numbers [x, y, yaw]")
-    numbers = [_as_float(v) for v in origin]
+    items = texts.get("origin")
+    items = items if isinstance(items, list) and len(items) == len(origin) else [None] * len(origin)
+    numbers = [_as_float(v, text) for v, text in zip(origin, items)]
     if any(v is None or not math.isfinite(v) for v in numbers):
-        raise MapError(path, "origin", f"{origin!r} needs 3 finite numbers [x, y, yaw]")
+        shown = "[" + ", ".join(text if text is not None else repr(v) for v, text in zip(origin, items)) + "]"
+        raise MapError(path, "origin", f"{shown} needs 3 finite numbers [x, y, yaw] as map_server reads them "
+                       "(decimals such as -10.0 or 5e-2)")
     origin = numbers
     if abs(math.remainder(origin[2], 2.0 * math.pi)) > 1e-12:  # (a whole turn, 2 pi, is axis-aligned too)
         raise MapError(path, "origin", f"yaw {origin[2]} rad is not supported; only "
@@ -157,14 +210,16 @@ def read_map_yaml(path: str) -> dict:
     if "negate" not in doc:
         raise MapError(path, "negate", "is missing (map_server requires it)")
     negate = doc["negate"]
-    if isinstance(negate, str):  # (quoted: yaml-cpp reads the text as an integer, then a boolean)
-        word = negate.strip()
-        negate = int(word) if word.lstrip("+-").isdigit() else _BOOL_WORDS.get(word, negate)
+    text = texts.get("negate")
+    if isinstance(text, str) or isinstance(negate, str):  # (yaml-cpp reads the text as an integer, then a boolean)
+        word = text if isinstance(text, str) else negate.strip()
+        number = _cpp_int(word)
+        negate = number if number is not None else _BOOL_WORDS.get(word, word)
     if not isinstance(negate, (bool, int)):
         raise MapError(path, "negate", f"{negate!r} is neither an integer nor a boolean")
 
-    occ_t = _number(path, doc, "occupied_thresh")
-    free_t = _number(path, doc, "free_thresh")
+    occ_t = _number(path, doc, texts, "occupied_thresh")
+    free_t = _number(path, doc, texts, "free_thresh")
     for key, v in (("occupied_thresh", occ_t), ("free_thresh", free_t)):
         if not 0.0 <= v <= 1.0:
             raise MapError(path, key, f"{v} is outside 0..1")
