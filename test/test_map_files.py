@@ -42,3 +42,43 @@ def test_numbers_are_read_as_yaml_cpp_reads_their_text(tmp_path):
     with pytest.raises(MapError) as err:
         load_map(yaml_file(path, negate="08"))
     assert err.value.field == "negate" and "'08' is neither an integer nor a boolean" in str(err.value)
+
+
+def test_p2_data_with_comments_reads_as_graphicsmagick_reads_it(tmp_path):
+    """GraphicsMagick (map_server's reader) skips a comment in P2 data, from a "#" to the
+    end of its line (CR or LF), also one holding digits; a "#" right after a value's
+    digits only ends that value (checked with gm convert 1.3.40)."""
+    pixels = [[0, 254, 205], [100, 255, 0]]
+    write_pgm(tmp_path / "plain.pgm", pixels, ascii=True)
+    want = load_map(yaml_file(tmp_path / "plain.yaml", image="plain.pgm")).data
+    assert want.tolist() == [[-1, 0, 100], [100, 0, -1]]
+    for body in (b"0 254 205 # 7 in a comment\n100 255 0\n", b"0 254 205\n#7\r100 255 0 # the end",
+                 b"# first 1 2 3\n0 254 205#\n100 255 0\n"):
+        (tmp_path / "m.pgm").write_bytes(b"P2\n# header\n3 2\n255\n" + body)
+        assert load_map(yaml_file(tmp_path / "map.yaml")).data.tolist() == want.tolist(), body
+
+
+def test_a_pgm_header_that_lies_about_the_size_is_refused_as_such(tmp_path):
+    """A P5 header announcing more pixels than the file holds is refused saying the file
+    is truncated or its header wrong, before its size is weighed against the memory
+    (3e6 x 2e6 cells were refused as too large for the memory, as if the map were real)."""
+    for header in (b"P5\n3000000 2000000\n255\n", b"P5\n3 2\n65535\n", b"P5\n3 2\n255"):
+        (tmp_path / "m.pgm").write_bytes(header + bytes(6 if header.endswith(b"\n") else 0))
+        with pytest.raises(MapError) as err:
+            load_map(yaml_file(tmp_path / "map.yaml"))
+        assert err.value.field == "image"
+        assert "the file is truncated or its header's size is wrong" in str(err.value), str(err.value)
+        assert "-1 bytes" not in str(err.value)
+
+
+def test_an_empty_or_unknown_or_damaged_image_says_what_it_is(tmp_path):
+    pytest.importorskip("PIL")
+    (tmp_path / "m.pgm").write_bytes(b"")
+    with pytest.raises(MapError, match="image: the file is empty"):
+        load_map(yaml_file(tmp_path / "map.yaml"))
+    (tmp_path / "m.pgm").write_bytes(b"P7\nWIDTH 1\nHEIGHT 1\nDEPTH 1\nMAXVAL 255\nENDHDR\n\x00")
+    with pytest.raises(MapError, match="image: is not an image format this reader knows .*save the map as PGM or PNG"):
+        load_map(yaml_file(tmp_path / "map.yaml"))
+    (tmp_path / "m.pgm").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00")
+    with pytest.raises(MapError, match="image: is a truncated or damaged PNG"):
+        load_map(yaml_file(tmp_path / "map.yaml"))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def _header_tokens(raw: bytes, count: int, source: str) -> tuple[list[int], int]
             raise MapError(source, "image", "PGM header ends before width, height and maxval")
         word = raw[start:pos]
         if not word.isdigit():
-            raise MapError(source, "image", f"PGM header field {word!r} is not an integer")
+            raise MapError(source, "image", f"PGM header field {word.decode('latin-1')!r} is not an integer")
         tokens.append(int(word))
     return tokens, pos + 1
 
@@ -65,13 +66,16 @@ def read_pgm(path: str) -> np.ndarray:
                        "GraphicsMagick as packed bits, not bytes; save it with maxval 255")
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype("u1")
-        need = count * dtype.itemsize
-        if len(raw) - offset < need:
-            raise MapError(path, "image", f"PGM data holds {len(raw) - offset} bytes, "
-                           f"{width}x{height} pixels need {need}")
+        _check_p5_size(path, len(raw), offset, width, height, maxval)
         values = np.frombuffer(raw, dtype=dtype, count=count, offset=offset).astype(np.int64)
     else:
-        words = raw[offset - 1:].split()
+        # GraphicsMagick reads each P2 value skipping what precedes its digits, and a "#"
+        # met there starts a comment to the end of the line (a "#" right after a value's
+        # digits only ends that value, as after maxval).
+        body = raw[offset:] if raw[offset - 1:offset] == b"#" else raw[offset - 1:]
+        if b"#" in body:
+            body = _P2_COMMENT.sub(b" ", body).replace(b"#", b" ")
+        words = body.split()
         if len(words) < count:
             raise MapError(path, "image", f"P2 data holds {len(words)} values, "
                            f"{width}x{height} pixels need {count}")
@@ -85,6 +89,20 @@ def read_pgm(path: str) -> np.ndarray:
         raise MapError(path, "image", "a P2 pixel is negative; grey levels are 0..maxval")
     quanta = pgm_quanta(values, maxval, binary=magic == b"P5")
     return (quanta // 257).astype(np.uint8).reshape(height, width)
+
+
+#: A comment in P2 data: a "#" not right after a digit, to the end of its line (a "#"
+#: right after a digit only ends the value, as a space would).
+_P2_COMMENT = re.compile(rb"(?<![0-9])#[^\r\n]*")
+
+
+def _check_p5_size(path: str, size: int, offset: int, width: int, height: int, maxval: int) -> None:
+    """A MapError unless a P5 file of ``size`` bytes, whose pixels start at ``offset``,
+    holds the width x height samples its header announces."""
+    need = width * height * (2 if maxval > 255 else 1)
+    if size - offset < need:
+        raise MapError(path, "image", f"PGM data holds {max(size - offset, 0)} bytes, {width}x{height} pixels "
+                       f"need {need}: the file is truncated or its header's size is wrong")
 
 
 def pgm_quanta(values: np.ndarray, maxval: int, binary: bool) -> np.ndarray:
@@ -174,17 +192,27 @@ def image_size(path: str) -> tuple[int, int]:
         head = f.read(PGM_HEADER_BYTES)
         if head[:2] in (b"P5", b"P2"):
             try:
-                (width, height, _), _ = _header_tokens(head, 3, path)
+                (width, height, maxval), offset = _header_tokens(head, 3, path)
             except MapError:
                 if len(head) < PGM_HEADER_BYTES:
                     raise
-                (width, height, _), _ = _header_tokens(head + f.read(), 3, path)
+                (width, height, maxval), offset = _header_tokens(head + f.read(), 3, path)
+            if head[:2] == b"P5" and 0 < maxval < 65536:  # (a header that lies about the size: say so)
+                _check_p5_size(path, os.fstat(f.fileno()).st_size, offset, width, height, maxval)
             return width, height
+    if not head:
+        raise MapError(path, "image", "the file is empty; give a PGM or PNG map image")
     Image = _pillow(path)
     try:
         with Image.open(path) as img:  # (lazy: the header only)
             return img.size
     except Exception as exc:  # Pillow raises many types for unreadable files
+        if head.startswith(_PNG_SIGNATURE):
+            raise MapError(path, "image", f"is a truncated or damaged PNG (its header cannot be read: {exc}); "
+                           "save the map again") from None
+        if isinstance(exc, Image.UnidentifiedImageError):
+            raise MapError(path, "image", "is not an image format this reader knows (it reads PGM P2/P5 and, "
+                           "through Pillow, PNG, BMP, TIFF, JPEG, ...): save the map as PGM or PNG") from None
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
 
 
