@@ -917,11 +917,14 @@ def test_a_map_image_too_large_for_the_memory_is_refused_before_it_is_read(tmp_p
     assert err.value.field == "image" and "3000x2000 cells would need about 0.894 GiB" in str(err.value)
     assert "use a smaller map or a coarser resolution" in str(err.value)
     assert load_map(str(yaml), available=lambda: need).width == 3000
-    # a header claiming more pixels than the data holds is still the data's error
+    # a header claiming more pixels than the data holds is the data's error, whatever the memory
     image.write_bytes(b"P5 200000 200000 255\n" + bytes(16))
-    with pytest.raises(MapError) as err:
-        load_map(str(yaml), available=lambda: None)
-    assert "PGM data holds 16 bytes" in str(err.value)
+    for available in (lambda: None, memory.available_memory):
+        with pytest.raises(MapError) as err:
+            load_map(str(yaml), available=available)
+        assert "PGM data holds 16 bytes" in str(err.value)
+    with open(image, "r+b") as f:  # (a sparse file of the size the header says)
+        f.truncate(21 + 200000 * 200000)
     with pytest.raises(MapError) as err:
         load_map(str(yaml))  # (this machine: 4e10 cells do not fit)
     assert "200000x200000 cells would need" in str(err.value)
@@ -929,7 +932,9 @@ def test_a_map_image_too_large_for_the_memory_is_refused_before_it_is_read(tmp_p
 
 def test_the_cli_refuses_a_map_too_large_in_one_line(tmp_path):
     image = tmp_path / "huge.pgm"
-    image.write_bytes(b"P5 300000 300000 255\n" + bytes(16))  # (the header is read, not the pixels)
+    with open(image, "wb") as f:  # (a sparse file: the header is read, not the pixels)
+        f.write(b"P5 300000 300000 255\n")
+        f.truncate(21 + 300000 * 300000)
     (tmp_path / "huge.yaml").write_text("image: huge.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
                                         "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
     run = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
