@@ -1,6 +1,6 @@
 """The typed errors of vi_planner.maps.
 
-Both are :class:`~vi_planner.core.errors.PlanningError` subclasses, so that callers that
+All are :class:`~vi_planner.core.errors.PlanningError` subclasses, so that callers that
 already report planning errors report these too.
 """
 from ..core.errors import InvalidRequest, PlanningError
@@ -31,3 +31,14 @@ class NoPath(PlanningError, RuntimeError):
     def __init__(self, reason: str):
         self.reason = reason
         super().__init__(f"no path: {reason}")
+
+
+class SearchTimeLimit(PlanningError, TimeoutError):
+    """The seed search ran out of the time it was given (``time_left``) before it found
+    a path; ``status`` is ``"time limit"``, ``reason`` says how far it got."""
+
+    status = "time limit"
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(f"time limit: {reason}")

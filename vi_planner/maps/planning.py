@@ -41,7 +41,7 @@ from vi_planner.core.messages import start_advice
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
 from .distance import DistanceField
-from .errors import NoPath
+from .errors import NoPath, SearchTimeLimit
 from .grid import OccupancyGrid
 from .drive import DriveBuildTimeout, DrivePath, DriveSearch
 from .memory import DRIVE_BYTES_PER_CELL, available_memory, too_large
@@ -418,14 +418,15 @@ class MapPlanner:
         return (max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
                 + FALLBACK_STEP_TIME * max(0, self.planner.steps - FALLBACK_STEPS))
 
-    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None) -> SeedPath:
+    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None,
+                   time_left=None) -> SeedPath:
         """The seed path between the enclosing disc's centres at start and goal.  The
         footprint there has passed :meth:`check_pose`, so when the enclosing disc does not
         fit at an end (a car's circles along a wall), the search is for the footprint's
         largest circle (plus the clearance) instead: the seed is only the solver's start,
         and the dense check still measures the footprint itself."""
         try:
-            return search.find(ends[0], ends[1], box)
+            return search.find(ends[0], ends[1], box, time_left)
         except InvalidRequest as exc:
             if exc.field not in ("start", "goal"):
                 raise
@@ -433,7 +434,7 @@ class MapPlanner:
             if inner >= search.radius:
                 raise
             try:
-                return self.frame.search(inner).find(ends[0], ends[1], box)
+                return self.frame.search(inner).find(ends[0], ends[1], box, time_left)
             except InvalidRequest as again:
                 if again.field not in ("start", "goal"):
                     raise
@@ -979,11 +980,19 @@ class MapPlanner:
                 if moved <= max(REUSE_CELLS * self.frame.field.resolution, REUSE_SHARE * last[1].length):
                     seed = search.reuse(last[1], ends[0], ends[1], box)
             if seed is None:
-                seed = self._find_seed(search, ends, settings, box)
+                time_left = (lambda: deadline - self.clock()) if limit is not None else None
+                seed = self._find_seed(search, ends, settings, box, time_left)
             self._last_seed = (ends, seed)
         except NoPath as exc:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
+        except SearchTimeLimit as exc:
+            t_search = time.perf_counter() - t_search
+            return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search ({exc.reason}; "
+                           f"{t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
+                           "request arrived, with its checks and first builds) before the solve could start; raise "
+                           "time_limit, or use a map of coarser resolution", horizon=math.nan, goal=planned_goal,
+                           timings={"search": t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
         drive, t_drive = None, 0.0
         if drive_search is not None and self.clock() < deadline:

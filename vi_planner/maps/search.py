@@ -19,13 +19,14 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy import ndimage
 
 from ..core.errors import InvalidRequest
 from .distance import DistanceField
-from .errors import NoPath
+from .errors import NoPath, SearchTimeLimit
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -272,7 +273,7 @@ class SeedSearch:
                 "(the footprint's enclosing radius + clearance)")
 
     # -- the search --------------------------------------------------------------------
-    def find(self, start, goal, box=None) -> SeedPath:
+    def find(self, start, goal, box=None, time_left: Callable[[], float] | None = None) -> SeedPath:
         """The seed path from ``start`` (x, y) to ``goal`` (x, y).
 
         ``box`` (x_min, x_max, y_min, y_max; infinite sides allowed, None for none): the
@@ -280,9 +281,14 @@ class SeedSearch:
         centres of cells that lie in the box and the shortcuts join vertices in it, so by
         convexity every point of the path does (:meth:`box_cells`).
 
+        ``time_left`` (seconds, None: no limit) is asked every CHECK_EVERY A* expansions;
+        A* stops when it is gone, and Dijkstra (which cannot be interrupted) is not
+        started when it is shorter than DIJKSTRA_CELL_TIME a cell of the region.
+
         Raises InvalidRequest (field ``start`` or ``goal``) for a point outside the map,
-        outside the box, or in collision (with its clearance), and :class:`NoPath` when no
-        collision-free connection exists (inside the box)."""
+        outside the box, or in collision (with its clearance), :class:`NoPath` when no
+        collision-free connection exists (inside the box), and :class:`SearchTimeLimit`
+        when the time was gone first."""
         box = _box_key(box)
         s = self._check_point("start", start, box)
         g = self._check_point("goal", goal, box)
@@ -301,7 +307,14 @@ class SeedSearch:
         # A* in Python while it is cheaper than a full Dijkstra in C on the region
         region = int(sum(cells.sizes[k] for k in common))
         budget = max(region // self.ASTAR_SHARE, 64)
-        found = self._astar(entries, exits, self._cell(g), budget, cells)
+        found = self._astar(entries, exits, self._cell(g), budget, cells, time_left)
+        if found is None and time_left is not None:
+            left, need = time_left(), region * self.DIJKSTRA_CELL_TIME
+            if left < need:
+                raise SearchTimeLimit(
+                    f"A* expanded its budget of {budget} cells without reaching the goal, and Dijkstra on the "
+                    f"{region} cells of the region needs about {need:.2g} s, more than the {max(left, 0.0):.2g} s "
+                    "left")
         nodes, expanded = found if found is not None else self._dijkstra(entries, exits, cells)
         pts = [s] + [self._centre(n) for n in self._collapse(nodes)] + [g]
         for _ in range(3):  # a second pass removes what the first one's choices left
@@ -319,8 +332,13 @@ class SeedSearch:
     ASTAR_SHARE = 20
     #: Legs from a start (goal) whose own cell is not clear: the nearest ones that are.
     LEGS = 6
+    #: A* asks ``time_left`` every CHECK_EVERY expansions (about 1 ms of them).
+    CHECK_EVERY = 64
+    #: Seconds scipy's Dijkstra takes per cell of the region (measured 0.33 us on a 2-core
+    #: VM for 15 M cells, with a margin): it is not started with less time left.
+    DIJKSTRA_CELL_TIME = 5e-7
 
-    def _astar(self, entries, exits, goal_cell, budget, cells):
+    def _astar(self, entries, exits, goal_cell, budget, cells, time_left=None):
         w2 = self._w2
         free = cells.flat
         gi, gj = goal_cell[0] + 1, goal_cell[1] + 1
@@ -351,6 +369,9 @@ class SeedSearch:
                 break
             if expanded > budget:
                 return None
+            if time_left is not None and expanded % self.CHECK_EVERY == 0 and time_left() <= 0:
+                raise SearchTimeLimit(f"A* expanded {expanded} cells (of a budget of {budget}) without reaching "
+                                      "the goal")
             for off, wgt in steps:
                 m = n + off
                 if not free[m]:
