@@ -61,3 +61,38 @@ def test_dijkstra_is_not_started_without_the_time_it_needs(trap):
     path = search.find(START, GOAL, time_left=lambda: 10.0)  # (with the time: Dijkstra's path)
     assert path.points[0].tolist() == list(START) and path.expanded > 64
     assert search.field.polyline_clearance(path.points) >= 0.25
+
+
+def test_dijkstras_graph_is_built_at_its_first_use_inside_the_time_it_needs(trap):
+    """A map planner's search leaves Dijkstra's graph (most of its preparation: 3.3 of
+    4 s on a mostly free 4000 x 4000 map, which a first request spent past a 1 s time
+    limit) to the first search that falls back to Dijkstra, and the time that fallback
+    needs counts the graph's build until it is built."""
+    from vi_planner.maps.errors import SearchTimeLimit
+
+    search = trap.search(0.3)
+    assert not search.graph_built
+    search.ASTAR_SHARE = 10**6
+    assert search.regions == 1  # (the U's inside is joined to the rest through its opening)
+    cells = int(search.traversable.sum())
+    dijkstra, graph = cells * search.DIJKSTRA_CELL_TIME, cells * search.GRAPH_CELL_TIME
+    between = dijkstra + 0.5 * graph
+    with pytest.raises(SearchTimeLimit, match="with its graph of the cells, built at its first use"):
+        search.find(START, GOAL, time_left=lambda: between)
+    assert not search.graph_built
+    search.build_graph()
+    path = search.find(START, GOAL, time_left=lambda: between)
+    eager = SeedSearch(trap.field, 0.3)
+    eager.ASTAR_SHARE = 10**6
+    assert eager.graph_built
+    np.testing.assert_array_equal(path.points, eager.find(START, GOAL).points)
+
+
+def test_the_nodes_map_worker_builds_the_graph_off_the_request_path():
+    pytest.importorskip("nav_msgs")
+    from vi_planner.ros import maps as ros_maps
+    from vi_planner.ros import params
+
+    msg = ros_maps.message_from_grid(OccupancyGrid(np.zeros((40, 40), np.int8), 0.05, (0.0, 0.0)))
+    prepared = ros_maps.prepare(msg, params.check_all({"footprint": [0.3], "clearance": 0.1}), "test")
+    assert prepared.search(0.4).graph_built

@@ -297,12 +297,14 @@ class MapFrame:
 
     def search(self, radius: float) -> SeedSearch:
         """The seed search for ``radius`` in this frame (its messages name points in the
-        map's frame); the last SEARCHES_KEPT radii asked are kept."""
+        map's frame); the last SEARCHES_KEPT radii asked are kept.  Its Dijkstra graph is
+        built at its first use (inside a request's time limit, when the time left holds
+        it) or by :meth:`SeedSearch.build_graph`."""
         key = round(float(radius), 9)
         search = self._searches.pop(key, None)
         if search is None:
             t0 = time.perf_counter()
-            search = SeedSearch(self.field, key, shown_offset=self.offset)
+            search = SeedSearch(self.field, key, shown_offset=self.offset, graph=False)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
         self._searches[key] = search  # (now the newest)
         while len(self._searches) > SEARCHES_KEPT:

@@ -74,10 +74,12 @@ class SeedSearch:
 
     ``shown_offset`` (m) is added to the coordinates that messages show: a search on a
     field translated to a local frame (:meth:`DistanceField.translated`) names points in
-    the map's own frame."""
+    the map's own frame.  ``graph`` False leaves Dijkstra's graph (most of the
+    preparation: 3.3 of 4 s on a mostly free 4000 x 4000 map) to its first use, or to
+    :meth:`build_graph`."""
 
     def __init__(self, field: DistanceField, radius: float, heuristic_weight: float = 1.2,
-                 shown_offset=(0.0, 0.0)):
+                 shown_offset=(0.0, 0.0), graph: bool = True):
         r = float(radius)
         if not math.isfinite(r) or r < 0:
             raise InvalidRequest("radius", f"{radius!r} must be a finite clearance >= 0 m")
@@ -100,11 +102,21 @@ class SeedSearch:
         # the sampled line of sight: spacing and the clearance a sampled cell needs
         self._step = self._res / 8.0
         clear = field.cell_clearance
-        self._cells = _Cells(clear >= r, clear >= r + self._step / 2.0)
+        self._cells = _Cells(clear >= r, clear >= r + self._step / 2.0, graph=graph)
         self.traversable = self._cells.traversable
         self.regions = self._cells.regions
         self._sizes = self._cells.sizes
         self._boxed: dict = {}  # box -> _Cells inside it (the last BOXES_KEPT boxes asked)
+
+    @property
+    def graph_built(self) -> bool:
+        """Whether Dijkstra's graph of the search's cells is built."""
+        return self._cells.graph_built
+
+    def build_graph(self) -> None:
+        """Build Dijkstra's graph of the search's cells now (off a request's path), if
+        it is not built yet."""
+        self._cells.graph
 
     #: Boxes (:meth:`find`'s ``box``) whose cells a search keeps, the least recently asked
     #: dropped first: each holds arrays of the map's size (about half the search's own
@@ -309,12 +321,14 @@ class SeedSearch:
         budget = max(region // self.ASTAR_SHARE, 64)
         found = self._astar(entries, exits, self._cell(g), budget, cells, time_left)
         if found is None and time_left is not None:
-            left, need = time_left(), region * self.DIJKSTRA_CELL_TIME
+            left = time_left()
+            need = region * self.DIJKSTRA_CELL_TIME + (0.0 if cells.graph_built else cells.count * self.GRAPH_CELL_TIME)
             if left < need:
                 raise SearchTimeLimit(
                     f"A* expanded its budget of {budget} cells without reaching the goal, and Dijkstra on the "
-                    f"{region} cells of the region needs about {need:.2g} s, more than the {max(left, 0.0):.2g} s "
-                    "left")
+                    f"{region} cells of the region needs about {need:.2g} s"
+                    f"{'' if cells.graph_built else ' (with its graph of the cells, built at its first use)'}, "
+                    f"more than the {max(left, 0.0):.2g} s left")
         nodes, expanded = found if found is not None else self._dijkstra(entries, exits, cells)
         pts = [s] + [self._centre(n) for n in self._collapse(nodes)] + [g]
         for _ in range(3):  # a second pass removes what the first one's choices left
@@ -337,6 +351,8 @@ class SeedSearch:
     #: Seconds scipy's Dijkstra takes per cell of the region (measured 0.33 us on a 2-core
     #: VM for 15 M cells, with a margin): it is not started with less time left.
     DIJKSTRA_CELL_TIME = 5e-7
+    #: ... and building its graph, per traversable cell (measured 0.22 us, 15 M cells).
+    GRAPH_CELL_TIME = 3e-7
 
     def _astar(self, entries, exits, goal_cell, budget, cells, time_left=None):
         w2 = self._w2
@@ -493,9 +509,14 @@ class _Cells:
         self.flat = np.pad(traversable, 1).ravel().tolist()
         self.lab = np.pad(self.labels, 1).ravel()
         self.sizes = np.bincount(self.labels.ravel())
+        self.count = int(self.sizes[1:].sum())  # (the traversable cells)
         self._graph = _grid_graph(traversable) if graph else None
         self.trav_padded = np.pad(traversable, 1)
         self.los_clear = None if los_clear is None else np.pad(los_clear, 1)  # (the line of sight's)
+
+    @property
+    def graph_built(self) -> bool:
+        return self._graph is not None
 
     @property
     def graph(self):

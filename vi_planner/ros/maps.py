@@ -127,7 +127,7 @@ def prepare(msg: Any, values: Mapping[str, Any], source: str,
     except InvalidRequest:  # (a request refuses it, naming the field)
         return prepared
     frame = prepared.frame(prepared.local_offset(system)) if system is not None else prepared.frame()
-    frame.search(settings.enclosing_radius + settings.clearance)
+    frame.search(settings.enclosing_radius + settings.clearance).build_graph()
     return prepared
 
 
