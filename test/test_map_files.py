@@ -82,3 +82,46 @@ def test_an_empty_or_unknown_or_damaged_image_says_what_it_is(tmp_path):
     (tmp_path / "m.pgm").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00")
     with pytest.raises(MapError, match="image: is a truncated or damaged PNG"):
         load_map(yaml_file(tmp_path / "map.yaml"))
+
+
+def test_a_map_beyond_the_numbers_or_too_far_for_its_cells_is_refused_naming_the_field(tmp_path):
+    """A map whose far corner overflows (cells of 1e307 m, an origin of 1.7e308) ended the
+    CLI in an OverflowError traceback (the map's centre); one 1e20 m from its frame's
+    origin, where doubles are 16 km apart, loaded and refused every start as outside
+    the map x [1e20, 1e20).  Both are the map file's errors now."""
+    import subprocess
+    import sys
+
+    write_pgm(tmp_path / "m.pgm", np.full((20, 20), 254))
+    cases = {"resolution": dict(resolution="1e307"), "origin": dict(origin="[1.7e308, 0, 0]")}
+    for field, fields in cases.items():
+        with pytest.raises(MapError) as err:
+            load_map(yaml_file(tmp_path / "map.yaml", **fields))
+        assert err.value.field == field and "reach beyond the largest number" in str(err.value)
+        assert err.value.source == str(tmp_path / "map.yaml")
+    with pytest.raises(MapError) as err:
+        load_map(yaml_file(tmp_path / "map.yaml", origin="[1e20, 0, 0]"))
+    assert err.value.field == "origin" and "the map lies 1e+20 m from its frame's origin" in str(err.value)
+    assert load_map(yaml_file(tmp_path / "map.yaml", origin="[1e9, -1e9, 0]")).origin == (1e9, -1e9)
+    run = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle", "--map",
+                          yaml_file(tmp_path / "map.yaml", resolution="1e307"), "--start", "1,1,0", "--goal", "2,1,0"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert "resolution: 20x20 cells of 1e+307 m" in run.stderr
+
+
+def test_a_map_wider_than_the_planner_supports_says_so_not_that_the_model_varies():
+    """A map of 384 cells of 1e6 m is 3.84e8 m wide: for the unicycle (translation
+    invariant in x and y) the message blamed its model ("not translation-invariant in x
+    (its translation_symmetries: x, y)"); it names the map's size and resolution."""
+    from vi_planner.core import BoundaryState, InvalidRequest, Planner, get_system
+    from vi_planner.maps import OccupancyGrid
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    prepared = PreparedMap(OccupancyGrid(np.zeros((8, 384), np.int8), 1e6, (0.0, 0.0)))
+    mp = MapPlanner(Planner(get_system("unicycle"), 20), prepared)
+    with pytest.raises(InvalidRequest) as err:
+        mp.plan(BoundaryState([1e8, 1e6, 0.0]), BoundaryState([2e8, 1e6, 0.0]), 10.0, MapSettings())
+    assert err.value.field == "map"
+    assert "is 3.84e+08 m long along x (384 cells of 1e+06 m)" in str(err.value)
+    assert "check the map's resolution" in str(err.value) and "translation-invariant" not in str(err.value)

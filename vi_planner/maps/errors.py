@@ -16,6 +16,7 @@ class MapError(InvalidRequest):
     def __init__(self, source: str, field: str, message: str):
         self.source = str(source)
         self.field = field
+        self.reason = message
         ValueError.__init__(self, f"{self.source}: {field}: {message}")
 
 

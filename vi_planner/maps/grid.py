@@ -20,6 +20,8 @@ OCCUPIED = 100
 #: Cells at or above this value are obstacles by default (the usual 0.65 occupied
 #: threshold of map_server, in the 0..100 scale).
 DEFAULT_OCCUPIED_THRESHOLD = 65
+#: A cell must be at least this many doubles wide where the map lies (1 % of a cell).
+CELL_ULPS = 100
 #: nav2_costmap_2d's LETHAL_OBSTACLE and NO_INFORMATION costs.
 COSTMAP_LETHAL = 254
 COSTMAP_NO_INFORMATION = 255
@@ -92,6 +94,19 @@ class OccupancyGrid:
         origin = tuple(_finite(src, "origin", v) for v in self.origin)
         if len(origin) != 2:
             raise MapError(src, "origin", f"needs (x, y), got {len(origin)} numbers")
+        # The map's area in doubles: finite, and its cells told apart (a cell at least
+        # CELL_ULPS doubles wide where the map lies), or no point of it can be planned to.
+        h, w = data.shape
+        corners = [origin[0] + w * res, origin[1] + h * res]
+        if not all(math.isfinite(c) and math.isfinite(0.5 * (o + c)) for o, c in zip(origin, corners)):
+            field = "origin" if math.isfinite(w * res) and math.isfinite(h * res) else "resolution"
+            raise MapError(src, field, f"{w}x{h} cells of {res:g} m from the origin ({origin[0]:.6g}, "
+                           f"{origin[1]:.6g}) reach beyond the largest number; check the resolution and the origin")
+        far = max(abs(v) for v in (*origin, *corners))
+        if np.spacing(far) * CELL_ULPS > res:
+            raise MapError(src, "origin", f"the map lies {far:.6g} m from its frame's origin, where numbers are "
+                           f"{np.spacing(far):.3g} m apart: too coarse for cells of {res:g} m; publish the map in "
+                           "a frame whose origin is near it")
         object.__setattr__(self, "data", data)
         object.__setattr__(self, "resolution", res)
         object.__setattr__(self, "origin", origin)

@@ -283,4 +283,7 @@ def load_map(yaml_path: str, frame_id: str = "map",
     cells = occupancy_from_image(gray, alpha, mode=meta["mode"], negate=meta["negate"],
                                  occupied_thresh=meta["occupied_thresh"],
                                  free_thresh=meta["free_thresh"])
-    return OccupancyGrid(cells[::-1], meta["resolution"], meta["origin"], frame_id)
+    try:
+        return OccupancyGrid(cells[::-1], meta["resolution"], meta["origin"], frame_id)
+    except MapError as exc:  # (the grid's own rules: an origin too far for its cells, ...; name the file)
+        raise MapError(yaml_path, exc.field, exc.reason) from None

@@ -772,6 +772,13 @@ class MapPlanner:
             name = s.coordinate_names[s.pose_coordinates[axis]]
             symmetric = ", ".join(s.coordinate_names[i] for i in s.translation_symmetries) or "none"
             ox, oy = self.prepared.grid.origin
+            g = self.prepared.grid
+            if shiftable_axes(s)[0 if axis == "x" else 1]:  # (the local frame is at the map: the map is too wide)
+                cells = g.width if axis == "x" else g.height
+                raise InvalidRequest(
+                    "map", f"the map ({self.prepared.source or self.prepared.size}) is {hi - lo:.6g} m long along "
+                    f"{axis} ({cells} cells of {g.resolution:g} m): it reaches {far:.6g} m from its centre, beyond "
+                    f"the {limit:g} m the planner supports (options.max_magnitude); check the map's resolution")
             raise InvalidRequest(
                 "map", f"the map ({self.prepared.source or self.prepared.size}, origin ({ox:.10g}, {oy:.10g}) in frame "
                 f"{self.prepared.grid.frame_id!r}) reaches {far:.10g} m from the frame's origin along {axis}, beyond the "
