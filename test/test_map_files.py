@@ -125,3 +125,22 @@ def test_a_map_wider_than_the_planner_supports_says_so_not_that_the_model_varies
     assert err.value.field == "map"
     assert "is 3.84e+08 m long along x (384 cells of 1e+06 m)" in str(err.value)
     assert "check the map's resolution" in str(err.value) and "translation-invariant" not in str(err.value)
+
+
+def test_a_yaml_file_in_latin_1_or_utf_16_reads_as_yaml_cpp_reads_it(tmp_path):
+    """yaml-cpp passes bytes that are no UTF-8 through (a Latin-1 comment, or a file name
+    in Latin-1 bytes) and reads UTF-16 and UTF-32 with a byte order mark; such files were
+    refused as "not a UTF-8 text file (an image?)"."""
+    import os
+
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    body = "".join(f"{k}: {v}\n" for k, v in BASE.items())
+    (tmp_path / "latin1.yaml").write_bytes("# Karte f\u00fcr Halle 3\n".encode("latin-1") + body.encode())
+    (tmp_path / "utf16.yaml").write_text(body, encoding="utf-16")     # (with its BOM)
+    (tmp_path / "utf32.yaml").write_text(body, encoding="utf-32")
+    for name in ("latin1", "utf16", "utf32"):
+        assert load_map(str(tmp_path / f"{name}.yaml")).data.tolist() == [[100, 0]], name
+    name = b"karte_f\xfcr.pgm"  # (a file name in Latin-1 bytes, not UTF-8)
+    os.rename(tmp_path / "m.pgm", os.path.join(os.fsencode(tmp_path), name))
+    (tmp_path / "named.yaml").write_bytes(body.replace("m.pgm", "@").encode().replace(b"@", name))
+    assert load_map(str(tmp_path / "named.yaml")).data.tolist() == [[100, 0]]

@@ -116,15 +116,48 @@ def _text_loader():
     return Loader
 
 
-def _scalar_texts(path: str) -> dict:
+#: Byte order marks yaml-cpp reads (UTF-32 before UTF-16: FF FE 00 00 starts both).
+_BOMS = ((b"\x00\x00\xfe\xff", "utf-32-be"), (b"\xff\xfe\x00\x00", "utf-32-le"), (b"\xfe\xff", "utf-16-be"),
+         (b"\xff\xfe", "utf-16-le"), (b"\xef\xbb\xbf", "utf-8"))
+#: A byte that is no UTF-8 (yaml-cpp passes it through) is read as U+F780 + (byte - 0x80),
+#: a private-use character PyYAML accepts, and given back as that byte in the image's
+#: file name (:func:`_file_name`).
+_RAW_BYTE = 0xF700
+
+
+def _read_text(path: str) -> tuple[str, bool]:
+    """The text of a YAML file as yaml-cpp reads it: UTF-8, or UTF-16/32 with a byte order
+    mark; bytes that are no UTF-8 pass through (a Latin-1 comment or file name), as
+    private-use characters.  Also whether any did."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    for bom, codec in _BOMS:
+        if raw.startswith(bom):
+            try:
+                return raw[len(bom):].decode(codec), False
+            except UnicodeDecodeError:
+                break
+    try:
+        return raw.decode("utf-8"), False
+    except UnicodeDecodeError:
+        text = raw.decode("utf-8", errors="surrogateescape")
+        return text.translate({0xDC00 + b: _RAW_BYTE + b for b in range(0x80, 0x100)}), True
+
+
+def _file_name(text: str) -> str:
+    """A file name read by :func:`_read_text`: its passed-through bytes as the bytes they
+    were (surrogate escapes, which os functions encode back to them)."""
+    return text.translate({_RAW_BYTE + b: 0xDC00 + b for b in range(0x80, 0x100)})
+
+
+def _scalar_texts(text: str) -> dict:
     """The top-level scalars of a map YAML file as the text they are written in (yaml-cpp
     reads ``image: 2020`` as the file name "2020" and ``mode: off`` as "off", where PyYAML
     constructs an int and a bool), and a sequence of scalars (``origin``) as the list of
     their texts (None for an item that is no scalar)."""
     import yaml
 
-    with open(path, encoding="utf-8") as f:
-        node = yaml.compose(f, Loader=_text_loader())
+    node = yaml.compose(text, Loader=_text_loader())
     if not isinstance(node, yaml.MappingNode):
         return {}
     texts = {}
@@ -159,15 +192,15 @@ def read_map_yaml(path: str) -> dict:
 
     path = os.path.expanduser(str(path))
     try:
-        with open(path, encoding="utf-8") as f:
-            doc = yaml.load(f, Loader=_text_loader())  # (a SafeLoader)
+        text, raw_bytes = _read_text(path)
+        doc = yaml.load(text, Loader=_text_loader())  # (a SafeLoader)
     except OSError as exc:
         raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
+        if "\x00" in text or raw_bytes:  # (binary: an image given as the map file?)
+            raise MapError(path, "map_yaml", "is not a UTF-8 text file (an image?); give the map's YAML file, "
+                           "whose image key names the image") from None
         raise MapError(path, "map_yaml", f"is not valid YAML ({str(exc).splitlines()[0]})") from None
-    except UnicodeDecodeError:
-        raise MapError(path, "map_yaml", "is not a UTF-8 text file (an image?); give the map's YAML file, "
-                       "whose image key names the image") from None
     except RecursionError:
         raise MapError(path, "map_yaml", "is not valid YAML for map_server (nested too deeply to read)") from None
     except (ValueError, TypeError, OverflowError) as exc:  # a tagged value PyYAML cannot construct (!!float abc)
@@ -175,7 +208,7 @@ def read_map_yaml(path: str) -> dict:
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
-    texts = _scalar_texts(path)
+    texts = _scalar_texts(text)
     image = doc.get("image")
     if image is None:
         raise MapError(path, "image", "is missing (map_server requires it)")
@@ -183,6 +216,8 @@ def read_map_yaml(path: str) -> dict:
         image = texts.get("image", image)
     if not isinstance(image, str) or not image:
         raise MapError(path, "image", f"{image!r} is not a file name")
+    if raw_bytes:
+        image = _file_name(image)
     if not os.path.isabs(image):
         image = os.path.join(os.path.dirname(path) or ".", image)
 
