@@ -556,9 +556,12 @@ class MapPlanner:
         if worst < margin + 1e-12:  # (the solver's sum r + clearance + margin rounds too)
             # in collision only when the footprint overlaps an obstacle cell; the spline
             # may dip below zero next to one that the footprint does not touch
-            what = "is in collision" if worst_exact < 0 else "is too close to an obstacle"
+            # (an exact clearance of 0 is a circle touching an obstacle cell or, for a point, inside one)
+            what = "is in collision" if worst_exact <= 0 else "is too close to an obstacle"
             exact_note = f" (exact {worst_exact:.3f} m; the solver's interpolated distance is lower)" if (
-                worst < 0 <= worst_exact) else ""
+                worst < 0 < worst_exact) else ""
+            if worst_exact == 0 and worst < 0:
+                exact_note = " (exact 0: it touches or lies in an obstacle cell)"
             raise InvalidRequest(
                 name, f"{shown} {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
