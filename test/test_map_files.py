@@ -144,3 +144,23 @@ def test_a_yaml_file_in_latin_1_or_utf_16_reads_as_yaml_cpp_reads_it(tmp_path):
     os.rename(tmp_path / "m.pgm", os.path.join(os.fsencode(tmp_path), name))
     (tmp_path / "named.yaml").write_bytes(body.replace("m.pgm", "@").encode().replace(b"@", name))
     assert load_map(str(tmp_path / "named.yaml")).data.tolist() == [[100, 0]]
+
+
+def test_a_key_given_twice_or_only_through_a_merge_key_is_refused(tmp_path):
+    """Jazzy's yaml-cpp (0.8) reads the first of two equal keys (later releases refuse the
+    file), PyYAML the last: resolution 0.1 then 0.5 was a map of 0.5 m cells here and of
+    0.1 m cells in map_server.  yaml-cpp has no merge keys (<<): map_server misses a key
+    given only through one, which PyYAML merged in."""
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    path = tmp_path / "map.yaml"
+    path.write_text("".join(f"{k}: {v}\n" for k, v in BASE.items()) + "resolution: 0.5\n")
+    with pytest.raises(MapError) as err:
+        load_map(str(path))
+    assert err.value.field == "resolution" and "is given twice (lines 2 and 7)" in str(err.value)
+    path.write_text("defaults: &d {negate: 0, occupied_thresh: 0.65, free_thresh: 0.196}\n<<: *d\n"
+                    "image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n")
+    with pytest.raises(MapError) as err:
+        load_map(str(path))
+    assert err.value.field == "negate" and "only through a YAML merge key" in str(err.value)
+    path.write_text("r: &r 0.1\n" + "".join(f"{k}: {v}\n" for k, v in {**BASE, "resolution": "*r"}.items()))
+    assert load_map(str(path)).resolution == 0.1  # (an alias is read, as yaml-cpp reads it)

@@ -150,24 +150,37 @@ def _file_name(text: str) -> str:
     return text.translate({_RAW_BYTE + b: 0xDC00 + b for b in range(0x80, 0x100)})
 
 
-def _scalar_texts(text: str) -> dict:
+#: The keys map_server reads.
+MAP_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh", "mode")
+
+
+def _scalar_texts(text: str, path: str = "") -> dict:
     """The top-level scalars of a map YAML file as the text they are written in (yaml-cpp
     reads ``image: 2020`` as the file name "2020" and ``mode: off`` as "off", where PyYAML
     constructs an int and a bool), and a sequence of scalars (``origin``) as the list of
-    their texts (None for an item that is no scalar)."""
+    their texts (None for an item that is no scalar).
+
+    A key of map_server's given twice is a MapError: Jazzy's yaml-cpp (0.8) reads the
+    first, later ones refuse the file, and PyYAML keeps the last."""
     import yaml
 
     node = yaml.compose(text, Loader=_text_loader())
     if not isinstance(node, yaml.MappingNode):
         return {}
-    texts = {}
+    texts, lines = {}, {}
     for k, v in node.value:
         if not isinstance(k, yaml.ScalarNode):
             continue
+        if k.value in MAP_KEYS and k.value in lines:
+            raise MapError(path, k.value, f"is given twice (lines {lines[k.value]} and {k.start_mark.line + 1}); "
+                           "map_server's yaml-cpp reads the first one (newer releases refuse the file): keep one")
+        lines[k.value] = k.start_mark.line + 1
         if isinstance(v, yaml.ScalarNode):
             texts[k.value] = v.value
         elif isinstance(v, yaml.SequenceNode):
             texts[k.value] = [item.value if isinstance(item, yaml.ScalarNode) else None for item in v.value]
+        else:
+            texts[k.value] = None  # (a mapping: no text; but the key is in the file itself)
     return texts
 
 
@@ -208,7 +221,11 @@ def read_map_yaml(path: str) -> dict:
     if not isinstance(doc, dict):
         raise MapError(path, "map_yaml", "needs a mapping of map_server keys (image, resolution, ...)")
 
-    texts = _scalar_texts(text)
+    texts = _scalar_texts(text, path)
+    for key in MAP_KEYS:
+        if key in doc and key not in texts:
+            raise MapError(path, key, "is given only through a YAML merge key (<<), which map_server's yaml-cpp "
+                           "does not read; write the key in the file itself")
     image = doc.get("image")
     if image is None:
         raise MapError(path, "image", "is missing (map_server requires it)")
