@@ -164,3 +164,37 @@ def test_a_key_given_twice_or_only_through_a_merge_key_is_refused(tmp_path):
     assert err.value.field == "negate" and "only through a YAML merge key" in str(err.value)
     path.write_text("r: &r 0.1\n" + "".join(f"{k}: {v}\n" for k, v in {**BASE, "resolution": "*r"}.items()))
     assert load_map(str(path)).resolution == 0.1  # (an alias is read, as yaml-cpp reads it)
+
+
+def png_header_only(path, width, height):
+    """A grey 8-bit PNG whose header says width x height (its data is a stub: the size is
+    read from the header, and a map too large is refused before its pixels are)."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(b"\x00")) + chunk(b"IEND", b""))
+
+
+def test_a_png_of_many_pixels_is_weighed_against_the_memory_without_a_warning(tmp_path):
+    """Above 89 M pixels Pillow warns (DecompressionBombWarning: a second line on the
+    CLI's stderr, or, as an error, "cannot read the image"), above 179 M it refuses
+    ("could be decompression bomb DOS attack"): the map's size is weighed against the
+    memory instead, and a refusal says to use a smaller map."""
+    import warnings
+
+    pytest.importorskip("PIL")
+    png_header_only(tmp_path / "m.png", 9500, 9500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(MapError) as err:
+            load_map(yaml_file(tmp_path / "map.yaml", image="m.png"), available=lambda: 10**9)
+    assert "9500x9500 cells would need about" in str(err.value)
+    png_header_only(tmp_path / "m.png", 14000, 14000)
+    with pytest.raises(MapError) as err:
+        load_map(yaml_file(tmp_path / "map.yaml", image="m.png"))
+    assert err.value.field == "image" and "use a smaller map or a coarser resolution" in str(err.value)
+    assert "pixels, more than Pillow reads" in str(err.value)

@@ -10,9 +10,11 @@ not the channel mean); a quantum q becomes the 8-bit level q // 257 (truncated, 
 16-bit grey level v gives v // 257, not a rounded v / 257)."""
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
+import warnings
 
 import numpy as np
 
@@ -204,9 +206,11 @@ def image_size(path: str) -> tuple[int, int]:
         raise MapError(path, "image", "the file is empty; give a PGM or PNG map image")
     Image = _pillow(path)
     try:
-        with Image.open(path) as img:  # (lazy: the header only)
+        with _quiet(Image), Image.open(path) as img:  # (lazy: the header only)
             return img.size
     except Exception as exc:  # Pillow raises many types for unreadable files
+        if isinstance(exc, Image.DecompressionBombError):
+            raise MapError(path, "image", _too_many_pixels(Image)) from None
         if head.startswith(_PNG_SIGNATURE):
             raise MapError(path, "image", f"is a truncated or damaged PNG (its header cannot be read: {exc}); "
                            "save the map again") from None
@@ -214,6 +218,23 @@ def image_size(path: str) -> tuple[int, int]:
             raise MapError(path, "image", "is not an image format this reader knows (it reads PGM P2/P5 and, "
                            "through Pillow, PNG, BMP, TIFF, JPEG, ...): save the map as PGM or PNG") from None
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
+
+
+@contextlib.contextmanager
+def _quiet(Image):
+    """Pillow's DecompressionBombWarning silenced (above 89 M pixels): the map's size is
+    weighed against the memory before its pixels are read (load_map), and a warning would
+    break the one line a refusal is."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        yield
+
+
+def _too_many_pixels(Image) -> str:
+    """Why an image Pillow refuses as a decompression bomb is refused."""
+    return (f"has more than {2 * Image.MAX_IMAGE_PIXELS} pixels, more than Pillow reads (twice its "
+            "MAX_IMAGE_PIXELS) and more than a map this planner prepares in the memory of most machines; use a "
+            "smaller map or a coarser resolution")
 
 
 def _pillow(path: str):
@@ -259,7 +280,7 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     else:
         grey_key = None
     try:
-        with Image.open(path) as img:
+        with _quiet(Image), Image.open(path) as img:
             img.load()
             mode, key = img.mode, img.info.get("transparency")
             if png is not None and png[1] == 0:
@@ -280,6 +301,8 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
                 has_alpha = mode in ("PA", "RGBA") or key is not None
                 return magick_gray(rgba[..., :3]), (rgba[..., 3].copy() if has_alpha else None)
     except Exception as exc:  # Pillow raises many types for unreadable files
+        if isinstance(exc, Image.DecompressionBombError):
+            raise MapError(path, "image", _too_many_pixels(Image)) from None
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
     raise MapError(path, "image", f"pixel mode {mode!r} is not supported; save the map as "
                    "8-bit grey, RGB or RGBA (or 16-bit grey PNG)")
