@@ -198,3 +198,14 @@ def test_a_png_of_many_pixels_is_weighed_against_the_memory_without_a_warning(tm
         load_map(yaml_file(tmp_path / "map.yaml", image="m.png"))
     assert err.value.field == "image" and "use a smaller map or a coarser resolution" in str(err.value)
     assert "pixels, more than Pillow reads" in str(err.value)
+
+
+def test_an_image_name_with_a_line_break_is_named_on_one_line(tmp_path):
+    """A block scalar keeps its final line break (``image: >`` then the name): map_server
+    looks for "m.pgm\\n" and fails, and so do we, but the message named the file with the
+    break in it: two lines on the CLI's stderr."""
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    with pytest.raises(MapError) as err:
+        load_map(yaml_file(tmp_path / "map.yaml", image=">\n  m.pgm"))
+    assert err.value.field == "image" and "file not found" in str(err.value)
+    assert "\n" not in str(err.value) and "m.pgm\\n" in str(err.value)

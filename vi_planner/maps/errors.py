@@ -17,7 +17,8 @@ class MapError(InvalidRequest):
         self.source = str(source)
         self.field = field
         self.reason = message
-        ValueError.__init__(self, f"{self.source}: {field}: {message}")
+        shown = self.source if self.source.isprintable() else repr(self.source)  # (one line: a name ending in "\n")
+        ValueError.__init__(self, f"{shown}: {field}: {message}")
 
 
 class NoPath(PlanningError, RuntimeError):
