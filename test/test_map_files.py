@@ -209,3 +209,21 @@ def test_an_image_name_with_a_line_break_is_named_on_one_line(tmp_path):
         load_map(yaml_file(tmp_path / "map.yaml", image=">\n  m.pgm"))
     assert err.value.field == "image" and "file not found" in str(err.value)
     assert "\n" not in str(err.value) and "m.pgm\\n" in str(err.value)
+
+
+def test_a_damaged_tiff_is_one_refusal_without_pillows_warnings(tmp_path):
+    """Pillow warns about damaged TIFF tags ("Tag data larger than file"), lines on the
+    CLI's stderr around its one-line refusal; they are silenced while it reads a map."""
+    import warnings
+
+    Image = pytest.importorskip("PIL.Image")
+    Image.fromarray(np.array([[0, 254, 205], [100, 255, 0]], np.uint8)).save(tmp_path / "m.tif")
+    data = bytearray((tmp_path / "m.tif").read_bytes())
+    data[14:18] = b"\xff\xff\xff\xff"   # (the first tag's count: far more data than the file holds)
+    (tmp_path / "m.tif").write_bytes(bytes(data))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(MapError) as err:
+            load_map(yaml_file(tmp_path / "map.yaml", image="m.tif"))
+    assert err.value.field == "image"
+    assert [str(w.message) for w in caught] == []

@@ -222,11 +222,12 @@ def image_size(path: str) -> tuple[int, int]:
 
 @contextlib.contextmanager
 def _quiet(Image):
-    """Pillow's DecompressionBombWarning silenced (above 89 M pixels): the map's size is
-    weighed against the memory before its pixels are read (load_map), and a warning would
-    break the one line a refusal is."""
+    """Pillow's warnings silenced while it reads a map: its DecompressionBombWarning (above
+    89 M pixels; the map's size is weighed against the memory before its pixels are read,
+    load_map) and those of damaged files ("Corrupt EXIF data", ...), which would print
+    lines around the one line a refusal is; what cannot be read is a MapError."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+        warnings.simplefilter("ignore")
         yield
 
 
