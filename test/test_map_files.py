@@ -227,3 +227,27 @@ def test_a_damaged_tiff_is_one_refusal_without_pillows_warnings(tmp_path):
             load_map(yaml_file(tmp_path / "map.yaml", image="m.tif"))
     assert err.value.field == "image"
     assert [str(w.message) for w in caught] == []
+
+
+def test_a_fifo_a_device_or_a_huge_file_as_the_map_file_is_refused_without_a_hang(tmp_path):
+    """A FIFO as the map YAML blocked the read for ever (a node's map parameter, the CLI's
+    --map); a device or a file of many megabytes is no map YAML either."""
+    import os
+
+    fifo = tmp_path / "map.yaml"
+    os.mkfifo(fifo)
+    for path, words in ((str(fifo), "is not a regular file"), ("/dev/zero", "is not a regular file"),
+                        (str(tmp_path), "is not a regular file")):
+        with pytest.raises(MapError) as err:
+            load_map(path)
+        assert err.value.field == "map_yaml" and words in str(err.value), str(err.value)
+        assert "is not valid YAML" not in str(err.value)
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as f:
+        f.write(b"image: m.pgm\n# " + b"x" * (17 * 2**20) + b"\n")
+    with pytest.raises(MapError, match="map_yaml: is larger than 16 MiB"):
+        load_map(str(big))
+    write_pgm(tmp_path / "m.pgm", [[0, 255]])
+    os.mkfifo(tmp_path / "image.pgm")
+    with pytest.raises(MapError, match="image: is not a regular file"):
+        load_map(yaml_file(tmp_path / "ok.yaml", image="image.pgm"))

@@ -189,7 +189,7 @@ PGM_HEADER_BYTES = 1 << 16
 def image_size(path: str) -> tuple[int, int]:
     """(width, height) of a map image from its header alone, before its pixels are read."""
     if not os.path.isfile(path):
-        raise MapError(path, "image", "file not found")
+        raise MapError(path, "image", "is not a regular file" if os.path.exists(path) else "file not found")
     with open(path, "rb") as f:
         head = f.read(PGM_HEADER_BYTES)
         if head[:2] in (b"P5", b"P2"):
@@ -257,7 +257,7 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     channels is refused: Pillow keeps only the high byte of its samples, from which
     map_server's grey levels and alpha cannot be recovered exactly."""
     if not os.path.isfile(path):
-        raise MapError(path, "image", "file not found")
+        raise MapError(path, "image", "is not a regular file" if os.path.exists(path) else "file not found")
     with open(path, "rb") as f:
         magic = f.read(2)
     if magic in (b"P5", b"P2"):

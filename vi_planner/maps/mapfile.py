@@ -125,12 +125,21 @@ _BOMS = ((b"\x00\x00\xfe\xff", "utf-32-be"), (b"\xff\xfe\x00\x00", "utf-32-le"),
 _RAW_BYTE = 0xF700
 
 
+#: The most a map YAML file is read of (map_server's are a few hundred bytes).
+YAML_BYTES = 16 * 2**20
+
+
 def _read_text(path: str) -> tuple[str, bool]:
     """The text of a YAML file as yaml-cpp reads it: UTF-8, or UTF-16/32 with a byte order
     mark; bytes that are no UTF-8 pass through (a Latin-1 comment or file name), as
     private-use characters.  Also whether any did."""
+    if os.path.exists(path) and not os.path.isfile(path):  # (a FIFO or a device would block or never end)
+        raise MapError(path, "map_yaml", "is not a regular file; give the map's YAML file")
     with open(path, "rb") as f:
-        raw = f.read()
+        raw = f.read(YAML_BYTES + 1)
+    if len(raw) > YAML_BYTES:
+        raise MapError(path, "map_yaml", f"is larger than {YAML_BYTES // 2**20} MiB, which no map YAML file is; give "
+                       "the map's YAML file, whose image key names the image")
     for bom, codec in _BOMS:
         if raw.startswith(bom):
             try:
@@ -207,6 +216,8 @@ def read_map_yaml(path: str) -> dict:
     try:
         text, raw_bytes = _read_text(path)
         doc = yaml.load(text, Loader=_text_loader())  # (a SafeLoader)
+    except MapError:
+        raise
     except OSError as exc:
         raise MapError(path, "map_yaml", f"cannot read the file ({exc.strerror})") from None
     except yaml.YAMLError as exc:
