@@ -251,3 +251,21 @@ def test_a_fifo_a_device_or_a_huge_file_as_the_map_file_is_refused_without_a_han
     os.mkfifo(tmp_path / "image.pgm")
     with pytest.raises(MapError, match="image: is not a regular file"):
         load_map(yaml_file(tmp_path / "ok.yaml", image="image.pgm"))
+
+
+def test_a_p5_file_is_read_to_its_last_sample_not_to_its_end(tmp_path):
+    """Bytes after a P5 file's samples were read too (the whole file, 200 MB here, for
+    6 pixels), past the memory check, which weighs the header's size."""
+    import tracemalloc
+
+    with open(tmp_path / "m.pgm", "wb") as f:
+        f.write(b"P5\n3 2\n255\n" + bytes([0, 254, 205, 100, 255, 0]))
+        f.truncate(200 * 2**20)  # (a sparse tail)
+    tracemalloc.start()
+    try:
+        grid = load_map(yaml_file(tmp_path / "map.yaml"))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert grid.data[::-1].tolist() == [[100, 0, -1], [-1, 0, 100]]
+    assert peak < 20 * 2**20, f"{peak / 2**20:.0f} MiB allocated to read 6 pixels"

@@ -53,11 +53,22 @@ def read_pgm(path: str) -> np.ndarray:
     """A PGM file (P5 or P2, maxval up to 65535) as 8-bit grey levels, row 0 = top, as
     map_server's GraphicsMagick reads it (:func:`pgm_quanta`, then // 257)."""
     with open(path, "rb") as f:
-        raw = f.read()
-    magic = raw[:2]
-    if magic not in (b"P5", b"P2"):
-        raise MapError(path, "image", f"not a PGM file (magic {magic!r}, expected P5 or P2)")
-    (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        raw = f.read(PGM_HEADER_BYTES)
+        magic = raw[:2]
+        if magic not in (b"P5", b"P2"):
+            raise MapError(path, "image", f"not a PGM file (magic {magic!r}, expected P5 or P2)")
+        try:
+            (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        except MapError:
+            if len(raw) < PGM_HEADER_BYTES:
+                raise
+            raw += f.read()
+            (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        if magic == b"P5" and 0 < maxval < 65536 and width > 0 and height > 0:
+            # (the samples only: what follows them, however long, is not read)
+            raw += f.read(max(0, offset + width * height * (2 if maxval > 255 else 1) - len(raw)))
+        else:
+            raw += f.read()
     if width <= 0 or height <= 0:
         raise MapError(path, "image", f"PGM size {width}x{height} is empty")
     if not 0 < maxval < 65536:
