@@ -10,8 +10,11 @@ not the channel mean); a quantum q becomes the 8-bit level q // 257 (truncated, 
 16-bit grey level v gives v // 257, not a rounded v / 257)."""
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import re
+import warnings
 
 import numpy as np
 
@@ -41,7 +44,7 @@ def _header_tokens(raw: bytes, count: int, source: str) -> tuple[list[int], int]
             raise MapError(source, "image", "PGM header ends before width, height and maxval")
         word = raw[start:pos]
         if not word.isdigit():
-            raise MapError(source, "image", f"PGM header field {word!r} is not an integer")
+            raise MapError(source, "image", f"PGM header field {word.decode('latin-1')!r} is not an integer")
         tokens.append(int(word))
     return tokens, pos + 1
 
@@ -50,11 +53,22 @@ def read_pgm(path: str) -> np.ndarray:
     """A PGM file (P5 or P2, maxval up to 65535) as 8-bit grey levels, row 0 = top, as
     map_server's GraphicsMagick reads it (:func:`pgm_quanta`, then // 257)."""
     with open(path, "rb") as f:
-        raw = f.read()
-    magic = raw[:2]
-    if magic not in (b"P5", b"P2"):
-        raise MapError(path, "image", f"not a PGM file (magic {magic!r}, expected P5 or P2)")
-    (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        raw = f.read(PGM_HEADER_BYTES)
+        magic = raw[:2]
+        if magic not in (b"P5", b"P2"):
+            raise MapError(path, "image", f"not a PGM file (magic {magic!r}, expected P5 or P2)")
+        try:
+            (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        except MapError:
+            if len(raw) < PGM_HEADER_BYTES:
+                raise
+            raw += f.read()
+            (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        if magic == b"P5" and 0 < maxval < 65536 and width > 0 and height > 0:
+            # (the samples only: what follows them, however long, is not read)
+            raw += f.read(max(0, offset + width * height * (2 if maxval > 255 else 1) - len(raw)))
+        else:
+            raw += f.read()
     if width <= 0 or height <= 0:
         raise MapError(path, "image", f"PGM size {width}x{height} is empty")
     if not 0 < maxval < 65536:
@@ -65,13 +79,16 @@ def read_pgm(path: str) -> np.ndarray:
                        "GraphicsMagick as packed bits, not bytes; save it with maxval 255")
     if magic == b"P5":
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype("u1")
-        need = count * dtype.itemsize
-        if len(raw) - offset < need:
-            raise MapError(path, "image", f"PGM data holds {len(raw) - offset} bytes, "
-                           f"{width}x{height} pixels need {need}")
+        _check_p5_size(path, len(raw), offset, width, height, maxval)
         values = np.frombuffer(raw, dtype=dtype, count=count, offset=offset).astype(np.int64)
     else:
-        words = raw[offset - 1:].split()
+        # GraphicsMagick reads each P2 value skipping what precedes its digits, and a "#"
+        # met there starts a comment to the end of the line (a "#" right after a value's
+        # digits only ends that value, as after maxval).
+        body = raw[offset:] if raw[offset - 1:offset] == b"#" else raw[offset - 1:]
+        if b"#" in body:
+            body = _P2_COMMENT.sub(b" ", body).replace(b"#", b" ")
+        words = body.split()
         if len(words) < count:
             raise MapError(path, "image", f"P2 data holds {len(words)} values, "
                            f"{width}x{height} pixels need {count}")
@@ -85,6 +102,20 @@ def read_pgm(path: str) -> np.ndarray:
         raise MapError(path, "image", "a P2 pixel is negative; grey levels are 0..maxval")
     quanta = pgm_quanta(values, maxval, binary=magic == b"P5")
     return (quanta // 257).astype(np.uint8).reshape(height, width)
+
+
+#: A comment in P2 data: a "#" not right after a digit, to the end of its line (a "#"
+#: right after a digit only ends the value, as a space would).
+_P2_COMMENT = re.compile(rb"(?<![0-9])#[^\r\n]*")
+
+
+def _check_p5_size(path: str, size: int, offset: int, width: int, height: int, maxval: int) -> None:
+    """A MapError unless a P5 file of ``size`` bytes, whose pixels start at ``offset``,
+    holds the width x height samples its header announces."""
+    need = width * height * (2 if maxval > 255 else 1)
+    if size - offset < need:
+        raise MapError(path, "image", f"PGM data holds {max(size - offset, 0)} bytes, {width}x{height} pixels "
+                       f"need {need}: the file is truncated or its header's size is wrong")
 
 
 def pgm_quanta(values: np.ndarray, maxval: int, binary: bool) -> np.ndarray:
@@ -169,23 +200,53 @@ PGM_HEADER_BYTES = 1 << 16
 def image_size(path: str) -> tuple[int, int]:
     """(width, height) of a map image from its header alone, before its pixels are read."""
     if not os.path.isfile(path):
-        raise MapError(path, "image", "file not found")
+        raise MapError(path, "image", "is not a regular file" if os.path.exists(path) else "file not found")
     with open(path, "rb") as f:
         head = f.read(PGM_HEADER_BYTES)
         if head[:2] in (b"P5", b"P2"):
             try:
-                (width, height, _), _ = _header_tokens(head, 3, path)
+                (width, height, maxval), offset = _header_tokens(head, 3, path)
             except MapError:
                 if len(head) < PGM_HEADER_BYTES:
                     raise
-                (width, height, _), _ = _header_tokens(head + f.read(), 3, path)
+                (width, height, maxval), offset = _header_tokens(head + f.read(), 3, path)
+            if head[:2] == b"P5" and 0 < maxval < 65536:  # (a header that lies about the size: say so)
+                _check_p5_size(path, os.fstat(f.fileno()).st_size, offset, width, height, maxval)
             return width, height
+    if not head:
+        raise MapError(path, "image", "the file is empty; give a PGM or PNG map image")
     Image = _pillow(path)
     try:
-        with Image.open(path) as img:  # (lazy: the header only)
+        with _quiet(Image), Image.open(path) as img:  # (lazy: the header only)
             return img.size
     except Exception as exc:  # Pillow raises many types for unreadable files
+        if isinstance(exc, Image.DecompressionBombError):
+            raise MapError(path, "image", _too_many_pixels(Image)) from None
+        if head.startswith(_PNG_SIGNATURE):
+            raise MapError(path, "image", f"is a truncated or damaged PNG (its header cannot be read: {exc}); "
+                           "save the map again") from None
+        if isinstance(exc, Image.UnidentifiedImageError):
+            raise MapError(path, "image", "is not an image format this reader knows (it reads PGM P2/P5 and, "
+                           "through Pillow, PNG, BMP, TIFF, JPEG, ...): save the map as PGM or PNG") from None
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
+
+
+@contextlib.contextmanager
+def _quiet(Image):
+    """Pillow's warnings silenced while it reads a map: its DecompressionBombWarning (above
+    89 M pixels; the map's size is weighed against the memory before its pixels are read,
+    load_map) and those of damaged files ("Corrupt EXIF data", ...), which would print
+    lines around the one line a refusal is; what cannot be read is a MapError."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _too_many_pixels(Image) -> str:
+    """Why an image Pillow refuses as a decompression bomb is refused."""
+    return (f"has more than {2 * Image.MAX_IMAGE_PIXELS} pixels, more than Pillow reads (twice its "
+            "MAX_IMAGE_PIXELS) and more than a map this planner prepares in the memory of most machines; use a "
+            "smaller map or a coarser resolution")
 
 
 def _pillow(path: str):
@@ -207,7 +268,7 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     channels is refused: Pillow keeps only the high byte of its samples, from which
     map_server's grey levels and alpha cannot be recovered exactly."""
     if not os.path.isfile(path):
-        raise MapError(path, "image", "file not found")
+        raise MapError(path, "image", "is not a regular file" if os.path.exists(path) else "file not found")
     with open(path, "rb") as f:
         magic = f.read(2)
     if magic in (b"P5", b"P2"):
@@ -231,7 +292,7 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
     else:
         grey_key = None
     try:
-        with Image.open(path) as img:
+        with _quiet(Image), Image.open(path) as img:
             img.load()
             mode, key = img.mode, img.info.get("transparency")
             if png is not None and png[1] == 0:
@@ -252,6 +313,8 @@ def read_image(path: str) -> tuple[np.ndarray, np.ndarray | None]:
                 has_alpha = mode in ("PA", "RGBA") or key is not None
                 return magick_gray(rgba[..., :3]), (rgba[..., 3].copy() if has_alpha else None)
     except Exception as exc:  # Pillow raises many types for unreadable files
+        if isinstance(exc, Image.DecompressionBombError):
+            raise MapError(path, "image", _too_many_pixels(Image)) from None
         raise MapError(path, "image", f"cannot read the image ({exc})") from None
     raise MapError(path, "image", f"pixel mode {mode!r} is not supported; save the map as "
                    "8-bit grey, RGB or RGBA (or 16-bit grey PNG)")

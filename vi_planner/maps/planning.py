@@ -41,7 +41,7 @@ from vi_planner.core.messages import start_advice
 from vi_planner.core.result import MAX_ITERATIONS, SOLVER_FAILED, TIME_LIMIT
 
 from .distance import DistanceField
-from .errors import NoPath
+from .errors import NoPath, SearchTimeLimit
 from .grid import OccupancyGrid
 from .drive import DriveBuildTimeout, DrivePath, DriveSearch
 from .memory import DRIVE_BYTES_PER_CELL, available_memory, too_large
@@ -297,12 +297,14 @@ class MapFrame:
 
     def search(self, radius: float) -> SeedSearch:
         """The seed search for ``radius`` in this frame (its messages name points in the
-        map's frame); the last SEARCHES_KEPT radii asked are kept."""
+        map's frame); the last SEARCHES_KEPT radii asked are kept.  Its Dijkstra graph is
+        built at its first use (inside a request's time limit, when the time left holds
+        it) or by :meth:`SeedSearch.build_graph`."""
         key = round(float(radius), 9)
         search = self._searches.pop(key, None)
         if search is None:
             t0 = time.perf_counter()
-            search = SeedSearch(self.field, key, shown_offset=self.offset)
+            search = SeedSearch(self.field, key, shown_offset=self.offset, graph=False)
             self.timings[f"search_{key:g}"] = time.perf_counter() - t0
         self._searches[key] = search  # (now the newest)
         while len(self._searches) > SEARCHES_KEPT:
@@ -418,14 +420,15 @@ class MapPlanner:
         return (max(FALLBACK_BUILD_TIME, self.frame.sdf_build_estimate())
                 + FALLBACK_STEP_TIME * max(0, self.planner.steps - FALLBACK_STEPS))
 
-    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None) -> SeedPath:
+    def _find_seed(self, search: SeedSearch, ends: np.ndarray, settings: MapSettings, box=None,
+                   time_left=None) -> SeedPath:
         """The seed path between the enclosing disc's centres at start and goal.  The
         footprint there has passed :meth:`check_pose`, so when the enclosing disc does not
         fit at an end (a car's circles along a wall), the search is for the footprint's
         largest circle (plus the clearance) instead: the seed is only the solver's start,
         and the dense check still measures the footprint itself."""
         try:
-            return search.find(ends[0], ends[1], box)
+            return search.find(ends[0], ends[1], box, time_left)
         except InvalidRequest as exc:
             if exc.field not in ("start", "goal"):
                 raise
@@ -433,7 +436,7 @@ class MapPlanner:
             if inner >= search.radius:
                 raise
             try:
-                return self.frame.search(inner).find(ends[0], ends[1], box)
+                return self.frame.search(inner).find(ends[0], ends[1], box, time_left)
             except InvalidRequest as again:
                 if again.field not in ("start", "goal"):
                     raise
@@ -553,9 +556,12 @@ class MapPlanner:
         if worst < margin + 1e-12:  # (the solver's sum r + clearance + margin rounds too)
             # in collision only when the footprint overlaps an obstacle cell; the spline
             # may dip below zero next to one that the footprint does not touch
-            what = "is in collision" if worst_exact < 0 else "is too close to an obstacle"
+            # (an exact clearance of 0 is a circle touching an obstacle cell or, for a point, inside one)
+            what = "is in collision" if worst_exact <= 0 else "is too close to an obstacle"
             exact_note = f" (exact {worst_exact:.3f} m; the solver's interpolated distance is lower)" if (
-                worst < 0 <= worst_exact) else ""
+                worst < 0 < worst_exact) else ""
+            if worst_exact == 0 and worst < 0:
+                exact_note = " (exact 0: it touches or lies in an obstacle cell)"
             raise InvalidRequest(
                 name, f"{shown} {what}: footprint clearance {worst:.3f} m{exact_note}, the planner needs "
                 f"{margin:.3f} m (clearance {settings.clearance:g} m + spline margin); move the {name}")
@@ -772,6 +778,13 @@ class MapPlanner:
             name = s.coordinate_names[s.pose_coordinates[axis]]
             symmetric = ", ".join(s.coordinate_names[i] for i in s.translation_symmetries) or "none"
             ox, oy = self.prepared.grid.origin
+            g = self.prepared.grid
+            if shiftable_axes(s)[0 if axis == "x" else 1]:  # (the local frame is at the map: the map is too wide)
+                cells = g.width if axis == "x" else g.height
+                raise InvalidRequest(
+                    "map", f"the map ({self.prepared.source or self.prepared.size}) is {hi - lo:.6g} m long along "
+                    f"{axis} ({cells} cells of {g.resolution:g} m): it reaches {far:.6g} m from its centre, beyond "
+                    f"the {limit:g} m the planner supports (options.max_magnitude); check the map's resolution")
             raise InvalidRequest(
                 "map", f"the map ({self.prepared.source or self.prepared.size}, origin ({ox:.10g}, {oy:.10g}) in frame "
                 f"{self.prepared.grid.frame_id!r}) reaches {far:.10g} m from the frame's origin along {axis}, beyond the "
@@ -982,11 +995,19 @@ class MapPlanner:
                 if moved <= max(REUSE_CELLS * self.frame.field.resolution, REUSE_SHARE * last[1].length):
                     seed = search.reuse(last[1], ends[0], ends[1], box)
             if seed is None:
-                seed = self._find_seed(search, ends, settings, box)
+                time_left = (lambda: deadline - self.clock()) if limit is not None else None
+                seed = self._find_seed(search, ends, settings, box, time_left)
             self._last_seed = (ends, seed)
         except NoPath as exc:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
+        except SearchTimeLimit as exc:
+            t_search = time.perf_counter() - t_search
+            return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search ({exc.reason}; "
+                           f"{t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
+                           "request arrived, with its checks and first builds) before the solve could start; raise "
+                           "time_limit, or use a map of coarser resolution", horizon=math.nan, goal=planned_goal,
+                           timings={"search": t_search, "total": time.perf_counter() - t0})
         t_search = time.perf_counter() - t_search
         drive, t_drive = None, 0.0
         if drive_search is not None and self.clock() < deadline:

@@ -19,13 +19,14 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy import ndimage
 
 from ..core.errors import InvalidRequest
 from .distance import DistanceField
-from .errors import NoPath
+from .errors import NoPath, SearchTimeLimit
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -73,10 +74,12 @@ class SeedSearch:
 
     ``shown_offset`` (m) is added to the coordinates that messages show: a search on a
     field translated to a local frame (:meth:`DistanceField.translated`) names points in
-    the map's own frame."""
+    the map's own frame.  ``graph`` False leaves Dijkstra's graph (most of the
+    preparation: 3.3 of 4 s on a mostly free 4000 x 4000 map) to its first use, or to
+    :meth:`build_graph`."""
 
     def __init__(self, field: DistanceField, radius: float, heuristic_weight: float = 1.2,
-                 shown_offset=(0.0, 0.0)):
+                 shown_offset=(0.0, 0.0), graph: bool = True):
         r = float(radius)
         if not math.isfinite(r) or r < 0:
             raise InvalidRequest("radius", f"{radius!r} must be a finite clearance >= 0 m")
@@ -99,11 +102,21 @@ class SeedSearch:
         # the sampled line of sight: spacing and the clearance a sampled cell needs
         self._step = self._res / 8.0
         clear = field.cell_clearance
-        self._cells = _Cells(clear >= r, clear >= r + self._step / 2.0)
+        self._cells = _Cells(clear >= r, clear >= r + self._step / 2.0, graph=graph)
         self.traversable = self._cells.traversable
         self.regions = self._cells.regions
         self._sizes = self._cells.sizes
         self._boxed: dict = {}  # box -> _Cells inside it (the last BOXES_KEPT boxes asked)
+
+    @property
+    def graph_built(self) -> bool:
+        """Whether Dijkstra's graph of the search's cells is built."""
+        return self._cells.graph_built
+
+    def build_graph(self) -> None:
+        """Build Dijkstra's graph of the search's cells now (off a request's path), if
+        it is not built yet."""
+        self._cells.graph
 
     #: Boxes (:meth:`find`'s ``box``) whose cells a search keeps, the least recently asked
     #: dropped first: each holds arrays of the map's size (about half the search's own
@@ -272,7 +285,7 @@ class SeedSearch:
                 "(the footprint's enclosing radius + clearance)")
 
     # -- the search --------------------------------------------------------------------
-    def find(self, start, goal, box=None) -> SeedPath:
+    def find(self, start, goal, box=None, time_left: Callable[[], float] | None = None) -> SeedPath:
         """The seed path from ``start`` (x, y) to ``goal`` (x, y).
 
         ``box`` (x_min, x_max, y_min, y_max; infinite sides allowed, None for none): the
@@ -280,9 +293,14 @@ class SeedSearch:
         centres of cells that lie in the box and the shortcuts join vertices in it, so by
         convexity every point of the path does (:meth:`box_cells`).
 
+        ``time_left`` (seconds, None: no limit) is asked every CHECK_EVERY A* expansions;
+        A* stops when it is gone, and Dijkstra (which cannot be interrupted) is not
+        started when it is shorter than DIJKSTRA_CELL_TIME a cell of the region.
+
         Raises InvalidRequest (field ``start`` or ``goal``) for a point outside the map,
-        outside the box, or in collision (with its clearance), and :class:`NoPath` when no
-        collision-free connection exists (inside the box)."""
+        outside the box, or in collision (with its clearance), :class:`NoPath` when no
+        collision-free connection exists (inside the box), and :class:`SearchTimeLimit`
+        when the time was gone first."""
         box = _box_key(box)
         s = self._check_point("start", start, box)
         g = self._check_point("goal", goal, box)
@@ -301,7 +319,16 @@ class SeedSearch:
         # A* in Python while it is cheaper than a full Dijkstra in C on the region
         region = int(sum(cells.sizes[k] for k in common))
         budget = max(region // self.ASTAR_SHARE, 64)
-        found = self._astar(entries, exits, self._cell(g), budget, cells)
+        found = self._astar(entries, exits, self._cell(g), budget, cells, time_left)
+        if found is None and time_left is not None:
+            left = time_left()
+            need = region * self.DIJKSTRA_CELL_TIME + (0.0 if cells.graph_built else cells.count * self.GRAPH_CELL_TIME)
+            if left < need:
+                raise SearchTimeLimit(
+                    f"A* expanded its budget of {budget} cells without reaching the goal, and Dijkstra on the "
+                    f"{region} cells of the region needs about {need:.2g} s"
+                    f"{'' if cells.graph_built else ' (with its graph of the cells, built at its first use)'}, "
+                    f"more than the {max(left, 0.0):.2g} s left")
         nodes, expanded = found if found is not None else self._dijkstra(entries, exits, cells)
         pts = [s] + [self._centre(n) for n in self._collapse(nodes)] + [g]
         for _ in range(3):  # a second pass removes what the first one's choices left
@@ -319,8 +346,15 @@ class SeedSearch:
     ASTAR_SHARE = 20
     #: Legs from a start (goal) whose own cell is not clear: the nearest ones that are.
     LEGS = 6
+    #: A* asks ``time_left`` every CHECK_EVERY expansions (about 1 ms of them).
+    CHECK_EVERY = 64
+    #: Seconds scipy's Dijkstra takes per cell of the region (measured 0.33 us on a 2-core
+    #: VM for 15 M cells, with a margin): it is not started with less time left.
+    DIJKSTRA_CELL_TIME = 5e-7
+    #: ... and building its graph, per traversable cell (measured 0.22 us, 15 M cells).
+    GRAPH_CELL_TIME = 3e-7
 
-    def _astar(self, entries, exits, goal_cell, budget, cells):
+    def _astar(self, entries, exits, goal_cell, budget, cells, time_left=None):
         w2 = self._w2
         free = cells.flat
         gi, gj = goal_cell[0] + 1, goal_cell[1] + 1
@@ -351,6 +385,9 @@ class SeedSearch:
                 break
             if expanded > budget:
                 return None
+            if time_left is not None and expanded % self.CHECK_EVERY == 0 and time_left() <= 0:
+                raise SearchTimeLimit(f"A* expanded {expanded} cells (of a budget of {budget}) without reaching "
+                                      "the goal")
             for off, wgt in steps:
                 m = n + off
                 if not free[m]:
@@ -472,9 +509,14 @@ class _Cells:
         self.flat = np.pad(traversable, 1).ravel().tolist()
         self.lab = np.pad(self.labels, 1).ravel()
         self.sizes = np.bincount(self.labels.ravel())
+        self.count = int(self.sizes[1:].sum())  # (the traversable cells)
         self._graph = _grid_graph(traversable) if graph else None
         self.trav_padded = np.pad(traversable, 1)
         self.los_clear = None if los_clear is None else np.pad(los_clear, 1)  # (the line of sight's)
+
+    @property
+    def graph_built(self) -> bool:
+        return self._graph is not None
 
     @property
     def graph(self):
