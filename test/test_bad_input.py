@@ -386,6 +386,13 @@ RUNTIME_PARAMETER_CASES = [
                              method="fast")),
     ParamCase("tolerance_above_1", {"tolerance": 2.0}, "Parameter tolerance out of range Min: 1e-14, Max: 1.0, value: 2.0",
               planner_raises("options.tolerance", "options.tolerance: must be below 1, got 2.0", tolerance=2.0)),
+    # The table's range includes 1; the core's rule (below 1) must refuse it here too,
+    # not in the post-set callback, where it stopped the executor.
+    ParamCase("tolerance_1", {"tolerance": 1.0}, "parameter 'tolerance': options.tolerance: must be below 1, got 1.0",
+              lambda: (planner_raises("options.tolerance", "options.tolerance: must be below 1, got 1.0",
+                                      tolerance=1.0)(),
+                       table_raises({"tolerance": 1.0},
+                                    "parameter 'tolerance': options.tolerance: must be below 1, got 1.0")())),
     ParamCase("read_only_system", {"system": "unicycle"}, "Trying to set a read-only parameter: system."),
     ParamCase("empty_log_dir", {"log_dir": " "}, "parameter 'log_dir': must not be empty",
               table_raises({"log_dir": " "}, "parameter 'log_dir': must not be empty")),
@@ -419,6 +426,7 @@ STARTUP_PARAMETER_CASES = [
     ({"steps": 5000}, "parameter 'steps': 5000 exceeds max_steps=1000; raise max_steps or lower steps"),
     ({"time_limit": 0.0}, "parameter 'time_limit': must be in [0.001, 3600], got 0.0"),
     ({"method": "fast"}, "parameter 'method': must be one of auto, newton, ipopt; got 'fast'"),
+    ({"tolerance": 1.0}, "parameter 'tolerance': options.tolerance: must be below 1, got 1.0"),
 ]
 
 

@@ -265,6 +265,13 @@ def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
             f"{config.system}.{field_name}" if field_name in config.system_params else "system",
             str(exc),
         ) from None
+    # The core's own option rules, also those the table's ranges cannot say (a tolerance
+    # must be below 1, the range's upper end included).
+    try:
+        config.planner_options()
+    except ValueError as exc:
+        field_name = str(getattr(exc, "field", "")).removeprefix("options.")
+        raise ParameterError(field_name if field_name in SPECS else "tolerance", str(exc)) from None
     return out
 
 
@@ -305,16 +312,21 @@ class PlannerConfig:
             return (c.system, c.system_params, c.steps, {k: v for k, v in c.options.items() if k not in LIMITS})
         return fixed(self) != fixed(other)
 
-    def build(self):
-        """(system, planner) for this configuration; the expensive step, done once."""
+    def planner_options(self):
+        """The core's PlannerOptions of this configuration, validated (InvalidRequest if not)."""
         from dataclasses import fields
 
-        from vi_planner.core import Planner, PlannerOptions
+        from vi_planner.core import PlannerOptions
+
+        known = {f.name for f in fields(PlannerOptions)}
+        return PlannerOptions(**{k: v for k, v in self.options.items() if k in known}).validated()
+
+    def build(self):
+        """(system, planner) for this configuration; the expensive step, done once."""
+        from vi_planner.core import Planner
 
         system = get_system(self.system, **self.system_params)
-        known = {f.name for f in fields(PlannerOptions)}
-        options = PlannerOptions(**{k: v for k, v in self.options.items() if k in known})
-        planner = Planner(system, steps=self.steps, options=options)
+        planner = Planner(system, steps=self.steps, options=self.planner_options())
         # Build the lazily built parts (coarse start, IPOPT fallback) now, so that the
         # first hard request does not pay for them inside its time limit.
         if hasattr(planner, "warm_up"):
