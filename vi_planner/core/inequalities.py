@@ -288,8 +288,7 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
             within_magnitude(fld, (x, y, r), max_magnitude)
             circles.append((x, y, r))
         elif isinstance(ob, Polygon):
-            polygons.append(within_magnitude(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
-                                    max_magnitude))
+            polygons.append(_convex_polygon(f"{fld}.vertices", ob.vertices, max_magnitude))
         elif isinstance(ob, DistanceField):
             if structure.distance_field is None or ob.function is not structure.distance_field:
                 raise InvalidRequest(
@@ -418,11 +417,14 @@ def _bound_pair(fld: str, pair) -> tuple[float, float]:
     return lo, hi
 
 
-def _convex_polygon(fld: str, vertices) -> np.ndarray:
-    """Counter-clockwise (v, 2) vertices of a strictly convex polygon, or InvalidRequest."""
+def _convex_polygon(fld: str, vertices, max_magnitude: float = math.inf) -> np.ndarray:
+    """Counter-clockwise (v, 2) vertices of a strictly convex polygon, or InvalidRequest
+    (also for vertices beyond ``max_magnitude``, checked before the convexity, whose
+    squares of edges would overflow)."""
     V = _finite_array(fld, vertices)
     if V.ndim != 2 or V.shape[1] != 2 or V.shape[0] < 3:
         raise InvalidRequest(fld, f"must be at least three (x, y) vertices, got shape {V.shape}")
+    within_magnitude(fld, V, max_magnitude)
     E = np.roll(V, -1, axis=0) - V
     if np.any(np.hypot(E[:, 0], E[:, 1]) <= 1e-12):
         raise InvalidRequest(fld, "has repeated consecutive vertices")

@@ -197,11 +197,11 @@ def make_system(
     q = ca.SX.sym("q", n)
     qd = ca.SX.sym("qd", n)
     u = ca.SX.sym("u", k)
-    M = ca.SX(metric(q))
-    mu = ca.SX(constraints(q)) if m else ca.SX(0, n)
-    Y = ca.SX(controls(q))
+    M = _expression(name, "metric", metric, q)
+    mu = _expression(name, "constraints", constraints, q) if m else ca.SX(0, n)
+    Y = _expression(name, "controls", controls, q)
     w_sym = ca.SX.sym("w", k)
-    V = ca.SX(potential(q)) if potential is not None else ca.SX(0)
+    V = _expression(name, "potential", potential, q) if potential is not None else ca.SX(0)
     if M.shape != (n, n):
         raise InvalidSystem(f"{name}: metric must be {n}x{n}, got {M.shape}")
     if mu.shape != (m, n):
@@ -218,7 +218,7 @@ def make_system(
     if cost is None:
         C = 0.5 * ca.dot(w_sym * u, u)
     else:
-        C = ca.SX(cost(q, qd, u, w_sym))
+        C = _expression(name, "cost", cost, q, qd, u, w_sym)
         if C.shape != (1, 1):
             raise InvalidSystem(f"{name}: cost must be a scalar, got {C.shape}")
     system = MechanicalSystem(
@@ -245,15 +245,35 @@ def make_system(
     return system
 
 
+def _expression(name: str, what: str, fn, *symbols) -> ca.SX:
+    """A user's callable evaluated on CasADi symbols, as SX; InvalidSystem if it fails."""
+    try:
+        return ca.SX(fn(*symbols))
+    except Exception as exc:  # a user's expression failing to build is a bad description
+        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise InvalidSystem(f"{name}: {what} could not be evaluated on CasADi symbols: {reason}") from None
+
+
 def _check_sample_points(system: MechanicalSystem) -> None:
-    """mu Y = 0 and M symmetric positive definite at a few deterministic points."""
+    """mu Y = 0 and M symmetric positive definite at a few deterministic points, where
+    every function of the description is finite."""
     rng = np.random.default_rng(0)
     for _ in range(3):
         q = rng.uniform(-0.7, 0.7, system.n)
+        # (the cost's velocity and control from a generator of their own: the sample points
+        # q, and the messages naming them, stay those of rng)
+        values = np.random.default_rng(1)
+        sample = (values.uniform(-1, 1, system.n), values.uniform(-1, 1, system.n_controls), np.ones(system.n_controls))
+        for what, fn, args in (("metric", system.metric, ()), ("constraints", system.constraints, ()),
+                               ("controls", system.controls, ()), ("potential", system.potential, ()),
+                               ("cost", system.cost, sample)):
+            if not np.all(np.isfinite(np.array(fn(q, *args), float))):
+                raise InvalidSystem(f"{system.name}: {what} is not finite at q={q} (NaN, inf, or overflow); "
+                                    "give a description whose values are finite numbers")
         M = np.array(system.metric(q))
         if not np.allclose(M, M.T, atol=1e-12):
             raise InvalidSystem(f"{system.name}: metric is not symmetric at q={q}")
-        if np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) <= 0:
+        if np.min(np.linalg.eigvalsh(0.5 * M + 0.5 * M.T)) <= 0:
             raise InvalidSystem(f"{system.name}: metric is not positive definite at q={q}")
         Y = np.array(system.controls(q)).reshape(system.n, system.n_controls)
         if np.linalg.matrix_rank(Y) < system.n_controls:

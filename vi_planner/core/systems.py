@@ -116,6 +116,11 @@ def bicycle(
     )
 
 
+#: The supported range of the built-in systems' physical parameters (kg, kg m^2, m):
+#: beyond it the metric's entries overflow or leave double precision nothing to resolve.
+PHYSICAL_RANGE = (1e-6, 1e6)
+
+
 def _positive(name: str, value: float) -> None:
     try:
         ok = float(value) > 0 and float(value) < float("inf")
@@ -123,6 +128,10 @@ def _positive(name: str, value: float) -> None:
         ok = False
     if not ok:
         raise InvalidRequest(name, f"must be a positive finite number, got {value!r}")
+    lo, hi = PHYSICAL_RANGE
+    if not lo <= float(value) <= hi:
+        raise InvalidRequest(name, f"{float(value):g} is outside the supported [{lo:g}, {hi:g}]; "
+                             "give it in SI units (kg, kg m^2, m)")
 
 
 SYSTEMS: dict[str, Callable[..., MechanicalSystem]] = {

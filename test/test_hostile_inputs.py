@@ -1,0 +1,96 @@
+"""Hostile inputs to the core and the command line: numbers at and past the edges, and
+user descriptions that fail, give a specific error (InvalidSystem, InvalidRequest naming
+the field; one line and exit code 2 on the command line), never a traceback."""
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from vi_planner.core import BoundaryState, InvalidRequest, Planner, get_system, make_system
+from vi_planner.core.errors import InvalidSystem
+from vi_planner.core.inequalities import Inequalities, InequalityStructure, Polygon
+
+NAN, INF = float("nan"), float("inf")
+
+
+def particle_like(**parts):
+    """make_system of the nonholonomic particle, with some of its parts replaced."""
+    base = dict(
+        metric=lambda q: ca.SX.eye(3),
+        constraints=lambda q: ca.horzcat(-q[1], 0, 1),
+        controls=lambda q: ca.vertcat(ca.horzcat(1, 0), ca.horzcat(0, 1), ca.horzcat(q[1], 0)),
+    )
+    return make_system("hostile", ("x", "y", "z"), ("u1", "u2"), **{**base, **parts})
+
+
+@pytest.mark.parametrize("part, description", [
+    ("metric", dict(metric=lambda q: ca.SX.eye(3) * INF)),
+    ("metric", dict(metric=lambda q: ca.SX.eye(3) * NAN)),
+    ("controls", dict(controls=lambda q: ca.vertcat(ca.horzcat(NAN, 0), ca.horzcat(0, 1), ca.horzcat(q[1], 0)))),
+    ("constraints", dict(constraints=lambda q: ca.horzcat(-q[1], NAN, 1))),
+    ("potential", dict(potential=lambda q: NAN * q[0])),
+    ("cost", dict(cost=lambda q, qd, u, w: INF * u[0] ** 2)),
+], ids=["metric_inf", "metric_nan", "controls_nan", "constraints_nan", "potential_nan", "cost_inf"])
+def test_a_description_that_is_not_finite_is_refused_naming_the_part(part, description):
+    with pytest.raises(InvalidSystem, match=rf"^hostile: {part} is not finite at q=\["):
+        particle_like(**description)
+
+
+def test_a_metric_of_huge_finite_entries_is_checked_without_overflow():
+    """0.5 (M + M^T) overflowed to inf for entries near the largest double, and
+    eigvalsh then raised LinAlgError."""
+    system = particle_like(metric=lambda q: ca.SX.eye(3) * 1e308)
+    assert np.all(np.isfinite(np.array(system.metric(np.zeros(3)))))
+
+
+@pytest.mark.parametrize("part, description, says", [
+    ("metric", dict(metric=lambda q: 1 / 0), "division by zero"),
+    ("potential", dict(potential=lambda q: "abc"), "Wrong number or type of arguments"),
+    ("cost", dict(cost=lambda q, qd, u, w: "abc"), "Wrong number or type of arguments"),
+], ids=["metric_raises", "potential_string", "cost_string"])
+def test_a_description_that_cannot_be_evaluated_is_an_invalid_system(part, description, says):
+    with pytest.raises(InvalidSystem) as err:
+        particle_like(**description)
+    message = str(err.value)
+    assert message.startswith(f"hostile: {part} could not be evaluated on CasADi symbols: ") and says in message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize("value", [1e308, 1e300, 1e7, 5e-324, 1e-9])
+def test_a_built_in_systems_physical_parameter_outside_the_supported_range_is_refused(value):
+    """The node's table allows [1e-6, 1e6]; the core allowed any positive number, and
+    m = 1e308 ended in LinAlgError (the CLI printed a traceback)."""
+    with pytest.raises(InvalidRequest) as err:
+        get_system("unicycle", m=value)
+    assert err.value.field == "m"
+    assert str(err.value) == f"m: {value:g} is outside the supported [1e-06, 1e+06]; give it in SI units (kg, kg m^2, m)"
+
+
+def test_the_ends_of_the_physical_range_are_accepted():
+    for value in (1e-6, 1e6):
+        assert get_system("bicycle", wheelbase=value).params["wheelbase"] == value
+
+
+def test_a_polygon_of_huge_coordinates_is_refused_by_magnitude_not_by_an_overflow():
+    """The convexity check squared the largest edge (a Python float): OverflowError for
+    vertices around 1e200, before the magnitude check ran."""
+    planner = Planner(get_system("unicycle"), steps=10, inequalities=InequalityStructure())
+    huge = Polygon([(1e200, 0.0), (2e200, 0.0), (2e200, 1e200)])
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(BoundaryState([0, 0, 0]), BoundaryState([1, 0.5, 0]), 2.0,
+                      inequalities=Inequalities(obstacles=[huge]))
+    assert err.value.field == "obstacles[0].vertices"
+    assert "magnitude 2e+200 m exceeds the supported 1e+06 m" in str(err.value)
+
+
+def test_cli_physical_parameter_past_the_range_is_one_line_exit_2():
+    out = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", "--system", "unicycle",
+                          "--start", "0,0,0", "--goal", "1,0,0", "--param", "m=1e308"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.splitlines() == [
+        "vi-planner: invalid request: m: 1e+308 is outside the supported [1e-06, 1e+06]; "
+        "give it in SI units (kg, kg m^2, m)"]
+    assert out.stdout == ""
