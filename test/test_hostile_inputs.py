@@ -94,3 +94,45 @@ def test_cli_physical_parameter_past_the_range_is_one_line_exit_2():
         "vi-planner: invalid request: m: 1e+308 is outside the supported [1e-06, 1e+06]; "
         "give it in SI units (kg, kg m^2, m)"]
     assert out.stdout == ""
+
+
+def cli_plan(*args):
+    return subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", "plan", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args, line", [
+    (["--goal", "1,0,0", "--goal", "2,0,0"],
+     "vi-planner plan: error: argument --goal: given more than once; give it once (see vi-planner plan --help)"),
+    (["--goal=1,0,0", "--goal", "-2,0,0"],
+     "vi-planner plan: error: argument --goal: given more than once; give it once (see vi-planner plan --help)"),
+    (["--goal", "1,0,0", "--steps", "10", "--steps=20"],
+     "vi-planner plan: error: argument --steps: given more than once; give it once (see vi-planner plan --help)"),
+    (["--goal", "1,0,0", "--param", "m=1", "--param", "m=2"],
+     "vi-planner: invalid request: m: given more than once; give one --param per name"),
+], ids=["goal", "goal_equals_negative", "steps", "param"])
+def test_cli_an_option_given_twice_is_refused_not_silently_overridden(args, line):
+    """argparse keeps the last of a repeated option: the plan went to the second goal
+    without a word (a repeated --bound was already refused, a repeated --param was not)."""
+    out = cli_plan("--system", "unicycle", "--start", "0,0,0", *args)
+    assert out.returncode == 2 and out.stderr.splitlines() == [line] and out.stdout == ""
+
+
+def test_repeatable_options_stay_repeatable():
+    out = cli_plan("--system", "unicycle", "--start", "0,0,0", "--goal", "1,0,0", "--steps", "20",
+                   "--bound", "speed=:1", "--bound", "yaw_rate=-2:2", "--obstacle", "5,5,1", "--obstacle", "6,6,1")
+    assert out.returncode == 0 and out.stdout.startswith("unicycle: solved"), out.stderr
+
+
+def test_the_parsers_default_keeps_the_last_value_for_wrappers():
+    """scripts/demo.sh passes --timeout 60 and then the user's arguments, which may
+    replace it: only `vi-planner plan` refuses a repeated option."""
+    from vi_planner.tools.arguments import ArgumentParser
+
+    ap = ArgumentParser(prog="t")
+    ap.add_argument("--x", type=float)
+    assert ap.parse_args(["--x", "1", "--x", "-2"]).x == -2.0
+    strict = ArgumentParser(prog="t", refuse_repeated=True)
+    strict.add_argument("--x", type=float)
+    strict.add_argument("--many", action="append")
+    assert strict.parse_args(["--x", "1", "--many", "a", "--many", "b"]).many == ["a", "b"]

@@ -1,6 +1,6 @@
 """Command-line parsing shared by ``vi-planner plan``, ``vi-planner replay`` and the client.
 
-:class:`ArgumentParser` is argparse's, with three rules of the project's tools:
+:class:`ArgumentParser` is argparse's, with four rules of the project's tools:
 
 - no abbreviations (``allow_abbrev=False``): ``--bound`` is never taken for ``--boundary``;
 - an error is one line on stderr and exit code 2 (argparse's usage block is left to
@@ -8,7 +8,11 @@
 - an option that takes one value accepts a value that starts with ``-`` and a digit,
   ``.``, ``inf`` or ``nan`` (``--goal -1,0,0``, ``--horizon -1e3``): argparse alone takes
   such a word for an option unless it is a plain negative number.  No option of these
-  tools starts with ``-`` and a digit, so the word can only be the value.
+  tools starts with ``-`` and a digit, so the word can only be the value;
+- with ``refuse_repeated=True`` (``vi-planner plan``), an option that keeps one value
+  (not a repeatable one) given twice is an error: ``--goal 1,0,0 --goal 2,0,0`` would
+  otherwise plan to the last one without a word.  (Wrappers such as scripts/demo.sh
+  rely on a later value replacing an earlier default, so it is not the default.)
 
 Only argparse's public interface is used: the value is joined to its option as
 ``--goal=-1,0,0`` before parsing, the form argparse documents for such values.
@@ -28,8 +32,10 @@ class ArgumentParser(argparse.ArgumentParser):
     """argparse.ArgumentParser without abbreviations, with one-line errors and
     negative option values (see the module docstring)."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, refuse_repeated: bool = False, **kwargs):
         self._one_value_options: set[str] = set()  # (before argparse adds --help)
+        self._refuse_repeated = refuse_repeated
+        self._single_options: dict[str, str] = {}  # option string -> its first spelling
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
 
@@ -37,11 +43,27 @@ class ArgumentParser(argparse.ArgumentParser):
         action = super().add_argument(*args, **kwargs)
         if action.option_strings and action.nargs is None and kwargs.get("action", "store") in ("store", "append"):
             self._one_value_options.update(action.option_strings)
+        if action.option_strings and kwargs.get("action", "store") == "store":
+            self._single_options.update({o: action.option_strings[0] for o in action.option_strings})
         return action
 
     def parse_known_args(self, args=None, namespace=None):
         args = sys.argv[1:] if args is None else list(args)
-        return super().parse_known_args(self._join_negative_values(args), namespace)
+        args = self._join_negative_values(args)
+        if self._refuse_repeated:
+            self._refuse_repeated_options(args)
+        return super().parse_known_args(args, namespace)
+
+    def _refuse_repeated_options(self, args: list[str]) -> None:
+        seen: set[str] = set()
+        for word in args:
+            if word == "--":
+                break
+            option = self._single_options.get(word.split("=", 1)[0] if word.startswith("--") else word)
+            if option in seen:
+                self.error(f"argument {option}: given more than once; give it once")
+            if option is not None:
+                seen.add(option)
 
     def _join_negative_values(self, args: list[str]) -> list[str]:
         out: list[str] = []

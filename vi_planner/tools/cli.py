@@ -93,7 +93,8 @@ MAP_CLEARANCE, MAP_CRUISE_SPEED = 0.05, 0.3
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON")
+    plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON",
+                          refuse_repeated=True)
     plan.add_argument("--system", default="particle", help=f"one of {', '.join(list_systems())}")
     plan.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                       help="physical parameter of the system, e.g. m=2.0 (repeatable)")
@@ -199,6 +200,10 @@ def run_plan(args) -> int:
             print(f"vi-planner plan: --plot: {exc}", file=sys.stderr)
             return 2
     try:
+        names = [name for name, _ in args.param]
+        for name in names:
+            if names.count(name) > 1:
+                raise InvalidRequest(name, "given more than once; give one --param per name")
         system = get_system(args.system, **dict(args.param))
         if args.normalization:
             system = system.with_normalization(args.normalization)
