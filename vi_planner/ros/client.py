@@ -125,14 +125,15 @@ class PlanClient:
         Raises TimeoutError naming what did not arrive, :class:`AmbiguousReply` when
         more than one status matches the request's key, :class:`PairingError` when the
         pairing cannot be made (see :mod:`vi_planner.ros.pairing`), ValueError for a
-        frame name that cannot go over the wire as it is."""
+        frame name that cannot go over the wire as it is or a pose number that is no
+        number.  Position and orientation are sent as floats (see :func:`wire_pose`)."""
         for name, pose in (("start", start), ("goal", goal)):
             if "\x00" in pose.header.frame_id:
                 # The middleware cuts a string at NUL: the node would answer another
                 # request than the one digested here, and the answer could not be paired.
                 raise ValueError(f"{name}.header.frame_id: contains a NUL character, which a ROS string "
                                  f"cannot carry; remove it (got {pose.header.frame_id[:64]!r})")
-        request = GetPlan.Request(start=start, goal=goal)
+        request = GetPlan.Request(start=wire_pose("start", start), goal=wire_pose("goal", goal))
         req_digest = pairing.request_digest(request)
         # Only messages that arrive after the request is sent can belong to it.
         first = dict(self._arrived)
@@ -198,6 +199,30 @@ class PlanClient:
 
     def destroy(self) -> None:
         self.executor.shutdown()
+
+
+def wire_pose(name: str, pose: PoseStamped) -> PoseStamped:
+    """A copy of ``pose`` whose position and orientation are Python floats.
+
+    rclpy (Jazzy, without ROS_PYTHON_CHECK_FIELDS) lets an int or a numpy float32 be set
+    on a float64 field, and its serializer then sends that object's bits as a double:
+    orientation.w = 1 arrives as 5e-324, -1 as NaN.  The node would refuse a request the
+    caller never sent, and its answer could not be paired with the request digested
+    here.  ValueError, naming the field, for a value that is no number."""
+    out = PoseStamped()
+    out.header.frame_id = pose.header.frame_id
+    out.header.stamp = pose.header.stamp
+    for part in ("position", "orientation"):
+        src, dst = getattr(pose.pose, part), getattr(out.pose, part)
+        for axis in ("x", "y", "z", "w") if part == "orientation" else ("x", "y", "z"):
+            value = getattr(src, axis)
+            try:
+                if isinstance(value, (bool, str, bytes)):
+                    raise TypeError
+                setattr(dst, axis, float(value))
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}.pose.{part}.{axis}: must be a number, got {value!r}") from None
+    return out
 
 
 def make_pose(x=0.0, y=0.0, z=0.0, yaw=0.0, frame_id="map", stamp_ns=0) -> PoseStamped:
