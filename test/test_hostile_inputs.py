@@ -136,3 +136,49 @@ def test_the_parsers_default_keeps_the_last_value_for_wrappers():
     strict.add_argument("--x", type=float)
     strict.add_argument("--many", action="append")
     assert strict.parse_args(["--x", "1", "--many", "a", "--many", "b"]).many == ["a", "b"]
+
+
+def run_with_stdout(stdout, *args):
+    return subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", *args], stdout=stdout,
+                          stderr=subprocess.PIPE, text=True, timeout=120)
+
+
+def closed_pipe():
+    """The write end of a pipe whose reader is gone (`vi-planner ... | head -0`)."""
+    import os
+
+    read, write = os.pipe()
+    os.close(read)
+    return write
+
+
+PLAN = ("plan", "--system", "unicycle", "--start", "0,0,0", "--goal", "1,0,0", "--steps", "20")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/dev/full is Linux's")
+@pytest.mark.parametrize("args", [PLAN, PLAN + ("--json",), ("params", "--yaml")], ids=["plan", "json", "params"])
+@pytest.mark.parametrize("where", ["full_disk", "closed_pipe"])
+def test_an_output_that_cannot_be_written_is_one_line_exit_2(args, where):
+    """print() to a full disk or a closed pipe raised OSError out of main: a traceback."""
+    import os
+
+    if where == "full_disk":
+        with open("/dev/full", "w") as full:
+            out = run_with_stdout(full, *args)
+        reason = "No space left on device"
+    else:
+        fd = closed_pipe()
+        try:
+            out = run_with_stdout(fd, *args)
+        finally:
+            os.close(fd)
+        reason = "Broken pipe"
+    assert out.returncode == 2
+    assert out.stderr.splitlines() == [f"vi-planner: cannot write to standard output: {reason}"]
+
+
+def test_an_error_of_the_request_is_still_its_own_line_when_the_output_is_full():
+    with open("/dev/full", "w") as full:
+        out = run_with_stdout(full, *PLAN[:-2], "--steps", "3")
+    assert out.returncode == 2 and out.stderr.splitlines() == [
+        "vi-planner: invalid request: steps: must be at least 5 (the problem fixes two nodes at each end), got 3"]
