@@ -58,18 +58,18 @@ def test_a_description_that_cannot_be_evaluated_is_an_invalid_system(part, descr
     assert "\n" not in message
 
 
-@pytest.mark.parametrize("value", [1e308, 1e300, 1e7, 5e-324, 1e-9])
+@pytest.mark.parametrize("value", [1e308, 1e300, 2e12, 5e-324, 1e-13])
 def test_a_built_in_systems_physical_parameter_outside_the_supported_range_is_refused(value):
-    """The node's table allows [1e-6, 1e6]; the core allowed any positive number, and
-    m = 1e308 ended in LinAlgError (the CLI printed a traceback)."""
+    """The core took any positive number: m = 1e308 ended in LinAlgError (the CLI
+    printed a traceback), m = 1e300 in IPOPT's NaN warnings on stderr."""
     with pytest.raises(InvalidRequest) as err:
         get_system("unicycle", m=value)
     assert err.value.field == "m"
-    assert str(err.value) == f"m: {value:g} is outside the supported [1e-06, 1e+06]; give it in SI units (kg, kg m^2, m)"
+    assert str(err.value) == f"m: {value:g} is outside the supported [1e-12, 1e+12]; give it in SI units (kg, kg m^2, m)"
 
 
 def test_the_ends_of_the_physical_range_are_accepted():
-    for value in (1e-6, 1e6):
+    for value in (1e-12, 1e12):
         assert get_system("bicycle", wheelbase=value).params["wheelbase"] == value
 
 
@@ -91,7 +91,7 @@ def test_cli_physical_parameter_past_the_range_is_one_line_exit_2():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2, out.stderr
     assert out.stderr.splitlines() == [
-        "vi-planner: invalid request: m: 1e+308 is outside the supported [1e-06, 1e+06]; "
+        "vi-planner: invalid request: m: 1e+308 is outside the supported [1e-12, 1e+12]; "
         "give it in SI units (kg, kg m^2, m)"]
     assert out.stdout == ""
 
@@ -182,3 +182,44 @@ def test_an_error_of_the_request_is_still_its_own_line_when_the_output_is_full()
         out = run_with_stdout(full, *PLAN[:-2], "--steps", "3")
     assert out.returncode == 2 and out.stderr.splitlines() == [
         "vi-planner: invalid request: steps: must be at least 5 (the problem fixes two nodes at each end), got 3"]
+
+
+@pytest.fixture(scope="module")
+def unicycle_planner():
+    return Planner(get_system("unicycle"), steps=20)
+
+
+START, GOAL = BoundaryState([0, 0, 0]), BoundaryState([1, 0.5, 0])
+
+
+@pytest.mark.parametrize("deadline", ["soon", float("nan"), True], ids=["string", "nan", "bool"])
+def test_a_deadline_that_is_no_instant_is_an_invalid_request(unicycle_planner, deadline):
+    """A string raised TypeError inside solve; NaN and True were taken silently."""
+    with pytest.raises(InvalidRequest) as err:
+        unicycle_planner.solve(START, GOAL, 2.0, warm_start=False, deadline=deadline)
+    assert err.value.field == "deadline"
+    assert str(err.value) == f"deadline: must be a time.monotonic() instant or None, got {deadline!r}"
+
+
+def test_a_deadline_at_the_monotonic_clocks_zero_has_passed(unicycle_planner):
+    """`deadline or math.inf` read the instant 0.0 as no deadline at all."""
+    res = unicycle_planner.solve(START, GOAL, 2.0, warm_start=False, deadline=0.0)
+    assert res.status == "time limit" and not res.success
+    # A deadline ahead is no limit for this small plan.
+    assert unicycle_planner.solve(START, GOAL, 2.0, warm_start=False, deadline=np.float64(1e18)).success
+
+
+@pytest.mark.parametrize("where", ["start.q", "goal.v"])
+def test_complex_numbers_are_refused_not_cast_to_their_real_parts(unicycle_planner, where):
+    """numpy dropped the imaginary parts with only a ComplexWarning: (1+1j, 0, 0) was planned as (1, 0, 0)."""
+    start = BoundaryState(np.array([1j, 0, 0])) if where == "start.q" else START
+    goal = BoundaryState([1, 0.5, 0], np.array([1 + 1j, 0, 0])) if where == "goal.v" else GOAL
+    with pytest.raises(InvalidRequest) as err:
+        unicycle_planner.solve(start, goal, 2.0)
+    assert err.value.field == where and "must be 3 numbers, got" in str(err.value)
+
+
+def test_a_boolean_horizon_is_refused_not_taken_for_one_second(unicycle_planner):
+    with pytest.raises(InvalidRequest) as err:
+        unicycle_planner.solve(START, GOAL, True)
+    assert str(err.value) == "horizon: must be a number, got True"

@@ -86,6 +86,8 @@ class PlannerOptions:
 
 def finite_positive(field: str, value) -> float:
     try:
+        if isinstance(value, bool):  # (True would be taken for 1: a horizon of 1 s)
+            raise TypeError
         x = float(value)
     except (TypeError, ValueError):
         raise InvalidRequest(field, f"must be a number, got {value!r}") from None

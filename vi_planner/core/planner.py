@@ -90,6 +90,16 @@ class Attempt(NamedTuple):
     method: str  #: what the result's ``method`` says
 
 
+def _deadline(deadline) -> float:
+    """A solve's ``deadline`` argument as a time.monotonic() instant (inf for None)."""
+    if deadline is None:
+        return math.inf
+    if isinstance(deadline, bool) or not isinstance(deadline, (int, float, np.integer, np.floating)) \
+            or math.isnan(deadline):
+        raise InvalidRequest("deadline", f"must be a time.monotonic() instant or None, got {deadline!r}")
+    return float(deadline)
+
+
 class Planner:
     """Optimal trajectories of one system with N steps; build once, call :meth:`solve` often.
 
@@ -375,6 +385,8 @@ class Planner:
     def _vector(self, field, value, size=None, what=None):
         size = self.system.n if size is None else size
         try:
+            if np.iscomplexobj(value):  # (the cast would drop the imaginary parts with a warning)
+                raise TypeError
             a = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
             raise InvalidRequest(field, f"must be {size} numbers, got {value!r}") from None
@@ -449,7 +461,7 @@ class Planner:
         built = self.build_loops(imposed is not None, imposed is not None and bool(imposed[3]))
         limit = self.options.time_limit
         clock = t_begin + built  # (the time limit counts the solve, not a first build)
-        deadline = min(clock + limit if limit is not None else math.inf, deadline or math.inf)
+        deadline = min(clock + limit if limit is not None else math.inf, _deadline(deadline))
         h, t_nodes = self.grid(T)
         guess = guess_nodes(self, initial_guess, t_nodes, T) if initial_guess is not None else None
         fixed = self.boundary_nodes(p0, v0, pT, vT, h)

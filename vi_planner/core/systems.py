@@ -116,9 +116,11 @@ def bicycle(
     )
 
 
-#: The supported range of the built-in systems' physical parameters (kg, kg m^2, m):
-#: beyond it the metric's entries overflow or leave double precision nothing to resolve.
-PHYSICAL_RANGE = (1e-6, 1e6)
+#: The range of the built-in systems' physical parameters (kg, kg m^2, m) the core
+#: accepts: beyond it the metric's entries and the cost overflow or underflow in the
+#: solvers (m = 1e308 overflowed in the description's own check).  The node's
+#: parameters take a narrower, physical range.
+PHYSICAL_RANGE = (1e-12, 1e12)
 
 
 def _positive(name: str, value: float) -> None:

@@ -22,7 +22,7 @@ from typing import Any, Iterable, Mapping
 from vi_planner.ros.requests import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
 from vi_planner.core.options import LIMITS, METHODS, MIN_STEPS
-from vi_planner.core.systems import PHYSICAL_RANGE, SYSTEMS
+from vi_planner.core.systems import SYSTEMS
 from vi_planner.ros import map_params
 
 NODE_NAME = "vi_planner"
@@ -86,8 +86,8 @@ def _physical_specs() -> list[ParamSpec]:
                     float(p.default),
                     f"{system_name}: {_PHYSICAL_DESCRIPTIONS.get(pname, 'physical parameter ' + pname)}"
                     f" (used when system={system_name})",
-                    min=PHYSICAL_RANGE[0],
-                    max=PHYSICAL_RANGE[1],
+                    min=1e-6,
+                    max=1e6,
                 )
             )
     return specs
@@ -271,7 +271,7 @@ def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
         config.planner_options()
     except ValueError as exc:
         field_name = str(getattr(exc, "field", "")).removeprefix("options.")
-        raise ParameterError(field_name if field_name in SPECS else "tolerance", str(exc)) from None
+        raise ParameterError(field_name, str(exc)) from None
     return out
 
 
