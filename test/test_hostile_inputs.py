@@ -223,3 +223,22 @@ def test_a_boolean_horizon_is_refused_not_taken_for_one_second(unicycle_planner)
     with pytest.raises(InvalidRequest) as err:
         unicycle_planner.solve(START, GOAL, True)
     assert str(err.value) == "horizon: must be a number, got True"
+
+
+def test_pruning_the_log_directory_leaves_other_recordings_with_a_z_in_their_name(tmp_path):
+    """Any '*.mcap' with 'Z_' in its name counted as a run log: a log_dir shared with other
+    recordings (a timestamped bag '20240101T000000Z_robot.mcap', 'backupZ_1.mcap') lost
+    them to log_max_files, oldest first."""
+    from vi_planner import runlog
+
+    others = ["20240101T000000Z_robot.mcap", "backupZ_1.mcap", "2024Z_x.mcap"]
+    for name in others:
+        (tmp_path / name).write_bytes(b"recording")
+    (tmp_path / "20250101T000000.000000Z_dir.mcap").mkdir()  # not a file
+    logs = [f"2025010{i}T000000.000000Z_ab12cd-{i:04d}.mcap" for i in range(1, 4)]
+    for name in logs:
+        (tmp_path / name).write_bytes(b"")
+    removed = runlog.prune(tmp_path, keep=1)
+    assert sorted(p.name for p in removed) == logs[:2]
+    assert all((tmp_path / name).read_bytes() == b"recording" for name in others)
+    assert (tmp_path / logs[2]).exists() and (tmp_path / "20250101T000000.000000Z_dir.mcap").is_dir()

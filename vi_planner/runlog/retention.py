@@ -3,6 +3,7 @@ size, and the ``.part`` files a killed process left behind."""
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 from typing import Iterator
@@ -12,13 +13,18 @@ from typing import Iterator
 # pure-Python readers then reject).
 
 
+#: The name of a run log (:func:`~vi_planner.runlog.writer.log_file_name`): only such
+#: files are counted and deleted, not other recordings kept in the same directory.
+RUN_LOG_NAME = re.compile(r"\d{8}T\d{6}\.\d{6}Z_[^/]+\.mcap")
+
+
 def _run_logs(log_dir: Path) -> list[tuple[str, int]]:
     """(name, size) of the run logs in ``log_dir`` (``<UTC time>Z_<id>.mcap``), oldest first."""
     out = []
     try:
         with os.scandir(log_dir) as entries:
             for e in entries:
-                if e.name.endswith(".mcap") and "Z_" in e.name:
+                if RUN_LOG_NAME.fullmatch(e.name) and e.is_file(follow_symlinks=False):
                     try:
                         out.append((e.name, e.stat(follow_symlinks=False).st_size))
                     except OSError:
