@@ -51,3 +51,30 @@ def test_a_pose_number_that_is_no_number_is_refused_before_sending(unicycle):
     with pytest.raises(ValueError, match=r"^goal\.pose\.orientation\.w: must be a number, got '1'$"):
         unicycle.plan(make_pose(), goal)
     assert_valid_plan(unicycle, 1)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_the_client_stopped_while_it_waits_says_so_in_one_line(ros, sig):
+    """rclpy's signal handler shuts the context down under wait_for_service: the client
+    ended in an RCLError traceback ("rcl node's context is invalid")."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    node, _ = ros
+    proc = subprocess.Popen([sys.executable, "-m", "vi_planner.ros.client", "--planner", "/hostile_absent",
+                             "--timeout", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while "vi_planner_client" not in node.get_node_names() and time.monotonic() < deadline:
+            time.sleep(0.1)  # (until its node is in the graph: rclpy is up, the handler installed)
+        assert proc.poll() is None
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert err.splitlines() == ["vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came"]

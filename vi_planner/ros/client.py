@@ -331,7 +331,14 @@ def main(argv=None) -> int:
             return 2
         print(summary(reply))
         return 0 if reply.plan.poses else 1
+    except Exception:
+        if rclpy.ok():
+            raise
+        # rclpy's own SIGINT/SIGTERM handler shut the context down under the call.
+        print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
+        print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
         return 130
     finally:
         if client is not None:
