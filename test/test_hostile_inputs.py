@@ -1,6 +1,7 @@
 """Hostile inputs to the core and the command line: numbers at and past the edges, and
 user descriptions that fail, give a specific error (InvalidSystem, InvalidRequest naming
 the field; one line and exit code 2 on the command line), never a traceback."""
+import math
 import subprocess
 import sys
 
@@ -242,3 +243,29 @@ def test_pruning_the_log_directory_leaves_other_recordings_with_a_z_in_their_nam
     assert sorted(p.name for p in removed) == logs[:2]
     assert all((tmp_path / name).read_bytes() == b"recording" for name in others)
     assert (tmp_path / logs[2]).exists() and (tmp_path / "20250101T000000.000000Z_dir.mcap").is_dir()
+
+
+@pytest.mark.parametrize("pair, side", [((None, 1e308), "hi = 1e+308"), ((-1.7e308, 1.0), "lo = -1.7e+308"),
+                                        ((-1e151, None), "lo = -1e+151")])
+def test_a_finite_bound_near_the_largest_double_is_refused_not_failed(pair, side):
+    """speed <= 1e308 restricts nothing, yet its squared slack overflowed: the interior
+    point and IPOPT failed ("Invalid_Number_Detected") a plan a bound of 1e150 solves."""
+    planner = Planner(get_system("unicycle"), steps=20, inequalities=InequalityStructure())
+    with pytest.raises(InvalidRequest) as err:
+        planner.solve(START, GOAL, 2.0, inequalities=Inequalities(bounds={"speed": pair}))
+    assert str(err.value) == (f"bounds.speed: {side} is beyond the supported 1e+150 in magnitude (the solvers "
+                              "square it); give None or inf for no bound on that side")
+    loose = planner.solve(START, GOAL, 2.0, inequalities=Inequalities(bounds={"speed": (-1e150, 1e150)}),
+                          warm_start=False)
+    free = planner.solve(START, GOAL, 2.0, inequalities=Inequalities(), warm_start=False)
+    assert loose.success and loose.cost == pytest.approx(free.cost, rel=1e-9)
+
+
+def test_the_nodes_bound_parameter_refuses_such_a_side_by_name():
+    from vi_planner.ros.params import ParameterError, check_all
+
+    with pytest.raises(ParameterError) as err:
+        check_all({"system": "unicycle", "bounds.speed": [0.0, 1e308]})
+    assert str(err.value) == ("parameter 'bounds.speed': finite sides must be within 1e+150 in magnitude (the solvers "
+                              "square them); -.inf or .inf for no bound on a side, got [0.0, 1e+308]")
+    assert check_all({"system": "unicycle", "bounds.speed": [-math.inf, 1e150]})["bounds.speed"] == [-math.inf, 1e150]

@@ -394,6 +394,12 @@ def _finite_array(fld: str, value) -> np.ndarray:
     return a
 
 
+#: The largest finite bound (in magnitude): the rows' slacks are squared, and a bound
+#: near the largest double (1e308) overflowed them (the interior point and IPOPT then
+#: failed a plan the bound does not restrict).
+MAX_FINITE_BOUND = 1e150
+
+
 def _bound_pair(fld: str, pair) -> tuple[float, float]:
     if not isinstance(pair, (Sequence, np.ndarray)) or isinstance(pair, (str, bytes)) or len(pair) != 2:
         raise InvalidRequest(fld, f"must be (lo, hi), either side None for no bound, got {pair!r}")
@@ -410,6 +416,9 @@ def _bound_pair(fld: str, pair) -> tuple[float, float]:
             raise InvalidRequest(fld, f"{side} is NaN; give a number, or None for no bound")
         if (side == "lo" and x == math.inf) or (side == "hi" and x == -math.inf):
             raise InvalidRequest(fld, f"{side} = {x} leaves nothing feasible")
+        if math.isfinite(x) and abs(x) > MAX_FINITE_BOUND:
+            raise InvalidRequest(fld, f"{side} = {x:g} is beyond the supported {MAX_FINITE_BOUND:g} in magnitude (the "
+                                 "solvers square it); give None or inf for no bound on that side")
         out.append(x)
     lo, hi = out
     if not lo < hi:

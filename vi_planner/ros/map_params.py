@@ -12,7 +12,7 @@ import math
 from typing import Any, Callable, Mapping
 
 from vi_planner.core import get_system, list_systems
-from vi_planner.core.inequalities import bound_names
+from vi_planner.core.inequalities import MAX_FINITE_BOUND, bound_names
 
 #: Footprint circles the solver has room for.
 MAX_FOOTPRINT_CIRCLES = 4
@@ -135,6 +135,9 @@ def check(values: Mapping[str, Any], error: Callable[[str, str], Exception]) -> 
         name = key[len("bounds."):]
         if len(v) != 2 or not v[0] < v[1]:
             raise error(key, f"must be [lo, hi] with lo < hi (-.inf or .inf for no bound on a side), got {flow(v)}")
+        if any(math.isfinite(x) and abs(x) > MAX_FINITE_BOUND for x in v):
+            raise error(key, f"finite sides must be within {MAX_FINITE_BOUND:g} in magnitude (the solvers square "
+                             f"them); -.inf or .inf for no bound on a side, got {flow(v)}")
         if list(v) != UNBOUNDED and name not in system_names:
             raise error(key, f"system {values['system']} has no coordinate, control or velocity {name!r}; "
                              f"its names: {', '.join(system_names)}")
