@@ -78,3 +78,21 @@ def test_the_client_stopped_while_it_waits_says_so_in_one_line(ros, sig):
             proc.wait()
     assert proc.returncode == 130
     assert err.splitlines() == ["vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came"]
+
+
+def test_the_clients_summary_to_a_closed_pipe_is_one_line_exit_2(unicycle):
+    """`python -m vi_planner.ros.client ... | head -0`: print() raised BrokenPipeError, a traceback."""
+    import os
+    import subprocess
+    import sys
+
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        out = subprocess.run([sys.executable, "-m", "vi_planner.ros.client", "--planner", unicycle.name,
+                              "--goal", "1", "0.5", "0", "0.3", "--timeout", "30"],
+                             stdout=write, stderr=subprocess.PIPE, text=True, timeout=90)
+    finally:
+        os.close(write)
+    assert out.returncode == 2
+    assert out.stderr.splitlines() == ["vi_planner client: cannot write to standard output: Broken pipe"]

@@ -42,7 +42,7 @@ from vi_planner.ros.messages import controls_arrays, ns_to_stamp, path_arrays, q
 from vi_planner.ros.requests import HORIZON_RANGE
 from vi_planner.ros.pairing import AmbiguousReply, PairingError
 from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
-from vi_planner.tools.arguments import ArgumentParser
+from vi_planner.tools.arguments import ArgumentParser, writing_stdout
 
 
 @dataclass
@@ -287,6 +287,11 @@ def check_arguments(args) -> str | None:
 
 
 def main(argv=None) -> int:
+    """The client command; an output that cannot be written is one line, exit code 2."""
+    return writing_stdout("vi_planner client", lambda: _main(argv))
+
+
+def _main(argv=None) -> int:
     ap = ArgumentParser(prog="python -m vi_planner.ros.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))

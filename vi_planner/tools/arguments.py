@@ -14,6 +14,9 @@
   otherwise plan to the last one without a word.  (Wrappers such as scripts/demo.sh
   rely on a later value replacing an earlier default, so it is not the default.)
 
+:func:`writing_stdout` runs a command so that an output it cannot write (a full disk, a
+closed pipe) is one line on stderr and exit code 2, as any other error.
+
 Only argparse's public interface is used: the value is joined to its option as
 ``--goal=-1,0,0`` before parsing, the form argparse documents for such values.
 """
@@ -21,8 +24,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 import sys
+from typing import Callable
 
 #: A word that is a value even though it starts with "-": a number, or a list of numbers.
 _NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
@@ -104,3 +109,48 @@ def positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return value
 
+
+
+class _Output:
+    """sys.stdout, remembering whether a write to it failed (then the OSError is about
+    the output, not about something else the command did)."""
+
+    def __init__(self, stream):
+        self._stream, self.failed = stream, False
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError:
+            self.failed = True
+            raise
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError:
+            self.failed = True
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def writing_stdout(prog: str, run: Callable[[], int]) -> int:
+    """``run()``'s exit code; when writing standard output fails (a full disk, a closed
+    pipe), one line on stderr and exit code 2 instead of a traceback."""
+    stdout = sys.stdout
+    out = sys.stdout = _Output(stdout)
+    try:
+        code = run()
+        out.flush()  # (a full disk shows here at the latest)
+        return code
+    except OSError as exc:
+        if not out.failed:
+            raise
+        # Nothing more goes there, also not the interpreter's flush at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
+        print(f"{prog}: cannot write to standard output: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    finally:
+        sys.stdout = stdout

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 
-from vi_planner.tools.arguments import ArgumentParser
+from vi_planner.tools.arguments import ArgumentParser, writing_stdout
 from vi_planner.core import (
     BoundaryState,
     Circle,
@@ -331,49 +330,10 @@ def run_map_plan(args, planner) -> int:
     return 0
 
 
-class _Output:
-    """sys.stdout, remembering whether a write to it failed (then the OSError is about
-    the output, not about something else the command did)."""
-
-    def __init__(self, stream):
-        self._stream, self.failed = stream, False
-
-    def write(self, text):
-        try:
-            return self._stream.write(text)
-        except OSError:
-            self.failed = True
-            raise
-
-    def flush(self):
-        try:
-            self._stream.flush()
-        except OSError:
-            self.failed = True
-            raise
-
-    def __getattr__(self, name):
-        return getattr(self._stream, name)
-
-
 def main(argv=None) -> int:
     """``vi-planner``; an output that cannot be written (a full disk, a closed pipe) is
     one line on stderr and exit code 2, like every other error."""
-    stdout = sys.stdout
-    out = sys.stdout = _Output(stdout)
-    try:
-        code = _main(argv)
-        out.flush()  # (a full disk shows here at the latest)
-        return code
-    except OSError as exc:
-        if not out.failed:
-            raise
-        # Nothing more goes there, also not the interpreter's flush at exit.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
-        print(f"vi-planner: cannot write to standard output: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    finally:
-        sys.stdout = stdout
+    return writing_stdout("vi-planner", lambda: _main(argv))
 
 
 def _main(argv) -> int:
