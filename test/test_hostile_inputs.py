@@ -269,3 +269,23 @@ def test_the_nodes_bound_parameter_refuses_such_a_side_by_name():
     assert str(err.value) == ("parameter 'bounds.speed': finite sides must be within 1e+150 in magnitude (the solvers "
                               "square them); -.inf or .inf for no bound on a side, got [0.0, 1e+308]")
     assert check_all({"system": "unicycle", "bounds.speed": [-math.inf, 1e150]})["bounds.speed"] == [-math.inf, 1e150]
+
+
+@pytest.mark.parametrize("pose", [{"x": 5, "y": 1}, {"x": -1, "y": 1}, {"x": "a", "y": 1}, {"x": 0, "y": 0},
+                                  {"q": 0}, {"x": True, "y": 1}],
+                         ids=["out_of_range", "negative", "string", "repeated", "unknown_name", "bool"])
+def test_pose_coordinates_that_name_no_coordinate_are_an_invalid_system(pose):
+    """An index past the coordinates failed in CasADi's slice at the first obstacle solve,
+    -1 silently meant z, and x = y = 0 planned obstacles on a diagonal."""
+    with pytest.raises(InvalidSystem) as err:
+        particle_like(pose_coordinates=pose)
+    assert str(err.value) == ("hostile: pose_coordinates must map pose names (x, y, z, yaw) to distinct coordinate "
+                              f"indices 0..2, got {pose!r}")
+
+
+def test_pose_coordinates_and_weights_of_the_wrong_type_are_an_invalid_system():
+    with pytest.raises(InvalidSystem, match=r"^hostile: pose_coordinates must map pose names .* got \[0, 1\]$"):
+        particle_like(pose_coordinates=[0, 1])
+    with pytest.raises(InvalidSystem, match=r"^hostile: control_weights must be 2 positive numbers, got 'ab'$"):
+        particle_like(control_weights="ab")
+    assert particle_like(pose_coordinates={"x": 0, "y": 1, "z": 2}).pose_coordinates == {"x": 0, "y": 1, "z": 2}

@@ -19,6 +19,10 @@ from .errors import InvalidSystem
 NORMALIZATIONS = ("identity", "metric")
 
 
+#: The names a system's ``pose_coordinates`` may give an index (what a pose fills).
+POSE_NAMES = ("x", "y", "z", "yaw")
+
+
 @dataclass(frozen=True)
 class MechanicalSystem:
     """A controlled nonholonomic mechanical system (L = 1/2 qdot^T M qdot - V, mu qdot = 0).
@@ -84,6 +88,17 @@ class MechanicalSystem:
         if len(set(names)) != len(names):
             raise InvalidSystem(f"{self.name}: angle_coordinates must be unique, got {list(names)}")
         object.__setattr__(self, "angle_coordinates", tuple(names))
+        pose = self.pose_coordinates
+        if not isinstance(pose, Mapping):
+            raise InvalidSystem(f"{self.name}: pose_coordinates must map pose names ({', '.join(POSE_NAMES)}) to "
+                                f"coordinate indices, got {pose!r}")
+        unknown = sorted(str(k) for k in pose if k not in POSE_NAMES)
+        bad = {k: i for k, i in pose.items() if isinstance(i, bool) or not isinstance(i, (int, np.integer))
+               or not 0 <= i < len(self.coordinate_names)}
+        if unknown or bad or len(set(pose.values())) != len(pose):
+            raise InvalidSystem(
+                f"{self.name}: pose_coordinates must map pose names ({', '.join(POSE_NAMES)}) to distinct coordinate "
+                f"indices 0..{len(self.coordinate_names) - 1}, got {dict(pose)!r}")
 
     @property
     def angle_indices(self) -> tuple[int, ...]:
@@ -212,7 +227,10 @@ def make_system(
         raise InvalidSystem(f"{name}: controls must be {n}x{k} (one column per control), got {Y.shape}")
     if V.shape != (1, 1):
         raise InvalidSystem(f"{name}: potential must be a scalar, got {V.shape}")
-    w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+    try:
+        w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+    except (TypeError, ValueError):
+        raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {control_weights!r}") from None
     if w.shape != (k,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
         raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {w}")
     if cost is None:
@@ -236,7 +254,7 @@ def make_system(
         velocity_names=velocity_names,
         normalization=normalization,
         params=dict(params or {}),
-        pose_coordinates=dict(pose_coordinates or {}),
+        pose_coordinates=dict(pose_coordinates) if isinstance(pose_coordinates, Mapping) else (pose_coordinates or {}),
         description=description,
         translation_symmetries=symmetries,
         angle_coordinates=angle_coordinates,  # (checked by MechanicalSystem)
