@@ -289,3 +289,17 @@ def test_pose_coordinates_and_weights_of_the_wrong_type_are_an_invalid_system():
     with pytest.raises(InvalidSystem, match=r"^hostile: control_weights must be 2 positive numbers, got 'ab'$"):
         particle_like(control_weights="ab")
     assert particle_like(pose_coordinates={"x": 0, "y": 1, "z": 2}).pose_coordinates == {"x": 0, "y": 1, "z": 2}
+
+
+def test_plot_when_matplotlib_cannot_load_is_one_line_exit_2(tmp_path):
+    """MPLBACKEND naming no backend makes `import matplotlib` raise ValueError: the
+    --plot check printed a traceback before the plan was solved."""
+    import os
+
+    env = {**os.environ, "MPLBACKEND": "no_such_backend"}
+    out = subprocess.run([sys.executable, "-m", "vi_planner.tools.cli", *PLAN, "--plot", str(tmp_path / "p.png")],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 2 and out.stdout == "" and not (tmp_path / "p.png").exists()
+    lines = out.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vi-planner plan: --plot: matplotlib cannot be loaded (ValueError: ")
+    assert lines[0].endswith("; check its installation and MPLBACKEND") and "no_such_backend" in lines[0]

@@ -192,8 +192,12 @@ def run_plan(args) -> int:
         print(f"vi-planner plan: {ignored}", file=sys.stderr)
         return 2
     if args.plot is not None:
-        from .plotting import PlotPathError, check_plot_path
-
+        try:
+            from .plotting import PlotPathError, check_plot_path
+        except Exception as exc:  # noqa: BLE001 - matplotlib fails to load, e.g. MPLBACKEND names no backend
+            print(f"vi-planner plan: --plot: matplotlib cannot be loaded ({type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())}); check its installation and MPLBACKEND", file=sys.stderr)
+            return 2
         try:
             check_plot_path(args.plot)
         except PlotPathError as exc:
