@@ -288,8 +288,7 @@ def validated(system: MechanicalSystem, structure: InequalityStructure,
             within_magnitude(fld, (x, y, r), max_magnitude)
             circles.append((x, y, r))
         elif isinstance(ob, Polygon):
-            polygons.append(within_magnitude(f"{fld}.vertices", _convex_polygon(f"{fld}.vertices", ob.vertices),
-                                    max_magnitude))
+            polygons.append(_convex_polygon(f"{fld}.vertices", ob.vertices, max_magnitude))
         elif isinstance(ob, DistanceField):
             if structure.distance_field is None or ob.function is not structure.distance_field:
                 raise InvalidRequest(
@@ -395,6 +394,12 @@ def _finite_array(fld: str, value) -> np.ndarray:
     return a
 
 
+#: The largest finite bound (in magnitude): the rows' slacks are squared, and a bound
+#: near the largest double (1e308) overflowed them (the interior point and IPOPT then
+#: failed a plan the bound does not restrict).
+MAX_FINITE_BOUND = 1e150
+
+
 def _bound_pair(fld: str, pair) -> tuple[float, float]:
     if not isinstance(pair, (Sequence, np.ndarray)) or isinstance(pair, (str, bytes)) or len(pair) != 2:
         raise InvalidRequest(fld, f"must be (lo, hi), either side None for no bound, got {pair!r}")
@@ -411,6 +416,9 @@ def _bound_pair(fld: str, pair) -> tuple[float, float]:
             raise InvalidRequest(fld, f"{side} is NaN; give a number, or None for no bound")
         if (side == "lo" and x == math.inf) or (side == "hi" and x == -math.inf):
             raise InvalidRequest(fld, f"{side} = {x} leaves nothing feasible")
+        if math.isfinite(x) and abs(x) > MAX_FINITE_BOUND:
+            raise InvalidRequest(fld, f"{side} = {x:g} is beyond the supported {MAX_FINITE_BOUND:g} in magnitude (the "
+                                 "solvers square it); give None or inf for no bound on that side")
         out.append(x)
     lo, hi = out
     if not lo < hi:
@@ -418,11 +426,14 @@ def _bound_pair(fld: str, pair) -> tuple[float, float]:
     return lo, hi
 
 
-def _convex_polygon(fld: str, vertices) -> np.ndarray:
-    """Counter-clockwise (v, 2) vertices of a strictly convex polygon, or InvalidRequest."""
+def _convex_polygon(fld: str, vertices, max_magnitude: float = math.inf) -> np.ndarray:
+    """Counter-clockwise (v, 2) vertices of a strictly convex polygon, or InvalidRequest
+    (also for vertices beyond ``max_magnitude``, checked before the convexity, whose
+    squares of edges would overflow)."""
     V = _finite_array(fld, vertices)
     if V.ndim != 2 or V.shape[1] != 2 or V.shape[0] < 3:
         raise InvalidRequest(fld, f"must be at least three (x, y) vertices, got shape {V.shape}")
+    within_magnitude(fld, V, max_magnitude)
     E = np.roll(V, -1, axis=0) - V
     if np.any(np.hypot(E[:, 0], E[:, 1]) <= 1e-12):
         raise InvalidRequest(fld, "has repeated consecutive vertices")

@@ -19,6 +19,10 @@ from .errors import InvalidSystem
 NORMALIZATIONS = ("identity", "metric")
 
 
+#: The names a system's ``pose_coordinates`` may give an index (what a pose fills).
+POSE_NAMES = ("x", "y", "z", "yaw")
+
+
 @dataclass(frozen=True)
 class MechanicalSystem:
     """A controlled nonholonomic mechanical system (L = 1/2 qdot^T M qdot - V, mu qdot = 0).
@@ -84,6 +88,17 @@ class MechanicalSystem:
         if len(set(names)) != len(names):
             raise InvalidSystem(f"{self.name}: angle_coordinates must be unique, got {list(names)}")
         object.__setattr__(self, "angle_coordinates", tuple(names))
+        pose = self.pose_coordinates
+        if not isinstance(pose, Mapping):
+            raise InvalidSystem(f"{self.name}: pose_coordinates must map pose names ({', '.join(POSE_NAMES)}) to "
+                                f"coordinate indices, got {pose!r}")
+        unknown = sorted(str(k) for k in pose if k not in POSE_NAMES)
+        bad = {k: i for k, i in pose.items() if isinstance(i, bool) or not isinstance(i, (int, np.integer))
+               or not 0 <= i < len(self.coordinate_names)}
+        if unknown or bad or len(set(pose.values())) != len(pose):
+            raise InvalidSystem(
+                f"{self.name}: pose_coordinates must map pose names ({', '.join(POSE_NAMES)}) to distinct coordinate "
+                f"indices 0..{len(self.coordinate_names) - 1}, got {dict(pose)!r}")
 
     @property
     def angle_indices(self) -> tuple[int, ...]:
@@ -197,11 +212,11 @@ def make_system(
     q = ca.SX.sym("q", n)
     qd = ca.SX.sym("qd", n)
     u = ca.SX.sym("u", k)
-    M = ca.SX(metric(q))
-    mu = ca.SX(constraints(q)) if m else ca.SX(0, n)
-    Y = ca.SX(controls(q))
+    M = _expression(name, "metric", metric, q)
+    mu = _expression(name, "constraints", constraints, q) if m else ca.SX(0, n)
+    Y = _expression(name, "controls", controls, q)
     w_sym = ca.SX.sym("w", k)
-    V = ca.SX(potential(q)) if potential is not None else ca.SX(0)
+    V = _expression(name, "potential", potential, q) if potential is not None else ca.SX(0)
     if M.shape != (n, n):
         raise InvalidSystem(f"{name}: metric must be {n}x{n}, got {M.shape}")
     if mu.shape != (m, n):
@@ -212,13 +227,16 @@ def make_system(
         raise InvalidSystem(f"{name}: controls must be {n}x{k} (one column per control), got {Y.shape}")
     if V.shape != (1, 1):
         raise InvalidSystem(f"{name}: potential must be a scalar, got {V.shape}")
-    w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+    try:
+        w = np.ones(k) if control_weights is None else np.asarray(control_weights, float)
+    except (TypeError, ValueError):
+        raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {control_weights!r}") from None
     if w.shape != (k,) or np.any(w <= 0) or not np.all(np.isfinite(w)):
         raise InvalidSystem(f"{name}: control_weights must be {k} positive numbers, got {w}")
     if cost is None:
         C = 0.5 * ca.dot(w_sym * u, u)
     else:
-        C = ca.SX(cost(q, qd, u, w_sym))
+        C = _expression(name, "cost", cost, q, qd, u, w_sym)
         if C.shape != (1, 1):
             raise InvalidSystem(f"{name}: cost must be a scalar, got {C.shape}")
     system = MechanicalSystem(
@@ -236,7 +254,7 @@ def make_system(
         velocity_names=velocity_names,
         normalization=normalization,
         params=dict(params or {}),
-        pose_coordinates=dict(pose_coordinates or {}),
+        pose_coordinates=dict(pose_coordinates) if isinstance(pose_coordinates, Mapping) else (pose_coordinates or {}),
         description=description,
         translation_symmetries=symmetries,
         angle_coordinates=angle_coordinates,  # (checked by MechanicalSystem)
@@ -245,15 +263,35 @@ def make_system(
     return system
 
 
+def _expression(name: str, what: str, fn, *symbols) -> ca.SX:
+    """A user's callable evaluated on CasADi symbols, as SX; InvalidSystem if it fails."""
+    try:
+        return ca.SX(fn(*symbols))
+    except Exception as exc:  # a user's expression failing to build is a bad description
+        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise InvalidSystem(f"{name}: {what} could not be evaluated on CasADi symbols: {reason}") from None
+
+
 def _check_sample_points(system: MechanicalSystem) -> None:
-    """mu Y = 0 and M symmetric positive definite at a few deterministic points."""
+    """mu Y = 0 and M symmetric positive definite at a few deterministic points, where
+    every function of the description is finite."""
     rng = np.random.default_rng(0)
     for _ in range(3):
         q = rng.uniform(-0.7, 0.7, system.n)
+        # (the cost's velocity and control from a generator of their own: the sample points
+        # q, and the messages naming them, stay those of rng)
+        values = np.random.default_rng(1)
+        sample = (values.uniform(-1, 1, system.n), values.uniform(-1, 1, system.n_controls), np.ones(system.n_controls))
+        for what, fn, args in (("metric", system.metric, ()), ("constraints", system.constraints, ()),
+                               ("controls", system.controls, ()), ("potential", system.potential, ()),
+                               ("cost", system.cost, sample)):
+            if not np.all(np.isfinite(np.array(fn(q, *args), float))):
+                raise InvalidSystem(f"{system.name}: {what} is not finite at q={q} (NaN, inf, or overflow); "
+                                    "give a description whose values are finite numbers")
         M = np.array(system.metric(q))
         if not np.allclose(M, M.T, atol=1e-12):
             raise InvalidSystem(f"{system.name}: metric is not symmetric at q={q}")
-        if np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) <= 0:
+        if np.min(np.linalg.eigvalsh(0.5 * M + 0.5 * M.T)) <= 0:
             raise InvalidSystem(f"{system.name}: metric is not positive definite at q={q}")
         Y = np.array(system.controls(q)).reshape(system.n, system.n_controls)
         if np.linalg.matrix_rank(Y) < system.n_controls:

@@ -116,6 +116,13 @@ def bicycle(
     )
 
 
+#: The range of the built-in systems' physical parameters (kg, kg m^2, m) the core
+#: accepts: beyond it the metric's entries and the cost overflow or underflow in the
+#: solvers (m = 1e308 overflowed in the description's own check).  The node's
+#: parameters take a narrower, physical range.
+PHYSICAL_RANGE = (1e-12, 1e12)
+
+
 def _positive(name: str, value: float) -> None:
     try:
         ok = float(value) > 0 and float(value) < float("inf")
@@ -123,6 +130,10 @@ def _positive(name: str, value: float) -> None:
         ok = False
     if not ok:
         raise InvalidRequest(name, f"must be a positive finite number, got {value!r}")
+    lo, hi = PHYSICAL_RANGE
+    if not lo <= float(value) <= hi:
+        raise InvalidRequest(name, f"{float(value):g} is outside the supported [{lo:g}, {hi:g}]; "
+                             "give it in SI units (kg, kg m^2, m)")
 
 
 SYSTEMS: dict[str, Callable[..., MechanicalSystem]] = {

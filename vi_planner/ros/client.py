@@ -42,7 +42,7 @@ from vi_planner.ros.messages import controls_arrays, ns_to_stamp, path_arrays, q
 from vi_planner.ros.requests import HORIZON_RANGE
 from vi_planner.ros.pairing import AmbiguousReply, PairingError
 from vi_planner.ros.qos import PLAN_HISTORY, SERVICE_QOS, STATUS_HISTORY
-from vi_planner.tools.arguments import ArgumentParser
+from vi_planner.tools.arguments import ArgumentParser, writing_stdout
 
 
 @dataclass
@@ -125,14 +125,15 @@ class PlanClient:
         Raises TimeoutError naming what did not arrive, :class:`AmbiguousReply` when
         more than one status matches the request's key, :class:`PairingError` when the
         pairing cannot be made (see :mod:`vi_planner.ros.pairing`), ValueError for a
-        frame name that cannot go over the wire as it is."""
+        frame name that cannot go over the wire as it is or a pose number that is no
+        number.  Position and orientation are sent as floats (see :func:`wire_pose`)."""
         for name, pose in (("start", start), ("goal", goal)):
             if "\x00" in pose.header.frame_id:
                 # The middleware cuts a string at NUL: the node would answer another
                 # request than the one digested here, and the answer could not be paired.
                 raise ValueError(f"{name}.header.frame_id: contains a NUL character, which a ROS string "
                                  f"cannot carry; remove it (got {pose.header.frame_id[:64]!r})")
-        request = GetPlan.Request(start=start, goal=goal)
+        request = GetPlan.Request(start=wire_pose("start", start), goal=wire_pose("goal", goal))
         req_digest = pairing.request_digest(request)
         # Only messages that arrive after the request is sent can belong to it.
         first = dict(self._arrived)
@@ -200,6 +201,30 @@ class PlanClient:
         self.executor.shutdown()
 
 
+def wire_pose(name: str, pose: PoseStamped) -> PoseStamped:
+    """A copy of ``pose`` whose position and orientation are Python floats.
+
+    rclpy (Jazzy, without ROS_PYTHON_CHECK_FIELDS) lets an int or a numpy float32 be set
+    on a float64 field, and its serializer then sends that object's bits as a double:
+    orientation.w = 1 arrives as 5e-324, -1 as NaN.  The node would refuse a request the
+    caller never sent, and its answer could not be paired with the request digested
+    here.  ValueError, naming the field, for a value that is no number."""
+    out = PoseStamped()
+    out.header.frame_id = pose.header.frame_id
+    out.header.stamp = pose.header.stamp
+    for part in ("position", "orientation"):
+        src, dst = getattr(pose.pose, part), getattr(out.pose, part)
+        for axis in ("x", "y", "z", "w") if part == "orientation" else ("x", "y", "z"):
+            value = getattr(src, axis)
+            try:
+                if isinstance(value, (bool, str, bytes)):
+                    raise TypeError
+                setattr(dst, axis, float(value))
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}.pose.{part}.{axis}: must be a number, got {value!r}") from None
+    return out
+
+
 def make_pose(x=0.0, y=0.0, z=0.0, yaw=0.0, frame_id="map", stamp_ns=0) -> PoseStamped:
     p = PoseStamped()
     p.header.frame_id = frame_id
@@ -262,6 +287,11 @@ def check_arguments(args) -> str | None:
 
 
 def main(argv=None) -> int:
+    """The client command; an output that cannot be written is one line, exit code 2."""
+    return writing_stdout("vi_planner client", lambda: _main(argv))
+
+
+def _main(argv=None) -> int:
     ap = ArgumentParser(prog="python -m vi_planner.ros.client", description=__doc__.split("\n\n")[0])
     ap.add_argument("--planner", default="/vi_planner", help="node name of the planner (default /vi_planner)")
     ap.add_argument("--start", nargs=4, type=float, default=[0, 0, 0, 0], metavar=("X", "Y", "Z", "YAW"))
@@ -306,7 +336,14 @@ def main(argv=None) -> int:
             return 2
         print(summary(reply))
         return 0 if reply.plan.poses else 1
+    except Exception:
+        if rclpy.ok():
+            raise
+        # rclpy's own SIGINT/SIGTERM handler shut the context down under the call.
+        print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
+        print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
         return 130
     finally:
         if client is not None:

@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from vi_planner.tools.arguments import ArgumentParser
+from vi_planner.tools.arguments import ArgumentParser, writing_stdout
 from vi_planner.core import (
     BoundaryState,
     Circle,
@@ -93,7 +93,8 @@ MAP_CLEARANCE, MAP_CRUISE_SPEED = 0.05, 0.3
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(prog="vi-planner", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON")
+    plan = sub.add_parser("plan", help="plan one trajectory and print a summary or JSON",
+                          refuse_repeated=True)
     plan.add_argument("--system", default="particle", help=f"one of {', '.join(list_systems())}")
     plan.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                       help="physical parameter of the system, e.g. m=2.0 (repeatable)")
@@ -191,14 +192,22 @@ def run_plan(args) -> int:
         print(f"vi-planner plan: {ignored}", file=sys.stderr)
         return 2
     if args.plot is not None:
-        from .plotting import PlotPathError, check_plot_path
-
+        try:
+            from .plotting import PlotPathError, check_plot_path
+        except Exception as exc:  # noqa: BLE001 - matplotlib fails to load, e.g. MPLBACKEND names no backend
+            print(f"vi-planner plan: --plot: matplotlib cannot be loaded ({type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())}); check its installation and MPLBACKEND", file=sys.stderr)
+            return 2
         try:
             check_plot_path(args.plot)
         except PlotPathError as exc:
             print(f"vi-planner plan: --plot: {exc}", file=sys.stderr)
             return 2
     try:
+        names = [name for name, _ in args.param]
+        for name in names:
+            if names.count(name) > 1:
+                raise InvalidRequest(name, "given more than once; give one --param per name")
         system = get_system(args.system, **dict(args.param))
         if args.normalization:
             system = system.with_normalization(args.normalization)
@@ -326,6 +335,12 @@ def run_map_plan(args, planner) -> int:
 
 
 def main(argv=None) -> int:
+    """``vi-planner``; an output that cannot be written (a full disk, a closed pipe) is
+    one line on stderr and exit code 2, like every other error."""
+    return writing_stdout("vi-planner", lambda: _main(argv))
+
+
+def _main(argv) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["replay"]:
         from .replay import main as replay_main
