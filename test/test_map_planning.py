@@ -235,3 +235,34 @@ def test_a_start_heading_across_pi_plans_as_on_its_other_branch():
     assert cold.result.cost == pytest.approx(ref.result.cost, rel=1e-6)
     assert warm.result.stats["start"] == "given plan" and warm.result.stats["warm_start_turns"] == {"theta": -1}
     assert warm.result.cost == pytest.approx(cold.result.cost, rel=1e-6)
+
+
+def test_a_plan_whose_nodes_straddle_the_obstacles_says_to_raise_steps():
+    """tb3_sandbox, the unicycle (a 0.2 m disc) over a 3.5 m seed path with 10 steps:
+    0.35 m of path per step, and the solve fails (IPOPT: infeasible), with advice on the
+    horizon, the bounds and the clearance only.  The message now also says how many
+    steps keep a step within the footprint's radius, and with that many the same request
+    is solved."""
+    import re
+    from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
+    from vi_planner.maps.planning import MapPlanner, MapSettings, PreparedMap
+
+    settings = MapSettings(footprint=((0.0, 0.0, 0.2),), clearance=0.03, horizon_mode="path", cruise_speed=0.3)
+    prepared = PreparedMap(load_map(MAPS["tb3_sandbox"]))
+    start, goal = BoundaryState([-0.425, 1.975, 2.4958]), BoundaryState([1.625, -0.475, 1.7322])
+
+    def plan(steps):
+        return MapPlanner(Planner(get_system("unicycle"), steps, PlannerOptions(time_limit=30.0)),
+                          prepared).plan(start, goal, None, settings)
+
+    coarse = plan(10)
+    assert not coarse.success
+    m = re.search(r"the seed path is (\S+) m long, (\S+) m per step, more than the footprint's radius of 0.2 m, "
+                  r"so the nodes may straddle the obstacles: raise steps \(about (\d+) keep a step within the radius\)",
+                  coarse.message)
+    assert m, coarse.message
+    length, need = float(m.group(1)), int(m.group(3))
+    assert length == pytest.approx(coarse.seed.length, rel=1e-2) and need == math.ceil(coarse.seed.length / 0.2)
+    fine = plan(need)
+    assert fine.success, fine.message
+    assert "raise steps" not in fine.message

@@ -599,6 +599,21 @@ class MapPlanner:
                 "passage may be too narrow for the solver; use a map of finer resolution, or lower the footprint "
                 "or the clearance")
 
+    def coarse_steps_note(self, seed: SeedPath, settings: MapSettings) -> str:
+        """For a failed solve: the note that the nodes lie farther apart along the seed path
+        than the footprint's enclosing radius, and the steps that would keep them within
+        it, or "" when they do.  (tb3_sandbox, the unicycle over a 3.5 m seed path with a
+        0.2 m disc: 8 to 12 steps fail, IPOPT finding the problem infeasible, 16 and more
+        solve; Nav2's warehouse, seed paths of 27 to 87 m: failed at 100 steps, 4 of 7
+        solved at 300.)"""
+        radius = settings.enclosing_radius
+        steps = self.planner.steps
+        if not (radius > 0 and seed.length / steps > radius):
+            return ""
+        return (f"; the seed path is {seed.length:.3g} m long, {seed.length / steps:.3g} m per step, more than the "
+                f"footprint's radius of {radius:.3g} m, so the nodes may straddle the obstacles: raise steps (about "
+                f"{math.ceil(seed.length / radius)} keep a step within the radius)")
+
     def _narrow_retry(self, start, goal, T, seed, q0, qT, ineq, settings, deadline, angles, failed):
         """After a failed solve whose seed path passes a passage the spline narrows below
         the inflated footprint (:meth:`narrow_point`): the interior point once more from the
@@ -1109,7 +1124,7 @@ class MapPlanner:
             for obstacles in (True, False):
                 for own in (True, False):
                     result.message = result.message.replace(start_advice(obstacles, own), MAP_ADVICE)
-            result.message += self.narrow_passage_note(seed, settings)
+            result.message += self.narrow_passage_note(seed, settings) + self.coarse_steps_note(seed, settings)
         if shifts:  # (the solver was given the goal as planned: say what became of the given one)
             result.stats["goal_wrapped"] = shifts
             result.message = f"{result.message}; {shift_note(shifts)}"
