@@ -25,7 +25,7 @@
     max_steps: 1000
     # frame of every pose in and out; requests in another frame are refused (no TF lookup); non-empty
     frame_id: "map"
-    # solver convergence tolerance: the relative stationarity residual and the constraint residual must both fall below it, or below their round-off floor where that is higher (about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no convergence); such a plan's message says so; in [1e-14, 1]
+    # solver convergence tolerance: the relative stationarity residual and the constraint residual must both fall below it, or below their round-off floor where that is higher (about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no convergence); such a plan's message says so; must be below 1; in [1e-14, 1]
     tolerance: 1.0e-08
     # iteration limit of each solve attempt (each Newton solve, and IPOPT's); a request that needs more fails with status 'max iterations' (its iterations value counts every attempt); in [1, 100000]
     max_iterations: 100
@@ -65,37 +65,37 @@
     horizon_mode: "path"
     # mean speed [m/s] of horizon_mode 'path' (rest to rest, the peak is about 1.5 times it: keep it below 2/3 of a speed bound); in [0.001, 100]
     cruise_speed: 0.3
-    # bound [lo, hi] on x, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on x, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.x: [-.inf, .inf]
-    # bound [lo, hi] on y, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on y, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.y: [-.inf, .inf]
-    # bound [lo, hi] on theta, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on theta, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.theta: [-.inf, .inf]
-    # bound [lo, hi] on phi, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on phi, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.phi: [-.inf, .inf]
-    # bound [lo, hi] on drive_force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on drive_force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.drive_force: [-.inf, .inf]
-    # bound [lo, hi] on steering_torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on steering_torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.steering_torque: [-.inf, .inf]
-    # bound [lo, hi] on speed, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on speed, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.speed: [-.inf, .inf]
-    # bound [lo, hi] on steering_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on steering_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.steering_rate: [-.inf, .inf]
-    # bound [lo, hi] on z, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on z, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.z: [-.inf, .inf]
-    # bound [lo, hi] on u1, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on u1, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.u1: [-.inf, .inf]
-    # bound [lo, hi] on u2, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on u2, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.u2: [-.inf, .inf]
-    # bound [lo, hi] on xdot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on xdot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.xdot: [-.inf, .inf]
-    # bound [lo, hi] on ydot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on ydot, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.ydot: [-.inf, .inf]
-    # bound [lo, hi] on force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on force, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.force: [-.inf, .inf]
-    # bound [lo, hi] on torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on torque, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.torque: [-.inf, .inf]
-    # bound [lo, hi] on yaw_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi
+    # bound [lo, hi] on yaw_rate, in a map and without one (-.inf/.inf: that side unbounded), for the systems that have it; changes take effect at the next request; [lo, hi], lo < hi, finite sides within 1e150
     bounds.yaw_rate: [-.inf, .inf]
     # how far ahead of the node's clock an odometry stamp may be [s]; odometry stamped further ahead is refused (clocks that disagree, or use_sim_time set on one side only); in [0, 60]
     odom_future_tolerance: 0.1

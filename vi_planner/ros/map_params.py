@@ -99,7 +99,7 @@ def specs(ParamSpec) -> list:
             f"bounds.{name}", list, list(UNBOUNDED),
             f"bound [lo, hi] on {name}, in a map and without one (-.inf/.inf: that side unbounded), for the "
             "systems that have it; changes take effect at the next request",
-            constraints="[lo, hi], lo < hi", allow_infinite=True,
+            constraints="[lo, hi], lo < hi, finite sides within 1e150", allow_infinite=True,
         ))
     return rows
 

@@ -126,7 +126,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "solver convergence tolerance: the relative stationarity residual and the constraint "
         "residual must both fall below it, or below their round-off floor where that is higher "
         "(about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no "
-        "convergence); such a plan's message says so",
+        "convergence); such a plan's message says so; must be below 1",
         min=1e-14, max=1.0,
     ),
     ParamSpec(
