@@ -25,7 +25,7 @@
     max_steps: 1000
     # frame of every pose in and out; requests in another frame are refused (no TF lookup); non-empty
     frame_id: "map"
-    # solver convergence tolerance: the relative stationarity residual and the constraint residual must both fall below it, or below their round-off floor where that is higher (about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no convergence); such a plan's message says so; must be below 1; in [1e-14, 1]
+    # solver convergence tolerance: the relative stationarity residual and the constraint residual must both fall below it, or below their round-off floor where that is higher (about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no convergence); such a plan's message says so; a plan counts as solved when it breaks its constraints by no more than the tolerance; in [1e-14, 0.001]
     tolerance: 1.0e-08
     # iteration limit of each solve attempt (each Newton solve, and IPOPT's); a request that needs more fails with status 'max iterations' (its iterations value counts every attempt); in [1, 100000]
     max_iterations: 100

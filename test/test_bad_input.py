@@ -347,6 +347,10 @@ class ParamCase:
     lower: Callable | None = None  # the same value against the core / the parameter table
 
 
+#: Why a tolerance looser than options.MAX_TOLERANCE is refused.
+LOOSE = "a plan counts as solved when it breaks its constraints by no more than the tolerance"
+
+
 def planner_raises(field_name, message, steps=100, **options):
     return lambda: raises(lambda: Planner(get_system("particle"), steps, PlannerOptions(**options)),
                           field_name, message)
@@ -384,15 +388,15 @@ RUNTIME_PARAMETER_CASES = [
     ParamCase("unknown_method", {"method": "fast"}, "parameter 'method': must be one of auto, newton, ipopt; got 'fast'",
               planner_raises("options.method", "options.method: must be one of ('auto', 'newton', 'ipopt'), got 'fast'",
                              method="fast")),
-    ParamCase("tolerance_above_1", {"tolerance": 2.0}, "Parameter tolerance out of range Min: 1e-14, Max: 1.0, value: 2.0",
-              planner_raises("options.tolerance", "options.tolerance: must be below 1, got 2.0", tolerance=2.0)),
-    # The table's range includes 1; the core's rule (below 1) must refuse it here too,
-    # not in the post-set callback, where it stopped the executor.
-    ParamCase("tolerance_1", {"tolerance": 1.0}, "parameter 'tolerance': options.tolerance: must be below 1, got 1.0",
-              lambda: (planner_raises("options.tolerance", "options.tolerance: must be below 1, got 1.0",
-                                      tolerance=1.0)(),
-                       table_raises({"tolerance": 1.0},
-                                    "parameter 'tolerance': options.tolerance: must be below 1, got 1.0")())),
+    ParamCase("tolerance_above_1", {"tolerance": 2.0}, "Parameter tolerance out of range Min: 1e-14, Max: 0.001, value: 2.0",
+              planner_raises("options.tolerance", f"options.tolerance: must be at most 0.001, got 2: {LOOSE}",
+                             tolerance=2.0)),
+    # The loosest tolerance the core takes is the table's upper end: a looser one reported
+    # plans solved that broke their bounds by 5 % (0.1).
+    ParamCase("tolerance_loose", {"tolerance": 0.01}, "Parameter tolerance out of range Min: 1e-14, Max: 0.001, value: 0.01",
+              lambda: (planner_raises("options.tolerance", f"options.tolerance: must be at most 0.001, got 0.01: {LOOSE}",
+                                      tolerance=0.01)(),
+                       table_raises({"tolerance": 0.01}, "parameter 'tolerance': must be in [1e-14, 0.001], got 0.01")())),
     ParamCase("read_only_system", {"system": "unicycle"}, "Trying to set a read-only parameter: system."),
     ParamCase("empty_log_dir", {"log_dir": " "}, "parameter 'log_dir': must not be empty",
               table_raises({"log_dir": " "}, "parameter 'log_dir': must not be empty")),
@@ -426,7 +430,7 @@ STARTUP_PARAMETER_CASES = [
     ({"steps": 5000}, "parameter 'steps': 5000 exceeds max_steps=1000; raise max_steps or lower steps"),
     ({"time_limit": 0.0}, "parameter 'time_limit': must be in [0.001, 3600], got 0.0"),
     ({"method": "fast"}, "parameter 'method': must be one of auto, newton, ipopt; got 'fast'"),
-    ({"tolerance": 1.0}, "parameter 'tolerance': options.tolerance: must be below 1, got 1.0"),
+    ({"tolerance": 0.5}, "parameter 'tolerance': must be in [1e-14, 0.001], got 0.5"),
 ]
 
 

@@ -28,6 +28,11 @@ BARRIERS = ("auto", "adaptive", "monotone")
 MIN_STEPS = 5
 #: The options :meth:`Planner.set_limits` changes without a rebuild.
 LIMITS = ("tolerance", "max_iterations", "time_limit")
+#: The loosest tolerance: a plan is reported solved when its residuals (the discrete
+#: constraints, the inequalities) are within the tolerance, and looser ones are not plans
+#: (unicycle parking: at 0.01 the force and speed bounds broke by 0.005, at 0.1 by 0.05,
+#: and at 0.5 the plan without bounds cost 45x the optimum).
+MAX_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -63,8 +68,9 @@ class PlannerOptions:
 
     def validated(self) -> "PlannerOptions":
         finite_positive("options.tolerance", self.tolerance)
-        if not self.tolerance < 1:
-            raise InvalidRequest("options.tolerance", f"must be below 1, got {self.tolerance}")
+        if not self.tolerance <= MAX_TOLERANCE:
+            raise InvalidRequest("options.tolerance", f"must be at most {MAX_TOLERANCE:g}, got {self.tolerance:g}: a "
+                                 "plan counts as solved when it breaks its constraints by no more than the tolerance")
         positive_int("options.max_iterations", self.max_iterations)
         if self.time_limit is not None:
             finite_positive("options.time_limit", self.time_limit)

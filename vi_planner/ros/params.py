@@ -21,7 +21,7 @@ from typing import Any, Iterable, Mapping
 
 from vi_planner.ros.requests import HORIZON_RANGE, ODOM_FUTURE_TOLERANCE
 from vi_planner.core import get_system, list_systems
-from vi_planner.core.options import LIMITS, METHODS, MIN_STEPS
+from vi_planner.core.options import LIMITS, MAX_TOLERANCE, METHODS, MIN_STEPS
 from vi_planner.core.systems import SYSTEMS
 from vi_planner.ros import map_params
 
@@ -126,8 +126,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         "solver convergence tolerance: the relative stationarity residual and the constraint "
         "residual must both fall below it, or below their round-off floor where that is higher "
         "(about 1e-11 at 100 steps, growing like steps^2: 6e-8 at 7000; a floor above 1e-6 is no "
-        "convergence); such a plan's message says so; must be below 1",
-        min=1e-14, max=1.0,
+        "convergence); such a plan's message says so; a plan counts as solved when it breaks its "
+        "constraints by no more than the tolerance",
+        min=1e-14, max=MAX_TOLERANCE,
     ),
     ParamSpec(
         "max_iterations", int, 100,
@@ -265,8 +266,7 @@ def check_all(values: Mapping[str, Any]) -> dict[str, Any]:
             f"{config.system}.{field_name}" if field_name in config.system_params else "system",
             str(exc),
         ) from None
-    # The core's own option rules, also those the table's ranges cannot say (a tolerance
-    # must be below 1, the range's upper end included).
+    # The core's own option rules, also those the table's ranges cannot say.
     try:
         config.planner_options()
     except ValueError as exc:
