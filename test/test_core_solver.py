@@ -458,3 +458,21 @@ def test_a_plan_does_not_depend_on_the_requests_before_it():
     fresh, after = last([]), last([2.7, 3.3])
     assert fresh.success and after.success
     assert np.array_equal(fresh.q, after.q) and fresh.cost == after.cost
+
+
+def test_a_plan_given_as_warm_start_that_cannot_serve_says_why():
+    """A PlanResult of another N (or another system, or a failed one) given as
+    warm_start was dropped without a word: the solve went cold and the caller could not
+    tell.  It still goes cold, as the cold solve, and the stats say why."""
+    start, goal = BoundaryState([0, 0, 0]), BoundaryState([1, 0.5, 0.8])
+    other_n = Planner(get_system("particle"), 40).solve(start, goal, 2.0)
+    planner = Planner(get_system("particle"), 60)
+    res = planner.solve(start, goal, 2.0, warm_start=other_n)
+    cold = Planner(get_system("particle"), 60).solve(start, goal, 2.0, warm_start=False)
+    assert other_n.success and res.success
+    assert res.stats["warm_start_skipped"] == "the plan given as warm_start is not used: it has 40 steps, this planner 60"
+    assert np.array_equal(res.q, cold.q)
+    unicycle = Planner(get_system("unicycle"), 60).solve(start, goal, 2.0)
+    res = planner.solve(start, goal, 2.0, warm_start=unicycle)
+    assert res.stats["warm_start_skipped"] == ("the plan given as warm_start is not used: it is a plan of the "
+                                               "unicycle model")

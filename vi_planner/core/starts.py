@@ -362,11 +362,12 @@ class Starts:
         if warm_start is False or warm_start is None:
             return None
         if isinstance(warm_start, PlanResult):
-            if (
-                not warm_start.success
-                or warm_start.system != p.system.name
-                or warm_start.steps != p.steps
-            ):
+            why = ("it did not succeed" if not warm_start.success
+                   else f"it is a plan of the {warm_start.system} model" if warm_start.system != p.system.name
+                   else f"it has {warm_start.steps} steps, this planner {p.steps}" if warm_start.steps != p.steps
+                   else None)
+            if why is not None:
+                stats["warm_start_skipped"] = f"the plan given as warm_start is not used: {why}"
                 return None
             Q = np.asarray(warm_start.q, float)
             X = Q[2 : p.steps - 1].ravel().copy()
