@@ -7,7 +7,7 @@ import pytest
 from test_map_limits import CostlyClock
 from vi_planner.core import BoundaryState, Planner, PlannerOptions, get_system
 from vi_planner.core.result import TIME_LIMIT
-from vi_planner.maps import DistanceField, OccupancyGrid, SeedSearch
+from vi_planner.maps import OccupancyGrid, SeedSearch
 
 
 def trap_grid():

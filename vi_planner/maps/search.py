@@ -116,7 +116,7 @@ class SeedSearch:
     def build_graph(self) -> None:
         """Build Dijkstra's graph of the search's cells now (off a request's path), if
         it is not built yet."""
-        self._cells.graph
+        self._cells.build_graph()
 
     #: Boxes (:meth:`find`'s ``box``) whose cells a search keeps, the least recently asked
     #: dropped first: each holds arrays of the map's size (about half the search's own
@@ -518,11 +518,15 @@ class _Cells:
     def graph_built(self) -> bool:
         return self._graph is not None
 
-    @property
-    def graph(self):
+    def build_graph(self):
+        """Dijkstra's graph of the traversable cells, built at the first call and kept."""
         if self._graph is None:
             self._graph = _grid_graph(self.traversable)
         return self._graph
+
+    @property
+    def graph(self):
+        return self.build_graph()
 
 
 def _box_key(box):
