@@ -21,7 +21,6 @@ import time
 
 import numpy as np
 
-from . import angles
 from .errors import InvalidRequest
 from .field_kernel import CompiledFieldRows, compiled_field_rows
 from .field_kernel import library as field_kernel_library
@@ -330,12 +329,7 @@ class InequalityPlanning:
             X = guess_nodes(self.planner, warm_start, t_nodes, request[4])
             # (shifted by the whole turns between its start and this one, e.g. a heading
             # read as 3.15 - 2 pi after 3.1: unshifted, the plan spins a whole turn)
-            n = self.planner.system.n
-            turns = angles.turns_between(self.planner.system.angle_indices, X[:n], ctx.fixed[1])
-            if turns is not None:
-                X = (X.reshape(-1, n) + angles.TWO_PI * turns).ravel()
-                stats["warm_start_turns"] = {self.planner.system.coordinate_names[i]: int(turns[i])
-                                             for i in np.flatnonzero(turns)}
+            X, _ = self.planner.starts.turned(X, X[: self.planner.system.n], ctx.fixed[1], stats)
             return X, None, "given plan"
         if warm_start and self.warm is not None:
             X = self.planner.starts.follow(self.warm.X, self.warm.fixed, ctx.fixed, stats)

@@ -370,7 +370,7 @@ class Starts:
                 stats["warm_start_skipped"] = f"the plan given as warm_start is not used: {why}"
                 return None
             Q = np.asarray(warm_start.q, float)
-            X = Q[2 : p.steps - 1].ravel().copy()
+            X = Q[2 : p.steps - 1].ravel()  # (follow() copies it)
             old_fixed = (Q[0], Q[1], Q[-2], Q[-1])
             h_old = (warm_start.t[1] - warm_start.t[0]) if len(warm_start.t) > 1 else 1.0
             lam = np.asarray(warm_start.multipliers, float)
@@ -378,7 +378,7 @@ class Starts:
             lu = None
         elif p.warm_state is not None:
             last = p.warm_state
-            X, nu, old_fixed, factors = last.X.copy(), last.nu, last.fixed, last.factors
+            X, nu, old_fixed, factors = last.X, last.nu, last.fixed, last.factors  # (follow() copies X)
             # The last KKT matrix serves only for the same step and weights.
             same = factors is not None and factors.h == ctx.h and np.array_equal(factors.w, ctx.w)
             lu = factors.lu if same else None
@@ -387,19 +387,28 @@ class Starts:
         X = self.follow(X, old_fixed, fixed, stats)
         return None if X is None else WarmStart(X, nu.copy(), lu)
 
+    def turned(self, X, old, new, stats) -> tuple[np.ndarray, np.ndarray | None]:
+        """(the free nodes X of a plan whose node q_1 is ``old``, shifted by the whole turns
+        of its angle coordinates that bring it next to ``new``; the shift 2 pi k, or None
+        without one).  The shifted plan is an equally good one (the system is periodic in
+        its angles): a re-plan starts from the copy next to its start.
+        ``stats["warm_start_turns"]`` names the turns."""
+        p = self.p
+        turns = _angles.turns_between(p.system.angle_indices, old, new)
+        if turns is None:
+            return X, None
+        stats["warm_start_turns"] = {p.system.coordinate_names[i]: int(turns[i]) for i in np.flatnonzero(turns)}
+        shift = _angles.TWO_PI * turns
+        return (np.reshape(X, (-1, p.system.n)) + shift).ravel(), shift
+
     def follow(self, X, old_fixed, fixed, stats) -> np.ndarray | None:
         """The free nodes X of a plan with boundary nodes ``old_fixed``, carried over to
         the boundary nodes ``fixed`` of a re-plan, or None (``stats`` says why) when the
         boundary moved too far for the old plan to be a good start."""
         p = self.p
-        # The last plan shifted by whole turns of its angle coordinates is an equally good
-        # plan (the system is periodic in them): start from the copy next to this start.
-        turns = _angles.turns_between(p.system.angle_indices, old_fixed[1], fixed[1])
-        if turns is not None:
-            X = (X.reshape(p.steps - 3, -1) + _angles.TWO_PI * turns).ravel()
-            old_fixed = tuple(f + _angles.TWO_PI * turns for f in old_fixed)
-            stats["warm_start_turns"] = {p.system.coordinate_names[i]: int(turns[i])
-                                         for i in np.flatnonzero(turns)}
+        X, shift = self.turned(X, old_fixed[1], fixed[1], stats)
+        if shift is not None:
+            old_fixed = tuple(f + shift for f in old_fixed)
         # A warm start follows the local minimum of the last plan.  After a jump of the
         # boundary data comparable to the manoeuvre itself that is often a poor one (a
         # unicycle sent to 25 random goals in turn: warm plans up to 27x costlier than
