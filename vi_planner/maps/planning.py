@@ -900,6 +900,17 @@ class MapPlanner:
                  if np.ndim(getattr(result, k)) == 2 and np.shape(getattr(result, k))[1] == len(self.shift)}
         return replace(result, **moved, start=self._moved(result.start, 1.0), goal=self._moved(result.goal, 1.0))
 
+    def _search_time_limit(self, limit, t_search, t0, goal, reason=None, seed=None, timings=None) -> MapPlan:
+        """The plan a time limit ended in the seed search (``t_search`` s of it, ``reason``:
+        how far it got, when it stopped the search itself; ``seed``: its path, when found)."""
+        why = f"{reason}; " if reason else ""
+        return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search ({why}"
+                       f"{t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
+                       "request arrived, with its checks and first builds) before the solve could start; raise "
+                       "time_limit, or use a map of coarser resolution",
+                       seed=self._seed_in_map(seed), horizon=math.nan, goal=goal,
+                       timings={"search": t_search, **(timings or {}), "total": time.perf_counter() - t0})
+
     def travelled(self, plan) -> float:
         """Length (m) of a plan's path in (x, y) through its nodes (0 without nodes)."""
         q = np.asarray(getattr(plan, "q", ()), float)
@@ -1017,12 +1028,7 @@ class MapPlanner:
             return MapPlan(False, "no path", str(exc), horizon=math.nan, goal=planned_goal,
                            timings={"search": time.perf_counter() - t_search, "total": time.perf_counter() - t0})
         except SearchTimeLimit as exc:
-            t_search = time.perf_counter() - t_search
-            return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search ({exc.reason}; "
-                           f"{t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
-                           "request arrived, with its checks and first builds) before the solve could start; raise "
-                           "time_limit, or use a map of coarser resolution", horizon=math.nan, goal=planned_goal,
-                           timings={"search": t_search, "total": time.perf_counter() - t0})
+            return self._search_time_limit(limit, time.perf_counter() - t_search, t0, planned_goal, exc.reason)
         t_search = time.perf_counter() - t_search
         drive, t_drive = None, 0.0
         if drive_search is not None and self.clock() < deadline:
@@ -1038,12 +1044,7 @@ class MapPlanner:
                 angles = "literal"  # (the solver plans the goal as the drivable path reaches it)
         drive_timing = {"drive": t_drive, "drive_build": t_build} if turning is not None else {}
         if self.clock() > deadline:
-            return MapPlan(False, TIME_LIMIT, f"time limit of {limit:g} s reached in the seed search "
-                           f"({t_search:.3g} s on {self.prepared.size}; {time.perf_counter() - t0:.3g} s since the "
-                           "request arrived, with its checks and first builds) before the solve could start; raise "
-                           "time_limit, or use a map of coarser resolution", seed=self._seed_in_map(seed),
-                           horizon=math.nan, goal=planned_goal,
-                           timings={"search": t_search, **drive_timing, "total": time.perf_counter() - t0})
+            return self._search_time_limit(limit, t_search, t0, planned_goal, seed=seed, timings=drive_timing)
         shortest = self.shortest_horizon(seed, bounds)
         turn = self.rate_horizon(q0, qT, bounds)
         if horizon is None:
