@@ -57,13 +57,7 @@ def read_pgm(path: str) -> np.ndarray:
         magic = raw[:2]
         if magic not in (b"P5", b"P2"):
             raise MapError(path, "image", f"not a PGM file (magic {magic!r}, expected P5 or P2)")
-        try:
-            (width, height, maxval), offset = _header_tokens(raw, 3, path)
-        except MapError:
-            if len(raw) < PGM_HEADER_BYTES:
-                raise
-            raw += f.read()
-            (width, height, maxval), offset = _header_tokens(raw, 3, path)
+        raw, (width, height, maxval), offset = _pgm_header(f, raw, path)
         if magic == b"P5" and 0 < maxval < 65536 and width > 0 and height > 0:
             # (the samples only: what follows them, however long, is not read)
             raw += f.read(max(0, offset + width * height * (2 if maxval > 255 else 1) - len(raw)))
@@ -197,6 +191,18 @@ def _transparent_where(values: np.ndarray, key) -> np.ndarray:
 PGM_HEADER_BYTES = 1 << 16
 
 
+def _pgm_header(f, raw: bytes, path: str):
+    """(the bytes read, (width, height, maxval), the pixels' offset) of the PGM file ``f``
+    whose first PGM_HEADER_BYTES are ``raw``; a longer header reads the rest of the file."""
+    try:
+        return (raw, *_header_tokens(raw, 3, path))
+    except MapError:
+        if len(raw) < PGM_HEADER_BYTES:
+            raise
+        raw += f.read()
+        return (raw, *_header_tokens(raw, 3, path))
+
+
 def image_size(path: str) -> tuple[int, int]:
     """(width, height) of a map image from its header alone, before its pixels are read."""
     if not os.path.isfile(path):
@@ -204,12 +210,7 @@ def image_size(path: str) -> tuple[int, int]:
     with open(path, "rb") as f:
         head = f.read(PGM_HEADER_BYTES)
         if head[:2] in (b"P5", b"P2"):
-            try:
-                (width, height, maxval), offset = _header_tokens(head, 3, path)
-            except MapError:
-                if len(head) < PGM_HEADER_BYTES:
-                    raise
-                (width, height, maxval), offset = _header_tokens(head + f.read(), 3, path)
+            _, (width, height, maxval), offset = _pgm_header(f, head, path)
             if head[:2] == b"P5" and 0 < maxval < 65536:  # (a header that lies about the size: say so)
                 _check_p5_size(path, os.fstat(f.fileno()).st_size, offset, width, height, maxval)
             return width, height
