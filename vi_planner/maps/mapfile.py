@@ -199,11 +199,11 @@ def _number(path, doc, texts, key):
     text = texts.get(key)
     text = text if isinstance(text, str) else None
     v = _as_float(doc[key], text)
+    shown = doc[key] if text is None else text
     if v is None:
-        shown = doc[key] if text is None else text
         raise MapError(path, key, f"{shown!r} is not a number as map_server reads it (a decimal such as 0.05 or 5e-2)")
     if not math.isfinite(v):
-        raise MapError(path, key, f"{doc[key] if text is None else text!r} is not finite")
+        raise MapError(path, key, f"{shown!r} is not finite")
     return v
 
 

@@ -336,13 +336,10 @@ def _main(argv=None) -> int:
             return 2
         print(summary(reply))
         return 0 if reply.plan.poses else 1
-    except Exception:
-        if rclpy.ok():
+    except (Exception, KeyboardInterrupt) as exc:
+        if not isinstance(exc, KeyboardInterrupt) and rclpy.ok():
             raise
-        # rclpy's own SIGINT/SIGTERM handler shut the context down under the call.
-        print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
+        # (or rclpy's own SIGINT/SIGTERM handler shut the context down under the call)
         print("vi_planner client: interrupted (SIGINT or SIGTERM) before an answer came", file=sys.stderr)
         return 130
     finally:
